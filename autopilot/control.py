@@ -1,0 +1,95 @@
+"""The controller interface shared by LQR and the RHC, the LQR tracking law, and the factory.
+
+Every controller has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
+with the polar state ``Z`` measured at time ``t``, and ``set_reference(circle)`` to change the
+circle from the next step on. Controllers are pure: they never read the clock; the caller times
+them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .reference import ReferenceCircle, linearize_polar, tracking_error
+from .scenario import ControllerSettings
+from .synthesis import lqr, synthesize_cost
+
+__all__ = ["ControlOutput", "LqrController", "design_cost", "make_controller"]
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What a controller returns each tick.
+
+    Attributes
+    ----------
+    forces : ndarray, shape (2,)
+        Commanded fan forces ``(Fs, Fp)``, N, before the fans clip them (may lie outside
+        ``[0, f_max]`` for LQR; the RHC keeps them inside).
+    mode : str
+        ``"lqr"``, ``"rhc"``, ``"fallback_plan"`` (previous plan shifted) or ``"fallback_lqr"``.
+    qp_status : str or None
+        The solver's status (RHC), ``None`` for LQR.
+    slack : float
+        Largest radius-constraint slack of the plan, m (0 when every predicted state is inside).
+    plan : ndarray or None
+        Predicted polar states of the plan, shape ``(N + 1, 6)`` (RHC).
+    plan_forces : ndarray or None
+        Planned fan forces, shape ``(N, 2)`` (RHC).
+    qp_failed : bool
+        True when the QP did not solve this tick and a fallback was flown.
+    """
+
+    forces: np.ndarray
+    mode: str
+    qp_status: str | None = None
+    slack: float = 0.0
+    plan: np.ndarray | None = None
+    plan_forces: np.ndarray | None = None
+    qp_failed: bool = False
+
+
+def design_cost(settings: ControllerSettings, circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:
+    """The stage weights ``(Q, R)``: the given diagonals, or by inverse optimality from a gain K."""
+    if settings.gain is None:
+        return settings.Q, settings.R
+    A, B = linearize_polar(circle)
+    syn = synthesize_cost(A, B, np.asarray(settings.gain))
+    return syn.Q, syn.R
+
+
+class LqrController:
+    """Linear tracking law ``U = U_r + K (Z - Z_r)`` about the reference circle (eq. 20).
+
+    ``K`` is the continuous LQR gain for ``(Q, R)``, or the user's gain when the settings carry
+    one. The command is not clipped here: the fans clip it, as on the real vehicle.
+    """
+
+    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings):
+        self.settings = settings
+        self.Q, self.R = design_cost(settings, circle)
+        self.set_reference(circle)
+
+    def set_reference(self, circle: ReferenceCircle) -> None:
+        if self.settings.gain is not None:
+            self.K = np.asarray(self.settings.gain, dtype=float)
+        else:
+            A, B = linearize_polar(circle)
+            self.K, _ = lqr(A, B, self.Q, self.R)
+        self.circle = circle
+        self._trim = np.array(circle.trim_forces)
+
+    def step(self, t: float, Z) -> ControlOutput:
+        e = tracking_error(Z, self.circle, t)
+        return ControlOutput(forces=self._trim + self.K @ e, mode="lqr")
+
+
+def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
+    """Build the controller the settings ask for."""
+    if settings.controller == "lqr":
+        return LqrController(circle, settings)
+    from .rhc import RecedingHorizonController
+
+    return RecedingHorizonController(circle, settings)

@@ -1,0 +1,178 @@
+"""Reference circles (eq. 19), their trim forces, feasibility, and the linearization eq. 20.
+
+References
+----------
+Murray, Dunbar, Olfati-Saber, Cremean, eqs. 19-20.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .vehicle import MVWT, VehicleParams, polar_jacobian, wrap_angle
+
+__all__ = [
+    "ReferenceCircle",
+    "InfeasibleReference",
+    "reference_circle",
+    "check_reference",
+    "linearize_polar",
+    "tracking_error",
+    "DEFAULT_TRIM_MARGIN",
+]
+
+#: Default margin kept between the trim forces and the fan limits, as a fraction of ``f_max``:
+#: the controller needs authority on both sides of the trim to correct errors.
+DEFAULT_TRIM_MARGIN = 0.1
+
+
+class InfeasibleReference(ValueError):
+    """A reference circle the vehicle cannot (or should not) fly; the message names the rule."""
+
+
+@dataclass(frozen=True)
+class ReferenceCircle:
+    """A circular reference path ``Z_r(t) = (rho, xi t + beta0, xi t + theta0, 0, xi, xi)``.
+
+    Attributes
+    ----------
+    rho : float
+        Radius, m.
+    xi : float
+        Angular rate, rad/s; positive is counter-clockwise in the (x, y) plane.
+    beta0 : float
+        Polar angle at ``t = 0``, rad.
+    params : VehicleParams
+        The vehicle the trim is computed for.
+
+    Notes
+    -----
+    The angle of attack and heading offset are
+
+    .. math:: \\alpha_0 = \\arctan(m\\xi/\\eta), \\quad
+              \\theta_{r0} = \\beta_{r0} + \\alpha_0 + \\pi\\,\\mathrm{sign}(\\xi)/2,
+
+    and the trim forces
+
+    .. math:: F_{sr} = \\tfrac12\\left(\\psi\\xi/r_J + \\rho|\\xi|\\sqrt{\\eta^2 + (m\\xi)^2}\\right),
+              \\quad F_{pr} = F_{sr} - \\psi\\xi/r_J.
+
+    The paper prints ``rho xi`` in ``F_sr``; with ``|xi|`` the clockwise circles (``xi < 0``)
+    also balance eq. 17 (the total thrust must be positive either way).
+    """
+
+    rho: float
+    xi: float
+    beta0: float = 0.0
+    params: VehicleParams = field(default=MVWT, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("rho", "xi", "beta0"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise InfeasibleReference(f"{name}={v!r} must be a number")
+            if not math.isfinite(v):
+                raise InfeasibleReference(f"{name}={v!r} must be finite")
+        if self.rho <= 0.0:
+            raise InfeasibleReference(f"rho={self.rho} m must be > 0")
+        if self.xi == 0.0:
+            raise InfeasibleReference("xi=0 rad/s: a circle needs a non-zero angular rate (eq. 19)")
+
+    @property
+    def alpha0(self) -> float:
+        """Constant angle of attack, rad."""
+        return math.atan(self.params.m * self.xi / self.params.eta)
+
+    @property
+    def theta0(self) -> float:
+        """Heading at ``t = 0``, rad."""
+        return self.beta0 + self.alpha0 + math.pi * math.copysign(1.0, self.xi) / 2.0
+
+    @property
+    def trim_forces(self) -> tuple[float, float]:
+        """``(F_sr, F_pr)``, N: the constant fan forces that hold the circle."""
+        p = self.params
+        torque = p.psi * self.xi / p.r_J
+        thrust = self.rho * abs(self.xi) * math.hypot(p.eta, p.m * self.xi)
+        f_s = 0.5 * (torque + thrust)
+        return f_s, f_s - torque
+
+    def state(self, t) -> np.ndarray:
+        """Reference polar state(s) at time(s) ``t`` (shape ``(6,)`` or ``(len(t), 6)``)."""
+        t = np.asarray(t, dtype=float)
+        one = np.ones_like(t)
+        return np.stack(
+            [
+                self.rho * one,
+                self.xi * t + self.beta0,
+                self.xi * t + self.theta0,
+                0.0 * one,
+                self.xi * one,
+                self.xi * one,
+            ],
+            axis=-1,
+        )
+
+    def with_phase_at(self, t: float, beta: float) -> "ReferenceCircle":
+        """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""
+        return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params)
+
+
+def reference_circle(
+    rho: float, xi: float, beta0: float = 0.0, params: VehicleParams = MVWT
+) -> ReferenceCircle:
+    """Construct a reference circle (eq. 19); see :class:`ReferenceCircle`."""
+    return ReferenceCircle(rho, xi, beta0, params)
+
+
+def check_reference(circle: ReferenceCircle, margin: float = DEFAULT_TRIM_MARGIN) -> ReferenceCircle:
+    """Reject a circle the vehicle should not fly; return it unchanged when it is feasible.
+
+    Rules, each with its own message naming the value and the limit:
+
+    - ``rho`` within ``[r_min, r_max]`` (the floor, eq. 18);
+    - ``xi != 0`` and every number finite (checked when the circle is built);
+    - each trim force within ``[margin f_max, (1 - margin) f_max]``, so that the controller keeps
+      authority on both sides of the trim.
+
+    Raises
+    ------
+    InfeasibleReference
+    """
+    if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not (0.0 <= margin < 0.5):
+        raise ValueError(f"trim margin={margin!r} must be a fraction of f_max in [0, 0.5)")
+    p = circle.params
+    if not (p.r_min <= circle.rho <= p.r_max):
+        raise InfeasibleReference(
+            f"rho={circle.rho:g} m is off the floor: it must lie in [r_min={p.r_min:g}, r_max={p.r_max:g}] m"
+        )
+    lo, hi = margin * p.f_max, (1.0 - margin) * p.f_max
+    for name, f in zip(("F_sr", "F_pr"), circle.trim_forces):
+        if not (lo <= f <= hi):
+            raise InfeasibleReference(
+                f"trim force {name}={f:.4g} N for rho={circle.rho:g} m, xi={circle.xi:g} rad/s is outside "
+                f"[{lo:.4g}, {hi:.4g}] N (fan limit f_max={p.f_max:g} N with margin {margin:g} f_max)"
+            )
+    return circle
+
+
+def linearize_polar(circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of eq. 20: the polar dynamics linearized about the reference circle.
+
+    The error dynamics ``d/dt Z_e = A Z_e + B U_e`` with ``Z_e = Z - Z_r`` and
+    ``U_e = (F_s - F_sr, F_p - F_pr)`` are time-invariant: eq. 17 depends on the angles only
+    through ``theta - beta``, which is constant on the circle.
+    """
+    A, B = polar_jacobian(circle.state(0.0), np.array(circle.trim_forces), circle.params)
+    return A, B
+
+
+def tracking_error(Z, circle: ReferenceCircle, t) -> np.ndarray:
+    """Polar error ``Z - Z_r(t)`` with the ``beta`` and ``theta`` parts wrapped to ``(-pi, pi]``."""
+    e = np.asarray(Z, dtype=float) - circle.state(t)
+    e[..., 1] = wrap_angle(e[..., 1])
+    e[..., 2] = wrap_angle(e[..., 2])
+    return e

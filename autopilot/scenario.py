@@ -1,0 +1,184 @@
+"""Flight scenarios and controller settings: frozen dataclasses, checked once when built.
+
+A :class:`Scenario` says what is flown (vehicle, circle, initial state, duration); a
+:class:`ControllerSettings` says how (LQR or RHC, prediction model, timing, weights). Both are
+shared by ``rhc-sim``, ``rhc-sitl`` and ``rhc-autopilot`` so that every process reads the same
+scenario the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .reference import ReferenceCircle, reference_circle
+from .vehicle import MVWT, VehicleParams
+
+__all__ = [
+    "Scenario",
+    "ControllerSettings",
+    "PAPER_Q",
+    "PAPER_R",
+    "BUILTIN_SCENARIOS",
+    "builtin_scenario",
+    "example1",
+    "example2",
+]
+
+#: The paper's LQR weights (section "LQR Derivation").
+PAPER_Q = (1.0, 1.0, 1.0, 10.0, 10.0, 1.0)
+PAPER_R = (1.0, 1.0)
+
+
+def _finite(name: str, value, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name}={value!r} must be a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be finite")
+    if positive and value <= 0.0:
+        raise ValueError(f"{name}={value!r} must be > 0")
+    return value
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What is flown.
+
+    Attributes
+    ----------
+    name : str
+    circle : ReferenceCircle
+        The reference (carries the vehicle parameters the controller designs for).
+    z0 : tuple of 6 floats
+        Initial polar state ``(r, beta, theta, rdot, betadot, thetadot)`` of the true plant.
+    duration_s : float
+        Flight length, s.
+    """
+
+    name: str
+    circle: ReferenceCircle
+    z0: tuple[float, float, float, float, float, float]
+    duration_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        z0 = tuple(_finite(f"z0[{i}]", v) for i, v in enumerate(self.z0))
+        if len(z0) != 6:
+            raise ValueError(f"z0 has {len(z0)} entries; it must have 6 (r, beta, theta, rdot, betadot, thetadot)")
+        if z0[0] <= 0.0:
+            raise ValueError(f"z0 radius r={z0[0]} m must be > 0")
+        object.__setattr__(self, "z0", z0)
+        _finite("duration_s", self.duration_s, positive=True)
+
+    @property
+    def params(self) -> VehicleParams:
+        return self.circle.params
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """How the vehicle is controlled.
+
+    Attributes
+    ----------
+    controller : {"rhc", "lqr"}
+    model : {"ltv", "lti"}
+        The RHC's prediction model (ignored by LQR).
+    tick_s : float
+        Control period, s (50 Hz by default).
+    horizon_s : float
+        RHC horizon T, s (the paper's 3 s).
+    dt_pred_s : float
+        RHC prediction step, s; ``N = horizon_s / dt_pred_s`` steps.
+    q_diag, r_diag : tuple of floats
+        Stage weights on the polar error and on the force error (the paper's by default).
+    gain : tuple of tuples, optional
+        A gain K (2 x 6, ``U_e = K Z_e``) to turn into a cost by inverse optimality instead of
+        using ``q_diag`` and ``r_diag``.
+    force_rate_limit : float, optional
+        Largest change of each fan force per tick, N (RHC only).
+    time_budget_s : float, optional
+        Wall-clock budget of one QP solve, s; over it the RHC falls back (RHC only).
+    """
+
+    controller: Literal["rhc", "lqr"] = "rhc"
+    model: Literal["ltv", "lti"] = "ltv"
+    tick_s: float = 0.02
+    horizon_s: float = 3.0
+    dt_pred_s: float = 0.1
+    q_diag: tuple[float, ...] = PAPER_Q
+    r_diag: tuple[float, ...] = PAPER_R
+    gain: tuple[tuple[float, ...], ...] | None = None
+    force_rate_limit: float | None = None
+    time_budget_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("rhc", "lqr"):
+            raise ValueError(f"controller={self.controller!r} must be 'rhc' or 'lqr'")
+        if self.model not in ("ltv", "lti"):
+            raise ValueError(f"model={self.model!r} must be 'ltv' or 'lti'")
+        tick = _finite("tick_s", self.tick_s, positive=True)
+        horizon = _finite("horizon_s", self.horizon_s, positive=True)
+        dtp = _finite("dt_pred_s", self.dt_pred_s, positive=True)
+        if not (1e-3 <= tick <= 1.0):
+            raise ValueError(f"tick_s={tick} s must lie in [0.001, 1] s")
+        if dtp > horizon:
+            raise ValueError(f"dt_pred_s={dtp} s must not exceed horizon_s={horizon} s")
+        n = horizon / dtp
+        if abs(n - round(n)) > 1e-6:
+            raise ValueError(f"horizon_s={horizon} s must be a whole number of dt_pred_s={dtp} s steps")
+        if not (1 <= round(n) <= 500):
+            raise ValueError(f"the horizon has N={round(n)} steps; it must have 1 to 500")
+        if len(self.q_diag) != 6 or any(_finite("q_diag", q) < 0 for q in self.q_diag):
+            raise ValueError(f"q_diag={self.q_diag!r} must be 6 numbers >= 0")
+        if len(self.r_diag) != 2 or any(_finite("r_diag", r, positive=True) <= 0 for r in self.r_diag):
+            raise ValueError(f"r_diag={self.r_diag!r} must be 2 numbers > 0")
+        object.__setattr__(self, "q_diag", tuple(float(q) for q in self.q_diag))
+        object.__setattr__(self, "r_diag", tuple(float(r) for r in self.r_diag))
+        if self.gain is not None:
+            K = np.asarray(self.gain, dtype=float)
+            if K.shape != (2, 6) or not np.all(np.isfinite(K)):
+                raise ValueError(f"gain K must be a finite 2 x 6 matrix, got shape {K.shape}")
+            object.__setattr__(self, "gain", tuple(tuple(float(v) for v in row) for row in K))
+        if self.force_rate_limit is not None:
+            _finite("force_rate_limit", self.force_rate_limit, positive=True)
+        if self.time_budget_s is not None:
+            _finite("time_budget_s", self.time_budget_s, positive=True)
+
+    @property
+    def n_pred(self) -> int:
+        """Number of prediction steps N in the horizon."""
+        return int(round(self.horizon_s / self.dt_pred_s))
+
+    @property
+    def Q(self) -> np.ndarray:
+        return np.diag(self.q_diag)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag(self.r_diag)
+
+
+def example1(params: VehicleParams = MVWT, rho: float = 2.0, xi: float = 0.7, beta0: float = 0.0) -> Scenario:
+    """Example 1 (linear regime): ``Z(0) = (rho + 1, beta_r0, theta_r0, 0, 0, 0)``."""
+    c = reference_circle(rho, xi, beta0, params)
+    return Scenario("example1", c, (rho + 1.0, beta0, c.theta0, 0.0, 0.0, 0.0))
+
+
+def example2(params: VehicleParams = MVWT, rho: float = 2.0, xi: float = 0.7, beta0: float = 0.0) -> Scenario:
+    """Example 2 (nonlinear regime): ``Z(0) = (rho - 1, beta_r0 - 3 pi/4, theta_r0, 0, 0, 0)``."""
+    c = reference_circle(rho, xi, beta0, params)
+    return Scenario("example2", c, (rho - 1.0, beta0 - 3.0 * math.pi / 4.0, c.theta0, 0.0, 0.0, 0.0))
+
+
+BUILTIN_SCENARIOS = {"example1": example1, "example2": example2}
+
+
+def builtin_scenario(name: str, **kw) -> Scenario:
+    try:
+        return BUILTIN_SCENARIOS[name](**kw)
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; built-in ones are {sorted(BUILTIN_SCENARIOS)}") from None

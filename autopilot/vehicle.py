@@ -1,0 +1,240 @@
+"""The planar ducted-fan vehicle (Caltech MVWT): parameters, equations of motion, state forms.
+
+This module is the one source of truth for the vehicle's physical parameters and its dynamics.
+The SITL integrates :func:`cartesian_dynamics` (the plant); the autopilot predicts with
+:func:`polar_dynamics` (eq. 17 of the paper) and its Jacobian :func:`polar_jacobian`.
+
+State forms
+-----------
+Cartesian ``X = (x, y, theta, xdot, ydot, thetadot)`` in m, rad, m/s, rad/s.
+Polar ``Z = (r, beta, theta, rdot, betadot, thetadot)``: ``x = r cos(beta)``, ``y = r sin(beta)``.
+Inputs ``U = (Fs, Fp)``: starboard and port fan forces in N, each physically in ``[0, Fmax]``.
+
+All functions accept a single state (shape ``(6,)``) or a batch (shape ``(..., 6)``) with
+matching inputs (``(2,)`` or ``(..., 2)``), so the MPC can linearize a whole horizon at once.
+
+References
+----------
+R. M. Murray, W. B. Dunbar, R. Olfati-Saber, L. Cremean, "Controller Synthesis for Constrained
+Flight Systems via Receding Horizon Optimization", eqs. 17-18.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+__all__ = [
+    "VehicleParams",
+    "MVWT",
+    "cartesian_dynamics",
+    "polar_dynamics",
+    "polar_jacobian",
+    "cartesian_to_polar",
+    "polar_to_cartesian",
+    "wrap_angle",
+]
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of the vehicle and its floor.
+
+    Attributes
+    ----------
+    m : float
+        Mass, kg.
+    J : float
+        Moment of inertia about the vertical axis, kg m^2.
+    eta : float
+        Translational viscous friction, kg/s.
+    psi : float
+        Rotational viscous friction, kg m^2/s.
+    r_J : float
+        Moment arm of the fan forces, m.
+    f_max : float
+        Largest force one fan produces, N (the fans only push: forces lie in ``[0, f_max]``).
+    r_min, r_max : float
+        Radius of the central obstacle and of the outer wall, m (eq. 18).
+    """
+
+    m: float = 5.0
+    J: float = 0.05
+    eta: float = 4.5
+    psi: float = 0.084
+    r_J: float = 0.123
+    f_max: float = 5.0
+    r_min: float = 0.8
+    r_max: float = 3.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise TypeError(f"vehicle parameter {f.name}={value!r} must be a number")
+            if not math.isfinite(value) or value <= 0.0:
+                raise ValueError(f"vehicle parameter {f.name}={value!r} must be finite and > 0")
+        if self.r_min >= self.r_max:
+            raise ValueError(f"r_min={self.r_min} must be below r_max={self.r_max}")
+
+    def scaled(self, *, mass: float = 1.0, inertia: float = 1.0, friction: float = 1.0) -> "VehicleParams":
+        """Return a copy with mass, inertia and both frictions multiplied (plant mismatch)."""
+        return VehicleParams(
+            m=self.m * mass,
+            J=self.J * inertia,
+            eta=self.eta * friction,
+            psi=self.psi * friction,
+            r_J=self.r_J,
+            f_max=self.f_max,
+            r_min=self.r_min,
+            r_max=self.r_max,
+        )
+
+
+#: The paper's vehicle (section "Simulation Study for Planar Flight Vehicle") and floor (eq. 18).
+MVWT = VehicleParams()
+
+
+def wrap_angle(a):
+    """Wrap angles to ``(-pi, pi]``."""
+    a = np.asarray(a, dtype=float)
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    # np.mod maps +pi to -pi; the convention here is (-pi, pi].
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
+    """Time derivative of the Cartesian state (the plant).
+
+    Notes
+    -----
+    .. math::
+        m \\ddot x = -\\eta \\dot x + (F_s + F_p) \\cos\\theta, \\quad
+        m \\ddot y = -\\eta \\dot y + (F_s + F_p) \\sin\\theta, \\quad
+        J \\ddot\\theta = -\\psi \\dot\\theta + (F_s - F_p) r_J
+    """
+    X = np.asarray(X, dtype=float)
+    U = np.asarray(U, dtype=float)
+    th, xd, yd, thd = X[..., 2], X[..., 3], X[..., 4], X[..., 5]
+    fsum = U[..., 0] + U[..., 1]
+    fdiff = U[..., 0] - U[..., 1]
+    return np.stack(
+        [
+            xd,
+            yd,
+            thd,
+            (-p.eta * xd + fsum * np.cos(th)) / p.m,
+            (-p.eta * yd + fsum * np.sin(th)) / p.m,
+            (-p.psi * thd + fdiff * p.r_J) / p.J,
+        ],
+        axis=-1,
+    )
+
+
+def polar_dynamics(Z, U, p: VehicleParams = MVWT) -> np.ndarray:
+    """Time derivative of the polar state, eq. 17.
+
+    Notes
+    -----
+    .. math::
+        m (r \\ddot\\beta + 2 \\dot r \\dot\\beta) = -\\eta r \\dot\\beta + (F_s + F_p) \\sin(\\theta - \\beta)
+
+        m (\\ddot r - r \\dot\\beta^2) = -\\eta \\dot r + (F_s + F_p) \\cos(\\theta - \\beta)
+
+        J \\ddot\\theta = -\\psi \\dot\\theta + (F_s - F_p) r_J
+
+    Singular at ``r = 0`` (the polar form has no meaning at the origin, which lies inside the
+    obstacle).
+    """
+    Z = np.asarray(Z, dtype=float)
+    U = np.asarray(U, dtype=float)
+    r, b, th, rd, bd, thd = (Z[..., i] for i in range(6))
+    fsum = U[..., 0] + U[..., 1]
+    fdiff = U[..., 0] - U[..., 1]
+    phi = th - b
+    return np.stack(
+        [
+            rd,
+            bd,
+            thd,
+            r * bd**2 + (-p.eta * rd + fsum * np.cos(phi)) / p.m,
+            (-p.eta * r * bd + fsum * np.sin(phi)) / (p.m * r) - 2.0 * rd * bd / r,
+            (-p.psi * thd + fdiff * p.r_J) / p.J,
+        ],
+        axis=-1,
+    )
+
+
+def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians ``(df/dZ, df/dU)`` of :func:`polar_dynamics`.
+
+    Returns arrays of shape ``(..., 6, 6)`` and ``(..., 6, 2)``. At a point of the reference
+    circle this is the ``(A, B)`` of eq. 20 (see :func:`autopilot.reference.linearize_polar`).
+    """
+    Z = np.asarray(Z, dtype=float)
+    U = np.asarray(U, dtype=float)
+    r, b, th, rd, bd = (Z[..., i] for i in range(5))
+    fsum = U[..., 0] + U[..., 1]
+    phi = th - b
+    c, s = np.cos(phi), np.sin(phi)
+    shape = np.broadcast_shapes(Z.shape[:-1], U.shape[:-1])
+    A = np.zeros(shape + (6, 6))
+    B = np.zeros(shape + (6, 2))
+    A[..., 0, 3] = 1.0
+    A[..., 1, 4] = 1.0
+    A[..., 2, 5] = 1.0
+    # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m
+    A[..., 3, 0] = bd**2
+    A[..., 3, 1] = fsum * s / p.m
+    A[..., 3, 2] = -fsum * s / p.m
+    A[..., 3, 3] = -p.eta / p.m
+    A[..., 3, 4] = 2.0 * r * bd
+    B[..., 3, 0] = c / p.m
+    B[..., 3, 1] = c / p.m
+    # bddot = -eta bd / m + F sin(th - b) / (m r) - 2 rd bd / r
+    A[..., 4, 0] = -fsum * s / (p.m * r**2) + 2.0 * rd * bd / r**2
+    A[..., 4, 1] = -fsum * c / (p.m * r)
+    A[..., 4, 2] = fsum * c / (p.m * r)
+    A[..., 4, 3] = -2.0 * bd / r
+    A[..., 4, 4] = -p.eta / p.m - 2.0 * rd / r
+    B[..., 4, 0] = s / (p.m * r)
+    B[..., 4, 1] = s / (p.m * r)
+    # thddot = (-psi thd + (Fs - Fp) r_J) / J
+    A[..., 5, 5] = -p.psi / p.J
+    B[..., 5, 0] = p.r_J / p.J
+    B[..., 5, 1] = -p.r_J / p.J
+    return A, B
+
+
+def polar_to_cartesian(Z) -> np.ndarray:
+    """Convert polar state(s) to Cartesian state(s) (exact)."""
+    Z = np.asarray(Z, dtype=float)
+    r, b, th, rd, bd, thd = (Z[..., i] for i in range(6))
+    cb, sb = np.cos(b), np.sin(b)
+    return np.stack(
+        [r * cb, r * sb, th, rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd], axis=-1
+    )
+
+
+def cartesian_to_polar(X, beta_near=None) -> np.ndarray:
+    """Convert Cartesian state(s) to polar state(s) (exact away from the origin).
+
+    Parameters
+    ----------
+    X : array_like, shape (..., 6)
+    beta_near : array_like, optional
+        The polar angle is only defined modulo 2 pi; when given, ``beta`` is chosen on the branch
+        nearest to ``beta_near`` (so a tracked ``beta`` stays continuous). Otherwise it lies in
+        ``(-pi, pi]``. ``theta`` is passed through unchanged.
+    """
+    X = np.asarray(X, dtype=float)
+    x, y, th, xd, yd, thd = (X[..., i] for i in range(6))
+    r = np.hypot(x, y)
+    b = np.arctan2(y, x)
+    if beta_near is not None:
+        b = beta_near + wrap_angle(b - beta_near)
+    rd = (x * xd + y * yd) / r
+    bd = (x * yd - y * xd) / r**2
+    return np.stack([r, b, th, rd, bd, thd], axis=-1)

@@ -1,0 +1,130 @@
+"""One-process closed loop: the true plant and an autopilot controller, no IPC (``rhc-sim``).
+
+The plant owns time: each tick the controller gets the state at ``t_k`` and its command is held
+(zero-order hold) while the plant integrates to ``t_k + tick``. The controller is timed here,
+state in to command out, with ``time.perf_counter``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.control import make_controller
+from autopilot.scenario import ControllerSettings, Scenario
+from autopilot.summary import merge, plant_fields, tracking_fields
+from autopilot.vehicle import VehicleParams, cartesian_to_polar
+
+from .plant import Plant, apply_actuators
+
+__all__ = ["FlightLog", "fly", "summarize"]
+
+
+@dataclass
+class FlightLog:
+    """Everything recorded during a one-process flight (arrays stacked at the end)."""
+
+    t: np.ndarray  # (k,) tick times, s
+    Z: np.ndarray  # (k, 6) polar state at each tick
+    X: np.ndarray  # (k, 6) Cartesian state at each tick
+    forces_raw: np.ndarray  # (k, 2) controller command, N
+    forces_applied: np.ndarray  # (k, 2) what the fans produced, N
+    compute_s: np.ndarray  # (k,) controller time per tick, s
+    slack: np.ndarray  # (k,) largest radius slack of the plan, m
+    modes: list[str]
+    X_steps: np.ndarray  # (n, 6) Cartesian state at every integration step, initial included
+    circles: list = field(repr=False, default_factory=list)
+    plans: list = field(repr=False, default_factory=list)
+    qp_failures: int = 0
+    wall_s: float = 0.0
+
+
+def fly(
+    scenario: Scenario,
+    settings: ControllerSettings,
+    *,
+    plant_params: VehicleParams | None = None,
+    dt_int: float = 1e-3,
+    keep_plans: bool = False,
+    controller=None,
+) -> FlightLog:
+    """Fly ``scenario`` with the controller ``settings`` describe; return the log.
+
+    Parameters
+    ----------
+    plant_params : VehicleParams, optional
+        The true vehicle, when it differs from the nominal one the controller designs for.
+    dt_int : float
+        Plant integration step, s.
+    keep_plans : bool
+        Keep every predicted plan (for figures); off by default to save memory.
+    controller : optional
+        A ready controller (its reference is the scenario's circle); built from settings if None.
+    """
+    tick = settings.tick_s
+    n_ticks = int(round(scenario.duration_s / tick))
+    if abs(n_ticks * tick - scenario.duration_s) > 1e-9 * max(1.0, scenario.duration_s):
+        raise ValueError(f"duration {scenario.duration_s} s must be a whole number of ticks of {tick} s")
+    true_params = plant_params or scenario.params
+    plant = Plant(true_params, scenario.z0, dt_int)
+    n_sub = plant.substeps(tick)
+    ctrl = controller or make_controller(scenario.circle, settings)
+
+    t = np.arange(n_ticks) * tick
+    Z = np.empty((n_ticks, 6))
+    X = np.empty((n_ticks, 6))
+    raw = np.empty((n_ticks, 2))
+    applied = np.empty((n_ticks, 2))
+    compute = np.empty(n_ticks)
+    slack = np.zeros(n_ticks)
+    X_steps = np.empty((n_ticks * n_sub + 1, 6))
+    X_steps[0] = plant.X
+    modes: list[str] = []
+    plans: list = []
+    qp_failures = 0
+    beta = scenario.z0[1]
+    wall0 = time.perf_counter()
+    for k in range(n_ticks):
+        X[k] = plant.X
+        Z[k] = cartesian_to_polar(plant.X, beta_near=beta)
+        beta = Z[k, 1]
+        c0 = time.perf_counter()
+        out = ctrl.step(t[k], Z[k])
+        compute[k] = time.perf_counter() - c0
+        raw[k] = out.forces
+        applied[k] = apply_actuators(out.forces, true_params)
+        slack[k] = out.slack
+        modes.append(out.mode)
+        qp_failures += int(out.qp_failed)
+        if keep_plans:
+            plans.append(out.plan)
+        X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = plant.advance(applied[k], tick)
+    wall = time.perf_counter() - wall0
+    return FlightLog(
+        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, slack=slack,
+        modes=modes, X_steps=X_steps, circles=[scenario.circle] * n_ticks, plans=plans,
+        qp_failures=qp_failures, wall_s=wall,
+    )
+
+
+def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, Q, R,
+              true_params: VehicleParams | None = None) -> dict:
+    """The flight summary (design notes, section 3) of a one-process flight."""
+    p = true_params or scenario.params
+    head = {
+        "scenario": scenario.name,
+        "controller": settings.controller,
+        "model": settings.model if settings.controller == "rhc" else None,
+        "duration_s": scenario.duration_s,
+        "tick_s": settings.tick_s,
+        "ticks": int(len(log.t)),
+    }
+    track = tracking_fields(
+        log.t, log.Z, log.forces_raw, log.circles, Q, R, settings.tick_s, log.compute_s,
+        qp_failures=log.qp_failures,
+        # No real-time deadline in one process: count the ticks that would have missed one.
+        deadline_misses=int(np.count_nonzero(log.compute_s > settings.tick_s)),
+    )
+    return merge(head, plant_fields(log.X_steps, log.forces_applied, p), track, {"wall_s": log.wall_s})
