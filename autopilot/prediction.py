@@ -1,0 +1,79 @@
+"""Discrete prediction models for the RHC: one RK4 step of eq. 17 and its exact Jacobians.
+
+Both prediction models of the RHC use this one discretization, so that they agree exactly on the
+reference circle:
+
+- ``lti``: the step's Jacobians at the reference (eq. 20 discretized by RK4: ``Ad = I + hA +
+  (hA)^2/2 + (hA)^3/6 + (hA)^4/24``, ``Bd = h (I + hA/2 + (hA)^2/6 + (hA)^3/24) B``);
+- ``ltv``: the step and its Jacobians along a nominal trajectory, every node at once (batched
+  numpy, no Python loop over the horizon).
+
+On the circle the RK4 step is exact (the polar derivative is constant along it), so the LTV
+model at zero error is the LTI model, and the RHC's first move differs from the discrete LQR move
+only through the nonlinearity, at second order in the error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .reference import ReferenceCircle
+from .vehicle import VehicleParams, polar_dynamics, polar_jacobian
+
+__all__ = ["rk4_step", "lti_model"]
+
+_I6 = np.eye(6)
+
+
+def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One RK4 step of eq. 17 with the input held, and its exact Jacobians.
+
+    Parameters
+    ----------
+    Z : array, shape (..., 6)
+    U : array, shape (..., 2)
+    h : float
+        Step, s.
+
+    Returns
+    -------
+    Z_next : array, shape (..., 6)
+    Ad : array, shape (..., 6, 6)
+        ``d Z_next / d Z``.
+    Bd : array, shape (..., 6, 2)
+        ``d Z_next / d U``.
+
+    Notes
+    -----
+    The stage derivatives ``k_i = f(Z + c_i h k_{i-1}, U)`` are differentiated by the chain rule,
+    ``dk_i = J_i (I + c_i h dk_{i-1})`` (and likewise for U), so ``Ad, Bd`` are the Jacobians of
+    the very map the defects are computed with (a consistent discretization for SQP).
+    """
+    f = polar_dynamics
+    k1 = f(Z, U, p)
+    A1, B1 = polar_jacobian(Z, U, p)
+    Z2 = Z + 0.5 * h * k1
+    k2 = f(Z2, U, p)
+    A2, B2 = polar_jacobian(Z2, U, p)
+    d2 = A2 + 0.5 * h * (A2 @ A1)
+    e2 = B2 + 0.5 * h * (A2 @ B1)
+    Z3 = Z + 0.5 * h * k2
+    k3 = f(Z3, U, p)
+    A3, B3 = polar_jacobian(Z3, U, p)
+    d3 = A3 + 0.5 * h * (A3 @ d2)
+    e3 = B3 + 0.5 * h * (A3 @ e2)
+    Z4 = Z + h * k3
+    k4 = f(Z4, U, p)
+    A4, B4 = polar_jacobian(Z4, U, p)
+    d4 = A4 + h * (A4 @ d3)
+    e4 = B4 + h * (A4 @ e3)
+    Z_next = Z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    Ad = _I6 + (h / 6.0) * (A1 + 2.0 * d2 + 2.0 * d3 + d4)
+    Bd = (h / 6.0) * (B1 + 2.0 * e2 + 2.0 * e3 + e4)
+    return Z_next, Ad, Bd
+
+
+def lti_model(circle: ReferenceCircle, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(Ad, Bd)``: eq. 20 discretized by the RK4 step of :func:`rk4_step` at the reference."""
+    _, Ad, Bd = rk4_step(circle.state(0.0), np.array(circle.trim_forces), h, circle.params)
+    return Ad, Bd

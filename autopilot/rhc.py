@@ -1,0 +1,370 @@
+"""The receding-horizon controller: a linear MPC on OSQP that keeps the fan and floor constraints.
+
+Each tick the controller solves, for the polar error ``d_k = Z_k - Z_r(t + k h)`` and the force
+error ``v_k = U_k - U_r``,
+
+.. math::
+    \\min \\sum_{k=0}^{N-1} (d_k' Q_d d_k + v_k' R_d v_k) + d_N' P_T d_N + \\sum_{k=1}^{N} w s_k + \\epsilon s_k^2
+
+subject to ``d_0 = e(t)``, the prediction model ``d_{k+1} = A_k d_k + B_k v_k + c_k``, the fan
+limits ``0 <= U_r + v_k <= f_max``, the floor ``r_min - s_k <= rho + d_k[0] <= r_max + s_k`` on
+every predicted state (soft, exact L1 penalty, so the QP is always feasible), ``s_k >= 0``, and an
+optional force-rate limit. ``Q_d = Q h``, ``R_d = R h`` (the integral cost over a step) and
+``P_T`` is the DARE solution of the discretized linearization, so that with no active constraint
+the first move of the ``lti`` model is the discrete LQR move.
+
+Prediction models (see :mod:`autopilot.prediction`):
+
+- ``lti``: ``A_k, B_k`` constant (eq. 20 discretized), ``c_k = 0`` - the paper's specification;
+- ``ltv``: eq. 17 re-linearized each tick along the previous plan shifted by one tick (one SQP
+  real-time iteration): ``A_k, B_k`` the Jacobians of the RK4 step at the nominal ``(Zbar_k,
+  Ubar_k)`` and ``c_k`` its defect, all nodes at once.
+
+The OSQP problem is built once with a fixed sparsity pattern (every block entry stored, zeros
+too) and only its values and bounds change per tick, warm-started from the shifted plan.
+
+When OSQP does not solve (status, iteration cap, its time limit) or the state is not finite, the
+controller falls back to the previous plan shifted, then, once that is used up, to the saturated
+discrete LQR law; every fallback tick is flagged (``qp_failed``).
+
+References
+----------
+Murray, Dunbar, Olfati-Saber, Cremean (eq. 2 with the LQR weights and terminal cost); M. Diehl
+et al., "Real-time optimization for large scale nonlinear processes" (real-time iteration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .control import ControlOutput, design_cost
+from .prediction import lti_model, rk4_step
+from .reference import ReferenceCircle, tracking_error
+from .scenario import ControllerSettings
+from .synthesis import dlqr
+
+__all__ = ["RhcTuning", "RecedingHorizonController"]
+
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED
+
+
+@dataclass(frozen=True)
+class RhcTuning:
+    """Numerical knobs of the RHC (defaults chosen on Examples 1 and 2 and the sweep).
+
+    Attributes
+    ----------
+    slack_weight : float
+        L1 penalty per metre of predicted floor violation per node. Exact (the soft constraint
+        holds whenever a feasible plan exists) once it exceeds the constraint's multiplier.
+    slack_quadratic : float
+        Small quadratic term on the slack, keeps the QP strictly convex.
+    radius_margin : float
+        Tightening of the floor constraint, m: the plan is checked only at its nodes, the
+        plant between them.
+    eps_abs, eps_rel, max_iter : OSQP tolerances and iteration cap.
+    cold_iterations : int
+        SQP iterations on the first tick (no previous plan to linearize along).
+    """
+
+    slack_weight: float = 1e3
+    slack_quadratic: float = 1.0
+    radius_margin: float = 0.0
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 4000
+    cold_iterations: int = 5
+
+
+class RecedingHorizonController:
+    """Receding-horizon tracking of a reference circle; ``step(t, Z) -> ControlOutput``.
+
+    Parameters
+    ----------
+    circle : ReferenceCircle
+    settings : ControllerSettings
+        Horizon, prediction step, model, weights (or a gain K), rate limit, time budget.
+    tuning : RhcTuning
+    """
+
+    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning()):
+        if settings.controller != "rhc":
+            raise ValueError(f"settings.controller={settings.controller!r}; the RHC needs 'rhc'")
+        self.settings = settings
+        self.tuning = tuning
+        self.params = circle.params
+        self.N = N = settings.n_pred
+        self.h = settings.dt_pred_s
+        self.Q, self.R = design_cost(settings, circle)
+        self.Qd, self.Rd = self.Q * self.h, self.R * self.h
+        self._rate = settings.force_rate_limit
+        self._nx, self._nu, self._ns = 6 * (N + 1), 2 * N, N
+        self._plan_t0: float | None = None  # time of node 0 of the stored plan
+        self._plan_Z: np.ndarray | None = None  # (N + 1, 6) absolute polar states
+        self._plan_U: np.ndarray | None = None  # (N, 2) absolute forces
+        self._u_prev: np.ndarray | None = None
+        self._r_floor = 0.5 * circle.params.r_min
+        self._build_pattern()
+        self._set_circle(circle)
+        self._setup_solver()
+
+    # ------------------------------------------------------------------ set-up (once)
+    def _build_pattern(self) -> None:
+        """Sparsity patterns of P and A with a map from our block order to OSQP's CSC order."""
+        N, nx, nu, ns = self.N, self._nx, self._nu, self._ns
+        n = nx + nu + ns
+        iv = nx + 2 * np.arange(N)  # first column of v_k
+        is_ = nx + nu + np.arange(N)  # column of s_{k+1}
+
+        # --- cost: Qd blocks and the dense upper triangle of P_T (stored even where zero)
+        pr, pc = [], []
+        for k in range(N):
+            pr += list(6 * k + np.arange(6)); pc += list(6 * k + np.arange(6))
+        iu, ju = np.triu_indices(6)
+        self._PT_iu, self._PT_ju = iu, ju
+        pr += list(6 * N + iu); pc += list(6 * N + ju)
+        for k in range(N):
+            pr += [iv[k], iv[k], iv[k] + 1]; pc += [iv[k], iv[k] + 1, iv[k] + 1]
+        pr += list(is_); pc += list(is_)
+        self._P_rows, self._P_cols, self._P_shape = np.array(pr), np.array(pc), (n, n)
+
+        # --- constraints
+        rows, cols = [], []
+        static_vals = []
+        r = 0
+        # initial state: d_0 = e(t)
+        rows += list(range(6)); cols += list(range(6)); static_vals += [1.0] * 6
+        r = 6
+        self._row_dyn = r
+        # dynamics, static +I on d_{k+1}
+        for k in range(N):
+            rows += list(r + 6 * k + np.arange(6)); cols += list(6 * (k + 1) + np.arange(6)); static_vals += [1.0] * 6
+        r += 6 * N
+        self._row_force = r
+        rows += list(r + np.arange(2 * N)); cols += list(nx + np.arange(2 * N)); static_vals += [1.0] * (2 * N)
+        r += 2 * N
+        self._row_rlo = r
+        for k in range(N):
+            rows += [r + k, r + k]; cols += [6 * (k + 1), is_[k]]; static_vals += [1.0, 1.0]
+        r += N
+        self._row_rhi = r
+        for k in range(N):
+            rows += [r + k, r + k]; cols += [6 * (k + 1), is_[k]]; static_vals += [1.0, -1.0]
+        r += N
+        self._row_slack = r
+        rows += list(r + np.arange(N)); cols += list(is_); static_vals += [1.0] * N
+        r += N
+        self._row_rate = r
+        if self._rate is not None:
+            rows += [r, r + 1]; cols += [iv[0], iv[0] + 1]; static_vals += [1.0, 1.0]
+            for k in range(N - 1):
+                for j in range(2):
+                    rows += [r + 2 + 2 * k + j] * 2; cols += [iv[k] + j, iv[k + 1] + j]; static_vals += [-1.0, 1.0]
+            r += 2 * N
+        self._m = r
+        n_static = len(static_vals)
+        # dynamic entries: -A_k on d_k, -B_k on v_k, every entry stored
+        kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(6), indexing="ij")
+        rows += list((self._row_dyn + 6 * kk + ii).ravel()); cols += list((6 * kk + jj).ravel())
+        kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(2), indexing="ij")
+        rows += list((self._row_dyn + 6 * kk + ii).ravel()); cols += list((iv[kk] + jj).ravel())
+        self._A_static = np.array(static_vals)
+        self._A_n_static = n_static
+        self._A_rows, self._A_cols = np.array(rows), np.array(cols)
+        self._A_perm = self._csc_perm(self._A_rows, self._A_cols, (self._m, n))
+        self._P_perm = self._csc_perm(self._P_rows, self._P_cols, (n, n))
+
+    @staticmethod
+    def _csc_perm(rows, cols, shape) -> np.ndarray:
+        """Index array ``perm`` with ``csc.data == values[perm]`` for values in COO order."""
+        ids = np.arange(1, len(rows) + 1, dtype=float)  # ids from 1: no entry is a zero
+        M = sp.coo_matrix((ids, (rows, cols)), shape=shape).tocsc()
+        if M.nnz != len(rows):
+            raise RuntimeError("duplicate entries in the QP pattern")  # a bug in _build_pattern
+        M.sort_indices()
+        return M.data.astype(np.int64) - 1
+
+    def _csc(self, rows, cols, shape, values, perm) -> sp.csc_matrix:
+        M = sp.coo_matrix((np.arange(1, len(rows) + 1, dtype=float), (rows, cols)), shape=shape).tocsc()
+        M.sort_indices()
+        M.data = values[perm]
+        return M
+
+    def _P_values(self) -> np.ndarray:
+        N = self.N
+        t = self.tuning
+        return np.concatenate([
+            np.tile(np.diag(self.Qd), N),
+            self.P_T[self._PT_iu, self._PT_ju],
+            np.tile([self.Rd[0, 0], self.Rd[0, 1], self.Rd[1, 1]], N),
+            np.full(N, t.slack_quadratic),
+        ])
+
+    def _A_values(self, Ad, Bd) -> np.ndarray:
+        return np.concatenate([self._A_static, -np.broadcast_to(Ad, (self.N, 6, 6)).ravel(),
+                               -np.broadcast_to(Bd, (self.N, 6, 2)).ravel()])
+
+    def _set_circle(self, circle: ReferenceCircle) -> None:
+        if circle.params != self.params:
+            raise ValueError("a new reference must be for the same vehicle parameters")
+        self.circle = circle
+        self._Ur = np.array(circle.trim_forces)
+        self._rate_dir = np.array([0.0, circle.xi, circle.xi, 0.0, 0.0, 0.0])
+        self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
+        self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
+        p, N, tn = self.params, self.N, self.tuning
+        # bounds that change only with the circle
+        self._l = np.zeros(self._m)
+        self._u = np.zeros(self._m)
+        f = slice(self._row_force, self._row_force + 2 * N)
+        self._l[f] = np.tile(-self._Ur, N)
+        self._u[f] = np.tile(p.f_max - self._Ur, N)
+        lo = slice(self._row_rlo, self._row_rlo + N)
+        hi = slice(self._row_rhi, self._row_rhi + N)
+        self._l[lo], self._u[lo] = p.r_min + tn.radius_margin - circle.rho, np.inf
+        self._l[hi], self._u[hi] = -np.inf, p.r_max - tn.radius_margin - circle.rho
+        s = slice(self._row_slack, self._row_slack + N)
+        self._l[s], self._u[s] = 0.0, np.inf
+        if self._rate is not None:
+            d = self._rate * self.h / self.settings.tick_s
+            rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
+            self._l[rr], self._u[rr] = -d, d
+
+    def _setup_solver(self) -> None:
+        n = self._nx + self._nu + self._ns
+        q = np.zeros(n)
+        q[self._nx + self._nu:] = self.tuning.slack_weight
+        self._q = q
+        P = self._csc(self._P_rows, self._P_cols, self._P_shape, self._P_values(), self._P_perm)
+        A = self._csc(self._A_rows, self._A_cols, (self._m, n), self._A_values(self.Ad_lti, self.Bd_lti), self._A_perm)
+        t = self.tuning
+        kw = dict(eps_abs=t.eps_abs, eps_rel=t.eps_rel, max_iter=t.max_iter, polishing=False,
+                  warm_starting=True, verbose=False)
+        if self.settings.time_budget_s is not None:
+            kw["time_limit"] = self.settings.time_budget_s
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, q, A, self._l, self._u, **kw)
+
+    # ------------------------------------------------------------------ per tick
+    def set_reference(self, circle: ReferenceCircle) -> None:
+        """Track ``circle`` from the next step on; the stored plan stays the nominal."""
+        self._set_circle(circle)
+        self._solver.update(Px=self._P_values()[self._P_perm], l=self._l, u=self._u)
+        if self.settings.model == "lti":
+            self._solver.update(Ax=self._A_values(self.Ad_lti, self.Bd_lti)[self._A_perm])
+
+    def _nominal(self, t: float, Z: np.ndarray, Zr: np.ndarray):
+        """The previous plan shifted to this tick's nodes (or the reference and trim)."""
+        N, h = self.N, self.h
+        if self._plan_Z is None:
+            return self._rollout(Z)
+        s = (t - self._plan_t0) / h + np.arange(N + 1)  # new nodes in old-plan step units
+        idx = np.clip(np.floor(s + 1e-9).astype(int), 0, N - 1)
+        w = (s - idx)[:, None]  # > 1 on the tail: extrapolate the last segment
+        Zbar = self._plan_Z[idx] + w * (self._plan_Z[idx + 1] - self._plan_Z[idx])
+        Ubar = self._plan_U[idx[:N]]  # the force of the old interval each new node starts in
+        # keep the plan's angles on the measured branch
+        shift = 2 * np.pi * np.round((Z[1:3] - Zbar[0, 1:3]) / (2 * np.pi))
+        Zbar[:, 1:3] += shift
+        Zbar[0] = Z
+        return Zbar, Ubar
+
+    def _rollout(self, Z: np.ndarray):
+        """Cold-start nominal: the trim forces held from the measured state.
+
+        Unlike the reference itself, it is a trajectory of eq. 17 that starts where the vehicle
+        is (the LTI plan of a far-off start may cut through r = 0, where eq. 17 is singular).
+        Sequential over the horizon, but only on the first tick.
+        """
+        N = self.N
+        Ubar = np.tile(self._Ur, (N, 1))
+        Zbar = np.empty((N + 1, 6))
+        Zbar[0] = Z
+        for k in range(N):
+            Zbar[k + 1] = rk4_step(Zbar[k], Ubar[k], self.h, self.params)[0]
+            Zbar[k + 1, 0] = max(Zbar[k + 1, 0], self._r_floor)
+        return Zbar, Ubar
+
+    def _qp_values(self, e0, Zr, Zbar, Ubar):
+        """Update OSQP with the linearization along ``(Zbar, Ubar)``; return the warm start."""
+        N = self.N
+        l, u = self._l, self._u
+        l[:6] = u[:6] = e0
+        dyn = slice(self._row_dyn, self._row_dyn + 6 * N)
+        if self.settings.model == "ltv":
+            # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
+            Zbar = Zbar.copy()
+            np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
+            Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params)
+            c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
+                 - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
+            l[dyn] = u[dyn] = c.ravel()
+            self._solver.update(Ax=self._A_values(Ad, Bd)[self._A_perm], l=l, u=u)
+        else:
+            l[dyn] = u[dyn] = 0.0
+            self._solver.update(l=l, u=u)
+        if self._rate is not None and self._u_prev is not None:
+            r = self._row_rate
+            dv = self._u_prev - self._Ur
+            l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
+            self._solver.update(l=l, u=u)
+        elif self._rate is not None:
+            r = self._row_rate
+            l[r:r + 2], u[r:r + 2] = -np.inf, np.inf
+            self._solver.update(l=l, u=u)
+        x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(N)])
+        x0[:6] = e0
+        return x0
+
+    def step(self, t: float, Z) -> ControlOutput:
+        """Plan from the polar state ``Z`` measured at time ``t``; return the first move."""
+        Z = np.asarray(Z, dtype=float)
+        if Z.shape != (6,):
+            raise ValueError(f"state has shape {Z.shape}; the polar state has shape (6,)")
+        if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
+            # A NaN never reaches the solver: fly the fallback instead.
+            return self._fallback(t, None, "non-finite state")
+        e0 = tracking_error(Z, self.circle, t)
+        Zr = (Z - e0) + np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
+        Zbar, Ubar = self._nominal(t, Z, Zr)
+        cold = self._plan_Z is None and self.settings.model == "ltv"
+        iterations = self.tuning.cold_iterations if cold else 1
+        for _ in range(iterations):
+            x0 = self._qp_values(e0, Zr, Zbar, Ubar)
+            self._solver.warm_start(x=x0)
+            res = self._solver.solve(raise_error=False)
+            if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
+                return self._fallback(t, e0, res.info.status)
+            d = res.x[: self._nx].reshape(self.N + 1, 6)
+            v = res.x[self._nx: self._nx + self._nu].reshape(self.N, 2)
+            Zbar = Zr + d
+            Zbar[0] = Z
+            Ubar = self._Ur + v
+        slack = float(max(0.0, res.x[self._nx + self._nu:].max()))
+        self._plan_t0, self._plan_Z, self._plan_U = t, Zbar, Ubar
+        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
+        forces = np.clip(Ubar[0], 0.0, self.params.f_max)
+        self._u_prev = forces
+        return ControlOutput(forces=forces, mode="rhc", qp_status=res.info.status, slack=slack,
+                             plan=Zbar, plan_forces=Ubar)
+
+    def _fallback(self, t: float, e0, status: str) -> ControlOutput:
+        """Previous plan shifted while it lasts, then the saturated discrete LQR law."""
+        p = self.params
+        if self._plan_Z is not None:
+            k = int(np.floor((t - self._plan_t0) / self.h + 1e-9))
+            if 0 <= k < self.N:
+                forces = self._plan_U[k].copy()
+                self._u_prev = forces
+                return ControlOutput(forces=forces, mode="fallback_plan", qp_status=status,
+                                     plan=self._plan_Z, plan_forces=self._plan_U, qp_failed=True)
+        if e0 is None:  # no usable state and no plan left: command the trim, clipped
+            forces = np.clip(self._Ur, 0.0, p.f_max)
+        else:
+            forces = np.clip(self._Ur + self.K_d @ e0, 0.0, p.f_max)
+        self._u_prev = forces
+        return ControlOutput(forces=forces, mode="fallback_lqr", qp_status=status, qp_failed=True)
