@@ -74,9 +74,10 @@ class RhcTuning:
     slack_weight: float = 1e3
     slack_quadratic: float = 1.0
     radius_margin: float = 0.0
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     max_iter: int = 4000
+    check_termination: int = 10
     cold_iterations: int = 5
 
 
@@ -242,7 +243,7 @@ class RecedingHorizonController:
         P = self._csc(self._P_rows, self._P_cols, self._P_shape, self._P_values(), self._P_perm)
         A = self._csc(self._A_rows, self._A_cols, (self._m, n), self._A_values(self.Ad_lti, self.Bd_lti), self._A_perm)
         t = self.tuning
-        kw = dict(eps_abs=t.eps_abs, eps_rel=t.eps_rel, max_iter=t.max_iter, polishing=False,
+        kw = dict(eps_abs=t.eps_abs, eps_rel=t.eps_rel, max_iter=t.max_iter, check_termination=t.check_termination, polishing=False,
                   warm_starting=True, verbose=False)
         if self.settings.time_budget_s is not None:
             kw["time_limit"] = self.settings.time_budget_s

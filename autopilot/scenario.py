@@ -20,6 +20,9 @@ from .vehicle import MVWT, VehicleParams
 __all__ = [
     "Scenario",
     "ControllerSettings",
+    "PlantSettings",
+    "ScenarioSpec",
+    "load_scenario_file",
     "PAPER_Q",
     "PAPER_R",
     "BUILTIN_SCENARIOS",
@@ -182,3 +185,55 @@ def builtin_scenario(name: str, **kw) -> Scenario:
         return BUILTIN_SCENARIOS[name](**kw)
     except KeyError:
         raise ValueError(f"unknown scenario {name!r}; built-in ones are {sorted(BUILTIN_SCENARIOS)}") from None
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The true plant, as the SITL (or ``rhc-sim``) integrates it.
+
+    Attributes
+    ----------
+    mass_scale, inertia_scale, friction_scale : float
+        True parameter over nominal (model mismatch the controller does not know of).
+    dt_int_s : float
+        Integration step, s.
+    """
+
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    friction_scale: float = 1.0
+    dt_int_s: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in ("mass_scale", "inertia_scale", "friction_scale"):
+            v = _finite(name, getattr(self, name), positive=True)
+            if not (0.1 <= v <= 10.0):
+                raise ValueError(f"{name}={v} must lie in [0.1, 10]")
+        dt = _finite("dt_int_s", self.dt_int_s, positive=True)
+        if dt > 0.01:
+            raise ValueError(f"dt_int_s={dt} s must be <= 0.01 s (the plant runs at >= 100 Hz)")
+
+    def true_params(self, nominal: VehicleParams) -> VehicleParams:
+        return nominal.scaled(mass=self.mass_scale, inertia=self.inertia_scale, friction=self.friction_scale)
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A whole experiment: what is flown, how it is controlled, and the true plant."""
+
+    scenario: Scenario
+    settings: ControllerSettings = ControllerSettings()
+    plant: PlantSettings = PlantSettings()
+
+
+def load_scenario_file(path) -> ScenarioSpec:
+    """Read a scenario TOML file (schema: :mod:`autopilot.scenario_schema`).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the offending key, its value and the rule it breaks.
+    """
+    from .scenario_schema import parse_scenario_file
+
+    return parse_scenario_file(path)

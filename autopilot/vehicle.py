@@ -21,6 +21,7 @@ Flight Systems via Receding Horizon Optimization", eqs. 17-18.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 
@@ -29,6 +30,7 @@ import numpy as np
 __all__ = [
     "VehicleParams",
     "MVWT",
+    "cartesian_rates",
     "cartesian_dynamics",
     "polar_dynamics",
     "polar_jacobian",
@@ -105,8 +107,12 @@ def wrap_angle(a):
     return np.where(w == -np.pi, np.pi, w)
 
 
-def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
-    """Time derivative of the Cartesian state (the plant).
+def cartesian_rates(th, xd, yd, thd, fsum, fdiff, p: VehicleParams, cos=np.cos, sin=np.sin):
+    """The Cartesian equations of motion, written once for floats and arrays alike.
+
+    Returns ``(xdot, ydot, thetadot, xddot, yddot, thetaddot)``. ``fsum = Fs + Fp`` and
+    ``fdiff = Fs - Fp``. The plant passes ``math.cos``/``math.sin`` and floats (its RK4 loop runs
+    at 1 kHz, where numpy's per-call cost dominates); :func:`cartesian_dynamics` passes arrays.
 
     Notes
     -----
@@ -115,22 +121,23 @@ def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
         m \\ddot y = -\\eta \\dot y + (F_s + F_p) \\sin\\theta, \\quad
         J \\ddot\\theta = -\\psi \\dot\\theta + (F_s - F_p) r_J
     """
+    return (
+        xd,
+        yd,
+        thd,
+        (-p.eta * xd + fsum * cos(th)) / p.m,
+        (-p.eta * yd + fsum * sin(th)) / p.m,
+        (-p.psi * thd + fdiff * p.r_J) / p.J,
+    )
+
+
+def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
+    """Time derivative of the Cartesian state (the plant); see :func:`cartesian_rates`."""
     X = np.asarray(X, dtype=float)
     U = np.asarray(U, dtype=float)
-    th, xd, yd, thd = X[..., 2], X[..., 3], X[..., 4], X[..., 5]
-    fsum = U[..., 0] + U[..., 1]
-    fdiff = U[..., 0] - U[..., 1]
-    return np.stack(
-        [
-            xd,
-            yd,
-            thd,
-            (-p.eta * xd + fsum * np.cos(th)) / p.m,
-            (-p.eta * yd + fsum * np.sin(th)) / p.m,
-            (-p.psi * thd + fdiff * p.r_J) / p.J,
-        ],
-        axis=-1,
-    )
+    rates = cartesian_rates(X[..., 2], X[..., 3], X[..., 4], X[..., 5],
+                            U[..., 0] + U[..., 1], U[..., 0] - U[..., 1], p)
+    return np.stack(np.broadcast_arrays(*rates), axis=-1)
 
 
 def polar_dynamics(Z, U, p: VehicleParams = MVWT) -> np.ndarray:
@@ -180,31 +187,43 @@ def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarra
     phi = th - b
     c, s = np.cos(phi), np.sin(phi)
     shape = np.broadcast_shapes(Z.shape[:-1], U.shape[:-1])
-    A = np.zeros(shape + (6, 6))
-    B = np.zeros(shape + (6, 2))
-    A[..., 0, 3] = 1.0
-    A[..., 1, 4] = 1.0
-    A[..., 2, 5] = 1.0
+    # Constant entries come from a template; the state-dependent ones are filled in below
+    # (one numpy operation per entry: this runs for every node of the horizon every tick).
+    A = np.empty(shape + (6, 6))
+    A[...] = _jacobian_template(p)[0]
+    B = np.empty(shape + (6, 2))
+    B[...] = _jacobian_template(p)[1]
+    fs_m = fsum * s / p.m
+    fc_mr = fsum * c / (p.m * r)
     # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m
     A[..., 3, 0] = bd**2
-    A[..., 3, 1] = fsum * s / p.m
-    A[..., 3, 2] = -fsum * s / p.m
-    A[..., 3, 3] = -p.eta / p.m
+    A[..., 3, 1] = fs_m
+    A[..., 3, 2] = -fs_m
     A[..., 3, 4] = 2.0 * r * bd
-    B[..., 3, 0] = c / p.m
-    B[..., 3, 1] = c / p.m
+    B[..., 3, 0] = B[..., 3, 1] = c / p.m
     # bddot = -eta bd / m + F sin(th - b) / (m r) - 2 rd bd / r
-    A[..., 4, 0] = -fsum * s / (p.m * r**2) + 2.0 * rd * bd / r**2
-    A[..., 4, 1] = -fsum * c / (p.m * r)
-    A[..., 4, 2] = fsum * c / (p.m * r)
+    A[..., 4, 0] = (2.0 * rd * bd - fs_m) / r**2
+    A[..., 4, 1] = -fc_mr
+    A[..., 4, 2] = fc_mr
     A[..., 4, 3] = -2.0 * bd / r
     A[..., 4, 4] = -p.eta / p.m - 2.0 * rd / r
-    B[..., 4, 0] = s / (p.m * r)
-    B[..., 4, 1] = s / (p.m * r)
+    B[..., 4, 0] = B[..., 4, 1] = s / (p.m * r)
+    return A, B
+
+
+@functools.lru_cache(maxsize=16)
+def _jacobian_template(p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """The state-independent entries of :func:`polar_jacobian`."""
+    A = np.zeros((6, 6))
+    B = np.zeros((6, 2))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 3] = -p.eta / p.m
     # thddot = (-psi thd + (Fs - Fp) r_J) / J
-    A[..., 5, 5] = -p.psi / p.J
-    B[..., 5, 0] = p.r_J / p.J
-    B[..., 5, 1] = -p.r_J / p.J
+    A[5, 5] = -p.psi / p.J
+    B[5, 0] = p.r_J / p.J
+    B[5, 1] = -p.r_J / p.J
+    A.setflags(write=False)
+    B.setflags(write=False)
     return A, B
 
 

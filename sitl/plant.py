@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from autopilot.vehicle import MVWT, VehicleParams, cartesian_dynamics, polar_to_cartesian
+from autopilot.vehicle import MVWT, VehicleParams, cartesian_rates, polar_to_cartesian
 
 __all__ = ["Plant", "apply_actuators"]
 
@@ -61,17 +61,29 @@ class Plant:
         n = self.substeps(duration)
         h = self.dt_int
         p = self.params
-        U = np.asarray(forces, dtype=float)
-        X = self.X
+        fs, fp = (float(v) for v in forces)
+        fsum, fdiff = fs + fp, fs - fp
+        rates = cartesian_rates
+        cos, sin = math.cos, math.sin
+        x, y, th, xd, yd, thd = (float(v) for v in self.X)
         out = np.empty((n, 6))
-        f = cartesian_dynamics
+        # Scalar RK4 on floats: ~10x faster than numpy on a 6-vector at 1 kHz. x and y enter
+        # the rates only through their derivatives, so the stages need th, xd, yd, thd only.
         for i in range(n):
-            k1 = f(X, U, p)
-            k2 = f(X + 0.5 * h * k1, U, p)
-            k3 = f(X + 0.5 * h * k2, U, p)
-            k4 = f(X + h * k3, U, p)
-            X = X + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            out[i] = X
-        self.X = X
+            k1 = rates(th, xd, yd, thd, fsum, fdiff, p, cos, sin)
+            k2 = rates(th + 0.5 * h * k1[2], xd + 0.5 * h * k1[3], yd + 0.5 * h * k1[4], thd + 0.5 * h * k1[5],
+                       fsum, fdiff, p, cos, sin)
+            k3 = rates(th + 0.5 * h * k2[2], xd + 0.5 * h * k2[3], yd + 0.5 * h * k2[4], thd + 0.5 * h * k2[5],
+                       fsum, fdiff, p, cos, sin)
+            k4 = rates(th + h * k3[2], xd + h * k3[3], yd + h * k3[4], thd + h * k3[5], fsum, fdiff, p, cos, sin)
+            c = h / 6.0
+            x += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            y += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            th += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            xd += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            yd += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            thd += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+            out[i] = (x, y, th, xd, yd, thd)
+        self.X = out[-1].copy()
         self.t += n * h
         return out

@@ -1,0 +1,120 @@
+"""``rhc-sim --sweep N --seed S``: fly N random initial states inside the floor, over all cores.
+
+Initial states: ``r`` uniform in [1.2, 2.6] m, ``beta`` and heading uniform in [-pi, pi),
+velocities zero (numpy's seeded generator: the same seed flies the same states). A flight
+*passes* when it keeps every constraint (``radius_violation_m <= 1e-3``, ``force_violation_n <=
+1e-6``) and converges (``converged_s`` not null) within the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import os
+
+import numpy as np
+
+from autopilot.scenario import Scenario, ScenarioSpec
+
+__all__ = ["sweep_states", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
+
+#: Constraint tolerances a flight must meet to count as "kept every constraint".
+RADIUS_TOL = 1e-3
+FORCE_TOL = 1e-6
+R_RANGE = (1.2, 2.6)
+
+
+def sweep_states(n: int, seed: int) -> np.ndarray:
+    """``n`` initial polar states, reproducible from ``seed``."""
+    rng = np.random.default_rng(seed)
+    Z = np.zeros((n, 6))
+    Z[:, 0] = rng.uniform(*R_RANGE, n)
+    Z[:, 1] = rng.uniform(-math.pi, math.pi, n)
+    Z[:, 2] = rng.uniform(-math.pi, math.pi, n)
+    return Z
+
+
+def _fly_one(job):
+    """Worker: one flight (module-level so that it pickles)."""
+    from .sim import run_spec
+
+    index, spec = job
+    summary, log, _ = run_spec(spec)
+    return index, summary
+
+
+def _why(s: dict) -> str:
+    reasons = []
+    if s["radius_violation_m"] > RADIUS_TOL:
+        reasons.append(f"left the floor by {s['radius_violation_m']:.3f} m (r in [{s['r_min']:.2f}, {s['r_max']:.2f}] m)")
+    if s["force_violation_n"] > FORCE_TOL:
+        reasons.append(f"force outside the fan limits by {s['force_violation_n']:.2g} N")
+    if s["converged_s"] is None:
+        reasons.append(f"not converged in {s['duration_s']:g} s (final |e| = {s['final_error']:.3f})")
+    if s["qp_failures"]:
+        reasons.append(f"{s['qp_failures']} QP fallbacks")
+    return "; ".join(reasons)
+
+
+def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True) -> dict:
+    """Fly ``n`` random initial states of ``spec``; return the report (a JSON-able dict)."""
+    Z0 = sweep_states(n, seed)
+    sc = spec.scenario
+    jobs_in = [
+        (i, dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", sc.circle, tuple(Z0[i]), sc.duration_s)))
+        for i in range(n)
+    ]
+    workers = jobs or os.cpu_count() or 1
+    results: list = [None] * n
+    # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
+    with mp.get_context("spawn").Pool(workers) as pool:
+        it = pool.imap_unordered(_fly_one, jobs_in)
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(it, total=n, desc="sweep", unit="flight")
+        for i, summary in it:
+            results[i] = summary
+    kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL for s in results]
+    conv = [s["converged_s"] is not None for s in results]
+    passed = [k and c for k, c in zip(kept, conv)]
+    failures = [
+        {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s),
+         "radius_violation_m": s["radius_violation_m"], "final_error": s["final_error"],
+         "converged_s": s["converged_s"]}
+        for i, s in enumerate(results) if not passed[i]
+    ]
+    failures.sort(key=lambda f: (-f["radius_violation_m"], -f["final_error"]))
+    conv_t = [s["converged_s"] for s in results if s["converged_s"] is not None]
+    return {
+        "flights": n,
+        "seed": seed,
+        "controller": spec.settings.controller,
+        "model": spec.settings.model,
+        "duration_s": sc.duration_s,
+        "kept_constraints": sum(kept) / n,
+        "converged": sum(conv) / n,
+        "passed": sum(passed) / n,
+        "converged_s_p50": float(np.median(conv_t)) if conv_t else None,
+        "converged_s_max": float(np.max(conv_t)) if conv_t else None,
+        "worst_radius_violation_m": max(s["radius_violation_m"] for s in results),
+        "qp_failures": sum(s["qp_failures"] for s in results),
+        "failures": failures,
+    }
+
+
+def sweep_report_text(r: dict) -> str:
+    lines = [
+        f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, {r['duration_s']:g} s each)",
+        f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
+        f"  converged:             {100 * r['converged']:.1f}%",
+        f"  both:                  {100 * r['passed']:.1f}%",
+        f"  converged_s p50 / max: {r['converged_s_p50']} / {r['converged_s_max']}",
+        f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
+    ]
+    if r["failures"]:
+        lines.append("  the others:")
+        for f in r["failures"][:20]:
+            lines.append(f"    #{f['index']} z0={f['z0']}: {f['why']}")
+    return "\n".join(lines)
