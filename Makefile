@@ -13,8 +13,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# Until the two-process flight stack exists: the paper's Example 2, clipped LQR then RHC.
 demo: $(STAMP)
-	$(BIN)/rhc-ground demo
+	@echo "== Example 2, LQR with clipped forces (the paper's failure) =="
+	$(BIN)/rhc-sim --scenario example2 --controller lqr --plot out/figures
+	@echo "== Example 2, receding-horizon controller (LTV, OSQP) =="
+	$(BIN)/rhc-sim --scenario example2 --controller rhc --plot out/figures
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

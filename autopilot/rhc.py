@@ -60,7 +60,9 @@ class RhcTuning:
     ----------
     slack_weight : float
         L1 penalty per metre of predicted floor violation per node. Exact (the soft constraint
-        holds whenever a feasible plan exists) once it exceeds the constraint's multiplier.
+        holds whenever a feasible plan exists) once it exceeds the constraint's multiplier
+        (~6 measured on the sweep's hard ticks). Much larger weights are not safer: they
+        slow OSQP's convergence (1e3 left 89 iteration-cap fallbacks in the 200-flight sweep).
     slack_quadratic : float
         Small quadratic term on the slack, keeps the QP strictly convex.
     radius_margin : float
@@ -71,9 +73,9 @@ class RhcTuning:
         SQP iterations on the first tick (no previous plan to linearize along).
     """
 
-    slack_weight: float = 1e3
+    slack_weight: float = 1e2
     slack_quadratic: float = 1.0
-    radius_margin: float = 0.0
+    radius_margin: float = 0.005
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
     max_iter: int = 4000
@@ -90,13 +92,19 @@ class RecedingHorizonController:
     settings : ControllerSettings
         Horizon, prediction step, model, weights (or a gain K), rate limit, time budget.
     tuning : RhcTuning
+    clock : callable, optional
+        A clock (s) the caller lends for profiling; the controller never reads one itself. When
+        given, ``phase_s`` holds the last tick's linearize / update / solve times.
     """
 
-    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning()):
+    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning(),
+                 clock=None):
         if settings.controller != "rhc":
             raise ValueError(f"settings.controller={settings.controller!r}; the RHC needs 'rhc'")
         self.settings = settings
         self.tuning = tuning
+        self._clock = clock
+        self.phase_s: dict[str, float] = {}
         self.params = circle.params
         self.N = N = settings.n_pred
         self.h = settings.dt_pred_s
@@ -250,6 +258,20 @@ class RecedingHorizonController:
         self._solver = osqp.OSQP()
         self._solver.setup(P, q, A, self._l, self._u, **kw)
 
+    def set_solver_limits(self, *, max_iter: int | None = None, time_budget_s: float | None = None) -> None:
+        """Change OSQP's iteration cap or time budget (s) from the next solve on."""
+        kw = {}
+        if max_iter is not None:
+            if int(max_iter) < 1:
+                raise ValueError(f"max_iter={max_iter} must be >= 1")
+            kw["max_iter"] = int(max_iter)
+        if time_budget_s is not None:
+            if not (np.isfinite(time_budget_s) and time_budget_s > 0):
+                raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
+            kw["time_limit"] = float(time_budget_s)
+        if kw:
+            self._solver.update_settings(**kw)
+
     # ------------------------------------------------------------------ per tick
     def set_reference(self, circle: ReferenceCircle) -> None:
         """Track ``circle`` from the next step on; the stored plan stays the nominal."""
@@ -290,36 +312,38 @@ class RecedingHorizonController:
             Zbar[k + 1, 0] = max(Zbar[k + 1, 0], self._r_floor)
         return Zbar, Ubar
 
-    def _qp_values(self, e0, Zr, Zbar, Ubar):
-        """Update OSQP with the linearization along ``(Zbar, Ubar)``; return the warm start."""
+    def _linearize(self, Zr, Zbar, Ubar):
+        """``(A_k, B_k, c_k)`` along the nominal ``(Zbar, Ubar)`` (LTV), all nodes at once."""
+        N = self.N
+        # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
+        Zbar = Zbar.copy()
+        np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
+        Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params)
+        c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
+             - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
+        return Ad, Bd, c
+
+    def _update(self, e0, lin, x0) -> None:
+        """Put this tick's values and bounds into OSQP (one update call) and warm-start it."""
         N = self.N
         l, u = self._l, self._u
         l[:6] = u[:6] = e0
         dyn = slice(self._row_dyn, self._row_dyn + 6 * N)
-        if self.settings.model == "ltv":
-            # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
-            Zbar = Zbar.copy()
-            np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
-            Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params)
-            c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
-                 - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
-            l[dyn] = u[dyn] = c.ravel()
-            self._solver.update(Ax=self._A_values(Ad, Bd)[self._A_perm], l=l, u=u)
-        else:
+        if self._rate is not None:
+            r = self._row_rate
+            if self._u_prev is None:  # nothing flown yet: no rate to limit
+                l[r:r + 2], u[r:r + 2] = -np.inf, np.inf
+            else:
+                dv = self._u_prev - self._Ur
+                l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
+        if lin is None:  # LTI: the model's values never change per tick
             l[dyn] = u[dyn] = 0.0
             self._solver.update(l=l, u=u)
-        if self._rate is not None and self._u_prev is not None:
-            r = self._row_rate
-            dv = self._u_prev - self._Ur
-            l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
-            self._solver.update(l=l, u=u)
-        elif self._rate is not None:
-            r = self._row_rate
-            l[r:r + 2], u[r:r + 2] = -np.inf, np.inf
-            self._solver.update(l=l, u=u)
-        x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(N)])
-        x0[:6] = e0
-        return x0
+        else:
+            Ad, Bd, c = lin
+            l[dyn] = u[dyn] = c.ravel()
+            self._solver.update(Ax=self._A_values(Ad, Bd)[self._A_perm], l=l, u=u)
+        self._solver.warm_start(x=x0)
 
     def step(self, t: float, Z) -> ControlOutput:
         """Plan from the polar state ``Z`` measured at time ``t``; return the first move."""
@@ -329,26 +353,37 @@ class RecedingHorizonController:
         if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
             # A NaN never reaches the solver: fly the fallback instead.
             return self._fallback(t, None, "non-finite state")
+        clock = self._clock
+        t0 = clock() if clock else 0.0
         e0 = tracking_error(Z, self.circle, t)
         Zr = (Z - e0) + np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
         Zbar, Ubar = self._nominal(t, Z, Zr)
-        cold = self._plan_Z is None and self.settings.model == "ltv"
-        iterations = self.tuning.cold_iterations if cold else 1
+        ltv = self.settings.model == "ltv"
+        iterations = self.tuning.cold_iterations if (ltv and self._plan_Z is None) else 1
+        t_lin = t_upd = t_sol = 0.0
         for _ in range(iterations):
-            x0 = self._qp_values(e0, Zr, Zbar, Ubar)
-            self._solver.warm_start(x=x0)
+            lin = self._linearize(Zr, Zbar, Ubar) if ltv else None
+            x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(self.N)])
+            x0[:6] = e0
+            t1 = clock() if clock else 0.0
+            self._update(e0, lin, x0)
+            t2 = clock() if clock else 0.0
             res = self._solver.solve(raise_error=False)
+            t3 = clock() if clock else 0.0
+            t_lin, t_upd, t_sol = t_lin + (t1 - t0), t_upd + (t2 - t1), t_sol + (t3 - t2)
+            t0 = t3
             if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
                 return self._fallback(t, e0, res.info.status)
             d = res.x[: self._nx].reshape(self.N + 1, 6)
             v = res.x[self._nx: self._nx + self._nu].reshape(self.N, 2)
             Zbar = Zr + d
             Zbar[0] = Z
-            Ubar = self._Ur + v
+            # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
+            Ubar = np.clip(self._Ur + v, 0.0, self.params.f_max)
+        self.phase_s = {"linearize": t_lin, "update": t_upd, "solve": t_sol}
         slack = float(max(0.0, res.x[self._nx + self._nu:].max()))
         self._plan_t0, self._plan_Z, self._plan_U = t, Zbar, Ubar
-        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
-        forces = np.clip(Ubar[0], 0.0, self.params.f_max)
+        forces = Ubar[0].copy()
         self._u_prev = forces
         return ControlOutput(forces=forces, mode="rhc", qp_status=res.info.status, slack=slack,
                              plan=Zbar, plan_forces=Ubar)

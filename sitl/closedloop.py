@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.control import make_controller
+from autopilot.reference import ReferenceCircle
 from autopilot.scenario import ControllerSettings, Scenario
 from autopilot.summary import merge, plant_fields, tracking_fields
 from autopilot.vehicle import VehicleParams, cartesian_to_polar
@@ -49,6 +50,7 @@ def fly(
     dt_int: float = 1e-3,
     keep_plans: bool = False,
     controller=None,
+    reference_changes: list[tuple[float, ReferenceCircle]] = (),
 ) -> FlightLog:
     """Fly ``scenario`` with the controller ``settings`` describe; return the log.
 
@@ -62,6 +64,8 @@ def fly(
         Keep every predicted plan (for figures); off by default to save memory.
     controller : optional
         A ready controller (its reference is the scenario's circle); built from settings if None.
+    reference_changes : list of (t, circle)
+        New circles, each given to the controller at the first tick at or after its time.
     """
     tick = settings.tick_s
     n_ticks = int(round(scenario.duration_s / tick))
@@ -85,8 +89,15 @@ def fly(
     plans: list = []
     qp_failures = 0
     beta = scenario.z0[1]
+    changes = sorted(reference_changes, key=lambda tc: tc[0])
+    circle = scenario.circle
+    circles = []
     wall0 = time.perf_counter()
     for k in range(n_ticks):
+        while changes and changes[0][0] <= t[k] + 1e-9:
+            circle = changes.pop(0)[1]
+            ctrl.set_reference(circle)
+        circles.append(circle)
         X[k] = plant.X
         Z[k] = cartesian_to_polar(plant.X, beta_near=beta)
         beta = Z[k, 1]
@@ -104,7 +115,7 @@ def fly(
     wall = time.perf_counter() - wall0
     return FlightLog(
         t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, slack=slack,
-        modes=modes, X_steps=X_steps, circles=[scenario.circle] * n_ticks, plans=plans,
+        modes=modes, X_steps=X_steps, circles=circles, plans=plans,
         qp_failures=qp_failures, wall_s=wall,
     )
 

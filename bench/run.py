@@ -1,0 +1,143 @@
+"""``make bench``: timing figures, printed (not a test). Every number here is measured now.
+
+1. The RHC's per-tick compute on Example 2 (30 s, 50 Hz, LTV and LTI) for N = 10, 30, 60
+   prediction steps (dt_pred = 0.1 s, so T = 1, 3, 6 s): p50 / p99 / max of the whole tick and
+   of its linearize / update / solve phases.
+2. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
+   (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
+   against one cold OSQP solve of ours: both times, their ratio, both objective values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from autopilot.rhc import RecedingHorizonController, RhcTuning
+from autopilot.scenario import ControllerSettings, example1, example2
+from sitl.closedloop import fly
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class _PhaseLog:
+    """Wraps a controller: collects its phase times after every tick."""
+
+    def __init__(self, ctl):
+        self.ctl, self.phases = ctl, []
+        self.Q, self.R = ctl.Q, ctl.R
+
+    def step(self, t, Z):
+        out = self.ctl.step(t, Z)
+        self.phases.append(dict(self.ctl.phase_s))
+        return out
+
+    def set_reference(self, circle):
+        self.ctl.set_reference(circle)
+
+
+def bench_ticks(n_pred: int, model: str) -> dict:
+    sc = example2()
+    st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1)
+    ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, clock=time.perf_counter))
+    log = fly(sc, st, controller=ctl)
+    ph = ctl.phases[1:]  # the first tick is the cold start (several SQP iterations): reported apart
+    return {
+        "N": n_pred, "model": model, "ticks": len(log.t),
+        "tick": _stats(log.compute_s[1:]),
+        "linearize": _stats([p["linearize"] for p in ph]),
+        "update": _stats([p["update"] for p in ph]),
+        "solve": _stats([p["solve"] for p in ph]),
+        "cold_start_ms": float(log.compute_s[0] * 1e3),
+        "qp_failures": log.qp_failures,
+        "radius_violation_m": float(max(0.0, 0.8 - np.hypot(log.X_steps[:, 0], log.X_steps[:, 1]).min())),
+    }
+
+
+def _objective(ctl, X, U) -> float:
+    """The QP's objective (no slack) for error states X (N+1, 6) and force errors U (N, 2)."""
+    J = sum(x @ ctl.Qd @ x for x in X[:-1]) + sum(u @ ctl.Rd @ u for u in U)
+    return float(J + X[-1] @ ctl.P_T @ X[-1])
+
+
+def bench_python_control(n_pred: int = 30, timeout_note: float = 60.0) -> dict:
+    import control
+    import control.optimal as opt
+
+    sc = example1()
+    c = sc.circle
+    st = ControllerSettings(model="lti", horizon_s=0.1 * n_pred, dt_pred_s=0.1)
+    tight = RhcTuning(eps_abs=1e-8, eps_rel=1e-8, max_iter=100_000)
+    ctl = RecedingHorizonController(c, st, tight)
+    e0 = np.array(sc.z0) - c.state(0.0)
+    Ur, p = np.array(c.trim_forces), c.params
+    # ours: one cold solve of the LTI problem
+    t0 = time.perf_counter()
+    out = ctl.step(0.0, np.array(sc.z0))
+    ours_s = time.perf_counter() - t0
+    X_ours = out.plan - (np.array(sc.z0) - e0 + np.outer(0.1 * np.arange(n_pred + 1), [0, c.xi, c.xi, 0, 0, 0]))
+    U_ours = out.plan_forces - Ur
+    # python-control on the same discrete-time problem (hard floor: our slack is 0 here)
+    sys_d = control.ss(ctl.Ad_lti, ctl.Bd_lti, np.eye(6), np.zeros((6, 2)), 0.1)
+    timepts = np.arange(n_pred + 1) * 0.1
+    cost = opt.quadratic_cost(sys_d, ctl.Qd, ctl.Rd)
+    term = opt.quadratic_cost(sys_d, ctl.P_T, None)
+    lb_x = np.full(6, -np.inf); ub_x = np.full(6, np.inf)
+    lb_x[0], ub_x[0] = p.r_min - c.rho, p.r_max - c.rho
+    cons = [opt.input_range_constraint(sys_d, -Ur, p.f_max - Ur), opt.state_range_constraint(sys_d, lb_x, ub_x)]
+    t0 = time.perf_counter()
+    res = opt.solve_ocp(sys_d, timepts, e0, cost, cons, terminal_cost=term, print_summary=False)
+    pc_s = time.perf_counter() - t0
+    X_pc, U_pc = res.states.T, res.inputs.T[:n_pred]
+    return {
+        "N": n_pred,
+        "ours_ms": ours_s * 1e3,
+        "python_control_ms": pc_s * 1e3,
+        "ratio": pc_s / ours_s,
+        "ours_objective": _objective(ctl, X_ours, U_ours),
+        "python_control_objective": _objective(ctl, X_pc, U_pc),
+        "python_control_success": bool(res.success),
+        "python_control_message": str(res.message),
+        "first_move_gap_n": float(np.abs(U_pc[0] - U_ours[0]).max()),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--skip-python-control", action="store_true")
+    args = ap.parse_args(argv)
+    results = {"ticks": [], "python_control": None}
+    print("RHC per-tick compute, Example 2 (30 s at 50 Hz), ms  [command: make bench]")
+    print(f"{'model':>5} {'N':>3} | {'tick p50':>8} {'p99':>6} {'max':>6} | {'lin p50':>7} {'upd p50':>7} {'sol p50':>7} "
+          f"| {'sol p99':>7} | {'cold':>6} | fails")
+    for model, N in (("ltv", 10), ("ltv", 30), ("ltv", 60), ("lti", 30)):
+        r = bench_ticks(N, model)
+        results["ticks"].append(r)
+        print(f"{model:>5} {N:>3} | {r['tick']['p50']:8.3f} {r['tick']['p99']:6.2f} {r['tick']['max']:6.2f} | "
+              f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
+              f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
+        sys.stdout.flush()
+    if not args.skip_python_control:
+        r = bench_python_control()
+        results["python_control"] = r
+        print("\nIdentical LTI problem (N = 30, Example 1 start), one solve:")
+        print(f"  ours (OSQP, cold):        {r['ours_ms']:9.2f} ms   objective {r['ours_objective']:.6f}")
+        print(f"  python-control solve_ocp: {r['python_control_ms']:9.2f} ms   objective {r['python_control_objective']:.6f}"
+              f"   success={r['python_control_success']} ({r['python_control_message']})")
+        print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

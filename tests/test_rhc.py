@@ -1,0 +1,145 @@
+"""The receding-horizon controller in-process: known answers, constraints, fallbacks."""
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from autopilot.reference import linearize_polar, reference_circle
+from autopilot.rhc import RecedingHorizonController, RhcTuning
+from autopilot.scenario import ControllerSettings, ScenarioSpec, example1, example2
+from autopilot.synthesis import lqr
+from ground.sim import run_spec
+from sitl.closedloop import fly
+
+CIRCLE = reference_circle(2.0, 0.7)
+TIGHT = RhcTuning(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, cold_iterations=8)
+
+
+def _direction(seed):
+    d = np.random.default_rng(seed).normal(size=6)
+    return d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lti_first_move_equals_discrete_lqr(seed):
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti"), TIGHT)
+    t = 0.7
+    e = 0.05 * _direction(seed)
+    out = ctl.step(t, CIRCLE.state(t) + e)
+    assert out.mode == "rhc" and out.slack < 1e-9
+    move = out.forces - np.array(CIRCLE.trim_forces)
+    np.testing.assert_allclose(move, ctl.K_d @ e, rtol=1e-6, atol=1e-9 * np.abs(ctl.K_d @ e).max())
+
+
+def test_ltv_on_the_reference_is_lti():
+    a = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv"), TIGHT)
+    b = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti"), TIGHT)
+    np.testing.assert_allclose(a.step(0.3, CIRCLE.state(0.3)).forces, b.step(0.3, CIRCLE.state(0.3)).forces, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_ltv_first_move_differs_from_lqr_at_second_order(seed):
+    d = _direction(seed)
+    diffs = []
+    for mag in (1e-2, 1e-3):
+        ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv"), TIGHT)
+        out = ctl.step(0.4, CIRCLE.state(0.4) + mag * d)
+        diffs.append(np.abs(out.forces - np.array(CIRCLE.trim_forces) - ctl.K_d @ (mag * d)).max())
+    # quadratic: 10x less error -> ~100x less difference (linear would give 10x)
+    assert diffs[1] < diffs[0] / 50, diffs
+    assert diffs[0] < 1e-2
+
+
+def test_example1_rhc_is_like_lqr():
+    rhc, log_rhc, _ = run_spec(ScenarioSpec(example1(), ControllerSettings(controller="rhc")))
+    lqr_s, log_lqr, _ = run_spec(ScenarioSpec(example1(), ControllerSettings(controller="lqr")))
+    assert rhc["radius_violation_m"] == 0.0 and rhc["force_violation_n"] == 0.0
+    assert rhc["raw_saturation_s"] == 0.0
+    assert rhc["converged_s"] is not None and rhc["converged_s"] <= 20.0
+    assert rhc["qp_failures"] == 0
+    gap = np.hypot(*(log_rhc.X[:, :2] - log_lqr.X[:, :2]).T)
+    assert gap.max() <= 0.15, gap.max()
+
+
+def test_soft_floor_keeps_the_qp_feasible_and_reports_slack():
+    """Started inside the obstacle with the floor unreachable at first: still a plan, slack > 0."""
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings())
+    out = ctl.step(0.0, np.array([0.5, 0.0, -1.0, -0.5, 0.0, 0.0]))
+    assert out.mode == "rhc" and not out.qp_failed
+    assert out.slack > 0.01
+    assert np.all(out.plan_forces >= -1e-3) and np.all(out.plan_forces <= 5.0 + 1e-3)
+
+
+def test_forces_stay_in_the_fan_limits_along_the_plan():
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings())
+    out = ctl.step(0.0, np.array(example2().z0))
+    assert 0.0 <= out.forces.min() and out.forces.max() <= 5.0
+    assert out.plan.shape == (31, 6) and out.plan_forces.shape == (30, 2)
+    assert np.all(out.plan[1:, 0] >= 0.8 - 1e-3)
+
+
+def test_force_rate_limit_is_kept():
+    st = ControllerSettings(force_rate_limit=0.05)
+    log = fly(example2(), st, controller=RecedingHorizonController(CIRCLE, st))
+    steps = np.abs(np.diff(log.forces_raw, axis=0))
+    assert steps.max() <= 0.05 + 1e-3
+    assert log.qp_failures == 0
+
+
+def test_forced_solver_failure_takes_the_fallback_path():
+    """Iteration cap of 1 after a good start: previous plan shifted while it lasts, then LQR."""
+    st = ControllerSettings()
+    ctl = RecedingHorizonController(CIRCLE, st)
+    Z = np.array(example1().z0)
+    first = ctl.step(0.0, Z)
+    assert first.mode == "rhc"
+    ctl.set_solver_limits(max_iter=1)
+    modes = [ctl.step(0.02 * k, Z) for k in range(1, 200)]
+    assert all(o.qp_failed for o in modes)
+    assert modes[0].mode == "fallback_plan"
+    np.testing.assert_allclose(modes[0].forces, first.plan_forces[0])
+    # the plan lasts N * dt_pred = 3 s; then the saturated discrete LQR law
+    assert modes[148].mode == "fallback_plan" and modes[149].mode == "fallback_lqr"
+    assert all(0.0 <= o.forces.min() and o.forces.max() <= 5.0 for o in modes)
+
+
+def test_time_budget_overrun_takes_the_fallback_path():
+    st = ControllerSettings(time_budget_s=1e-9)
+    ctl = RecedingHorizonController(CIRCLE, st)
+    out = ctl.step(0.0, np.array(example2().z0))
+    assert out.qp_failed and out.mode == "fallback_lqr"
+    assert "time limit" in out.qp_status
+
+
+def test_nan_state_never_reaches_the_solver():
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings())
+    good = ctl.step(0.0, np.array(example1().z0))
+    out = ctl.step(0.02, np.array([np.nan, 0, 0, 0, 0, 0]))
+    assert out.qp_failed and out.mode == "fallback_plan" and out.qp_status == "non-finite state"
+    np.testing.assert_allclose(out.forces, good.plan_forces[0])
+    with pytest.raises(ValueError, match=r"state has shape \(5,\)"):
+        ctl.step(0.04, np.zeros(5))
+
+
+def test_new_circle_is_tracked_with_constraints_kept():
+    st = ControllerSettings()
+    sc = example1()
+    new = reference_circle(1.5, 0.7, 0.0)
+    log = fly(sc, st, controller=RecedingHorizonController(sc.circle, st), reference_changes=[(10.0, new)])
+    r = np.hypot(log.X_steps[:, 0], log.X_steps[:, 1])
+    assert r.min() >= 0.8 - 1e-3 and r.max() <= 3.0 + 1e-3
+    assert log.qp_failures == 0
+    assert log.circles[499] is sc.circle and log.circles[500] is new
+    assert abs(np.hypot(*log.X[-1, :2]) - 1.5) < 0.02
+
+
+def test_cost_from_a_gain_by_inverse_optimality():
+    A, B = linearize_polar(CIRCLE)
+    K = -scipy.signal.place_poles(A, B, (-1, -1.5, -2, -2.5, -3, -3.5)).gain_matrix
+    st = ControllerSettings(gain=tuple(map(tuple, K)))
+    ctl = RecedingHorizonController(CIRCLE, st)
+    K2, _ = lqr(A, B, ctl.Q, ctl.R)
+    np.testing.assert_allclose(K2, K, atol=1e-8)
+    log = fly(example1(), st, controller=ctl)
+    assert log.qp_failures == 0
+    assert np.linalg.norm(log.Z[-1] - CIRCLE.state(log.t[-1])) < 0.1

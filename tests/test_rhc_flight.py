@@ -1,0 +1,81 @@
+"""rhc-sim as a real process: the paper's Example 2, the LTI model's honest failure, figures."""
+
+import json
+
+from .conftest import run_script, summary_of
+
+
+def test_example2_rhc_ltv_keeps_every_constraint_and_tracks(sim):
+    s = sim("--scenario", "example2")  # defaults: rhc, ltv, T = 3 s, dt 0.1 s, 50 Hz, 30 s
+    assert (s["controller"], s["model"], s["duration_s"], s["ticks"]) == ("rhc", "ltv", 30.0, 1500)
+    assert s["radius_violation_m"] <= 1e-3
+    assert s["force_violation_n"] <= 1e-6
+    assert s["converged_s"] is not None and s["converged_s"] <= 25.0
+    assert s["final_error"] < 0.02
+    assert s["qp_failures"] == 0
+    # and it beats the clipped LQR on the LQR's own cost
+    lqr = sim("--scenario", "example2", "--controller", "lqr")
+    assert s["cost"] < lqr["cost"]
+
+
+def test_example2_lti_model_is_not_enough(sim):
+    """The paper's LTI specification, as a plain linear MPC, does not hold the floor here:
+    docs/results.md reports it; this test keeps that statement true."""
+    s = sim("--scenario", "example2", "--model", "lti")
+    assert s["model"] == "lti"
+    assert s["radius_violation_m"] > 0.1
+
+
+def test_plot_writes_the_papers_figures(tmp_path):
+    p = run_script("rhc-sim", "--scenario", "example1", "--controller", "lqr", "--duration", "6",
+                   "--plot", str(tmp_path), "--json")
+    summary_of(p)
+    for name in ("example1_lqr_state.png", "example1_lqr_floor.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_scenario_file_flies(tmp_path, sim):
+    f = tmp_path / "wide.toml"
+    f.write_text(
+        'name = "wide"\nduration_s = 4.0\n[circle]\nrho = 2.5\nxi = 0.5\n'
+        '[initial]\nz0 = [2.4, 0.0, 1.9, 0.0, 0.0, 0.0]\n[controller]\ncontroller = "lqr"\n'
+        '[plant]\nmass_scale = 1.1\n'
+    )
+    s = sim("--scenario", str(f))
+    assert (s["scenario"], s["controller"], s["ticks"]) == ("wide", "lqr", 200)
+    assert 2.2 < s["r_min"] < 2.6
+    # command-line options override the file
+    s2 = sim("--scenario", str(f), "--controller", "rhc", "--duration", "2")
+    assert (s2["controller"], s2["ticks"]) == ("rhc", 100)
+
+
+def test_bad_scenario_files_exit_2_naming_the_problem(tmp_path):
+    cases = {
+        "unknown.toml": ('[circle]\nrho = 2.0\nspeed = 3\n', "circle.speed: Extra inputs are not permitted"),
+        "type.toml": ('[circle]\nrho = "2.0"\n', "circle.rho: Input should be a valid number"),
+        "both.toml": ('[initial]\npreset = "example1"\nz0 = [1, 0, 0, 0, 0, 0]\n', "exactly one of 'preset' and 'z0'"),
+        "short.toml": ('[initial]\nz0 = [1, 0, 0]\n', "initial.z0: List should have at least 6 items"),
+        "floor.toml": ('[circle]\nrho = -2.0\n', "rho=-2.0 m must be > 0"),
+        "tick.toml": ('[controller]\ntick_s = 5.0\n', "tick_s=5.0 s must lie in [0.001, 1] s"),
+        "syntax.toml": ('[circle\n', "is not valid TOML"),
+        "nan.toml": ('[circle]\nxi = nan\n', "is not finite"),
+    }
+    for name, (text, message) in cases.items():
+        f = tmp_path / name
+        f.write_text(text)
+        p = run_script("rhc-sim", "--scenario", str(f), "--json")
+        assert p.returncode == 2, (name, p.stderr)
+        assert message in p.stderr, (name, p.stderr)
+        assert p.stdout == ""
+    p = run_script("rhc-sim", "--scenario", str(tmp_path / "missing.toml"))
+    assert p.returncode == 2 and "No such file" in p.stderr
+
+
+def test_small_sweep_is_reproducible():
+    args = ("rhc-sim", "--sweep", "4", "--seed", "3", "--duration", "6", "--jobs", "2", "--json")
+    a = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
+    b = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
+    assert a["flights"] == 4 and a == b
+    assert 0.0 <= a["passed"] <= a["kept_constraints"] <= 1.0
+    assert len(a["failures"]) == round(4 * (1 - a["passed"]))
