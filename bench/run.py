@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -67,7 +68,7 @@ def _objective(ctl, X, U) -> float:
     return float(J + X[-1] @ ctl.P_T @ X[-1])
 
 
-def bench_python_control(n_pred: int = 30, timeout_note: float = 60.0) -> dict:
+def bench_python_control(n_pred: int = 30) -> dict:
     import control
     import control.optimal as opt
 
@@ -93,7 +94,9 @@ def bench_python_control(n_pred: int = 30, timeout_note: float = 60.0) -> dict:
     lb_x[0], ub_x[0] = p.r_min - c.rho, p.r_max - c.rho
     cons = [opt.input_range_constraint(sys_d, -Ur, p.f_max - Ur), opt.state_range_constraint(sys_d, lb_x, ub_x)]
     t0 = time.perf_counter()
-    res = opt.solve_ocp(sys_d, timepts, e0, cost, cons, terminal_cost=term, print_summary=False)
+    with warnings.catch_warnings():  # scipy notes the unbounded state entries; expected here
+        warnings.simplefilter("ignore")
+        res = opt.solve_ocp(sys_d, timepts, e0, cost, cons, terminal_cost=term, print_summary=False)
     pc_s = time.perf_counter() - t0
     X_pc, U_pc = res.states.T, res.inputs.T[:n_pred]
     return {

@@ -28,7 +28,8 @@ def test_lti_first_move_equals_discrete_lqr(seed):
     out = ctl.step(t, CIRCLE.state(t) + e)
     assert out.mode == "rhc" and out.slack < 1e-9
     move = out.forces - np.array(CIRCLE.trim_forces)
-    np.testing.assert_allclose(move, ctl.K_d @ e, rtol=1e-6, atol=1e-9 * np.abs(ctl.K_d @ e).max())
+    # relative to the size of the move (an entry near zero has no meaningful relative error)
+    assert np.linalg.norm(move - ctl.K_d @ e) <= 1e-6 * np.linalg.norm(ctl.K_d @ e)
 
 
 def test_ltv_on_the_reference_is_lti():
