@@ -1,13 +1,8 @@
-"""`rhc-autopilot` / `python -m autopilot`: not built yet (see the open issues)."""
+"""``rhc-autopilot`` / ``python -m autopilot``: see :mod:`autopilot.app`."""
 
 import sys
 
-
-def main(argv=None) -> int:
-    print("rhc-autopilot: not yet: this process is built by a later issue; use rhc-sim for one-process flights",
-          file=sys.stderr)
-    return 1
-
+from autopilot.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,13 +1,8 @@
-"""`rhc-sitl` / `python -m sitl`: not built yet (see the open issues)."""
+"""``rhc-sitl`` / ``python -m sitl``: see :mod:`sitl.app`."""
 
 import sys
 
-
-def main(argv=None) -> int:
-    print("rhc-sitl: not yet: this process is built by a later issue; use rhc-sim for one-process flights",
-          file=sys.stderr)
-    return 1
-
+from sitl.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -11,7 +11,7 @@ import numpy as np
 
 from autopilot.vehicle import MVWT, VehicleParams, cartesian_rates, polar_to_cartesian
 
-__all__ = ["Plant", "apply_actuators"]
+__all__ = ["Plant", "FanActuators", "apply_actuators"]
 
 
 def apply_actuators(command, p: VehicleParams) -> np.ndarray:
@@ -23,6 +23,38 @@ def apply_actuators(command, p: VehicleParams) -> np.ndarray:
     u = np.asarray(command, dtype=float).copy()
     u[~np.isfinite(u)] = 0.0
     return np.clip(u, 0.0, p.f_max)
+
+
+class FanActuators:
+    """The fans: clipped to ``[0, f_max]`` and, optionally, a first-order lag.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    lag_s : float
+        Time constant of the fans, s (0: the force follows the command at once).
+
+    Notes
+    -----
+    With a lag, ``F`` moves toward the (clipped) command as ``dF/dt = (u - F) / lag_s``, applied
+    exactly over each held command: ``F += (1 - exp(-dt / lag_s)) (u - F)``.
+    """
+
+    def __init__(self, params: VehicleParams, lag_s: float = 0.0):
+        if not (math.isfinite(lag_s) and 0.0 <= lag_s <= 5.0):
+            raise ValueError(f"fan lag={lag_s!r} s must lie in [0, 5] s")
+        self.params = params
+        self.lag_s = float(lag_s)
+        self.forces = np.zeros(2)
+
+    def update(self, command, dt: float) -> np.ndarray:
+        """The forces held over the next ``dt`` s for ``command`` (N)."""
+        u = apply_actuators(command, self.params)
+        if self.lag_s > 0.0:
+            self.forces = self.forces + (1.0 - math.exp(-dt / self.lag_s)) * (u - self.forces)
+        else:
+            self.forces = u
+        return self.forces.copy()
 
 
 class Plant:
@@ -52,8 +84,11 @@ class Plant:
             raise ValueError(f"duration {duration} s must be a whole number (>= 1) of dt_int={self.dt_int} s steps")
         return int(round(n))
 
-    def advance(self, forces, duration: float) -> np.ndarray:
+    def advance(self, forces, duration: float, disturbance=(0.0, 0.0)) -> np.ndarray:
         """Hold the applied ``forces`` for ``duration`` s; return the state after each step.
+
+        ``disturbance`` is an external force ``(F_x, F_y)`` in N on the body, held as well (wind,
+        a tether, a bump: the SITL's seeded disturbances).
 
         Returns an array of shape ``(n, 6)``: the Cartesian state at ``t + dt_int, ..., t +
         duration`` (every integration step, so that constraints are checked between ticks).
@@ -63,6 +98,7 @@ class Plant:
         p = self.params
         fs, fp = (float(v) for v in forces)
         fsum, fdiff = fs + fp, fs - fp
+        ax, ay = (float(v) / p.m for v in disturbance)
         rates = cartesian_rates
         cos, sin = math.cos, math.sin
         x, y, th, xd, yd, thd = (float(v) for v in self.X)
@@ -71,17 +107,21 @@ class Plant:
         # the rates only through their derivatives, so the stages need th, xd, yd, thd only.
         for i in range(n):
             k1 = rates(th, xd, yd, thd, fsum, fdiff, p, cos, sin)
-            k2 = rates(th + 0.5 * h * k1[2], xd + 0.5 * h * k1[3], yd + 0.5 * h * k1[4], thd + 0.5 * h * k1[5],
+            a1, b1 = k1[3] + ax, k1[4] + ay  # the external force enters the velocity rates
+            k2 = rates(th + 0.5 * h * k1[2], xd + 0.5 * h * a1, yd + 0.5 * h * b1, thd + 0.5 * h * k1[5],
                        fsum, fdiff, p, cos, sin)
-            k3 = rates(th + 0.5 * h * k2[2], xd + 0.5 * h * k2[3], yd + 0.5 * h * k2[4], thd + 0.5 * h * k2[5],
+            a2, b2 = k2[3] + ax, k2[4] + ay
+            k3 = rates(th + 0.5 * h * k2[2], xd + 0.5 * h * a2, yd + 0.5 * h * b2, thd + 0.5 * h * k2[5],
                        fsum, fdiff, p, cos, sin)
-            k4 = rates(th + h * k3[2], xd + h * k3[3], yd + h * k3[4], thd + h * k3[5], fsum, fdiff, p, cos, sin)
+            a3, b3 = k3[3] + ax, k3[4] + ay
+            k4 = rates(th + h * k3[2], xd + h * a3, yd + h * b3, thd + h * k3[5], fsum, fdiff, p, cos, sin)
+            a4, b4 = k4[3] + ax, k4[4] + ay
             c = h / 6.0
             x += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             y += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
             th += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-            xd += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-            yd += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            xd += c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            yd += c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
             thd += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
             out[i] = (x, y, th, xd, yd, thd)
         self.X = out[-1].copy()

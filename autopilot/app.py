@@ -1,0 +1,339 @@
+"""``rhc-autopilot``: the controller as a process. State in over MAVLink, fan forces out.
+
+It listens for the SITL on ``127.0.0.1:4560 + i``, converts each ``ODOMETRY`` to the polar state,
+runs the RHC (or LQR) and answers with ``HIL_ACTUATOR_CONTROLS`` echoing the state's
+``time_usec``. It serves a ground station on UDP ``14550 + i`` (HEARTBEAT, SYS_STATUS,
+LOCAL_POSITION_NED, ATTITUDE, STATUSTEXT; COMMAND_LONG arm/disarm with COMMAND_ACK) and writes the
+sim link to a ``.tlog``.
+
+- ``--lockstep`` (default): event-driven; each new ``time_usec`` is answered once; a repeated one
+  (the SITL re-sent it: our answer was lost) gets the cached answer again, so a resend never
+  changes the flight. An older one is dropped and counted, except a jump back of more than 1 s,
+  which is a restarted SITL: the controller starts a new flight.
+- ``--realtime``: a fixed-rate loop at the tick, taking the newest state; deadline accounting
+  (wake-up jitter p50/p99, ticks whose work overran the period). No new state for 5 ticks: the
+  rest of the last plan is flown open-loop, then zero (the vehicle coasts to rest), and it says so.
+
+It stops on SIGINT/SIGTERM or after ``--duration`` s of simulated time; ``--json`` then prints the
+tracking and controller part of the flight summary as the last line of stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import link
+from .control import make_controller
+from .link import mavlink
+from .options import add_flight_options, finite_float, resolve_spec
+from .summary import merge, tracking_fields
+from .vehicle import cartesian_to_polar
+
+__all__ = ["main", "build_parser"]
+
+#: Real time: this many ticks without a new state is a stale link.
+STALE_TICKS = 5
+#: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
+LINGER_S = 0.3
+#: Lockstep: a time_usec this far (s) behind the last one is a restarted SITL, not a stale packet.
+RESTART_JUMP_S = 1.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rhc-autopilot", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flight_options(ap)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="realtime", action="store_false", help="(default)")
+    mode.add_argument("--realtime", dest="realtime", action="store_true")
+    ap.set_defaults(realtime=False)
+    ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor, as the SITL's (default 1)")
+    ap.add_argument("--instance", type=int, default=0, help="vehicle instance i (ports and system id)")
+    ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
+    ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
+    ap.add_argument("--time-budget", type=finite_float, help="QP time budget, s (real time default: tick / 2)")
+    ap.add_argument("--json", action="store_true", help="print the tracking part of the summary as JSON")
+    return ap
+
+
+@dataclass
+class _FlightRecord:
+    """What the autopilot saw and did, one row per answered state."""
+
+    t: list = field(default_factory=list)
+    Z: list = field(default_factory=list)
+    raw: list = field(default_factory=list)
+    compute: list = field(default_factory=list)
+    circles: list = field(default_factory=list)
+    qp_failures: int = 0
+    wall: list = field(default_factory=list)
+
+
+class Autopilot:
+    """The process state: links, controller, arming, events, the record for the summary."""
+
+    def __init__(self, args, spec):
+        self.args, self.spec = args, spec
+        st = spec.settings
+        if args.realtime and st.controller == "rhc" and st.time_budget_s is None:
+            # a solve may not eat the whole tick: over half of it, fly the fallback instead
+            st = dataclasses.replace(st, time_budget_s=args.time_budget or 0.5 * st.tick_s / args.speed)
+        elif args.time_budget is not None:
+            st = dataclasses.replace(st, time_budget_s=args.time_budget)
+        self.settings = st
+        self.circle = spec.scenario.circle
+        self.params = self.circle.params
+        i = args.instance
+        sysid = link.autopilot_sysid(i)
+        self.sim = link.listen(link.sim_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID, tlog=args.tlog)
+        self.gcs = link.connect(link.gcs_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID)
+        self.armed = not args.start_disarmed
+        self._new_flight()
+        self.deadline_misses = 0
+        self.jitter: list[float] = []
+        self._hb_next = 0.0
+        self._pos_next = 0.0
+        self.last_X = None
+
+    def _new_flight(self) -> None:
+        self.ctrl = make_controller(self.circle, self.settings)
+        self.rec = _FlightRecord()
+        self.last_usec = None
+        self.last_answer = None
+        self.last_out = None
+        self.last_state_t = None
+        self.beta = None
+        self.stale = False
+
+    # ------------------------------------------------------------------ events and ground station
+    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        print(f"rhc-autopilot: {text}", file=sys.stderr, flush=True)
+        self.gcs.send(self.gcs.mav.statustext_encode(severity, text[:50].encode()))
+
+    def _telemetry(self, now: float) -> None:
+        g = self.gcs
+        if now >= self._hb_next:
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+            if self.armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            hb = g.mav.heartbeat_encode(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, base, 0, state)
+            g.send(hb)
+            self.sim.send(self.sim.mav.heartbeat_encode(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC,
+                                                        base, 0, state))
+            present = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            g.send(g.mav.sys_status_encode(present, present, present, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0))
+            self._hb_next = now + 1.0
+        if now >= self._pos_next and self.last_X is not None:
+            X = self.last_X
+            t_ms = int((self.last_usec or 0) / 1000) & 0xFFFFFFFF
+            # LOCAL_NED (x, y, z=0) and yaw: the paper's (x, y, theta), as on the sim link
+            g.send(g.mav.local_position_ned_encode(t_ms, X[0], X[1], 0.0, X[3], X[4], 0.0))
+            g.send(g.mav.attitude_encode(t_ms, 0.0, 0.0, X[2], 0.0, 0.0, X[5]))
+            self._pos_next = now + 0.1
+
+    def _command(self, ep: link.Endpoint, m) -> None:
+        """COMMAND_LONG from a ground station: arm/disarm answered, anything else refused."""
+        if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = m.param1 >= 0.5
+            if arm != self.armed:
+                self.armed = arm
+                self.say("armed" if arm else "disarmed")
+            result = mavlink.MAV_RESULT_ACCEPTED
+        else:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        ep.send(ep.mav.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _handle_gcs(self, msgs) -> None:
+        for m in msgs:
+            if m.get_type() == "COMMAND_LONG" and m.target_system in (0, self.sim.mav.srcSystem):
+                self._command(self.gcs, m)
+
+    # ------------------------------------------------------------------ control
+    def _answer(self, m, wall_now: float) -> None:
+        """Control for one ODOMETRY (new time_usec), or the cached answer for a repeated one."""
+        tu = m.time_usec
+        if self.last_usec is not None:
+            if tu == self.last_usec:
+                self.sim.counters.duplicate += 1
+                if self.last_answer is not None:
+                    self.sim.send(self.last_answer)
+                return
+            if tu < self.last_usec:
+                if self.last_usec - tu > RESTART_JUMP_S * 1e6:
+                    self.say("sitl restarted: new flight")
+                    self._new_flight()
+                else:
+                    self.sim.counters.stale += 1
+                    return
+        try:
+            X = link.state_from_odometry(m)
+        except ValueError:
+            self.sim.counters.invalid += 1
+            return
+        t = tu * 1e-6
+        Z = cartesian_to_polar(X, beta_near=self.beta)
+        self.beta = Z[1]
+        c0 = time.perf_counter()
+        out = self.ctrl.step(t, Z)
+        compute = time.perf_counter() - c0
+        forces = np.clip(np.nan_to_num(out.forces), 0.0, self.params.f_max) if self.armed else np.zeros(2)
+        answer = link.actuator_msg(self.sim.mav, tu, forces, self.params.f_max, self.armed,
+                                   lockstep=not self.args.realtime)
+        self.sim.send(answer)
+        if out.qp_failed and (self.last_out is None or not self.last_out.qp_failed):
+            self.say(f"fallback: {out.mode} ({out.qp_status})", mavlink.MAV_SEVERITY_WARNING)
+        if self.stale:
+            self.stale = False
+            self.say("state back: closed loop")
+        self.last_usec, self.last_answer, self.last_out = tu, answer, out
+        self.last_state_t, self.last_X = t, X
+        r = self.rec
+        r.t.append(t)
+        r.Z.append(Z)
+        r.raw.append(out.forces if self.armed else np.zeros(2))
+        r.compute.append(compute)
+        r.circles.append(self.circle)
+        r.qp_failures += int(out.qp_failed)
+        r.wall.append(wall_now)
+
+    def _open_loop(self, n_missed: int) -> None:
+        """Stale state in real time: the rest of the last plan, then zero."""
+        if not self.stale:
+            self.stale = True
+            self.say(f"failsafe: no state for {n_missed} ticks: open loop", mavlink.MAV_SEVERITY_CRITICAL)
+        tick = self.settings.tick_s
+        t = self.last_state_t + n_missed * tick
+        forces = np.zeros(2)
+        out = self.last_out
+        if self.armed and out is not None and out.plan_forces is not None:
+            k = int((n_missed * tick) / self.settings.dt_pred_s)
+            if k < len(out.plan_forces):
+                forces = out.plan_forces[k]
+        self.sim.send(link.actuator_msg(self.sim.mav, link.usec(t), forces, self.params.f_max, self.armed, False))
+
+    def summary(self) -> dict:
+        r, st, sc = self.rec, self.settings, self.spec.scenario
+        head = {"scenario": sc.name, "controller": st.controller, "model": st.model if st.controller == "rhc" else None,
+                "duration_s": sc.duration_s, "tick_s": st.tick_s, "ticks": len(r.t)}
+        if not r.t:
+            return merge(head, {"wall_s": 0.0})
+        track = tracking_fields(r.t, np.array(r.Z), np.array(r.raw), r.circles, self.ctrl.Q, self.ctrl.R,
+                                st.tick_s, r.compute, qp_failures=r.qp_failures, deadline_misses=self.deadline_misses)
+        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict()}
+        if self.args.realtime and self.jitter:
+            j = np.array(self.jitter) * 1e3
+            extra["jitter_ms"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
+                                  "max": float(j.max())}
+        return merge(head, track, extra)
+
+    # ------------------------------------------------------------------ loops
+    def done(self) -> bool:
+        """``--duration`` given and its last tick answered."""
+        if self.args.duration is None or self.last_state_t is None:
+            return False
+        tick = self.settings.tick_s
+        last_tick_t = (round(self.spec.scenario.duration_s / tick) - 1) * tick
+        return self.last_state_t >= last_tick_t - 0.5 * tick
+
+    def run_lockstep(self, stop) -> None:
+        quiet_since = None
+        while not stop["now"]:
+            now = time.monotonic()
+            if self.done():
+                # Linger until the SITL stops re-sending: our last answer may have been lost.
+                quiet_since = quiet_since or now
+                if now - quiet_since > LINGER_S:
+                    break
+            self._telemetry(now)
+            for m in self.sim.poll(0.05):
+                typ = m.get_type()
+                if typ == "ODOMETRY":
+                    quiet_since = None
+                    self._answer(m, time.monotonic())
+                elif typ == "COMMAND_LONG":
+                    self._command(self.sim, m)
+            self._handle_gcs(self.gcs.poll(0.0))
+
+    def run_realtime(self, stop) -> None:
+        period = self.settings.tick_s / self.args.speed
+        next_wake = time.monotonic() + period
+        missed = 0
+        while not stop["now"] and not self.done():
+            # sleep to the tick (select on the sockets so that nothing queues up meanwhile)
+            newest = None
+            while True:
+                remaining = next_wake - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                for m in self.sim.poll(remaining):
+                    if m.get_type() == "ODOMETRY":
+                        if newest is not None and m.time_usec <= newest.time_usec:
+                            self.sim.counters.stale += 1
+                        newest = m if newest is None or m.time_usec > newest.time_usec else newest
+                    elif m.get_type() == "COMMAND_LONG":
+                        self._command(self.sim, m)
+            woke = time.monotonic()
+            self.jitter.append(woke - next_wake)
+            if newest is not None and (self.last_usec is None or newest.time_usec != self.last_usec):
+                self._answer(newest, woke)
+                missed = 0
+            elif self.last_state_t is not None:
+                missed += 1
+                if missed >= STALE_TICKS:
+                    self._open_loop(missed)
+            self._telemetry(time.monotonic())
+            self._handle_gcs(self.gcs.poll(0.0))
+            if time.monotonic() - next_wake > period:
+                self.deadline_misses += 1
+            next_wake += period
+            if time.monotonic() > next_wake + 5 * period:  # far behind (suspended?): do not burst
+                next_wake = time.monotonic() + period
+
+    def close(self) -> None:
+        self.sim.close()
+        self.gcs.close()
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        link.check_instance(args.instance)
+        spec = resolve_spec(args)
+        if not (0.01 <= args.speed <= 1000.0):
+            raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
+        if args.time_budget is not None and not (0.0 < args.time_budget <= 1.0):
+            raise ValueError(f"--time-budget {args.time_budget} s must lie in (0, 1] s")
+        ap_state = Autopilot(args, spec)
+    except ValueError as exc:
+        ap.error(str(exc))
+    except OSError as exc:
+        print(f"rhc-autopilot: cannot open the links: {exc}", file=sys.stderr)
+        return 1
+    stop = {"now": False}
+
+    def _stop(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    ap_state.say(f"autopilot up: {ap_state.settings.controller}"
+                 + (f"/{ap_state.settings.model}" if ap_state.settings.controller == "rhc" else "")
+                 + (" real time" if args.realtime else " lockstep") + (", armed" if ap_state.armed else ", disarmed"))
+    try:
+        (ap_state.run_realtime if args.realtime else ap_state.run_lockstep)(stop)
+    finally:
+        summary = ap_state.summary()
+        ap_state.close()
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0

@@ -1,0 +1,255 @@
+"""The MAVLink contract between ``rhc-sitl``, ``rhc-autopilot`` and a ground station.
+
+One source of truth for ports, ids, the message mapping and its unit/frame conversions, and a
+small UDP endpoint that parses robustly (a malformed datagram is counted and dropped) and logs
+every packet to a ``.tlog``.
+
+Frames: the paper's ``(x, y, theta)`` is MAVLink ``LOCAL_NED`` ``(x, y, yaw)`` with ``z = 0``
+(the floor is the N-E plane; yaw about the down axis). Velocities travel in the same local frame
+(``child_frame_id = MAV_FRAME_LOCAL_NED``), so no rotation happens on the link.
+
+Ports follow PX4's instance offsets: simulator link ``4560 + i`` (the autopilot listens, the
+SITL connects), ground station ``14550 + i`` and API ``14540 + i`` (the autopilot sends there).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import struct
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before pymavlink loads
+
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+__all__ = [
+    "mavlink",
+    "check_instance",
+    "sim_port",
+    "gcs_port",
+    "api_port",
+    "autopilot_sysid",
+    "SITL_COMPID",
+    "AUTOPILOT_COMPID",
+    "HOST",
+    "Endpoint",
+    "LinkCounters",
+    "connect",
+    "listen",
+    "odometry_msg",
+    "state_from_odometry",
+    "actuator_msg",
+    "forces_from_actuator",
+    "usec",
+]
+
+HOST = "127.0.0.1"
+SIM_PORT_BASE = 4560
+GCS_PORT_BASE = 14550
+API_PORT_BASE = 14540
+AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+SITL_COMPID = mavlink.MAV_COMP_ID_USER1
+#: HIL_ACTUATOR_CONTROLS.flags bit: the simulator advances only when these controls arrive.
+LOCKSTEP_FLAG = 1
+#: HIL_ACTUATOR_CONTROLS.controls index of each fan (normalized force, F / f_max).
+FAN_STARBOARD, FAN_PORT = 0, 1
+
+
+def check_instance(i: int) -> int:
+    """The vehicle instance, checked: ports and system id are offset by it."""
+    if isinstance(i, bool) or not isinstance(i, int) or not (0 <= i <= 99):
+        raise ValueError(f"instance={i!r} must be a whole number in [0, 99]")
+    return i
+
+
+def sim_port(i: int = 0) -> int:
+    return SIM_PORT_BASE + check_instance(i)
+
+
+def gcs_port(i: int = 0) -> int:
+    return GCS_PORT_BASE + check_instance(i)
+
+
+def api_port(i: int = 0) -> int:
+    return API_PORT_BASE + check_instance(i)
+
+
+def autopilot_sysid(i: int = 0) -> int:
+    return check_instance(i) + 1
+
+
+def usec(t_s: float) -> int:
+    """Simulated time in s -> MAVLink ``time_usec`` (integer microseconds, exact on the tick grid)."""
+    return int(round(t_s * 1e6))
+
+
+# ---------------------------------------------------------------------------- message mapping
+def odometry_msg(mav: "mavlink.MAVLink", time_usec: int, X) -> "mavlink.MAVLink_odometry_message":
+    """ODOMETRY for the Cartesian state ``X = (x, y, theta, xdot, ydot, thetadot)``.
+
+    Conversion at the boundary: theta becomes a yaw-only quaternion ``(cos(theta/2), 0, 0,
+    sin(theta/2))`` (w, x, y, z); positions and velocities go as float32 in LOCAL_NED.
+    """
+    x, y, th, xd, yd, thd = (float(v) for v in X)
+    q = (math.cos(0.5 * th), 0.0, 0.0, math.sin(0.5 * th))
+    nan21 = [math.nan] + [0.0] * 20  # covariance unknown (MAVLink: first element NaN)
+    return mav.odometry_encode(
+        time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+        x, y, 0.0, q, xd, yd, 0.0, 0.0, 0.0, thd, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100,
+    )
+
+
+def state_from_odometry(msg) -> np.ndarray:
+    """The Cartesian state carried by an ODOMETRY message (theta in (-pi, pi] from the quaternion).
+
+    Raises ValueError when a field is not finite or the quaternion is not yaw-only and unit.
+    """
+    w, qx, qy, qz = msg.q
+    vals = (msg.x, msg.y, msg.vx, msg.vy, msg.yawspeed, w, qz)
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError("ODOMETRY has a non-finite field")
+    if abs(qx) > 1e-3 or abs(qy) > 1e-3 or abs(w * w + qz * qz - 1.0) > 1e-3:
+        raise ValueError(f"ODOMETRY quaternion {tuple(msg.q)} is not a unit yaw-only rotation")
+    th = 2.0 * math.atan2(qz, w)
+    return np.array([msg.x, msg.y, math.atan2(math.sin(th), math.cos(th)), msg.vx, msg.vy, msg.yawspeed])
+
+
+def actuator_msg(mav, time_usec: int, forces, f_max: float, armed: bool, lockstep: bool):
+    """HIL_ACTUATOR_CONTROLS echoing ``time_usec``: ``controls[0] = Fs/Fmax``, ``controls[1] = Fp/Fmax``."""
+    controls = [0.0] * 16
+    controls[FAN_STARBOARD] = float(forces[0]) / f_max  # N -> normalized thrust in [0, 1]
+    controls[FAN_PORT] = float(forces[1]) / f_max
+    mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    return mav.hil_actuator_controls_encode(time_usec, controls, mode, LOCKSTEP_FLAG if lockstep else 0)
+
+
+def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
+    """``(forces in N, armed)`` from HIL_ACTUATOR_CONTROLS. Raises ValueError on non-finite controls."""
+    c = msg.controls
+    fs, fp = c[FAN_STARBOARD], c[FAN_PORT]
+    if not (math.isfinite(fs) and math.isfinite(fp)):
+        raise ValueError(f"HIL_ACTUATOR_CONTROLS has non-finite fan controls ({fs}, {fp})")
+    armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    return np.array([fs * f_max, fp * f_max]), armed  # normalized -> N
+
+
+# ---------------------------------------------------------------------------- the endpoint
+@dataclass
+class LinkCounters:
+    """What an endpoint dropped, by reason (each datagram counted once)."""
+
+    received: int = 0
+    sent: int = 0
+    malformed: int = 0
+    stale: int = 0
+    duplicate: int = 0
+    invalid: int = 0
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "sent": self.sent, "malformed": self.malformed,
+                "stale": self.stale, "duplicate": self.duplicate, "invalid": self.invalid}
+
+
+class Endpoint:
+    """A MAVLink 2 endpoint over one UDP socket on loopback.
+
+    ``listen(port)`` binds a port and answers whoever spoke last; ``connect(port)`` sends to a
+    fixed peer and receives the replies on the same socket. Parsing is robust: a datagram that
+    does not hold valid MAVLink is counted in ``counters.malformed`` and dropped. Every packet
+    sent or received is appended to the ``.tlog`` when one is given.
+    """
+
+    def __init__(self, *, sysid: int, compid: int, bind: tuple[str, int] | None = None,
+                 peer: tuple[str, int] | None = None, tlog: str | None = None):
+        if (bind is None) == (peer is None):
+            raise ValueError("an endpoint binds a port (listen) or sends to a peer (connect), not both")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if bind is not None:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind(bind)
+        else:
+            self.sock.bind((HOST, 0))
+        self.sock.setblocking(False)
+        self.peer = peer
+        self._learn_peer = peer is None
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.counters = LinkCounters()
+        self._tlog = open(tlog, "wb") if tlog else None
+
+    def _log(self, buf: bytes) -> None:
+        if self._tlog is not None:
+            # .tlog: 8-byte big-endian wall-clock microseconds, then the raw packet (MAVProxy's format)
+            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))
+
+    def send(self, msg) -> None:
+        if self.peer is None:
+            return  # nobody has spoken yet: nothing to answer (as pymavlink's udpin)
+        buf = msg.pack(self.mav)
+        try:
+            self.sock.sendto(buf, self.peer)
+            self.counters.sent += 1
+        except OSError:
+            pass  # the peer's port is closed (a process restarting): a lost datagram, not an error
+        self._log(buf)
+
+    def _reset_parser(self) -> None:
+        # A datagram carries whole packets: bytes left from a truncated one must not prefix the
+        # next datagram. (These are the parser's own fields, as its __init__ sets them.)
+        m = self.mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavlink.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+
+    def poll(self, timeout: float) -> list:
+        """Messages received within ``timeout`` s (returns once a datagram arrived and was read)."""
+        out = []
+        r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+        if not r:
+            return out
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from an earlier send: nothing to read
+                continue
+            self.counters.received += 1
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
+                msgs = []
+            leftover = len(self.mav.buf) > self.mav.buf_index
+            self._reset_parser()
+            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            if not good or len(good) != len(msgs) or leftover:
+                self.counters.malformed += 1
+            if good:
+                if self._learn_peer:
+                    self.peer = addr
+                self._log(data)
+                out.extend(good)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+
+def connect(peer_port: int, *, sysid: int, compid: int, tlog: str | None = None) -> Endpoint:
+    """An endpoint that sends to ``127.0.0.1:peer_port`` (and hears its replies)."""
+    return Endpoint(sysid=sysid, compid=compid, peer=(HOST, peer_port), tlog=tlog)
+
+
+def listen(port: int, *, sysid: int, compid: int, tlog: str | None = None) -> Endpoint:
+    """An endpoint bound to ``127.0.0.1:port`` that answers whoever spoke last."""
+    return Endpoint(sysid=sysid, compid=compid, bind=(HOST, port), tlog=tlog)

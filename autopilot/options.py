@@ -1,0 +1,100 @@
+"""The command-line options every flight process shares (``rhc-sim``, ``rhc-sitl``, ``rhc-autopilot``).
+
+One place parses them, so a scenario means the same thing to every process: a built-in example or
+a TOML file, with the explicitly given options layered on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+
+from .reference import reference_circle
+from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
+
+__all__ = ["add_flight_options", "resolve_spec", "finite_float", "positive_int", "floats"]
+
+
+def floats(n: int):
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {n} comma-separated numbers") from None
+        if len(values) != n:
+            raise argparse.ArgumentTypeError(f"{text!r} has {len(values)} numbers; {n} are needed")
+        if not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"{text!r} has a non-finite number")
+        return values
+
+    return parse
+
+
+def finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return v
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def add_flight_options(ap: argparse.ArgumentParser) -> None:
+    """The options every flight process shares (rhc-sim, rhc-sitl, rhc-autopilot)."""
+    ap.add_argument("--scenario", default="example2",
+                    help=f"{' | '.join(BUILTIN_SCENARIOS)} | FILE.toml (default example2)")
+    ap.add_argument("--controller", choices=("rhc", "lqr"), help="default rhc")
+    ap.add_argument("--model", choices=("ltv", "lti"), help="RHC prediction model (default ltv)")
+    ap.add_argument("--rho", type=finite_float, help="circle radius, m (default 2.0)")
+    ap.add_argument("--xi", type=finite_float, help="circle angular rate, rad/s (default 0.7)")
+    ap.add_argument("--beta0", type=finite_float, help="circle phase at t = 0, rad (default 0)")
+    ap.add_argument("--z0", type=floats(6), help="initial polar state r,beta,theta,rdot,betadot,thetadot")
+    ap.add_argument("--duration", type=finite_float, help="flight length, s (default 30)")
+    ap.add_argument("--tick", type=finite_float, help="control period, s (default 0.02)")
+    ap.add_argument("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
+    ap.add_argument("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
+    ap.add_argument("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
+
+
+def resolve_spec(args) -> ScenarioSpec:
+    """The scenario (built-in or file) with every explicitly given option applied on top.
+
+    Raises ValueError (naming the value and the rule) for anything the settings reject.
+    """
+    circle_kw = {k: getattr(args, k) for k in ("rho", "xi", "beta0") if getattr(args, k) is not None}
+    if args.scenario in BUILTIN_SCENARIOS:
+        spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
+    elif args.scenario.endswith(".toml"):
+        spec = load_scenario_file(args.scenario)
+        if circle_kw:
+            c = spec.scenario.circle
+            kw = {"rho": c.rho, "xi": c.xi, "beta0": c.beta0, **circle_kw}
+            spec = dataclasses.replace(
+                spec, scenario=dataclasses.replace(spec.scenario, circle=reference_circle(params=c.params, **kw)))
+    else:
+        raise ValueError(f"--scenario {args.scenario!r}: unknown; use {sorted(BUILTIN_SCENARIOS)} or a .toml file")
+    sc = spec.scenario
+    if args.z0 is not None or args.duration is not None:
+        sc = Scenario(sc.name, sc.circle, args.z0 if args.z0 is not None else sc.z0,
+                      args.duration if args.duration is not None else sc.duration_s)
+    st = spec.settings
+    overrides = {k: v for k, v in (("controller", args.controller), ("model", args.model), ("tick_s", args.tick),
+                                   ("horizon_s", args.horizon), ("dt_pred_s", args.dt_pred)) if v is not None}
+    if overrides:
+        st = dataclasses.replace(st, **overrides)
+    plant = spec.plant
+    if args.mass_scale is not None:
+        plant = dataclasses.replace(plant, mass_scale=args.mass_scale)
+    return ScenarioSpec(sc, st, plant)

@@ -1,0 +1,212 @@
+"""``rhc-sitl``: the plant as a process. Integrates the vehicle, talks MAVLink with the autopilot.
+
+Each tick the SITL sends ``ODOMETRY`` (``time_usec`` = simulated time) and applies the
+``HIL_ACTUATOR_CONTROLS`` that answer it. The simulator owns time:
+
+- ``--lockstep`` (default): time advances one tick only when the controls echoing the current
+  ``time_usec`` arrive; the state is re-sent every ``--resend`` s of wall time until they do, so
+  a lost datagram (either way) costs a resend, never a deadlock. Controls for an older
+  ``time_usec`` (a duplicate, or the answer to a resend) are dropped and counted.
+- ``--realtime``: one tick per ``tick / speed`` wall seconds, applying the newest controls; when
+  none arrived for 0.2 s of simulated time the fans are switched off (failsafe) and it says so.
+
+``--duration`` ends the flight; ``--json`` prints the plant part of the flight summary (true state
+at every integration step) as the last line of stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+
+import numpy as np
+
+from autopilot import link
+from autopilot.link import mavlink
+from autopilot.options import add_flight_options, finite_float, resolve_spec
+from autopilot.scenario import PlantSettings
+from autopilot.summary import merge, plant_fields
+
+from .plant import FanActuators, Plant
+
+__all__ = ["main", "build_parser", "SitlConfig"]
+
+#: Real-time failsafe: fans off after this much simulated time without actuator controls.
+ACTUATOR_TIMEOUT_S = 0.2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rhc-sitl", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_flight_options(ap)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="realtime", action="store_false", help="(default)")
+    mode.add_argument("--realtime", dest="realtime", action="store_true")
+    ap.set_defaults(realtime=False)
+    ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor (default 1)")
+    ap.add_argument("--instance", type=int, default=0, help="vehicle instance i: ports 4560+i, ... (default 0)")
+    ap.add_argument("--inertia-scale", type=finite_float, help="true inertia / nominal (default 1)")
+    ap.add_argument("--friction-scale", type=finite_float, help="true frictions / nominal (default 1)")
+    ap.add_argument("--dt-int", type=finite_float, help="integration step, s (default 0.001)")
+    ap.add_argument("--fan-lag", type=finite_float, default=0.0, help="fan time constant, s (default 0)")
+    ap.add_argument("--disturbance", type=finite_float, default=0.0,
+                    help="std of a random external force on the body, N, new every tick (default 0)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the disturbances (default 0)")
+    ap.add_argument("--resend", type=finite_float, default=0.02, help="lockstep resend period, wall s")
+    ap.add_argument("--link-timeout", type=finite_float, default=60.0,
+                    help="give up after this many wall seconds without controls (default 60)")
+    ap.add_argument("--json", action="store_true", help="print the plant part of the summary as JSON")
+    return ap
+
+
+class _Say:
+    """Events: to stderr and, as STATUSTEXT, to the autopilot's link."""
+
+    def __init__(self, ep: link.Endpoint):
+        self.ep = ep
+
+    def __call__(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        print(f"rhc-sitl: {text}", file=sys.stderr, flush=True)
+        self.ep.send(self.ep.mav.statustext_encode(severity, text[:50].encode()))
+
+
+def run(args) -> int:
+    spec = resolve_spec(args)
+    plant_kw = {k: v for k, v in (("inertia_scale", args.inertia_scale), ("friction_scale", args.friction_scale),
+                                  ("dt_int_s", args.dt_int)) if v is not None}
+    plant_settings = PlantSettings(**{**spec.plant.__dict__, **plant_kw})
+    if not (0.01 <= args.speed <= 1000.0):
+        raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
+    if not (0.001 <= args.resend <= 5.0):
+        raise ValueError(f"--resend {args.resend} s must lie in [0.001, 5] s")
+    if args.disturbance < 0.0 or args.disturbance > 10.0:
+        raise ValueError(f"--disturbance {args.disturbance} N must lie in [0, 10] N")
+    if args.link_timeout <= 0.0:
+        raise ValueError(f"--link-timeout {args.link_timeout} s must be > 0")
+    sc, st = spec.scenario, spec.settings
+    true_params = plant_settings.true_params(sc.params)
+    plant = Plant(true_params, sc.z0, plant_settings.dt_int_s)
+    fans = FanActuators(true_params, args.fan_lag)
+    tick = st.tick_s
+    n_sub = plant.substeps(tick)
+    n_ticks = int(round(sc.duration_s / tick))
+    rng = np.random.default_rng(args.seed)
+    i = args.instance
+    ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
+    say = _Say(ep)
+    stop = {"now": False}
+
+    def _stop(signum, frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    X_steps = np.empty((n_ticks * n_sub + 1, 6))
+    X_steps[0] = plant.X
+    applied = np.zeros((n_ticks, 2))
+    hb_next = 0.0
+    last_rx_wall = time.monotonic()
+    last_rx_sim = 0.0  # simulated time at which the newest controls arrived (real time)
+    failsafe = False
+    command, armed = np.zeros(2), False
+    counters = ep.counters
+    k = 0
+    wall0 = None
+    period = tick / args.speed
+    next_wall = time.monotonic()
+    send_at = 0.0
+    say(f"sitl up: {'real time x%g' % args.speed if args.realtime else 'lockstep'}, {n_ticks} ticks")
+    while k < n_ticks and not stop["now"]:
+        t_usec = link.usec(k * tick)
+        now = time.monotonic()
+        if now >= hb_next:
+            ep.send(ep.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                            mavlink.MAV_STATE_ACTIVE))
+            hb_next = now + 1.0
+        got = False
+        if not args.realtime:
+            if now >= send_at:
+                ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+                send_at = now + args.resend
+            msgs = ep.poll(min(send_at, hb_next) - time.monotonic())
+        else:
+            ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+            msgs = []
+            deadline = next_wall + period
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                msgs += ep.poll(remaining)
+            next_wall = deadline
+        newest = None
+        for m in msgs:
+            if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                continue
+            if m.time_usec > t_usec:
+                counters.invalid += 1  # controls for a time not simulated yet: a confused peer
+            elif not args.realtime and m.time_usec < t_usec:
+                counters.duplicate += 1  # the answer to a resend, or a duplicate datagram
+            elif newest is not None and m.time_usec <= newest.time_usec:
+                counters.stale += 1
+            else:
+                newest = m
+        if newest is not None:
+            try:
+                command, armed = link.forces_from_actuator(newest, true_params.f_max)
+            except ValueError:
+                counters.invalid += 1
+            else:
+                got = True
+                last_rx_wall = time.monotonic()
+                last_rx_sim = k * tick
+                if failsafe:
+                    failsafe = False
+                    say("actuator controls back: fans on")
+        if args.realtime:
+            if (k * tick - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
+                failsafe = True
+                say(f"failsafe: no actuator controls for {ACTUATOR_TIMEOUT_S:g} s: fans off",
+                    mavlink.MAV_SEVERITY_CRITICAL)
+            step = True
+        else:
+            step = got
+            if not got and time.monotonic() - last_rx_wall > args.link_timeout:
+                say(f"no controls for {args.link_timeout:g} s of wall time: giving up", mavlink.MAV_SEVERITY_CRITICAL)
+                break
+        if not step:
+            continue
+        if wall0 is None:
+            wall0 = time.monotonic()
+        cmd = np.zeros(2) if (failsafe or not armed) else command
+        applied[k] = fans.update(cmd, tick)
+        dist = rng.normal(0.0, args.disturbance, 2) if args.disturbance > 0.0 else (0.0, 0.0)
+        X_steps[1 + k * n_sub: 1 + (k + 1) * n_sub] = plant.advance(applied[k], tick, dist)
+        k += 1
+        send_at = 0.0  # lockstep: the next state goes out at once
+    wall = time.monotonic() - wall0 if wall0 is not None else 0.0
+    summary = merge(
+        {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
+        plant_fields(X_steps[: 1 + k * n_sub], applied[:k], true_params),
+        {"wall_s": wall, "link": counters.as_dict(), "mode": "realtime" if args.realtime else "lockstep"},
+    )
+    say(f"sitl done: {k} ticks")
+    ep.close()
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0 if k == n_ticks or stop["now"] else 3
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        link.check_instance(args.instance)
+        return run(args)
+    except ValueError as exc:
+        ap.error(str(exc))
