@@ -55,12 +55,42 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--fan-lag", type=finite_float, default=0.0, help="fan time constant, s (default 0)")
     ap.add_argument("--disturbance", type=finite_float, default=0.0,
                     help="std of a random external force on the body, N, new every tick (default 0)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the disturbances (default 0)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the disturbances and link faults (default 0)")
+    ap.add_argument("--loss", type=finite_float, default=0.0,
+                    help="drop this fraction of datagrams each way on the sim link (fault injection, seeded)")
     ap.add_argument("--resend", type=finite_float, default=0.02, help="lockstep resend period, wall s")
     ap.add_argument("--link-timeout", type=finite_float, default=60.0,
                     help="give up after this many wall seconds without controls (default 60)")
     ap.add_argument("--json", action="store_true", help="print the plant part of the summary as JSON")
     return ap
+
+
+class _LossyEndpoint:
+    """Fault injection: drops a seeded fraction of the datagrams sent and of those received."""
+
+    def __init__(self, ep: link.Endpoint, loss: float, rng: np.random.Generator):
+        self._ep, self._loss, self._rng = ep, loss, rng
+        self.mav, self.counters = ep.mav, ep.counters
+        self.dropped = 0
+
+    def send(self, msg) -> None:
+        if self._rng.random() < self._loss:
+            msg.pack(self.mav)  # the sequence number advances as if it had been sent
+            self.dropped += 1
+            return
+        self._ep.send(msg)
+
+    def poll(self, timeout: float) -> list:
+        kept = []
+        for m in self._ep.poll(timeout):
+            if self._rng.random() < self._loss:
+                self.dropped += 1
+            else:
+                kept.append(m)
+        return kept
+
+    def close(self) -> None:
+        self._ep.close()
 
 
 class _Say:
@@ -85,6 +115,8 @@ def run(args) -> int:
         raise ValueError(f"--resend {args.resend} s must lie in [0.001, 5] s")
     if args.disturbance < 0.0 or args.disturbance > 10.0:
         raise ValueError(f"--disturbance {args.disturbance} N must lie in [0, 10] N")
+    if not (0.0 <= args.loss < 1.0):
+        raise ValueError(f"--loss {args.loss} must lie in [0, 1)")
     if args.link_timeout <= 0.0:
         raise ValueError(f"--link-timeout {args.link_timeout} s must be > 0")
     sc, st = spec.scenario, spec.settings
@@ -97,6 +129,8 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     i = args.instance
     ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
+    if args.loss > 0.0:
+        ep = _LossyEndpoint(ep, args.loss, np.random.default_rng([args.seed, 1]))
     say = _Say(ep)
     stop = {"now": False}
 
@@ -113,6 +147,7 @@ def run(args) -> int:
     last_rx_wall = time.monotonic()
     last_rx_sim = 0.0  # simulated time at which the newest controls arrived (real time)
     failsafe = False
+    failsafes = []  # real time: when the fans were switched off, and how long after the last controls
     command, armed = np.zeros(2), False
     counters = ep.counters
     k = 0
@@ -167,10 +202,12 @@ def run(args) -> int:
                 last_rx_sim = k * tick
                 if failsafe:
                     failsafe = False
+                    failsafes[-1]["until_s"] = round(k * tick, 6)
                     say("actuator controls back: fans on")
         if args.realtime:
             if (k * tick - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
                 failsafe = True
+                failsafes.append({"t_s": round(k * tick, 6), "after_s": round(k * tick - last_rx_sim, 6)})
                 say(f"failsafe: no actuator controls for {ACTUATOR_TIMEOUT_S:g} s: fans off",
                     mavlink.MAV_SEVERITY_CRITICAL)
             step = True
@@ -193,7 +230,8 @@ def run(args) -> int:
     summary = merge(
         {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
         plant_fields(X_steps[: 1 + k * n_sub], applied[:k], true_params),
-        {"wall_s": wall, "link": counters.as_dict(), "mode": "realtime" if args.realtime else "lockstep"},
+        {"wall_s": wall, "link": {**counters.as_dict(), "injected_drops": getattr(ep, "dropped", 0)},
+         "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes},
     )
     say(f"sitl done: {k} ticks")
     ep.close()

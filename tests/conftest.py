@@ -28,3 +28,42 @@ def sim():
     def _run(*args, timeout=300):
         return summary_of(run_script("rhc-sim", *args, "--json", timeout=timeout))
     return _run
+
+
+class Procs:
+    """Processes a test starts; every one is ended by its PID when the test ends."""
+
+    def __init__(self):
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        p = subprocess.Popen([str(BIN / name), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+        self.procs.append(p)
+        return p
+
+    def finish(self, p: subprocess.Popen, timeout: float = 120) -> tuple[int, str, str]:
+        out, err = p.communicate(timeout=timeout)
+        return p.returncode, out, err
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, 9)
+                p.wait(timeout=10)
+            for f in (p.stdout, p.stderr):
+                if f:
+                    f.close()
+
+
+@pytest.fixture
+def procs():
+    ps = Procs()
+    try:
+        yield ps
+    finally:
+        ps.close()
+
+
+def last_json(text: str) -> dict:
+    return json.loads(text.strip().splitlines()[-1])

@@ -1,0 +1,151 @@
+"""rhc-sitl and rhc-autopilot as real processes over MAVLink on 127.0.0.1."""
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from .conftest import BIN, last_json
+
+TIMING = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms"}
+
+
+def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "example2"), tlog=None):
+    ap_args = [*scenario, "--instance", str(instance), "--duration", "30", "--json"]
+    if tlog:
+        ap_args += ["--tlog", str(tlog)]
+    ap = procs.start("rhc-autopilot", *ap_args)
+    sitl = procs.start("rhc-sitl", *scenario, "--instance", str(instance), "--json", *extra_sitl)
+    return ap, sitl
+
+
+def collect(procs, ap, sitl):
+    rc_s, out_s, err_s = procs.finish(sitl)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_s == 0, err_s
+    assert rc_a == 0, err_a
+    return last_json(out_s), last_json(out_a)
+
+
+def physical(d: dict) -> dict:
+    return {k: v for k, v in d.items() if k not in TIMING}
+
+
+def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path):
+    # two vehicles side by side (instances 1 and 2), the same scenario: the determinism check
+    a1, s1 = fly_pair(procs, 1, tlog=tmp_path / "v1.tlog")
+    a2, s2 = fly_pair(procs, 2)
+    plant1, track1 = collect(procs, a1, s1)
+    plant2, track2 = collect(procs, a2, s2)
+    ref = sim("--scenario", "example2")
+    assert plant1["ticks"] == track1["ticks"] == ref["ticks"] == 1500
+    for key in ("r_min", "radius_violation_m"):
+        assert abs(plant1[key] - ref[key]) <= 1e-4, key
+    assert abs(track1["cost"] - ref["cost"]) <= 1e-4
+    assert abs(track1["converged_s"] - ref["converged_s"]) <= ref["tick_s"] + 1e-9
+    assert track1["qp_failures"] == 0 and plant1["radius_violation_m"] <= 1e-3
+    # lockstep determinism: bit-identical apart from the timing fields
+    assert physical(plant1) == physical(plant2)
+    assert physical(track1) == physical(track2)
+    # the autopilot's .tlog is a MAVLink log pymavlink's mavlogdump reads
+    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "ODOMETRY", str(tmp_path / "v1.tlog")],
+                          capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0
+    assert dump.stdout.count("ODOMETRY") >= 1500
+
+
+def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs):
+    a1, s1 = fly_pair(procs, 3, "--duration", "8", scenario=("--scenario", "example1"))
+    a2, s2 = fly_pair(procs, 4, "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
+    plant1, _ = collect_sitl_only(procs, a1, s1)
+    plant2, _ = collect_sitl_only(procs, a2, s2)
+    assert plant2["link"]["injected_drops"] > 50
+    assert physical(plant1) == physical(plant2)
+
+
+def collect_sitl_only(procs, ap, sitl):
+    """The SITL ends at its own --duration; the autopilot (given 30 s) is stopped by SIGTERM."""
+    rc_s, out_s, err_s = procs.finish(sitl)
+    assert rc_s == 0, err_s
+    ap.send_signal(signal.SIGTERM)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_a == 0, err_a
+    return last_json(out_s), last_json(out_a)
+
+
+def test_realtime_flight_keeps_its_deadlines(procs):
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", "5", "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
+                       "--instance", "5", "--json")
+    plant, track = collect_sitl_only(procs, ap, sitl)
+    assert plant["ticks"] == 1000
+    assert plant["radius_violation_m"] <= 1e-3 and plant["force_violation_n"] == 0.0
+    assert track["ticks"] >= 950
+    assert track["deadline_misses"] <= 0.01 * track["ticks"]
+    assert set(track["jitter_ms"]) == {"p50", "p99", "max"}
+    assert track["jitter_ms"]["p50"] < 5.0  # a sanity bound, not a benchmark
+    assert plant["failsafes"] == []
+
+
+def test_autopilot_killed_in_real_time_then_restarted(procs):
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "26",
+                       "--instance", "6", "--json")
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6")
+    time.sleep(5.0)
+    os.kill(ap.pid, signal.SIGKILL)
+    ap.wait(timeout=10)
+    time.sleep(1.5)
+    ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6", "--json")
+    plant, track = collect_sitl_only(procs, ap2, sitl)
+    fs = plant["failsafes"]
+    assert len(fs) >= 1
+    # fans off within 0.2 s of simulated time (plus the tick that notices it)
+    assert fs[0]["after_s"] <= 0.2 + 0.02 + 1e-9
+    assert "until_s" in fs[0]  # the new autopilot's controls switched them back on
+    assert plant["radius_violation_m"] <= 1e-3
+    assert track["ticks"] > 500
+    assert track["final_error"] < 0.1  # tracking again
+
+
+def test_ground_station_sees_telemetry_and_arms(procs):
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14557", source_system=255, source_component=190)
+    try:
+        ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "7",
+                         "--start-disarmed")
+        sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", "7")
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        assert hb is not None and hb.get_srcSystem() == 8  # instance 7 -> system id 8
+        assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        pos = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
+        assert pos is not None and abs((pos.x ** 2 + pos.y ** 2) ** 0.5 - 3.0) < 0.5
+        for arm in (1, 0):
+            gcs.mav.command_long_send(8, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, 0, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+            assert ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+            assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+                if hb and bool(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == bool(arm):
+                    break
+            else:
+                pytest.fail(f"heartbeat never showed armed={arm}")
+        text = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=5)
+        assert text is not None
+    finally:
+        gcs.close()
+
+
+def test_bad_process_options_exit_2():
+    for name, args, message in (
+        ("rhc-sitl", ["--instance", "200"], "instance=200 must be a whole number in [0, 99]"),
+        ("rhc-sitl", ["--loss", "1.5"], "--loss 1.5 must lie in [0, 1)"),
+        ("rhc-autopilot", ["--speed", "0"], "--speed 0.0 must lie in [0.01, 1000]"),
+        ("rhc-autopilot", ["--xi", "0"], "xi=0 rad/s"),
+    ):
+        p = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, (name, p.stderr)
+        assert message in p.stderr, (name, p.stderr)
