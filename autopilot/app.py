@@ -10,8 +10,8 @@ sim link to a ``.tlog``.
   (the SITL re-sent it: our answer was lost) gets the cached answer again, so a resend never
   changes the flight. An older one is dropped and counted, except a jump back of more than 1 s,
   which is a restarted SITL: the controller starts a new flight.
-- ``--realtime``: a fixed-rate loop at the tick, taking the newest state; deadline accounting
-  (wake-up jitter p50/p99, ticks whose work overran the period). No new state for 5 ticks: the
+- ``--realtime``: a loop at the simulator's rate, answering each new state at once; deadline
+  accounting (arrival jitter p50/p99, answers later than a period). No new state for 5 ticks: the
   rest of the last plan is flown open-loop, then zero (the vehicle coasts to rest), and it says so.
 
 It stops on SIGINT/SIGTERM or after ``--duration`` s of simulated time; ``--json`` then prints the
@@ -264,39 +264,49 @@ class Autopilot:
             self._handle_gcs(self.gcs.poll(0.0))
 
     def run_realtime(self, stop) -> None:
+        """Real time: one control per simulator tick, each due within a tick of its state.
+
+        The loop runs at the simulator's rate (a state every ``tick / speed`` s, as PX4's
+        controllers run on sensor data): it answers each new state at once, so the controls
+        reach the SITL within the same tick. Deadline accounting: ``jitter`` is how far each
+        state's arrival strays from one period after the previous one; a deadline miss is an
+        answer sent more than a period after its state arrived. A period with no new state
+        counts toward the stale-link failsafe.
+        """
         period = self.settings.tick_s / self.args.speed
-        next_wake = time.monotonic() + period
+        last_arrival = None
+        waited_since = time.monotonic()
         missed = 0
         while not stop["now"] and not self.done():
-            # sleep to the tick (select on the sockets so that nothing queues up meanwhile)
             newest = None
-            while True:
-                remaining = next_wake - time.monotonic()
-                if remaining <= 0.0:
-                    break
-                for m in self.sim.poll(remaining):
-                    if m.get_type() == "ODOMETRY":
-                        if newest is not None and m.time_usec <= newest.time_usec:
-                            self.sim.counters.stale += 1
-                        newest = m if newest is None or m.time_usec > newest.time_usec else newest
-                    elif m.get_type() == "COMMAND_LONG":
-                        self._command(self.sim, m)
-            woke = time.monotonic()
-            self.jitter.append(woke - next_wake)
-            if newest is not None and (self.last_usec is None or newest.time_usec != self.last_usec):
-                self._answer(newest, woke)
+            for m in self.sim.poll(max(0.0, waited_since + period - time.monotonic())):
+                typ = m.get_type()
+                if typ == "ODOMETRY":
+                    if self.last_usec is not None and m.time_usec <= self.last_usec and (
+                            self.last_usec - m.time_usec <= RESTART_JUMP_S * 1e6):
+                        self.sim.counters.stale += 1  # an old or repeated state: drop
+                    elif newest is None or m.time_usec > newest.time_usec:
+                        newest = m
+                elif typ == "COMMAND_LONG":
+                    self._command(self.sim, m)
+            now = time.monotonic()
+            if newest is not None:
+                if last_arrival is not None:
+                    self.jitter.append(abs((now - last_arrival) - period))
+                last_arrival = now
+                self._answer(newest, now)
+                if time.monotonic() - now > period:
+                    self.deadline_misses += 1
                 missed = 0
-            elif self.last_state_t is not None:
-                missed += 1
-                if missed >= STALE_TICKS:
-                    self._open_loop(missed)
+                waited_since = now
+            elif now - waited_since >= period:
+                waited_since += period
+                if self.last_state_t is not None:
+                    missed += 1
+                    if missed >= STALE_TICKS:
+                        self._open_loop(missed)
             self._telemetry(time.monotonic())
             self._handle_gcs(self.gcs.poll(0.0))
-            if time.monotonic() - next_wake > period:
-                self.deadline_misses += 1
-            next_wake += period
-            if time.monotonic() > next_wake + 5 * period:  # far behind (suspended?): do not burst
-                next_wake = time.monotonic() + period
 
     def close(self) -> None:
         self.sim.close()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from .reference import ReferenceCircle
-from .vehicle import VehicleParams, polar_dynamics, polar_jacobian
+from .vehicle import VehicleParams, polar_rates_and_jacobian
 
 __all__ = ["rk4_step", "lti_model"]
 
@@ -49,22 +49,15 @@ def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, 
     ``dk_i = J_i (I + c_i h dk_{i-1})`` (and likewise for U), so ``Ad, Bd`` are the Jacobians of
     the very map the defects are computed with (a consistent discretization for SQP).
     """
-    f = polar_dynamics
-    k1 = f(Z, U, p)
-    A1, B1 = polar_jacobian(Z, U, p)
-    Z2 = Z + 0.5 * h * k1
-    k2 = f(Z2, U, p)
-    A2, B2 = polar_jacobian(Z2, U, p)
+    fj = polar_rates_and_jacobian
+    k1, A1, B1 = fj(Z, U, p)
+    k2, A2, B2 = fj(Z + 0.5 * h * k1, U, p)
     d2 = A2 + 0.5 * h * (A2 @ A1)
     e2 = B2 + 0.5 * h * (A2 @ B1)
-    Z3 = Z + 0.5 * h * k2
-    k3 = f(Z3, U, p)
-    A3, B3 = polar_jacobian(Z3, U, p)
+    k3, A3, B3 = fj(Z + 0.5 * h * k2, U, p)
     d3 = A3 + 0.5 * h * (A3 @ d2)
     e3 = B3 + 0.5 * h * (A3 @ e2)
-    Z4 = Z + h * k3
-    k4 = f(Z4, U, p)
-    A4, B4 = polar_jacobian(Z4, U, p)
+    k4, A4, B4 = fj(Z + h * k3, U, p)
     d4 = A4 + h * (A4 @ d3)
     e4 = B4 + h * (A4 @ e3)
     Z_next = Z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

@@ -34,6 +34,7 @@ __all__ = [
     "cartesian_dynamics",
     "polar_dynamics",
     "polar_jacobian",
+    "polar_rates_and_jacobian",
     "cartesian_to_polar",
     "polar_to_cartesian",
     "wrap_angle",
@@ -141,7 +142,26 @@ def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
 
 
 def polar_dynamics(Z, U, p: VehicleParams = MVWT) -> np.ndarray:
-    """Time derivative of the polar state, eq. 17.
+    """Time derivative of the polar state, eq. 17 (see :func:`polar_rates_and_jacobian`)."""
+    return polar_rates_and_jacobian(Z, U, p, jacobian=False)[0]
+
+
+def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobians ``(df/dZ, df/dU)`` of :func:`polar_dynamics`.
+
+    Returns arrays of shape ``(..., 6, 6)`` and ``(..., 6, 2)``. At a point of the reference
+    circle this is the ``(A, B)`` of eq. 20 (see :func:`autopilot.reference.linearize_polar`).
+    """
+    _, A, B = polar_rates_and_jacobian(Z, U, p)
+    return A, B
+
+
+def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = True):
+    """Eq. 17 and, optionally, its analytic Jacobians, sharing their common terms.
+
+    Returns ``(f, A, B)`` with ``f = dZ/dt`` of shape ``(..., 6)`` and ``A = df/dZ``, ``B = df/dU``
+    (``None`` when ``jacobian`` is False). The one place eq. 17 is written; the MPC evaluates it
+    for every node of the horizon four times a tick, so it avoids temporaries where it can.
 
     Notes
     -----
@@ -159,61 +179,47 @@ def polar_dynamics(Z, U, p: VehicleParams = MVWT) -> np.ndarray:
     U = np.asarray(U, dtype=float)
     r, b, th, rd, bd, thd = (Z[..., i] for i in range(6))
     fsum = U[..., 0] + U[..., 1]
-    fdiff = U[..., 0] - U[..., 1]
-    phi = th - b
-    return np.stack(
-        [
-            rd,
-            bd,
-            thd,
-            r * bd**2 + (-p.eta * rd + fsum * np.cos(phi)) / p.m,
-            (-p.eta * r * bd + fsum * np.sin(phi)) / (p.m * r) - 2.0 * rd * bd / r,
-            (-p.psi * thd + fdiff * p.r_J) / p.J,
-        ],
-        axis=-1,
-    )
-
-
-def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic Jacobians ``(df/dZ, df/dU)`` of :func:`polar_dynamics`.
-
-    Returns arrays of shape ``(..., 6, 6)`` and ``(..., 6, 2)``. At a point of the reference
-    circle this is the ``(A, B)`` of eq. 20 (see :func:`autopilot.reference.linearize_polar`).
-    """
-    Z = np.asarray(Z, dtype=float)
-    U = np.asarray(U, dtype=float)
-    r, b, th, rd, bd = (Z[..., i] for i in range(5))
-    fsum = U[..., 0] + U[..., 1]
     phi = th - b
     c, s = np.cos(phi), np.sin(phi)
+    inv_m, inv_r = 1.0 / p.m, 1.0 / r
+    fc_m, fs_m = fsum * c * inv_m, fsum * s * inv_m
     shape = np.broadcast_shapes(Z.shape[:-1], U.shape[:-1])
-    # Constant entries come from a template; the state-dependent ones are filled in below
-    # (one numpy operation per entry: this runs for every node of the horizon every tick).
-    A = np.empty(shape + (6, 6))
-    A[...] = _jacobian_template(p)[0]
-    B = np.empty(shape + (6, 2))
-    B[...] = _jacobian_template(p)[1]
-    fs_m = fsum * s / p.m
-    fc_mr = fsum * c / (p.m * r)
+    f = np.empty(shape + (6,))
+    f[..., 0] = rd
+    f[..., 1] = bd
+    f[..., 2] = thd
     # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m
-    A[..., 3, 0] = bd**2
+    f[..., 3] = r * bd * bd - p.eta * inv_m * rd + fc_m
+    # bddot = (-eta r bd + F sin(th - b)) / (m r) - 2 rd bd / r
+    f[..., 4] = -p.eta * inv_m * bd + (fs_m - 2.0 * rd * bd) * inv_r
+    # thddot = (-psi thd + (Fs - Fp) r_J) / J
+    f[..., 5] = (-p.psi * thd + (U[..., 0] - U[..., 1]) * p.r_J) / p.J
+    if not jacobian:
+        return f, None, None
+    # Constant entries come from a template; the state-dependent ones are filled in below.
+    A0, B0 = _jacobian_template(p)
+    A = np.empty(shape + (6, 6))
+    A[...] = A0
+    B = np.empty(shape + (6, 2))
+    B[...] = B0
+    fc_mr = fc_m * inv_r
+    A[..., 3, 0] = bd * bd
     A[..., 3, 1] = fs_m
     A[..., 3, 2] = -fs_m
     A[..., 3, 4] = 2.0 * r * bd
-    B[..., 3, 0] = B[..., 3, 1] = c / p.m
-    # bddot = -eta bd / m + F sin(th - b) / (m r) - 2 rd bd / r
-    A[..., 4, 0] = (2.0 * rd * bd - fs_m) / r**2
+    B[..., 3, 0] = B[..., 3, 1] = c * inv_m
+    A[..., 4, 0] = (2.0 * rd * bd - fs_m) * inv_r * inv_r
     A[..., 4, 1] = -fc_mr
     A[..., 4, 2] = fc_mr
-    A[..., 4, 3] = -2.0 * bd / r
-    A[..., 4, 4] = -p.eta / p.m - 2.0 * rd / r
-    B[..., 4, 0] = B[..., 4, 1] = s / (p.m * r)
-    return A, B
+    A[..., 4, 3] = -2.0 * bd * inv_r
+    A[..., 4, 4] = -p.eta * inv_m - 2.0 * rd * inv_r
+    B[..., 4, 0] = B[..., 4, 1] = s * inv_m * inv_r
+    return f, A, B
 
 
 @functools.lru_cache(maxsize=16)
 def _jacobian_template(p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-    """The state-independent entries of :func:`polar_jacobian`."""
+    """The state-independent entries of :func:`polar_rates_and_jacobian`'s Jacobians."""
     A = np.zeros((6, 6))
     B = np.zeros((6, 2))
     A[0, 3] = A[1, 4] = A[2, 5] = 1.0

@@ -112,6 +112,38 @@ def bench_python_control(n_pred: int = 30) -> dict:
     }
 
 
+def _bin(name: str) -> str:
+    import os
+
+    return os.path.join(os.path.dirname(sys.executable), name)
+
+
+def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0) -> dict:
+    """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip."""
+    import subprocess
+
+    mode = ["--realtime"] if realtime else []
+    common = ["--scenario", "example2", "--controller", controller, "--instance", str(instance), *mode]
+    t0 = time.perf_counter()
+    ap = subprocess.Popen([_bin("rhc-autopilot"), *common, "--json"], stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        while "autopilot up" not in ap.stderr.readline():
+            pass
+        ap_start = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        sitl = subprocess.run([_bin("rhc-sitl"), *common, "--duration", str(duration), "--json"],
+                              capture_output=True, text=True, timeout=600)
+        sitl_total = time.perf_counter() - t1
+    finally:
+        ap.terminate()
+        ap.wait(timeout=30)
+    s = json.loads(sitl.stdout.strip().splitlines()[-1])
+    return {"controller": controller, "mode": "realtime" if realtime else "lockstep", "duration_s": duration,
+            "wall_s": s["wall_s"], "speed": duration / s["wall_s"], "autopilot_startup_s": ap_start,
+            "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -136,6 +168,21 @@ def main(argv=None) -> int:
         print(f"  python-control solve_ocp: {r['python_control_ms']:9.2f} ms   objective {r['python_control_objective']:.6f}"
               f"   success={r['python_control_success']} ({r['python_control_message']})")
         print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
+    print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz), best of 3 lockstep runs:")
+    results["two_process"] = []
+    for controller in ("rhc", "lqr"):
+        runs = [bench_two_process(controller, 20 + k) for k in range(3)]
+        r = max(runs, key=lambda x: x["speed"])
+        results["two_process"].append({**r, "speeds": [x["speed"] for x in runs]})
+        print(f"  lockstep {controller}: 30 s flown in {r['wall_s']:.2f} s = {r['speed']:.1f}x real time "
+              f"(runs: {', '.join(f'{x:.1f}x' for x in results['two_process'][-1]['speeds'])}); "
+              f"round trip p50 {r['round_trip_ms']['p50']:.3f} ms, p99 {r['round_trip_ms']['p99']:.3f} ms; "
+              f"start-up: autopilot {r['autopilot_startup_s']:.2f} s, sitl start+exit {r['sitl_startup_and_exit_s']:.2f} s")
+        sys.stdout.flush()
+    r = bench_two_process("rhc", 24, realtime=True, duration=10.0)
+    results["two_process"].append(r)
+    print(f"  real time rhc (10 s): state-to-controls round trip p50 {r['round_trip_ms']['p50']:.3f} ms, "
+          f"p99 {r['round_trip_ms']['p99']:.3f} ms")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

@@ -29,7 +29,7 @@ from autopilot import link
 from autopilot.link import mavlink
 from autopilot.options import add_flight_options, finite_float, resolve_spec
 from autopilot.scenario import PlantSettings
-from autopilot.summary import merge, plant_fields
+from autopilot.summary import compute_stats, merge, plant_fields
 
 from .plant import FanActuators, Plant
 
@@ -155,6 +155,8 @@ def run(args) -> int:
     period = tick / args.speed
     next_wall = time.monotonic()
     send_at = 0.0
+    first_sent = 0.0
+    round_trips = []  # wall s from a state's first send to the controls answering it
     say(f"sitl up: {'real time x%g' % args.speed if args.realtime else 'lockstep'}, {n_ticks} ticks")
     while k < n_ticks and not stop["now"]:
         t_usec = link.usec(k * tick)
@@ -167,17 +169,22 @@ def run(args) -> int:
         if not args.realtime:
             if now >= send_at:
                 ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+                first_sent = first_sent if send_at else now  # send_at == 0: first send of this tick
                 send_at = now + args.resend
             msgs = ep.poll(min(send_at, hb_next) - time.monotonic())
         else:
             ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+            first_sent = time.monotonic()
             msgs = []
             deadline = next_wall + period
             while True:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     break
-                msgs += ep.poll(remaining)
+                batch = ep.poll(remaining)
+                if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_usec for m in batch):
+                    round_trips.append(time.monotonic() - first_sent)
+                msgs += batch
             next_wall = deadline
         newest = None
         for m in msgs:
@@ -199,6 +206,8 @@ def run(args) -> int:
             else:
                 got = True
                 last_rx_wall = time.monotonic()
+                if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
+                    round_trips.append(last_rx_wall - first_sent)
                 last_rx_sim = k * tick
                 if failsafe:
                     failsafe = False
@@ -231,7 +240,8 @@ def run(args) -> int:
         {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
         plant_fields(X_steps[: 1 + k * n_sub], applied[:k], true_params),
         {"wall_s": wall, "link": {**counters.as_dict(), "injected_drops": getattr(ep, "dropped", 0)},
-         "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes},
+         "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes,
+         "round_trip_ms": compute_stats(round_trips)},
     )
     say(f"sitl done: {k} ticks")
     ep.close()

@@ -10,7 +10,7 @@ from pymavlink import mavutil
 
 from .conftest import BIN, last_json
 
-TIMING = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms"}
+TIMING = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
 
 
 def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "example2"), tlog=None):
@@ -112,29 +112,43 @@ def test_autopilot_killed_in_real_time_then_restarted(procs):
 
 def test_ground_station_sees_telemetry_and_arms(procs):
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14557", source_system=255, source_component=190)
+    texts = []
+
+    def wait_for(pred, timeout=10.0):
+        """Read every message (keeping the STATUSTEXTs) until one satisfies pred."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(blocking=True, timeout=0.5)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            if pred(m):
+                return m
+        pytest.fail("expected message never came")
+
     try:
-        ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "7",
-                         "--start-disarmed")
-        sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", "7")
-        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
-        assert hb is not None and hb.get_srcSystem() == 8  # instance 7 -> system id 8
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "7", "--start-disarmed")
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", "7")
+        hb = wait_for(lambda m: m.get_type() == "HEARTBEAT")
+        assert hb.get_srcSystem() == 8  # instance 7 -> system id 8
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        pos = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10)
-        assert pos is not None and abs((pos.x ** 2 + pos.y ** 2) ** 0.5 - 3.0) < 0.5
+        pos = wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED")
+        assert abs((pos.x ** 2 + pos.y ** 2) ** 0.5 - 3.0) < 0.5  # Example 1 starts at r = 3 m
+        wait_for(lambda m: m.get_type() == "ATTITUDE")
+        wait_for(lambda m: m.get_type() == "SYS_STATUS")
         for arm in (1, 0):
             gcs.mav.command_long_send(8, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, 0, 0, 0, 0, 0)
-            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
-            assert ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+            ack = wait_for(lambda m: m.get_type() == "COMMAND_ACK")
+            assert ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
             assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline:
-                hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
-                if hb and bool(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == bool(arm):
-                    break
-            else:
-                pytest.fail(f"heartbeat never showed armed={arm}")
-        text = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=5)
-        assert text is not None
+            wait_for(lambda m: m.get_type() == "HEARTBEAT"
+                     and bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == bool(arm))
+        assert "armed" in texts and "disarmed" in texts
+        # anything but arm/disarm is refused, with an ACK that says so
+        gcs.mav.command_long_send(8, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = wait_for(lambda m: m.get_type() == "COMMAND_ACK")
+        assert ack.result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
     finally:
         gcs.close()
 
