@@ -163,3 +163,18 @@ def test_bad_process_options_exit_2():
         p = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=60)
         assert p.returncode == 2, (name, p.stderr)
         assert message in p.stderr, (name, p.stderr)
+
+
+def test_sitl_restart_starts_a_new_flight_without_restarting_the_autopilot(procs):
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", "8", "--json")
+    first = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "8", "--duration", "4", "--json")
+    rc, out, err = procs.finish(first)
+    assert rc == 0 and last_json(out)["ticks"] == 200, err
+    second = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "8", "--duration", "3", "--json")
+    rc, out, err = procs.finish(second)
+    assert rc == 0 and last_json(out)["ticks"] == 150, err
+    ap.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0
+    assert "sitl restarted: new flight" in err
+    assert last_json(out)["ticks"] == 150  # the summary is the new flight's
