@@ -13,12 +13,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# Until the two-process flight stack exists: the paper's Example 2, clipped LQR then RHC.
+# The whole stack as separate processes (SITL, autopilot, recorder) flying Example 2, recorded.
 demo: $(STAMP)
-	@echo "== Example 2, LQR with clipped forces (the paper's failure) =="
-	$(BIN)/rhc-sim --scenario example2 --controller lqr --plot out/figures
-	@echo "== Example 2, receding-horizon controller (LTV, OSQP) =="
-	$(BIN)/rhc-sim --scenario example2 --controller rhc --plot out/figures
+	$(BIN)/rhc-ground demo --scenario example2 --out out/flight.rrd
+	$(BIN)/rhc-ground plot out/flight.rrd --out out/figures
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -31,7 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import link
+from .commands import CommandError, circle_reply, parse_circle, parse_controller, parse_empty
 from .control import make_controller
+from .telemetry import encode, telemetry_sample
 from .link import mavlink
 from .options import add_flight_options, finite_float, resolve_spec
 from .summary import merge, tracking_fields
@@ -61,6 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--time-budget", type=finite_float, help="QP time budget, s (real time default: tick / 2)")
     ap.add_argument("--json", action="store_true", help="print the tracking part of the summary as JSON")
+    z = ap.add_argument_group("Zenoh (ground station commands and telemetry)")
+    z.add_argument("--vehicle", help="vehicle id in the keys rhc/<id>/... (default: the instance number)")
+    z.add_argument("--zenoh-mode", default="peer", choices=("peer", "client", "router"))
+    z.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="listen endpoint (repeatable; default tcp/127.0.0.1:7447+i)")
+    z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="connect endpoint (repeatable)")
+    z.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (router, TLS, auth)")
+    z.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (MAVLink only)")
     return ap
 
 
@@ -96,6 +106,17 @@ class Autopilot:
         self.sim = link.listen(link.sim_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID, tlog=args.tlog)
         self.gcs = link.connect(link.gcs_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID)
         self.armed = not args.start_disarmed
+        self.vehicle = args.vehicle if args.vehicle is not None else str(i)
+        self.bus = None
+        if not args.no_zenoh:
+            from .bus import VehicleBus, default_endpoint, session_config
+
+            listen = args.zenoh_listen if args.zenoh_listen is not None else (
+                None if args.zenoh_config else [default_endpoint(i)])
+            self.bus = VehicleBus(self.vehicle, session_config(mode=args.zenoh_mode, listen=listen,
+                                                               connect=args.zenoh_connect,
+                                                               config_file=args.zenoh_config))
+        self.commands = {"accepted": 0, "rejected": 0}
         self._new_flight()
         self.deadline_misses = 0
         self.jitter: list[float] = []
@@ -152,6 +173,57 @@ class Autopilot:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         ep.send(ep.mav.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
 
+    def _service_commands(self) -> None:
+        """Zenoh commands: validated here, applied from the next tick on, each answered once."""
+        if self.bus is None:
+            return
+        tick = self.settings.tick_s
+        t_next = (self.last_state_t + tick) if self.last_state_t is not None else 0.0
+        for name, query in self.bus.poll():
+            payload = self.bus.payload(query)
+            try:
+                if name == "circle":
+                    new = parse_circle(payload, self.circle, t_next)
+                    self.circle = new
+                    self.ctrl.set_reference(new)
+                    body = circle_reply(new, t_next)
+                    self.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
+                elif name == "controller":
+                    controller, model = parse_controller(payload)
+                    st = dataclasses.replace(self.settings, controller=controller,
+                                             model=model or self.settings.model)
+                    self.ctrl = make_controller(self.circle, st)
+                    self.settings = st
+                    body = {"controller": st.controller, "model": st.model}
+                    self.say(f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else ""))
+                elif name in ("arm", "disarm"):
+                    parse_empty(payload, f"cmd/{name}")
+                    arm = name == "arm"
+                    if arm != self.armed:
+                        self.armed = arm
+                        self.say("armed" if arm else "disarmed")
+                    body = {"armed": self.armed}
+                else:  # status
+                    body = self.status()
+            except CommandError as exc:
+                self.commands["rejected"] += 1
+                self.bus.reject(query, str(exc))
+                continue
+            except Exception as exc:  # a command must never take the autopilot down
+                self.commands["rejected"] += 1
+                self.bus.reject(query, f"cmd/{name}: internal error: {exc}")
+                continue
+            if name != "status":
+                self.commands["accepted"] += 1
+            self.bus.accept(query, body)
+
+    def status(self) -> dict:
+        c = self.circle
+        return {"vehicle": self.vehicle, "armed": self.armed, "controller": self.settings.controller,
+                "model": self.settings.model, "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0},
+                "t_s": self.last_state_t, "mode": self.last_out.mode if self.last_out is not None else None,
+                "ticks": len(self.rec.t), "realtime": bool(self.args.realtime)}
+
     def _handle_gcs(self, msgs) -> None:
         for m in msgs:
             if m.get_type() == "COMMAND_LONG" and m.target_system in (0, self.sim.mav.srcSystem):
@@ -204,6 +276,10 @@ class Autopilot:
         r.circles.append(self.circle)
         r.qp_failures += int(out.qp_failed)
         r.wall.append(wall_now)
+        if self.bus is not None:
+            st = self.settings
+            self.bus.publish(encode(telemetry_sample(t, X, Z, self.circle, forces, out, compute, self.armed,
+                                                     st.controller, st.model)))
 
     def _open_loop(self, n_missed: int) -> None:
         """Stale state in real time: the rest of the last plan, then zero."""
@@ -228,7 +304,7 @@ class Autopilot:
             return merge(head, {"wall_s": 0.0})
         track = tracking_fields(r.t, np.array(r.Z), np.array(r.raw), r.circles, self.ctrl.Q, self.ctrl.R,
                                 st.tick_s, r.compute, qp_failures=r.qp_failures, deadline_misses=self.deadline_misses)
-        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict()}
+        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict(), "commands": dict(self.commands)}
         if self.args.realtime and self.jitter:
             j = np.array(self.jitter) * 1e3
             extra["jitter_ms"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
@@ -254,6 +330,7 @@ class Autopilot:
                 if now - quiet_since > LINGER_S:
                     break
             self._telemetry(now)
+            self._service_commands()
             for m in self.sim.poll(0.05):
                 typ = m.get_type()
                 if typ == "ODOMETRY":
@@ -306,11 +383,14 @@ class Autopilot:
                     if missed >= STALE_TICKS:
                         self._open_loop(missed)
             self._telemetry(time.monotonic())
+            self._service_commands()
             self._handle_gcs(self.gcs.poll(0.0))
 
     def close(self) -> None:
         self.sim.close()
         self.gcs.close()
+        if self.bus is not None:
+            self.bus.close()
 
 
 def main(argv=None) -> int:

@@ -1,13 +1,8 @@
-"""`rhc-ground` / `python -m ground`: not built yet (see the open issues)."""
+"""``rhc-ground`` / ``python -m ground``: see :mod:`ground.cli`."""
 
 import sys
 
-
-def main(argv=None) -> int:
-    print("rhc-ground: not yet: this process is built by a later issue; use rhc-sim for one-process flights",
-          file=sys.stderr)
-    return 1
-
+from ground.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,0 +1,128 @@
+"""The Zenoh contract between the ground station and the autopilots (boundary, not pure).
+
+Keys per vehicle ``rhc/<id>/...`` (one source of truth, :func:`keys`):
+
+- queryables ``cmd/circle``, ``cmd/arm``, ``cmd/disarm``, ``cmd/controller``, ``status``: each
+  answered with what was accepted (JSON) or ``reply_err`` with the reason (JSON ``{"error": ...}``);
+- publisher ``telemetry``: one sample per tick (schema: :mod:`autopilot.telemetry`);
+- liveliness token ``alive``.
+
+Sessions default to embedded peers on loopback: peer mode, no router, multicast scouting off;
+the autopilot listens on ``tcp/127.0.0.1:7447 + i``, the ground station connects. Mode,
+endpoints, or a whole Zenoh config file (JSON5: a router, TLS, user/password) are configuration.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "VehicleBus", "ZENOH_PORT_BASE"]
+
+ZENOH_PORT_BASE = 7447
+COMMANDS = ("circle", "arm", "disarm", "controller")
+
+
+@dataclass(frozen=True)
+class VehicleKeys:
+    vehicle: str
+
+    def cmd(self, name: str) -> str:
+        return f"rhc/{self.vehicle}/cmd/{name}"
+
+    @property
+    def telemetry(self) -> str:
+        return f"rhc/{self.vehicle}/telemetry"
+
+    @property
+    def alive(self) -> str:
+        return f"rhc/{self.vehicle}/alive"
+
+    @property
+    def status(self) -> str:
+        return f"rhc/{self.vehicle}/status"
+
+
+def keys(vehicle: str) -> VehicleKeys:
+    v = str(vehicle)
+    if not v or any(ch in v for ch in "/*$?#") or len(v) > 64:
+        raise ValueError(f"vehicle id {v!r} must be 1-64 characters with no '/', '*', '$', '?', '#'")
+    return VehicleKeys(v)
+
+
+def default_endpoint(instance: int) -> str:
+    return f"tcp/127.0.0.1:{ZENOH_PORT_BASE + instance}"
+
+
+def session_config(*, mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,
+                   config_file: str | None = None) -> zenoh.Config:
+    """A Zenoh config: the embedded loopback default, or a file, with the given endpoints on top."""
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh config file {config_file!r} does not exist")
+        cfg = zenoh.Config.from_file(str(path))
+    else:
+        cfg = zenoh.Config()
+        cfg.insert_json5("scouting/multicast/enabled", "false")  # loopback only: no multicast discovery
+    if mode not in ("peer", "client", "router"):
+        raise ValueError(f"zenoh mode {mode!r} must be peer, client or router")
+    cfg.insert_json5("mode", json.dumps(mode))
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect is not None:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+class VehicleBus:
+    """The autopilot's side: queryables polled by the control loop, telemetry, liveliness.
+
+    Queries are not answered from Zenoh's threads: ``poll`` hands them to the control loop, which
+    validates and applies each at the next tick and answers with ``accept`` or ``reject``.
+    """
+
+    def __init__(self, vehicle: str, cfg: zenoh.Config):
+        self.keys = keys(vehicle)
+        self.session = zenoh.open(cfg)
+        self._queryables = {name: self.session.declare_queryable(self.keys.cmd(name)) for name in COMMANDS}
+        self._queryables["status"] = self.session.declare_queryable(self.keys.status)
+        self._pub = self.session.declare_publisher(self.keys.telemetry, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._token = self.session.liveliness().declare_token(self.keys.alive)  # kept: dropped = undeclared
+
+    def poll(self) -> list:
+        """``[(name, query), ...]`` received since the last call (never blocks)."""
+        out = []
+        for name, q in self._queryables.items():
+            while True:
+                query = q.try_recv()
+                if query is None:
+                    break
+                out.append((name, query))
+        return out
+
+    @staticmethod
+    def payload(query) -> bytes:
+        return query.payload.to_bytes() if query.payload is not None else b""
+
+    @staticmethod
+    def accept(query, body: dict) -> None:
+        with query:  # leaving the block finalizes the query (the asker stops waiting)
+            query.reply(query.key_expr, json.dumps(body))
+
+    @staticmethod
+    def reject(query, reason: str) -> None:
+        with query:
+            query.reply_err(json.dumps({"error": reason}))
+
+    def publish(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def close(self) -> None:
+        try:
+            self._token.undeclare()
+        finally:
+            self.session.close()

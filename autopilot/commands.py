@@ -1,0 +1,110 @@
+"""Ground-station commands: their schemas and validation (pure; the Zenoh shell calls these).
+
+Every command payload is JSON. A command is either accepted (the returned object says what was
+accepted) or rejected with a :class:`CommandError` whose message names the field, the value and
+the rule; a rejected command changes nothing.
+
+- ``cmd/circle``: ``{"rho": m, "xi": rad/s, "beta0": rad (optional)}``. Without ``beta0`` the new
+  circle keeps the current reference's phase at the time it takes effect (no jump of the
+  reference point); with it, ``beta0`` is the phase at ``t = 0`` as in eq. 19.
+- ``cmd/controller``: ``{"controller": "rhc" | "lqr", "model": "ltv" | "lti" (optional)}``.
+- ``cmd/arm``, ``cmd/disarm``: empty payload or ``{}``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from .reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
+
+__all__ = ["CommandError", "parse_circle", "parse_controller", "parse_empty", "circle_reply", "MAX_PAYLOAD"]
+
+#: Largest command payload accepted, bytes.
+MAX_PAYLOAD = 4096
+
+
+class CommandError(ValueError):
+    """A rejected command; the message is the reason sent back to the ground station."""
+
+
+class _Command(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class _Circle(_Command):
+    rho: float
+    xi: float
+    beta0: float | None = None
+
+
+class _Controller(_Command):
+    controller: Literal["rhc", "lqr"]
+    model: Literal["ltv", "lti"] | None = None
+
+
+def _load(payload: bytes | None, what: str) -> dict:
+    if payload is None or len(payload) == 0:
+        raise CommandError(f"{what}: empty payload; expected a JSON object")
+    if len(payload) > MAX_PAYLOAD:
+        raise CommandError(f"{what}: payload of {len(payload)} bytes exceeds the limit of {MAX_PAYLOAD}")
+    try:
+        # NaN and Infinity are not JSON; Python's parser would accept them, so refuse them here
+        data = json.loads(payload, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not JSON")))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CommandError(f"{what}: malformed JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise CommandError(f"{what}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _validate(model, data: dict, what: str):
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        field = ".".join(str(p) for p in e["loc"]) or "(payload)"
+        raise CommandError(f"{what}: {field}: {e['msg']} (got {e.get('input')!r})") from None
+
+
+def parse_circle(payload: bytes | None, current: ReferenceCircle, t_now: float,
+                 margin: float = DEFAULT_TRIM_MARGIN) -> ReferenceCircle:
+    """The circle a ``cmd/circle`` payload asks for, checked for feasibility (eq. 19 rules)."""
+    c = _validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle")
+    for name in ("rho", "xi", "beta0"):
+        v = getattr(c, name)
+        if v is not None and not math.isfinite(v):
+            raise CommandError(f"cmd/circle: {name}={v} is not finite")
+    try:
+        if c.beta0 is None:
+            # keep the reference point where it is: same phase at t_now
+            beta_now = current.beta0 + current.xi * t_now
+            new = ReferenceCircle(c.rho, c.xi, 0.0, current.params).with_phase_at(t_now, beta_now)
+        else:
+            new = ReferenceCircle(c.rho, c.xi, c.beta0, current.params)
+        return check_reference(new, margin)
+    except InfeasibleReference as exc:
+        raise CommandError(f"cmd/circle: {exc}") from None
+
+
+def parse_controller(payload: bytes | None) -> tuple[str, str | None]:
+    c = _validate(_Controller, _load(payload, "cmd/controller"), "cmd/controller")
+    return c.controller, c.model
+
+
+def parse_empty(payload: bytes | None, what: str) -> None:
+    """Arm/disarm take no arguments: an empty payload or ``{}``."""
+    if payload is None or len(payload) == 0:
+        return
+    data = _load(payload, what)
+    if data:
+        raise CommandError(f"{what}: takes no fields, got {sorted(data)}")
+
+
+def circle_reply(c: ReferenceCircle, t_effective: float) -> dict:
+    fs, fp = c.trim_forces
+    return {"rho": c.rho, "xi": c.xi, "beta0": c.beta0, "theta0": c.theta0, "alpha0": c.alpha0,
+            "trim_forces_n": [fs, fp], "effective_from_s": t_effective}

@@ -1,0 +1,80 @@
+"""The telemetry sample the autopilot publishes every tick (``rhc/<id>/telemetry``): one schema.
+
+JSON object, units in the names, frames as on the MAVLink link (the paper's x, y, theta):
+
+=================  ======================================================================
+``t_s``            simulated time of the state, s
+``X``              Cartesian state (x m, y m, theta rad, xdot m/s, ydot m/s, thetadot rad/s)
+``Z``              polar state (r m, beta rad, theta rad, rdot m/s, betadot rad/s, thetadot rad/s)
+``Z_ref``          reference polar state at ``t_s``
+``X_ref``          reference Cartesian state at ``t_s``
+``forces_n``       fan forces commanded this tick (Fs, Fp), N (zero when disarmed)
+``trim_n``         trim forces of the reference (F_sr, F_pr), N
+``circle``         the reference: rho m, xi rad/s, beta0 rad
+``compute_ms``     controller time, state in to command out, ms
+``mode``           ``rhc`` | ``lqr`` | ``fallback_plan`` | ``fallback_lqr`` | ``open_loop``
+``qp_status``      OSQP's status (RHC) or null
+``slack_m``        largest floor slack of the plan, m
+``plan_xy``        predicted path, [[x, y], ...] (RHC) or []
+``armed``          bool
+``controller``     ``rhc`` | ``lqr``;  ``model``: ``ltv`` | ``lti``
+=================  ======================================================================
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .reference import ReferenceCircle
+from .vehicle import polar_to_cartesian
+
+__all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "encode", "decode"]
+
+TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "circle", "compute_ms", "mode",
+                    "qp_status", "slack_m", "plan_xy", "armed", "controller", "model")
+
+
+def _r(a, nd: int = 7) -> list:
+    return [round(float(v), nd) for v in np.ravel(a)]
+
+
+def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
+                     armed: bool, controller: str, model: str) -> dict:
+    """One sample; ``out`` is the controller's :class:`~autopilot.control.ControlOutput` (or None)."""
+    Zr = circle.state(t)
+    plan = []
+    if out is not None and out.plan is not None:
+        P = polar_to_cartesian(out.plan)
+        plan = [[round(float(x), 5), round(float(y), 5)] for x, y in P[:, :2]]
+    return {
+        "t_s": float(t),
+        "X": _r(X),
+        "Z": _r(Z),
+        "Z_ref": _r(Zr),
+        "X_ref": _r(polar_to_cartesian(Zr)),
+        "forces_n": _r(forces, 6),
+        "trim_n": _r(circle.trim_forces, 6),
+        "circle": {"rho": circle.rho, "xi": circle.xi, "beta0": circle.beta0},
+        "compute_ms": round(compute_s * 1e3, 4),
+        "mode": out.mode if out is not None else "open_loop",
+        "qp_status": out.qp_status if out is not None else None,
+        "slack_m": float(out.slack) if out is not None else 0.0,
+        "plan_xy": plan,
+        "armed": bool(armed),
+        "controller": controller,
+        "model": model,
+    }
+
+
+def encode(sample: dict) -> bytes:
+    return json.dumps(sample, separators=(",", ":")).encode()
+
+
+def decode(payload: bytes) -> dict:
+    d = json.loads(payload)
+    missing = [k for k in TELEMETRY_FIELDS if k not in d]
+    if missing:
+        raise ValueError(f"telemetry sample lacks {missing}")
+    return d

@@ -1,0 +1,259 @@
+"""``rhc-ground``: the ground station. Commands over Zenoh, telemetry to Rerun, figures, the demo.
+
+Subcommands::
+
+    rhc-ground circle --rho 2 --xi 0.7 [--beta0 B] [--vehicle ID]   # prints the acknowledgement
+    rhc-ground arm | disarm [--vehicle ID]
+    rhc-ground controller rhc|lqr [--model ltv|lti] [--vehicle ID]
+    rhc-ground status [--vehicles 0,1]                               # alive, mode, circle, telemetry age
+    rhc-ground record --out flight.rrd [--vehicle ID] [--serve-web | --spawn]
+    rhc-ground plot flight.rrd --out DIR                             # the paper's figures from a recording
+    rhc-ground demo [--scenario example2] [--out out/flight.rrd] [--json]
+
+A rejected command prints the vehicle's reason and exits 1; no answer exits 3; bad options exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from autopilot.options import finite_float
+
+__all__ = ["main", "build_parser"]
+
+
+def _vehicle_arg(p):
+    p.add_argument("--vehicle", default="0", help="vehicle id (default 0: instance 0)")
+
+
+def _zenoh_args(p):
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447+vehicle)")
+    p.add_argument("--zenoh-mode", default="peer", choices=("peer", "client", "router"))
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+    p.add_argument("--timeout", type=finite_float, default=5.0, help="seconds to wait for an answer (default 5)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rhc-ground", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("circle", help="send a reference circle")
+    c.add_argument("--rho", type=float, required=True, help="radius, m")
+    c.add_argument("--xi", type=float, required=True, help="angular rate, rad/s")
+    c.add_argument("--beta0", type=float, help="phase at t = 0, rad (default: keep the current phase)")
+    for name in ("arm", "disarm"):
+        p = sub.add_parser(name, help=f"{name} the vehicle")
+        _vehicle_arg(p)
+        _zenoh_args(p)
+    k = sub.add_parser("controller", help="switch controller / prediction model")
+    k.add_argument("controller", choices=("rhc", "lqr"))
+    k.add_argument("--model", choices=("ltv", "lti"))
+    for p in (c, k):
+        _vehicle_arg(p)
+        _zenoh_args(p)
+    s = sub.add_parser("status", help="which vehicles are alive, their mode, circle and telemetry age")
+    s.add_argument("--vehicles", default="0", help="comma-separated ids to look for (default 0)")
+    _zenoh_args(s)
+    r = sub.add_parser("record", help="record telemetry to a Rerun .rrd until SIGINT/SIGTERM")
+    r.add_argument("--out", required=True, help="the .rrd file to write")
+    r.add_argument("--vehicle", action="append", help="vehicle id (repeatable; default 0)")
+    view = r.add_mutually_exclusive_group()
+    view.add_argument("--serve-web", action="store_true", help="also serve a web viewer on 127.0.0.1")
+    view.add_argument("--spawn", action="store_true", help="also open the native viewer (needs a display)")
+    r.add_argument("--web-port", type=int, default=9090)
+    _zenoh_args(r)
+    pl = sub.add_parser("plot", help="the paper's figures from a recording")
+    pl.add_argument("recording")
+    pl.add_argument("--out", required=True, help="directory for the figures")
+    pl.add_argument("--vehicle", help="vehicle id (default: the first in the recording)")
+    d = sub.add_parser("demo", help="launch SITL, autopilot and recorder, fly, change circle, summarize")
+    d.add_argument("--scenario", default="example2")
+    d.add_argument("--out", default="out/flight.rrd")
+    d.add_argument("--duration", type=finite_float, default=50.0, help="flight length, s (default 50)")
+    d.add_argument("--second-circle-at", type=finite_float, default=30.0, help="s (default 30)")
+    d.add_argument("--instance", type=int, default=0)
+    d.add_argument("--realtime", action="store_true", help="fly in real time (default: lockstep)")
+    d.add_argument("--json", action="store_true", help="print the merged summary as one JSON line")
+    return ap
+
+
+def _station(args, vehicles):
+    from .station import GroundStation
+
+    return GroundStation(args.connect, vehicles=vehicles, mode=args.zenoh_mode, config_file=args.zenoh_config)
+
+
+def _send(args, name: str, payload) -> int:
+    from .station import CommandRejected, NoReply
+
+    gs = _station(args, [args.vehicle])
+    try:
+        reply = gs.command(args.vehicle, name, payload, timeout=args.timeout)
+    except CommandRejected as exc:
+        print(f"rejected: {exc}", file=sys.stderr)
+        return 1
+    except NoReply as exc:
+        print(f"no answer: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        gs.close()
+    print(json.dumps(reply))
+    return 0
+
+
+def _status(args) -> int:
+    from autopilot.telemetry import decode
+
+    from .station import NoReply
+
+    vehicles = [v.strip() for v in args.vehicles.split(",") if v.strip()]
+    gs = _station(args, vehicles)
+    last: dict[str, tuple[float, dict]] = {}
+    subs = [gs.subscribe(v, lambda vid, payload: last.__setitem__(vid, (time.monotonic(), decode(payload))))
+            for v in vehicles]
+    try:
+        time.sleep(1.0)
+        alive = gs.alive()
+        rows = []
+        for v in vehicles:
+            row = {"vehicle": v, "alive": v in alive}
+            if v in alive:
+                try:
+                    row.update(gs.command(v, "status", b"", timeout=args.timeout))
+                except NoReply:
+                    pass
+            if v in last:
+                row["telemetry_age_s"] = round(time.monotonic() - last[v][0], 3)
+            rows.append(row)
+    finally:
+        for s in subs:
+            s.undeclare()
+        gs.close()
+    for row in rows:
+        print(json.dumps(row))
+    return 0 if any(r["alive"] for r in rows) else 3
+
+
+def _record(args) -> int:
+    import rerun as rr
+
+    from autopilot.telemetry import decode
+
+    from .recorder import FlightRecorder
+
+    vehicles = args.vehicle or ["0"]
+    sinks = []
+    viewer = None
+    if args.serve_web:
+        # the rerun CLI serves the web viewer bound to loopback; we stream to its gRPC port
+        grpc_port = args.web_port + 1
+        viewer = subprocess.Popen([_rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                                   str(args.web_port), "--port", str(grpc_port)], env=_rerun_env())
+        time.sleep(1.0)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy"))
+        print(f"web viewer: http://127.0.0.1:{args.web_port}", file=sys.stderr)
+    recorder = FlightRecorder(args.out, vehicles, extra_sinks=sinks)
+    if args.spawn:
+        recorder.rec.spawn(connect=False)
+    gs = _station(args, vehicles)
+    bad = {"n": 0}
+
+    def on_sample(vid, payload):
+        try:
+            recorder.add(vid, decode(payload))
+        except (ValueError, KeyError, TypeError):
+            bad["n"] += 1  # a malformed sample is counted and dropped
+
+    subs = [gs.subscribe(v, on_sample) for v in vehicles]
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    print(f"recording {', '.join(vehicles)} to {args.out}", file=sys.stderr, flush=True)
+    try:
+        while not stop.wait(0.2):
+            recorder.flush()
+    finally:
+        for s in subs:
+            s.undeclare()
+        gs.close()
+        recorder.close()
+        if viewer is not None:
+            viewer.terminate()
+            viewer.wait(timeout=10)
+    print(json.dumps({"recording": args.out, "rows": recorder.counts, "malformed": bad["n"]}), flush=True)
+    return 0
+
+
+def _rerun_cli() -> str:
+    return os.path.join(os.path.dirname(sys.executable), "rerun")
+
+
+def _rerun_env() -> dict:
+    # The rerun CLI sends usage analytics unless it sees CI set; the project talks to loopback only.
+    return {**os.environ, "CI": "1"}
+
+
+def _plot(args) -> int:
+    from .figures import write_figures
+    from .playback import trace_from_recording
+
+    try:
+        trace = trace_from_recording(args.recording, args.vehicle)
+    except ValueError as exc:
+        print(f"rhc-ground plot: {exc}", file=sys.stderr)
+        return 2
+    stem = os.path.splitext(os.path.basename(args.recording))[0]
+    for p in write_figures(trace, args.out, stem):
+        print(f"wrote {p}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd in ("circle", "arm", "disarm", "controller", "status"):
+            from autopilot.bus import keys
+
+            for v in ([args.vehicle] if args.cmd != "status" else args.vehicles.split(",")):
+                keys(v)
+            if args.timeout <= 0:
+                raise ValueError(f"--timeout {args.timeout} must be > 0")
+        if args.cmd == "circle":
+            payload = {"rho": args.rho, "xi": args.xi}
+            if args.beta0 is not None:
+                payload["beta0"] = args.beta0
+            # sent as given (NaN included): the vehicle validates, and its reason is printed
+            return _send(args, "circle", json.dumps(payload))
+        if args.cmd in ("arm", "disarm"):
+            return _send(args, args.cmd, b"")
+        if args.cmd == "controller":
+            payload = {"controller": args.controller}
+            if args.model:
+                payload["model"] = args.model
+            return _send(args, "controller", payload)
+        if args.cmd == "status":
+            return _status(args)
+        if args.cmd == "record":
+            return _record(args)
+        if args.cmd == "plot":
+            return _plot(args)
+        if args.cmd == "demo":
+            from .demo import run_demo
+
+            return run_demo(args)
+    except ValueError as exc:
+        ap.error(str(exc))
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

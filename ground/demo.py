@@ -1,0 +1,138 @@
+"""``rhc-ground demo``: the whole stack as separate processes, one flight, recorded.
+
+1. starts ``rhc-autopilot``, ``rhc-ground record`` and ``rhc-sitl`` (lockstep by default);
+2. while it flies, sends an invalid circle (rho off the floor), which must be rejected, and at
+   ``--second-circle-at`` s a second circle (rho = 1.5 m), which must be accepted;
+3. waits for the flight to end, stops the recorder with SIGTERM (it writes a complete ``.rrd``),
+   ends anything still running by its PID;
+4. prints the flight summary (plant fields from the SITL, tracking fields from the autopilot) and
+   how to open the recording.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from autopilot.summary import PLANT_FIELDS, merge
+from autopilot.telemetry import decode
+
+from .station import CommandRejected, GroundStation, NoReply
+
+__all__ = ["run_demo"]
+
+INVALID_CIRCLE = {"rho": 0.5, "xi": 0.7}  # inside the obstacle: must be refused
+SECOND_CIRCLE = {"rho": 1.5, "xi": 0.7}
+
+
+def _bin(name: str) -> str:
+    return os.path.join(os.path.dirname(sys.executable), name)
+
+
+def _say(text: str) -> None:
+    print(f"rhc-ground demo: {text}", file=sys.stderr, flush=True)
+
+
+def _last_json(text: str) -> dict:
+    lines = [ln for ln in text.strip().splitlines() if ln.startswith("{")]
+    if not lines:
+        raise RuntimeError("a process printed no summary")
+    return json.loads(lines[-1])
+
+
+def run_demo(args) -> int:
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    i, vid = args.instance, str(args.instance)
+    mode = ["--realtime"] if args.realtime else []
+    common = ["--scenario", args.scenario, "--instance", str(i), "--duration", f"{args.duration:g}", *mode]
+    procs: dict[str, subprocess.Popen] = {}
+    events: list[str] = []
+    ok = True
+    try:
+        procs["autopilot"] = subprocess.Popen([_bin("rhc-autopilot"), *common, "--json"],
+                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs["recorder"] = subprocess.Popen([_bin("rhc-ground"), "record", "--out", str(out), "--vehicle", vid],
+                                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while "recording" not in procs["recorder"].stderr.readline():
+            if procs["recorder"].poll() is not None:
+                raise RuntimeError("the recorder did not start")
+        gs = GroundStation(vehicles=[vid])
+        latest = {"t": -1.0}
+        sub = gs.subscribe(vid, lambda _v, payload: latest.__setitem__("t", decode(payload)["t_s"]))
+        # the vehicle is up once it answers
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                gs.command(vid, "status", b"", timeout=1.0)
+                break
+            except NoReply:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the autopilot never answered on Zenoh") from None
+        procs["sitl"] = subprocess.Popen([_bin("rhc-sitl"), *common, "--json"],
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _say(f"flying {args.scenario} for {args.duration:g} s ({'real time' if args.realtime else 'lockstep'})")
+        sent_invalid = sent_second = False
+        while procs["sitl"].poll() is None:
+            t = latest["t"]
+            if not sent_invalid and t >= 0.5 * args.second_circle_at:
+                sent_invalid = True
+                try:
+                    gs.command(vid, "circle", INVALID_CIRCLE)
+                    events.append(f"t={t:.2f} s: invalid circle {INVALID_CIRCLE} was ACCEPTED (wrong)")
+                    ok = False
+                except CommandRejected as exc:
+                    events.append(f"t={t:.2f} s: circle {INVALID_CIRCLE} rejected as it must be: {exc}")
+            if not sent_second and t >= args.second_circle_at:
+                sent_second = True
+                try:
+                    ack = gs.command(vid, "circle", SECOND_CIRCLE)
+                    events.append(f"t={t:.2f} s: circle {SECOND_CIRCLE} accepted, trim forces "
+                                  f"{[round(f, 4) for f in ack['trim_forces_n']]} N from t={ack['effective_from_s']:.2f} s")
+                except (CommandRejected, NoReply) as exc:
+                    events.append(f"t={t:.2f} s: second circle failed: {exc}")
+                    ok = False
+            time.sleep(0.005)
+        sub.undeclare()
+        gs.close()
+        sitl_out, sitl_err = procs["sitl"].communicate(timeout=60)
+        ap_out, ap_err = procs["autopilot"].communicate(timeout=60)
+        time.sleep(0.3)  # the last telemetry samples are in flight to the recorder
+        procs["recorder"].send_signal(signal.SIGTERM)
+        rec_out, rec_err = procs["recorder"].communicate(timeout=60)
+        for name, p, err in (("sitl", procs["sitl"], sitl_err), ("autopilot", procs["autopilot"], ap_err),
+                             ("recorder", procs["recorder"], rec_err)):
+            if p.returncode != 0:
+                ok = False
+                events.append(f"{name} exited with {p.returncode}: {err.strip().splitlines()[-1:]}")
+        if not (sent_invalid and sent_second):
+            ok = False
+            events.append("the flight ended before both circle commands were sent")
+        plant, track, rec = _last_json(sitl_out), _last_json(ap_out), _last_json(rec_out)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
+    # plant fields from the SITL's true state, everything else from the autopilot
+    summary = merge(track, {k: plant[k] for k in PLANT_FIELDS},
+                    {"sitl_link": plant["link"], "recording": str(out), "recorded_rows": rec["rows"].get(vid, 0),
+                     "events": events})
+    for e in events:
+        _say(e)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            if k != "events":
+                print(f"{k:>20}: {v}")
+    print(f"\nrecording: {out}  ({rec['rows'].get(vid, 0)} telemetry rows, {track['ticks']} ticks flown)\n"
+          f"  open it on a desktop:       rerun {out}\n"
+          f"  or in a browser (no display): rerun {out} --serve-web --bind 127.0.0.1   then open http://127.0.0.1:9090\n"
+          f"  redraw the paper's figures: rhc-ground plot {out} --out out/figures", file=sys.stderr)
+    return 0 if ok else 1

@@ -1,0 +1,147 @@
+"""Telemetry to Rerun: one recording per flight, timeline ``sim_time``, a default blueprint.
+
+Layout, per vehicle ``<id>`` (every telemetry sample is one row of each per-tick entity):
+
+- ``floor/wall``, ``floor/obstacle`` (static circles r_max, r_min); ``floor/<id>/vehicle`` and
+  ``floor/<id>/reference`` (pose: point and heading arrow), ``floor/<id>/plan`` (predicted
+  path), ``floor/<id>/path`` (the whole path, written when the recording closes);
+- ``series/<id>/radius``, ``series/<id>/forces``, ``series/<id>/error``, ``series/<id>/compute_ms``;
+- ``data/<id>/X``, ``data/<id>/X_ref``, ``data/<id>/forces_n``, ``data/<id>/trim_n`` (the raw
+  numbers, from which ``rhc-ground plot`` redraws the paper's figures);
+- ``events`` (text log: commands, mode changes).
+
+Rerun's 2D view draws +y downward; the floor entities are logged with y negated so that the
+view looks like the paper's figures (y up). The ``data/`` entities keep the true frame.
+Rows are buffered and sent in columns (``send_columns``): ``rr.log`` per sample would cost more
+than a lockstep tick.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from autopilot.vehicle import MVWT, VehicleParams
+
+__all__ = ["FlightRecorder", "blueprint"]
+
+APP_ID = "rhcflight"
+
+
+def blueprint(vehicles: list[str]) -> rrb.Blueprint:
+    series = []
+    for v in vehicles:
+        series += [rrb.TimeSeriesView(origin=f"series/{v}/radius", name=f"{v}: radius [m]"),
+                   rrb.TimeSeriesView(origin=f"series/{v}/forces", name=f"{v}: forces [N]"),
+                   rrb.TimeSeriesView(origin=f"series/{v}/error", name=f"{v}: |e|"),
+                   rrb.TimeSeriesView(origin=f"series/{v}/compute_ms", name=f"{v}: compute [ms]")]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial2DView(origin="floor", name="floor (y up)"),
+                         rrb.TextLogView(origin="events", name="events"), row_shares=[3, 1]),
+            rrb.Vertical(*series),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _circle(r: float, n: int = 256) -> np.ndarray:
+    a = np.linspace(0.0, 2.0 * np.pi, n)
+    return np.c_[r * np.cos(a), r * np.sin(a)]
+
+
+class FlightRecorder:
+    """Buffers telemetry samples (from any thread) and writes them to an ``.rrd`` file."""
+
+    def __init__(self, path: str, vehicles: list[str], params: VehicleParams = MVWT, *,
+                 recording_id: str | None = None, extra_sinks=()):
+        self.vehicles = list(vehicles)
+        self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+        bp = blueprint(self.vehicles)
+        self.rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=bp)
+        self._lock = threading.Lock()
+        self._rows: dict[str, list] = {v: [] for v in self.vehicles}
+        self._paths: dict[str, list] = {v: [] for v in self.vehicles}
+        self._events: list[tuple[float, str, str]] = []
+        self.counts: dict[str, int] = {v: 0 for v in self.vehicles}
+        self._last_mode: dict[str, str] = {}
+        self._last_circle: dict[str, dict] = {}
+        self.rec.log("floor/wall", rr.LineStrips2D([_circle(params.r_max)], colors=[80, 80, 80]), static=True)
+        self.rec.log("floor/obstacle", rr.LineStrips2D([_circle(params.r_min)], colors=[200, 60, 60]), static=True)
+
+    def add(self, vehicle: str, sample: dict) -> None:
+        """One telemetry sample (a decoded dict); thread-safe."""
+        with self._lock:
+            if vehicle not in self._rows:
+                return
+            self._rows[vehicle].append(sample)
+            mode, circle = sample["mode"], sample["circle"]
+            if self._last_mode.get(vehicle) != mode:
+                self._events.append((sample["t_s"], "INFO", f"{vehicle}: mode {mode}"))
+                self._last_mode[vehicle] = mode
+            if self._last_circle.get(vehicle) not in (None, circle):
+                self._events.append((sample["t_s"], "INFO", f"{vehicle}: circle rho={circle['rho']:g} xi={circle['xi']:g}"))
+            self._last_circle[vehicle] = circle
+
+    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        with self._lock:
+            self._events.append((t_s, level, text))
+
+    def flush(self) -> None:
+        """Send the buffered rows as columns."""
+        with self._lock:
+            batches = {v: rows for v, rows in self._rows.items() if rows}
+            self._rows = {v: [] for v in self.vehicles}
+            events, self._events = self._events, []
+        rec = self.rec
+        for v, rows in batches.items():
+            n = len(rows)
+            t = np.array([s["t_s"] for s in rows])
+            idx = [rr.TimeColumn("sim_time", duration=t)]
+            X = np.array([s["X"] for s in rows])
+            Xr = np.array([s["X_ref"] for s in rows])
+            Z = np.array([s["Z"] for s in rows])
+            Zr = np.array([s["Z_ref"] for s in rows])
+            F = np.array([s["forces_n"] for s in rows])
+            T = np.array([s["trim_n"] for s in rows])
+            E = Z - Zr
+            E[:, 1:3] = np.mod(E[:, 1:3] + np.pi, 2 * np.pi) - np.pi
+            flip = np.array([1.0, -1.0])  # y up on screen
+            heading = lambda A: 0.25 * np.c_[np.cos(A[:, 2]), np.sin(A[:, 2])] * flip  # noqa: E731
+            ones = [1] * n
+            rec.send_columns(f"floor/{v}/vehicle", idx, [
+                *rr.Points2D.columns(positions=X[:, :2] * flip, radii=[0.06] * n, colors=[[30, 30, 30]] * n).partition(ones),
+            ])
+            rec.send_columns(f"floor/{v}/heading", idx,
+                             rr.Arrows2D.columns(origins=X[:, :2] * flip, vectors=heading(X)).partition(ones))
+            rec.send_columns(f"floor/{v}/reference", idx, [
+                *rr.Points2D.columns(positions=Xr[:, :2] * flip, radii=[0.05] * n, colors=[[40, 110, 220]] * n).partition(ones),
+            ])
+            strips = [np.asarray(s["plan_xy"], dtype=float).reshape(-1, 2) * flip for s in rows]
+            rec.send_columns(f"floor/{v}/plan", idx, rr.LineStrips2D.columns(strips=strips).partition(ones))
+            rec.send_columns(f"series/{v}/radius", idx, rr.Scalars.columns(scalars=Z[:, 0]))
+            rec.send_columns(f"series/{v}/forces", idx, rr.Scalars.columns(scalars=F))
+            rec.send_columns(f"series/{v}/error", idx, rr.Scalars.columns(scalars=np.linalg.norm(E, axis=1)))
+            rec.send_columns(f"series/{v}/compute_ms", idx,
+                             rr.Scalars.columns(scalars=np.array([s["compute_ms"] for s in rows])))
+            for name, arr in (("X", X), ("X_ref", Xr), ("forces_n", F), ("trim_n", T)):
+                rec.send_columns(f"data/{v}/{name}", idx, rr.Scalars.columns(scalars=arr))
+            self.counts[v] += n
+            self._paths[v].extend(X[:, :2].tolist())
+        if events:
+            t = np.array([e[0] for e in events])
+            rec.send_columns("events", [rr.TimeColumn("sim_time", duration=t)],
+                             rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]))
+
+    def close(self) -> None:
+        self.flush()
+        for v, path in self._paths.items():
+            if path:
+                self.rec.log(f"floor/{v}/path", rr.LineStrips2D([np.array(path) * [1.0, -1.0]], colors=[30, 30, 30]),
+                             static=True)
+        self.rec.flush()
+        self.rec.disconnect()

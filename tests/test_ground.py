@@ -1,0 +1,112 @@
+"""The ground station over real Zenoh sessions (separate processes, loopback) and the demo."""
+
+import json
+import subprocess
+import threading
+import time
+
+import pytest
+
+from autopilot.telemetry import decode
+from ground.playback import blueprint_entities, entity_rows, trace_from_recording
+from ground.station import CommandRejected, GroundStation
+
+from .conftest import BIN, last_json, run_script
+
+INVALID = [
+    (b'{"rho": 0.5, "xi": 0.7}', "rho=0.5 m is off the floor"),
+    (b'{"rho": 2.0, "xi": 0.0}', "xi=0 rad/s"),
+    (b'{"rho": 2.9, "xi": 0.7}', "trim force F_sr=6.025 N"),
+    (b'{"rho": NaN, "xi": 0.7}', "NaN is not JSON"),
+    (b'{"rho": "wide", "xi": 0.7}', "rho: Input should be a valid number"),
+    (b'{"rho": 2.0, "xi": 0.7, "color": "red"}', "color: Extra inputs are not permitted"),
+    (b'{"rho": 2.0, "xi"', "malformed JSON"),
+    (b'', "empty payload"),
+]
+
+
+def test_circle_commands_over_zenoh(procs):
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "10")
+    procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40", "--instance", "10")
+    gs = GroundStation(vehicles=["10"])
+    samples, lock = [], threading.Lock()
+
+    def on_sample(_v, payload):
+        with lock:
+            samples.append(decode(payload))
+
+    sub = gs.subscribe("10", on_sample)
+    try:
+        deadline = time.monotonic() + 20
+        while len(samples) < 20:
+            assert time.monotonic() < deadline, "no telemetry"
+            time.sleep(0.05)
+        assert gs.alive() == ["10"]
+        ack = gs.command("10", "circle", {"rho": 1.5, "xi": 0.7})
+        assert ack["rho"] == 1.5 and len(ack["trim_forces_n"]) == 2
+        te = ack["effective_from_s"]
+        time.sleep(0.5)
+        with lock:
+            seen = list(samples)
+        before = [s for s in seen if s["t_s"] < te - 1e-9]
+        after = [s for s in seen if s["t_s"] >= te - 1e-9]
+        assert before and after
+        assert all(s["circle"]["rho"] == 2.0 for s in before)
+        assert all(s["circle"]["rho"] == 1.5 for s in after)
+        assert after[0]["t_s"] == pytest.approx(te)  # the very next tick
+        # every invalid command: its reason, and the vehicle keeps flying the accepted circle
+        for payload, reason in INVALID:
+            with pytest.raises(CommandRejected) as exc:
+                gs.command("10", "circle", payload)
+            assert reason in str(exc.value), (payload, str(exc.value))
+        t_check = seen[-1]["t_s"]
+        time.sleep(0.3)
+        with lock:
+            last = samples[-1]
+        assert last["t_s"] > t_check and last["circle"]["rho"] == 1.5 and last["armed"]
+        with pytest.raises(CommandRejected, match="controller: Input should be 'rhc' or 'lqr'"):
+            gs.command("10", "controller", {"controller": "pid"})
+        # the command-line client, as another process
+        p = run_script("rhc-ground", "circle", "--rho", "0.5", "--xi", "0.7", "--vehicle", "10", timeout=60)
+        assert p.returncode == 1 and "off the floor" in p.stderr
+        p = run_script("rhc-ground", "circle", "--rho", "1.8", "--xi", "0.6", "--vehicle", "10", timeout=60)
+        assert p.returncode == 0 and json.loads(p.stdout)["rho"] == 1.8
+        p = run_script("rhc-ground", "status", "--vehicles", "10", timeout=60)
+        st = json.loads(p.stdout.strip().splitlines()[-1])
+        assert p.returncode == 0 and st["alive"] and st["circle"]["rho"] == 1.8 and st["telemetry_age_s"] < 1.0
+        assert ap.poll() is None  # nothing took the autopilot down
+    finally:
+        sub.undeclare()
+        gs.close()
+
+
+def test_no_vehicle_means_no_answer():
+    p = run_script("rhc-ground", "circle", "--rho", "2", "--xi", "0.7", "--vehicle", "42", "--timeout", "1",
+                   timeout=60)
+    assert p.returncode == 3 and "no vehicle '42' answered" in p.stderr
+
+
+def test_demo_flies_records_and_plots(tmp_path):
+    out = tmp_path / "flight.rrd"
+    p = run_script("rhc-ground", "demo", "--out", str(out), "--instance", "11", "--json", timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = last_json(p.stdout)
+    assert s["scenario"] == "example2" and s["ticks"] == 2500
+    assert s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] <= 1e-6
+    assert s["commands"] == {"accepted": 1, "rejected": 1}
+    assert any("rejected as it must be" in e for e in s["events"])
+    # the recording: one telemetry row per tick flown, the blueprint, rerun's own check
+    rows = entity_rows(out)
+    for entity in ("/data/11/X", "/series/11/radius", "/floor/11/vehicle", "/floor/11/plan"):
+        assert rows[entity] == s["ticks"], entity
+    views = [e for e in blueprint_entities(out) if e.startswith("/view/")]
+    assert len(views) >= 5
+    verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(out)], capture_output=True, text=True,
+                            timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
+    assert verify.returncode == 0, verify.stderr
+    tr = trace_from_recording(out)
+    assert len(tr.t) == s["ticks"] and abs(min((tr.X[:, 0] ** 2 + tr.X[:, 1] ** 2) ** 0.5) - s["r_min"]) < 1e-3
+    p = run_script("rhc-ground", "plot", str(out), "--out", str(tmp_path / "figs"), timeout=120)
+    assert p.returncode == 0, p.stderr
+    for name in ("flight_state.png", "flight_floor.png"):
+        assert (tmp_path / "figs" / name).stat().st_size > 20_000
