@@ -157,6 +157,9 @@ def run(args) -> int:
     send_at = 0.0
     first_sent = 0.0
     round_trips = []  # wall s from a state's first send to the controls answering it
+    # Real time starts once the autopilot answers the first state: until then the SITL waits as
+    # in lockstep, so a slow-starting autopilot does not find the vehicle already adrift.
+    waiting = args.realtime
     say(f"sitl up: {'real time x%g' % args.speed if args.realtime else 'lockstep'}, {n_ticks} ticks")
     while k < n_ticks and not stop["now"]:
         t_usec = link.usec(k * tick)
@@ -166,7 +169,7 @@ def run(args) -> int:
                                             mavlink.MAV_STATE_ACTIVE))
             hb_next = now + 1.0
         got = False
-        if not args.realtime:
+        if not args.realtime or waiting:
             if now >= send_at:
                 ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
                 first_sent = first_sent if send_at else now  # send_at == 0: first send of this tick
@@ -208,12 +211,16 @@ def run(args) -> int:
                 last_rx_wall = time.monotonic()
                 if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
                     round_trips.append(last_rx_wall - first_sent)
+                if waiting:
+                    waiting = False
+                    next_wall = time.monotonic()
+                    say("autopilot answered: real time starts")
                 last_rx_sim = k * tick
                 if failsafe:
                     failsafe = False
                     failsafes[-1]["until_s"] = round(k * tick, 6)
                     say("actuator controls back: fans on")
-        if args.realtime:
+        if args.realtime and not waiting:
             if (k * tick - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
                 failsafe = True
                 failsafes.append({"t_s": round(k * tick, 6), "after_s": round(k * tick - last_rx_sim, 6)})
