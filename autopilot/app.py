@@ -32,7 +32,9 @@ import numpy as np
 
 from . import link
 from .commands import CommandError, circle_reply, parse_circle, parse_controller, parse_empty
+from .consensus import phase_alignment_rate
 from .control import make_controller
+from .reference import ReferenceCircle, check_alignment_gain
 from .telemetry import encode, telemetry_sample
 from .link import mavlink
 from .options import add_flight_options, finite_float, resolve_spec
@@ -71,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="connect endpoint (repeatable)")
     z.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (router, TLS, auth)")
     z.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (MAVLink only)")
+    f = ap.add_argument_group("fleet alignment (eq. 16 on the reference phases)")
+    f.add_argument("--align-neighbours", metavar="IDS", help="comma-separated neighbour vehicle ids")
+    f.add_argument("--align-gain", type=finite_float, default=0.05,
+                   help="phase rate per unit of the bounded law, rad/s (default 0.05)")
     return ap
 
 
@@ -117,12 +123,38 @@ class Autopilot:
                                                                connect=args.zenoh_connect,
                                                                config_file=args.zenoh_config))
         self.commands = {"accepted": 0, "rejected": 0}
+        self.neighbours = [v for v in (args.align_neighbours or "").split(",") if v]
+        if self.neighbours:
+            if self.bus is None:
+                raise ValueError("--align-neighbours needs Zenoh (drop --no-zenoh)")
+            check_alignment_gain(self.circle, args.align_gain, len(self.neighbours))
+            self.bus.track_neighbours(self.neighbours)
+        self._seen_neighbours: set[str] = set()
         self._new_flight()
         self.deadline_misses = 0
         self.jitter: list[float] = []
         self._hb_next = 0.0
         self._pos_next = 0.0
         self.last_X = None
+
+    def _align(self, t: float) -> None:
+        """One step of the bounded alignment law on this vehicle's reference phase (eq. 16)."""
+        phases = self.bus.neighbour_phases()
+        if set(phases) != self._seen_neighbours:
+            gone, new = self._seen_neighbours - set(phases), set(phases) - self._seen_neighbours
+            for j in sorted(gone):
+                self.say(f"neighbour {j} gone: dropped from the alignment")
+            for j in sorted(new):
+                self.say(f"neighbour {j} joined the alignment")
+            self._seen_neighbours = set(phases)
+        if self.last_state_t is not None and phases:
+            dt = t - self.last_state_t
+            if 0.0 < dt <= 1.0:
+                rate = self.args.align_gain * phase_alignment_rate(self.circle.beta0, phases.values())
+                c = self.circle
+                self.circle = ReferenceCircle(c.rho, c.xi, c.beta0 + rate * dt, c.params)
+                self.ctrl.set_reference(self.circle)
+        self.bus.publish_phase(self.circle.beta0, t)
 
     def _new_flight(self) -> None:
         self.ctrl = make_controller(self.circle, self.settings)
@@ -252,6 +284,8 @@ class Autopilot:
             self.sim.counters.invalid += 1
             return
         t = tu * 1e-6
+        if self.neighbours:
+            self._align(t)
         Z = cartesian_to_polar(X, beta_near=self.beta)
         self.beta = Z[1]
         c0 = time.perf_counter()

@@ -5,7 +5,9 @@ Keys per vehicle ``rhc/<id>/...`` (one source of truth, :func:`keys`):
 - queryables ``cmd/circle``, ``cmd/arm``, ``cmd/disarm``, ``cmd/controller``, ``status``: each
   answered with what was accepted (JSON) or ``reply_err`` with the reason (JSON ``{"error": ...}``);
 - publisher ``telemetry``: one sample per tick (schema: :mod:`autopilot.telemetry`);
-- liveliness token ``alive``.
+- liveliness token ``alive``;
+- publisher ``phase``: the reference phase offset ``{"beta0": rad, "t_s": s}`` (fleet alignment:
+  neighbours subscribe to it and drop a vehicle whose ``alive`` token goes).
 
 Sessions default to embedded peers on loopback: peer mode, no router, multicast scouting off;
 the autopilot listens on ``tcp/127.0.0.1:7447 + i``, the ground station connects. Mode,
@@ -44,6 +46,11 @@ class VehicleKeys:
     @property
     def status(self) -> str:
         return f"rhc/{self.vehicle}/status"
+
+    @property
+    def phase(self) -> str:
+        """The vehicle's reference phase offset ``beta0`` (fleet alignment)."""
+        return f"rhc/{self.vehicle}/phase"
 
 
 def keys(vehicle: str) -> VehicleKeys:
@@ -120,6 +127,38 @@ class VehicleBus:
 
     def publish(self, payload: bytes) -> None:
         self._pub.put(payload)
+
+    def track_neighbours(self, ids: list[str]) -> None:
+        """Follow the neighbours' phases and liveliness (fleet alignment); see :meth:`neighbour_phases`."""
+        self._phase_pub = self.session.declare_publisher(self.keys.phase)
+        self._phases: dict[str, float] = {}
+        self._alive: set[str] = set()
+        self._nb_subs = []
+        for j in ids:
+            kj = keys(j)
+
+            def on_phase(sample, j=j):
+                try:
+                    self._phases[j] = float(json.loads(sample.payload.to_bytes())["beta0"])
+                except (ValueError, KeyError, TypeError):
+                    pass  # a malformed phase is dropped
+
+            def on_alive(sample, j=j):
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._alive.add(j)
+                else:
+                    self._alive.discard(j)
+                    self._phases.pop(j, None)
+
+            self._nb_subs.append(self.session.declare_subscriber(kj.phase, on_phase))
+            self._nb_subs.append(self.session.liveliness().declare_subscriber(kj.alive, on_alive, history=True))
+
+    def neighbour_phases(self) -> dict[str, float]:
+        """Latest phase of every neighbour that is alive and has spoken."""
+        return {j: b for j, b in list(self._phases.items()) if j in self._alive}
+
+    def publish_phase(self, beta0: float, t_s: float) -> None:
+        self._phase_pub.put(json.dumps({"beta0": beta0, "t_s": t_s}))
 
     def close(self) -> None:
         try:

@@ -23,7 +23,7 @@ __all__ = [
     "ring", "path", "complete", "star", "random_connected", "graph",
     "laplacian", "degrees", "is_connected", "neighbours",
     "linear_alignment", "bounded_alignment", "psi", "V_bounded", "alignment_cost",
-    "GRAPHS",
+    "GRAPHS", "phase_alignment_rate", "phase_spread",
 ]
 
 
@@ -150,3 +150,25 @@ def alignment_cost(L, t, theta, omega) -> float:
     om = np.asarray(omega, dtype=float)
     integrand = np.einsum("ki,ij,jl,kl->k", th, L, L, th) + np.einsum("ki,ki->k", om, om)
     return float(np.trapezoid(integrand, t) + th[-1] @ L @ th[-1])
+
+
+def phase_alignment_rate(beta_i: float, neighbour_betas) -> float:
+    """The bounded law for vehicle i from its neighbours' phases only (``a_ij = 1``).
+
+    Phases live on the circle: each difference is wrapped to ``(-pi, pi]`` first, so vehicles
+    align the short way round. ``|rate| <= len(neighbour_betas)`` (the degree bound of eq. 16).
+    """
+    d = np.asarray(list(neighbour_betas), dtype=float) - float(beta_i)
+    if d.size == 0:
+        return 0.0
+    d = np.mod(d + np.pi, 2.0 * np.pi) - np.pi
+    return float(np.sum(d / np.sqrt(1.0 + d * d)))
+
+
+def phase_spread(betas) -> float:
+    """Largest wrapped pairwise difference of phases, rad (0 when aligned)."""
+    b = np.asarray(list(betas), dtype=float)
+    if b.size < 2:
+        return 0.0
+    d = np.mod(b[None, :] - b[:, None] + np.pi, 2.0 * np.pi) - np.pi
+    return float(np.abs(d).max())

@@ -73,6 +73,10 @@ class LqrController:
         self.set_reference(circle)
 
     def set_reference(self, circle: ReferenceCircle) -> None:
+        same = getattr(self, "circle", None)
+        if same is not None and (circle.rho, circle.xi, circle.params) == (same.rho, same.xi, same.params):
+            self.circle = circle  # only the phase moved: same linearization, same gain
+            return
         if self.settings.gain is not None:
             self.K = np.asarray(self.settings.gain, dtype=float)
         else:

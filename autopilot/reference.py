@@ -19,6 +19,7 @@ __all__ = [
     "InfeasibleReference",
     "reference_circle",
     "check_reference",
+    "check_alignment_gain",
     "linearize_polar",
     "tracking_error",
     "DEFAULT_TRIM_MARGIN",
@@ -157,6 +158,21 @@ def check_reference(circle: ReferenceCircle, margin: float = DEFAULT_TRIM_MARGIN
                 f"[{lo:.4g}, {hi:.4g}] N (fan limit f_max={p.f_max:g} N with margin {margin:g} f_max)"
             )
     return circle
+
+
+def check_alignment_gain(circle: ReferenceCircle, gain: float, degree: int,
+                         margin: float = DEFAULT_TRIM_MARGIN) -> None:
+    """A phase-aligning reference turns at ``xi + gain * rate`` with ``|rate| <= degree`` (eq. 16):
+    both extremes must be feasible circles. Raises ValueError naming the gain and the rule."""
+    if not (math.isfinite(gain) and 0.0 < gain <= 1.0):
+        raise ValueError(f"alignment gain {gain} must lie in (0, 1] rad/s")
+    for sign in (-1.0, 1.0):
+        xi = circle.xi + sign * gain * degree
+        try:
+            check_reference(ReferenceCircle(circle.rho, xi, circle.beta0, circle.params), margin)
+        except InfeasibleReference as exc:
+            raise ValueError(f"alignment gain {gain}: with {degree} neighbours the reference of radius "
+                             f"{circle.rho:g} m may turn at {xi:g} rad/s, which is not feasible: {exc}") from None
 
 
 def linearize_polar(circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:

@@ -275,6 +275,12 @@ class RecedingHorizonController:
     # ------------------------------------------------------------------ per tick
     def set_reference(self, circle: ReferenceCircle) -> None:
         """Track ``circle`` from the next step on; the stored plan stays the nominal."""
+        c = self.circle
+        if (circle.rho, circle.xi, circle.params) == (c.rho, c.xi, c.params):
+            # Only the phase moved (fleet alignment does this every tick): the model, the terminal
+            # cost and every bound are the same; the error is taken against the new phase.
+            self.circle = circle
+            return
         self._set_circle(circle)
         self._solver.update(Px=self._P_values()[self._P_perm], l=self._l, u=self._u)
         if self.settings.model == "lti":

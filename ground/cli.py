@@ -74,6 +74,22 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("recording")
     pl.add_argument("--out", required=True, help="directory for the figures")
     pl.add_argument("--vehicle", help="vehicle id (default: the first in the recording)")
+    f = sub.add_parser("fleet", help="N vehicles on concentric circles aligning their phases (eq. 16)")
+    f.add_argument("--n", type=int, default=4)
+    f.add_argument("--graph", default="ring", choices=("ring", "path", "complete", "star", "random"))
+    f.add_argument("--radii", help="comma-separated radii, m (default: spread over [1.2, 2.8])")
+    f.add_argument("--xi", type=finite_float, default=0.4, help="common angular rate, rad/s (default 0.4)")
+    f.add_argument("--gain", type=finite_float, default=0.05, help="alignment gain, rad/s (default 0.05)")
+    f.add_argument("--duration", type=finite_float, default=60.0)
+    f.add_argument("--seed", type=int, default=0, help="seed of the random graph")
+    f.add_argument("--out", default="out/fleet.rrd")
+    f.add_argument("--router", action="store_true", help="relay through a Zenoh router session")
+    f.add_argument("--kill", metavar="ID@T", help="SIGKILL vehicle ID's processes at its t = T s (a test)")
+    f.add_argument("--realtime", action="store_true")
+    f.add_argument("--json", action="store_true")
+    ro = sub.add_parser("router", help="a Zenoh router session relaying between hosts (zenohd is not on PyPI)")
+    ro.add_argument("--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7446")
+    ro.add_argument("--zenoh-config", metavar="FILE")
     d = sub.add_parser("demo", help="launch SITL, autopilot and recorder, fly, change circle, summarize")
     d.add_argument("--scenario", default="example2")
     d.add_argument("--out", default="out/flight.rrd")
@@ -201,6 +217,24 @@ def _rerun_env() -> dict:
     return {**os.environ, "CI": "1"}
 
 
+def _router(args) -> int:
+    import zenoh
+
+    from autopilot.bus import session_config
+
+    listen = args.listen or ["tcp/127.0.0.1:7446"]
+    session = zenoh.open(session_config(mode="router", listen=listen, config_file=args.zenoh_config))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    print(f"router up on {', '.join(listen)}", file=sys.stderr, flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
 def _plot(args) -> int:
     from .figures import write_figures
     from .playback import trace_from_recording
@@ -246,6 +280,12 @@ def main(argv=None) -> int:
             return _record(args)
         if args.cmd == "plot":
             return _plot(args)
+        if args.cmd == "fleet":
+            from .fleet import run_fleet
+
+            return run_fleet(args)
+        if args.cmd == "router":
+            return _router(args)
         if args.cmd == "demo":
             from .demo import run_demo
 

@@ -1,0 +1,43 @@
+"""Fleet alignment over Zenoh: N SITL + autopilot pairs in lockstep, one recording."""
+
+import json
+
+from ground.playback import entity_rows
+
+from .conftest import run_script
+
+
+def test_three_vehicles_align_and_survive_losing_one(tmp_path):
+    out = tmp_path / "fleet.rrd"
+    p = run_script("rhc-ground", "fleet", "--n", "3", "--graph", "ring", "--duration", "75", "--kill", "2@45",
+                   "--out", str(out), "--json", timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["kept_constraints"]
+    spread = dict((t, v) for t, v in s["phase_spread"])
+    assert spread[0.0] > 2.0  # they start 2.4 rad apart
+    assert min(v for t, v in spread.items() if t < 45) < 0.05  # all three lined up before the kill
+    assert s["phase_spread_final"] < 0.05  # and the two left stay lined up
+    assert any("neighbour 2 gone: dropped from the alignment" in e for e in s["events"])
+    assert set(s["vehicles"]) == {"0", "1"}
+    for v in s["vehicles"].values():
+        assert v["radius_violation_m"] <= 1e-3 and v["force_violation_n"] <= 1e-6 and v["qp_failures"] == 0
+    rows = entity_rows(out)
+    assert rows["/data/0/X"] == rows["/data/1/X"] == 3750
+    assert 0 < rows["/data/2/X"] < 3750
+
+
+def test_two_vehicles_align_through_a_router(tmp_path):
+    p = run_script("rhc-ground", "fleet", "--n", "2", "--duration", "60", "--router", "--out",
+                   str(tmp_path / "f.rrd"), "--json", timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["zenoh"] == "router" and s["kept_constraints"]
+    assert s["phase_spread_final"] < 0.05
+
+
+def test_infeasible_alignment_gain_is_refused(tmp_path):
+    p = run_script("rhc-ground", "fleet", "--n", "3", "--radii", "1.2,1.8,2.8", "--gain", "0.5",
+                   "--duration", "5", "--out", str(tmp_path / "f.rrd"), timeout=120)
+    assert p.returncode == 2
+    assert "alignment gain 0.5: with 2 neighbours the reference of radius 1.2 m may turn at 1.4 rad/s" in p.stderr
