@@ -37,7 +37,7 @@ TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "ci
 
 
 def _r(a, nd: int = 7) -> list:
-    return [round(float(v), nd) for v in np.ravel(a)]
+    return np.round(np.asarray(a, dtype=float), nd).ravel().tolist()
 
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
@@ -46,8 +46,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     Zr = circle.state(t)
     plan = []
     if out is not None and out.plan is not None:
-        P = polar_to_cartesian(out.plan)
-        plan = [[round(float(x), 5), round(float(y), 5)] for x, y in P[:, :2]]
+        plan = np.round(polar_to_cartesian(out.plan)[:, :2], 5).tolist()
     return {
         "t_s": float(t),
         "X": _r(X),
