@@ -8,8 +8,8 @@ sim link to a ``.tlog``.
 
 - ``--lockstep`` (default): event-driven; each new ``time_usec`` is answered once; a repeated one
   (the SITL re-sent it: our answer was lost) gets the cached answer again, so a resend never
-  changes the flight. An older one is dropped and counted, except a jump back of more than 1 s,
-  which is a restarted SITL: the controller starts a new flight.
+  changes the flight. An older one is dropped and counted, except ``time_usec = 0`` after more than
+  1 s of flight, which is a restarted SITL: the controller starts a new flight.
 - ``--realtime``: a loop at the simulator's rate, answering each new state at once; deadline
   accounting (arrival jitter p50/p99, answers later than a period). No new state for 5 ticks: the
   rest of the last plan is flown open-loop, then zero (the vehicle coasts to rest), and it says so.
@@ -47,7 +47,7 @@ __all__ = ["main", "build_parser"]
 STALE_TICKS = 5
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
-#: Lockstep: a time_usec this far (s) behind the last one is a restarted SITL, not a stale packet.
+#: A state at time 0 after this much flight (s) is a restarted SITL, not a stale packet.
 RESTART_JUMP_S = 1.0
 
 
@@ -196,11 +196,15 @@ class Autopilot:
     def _command(self, ep: link.Endpoint, m) -> None:
         """COMMAND_LONG from a ground station: arm/disarm answered, anything else refused."""
         if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = m.param1 >= 0.5
-            if arm != self.armed:
-                self.armed = arm
-                self.say("armed" if arm else "disarmed")
-            result = mavlink.MAV_RESULT_ACCEPTED
+            if m.param1 not in (0.0, 1.0):  # MAVLink: 1 arms, 0 disarms; anything else (NaN) is refused
+                ep.counters.invalid += 1
+                result = mavlink.MAV_RESULT_DENIED
+            else:
+                arm = m.param1 == 1.0
+                if arm != self.armed:
+                    self.armed = arm
+                    self.say("armed" if arm else "disarmed")
+                result = mavlink.MAV_RESULT_ACCEPTED
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         ep.send(ep.mav.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
@@ -256,6 +260,15 @@ class Autopilot:
                 "t_s": self.last_state_t, "mode": self.last_out.mode if self.last_out is not None else None,
                 "ticks": len(self.rec.t), "realtime": bool(self.args.realtime)}
 
+    def _other(self, m) -> None:
+        """A sim-link message that is not a state: commands are served, heartbeats and texts
+        are expected, anything else is counted as invalid and dropped."""
+        typ = m.get_type()
+        if typ == "COMMAND_LONG":
+            self._command(self.sim, m)
+        elif typ not in ("HEARTBEAT", "STATUSTEXT"):
+            self.sim.counters.invalid += 1
+
     def _handle_gcs(self, msgs) -> None:
         for m in msgs:
             if m.get_type() == "COMMAND_LONG" and m.target_system in (0, self.sim.mav.srcSystem):
@@ -272,7 +285,7 @@ class Autopilot:
                     self.sim.send(self.last_answer)
                 return
             if tu < self.last_usec:
-                if self.last_usec - tu > RESTART_JUMP_S * 1e6:
+                if tu == 0 and self.last_usec > RESTART_JUMP_S * 1e6:
                     self.say("sitl restarted: new flight")
                     self._new_flight()
                 else:
@@ -283,6 +296,7 @@ class Autopilot:
         except ValueError:
             self.sim.counters.invalid += 1
             return
+        self.sim.adopt(m.src_addr)  # a valid state: its sender is the SITL we answer
         t = tu * 1e-6
         if self.neighbours:
             self._align(t)
@@ -366,12 +380,11 @@ class Autopilot:
             self._telemetry(now)
             self._service_commands()
             for m in self.sim.poll(0.05):
-                typ = m.get_type()
-                if typ == "ODOMETRY":
+                if m.get_type() == "ODOMETRY":
                     quiet_since = None
                     self._answer(m, time.monotonic())
-                elif typ == "COMMAND_LONG":
-                    self._command(self.sim, m)
+                else:
+                    self._other(m)
             self._handle_gcs(self.gcs.poll(0.0))
 
     def run_realtime(self, stop) -> None:
@@ -389,17 +402,18 @@ class Autopilot:
         waited_since = time.monotonic()
         missed = 0
         while not stop["now"] and not self.done():
-            newest = None
+            states = []
             for m in self.sim.poll(max(0.0, waited_since + period - time.monotonic())):
                 typ = m.get_type()
                 if typ == "ODOMETRY":
-                    if self.last_usec is not None and m.time_usec <= self.last_usec and (
-                            self.last_usec - m.time_usec <= RESTART_JUMP_S * 1e6):
-                        self.sim.counters.stale += 1  # an old or repeated state: drop
-                    elif newest is None or m.time_usec > newest.time_usec:
-                        newest = m
-                elif typ == "COMMAND_LONG":
-                    self._command(self.sim, m)
+                    states.append(m)
+                else:
+                    self._other(m)
+            # the newest state is flown; every other one (older, repeated) is dropped and counted
+            fresh = [m for m in states if self.last_usec is None or m.time_usec > self.last_usec
+                     or (m.time_usec == 0 and self.last_usec > RESTART_JUMP_S * 1e6)]
+            newest = max(fresh, key=lambda m: m.time_usec) if fresh else None
+            self.sim.counters.stale += len(states) - (newest is not None)
             now = time.monotonic()
             if newest is not None:
                 if last_arrival is not None:

@@ -58,6 +58,12 @@ SITL_COMPID = mavlink.MAV_COMP_ID_USER1
 LOCKSTEP_FLAG = 1
 #: HIL_ACTUATOR_CONTROLS.controls index of each fan (normalized force, F / f_max).
 FAN_STARBOARD, FAN_PORT = 0, 1
+#: Plausibility bounds: a state or command beyond them is a fault, dropped and counted. (The
+#: floor is 3 m across; controls are normalized to [0, 1], MAVLink allows [-1, 1].)
+MAX_POSITION_M = 100.0
+MAX_SPEED_M_S = 100.0
+MAX_YAW_RATE = 100.0
+MAX_CONTROL = 1.0
 
 
 def check_instance(i: int) -> int:
@@ -115,6 +121,10 @@ def state_from_odometry(msg) -> np.ndarray:
         raise ValueError("ODOMETRY has a non-finite field")
     if abs(qx) > 1e-3 or abs(qy) > 1e-3 or abs(w * w + qz * qz - 1.0) > 1e-3:
         raise ValueError(f"ODOMETRY quaternion {tuple(msg.q)} is not a unit yaw-only rotation")
+    if max(abs(msg.x), abs(msg.y)) > MAX_POSITION_M or max(abs(msg.vx), abs(msg.vy)) > MAX_SPEED_M_S \
+            or abs(msg.yawspeed) > MAX_YAW_RATE:
+        raise ValueError(f"ODOMETRY state out of range (|x|, |y| <= {MAX_POSITION_M} m, speed <= "
+                         f"{MAX_SPEED_M_S} m/s, |yaw rate| <= {MAX_YAW_RATE} rad/s)")
     th = 2.0 * math.atan2(qz, w)
     return np.array([msg.x, msg.y, math.atan2(math.sin(th), math.cos(th)), msg.vx, msg.vy, msg.yawspeed])
 
@@ -134,6 +144,8 @@ def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
     fs, fp = c[FAN_STARBOARD], c[FAN_PORT]
     if not (math.isfinite(fs) and math.isfinite(fp)):
         raise ValueError(f"HIL_ACTUATOR_CONTROLS has non-finite fan controls ({fs}, {fp})")
+    if max(abs(fs), abs(fp)) > MAX_CONTROL:
+        raise ValueError(f"HIL_ACTUATOR_CONTROLS fan controls ({fs}, {fp}) outside [-{MAX_CONTROL}, {MAX_CONTROL}]")
     armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     return np.array([fs * f_max, fp * f_max]), armed  # normalized -> N
 
@@ -149,17 +161,20 @@ class LinkCounters:
     stale: int = 0
     duplicate: int = 0
     invalid: int = 0
+    foreign: int = 0
 
     def as_dict(self) -> dict:
         return {"received": self.received, "sent": self.sent, "malformed": self.malformed,
-                "stale": self.stale, "duplicate": self.duplicate, "invalid": self.invalid}
+                "stale": self.stale, "duplicate": self.duplicate, "invalid": self.invalid,
+                "foreign": self.foreign}
 
 
 class Endpoint:
     """A MAVLink 2 endpoint over one UDP socket on loopback.
 
-    ``listen(port)`` binds a port and answers whoever spoke last; ``connect(port)`` sends to a
-    fixed peer and receives the replies on the same socket. Parsing is robust: a datagram that
+    ``listen(port)`` binds a port and answers the sender it last :meth:`adopt`-ed;
+    ``connect(port)`` sends to a fixed peer and hears only that peer (anything else is counted in
+    ``counters.foreign`` and dropped). Parsing is robust: a datagram that
     does not hold valid MAVLink is counted in ``counters.malformed`` and dropped. Every packet
     sent or received is appended to the ``.tlog`` when one is given.
     """
@@ -177,7 +192,7 @@ class Endpoint:
             self.sock.bind((HOST, 0))
         self.sock.setblocking(False)
         self.peer = peer
-        self._learn_peer = peer is None
+        self._fixed_peer = peer is not None
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.counters = LinkCounters()
@@ -191,7 +206,12 @@ class Endpoint:
     def send(self, msg) -> None:
         if self.peer is None:
             return  # nobody has spoken yet: nothing to answer (as pymavlink's udpin)
-        buf = msg.pack(self.mav)
+        self.send_bytes(msg.pack(self.mav))
+
+    def send_bytes(self, buf: bytes) -> None:
+        """Send an already packed datagram to the peer."""
+        if self.peer is None:
+            return
         try:
             self.sock.sendto(buf, self.peer)
             self.counters.sent += 1
@@ -222,6 +242,9 @@ class Endpoint:
             except OSError:  # ICMP port unreachable from an earlier send: nothing to read
                 continue
             self.counters.received += 1
+            if self._fixed_peer and addr != self.peer:
+                self.counters.foreign += 1  # not our peer: dropped unread
+                continue
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
@@ -232,11 +255,17 @@ class Endpoint:
             if not good or len(good) != len(msgs) or leftover:
                 self.counters.malformed += 1
             if good:
-                if self._learn_peer:
-                    self.peer = addr
                 self._log(data)
+                for m in good:
+                    m.src_addr = addr  # the caller decides whom to answer (see adopt)
                 out.extend(good)
         return out
+
+    def adopt(self, addr) -> None:
+        """Answer ``addr`` from now on (a listening endpoint adopts the sender of a message it
+        accepted: random or invalid datagrams never redirect the replies)."""
+        if not self._fixed_peer:
+            self.peer = addr
 
     def close(self) -> None:
         self.sock.close()

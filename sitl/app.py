@@ -17,6 +17,7 @@ at every integration step) as the last line of stdout.
 from __future__ import annotations
 
 import argparse
+import heapq
 import json
 import math
 import signal
@@ -56,8 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--disturbance", type=finite_float, default=0.0,
                     help="std of a random external force on the body, N, new every tick (default 0)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the disturbances and link faults (default 0)")
-    ap.add_argument("--loss", type=finite_float, default=0.0,
-                    help="drop this fraction of datagrams each way on the sim link (fault injection, seeded)")
+    fi = ap.add_argument_group("link faults on the sim link, both ways, seeded by --seed")
+    fi.add_argument("--loss", type=finite_float, default=0.0, help="fraction of datagrams dropped")
+    fi.add_argument("--delay", type=finite_float, default=0.0, help="added delay, wall s")
+    fi.add_argument("--jitter", type=finite_float, default=0.0, help="added uniform jitter, wall s")
+    fi.add_argument("--duplicate", type=finite_float, default=0.0, help="fraction of datagrams sent twice")
+    fi.add_argument("--reorder", type=finite_float, default=0.0, help="fraction of datagrams held back")
     ap.add_argument("--resend", type=finite_float, default=0.02, help="lockstep resend period, wall s")
     ap.add_argument("--link-timeout", type=finite_float, default=60.0,
                     help="give up after this many wall seconds without controls (default 60)")
@@ -65,29 +70,63 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-class _LossyEndpoint:
-    """Fault injection: drops a seeded fraction of the datagrams sent and of those received."""
+class _FaultyLink:
+    """Fault injection on the sim link, both ways, seeded: loss, delay + jitter, duplication,
+    reordering (a reordered datagram is held back by an extra ``2 * jitter + tick``)."""
 
-    def __init__(self, ep: link.Endpoint, loss: float, rng: np.random.Generator):
-        self._ep, self._loss, self._rng = ep, loss, rng
+    def __init__(self, ep: link.Endpoint, rng: np.random.Generator, *, loss=0.0, delay=0.0, jitter=0.0,
+                 duplicate=0.0, reorder=0.0, hold=0.02):
+        self._ep, self._rng = ep, rng
+        self._loss, self._delay, self._jitter = loss, delay, jitter
+        self._dup, self._reorder, self._hold = duplicate, reorder, hold
         self.mav, self.counters = ep.mav, ep.counters
-        self.dropped = 0
+        self.faults = {"dropped": 0, "duplicated": 0, "reordered": 0}
+        self._out: list = []  # heap of (due, seq, bytes)
+        self._in: list = []  # heap of (due, seq, message)
+        self._seq = 0
+
+    def _schedule(self, heap, item) -> None:
+        """Copies of ``item`` into ``heap`` with their faults (none if it is lost)."""
+        r = self._rng
+        if r.random() < self._loss:
+            self.faults["dropped"] += 1
+            return
+        copies = 2 if r.random() < self._dup else 1
+        self.faults["duplicated"] += copies - 1
+        now = time.monotonic()
+        for _ in range(copies):
+            due = now + self._delay + self._jitter * r.random()
+            if r.random() < self._reorder:
+                due += 2.0 * self._jitter + self._hold
+                self.faults["reordered"] += 1
+            self._seq += 1
+            heapq.heappush(heap, (due, self._seq, item))
+
+    def _due(self, heap) -> list:
+        now, out = time.monotonic(), []
+        while heap and heap[0][0] <= now:
+            out.append(heapq.heappop(heap)[2])
+        return out
 
     def send(self, msg) -> None:
-        if self._rng.random() < self._loss:
-            msg.pack(self.mav)  # the sequence number advances as if it had been sent
-            self.dropped += 1
-            return
-        self._ep.send(msg)
+        buf = msg.pack(self.mav)  # packed now: the sequence number is the sender's
+        self._schedule(self._out, buf)
+        for b in self._due(self._out):
+            self._ep.send_bytes(b)
 
     def poll(self, timeout: float) -> list:
-        kept = []
-        for m in self._ep.poll(timeout):
-            if self._rng.random() < self._loss:
-                self.dropped += 1
-            else:
-                kept.append(m)
-        return kept
+        end = time.monotonic() + max(0.0, timeout)
+        while True:
+            for b in self._due(self._out):
+                self._ep.send_bytes(b)
+            ready = self._due(self._in)
+            if ready:
+                return ready
+            nxt = min([end] + [h[0][0] for h in (self._out, self._in) if h])
+            for m in self._ep.poll(max(0.0, nxt - time.monotonic())):
+                self._schedule(self._in, m)
+            if time.monotonic() >= end and not (self._in and self._in[0][0] <= end):
+                return self._due(self._in)
 
     def close(self) -> None:
         self._ep.close()
@@ -115,8 +154,14 @@ def run(args) -> int:
         raise ValueError(f"--resend {args.resend} s must lie in [0.001, 5] s")
     if args.disturbance < 0.0 or args.disturbance > 10.0:
         raise ValueError(f"--disturbance {args.disturbance} N must lie in [0, 10] N")
-    if not (0.0 <= args.loss < 1.0):
-        raise ValueError(f"--loss {args.loss} must lie in [0, 1)")
+    for name in ("loss", "duplicate", "reorder"):
+        v = getattr(args, name)
+        if not (0.0 <= v < 1.0):
+            raise ValueError(f"--{name} {v} must lie in [0, 1)")
+    for name in ("delay", "jitter"):
+        v = getattr(args, name)
+        if not (0.0 <= v <= 1.0):
+            raise ValueError(f"--{name} {v} s must lie in [0, 1] s")
     if args.link_timeout <= 0.0:
         raise ValueError(f"--link-timeout {args.link_timeout} s must be > 0")
     sc, st = spec.scenario, spec.settings
@@ -129,8 +174,10 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     i = args.instance
     ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
-    if args.loss > 0.0:
-        ep = _LossyEndpoint(ep, args.loss, np.random.default_rng([args.seed, 1]))
+    faults = dict(loss=args.loss, delay=args.delay, jitter=args.jitter, duplicate=args.duplicate,
+                  reorder=args.reorder)
+    if any(faults.values()):
+        ep = _FaultyLink(ep, np.random.default_rng([args.seed, 1]), hold=tick / args.speed, **faults)
     say = _Say(ep)
     stop = {"now": False}
 
@@ -246,7 +293,7 @@ def run(args) -> int:
     summary = merge(
         {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
         plant_fields(X_steps[: 1 + k * n_sub], applied[:k], true_params),
-        {"wall_s": wall, "link": {**counters.as_dict(), "injected_drops": getattr(ep, "dropped", 0)},
+        {"wall_s": wall, "link": {**counters.as_dict(), **getattr(ep, "faults", {})},
          "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes,
          "round_trip_ms": compute_stats(round_trips)},
     )

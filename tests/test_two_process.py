@@ -62,7 +62,7 @@ def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs):
     a2, s2 = fly_pair(procs, 4, "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
     plant1, _ = collect_sitl_only(procs, a1, s1)
     plant2, _ = collect_sitl_only(procs, a2, s2)
-    assert plant2["link"]["injected_drops"] > 50
+    assert plant2["link"]["dropped"] > 50
     assert physical(plant1) == physical(plant2)
 
 

@@ -1,0 +1,93 @@
+"""Bytes on every MAVLink port during a real-time flight: counted and dropped, the flight goes on."""
+
+import math
+import os
+import random
+import signal
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from ..conftest import last_json  # noqa: E402
+
+N_PER_PORT = 10_000
+
+
+def _odometry(mav, t_usec, x=1.0, y=0.0, yaw=0.0, v=0.0):
+    q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    return mav.odometry_encode(t_usec, 1, 1, x, y, 0.0, q, v, v, 0.0, 0.0, 0.0, 0.0, [math.nan] + [0.0] * 20,
+                               [math.nan] + [0.0] * 20, 0, 0, 100).pack(mav)
+
+
+def _fuzz_datagrams(rng: random.Random, n: int, sysid: int) -> list[bytes]:
+    """Random bytes, truncated frames, and valid frames with absurd values, in equal parts."""
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_USER1)
+    good = _odometry(mav, 1_000_000)
+    out = []
+    absurd = [
+        lambda: _odometry(mav, 2_000_000, x=math.nan),
+        lambda: _odometry(mav, 2_000_000, x=math.inf),
+        lambda: _odometry(mav, 2_000_000, x=1e9, y=-1e9),
+        lambda: _odometry(mav, 2_000_000, v=1e6),
+        lambda: _odometry(mav, rng.randrange(1, 10_000), x=1.0),  # time going backwards
+        lambda: mav.hil_actuator_controls_encode(1, [math.nan] * 16, 128, 1).pack(mav),
+        lambda: mav.hil_actuator_controls_encode(1, [1e9] * 16, 128, 1).pack(mav),
+        lambda: mav.command_long_encode(1, 1, 400, 0, math.nan, 0, 0, 0, 0, 0, 0).pack(mav),
+    ]
+    for k in range(n):
+        kind = k % 3
+        if kind == 0:
+            out.append(bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 300))))
+        elif kind == 1:
+            out.append(good[: rng.randrange(1, len(good))])
+        else:
+            out.append(absurd[k % len(absurd)]())
+    return out
+
+
+def test_fuzzed_mavlink_ports_change_nothing(procs):
+    i = 33
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i), "--json",
+                     "--no-zenoh")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "25",
+                       "--instance", str(i), "--json")
+    rng = random.Random(7)
+    sim_data = _fuzz_datagrams(rng, N_PER_PORT, i + 1)
+    gcs_data = _fuzz_datagrams(rng, N_PER_PORT, 255)
+    time.sleep(3.0)  # flying
+    inj = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 14550 + i))  # the autopilot sends its telemetry here and reads replies
+    gcs.setblocking(False)
+    try:
+        t0 = time.monotonic()
+        for k, (a, b) in enumerate(zip(sim_data, gcs_data)):
+            inj.sendto(a, ("127.0.0.1", 4560 + i))  # the autopilot's sim port
+            try:
+                _, ap_gcs_addr = gcs.recvfrom(4096)
+                gcs.sendto(b, ap_gcs_addr)  # answer on the GCS link with garbage
+            except BlockingIOError:
+                pass
+            if k % 50 == 0:
+                time.sleep(0.01)  # ~5,000 datagrams a second
+        assert time.monotonic() - t0 < 20
+    finally:
+        inj.close()
+        gcs.close()
+    rc, out, err = procs.finish(sitl, timeout=120)
+    assert rc == 0, err
+    plant = last_json(out)
+    ap.send_signal(signal.SIGTERM)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_a == 0, err_a
+    track = last_json(out_a)
+    # the flight went on as if nothing happened
+    assert plant["ticks"] == 1250 and plant["failsafes"] == []
+    assert plant["radius_violation_m"] == 0.0
+    assert track["final_error"] < 0.1
+    # and every bad datagram was counted: malformed, invalid values, or a time going backwards
+    c = track["link"]
+    assert c["malformed"] >= (2 * N_PER_PORT) // 3 - 10
+    assert c["invalid"] + c["stale"] >= N_PER_PORT // 6

@@ -1,0 +1,44 @@
+"""Link faults injected by the SITL (seeded): nothing crashes or deadlocks; what differs is said."""
+
+import signal
+
+from ..conftest import last_json
+
+PHYSICAL_SKIP = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
+
+
+def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realtime=False):
+    mode = ["--realtime"] if realtime else []
+    ap = procs.start("rhc-autopilot", "--scenario", scenario, "--instance", str(instance), "--json", "--no-zenoh",
+                     *mode)
+    sitl = procs.start("rhc-sitl", "--scenario", scenario, "--instance", str(instance), "--duration", duration,
+                       "--json", *mode, *sitl_extra)
+    rc, out, err = procs.finish(sitl, timeout=300)
+    assert rc == 0, err
+    ap.send_signal(signal.SIGTERM)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_a == 0, err_a
+    return last_json(out), last_json(out_a)
+
+
+def test_lockstep_under_every_fault_flies_the_clean_flight(procs):
+    clean, clean_ap = _pair(procs, 30)
+    faulty, faulty_ap = _pair(procs, 31, "--loss", "0.1", "--delay", "0.002", "--jitter", "0.002",
+                              "--duplicate", "0.1", "--reorder", "0.1", "--seed", "3")
+    f = faulty["link"]
+    assert f["dropped"] > 20 and f["duplicated"] > 20 and f["reordered"] > 20
+    # resend + de-duplication by time_usec make the faults invisible to the flight
+    assert {k: v for k, v in faulty.items() if k not in PHYSICAL_SKIP} == \
+        {k: v for k, v in clean.items() if k not in PHYSICAL_SKIP}
+    assert {k: v for k, v in faulty_ap.items() if k not in PHYSICAL_SKIP} == \
+        {k: v for k, v in clean_ap.items() if k not in PHYSICAL_SKIP}
+    # and the autopilot saw (and dropped, counted) the duplicates and stale copies
+    assert faulty_ap["link"]["duplicate"] + faulty_ap["link"]["stale"] > 10
+
+
+def test_realtime_example2_with_20_percent_loss_both_ways(procs):
+    plant, track = _pair(procs, 32, "--loss", "0.2", "--seed", "1", scenario="example2", duration="45",
+                         realtime=True)
+    assert plant["link"]["dropped"] > 0.15 * plant["link"]["sent"]
+    assert plant["radius_violation_m"] <= 0.02
+    assert track["converged_s"] is not None and track["converged_s"] <= 40.0
