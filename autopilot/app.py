@@ -135,7 +135,7 @@ class Autopilot:
         self.jitter: list[float] = []
         self._hb_next = 0.0
         self._pos_next = 0.0
-        self.last_X = None
+        self.last_X = self.last_Z = None
 
     def _align(self, t: float) -> None:
         """One step of the bounded alignment law on this vehicle's reference phase (eq. 16)."""
@@ -165,6 +165,7 @@ class Autopilot:
         self.last_state_t = None
         self.beta = None
         self.stale = False
+        self._zeroed = False
 
     # ------------------------------------------------------------------ events and ground station
     def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
@@ -312,10 +313,10 @@ class Autopilot:
         if out.qp_failed and (self.last_out is None or not self.last_out.qp_failed):
             self.say(f"fallback: {out.mode} ({out.qp_status})", mavlink.MAV_SEVERITY_WARNING)
         if self.stale:
-            self.stale = False
+            self.stale = self._zeroed = False
             self.say("state back: closed loop")
         self.last_usec, self.last_answer, self.last_out = tu, answer, out
-        self.last_state_t, self.last_X = t, X
+        self.last_state_t, self.last_X, self.last_Z = t, X, Z
         r = self.rec
         r.t.append(t)
         r.Z.append(Z)
@@ -338,11 +339,18 @@ class Autopilot:
         t = self.last_state_t + n_missed * tick
         forces = np.zeros(2)
         out = self.last_out
-        if self.armed and out is not None and out.plan_forces is not None:
-            k = int((n_missed * tick) / self.settings.dt_pred_s)
-            if k < len(out.plan_forces):
-                forces = out.plan_forces[k]
+        k = int((n_missed * tick) / self.settings.dt_pred_s)
+        if self.armed and out is not None and out.plan_forces is not None and k < len(out.plan_forces):
+            forces = out.plan_forces[k]
+        elif not self._zeroed:
+            self._zeroed = True
+            self.say("link lost: plan used up, commanding zero", mavlink.MAV_SEVERITY_CRITICAL)
         self.sim.send(link.actuator_msg(self.sim.mav, link.usec(t), forces, self.params.f_max, self.armed, False))
+        if self.bus is not None and self.last_X is not None:
+            st = self.settings
+            sample = telemetry_sample(t, self.last_X, self.last_Z, self.circle, forces, None, 0.0, self.armed,
+                                      st.controller, st.model)
+            self.bus.publish(encode(sample))
 
     def summary(self) -> dict:
         r, st, sc = self.rec, self.settings, self.spec.scenario

@@ -42,3 +42,38 @@ def test_realtime_example2_with_20_percent_loss_both_ways(procs):
     assert plant["link"]["dropped"] > 0.15 * plant["link"]["sent"]
     assert plant["radius_violation_m"] <= 0.02
     assert track["converged_s"] is not None and track["converged_s"] <= 40.0
+
+
+def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
+    import os
+    import threading
+    import time
+
+    from autopilot.telemetry import decode
+    from ground.station import GroundStation
+
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "35")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", "35")
+    gs = GroundStation(vehicles=["35"])
+    samples, lock = [], threading.Lock()
+    sub = gs.subscribe("35", lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
+    try:
+        deadline = time.monotonic() + 20
+        while len(samples) < 100:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        os.kill(sitl.pid, signal.SIGKILL)
+        sitl.wait(timeout=10)
+        time.sleep(4.5)  # 5 ticks to notice, then the 3 s plan, then zero
+        with lock:
+            tail = list(samples[-40:])
+        assert tail[-1]["mode"] == "open_loop" and tail[-1]["forces_n"] == [0.0, 0.0]
+        assert any(s["mode"] == "open_loop" and s["forces_n"] != [0.0, 0.0] for s in samples)  # the plan first
+    finally:
+        sub.undeclare()
+        gs.close()
+    ap.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0
+    assert "failsafe: no state for 5 ticks: open loop" in err
+    assert "link lost: plan used up, commanding zero" in err
