@@ -421,7 +421,12 @@ class Autopilot:
             fresh = [m for m in states if self.last_usec is None or m.time_usec > self.last_usec
                      or (m.time_usec == 0 and self.last_usec > RESTART_JUMP_S * 1e6)]
             newest = max(fresh, key=lambda m: m.time_usec) if fresh else None
-            self.sim.counters.stale += len(states) - (newest is not None)
+            repeats = [m for m in states if self.last_usec is not None and m.time_usec == self.last_usec]
+            self.sim.counters.stale += len(states) - (newest is not None) - len(repeats)
+            if newest is None and repeats:
+                # re-sent because our answer was lost (the SITL waits for the first one): answer again
+                self._answer(repeats[0], time.monotonic())
+                self.sim.counters.duplicate += len(repeats) - 1
             now = time.monotonic()
             if newest is not None:
                 if last_arrival is not None:
