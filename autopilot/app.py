@@ -37,7 +37,7 @@ from .control import make_controller
 from .reference import ReferenceCircle, check_alignment_gain
 from .telemetry import encode, telemetry_sample
 from .link import mavlink
-from .options import add_flight_options, finite_float, resolve_spec
+from .options import add_flight_options, add_process_options, check_process_options, finite_float, resolve_spec
 from .summary import merge, tracking_fields
 from .vehicle import cartesian_to_polar
 
@@ -55,12 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rhc-autopilot", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flight_options(ap)
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="realtime", action="store_false", help="(default)")
-    mode.add_argument("--realtime", dest="realtime", action="store_true")
-    ap.set_defaults(realtime=False)
-    ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor, as the SITL's (default 1)")
-    ap.add_argument("--instance", type=int, default=0, help="vehicle instance i (ports and system id)")
+    add_process_options(ap)
     ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--time-budget", type=finite_float, help="QP time budget, s (real time default: tick / 2)")
@@ -458,10 +453,8 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        link.check_instance(args.instance)
+        check_process_options(args)
         spec = resolve_spec(args)
-        if not (0.01 <= args.speed <= 1000.0):
-            raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
         if args.time_budget is not None and not (0.0 < args.time_budget <= 1.0):
             raise ValueError(f"--time-budget {args.time_budget} s must lie in (0, 1] s")
         ap_state = Autopilot(args, spec)

@@ -13,7 +13,8 @@ import math
 from .reference import reference_circle
 from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
 
-__all__ = ["add_flight_options", "resolve_spec", "finite_float", "positive_int", "floats"]
+__all__ = ["add_flight_options", "add_process_options", "check_process_options", "resolve_spec", "finite_float",
+           "positive_int", "floats"]
 
 
 def floats(n: int):
@@ -66,6 +67,26 @@ def add_flight_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
     ap.add_argument("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
     ap.add_argument("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
+
+
+def add_process_options(ap: argparse.ArgumentParser) -> None:
+    """The options rhc-sitl and rhc-autopilot share: time mode, speed, instance."""
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="realtime", action="store_false", help="(default)")
+    mode.add_argument("--realtime", dest="realtime", action="store_true")
+    ap.set_defaults(realtime=False)
+    ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor, the same on both (default 1)")
+    ap.add_argument("--instance", type=int, default=0,
+                    help="vehicle instance i: ports 4560+i, 14550+i, 7447+i, system id i+1 (default 0)")
+
+
+def check_process_options(args) -> None:
+    """Raises ValueError naming the value and the limit."""
+    from .link import check_instance  # the instance rule lives with the ports it offsets
+
+    check_instance(args.instance)
+    if not (0.01 <= args.speed <= 1000.0):
+        raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
 
 
 def resolve_spec(args) -> ScenarioSpec:

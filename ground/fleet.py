@@ -135,7 +135,7 @@ def run_fleet(args) -> int:
                 raise RuntimeError(f"only {gs.alive()} of {n} autopilots came up")
             time.sleep(0.1)
         time.sleep(0.5)  # the neighbours find each other's phases
-        for i, c in enumerate(circles):
+        for i in range(n):
             scen = tmpdir / f"vehicle{i}.toml"
             procs[f"sitl{i}"] = subprocess.Popen(
                 [_bin("rhc-sitl"), "--scenario", str(scen), "--instance", str(i), "--json", *mode],

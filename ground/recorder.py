@@ -111,13 +111,13 @@ class FlightRecorder:
             E = Z - Zr
             E[:, 1:3] = np.mod(E[:, 1:3] + np.pi, 2 * np.pi) - np.pi
             flip = np.array([1.0, -1.0])  # y up on screen
-            heading = lambda A: 0.25 * np.c_[np.cos(A[:, 2]), np.sin(A[:, 2])] * flip  # noqa: E731
+            heading = 0.25 * np.c_[np.cos(X[:, 2]), np.sin(X[:, 2])] * flip
             ones = [1] * n
             rec.send_columns(f"floor/{v}/vehicle", idx, [
                 *rr.Points2D.columns(positions=X[:, :2] * flip, radii=[0.06] * n, colors=[[30, 30, 30]] * n).partition(ones),
             ])
             rec.send_columns(f"floor/{v}/heading", idx,
-                             rr.Arrows2D.columns(origins=X[:, :2] * flip, vectors=heading(X)).partition(ones))
+                             rr.Arrows2D.columns(origins=X[:, :2] * flip, vectors=heading).partition(ones))
             rec.send_columns(f"floor/{v}/reference", idx, [
                 *rr.Points2D.columns(positions=Xr[:, :2] * flip, radii=[0.05] * n, colors=[[40, 110, 220]] * n).partition(ones),
             ])

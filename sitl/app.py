@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
-import math
 import signal
 import sys
 import time
@@ -28,13 +27,13 @@ import numpy as np
 
 from autopilot import link
 from autopilot.link import mavlink
-from autopilot.options import add_flight_options, finite_float, resolve_spec
+from autopilot.options import add_flight_options, add_process_options, check_process_options, finite_float, resolve_spec
 from autopilot.scenario import PlantSettings
 from autopilot.summary import compute_stats, merge, plant_fields
 
 from .plant import FanActuators, Plant
 
-__all__ = ["main", "build_parser", "SitlConfig"]
+__all__ = ["main", "build_parser"]
 
 #: Real-time failsafe: fans off after this much simulated time without actuator controls.
 ACTUATOR_TIMEOUT_S = 0.2
@@ -44,12 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rhc-sitl", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flight_options(ap)
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="realtime", action="store_false", help="(default)")
-    mode.add_argument("--realtime", dest="realtime", action="store_true")
-    ap.set_defaults(realtime=False)
-    ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor (default 1)")
-    ap.add_argument("--instance", type=int, default=0, help="vehicle instance i: ports 4560+i, ... (default 0)")
+    add_process_options(ap)
     ap.add_argument("--inertia-scale", type=finite_float, help="true inertia / nominal (default 1)")
     ap.add_argument("--friction-scale", type=finite_float, help="true frictions / nominal (default 1)")
     ap.add_argument("--dt-int", type=finite_float, help="integration step, s (default 0.001)")
@@ -148,8 +142,6 @@ def run(args) -> int:
     plant_kw = {k: v for k, v in (("inertia_scale", args.inertia_scale), ("friction_scale", args.friction_scale),
                                   ("dt_int_s", args.dt_int)) if v is not None}
     plant_settings = PlantSettings(**{**spec.plant.__dict__, **plant_kw})
-    if not (0.01 <= args.speed <= 1000.0):
-        raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
     if not (0.001 <= args.resend <= 5.0):
         raise ValueError(f"--resend {args.resend} s must lie in [0.001, 5] s")
     if args.disturbance < 0.0 or args.disturbance > 10.0:
@@ -308,7 +300,7 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        link.check_instance(args.instance)
+        check_process_options(args)
         return run(args)
     except ValueError as exc:
         ap.error(str(exc))

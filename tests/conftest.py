@@ -67,3 +67,23 @@ def procs():
 
 def last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
+
+
+#: Summary fields that depend on wall-clock timing (everything else is deterministic in lockstep).
+TIMING_FIELDS = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
+
+
+def physical(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in TIMING_FIELDS}
+
+
+def finish_pair(procs, ap, sitl, timeout: float = 300) -> tuple[dict, dict]:
+    """The SITL ends at its own --duration; the autopilot is then stopped by SIGTERM."""
+    import signal
+
+    rc_s, out_s, err_s = procs.finish(sitl, timeout=timeout)
+    assert rc_s == 0, err_s
+    ap.send_signal(signal.SIGTERM)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_a == 0, err_a
+    return last_json(out_s), last_json(out_a)

@@ -1,7 +1,6 @@
 """Command payload validation (pure): every rule has its own reason; nothing half-applied."""
 
 import json
-import math
 
 import pytest
 

@@ -8,10 +8,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from .conftest import BIN, last_json
-
-TIMING = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
-
+from .conftest import BIN, finish_pair, last_json, physical
 
 def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "example2"), tlog=None):
     ap_args = [*scenario, "--instance", str(instance), "--duration", "30", "--json"]
@@ -28,10 +25,6 @@ def collect(procs, ap, sitl):
     assert rc_s == 0, err_s
     assert rc_a == 0, err_a
     return last_json(out_s), last_json(out_a)
-
-
-def physical(d: dict) -> dict:
-    return {k: v for k, v in d.items() if k not in TIMING}
 
 
 def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path):
@@ -60,27 +53,17 @@ def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_pa
 def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs):
     a1, s1 = fly_pair(procs, 3, "--duration", "8", scenario=("--scenario", "example1"))
     a2, s2 = fly_pair(procs, 4, "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
-    plant1, _ = collect_sitl_only(procs, a1, s1)
-    plant2, _ = collect_sitl_only(procs, a2, s2)
+    plant1, _ = finish_pair(procs, a1, s1)
+    plant2, _ = finish_pair(procs, a2, s2)
     assert plant2["link"]["dropped"] > 50
     assert physical(plant1) == physical(plant2)
-
-
-def collect_sitl_only(procs, ap, sitl):
-    """The SITL ends at its own --duration; the autopilot (given 30 s) is stopped by SIGTERM."""
-    rc_s, out_s, err_s = procs.finish(sitl)
-    assert rc_s == 0, err_s
-    ap.send_signal(signal.SIGTERM)
-    rc_a, out_a, err_a = procs.finish(ap)
-    assert rc_a == 0, err_a
-    return last_json(out_s), last_json(out_a)
 
 
 def test_realtime_flight_keeps_its_deadlines(procs):
     ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", "5", "--json")
     sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
                        "--instance", "5", "--json")
-    plant, track = collect_sitl_only(procs, ap, sitl)
+    plant, track = finish_pair(procs, ap, sitl)
     assert plant["ticks"] == 1000
     assert plant["radius_violation_m"] <= 1e-3 and plant["force_violation_n"] == 0.0
     assert track["ticks"] >= 950
@@ -99,7 +82,7 @@ def test_autopilot_killed_in_real_time_then_restarted(procs):
     ap.wait(timeout=10)
     time.sleep(1.5)
     ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6", "--json")
-    plant, track = collect_sitl_only(procs, ap2, sitl)
+    plant, track = finish_pair(procs, ap2, sitl)
     fs = plant["failsafes"]
     assert len(fs) >= 1
     # fans off within 0.2 s of simulated time (plus the tick that notices it)

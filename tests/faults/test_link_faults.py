@@ -2,9 +2,7 @@
 
 import signal
 
-from ..conftest import last_json
-
-PHYSICAL_SKIP = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
+from ..conftest import finish_pair, physical
 
 
 def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realtime=False):
@@ -13,12 +11,7 @@ def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realt
                      *mode)
     sitl = procs.start("rhc-sitl", "--scenario", scenario, "--instance", str(instance), "--duration", duration,
                        "--json", *mode, *sitl_extra)
-    rc, out, err = procs.finish(sitl, timeout=300)
-    assert rc == 0, err
-    ap.send_signal(signal.SIGTERM)
-    rc_a, out_a, err_a = procs.finish(ap)
-    assert rc_a == 0, err_a
-    return last_json(out), last_json(out_a)
+    return finish_pair(procs, ap, sitl)
 
 
 def test_lockstep_under_every_fault_flies_the_clean_flight(procs):
@@ -28,10 +21,8 @@ def test_lockstep_under_every_fault_flies_the_clean_flight(procs):
     f = faulty["link"]
     assert f["dropped"] > 20 and f["duplicated"] > 20 and f["reordered"] > 20
     # resend + de-duplication by time_usec make the faults invisible to the flight
-    assert {k: v for k, v in faulty.items() if k not in PHYSICAL_SKIP} == \
-        {k: v for k, v in clean.items() if k not in PHYSICAL_SKIP}
-    assert {k: v for k, v in faulty_ap.items() if k not in PHYSICAL_SKIP} == \
-        {k: v for k, v in clean_ap.items() if k not in PHYSICAL_SKIP}
+    assert physical(faulty) == physical(clean)
+    assert physical(faulty_ap) == physical(clean_ap)
     # and the autopilot saw (and dropped, counted) the duplicates and stale copies
     assert faulty_ap["link"]["duplicate"] + faulty_ap["link"]["stale"] > 10
 
