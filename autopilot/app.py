@@ -105,6 +105,7 @@ class Autopilot:
         i = args.instance
         sysid = link.autopilot_sysid(i)
         self.sim = link.listen(link.sim_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID, tlog=args.tlog)
+        self.sim.spin_s = args.spin
         self.gcs = link.connect(link.gcs_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID)
         self.armed = not args.start_disarmed
         self.vehicle = args.vehicle if args.vehicle is not None else str(i)

@@ -228,11 +228,24 @@ class Endpoint:
         m.expected_length = mavlink.HEADER_LEN_V1 + 2
         m.have_prefix_error = False
 
+    #: Busy-wait this long (s) before sleeping in select: in lockstep the answer usually comes
+    #: within a millisecond, and waking a sleeping process costs more than that on a 2-core box.
+    spin_s = 0.0
+
     def poll(self, timeout: float) -> list:
         """Messages received within ``timeout`` s (returns once a datagram arrived and was read)."""
         out = []
-        r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
-        if not r:
+        timeout = max(0.0, timeout)
+        ready = False
+        if self.spin_s > 0.0 and timeout > 0.0:
+            t0 = time.monotonic()
+            spin_end = t0 + min(self.spin_s, timeout)
+            while not ready and time.monotonic() < spin_end:
+                ready = bool(select.select([self.sock], [], [], 0.0)[0])
+            timeout -= time.monotonic() - t0
+        if not ready:
+            ready = bool(select.select([self.sock], [], [], max(0.0, timeout))[0])
+        if not ready:
             return out
         while True:
             try:

@@ -118,12 +118,14 @@ def _bin(name: str) -> str:
     return os.path.join(os.path.dirname(sys.executable), name)
 
 
-def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0) -> dict:
+def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0,
+                      spin: float = 0.0) -> dict:
     """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip."""
     import subprocess
 
     mode = ["--realtime"] if realtime else []
-    common = ["--scenario", "example2", "--controller", controller, "--instance", str(instance), *mode]
+    common = ["--scenario", "example2", "--controller", controller, "--instance", str(instance), "--spin",
+              str(spin), *mode]
     t0 = time.perf_counter()
     ap = subprocess.Popen([_bin("rhc-autopilot"), *common, "--json"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
@@ -139,7 +141,8 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
         ap.terminate()
         ap.wait(timeout=30)
     s = json.loads(sitl.stdout.strip().splitlines()[-1])
-    return {"controller": controller, "mode": "realtime" if realtime else "lockstep", "duration_s": duration,
+    return {"controller": controller, "mode": "realtime" if realtime else "lockstep", "spin_s": spin,
+            "duration_s": duration,
             "wall_s": s["wall_s"], "speed": duration / s["wall_s"], "autopilot_startup_s": ap_start,
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
 
@@ -170,11 +173,11 @@ def main(argv=None) -> int:
         print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
     print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz), best of 3 lockstep runs:")
     results["two_process"] = []
-    for controller in ("rhc", "lqr"):
-        runs = [bench_two_process(controller, 20 + k) for k in range(3)]
+    for controller, spin in (("rhc", 0.0), ("rhc", 0.005), ("lqr", 0.0)):
+        runs = [bench_two_process(controller, 20 + k, spin=spin) for k in range(3)]
         r = max(runs, key=lambda x: x["speed"])
         results["two_process"].append({**r, "speeds": [x["speed"] for x in runs]})
-        print(f"  lockstep {controller}: 30 s flown in {r['wall_s']:.2f} s = {r['speed']:.1f}x real time "
+        print(f"  lockstep {controller} --spin {spin:g}: 30 s flown in {r['wall_s']:.2f} s = {r['speed']:.1f}x real time "
               f"(runs: {', '.join(f'{x:.1f}x' for x in results['two_process'][-1]['speeds'])}); "
               f"round trip p50 {r['round_trip_ms']['p50']:.3f} ms, p99 {r['round_trip_ms']['p99']:.3f} ms; "
               f"start-up: autopilot {r['autopilot_startup_s']:.2f} s, sitl start+exit {r['sitl_startup_and_exit_s']:.2f} s")

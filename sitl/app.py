@@ -166,6 +166,7 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     i = args.instance
     ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
+    ep.spin_s = args.spin
     faults = dict(loss=args.loss, delay=args.delay, jitter=args.jitter, duplicate=args.duplicate,
                   reorder=args.reorder)
     if any(faults.values()):
