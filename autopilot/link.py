@@ -20,6 +20,7 @@ import select
 import socket
 import struct
 import time
+import dataclasses
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before pymavlink loads
@@ -164,9 +165,7 @@ class LinkCounters:
     foreign: int = 0
 
     def as_dict(self) -> dict:
-        return {"received": self.received, "sent": self.sent, "malformed": self.malformed,
-                "stale": self.stale, "duplicate": self.duplicate, "invalid": self.invalid,
-                "foreign": self.foreign}
+        return dataclasses.asdict(self)
 
 
 class Endpoint:

@@ -20,6 +20,7 @@ import numpy as np
 
 from autopilot.rhc import RecedingHorizonController, RhcTuning
 from autopilot.scenario import ControllerSettings, example1, example2
+from ground import console_script
 from sitl.closedloop import fly
 
 
@@ -112,12 +113,6 @@ def bench_python_control(n_pred: int = 30) -> dict:
     }
 
 
-def _bin(name: str) -> str:
-    import os
-
-    return os.path.join(os.path.dirname(sys.executable), name)
-
-
 def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0,
                       spin: float = 0.0) -> dict:
     """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip."""
@@ -127,14 +122,14 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
     common = ["--scenario", "example2", "--controller", controller, "--instance", str(instance), "--spin",
               str(spin), *mode]
     t0 = time.perf_counter()
-    ap = subprocess.Popen([_bin("rhc-autopilot"), *common, "--json"], stdout=subprocess.PIPE,
+    ap = subprocess.Popen([console_script("rhc-autopilot"), *common, "--json"], stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     try:
         while "autopilot up" not in ap.stderr.readline():
             pass
         ap_start = time.perf_counter() - t0
         t1 = time.perf_counter()
-        sitl = subprocess.run([_bin("rhc-sitl"), *common, "--duration", str(duration), "--json"],
+        sitl = subprocess.run([console_script("rhc-sitl"), *common, "--duration", str(duration), "--json"],
                               capture_output=True, text=True, timeout=600)
         sitl_total = time.perf_counter() - t1
     finally:

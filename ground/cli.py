@@ -26,6 +26,8 @@ import time
 
 from autopilot.options import finite_float
 
+from . import console_script
+
 __all__ = ["main", "build_parser"]
 
 
@@ -171,7 +173,7 @@ def _record(args) -> int:
     if args.serve_web:
         # the rerun CLI serves the web viewer bound to loopback; we stream to its gRPC port
         grpc_port = args.web_port + 1
-        viewer = subprocess.Popen([_rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+        viewer = subprocess.Popen([console_script("rerun"), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                                    str(args.web_port), "--port", str(grpc_port)], env=_rerun_env())
         time.sleep(1.0)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy"))
@@ -206,10 +208,6 @@ def _record(args) -> int:
             viewer.wait(timeout=10)
     print(json.dumps({"recording": args.out, "rows": recorder.counts, "malformed": bad["n"]}), flush=True)
     return 0
-
-
-def _rerun_cli() -> str:
-    return os.path.join(os.path.dirname(sys.executable), "rerun")
 
 
 def _rerun_env() -> dict:

@@ -22,6 +22,7 @@ from pathlib import Path
 from autopilot.summary import PLANT_FIELDS, merge
 from autopilot.telemetry import decode
 
+from . import console_script, last_json
 from .station import CommandRejected, GroundStation, NoReply
 
 __all__ = ["run_demo"]
@@ -30,19 +31,8 @@ INVALID_CIRCLE = {"rho": 0.5, "xi": 0.7}  # inside the obstacle: must be refused
 SECOND_CIRCLE = {"rho": 1.5, "xi": 0.7}
 
 
-def _bin(name: str) -> str:
-    return os.path.join(os.path.dirname(sys.executable), name)
-
-
 def _say(text: str) -> None:
     print(f"rhc-ground demo: {text}", file=sys.stderr, flush=True)
-
-
-def _last_json(text: str) -> dict:
-    lines = [ln for ln in text.strip().splitlines() if ln.startswith("{")]
-    if not lines:
-        raise RuntimeError("a process printed no summary")
-    return json.loads(lines[-1])
 
 
 def run_demo(args) -> int:
@@ -55,9 +45,9 @@ def run_demo(args) -> int:
     events: list[str] = []
     ok = True
     try:
-        procs["autopilot"] = subprocess.Popen([_bin("rhc-autopilot"), *common, "--json"],
+        procs["autopilot"] = subprocess.Popen([console_script("rhc-autopilot"), *common, "--json"],
                                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        procs["recorder"] = subprocess.Popen([_bin("rhc-ground"), "record", "--out", str(out), "--vehicle", vid],
+        procs["recorder"] = subprocess.Popen([console_script("rhc-ground"), "record", "--out", str(out), "--vehicle", vid],
                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while "recording" not in procs["recorder"].stderr.readline():
             if procs["recorder"].poll() is not None:
@@ -74,7 +64,7 @@ def run_demo(args) -> int:
             except NoReply:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the autopilot never answered on Zenoh") from None
-        procs["sitl"] = subprocess.Popen([_bin("rhc-sitl"), *common, "--json"],
+        procs["sitl"] = subprocess.Popen([console_script("rhc-sitl"), *common, "--json"],
                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         _say(f"flying {args.scenario} for {args.duration:g} s ({'real time' if args.realtime else 'lockstep'})")
         sent_invalid = sent_second = False
@@ -113,7 +103,7 @@ def run_demo(args) -> int:
         if not (sent_invalid and sent_second):
             ok = False
             events.append("the flight ended before both circle commands were sent")
-        plant, track, rec = _last_json(sitl_out), _last_json(ap_out), _last_json(rec_out)
+        plant, track, rec = last_json(sitl_out), last_json(ap_out), last_json(rec_out)
     finally:
         for p in procs.values():
             if p.poll() is None:

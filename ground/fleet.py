@@ -20,7 +20,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -34,15 +33,12 @@ from autopilot.reference import ReferenceCircle, check_alignment_gain, check_ref
 from autopilot.summary import PLANT_FIELDS, merge
 from autopilot.telemetry import decode
 
+from . import console_script, last_json
 from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
 
 ROUTER_PORT = 7446
-
-
-def _bin(name: str) -> str:
-    return os.path.join(os.path.dirname(sys.executable), name)
 
 
 def fleet_layout(n: int, radii: list[float] | None, xi: float) -> list[ReferenceCircle]:
@@ -92,7 +88,7 @@ def run_fleet(args) -> int:
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     try:
         if args.router:
-            procs["router"] = subprocess.Popen([_bin("rhc-ground"), "router", "--listen", router[0]],
+            procs["router"] = subprocess.Popen([console_script("rhc-ground"), "router", "--listen", router[0]],
                                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             while "router up" not in procs["router"].stderr.readline():
                 if procs["router"].poll() is not None:
@@ -105,13 +101,13 @@ def run_fleet(args) -> int:
                 zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
             scen = _scenario_file(tmpdir, i, c, args.duration)
             procs[f"autopilot{i}"] = subprocess.Popen(
-                [_bin("rhc-autopilot"), "--scenario", str(scen), "--instance", str(i), "--duration",
+                [console_script("rhc-autopilot"), "--scenario", str(scen), "--instance", str(i), "--duration",
                  f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
                  f"{args.gain:g}", *zen, *mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
             x for i in range(n) for x in ("--connect", default_endpoint(i))]
         procs["recorder"] = subprocess.Popen(
-            [_bin("rhc-ground"), "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)], *rec_zen],
+            [console_script("rhc-ground"), "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)], *rec_zen],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while "recording" not in procs["recorder"].stderr.readline():
             if procs["recorder"].poll() is not None:
@@ -138,7 +134,7 @@ def run_fleet(args) -> int:
         for i in range(n):
             scen = tmpdir / f"vehicle{i}.toml"
             procs[f"sitl{i}"] = subprocess.Popen(
-                [_bin("rhc-sitl"), "--scenario", str(scen), "--instance", str(i), "--json", *mode],
+                [console_script("rhc-sitl"), "--scenario", str(scen), "--instance", str(i), "--json", *mode],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         killed = False
         while any(procs[f"sitl{i}"].poll() is None for i in range(n)):
@@ -161,8 +157,7 @@ def run_fleet(args) -> int:
             a_out, a_err = procs[f"autopilot{i}"].communicate(timeout=60)
             if procs[f"sitl{i}"].returncode != 0 or procs[f"autopilot{i}"].returncode != 0:
                 raise RuntimeError(f"vehicle {i} failed: {s_err.strip()[-300:]} {a_err.strip()[-300:]}")
-            plant = json.loads(s_out.strip().splitlines()[-1])
-            track = json.loads(a_out.strip().splitlines()[-1])
+            plant, track = last_json(s_out), last_json(a_out)
             events += [ln.split("rhc-autopilot: ", 1)[1] for ln in a_err.splitlines() if "neighbour" in ln]
             results[str(i)] = merge(track, {k: plant[k] for k in PLANT_FIELDS})
         time.sleep(0.3)
@@ -194,7 +189,7 @@ def run_fleet(args) -> int:
         "phase_spread": spread_t, "vehicles": results, "events": events,
         "kept_constraints": all(r["radius_violation_m"] <= 1e-3 and r["force_violation_n"] <= 1e-6
                                 for r in results.values()),
-        "recording": str(out), "recorded_rows": json.loads(rec_out.strip().splitlines()[-1])["rows"],
+        "recording": str(out), "recorded_rows": last_json(rec_out)["rows"],
     }
     print(json.dumps(summary) if args.json else json.dumps(summary, indent=1))
     return 0 if summary["kept_constraints"] else 1
