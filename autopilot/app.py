@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_process_options(ap)
     ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
+    ap.add_argument("--gcs-require-signing", action="store_true",
+                    help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
     ap.add_argument("--time-budget", type=finite_float, help="QP time budget, s (real time default: tick / 2)")
     ap.add_argument("--json", action="store_true", help="print the tracking part of the summary as JSON")
     z = ap.add_argument_group("Zenoh (ground station commands and telemetry)")
@@ -106,7 +108,15 @@ class Autopilot:
         sysid = link.autopilot_sysid(i)
         self.sim = link.listen(link.sim_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID, tlog=args.tlog)
         self.sim.spin_s = args.spin
+        if args.signing_key_bytes is not None:
+            self.sim.setup_signing(args.signing_key_bytes, link_id=0)
         self.gcs = link.connect(link.gcs_port(i), sysid=sysid, compid=link.AUTOPILOT_COMPID)
+        if args.gcs_require_signing:
+            if args.signing_key_bytes is None:
+                raise ValueError("--gcs-require-signing needs --signing-key")
+            # telemetry goes out signed; a command is obeyed only when it is signed with the key
+            self.gcs.setup_signing(args.signing_key_bytes, link_id=2,
+                                   allow_unsigned=lambda msg_id: msg_id != mavlink.MAVLINK_MSG_ID_COMMAND_LONG)
         self.armed = not args.start_disarmed
         self.vehicle = args.vehicle if args.vehicle is not None else str(i)
         self.bus = None
@@ -356,7 +366,8 @@ class Autopilot:
             return merge(head, {"wall_s": 0.0})
         track = tracking_fields(r.t, np.array(r.Z), np.array(r.raw), r.circles, self.ctrl.Q, self.ctrl.R,
                                 st.tick_s, r.compute, qp_failures=r.qp_failures, deadline_misses=self.deadline_misses)
-        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict(), "commands": dict(self.commands)}
+        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict(), "commands": dict(self.commands),
+                 "gcs_link": self.gcs.counters.as_dict()}
         if self.args.realtime and self.jitter:
             j = np.array(self.jitter) * 1e3
             extra["jitter_ms"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),

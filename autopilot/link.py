@@ -21,6 +21,7 @@ import socket
 import struct
 import time
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before pymavlink loads
@@ -47,6 +48,7 @@ __all__ = [
     "actuator_msg",
     "forces_from_actuator",
     "usec",
+    "read_signing_key",
 ]
 
 HOST = "127.0.0.1"
@@ -151,6 +153,23 @@ def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
     return np.array([fs * f_max, fp * f_max]), armed  # normalized -> N
 
 
+def read_signing_key(path: str) -> bytes:
+    """A 32-byte MAVLink signing key from a file: 32 raw bytes, or 64 hexadecimal characters."""
+    try:
+        data = open(path, "rb").read()
+    except OSError as exc:
+        raise ValueError(f"signing key file {path!r}: {exc.strerror}") from None
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError(f"signing key file {path!r} must hold 32 bytes or 64 hex characters, it holds {len(data)} bytes")
+
+
 # ---------------------------------------------------------------------------- the endpoint
 @dataclass
 class LinkCounters:
@@ -163,6 +182,7 @@ class LinkCounters:
     duplicate: int = 0
     invalid: int = 0
     foreign: int = 0
+    unsigned: int = 0
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -264,7 +284,10 @@ class Endpoint:
             leftover = len(self.mav.buf) > self.mav.buf_index
             self._reset_parser()
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-            if not good or len(good) != len(msgs) or leftover:
+            refused = [m for m in msgs if m.get_type() == "BAD_DATA" and "signature" in str(getattr(m, "reason", ""))]
+            if refused:
+                self.counters.unsigned += 1  # unsigned, wrongly signed or replayed: not from our peer
+            elif not good or len(good) != len(msgs) or leftover:
                 self.counters.malformed += 1
             if good:
                 self._log(data)
@@ -278,6 +301,41 @@ class Endpoint:
         accepted: random or invalid datagrams never redirect the replies)."""
         if not self._fixed_peer:
             self.peer = addr
+
+    def setup_signing(self, key: bytes, *, link_id: int, allow_unsigned=None) -> None:
+        """MAVLink 2 signing: sign every packet sent; accept only correctly signed packets, except
+        message ids for which ``allow_unsigned(msg_id)`` is true. Rejected packets (unsigned,
+        wrongly signed, replayed) are counted in ``counters.unsigned``."""
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key has 32 bytes, got {len(key)}")
+        sg = self.mav.signing
+        sg.secret_key = bytes(key)
+        sg.sign_outgoing = True
+        sg.link_id = link_id
+        # MAVLink's signing clock: 10 us units since 2015-01-01 (as pymavlink's mavutil sets it)
+        sg.timestamp = int(max(0.0, time.time() - 1420070400) * 1e5)
+        sg.allow_unsigned_callback = (lambda _mav, msg_id: bool(allow_unsigned(msg_id))) if allow_unsigned else None
+        # pymavlink's own check records a stream's timestamp before it verifies the signature, so
+        # one forged packet with a future timestamp would make it reject the genuine stream after
+        # it. Verify first, then apply the timestamp rules.
+        self.mav.check_signature = self._check_signature
+
+    def _check_signature(self, msgbuf, src_system: int, src_component: int) -> bool:
+        sg = self.mav.signing
+        h = hashlib.sha256()
+        h.update(sg.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], src_system, src_component)
+        last = sg.stream_timestamps.get(stream)
+        if (last is not None and timestamp <= last) or (last is None and timestamp + 6_000_000 < sg.timestamp):
+            return False  # a replay (or a stream more than a minute old)
+        sg.stream_timestamps[stream] = timestamp
+        sg.timestamp = max(sg.timestamp, timestamp)
+        return True
 
     def close(self) -> None:
         self.sock.close()

@@ -78,6 +78,9 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--speed", type=finite_float, default=1.0, help="real-time factor, the same on both (default 1)")
     ap.add_argument("--instance", type=int, default=0,
                     help="vehicle instance i: ports 4560+i, 14550+i, 7447+i, system id i+1 (default 0)")
+    ap.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing on the sim link with this 32-byte key (raw or 64 hex characters): "
+                         "unsigned or wrongly signed packets are dropped and counted")
     ap.add_argument("--spin", type=finite_float, default=0.0, metavar="S",
                     help="busy-wait up to S s for the peer before sleeping (faster lockstep when each "
                          "process has a core of its own; default 0)")
@@ -92,6 +95,11 @@ def check_process_options(args) -> None:
         raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
     if not (0.0 <= args.spin <= 0.1):
         raise ValueError(f"--spin {args.spin} s must lie in [0, 0.1] s")
+    args.signing_key_bytes = None
+    if args.signing_key is not None:
+        from .link import read_signing_key
+
+        args.signing_key_bytes = read_signing_key(args.signing_key)
 
 
 def resolve_spec(args) -> ScenarioSpec:

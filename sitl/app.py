@@ -167,6 +167,8 @@ def run(args) -> int:
     i = args.instance
     ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
     ep.spin_s = args.spin
+    if args.signing_key_bytes is not None:
+        ep.setup_signing(args.signing_key_bytes, link_id=1)
     faults = dict(loss=args.loss, delay=args.delay, jitter=args.jitter, duplicate=args.duplicate,
                   reorder=args.reorder)
     if any(faults.values()):

@@ -1,0 +1,89 @@
+"""MAVLink 2 signing on the sim link (and for GCS commands): forged, unsigned, replayed packets."""
+
+import os
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from autopilot import link  # noqa: E402
+
+from ..conftest import finish_pair, physical  # noqa: E402
+
+
+def _key(tmp_path, name="key", raw=None):
+    f = tmp_path / name
+    f.write_bytes(raw if raw is not None else os.urandom(32))
+    return str(f)
+
+
+def test_signed_lockstep_flight_is_the_unsigned_flight(procs, tmp_path):
+    key = _key(tmp_path)
+    plain = finish_pair(procs, procs.start("rhc-autopilot", "--instance", "36", "--json", "--no-zenoh"),
+                        procs.start("rhc-sitl", "--instance", "36", "--duration", "10", "--json"))
+    signed = finish_pair(procs, procs.start("rhc-autopilot", "--instance", "37", "--json", "--no-zenoh",
+                                            "--signing-key", key),
+                         procs.start("rhc-sitl", "--instance", "37", "--duration", "10", "--json",
+                                     "--signing-key", key))
+    assert physical(signed[0]) == physical(plain[0]) and physical(signed[1]) == physical(plain[1])
+    assert signed[0]["link"]["unsigned"] == 0 and signed[1]["link"]["unsigned"] == 0
+
+
+def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path):
+    key = _key(tmp_path)
+    i = 38
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i), "--json",
+                     "--no-zenoh", "--signing-key", key)
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "12", "--instance", str(i),
+                       "--json", "--signing-key", key)
+    time.sleep(3.0)
+    X = [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # a plausible state far from the vehicle's
+    plain = link.connect(link.sim_port(i), sysid=i + 1, compid=link.SITL_COMPID)
+    forger = link.connect(link.sim_port(i), sysid=i + 1, compid=link.SITL_COMPID)
+    forger.setup_signing(os.urandom(32), link_id=1)  # the SITL's link id, the wrong key
+    forger.mav.signing.timestamp += 10**12  # far in the future: must not poison the real stream
+    try:
+        for k in range(200):
+            plain.send(link.odometry_msg(plain.mav, 4_000_000 + k, X))
+            forger.send(link.odometry_msg(forger.mav, 4_000_000 + k, X))
+            time.sleep(0.005)
+    finally:
+        plain.close()
+        forger.close()
+    plant, track = finish_pair(procs, ap, sitl)
+    assert track["link"]["unsigned"] >= 400
+    assert plant["failsafes"] == [] and plant["ticks"] == 600  # genuine traffic went on being accepted
+    assert plant["radius_violation_m"] == 0.0 and track["final_error"] < 0.3
+
+
+def test_gcs_commands_must_be_signed_when_required(procs, tmp_path):
+    raw = os.urandom(32)
+    key = _key(tmp_path, raw=raw.hex().encode())  # the hex form of a key works too
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14589", source_system=255, source_component=190)
+    try:
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "39", "--no-zenoh",
+                    "--signing-key", key, "--gcs-require-signing", "--start-disarmed")
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20", "--instance", "39",
+                    "--signing-key", key)
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+        gcs.mav.command_long_send(40, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3) is None  # unsigned: ignored
+        gcs.setup_signing(raw, sign_outgoing=True, allow_unsigned_callback=lambda *_: True)
+        gcs.mav.command_long_send(40, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        gcs.close()
+
+
+def test_bad_signing_keys_exit_2(tmp_path):
+    import subprocess
+
+    from ..conftest import BIN
+
+    short = _key(tmp_path, "short", raw=b"x" * 10)
+    p = subprocess.run([str(BIN / "rhc-sitl"), "--signing-key", short], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "must hold 32 bytes or 64 hex characters, it holds 10 bytes" in p.stderr
+    p = subprocess.run([str(BIN / "rhc-autopilot"), "--signing-key", str(tmp_path / "none")], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and "No such file" in p.stderr
