@@ -72,6 +72,13 @@ def session_config(*, mode: str = "peer", listen: list[str] | None = None, conne
         if not path.is_file():
             raise ValueError(f"zenoh config file {config_file!r} does not exist")
         cfg = zenoh.Config.from_file(str(path))
+        try:
+            users = json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file"))
+        except Exception:  # no such key: no password dictionary in this config
+            users = None
+        if isinstance(users, str) and not Path(users).is_absolute():
+            # a relative password dictionary is relative to its config file, not to the cwd
+            cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(path.parent / users)))
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("scouting/multicast/enabled", "false")  # loopback only: no multicast discovery
