@@ -68,3 +68,34 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
     assert rc == 0
     assert "failsafe: no state for 5 ticks: open loop" in err
     assert "link lost: plan used up, commanding zero" in err
+
+
+def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
+    import os
+    import subprocess
+    import time
+
+    from ground.playback import entity_rows
+
+    from ..conftest import BIN, last_json
+
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "43", "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "10", "--instance", "43",
+                       "--json")
+    first = procs.start("rhc-ground", "record", "--out", str(tmp_path / "a.rrd"), "--vehicle", "43")
+    time.sleep(3.0)
+    os.kill(first.pid, signal.SIGKILL)
+    first.wait(timeout=10)
+    second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", "43")
+    time.sleep(3.0)
+    second.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(second)
+    assert rc == 0, err
+    rows = last_json(out)["rows"]["43"]
+    assert rows > 50
+    assert entity_rows(tmp_path / "b.rrd")["/data/43/X"] == rows  # complete, nothing lost after SIGTERM
+    verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(tmp_path / "b.rrd")], capture_output=True,
+                            text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
+    assert verify.returncode == 0, verify.stderr
+    plant, track = finish_pair(procs, ap, sitl)
+    assert plant["failsafes"] == [] and plant["ticks"] == 500  # the flight never noticed
