@@ -99,3 +99,28 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     assert verify.returncode == 0, verify.stderr
     plant, track = finish_pair(procs, ap, sitl)
     assert plant["failsafes"] == [] and plant["ticks"] == 500  # the flight never noticed
+
+
+def test_solver_overrun_in_flight_is_counted_said_and_flown_by_the_fallback(procs, tmp_path):
+    import subprocess
+
+    from ..conftest import BIN
+
+    tlog = tmp_path / "f.tlog"
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", "44", "--json", "--no-zenoh",
+                     "--time-budget", "0.000001", "--tlog", str(tlog))
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "44", "--duration", "3", "--json")
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(signal.SIGTERM)  # SIGTERM: a clean stop, the .tlog closed and readable
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_a == 0
+    from ..conftest import last_json
+
+    track, plant = last_json(out_a), last_json(out)
+    assert track["qp_failures"] == track["ticks"] == 150  # every tick over budget -> fallback
+    assert "fallback: fallback_lqr (run time limit reached)" in err_a
+    assert plant["force_violation_n"] == 0.0
+    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "STATUSTEXT,ODOMETRY", str(tlog)],
+                          capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0 and dump.stdout.count("ODOMETRY") >= 150
