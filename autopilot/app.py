@@ -424,7 +424,16 @@ class Autopilot:
                     states.append(m)
                 else:
                     self._other(m)
-            # the newest state is flown; every other one (older, repeated) is dropped and counted
+            # invalid states are dropped first (a bad packet must not hide a good one), then the
+            # newest state is flown; every other one (older, repeated) is dropped and counted
+            valid = []
+            for m in states:
+                try:
+                    link.state_from_odometry(m)
+                    valid.append(m)
+                except ValueError:
+                    self.sim.counters.invalid += 1
+            states = valid
             fresh = [m for m in states if self.last_usec is None or m.time_usec > self.last_usec
                      or (m.time_usec == 0 and self.last_usec > RESTART_JUMP_S * 1e6)]
             newest = max(fresh, key=lambda m: m.time_usec) if fresh else None

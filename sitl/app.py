@@ -231,37 +231,40 @@ def run(args) -> int:
                     round_trips.append(time.monotonic() - first_sent)
                 msgs += batch
             next_wall = deadline
-        newest = None
+        newest = None  # (message, forces, armed) of the newest valid controls in this batch
         for m in msgs:
             if m.get_type() != "HIL_ACTUATOR_CONTROLS":
                 continue
             if m.time_usec > t_usec:
                 counters.invalid += 1  # controls for a time not simulated yet: a confused peer
-            elif not args.realtime and m.time_usec < t_usec:
+                continue
+            if not args.realtime and m.time_usec < t_usec:
                 counters.duplicate += 1  # the answer to a resend, or a duplicate datagram
-            elif newest is not None and m.time_usec <= newest.time_usec:
-                counters.stale += 1
-            else:
-                newest = m
-        if newest is not None:
-            try:
-                command, armed = link.forces_from_actuator(newest, true_params.f_max)
+                continue
+            try:  # validated before it can displace anything: a bad packet must not hide a good one
+                forces, arm_flag = link.forces_from_actuator(m, true_params.f_max)
             except ValueError:
                 counters.invalid += 1
+                continue
+            if newest is not None and m.time_usec <= newest[0].time_usec:
+                counters.stale += 1
             else:
-                got = True
-                last_rx_wall = time.monotonic()
-                if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
-                    round_trips.append(last_rx_wall - first_sent)
-                if waiting:
-                    waiting = False
-                    next_wall = time.monotonic()
-                    say("autopilot answered: real time starts")
-                last_rx_sim = k * tick
-                if failsafe:
-                    failsafe = False
-                    failsafes[-1]["until_s"] = round(k * tick, 6)
-                    say("actuator controls back: fans on")
+                newest = (m, forces, arm_flag)
+        if newest is not None:
+            newest, command, armed = newest
+            got = True
+            last_rx_wall = time.monotonic()
+            if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
+                round_trips.append(last_rx_wall - first_sent)
+            if waiting:
+                waiting = False
+                next_wall = time.monotonic()
+                say("autopilot answered: real time starts")
+            last_rx_sim = k * tick
+            if failsafe:
+                failsafe = False
+                failsafes[-1]["until_s"] = round(k * tick, 6)
+                say("actuator controls back: fans on")
         if args.realtime and not waiting:
             if (k * tick - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
                 failsafe = True

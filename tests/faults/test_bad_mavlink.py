@@ -91,3 +91,50 @@ def test_fuzzed_mavlink_ports_change_nothing(procs):
     c = track["link"]
     assert c["malformed"] >= (2 * N_PER_PORT) // 3 - 10
     assert c["invalid"] + c["stale"] >= N_PER_PORT // 6
+
+
+def test_fuzzed_sitl_port_changes_nothing(procs):
+    """A fake autopilot answers each state with garbage, absurd controls and stale echoes, then
+    the real answer: the SITL flies every tick with the real controls only, and counts the rest."""
+    i = 45
+    srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    srv.bind(("127.0.0.1", 4560 + i))  # where the SITL sends its states
+    srv.settimeout(10.0)
+    mav = mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    rng = random.Random(9)
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--instance", str(i), "--duration", "70", "--json",
+                       "--resend", "0.05")
+    sent_bad = 0
+    answered = set()
+    try:
+        while sent_bad < N_PER_PORT or len(answered) < 3500:
+            try:
+                data, addr = srv.recvfrom(4096)
+            except socket.timeout:
+                break
+            msgs = parser.parse_buffer(data) or []
+            for m in msgs:
+                if m.get_type() != "ODOMETRY":
+                    continue
+                t = m.time_usec
+                for bad in (bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 80))),
+                            mav.hil_actuator_controls_encode(t, [math.nan] * 16, 128, 1).pack(mav),
+                            mav.hil_actuator_controls_encode(t, [1e6] * 16, 128, 1).pack(mav)[:-3]):
+                    srv.sendto(bad, addr)
+                    sent_bad += 1
+                srv.sendto(mav.hil_actuator_controls_encode(t, [0.8, 0.7] + [0.0] * 14, 128, 1).pack(mav), addr)
+                if t > 0:  # and a stale echo of the previous tick
+                    srv.sendto(mav.hil_actuator_controls_encode(t - 20_000, [1.0] * 16, 128, 1).pack(mav), addr)
+                answered.add(t)
+        rc, out, err = procs.finish(sitl, timeout=120)
+    finally:
+        srv.close()
+    assert rc == 0, err
+    plant = last_json(out)
+    assert plant["ticks"] == 3500 and sent_bad >= N_PER_PORT
+    c = plant["link"]
+    assert c["malformed"] + c["invalid"] >= (2 * N_PER_PORT) // 3 - 10
+    assert c["duplicate"] >= 3000  # the stale echoes
+    # only the real answers were flown: forces exactly 0.8 and 0.7 of f_max, all the way
+    assert abs(plant["force_min_n"] - 3.5) < 1e-6 and abs(plant["force_max_n"] - 4.0) < 1e-6  # float32
