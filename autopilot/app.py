@@ -334,7 +334,7 @@ class Autopilot:
         if self.bus is not None:
             st = self.settings
             self.bus.publish(encode(telemetry_sample(t, X, Z, self.circle, forces, out, compute, self.armed,
-                                                     st.controller, st.model)))
+                                                     st.controller, st.model, self.sim.counters.as_dict())))
 
     def _open_loop(self, n_missed: int) -> None:
         """Stale state in real time: the rest of the last plan, then zero."""
@@ -355,7 +355,7 @@ class Autopilot:
         if self.bus is not None and self.last_X is not None:
             st = self.settings
             sample = telemetry_sample(t, self.last_X, self.last_Z, self.circle, forces, None, 0.0, self.armed,
-                                      st.controller, st.model)
+                                      st.controller, st.model, self.sim.counters.as_dict())
             self.bus.publish(encode(sample))
 
     def summary(self) -> dict:

@@ -18,6 +18,8 @@ JSON object, units in the names, frames as on the MAVLink link (the paper's x, y
 ``plan_xy``        predicted path, [[x, y], ...] (RHC) or []
 ``armed``          bool
 ``controller``     ``rhc`` | ``lqr``;  ``model``: ``ltv`` | ``lti``
+``link``           the sim link's counters: received, sent, malformed, stale, duplicate,
+                   invalid, foreign, unsigned (what was dropped, and why)
 =================  ======================================================================
 """
 
@@ -33,7 +35,7 @@ from .vehicle import polar_to_cartesian
 __all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "encode", "decode"]
 
 TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "circle", "compute_ms", "mode",
-                    "qp_status", "slack_m", "plan_xy", "armed", "controller", "model")
+                    "qp_status", "slack_m", "plan_xy", "armed", "controller", "model", "link")
 
 
 def _r(a, nd: int = 7) -> list:
@@ -41,7 +43,7 @@ def _r(a, nd: int = 7) -> list:
 
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
-                     armed: bool, controller: str, model: str) -> dict:
+                     armed: bool, controller: str, model: str, link: dict | None = None) -> dict:
     """One sample; ``out`` is the controller's :class:`~autopilot.control.ControlOutput` (or None)."""
     Zr = circle.state(t)
     plan = []
@@ -64,6 +66,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "armed": bool(armed),
         "controller": controller,
         "model": model,
+        "link": dict(link or {}),
     }
 
 

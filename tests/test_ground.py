@@ -64,6 +64,7 @@ def test_circle_commands_over_zenoh(procs):
         with lock:
             last = samples[-1]
         assert last["t_s"] > t_check and last["circle"]["rho"] == 1.5 and last["armed"]
+        assert last["link"]["received"] > 20 and set(last["link"]) >= {"malformed", "stale", "duplicate"}
         with pytest.raises(CommandRejected, match="controller: Input should be 'rhc' or 'lqr'"):
             gs.command("10", "controller", {"controller": "pid"})
         # the command-line client, as another process
