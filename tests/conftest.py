@@ -69,8 +69,9 @@ def last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
 
 
-#: Summary fields that depend on wall-clock timing (everything else is deterministic in lockstep).
-TIMING_FIELDS = {"compute_ms", "wall_s", "deadline_misses", "link", "jitter_ms", "round_trip_ms"}
+#: Summary fields that depend on wall-clock timing (everything else is deterministic in lockstep):
+#: the link counters include resends and the GCS telemetry, which runs on the wall clock.
+TIMING_FIELDS = {"compute_ms", "wall_s", "deadline_misses", "link", "gcs_link", "jitter_ms", "round_trip_ms"}
 
 
 def physical(summary: dict) -> dict:
