@@ -298,11 +298,13 @@ class Autopilot:
                 else:
                     self.sim.counters.stale += 1
                     return
-        try:
-            X = link.state_from_odometry(m)
-        except ValueError:
-            self.sim.counters.invalid += 1
-            return
+        X = getattr(m, "state", None)  # the real-time loop has parsed and checked it already
+        if X is None:
+            try:
+                X = link.state_from_odometry(m)
+            except ValueError:
+                self.sim.counters.invalid += 1
+                return
         self.sim.adopt(m.src_addr)  # a valid state: its sender is the SITL we answer
         t = tu * 1e-6
         if self.neighbours:
@@ -429,7 +431,7 @@ class Autopilot:
             valid = []
             for m in states:
                 try:
-                    link.state_from_odometry(m)
+                    m.state = link.state_from_odometry(m)  # parsed once: _answer uses it
                     valid.append(m)
                 except ValueError:
                     self.sim.counters.invalid += 1

@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=float, default=30.0)
     ap.add_argument("--instance", type=int, default=60)
     args = ap.parse_args(argv)
-    i, vid = args.instance, str(args.instance)
+    vid = str(args.instance)
     out = os.path.join(tempfile.mkdtemp(prefix="rhc-soak-"), "soak.rrd")
     common = ["--scenario", "example2", "--realtime", "--instance", vid]
     procs = {}

@@ -38,6 +38,13 @@ def rk4(f, x, u, h, n):
     return x
 
 
+def central_differences(z, u, h=1e-6):
+    """Central finite differences of eq. 17 in the state and in the input."""
+    A = np.column_stack([(polar_dynamics(z + h * e, u) - polar_dynamics(z - h * e, u)) / (2 * h) for e in np.eye(6)])
+    B = np.column_stack([(polar_dynamics(z, u + h * e) - polar_dynamics(z, u - h * e)) / (2 * h) for e in np.eye(2)])
+    return A, B
+
+
 def test_trim_matches_test_vectors():
     c = reference_circle(2.0, 0.7, 0.0)
     assert c.alpha0 == pytest.approx(0.6610432, abs=1e-6)
@@ -59,9 +66,7 @@ def test_linearization_matches_central_differences(rho, xi, beta0):
     c = reference_circle(rho, xi, beta0)
     A, B = linearize_polar(c)
     z, u = c.state(1.3), np.array(c.trim_forces)  # any time: eq. 20 is time-invariant
-    h = 1e-6
-    A_fd = np.column_stack([(polar_dynamics(z + h * e, u) - polar_dynamics(z - h * e, u)) / (2 * h) for e in np.eye(6)])
-    B_fd = np.column_stack([(polar_dynamics(z, u + h * e) - polar_dynamics(z, u - h * e)) / (2 * h) for e in np.eye(2)])
+    A_fd, B_fd = central_differences(z, u)
     np.testing.assert_allclose(A, A_fd, atol=1e-6)
     np.testing.assert_allclose(B, B_fd, atol=1e-6)
 
@@ -72,9 +77,7 @@ def test_jacobian_off_the_circle_matches_central_differences():
         z = np.array([rng.uniform(0.5, 3), rng.uniform(-3, 3), rng.uniform(-3, 3), *rng.normal(size=3)])
         u = rng.uniform(0, 5, size=2)
         A, B = polar_jacobian(z, u)
-        h = 1e-6
-        A_fd = np.column_stack([(polar_dynamics(z + h * e, u) - polar_dynamics(z - h * e, u)) / (2 * h) for e in np.eye(6)])
-        B_fd = np.column_stack([(polar_dynamics(z, u + h * e) - polar_dynamics(z, u - h * e)) / (2 * h) for e in np.eye(2)])
+        A_fd, B_fd = central_differences(z, u)
         np.testing.assert_allclose(A, A_fd, atol=1e-6)
         np.testing.assert_allclose(B, B_fd, atol=1e-6)
 
