@@ -11,7 +11,7 @@ import dataclasses
 import math
 
 from .reference import reference_circle
-from .scenario import BUILTIN_SCENARIOS, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
+from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
 
 __all__ = ["add_flight_options", "add_process_options", "check_process_options", "resolve_spec", "finite_float",
            "positive_int", "floats"]
@@ -67,6 +67,14 @@ def add_flight_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
     ap.add_argument("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
     ap.add_argument("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
+    ap.add_argument("--angle-cost", choices=("wrapped", "continuous"),
+                    help="RHC: score each plan node's angle error wrapped (default) or unwrapped as the paper")
+    ap.add_argument("--update", type=finite_float, metavar="S",
+                    help="RHC: re-plan every S s, flying the plan's forces in between (default: every tick)")
+    ap.add_argument("--force-continuity", action="store_true", default=None,
+                    help="RHC: each new plan starts with the force applied at the update")
+    ap.add_argument("--paper", action="store_true",
+                    help="RHC: the paper's scheme = --angle-cost continuous --update 1.0 --force-continuity")
 
 
 def add_process_options(ap: argparse.ArgumentParser) -> None:
@@ -124,8 +132,11 @@ def resolve_spec(args) -> ScenarioSpec:
         sc = Scenario(sc.name, sc.circle, args.z0 if args.z0 is not None else sc.z0,
                       args.duration if args.duration is not None else sc.duration_s)
     st = spec.settings
-    overrides = {k: v for k, v in (("controller", args.controller), ("model", args.model), ("tick_s", args.tick),
-                                   ("horizon_s", args.horizon), ("dt_pred_s", args.dt_pred)) if v is not None}
+    overrides = dict(PAPER_RHC) if getattr(args, "paper", False) else {}
+    overrides.update({k: v for k, v in (
+        ("controller", args.controller), ("model", args.model), ("tick_s", args.tick),
+        ("horizon_s", args.horizon), ("dt_pred_s", args.dt_pred), ("angle_cost", args.angle_cost),
+        ("update_s", args.update), ("force_continuity", args.force_continuity)) if v is not None})
     if overrides:
         st = dataclasses.replace(st, **overrides)
     plant = spec.plant

@@ -20,7 +20,7 @@ import numpy as np
 from .reference import ReferenceCircle
 from .vehicle import VehicleParams, polar_rates_and_jacobian
 
-__all__ = ["rk4_step", "lti_model"]
+__all__ = ["rk4_step", "rk4_rollout", "lti_model"]
 
 _I6 = np.eye(6)
 
@@ -70,3 +70,36 @@ def lti_model(circle: ReferenceCircle, h: float) -> tuple[np.ndarray, np.ndarray
     """``(Ad, Bd)``: eq. 20 discretized by the RK4 step of :func:`rk4_step` at the reference."""
     _, Ad, Bd = rk4_step(circle.state(0.0), np.array(circle.trim_forces), h, circle.params)
     return Ad, Bd
+
+
+def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0) -> np.ndarray:
+    """Fly the forces ``U`` from ``Z0`` through the RK4 step of eq. 17 (no Jacobians).
+
+    Parameters
+    ----------
+    Z0 : array, shape (..., 6)
+    U : array, shape (..., N, 2)
+        Piecewise-constant forces, one per step; leading dimensions batch several rollouts.
+    r_floor : float
+        ``r`` is kept at least this (eq. 17 is singular at ``r = 0``).
+
+    Returns
+    -------
+    Z : array, shape (..., N + 1, 6)
+        The states at the nodes, ``Z[..., 0, :] = Z0``.
+    """
+    U = np.asarray(U, dtype=float)
+    N = U.shape[-2]
+    Z = np.empty(U.shape[:-2] + (N + 1, 6))
+    Z[..., 0, :] = Z0
+    f = polar_rates_and_jacobian
+    for k in range(N):
+        z, u = Z[..., k, :], U[..., k, :]
+        k1 = f(z, u, p, jacobian=False)[0]
+        k2 = f(z + 0.5 * h * k1, u, p, jacobian=False)[0]
+        k3 = f(z + 0.5 * h * k2, u, p, jacobian=False)[0]
+        k4 = f(z + h * k3, u, p, jacobian=False)[0]
+        nxt = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        np.maximum(nxt[..., 0], r_floor, out=nxt[..., 0])
+        Z[..., k + 1, :] = nxt
+    return Z

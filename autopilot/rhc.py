@@ -42,14 +42,18 @@ import osqp
 import scipy.sparse as sp
 
 from .control import ControlOutput, design_cost
-from .prediction import lti_model, rk4_step
+from .prediction import lti_model, rk4_rollout, rk4_step
 from .reference import ReferenceCircle, tracking_error
+from .vehicle import wrap_angle
 from .scenario import ControllerSettings
 from .synthesis import dlqr
 
 __all__ = ["RhcTuning", "RecedingHorizonController"]
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
+_TWO_PI = 2.0 * np.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
+_LINE_SEARCH = np.array([1.0, 0.5, 0.25, 0.125])
 
 
 @dataclass(frozen=True)
@@ -69,8 +73,16 @@ class RhcTuning:
         Tightening of the floor constraint, m: the plan is checked only at its nodes, the
         plant between them.
     eps_abs, eps_rel, max_iter : OSQP tolerances and iteration cap.
+    check_termination : int
+        OSQP checks its termination criteria every this many iterations.
     cold_iterations : int
         SQP iterations on the first tick (no previous plan to linearize along).
+    update_iterations : int
+        SQP iterations per new plan when plans are made only every ``update_s`` (the ticks in
+        between have the time; one real-time iteration per second would not converge).
+        A cap: the iterations stop once the plan moves by at most ``sqp_tol``.
+    sqp_tol : float
+        SQP convergence: largest change of any planned force between iterations, N.
     """
 
     slack_weight: float = 1e2
@@ -81,6 +93,8 @@ class RhcTuning:
     max_iter: int = 4000
     check_termination: int = 10
     cold_iterations: int = 5
+    update_iterations: int = 30
+    sqp_tol: float = 1e-3
 
 
 class RecedingHorizonController:
@@ -116,6 +130,9 @@ class RecedingHorizonController:
         self._plan_Z: np.ndarray | None = None  # (N + 1, 6) absolute polar states
         self._plan_U: np.ndarray | None = None  # (N, 2) absolute forces
         self._u_prev: np.ndarray | None = None
+        self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
+        self._plan_slack = 0.0
+        self._update_s = settings.update_s
         self._r_floor = 0.5 * circle.params.r_min
         self._build_pattern()
         self._set_circle(circle)
@@ -223,6 +240,8 @@ class RecedingHorizonController:
         self.circle = circle
         self._Ur = np.array(circle.trim_forces)
         self._rate_dir = np.array([0.0, circle.xi, circle.xi, 0.0, 0.0, 0.0])
+        self._ref0 = circle.state(0.0)
+        self._node_offsets = np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
         self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
         p, N, tn = self.params, self.N, self.tuning
@@ -280,6 +299,7 @@ class RecedingHorizonController:
             # Only the phase moved (fleet alignment does this every tick): the model, the terminal
             # cost and every bound are the same; the error is taken against the new phase.
             self.circle = circle
+            self._ref0 = circle.state(0.0)
             return
         self._set_circle(circle)
         self._solver.update(Px=self._P_values()[self._P_perm], l=self._l, u=self._u)
@@ -329,12 +349,197 @@ class RecedingHorizonController:
              - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
         return Ad, Bd, c
 
-    def _update(self, e0, lin, x0) -> None:
+    def _initial_error(self, Z: np.ndarray, t: float) -> np.ndarray:
+        """``e(t)``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch of the last one."""
+        # tracking_error(Z, circle, t), without building the reference through circle.state
+        e = Z - (self._ref0 + t * self._rate_dir)
+        e[1:3] -= _TWO_PI * np.floor((e[1:3] + np.pi) * _INV_TWO_PI)  # to [-pi, pi)
+        e[1:3][e[1:3] == -np.pi] = np.pi  # (-pi, pi], tracking_error's convention
+        if self.settings.angle_cost == "continuous" and self._e_prev is not None:
+            # The unwrapped error of a continuous flight: angles move far less than pi per tick.
+            e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
+        self._e_prev = e
+        return e
+
+    def _held(self, t: float) -> ControlOutput | None:
+        """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""
+        if self._update_s is None or self._plan_t0 is None or t - self._plan_t0 >= self._update_s - 1e-9:
+            return None
+        k = int(np.floor((t - self._plan_t0) / self.h + 1e-9))
+        if not 0 <= k < self.N:
+            return None
+        forces = self._plan_U[k].copy()
+        self._u_prev = forces
+        return ControlOutput(forces=forces, mode="rhc", qp_status="plan held", slack=self._plan_slack,
+                             plan=self._plan_Z, plan_forces=self._plan_U)
+
+    def step(self, t: float, Z) -> ControlOutput:
+        """Plan from the polar state ``Z`` measured at time ``t``; return the first move.
+
+        With ``update_s`` set, a new plan is made only every ``update_s`` seconds (by the
+        globalized SQP of :meth:`_converge`); the ticks in between fly the stored plan's
+        piecewise-constant forces.
+        """
+        Z = np.asarray(Z, dtype=float)
+        if Z.shape != (6,):
+            raise ValueError(f"state has shape {Z.shape}; the polar state has shape (6,)")
+        if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
+            # A NaN never reaches the solver: fly the fallback instead.
+            return self._fallback(t, None, "non-finite state")
+        held = self._held(t)
+        if held is not None:
+            return held
+        if self._clock:
+            self._t_phase = self._clock()
+            self.phase_s = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
+        e0 = self._initial_error(Z, t)
+        Zr0 = (Z - e0) + self._node_offsets
+        Zbar, Ubar = self._nominal(t, Z, Zr0)
+        # Force continuity: the new plan starts with the force applied when the update comes.
+        u_fixed = self._u_prev if (self.settings.force_continuity and self._u_prev is not None) else None
+        ltv = self.settings.model == "ltv"
+        if ltv and self._update_s is not None:
+            planned = self._converge(Z, e0, Zr0, Ubar, u_fixed)
+        else:
+            iterations = self.tuning.cold_iterations if (ltv and self._plan_Z is None) else 1
+            for _ in range(iterations):  # one real-time iteration per tick once warm
+                planned = self._solve_qp(Z, e0, Zr0, Zbar, Ubar, u_fixed)
+                if isinstance(planned, str):
+                    break
+                Zbar, Ubar, _ = planned
+        if isinstance(planned, str):
+            return self._fallback(t, e0, planned)
+        Zbar, Ubar, slack = planned
+        self._plan_t0, self._plan_Z, self._plan_U, self._plan_slack = t, Zbar, Ubar, slack
+        forces = Ubar[0].copy()
+        self._u_prev = forces
+        return ControlOutput(forces=forces, mode="rhc", qp_status="solved", slack=slack,
+                             plan=Zbar, plan_forces=Ubar)
+
+    def _lap(self, phase: str) -> None:
+        if self._clock:
+            now = self._clock()
+            self.phase_s[phase] += now - self._t_phase
+            self._t_phase = now
+
+    def _solve_qp(self, Z, e0, Zr0, Zbar, Ubar, u_fixed):
+        """One QP about the nominal ``(Zbar, Ubar)``: ``(Zplan, Uplan, slack)`` or OSQP's status."""
+        ltv = self.settings.model == "ltv"
+        Zr, lti_c = self._branches(Zr0, Zbar)
+        lin = self._linearize(Zr, Zbar, Ubar) if ltv else (None, None, lti_c)
+        x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(self.N)])
+        x0[:6] = e0
+        self._lap("linearize")
+        self._update(e0, lin, x0, u_fixed)
+        self._lap("update")
+        res = self._solver.solve(raise_error=False)
+        self._lap("solve")
+        if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
+            return res.info.status
+        d = res.x[: self._nx].reshape(self.N + 1, 6)
+        v = res.x[self._nx: self._nx + self._nu].reshape(self.N, 2)
+        Zplan = Zr + d
+        Zplan[0] = Z
+        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
+        Uplan = np.clip(self._Ur + v, 0.0, self.params.f_max)
+        if u_fixed is not None:
+            Uplan[0] = u_fixed  # exact, not to the solver's tolerance
+        return Zplan, Uplan, float(max(0.0, res.x[self._nx + self._nu:].max()))
+
+    def _plan_cost(self, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
+        """The QP's objective evaluated on nonlinear rollouts ``Zs (..., N+1, 6)``, ``Us (..., N, 2)``."""
+        d = Zs - Zr0
+        if self.settings.angle_cost == "wrapped":
+            d[..., 1:3] = wrap_angle(d[..., 1:3])
+        v = Us - self._Ur
+        tn, p = self.tuning, self.params
+        r = Zs[..., 1:, 0]
+        s = np.maximum(0.0, np.maximum(p.r_min + tn.radius_margin - r, r - p.r_max + tn.radius_margin))
+        return (np.einsum("...ki,i,...ki->...", d[..., :-1, :], np.diag(self.Qd), d[..., :-1, :])
+                + np.einsum("...ki,ij,...kj->...", v, self.Rd, v)
+                + np.einsum("...i,ij,...j->...", d[..., -1, :], self.P_T, d[..., -1, :])
+                + (tn.slack_weight * s + tn.slack_quadratic * s * s).sum(axis=-1))
+
+    def _converge(self, Z, e0, Zr0, Ubar, u_fixed):
+        """A new plan by SQP iterated to convergence, globalized for the long open-loop stretch.
+
+        Single shooting: the nominal is always the nonlinear rollout of the planned forces, so
+        the plan flown between updates has no defects; each QP step is taken with a backtracking
+        line search (the best of steps 1, 1/2, 1/4, 1/8, batched in one rollout) on the objective
+        evaluated on the rollout, and the iterations stop once no step lowers it or the forces
+        move by less than ``sqp_tol``. Full steps alone diverge from far-off starts such as
+        Example 2. The problem is not convex: it is solved from two starts, the previous plan
+        shifted and the trim forces held, and the better local optimum is kept.
+        """
+        starts = [Ubar] if self._plan_U is None else [Ubar, np.tile(self._Ur, (self.N, 1))]
+        best = None
+        for U0 in starts:
+            planned = self._descend(Z, e0, Zr0, U0, u_fixed)
+            if isinstance(planned, str):
+                return planned
+            if best is None or planned[3] < best[3]:
+                best = planned
+        Zbar, Ubar, _, _ = best
+        r = Zbar[1:, 0]
+        p, tn = self.params, self.tuning
+        slack = float(max(0.0, (p.r_min + tn.radius_margin - r).max(), (r - p.r_max + tn.radius_margin).max()))
+        return Zbar, Ubar, slack
+
+    def _descend(self, Z, e0, Zr0, Ubar, u_fixed):
+        """Line-searched SQP from the forces ``Ubar``: ``(Zplan, Uplan, slack, J)`` or OSQP's status."""
+        Ubar = np.array(Ubar, dtype=float)
+        if u_fixed is not None:
+            Ubar[0] = u_fixed
+        Zbar = rk4_rollout(Z, Ubar, self.h, self.params, self._r_floor)
+        J = float(self._plan_cost(Zbar, Ubar, Zr0))
+        steps = _LINE_SEARCH[:, None, None]
+        for _ in range(self.tuning.update_iterations):
+            planned = self._solve_qp(Z, e0, Zr0, Zbar, Ubar, u_fixed)
+            if isinstance(planned, str):
+                return planned
+            Utry = Ubar + steps * (planned[1] - Ubar)
+            Ztry = rk4_rollout(Z, Utry, self.h, self.params, self._r_floor)
+            Jtry = self._plan_cost(Ztry, Utry, Zr0)
+            i = int(np.argmin(Jtry))
+            self._lap("linearize")
+            if not Jtry[i] < J:
+                break  # no step lowers the objective: converged (or stalled) here
+            moved = float(np.abs(Utry[i] - Ubar).max())
+            Zbar, Ubar, J = Ztry[i], Utry[i], float(Jtry[i])
+            if moved <= self.tuning.sqp_tol:
+                break
+        return Zbar, Ubar, 0.0, J
+
+    def _branches(self, Zr0: np.ndarray, Zbar: np.ndarray):
+        """The reference at the nodes on the angle branches of :attr:`settings.angle_cost`.
+
+        Returns ``(Zr, c)``: ``Zr`` with node ``k``'s ``beta`` and ``theta`` moved by ``2 pi m_k``
+        and the LTI model's constant ``c_k = -2 pi (m_{k+1} - m_k)`` (eq. 17 is 2 pi-periodic in
+        the angles, so its linearization about any branch of the circle is the same ``Ad, Bd``).
+        """
+        if self.settings.angle_cost != "wrapped":
+            return Zr0, None
+        # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
+        # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
+        # pass -pi and meet the reference from the near side instead of chasing it round.
+        m = np.rint((Zbar[1:, 1:3] - Zr0[1:, 1:3]) * _INV_TWO_PI)
+        if not m.any():  # the common case: the whole plan on the first node's branch
+            return Zr0, None
+        shift = np.zeros_like(Zr0)
+        shift[1:, 1:3] = _TWO_PI * m
+        return Zr0 + shift, -(shift[1:] - shift[:-1])
+
+    def _update(self, e0, lin, x0, u_fixed=None) -> None:
         """Put this tick's values and bounds into OSQP (one update call) and warm-start it."""
         N = self.N
         l, u = self._l, self._u
         l[:6] = u[:6] = e0
         dyn = slice(self._row_dyn, self._row_dyn + 6 * N)
+        f0 = slice(self._row_force, self._row_force + 2)
+        if u_fixed is not None:
+            l[f0] = u[f0] = u_fixed - self._Ur
+        else:
+            l[f0], u[f0] = -self._Ur, self.params.f_max - self._Ur
         if self._rate is not None:
             r = self._row_rate
             if self._u_prev is None:  # nothing flown yet: no rate to limit
@@ -342,57 +547,13 @@ class RecedingHorizonController:
             else:
                 dv = self._u_prev - self._Ur
                 l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
-        if lin is None:  # LTI: the model's values never change per tick
-            l[dyn] = u[dyn] = 0.0
+        Ad, Bd, c = lin
+        l[dyn] = u[dyn] = 0.0 if c is None else c.ravel()
+        if Ad is None:  # LTI: the model's values never change per tick
             self._solver.update(l=l, u=u)
         else:
-            Ad, Bd, c = lin
-            l[dyn] = u[dyn] = c.ravel()
             self._solver.update(Ax=self._A_values(Ad, Bd)[self._A_perm], l=l, u=u)
         self._solver.warm_start(x=x0)
-
-    def step(self, t: float, Z) -> ControlOutput:
-        """Plan from the polar state ``Z`` measured at time ``t``; return the first move."""
-        Z = np.asarray(Z, dtype=float)
-        if Z.shape != (6,):
-            raise ValueError(f"state has shape {Z.shape}; the polar state has shape (6,)")
-        if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
-            # A NaN never reaches the solver: fly the fallback instead.
-            return self._fallback(t, None, "non-finite state")
-        clock = self._clock
-        t0 = clock() if clock else 0.0
-        e0 = tracking_error(Z, self.circle, t)
-        Zr = (Z - e0) + np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
-        Zbar, Ubar = self._nominal(t, Z, Zr)
-        ltv = self.settings.model == "ltv"
-        iterations = self.tuning.cold_iterations if (ltv and self._plan_Z is None) else 1
-        t_lin = t_upd = t_sol = 0.0
-        for _ in range(iterations):
-            lin = self._linearize(Zr, Zbar, Ubar) if ltv else None
-            x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(self.N)])
-            x0[:6] = e0
-            t1 = clock() if clock else 0.0
-            self._update(e0, lin, x0)
-            t2 = clock() if clock else 0.0
-            res = self._solver.solve(raise_error=False)
-            t3 = clock() if clock else 0.0
-            t_lin, t_upd, t_sol = t_lin + (t1 - t0), t_upd + (t2 - t1), t_sol + (t3 - t2)
-            t0 = t3
-            if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
-                return self._fallback(t, e0, res.info.status)
-            d = res.x[: self._nx].reshape(self.N + 1, 6)
-            v = res.x[self._nx: self._nx + self._nu].reshape(self.N, 2)
-            Zbar = Zr + d
-            Zbar[0] = Z
-            # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
-            Ubar = np.clip(self._Ur + v, 0.0, self.params.f_max)
-        self.phase_s = {"linearize": t_lin, "update": t_upd, "solve": t_sol}
-        slack = float(max(0.0, res.x[self._nx + self._nu:].max()))
-        self._plan_t0, self._plan_Z, self._plan_U = t, Zbar, Ubar
-        forces = Ubar[0].copy()
-        self._u_prev = forces
-        return ControlOutput(forces=forces, mode="rhc", qp_status=res.info.status, slack=slack,
-                             plan=Zbar, plan_forces=Ubar)
 
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:
         """Previous plan shifted while it lasts, then the saturated discrete LQR law."""

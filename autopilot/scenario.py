@@ -25,6 +25,7 @@ __all__ = [
     "load_scenario_file",
     "PAPER_Q",
     "PAPER_R",
+    "PAPER_RHC",
     "BUILTIN_SCENARIOS",
     "builtin_scenario",
     "example1",
@@ -105,6 +106,18 @@ class ControllerSettings:
         Largest change of each fan force per tick, N (RHC only).
     time_budget_s : float, optional
         Wall-clock budget of one QP solve, s; over it the RHC falls back (RHC only).
+    angle_cost : {"wrapped", "continuous"}
+        How the RHC scores the angle errors of its plan (RHC only). ``wrapped`` (default): every
+        node's ``beta`` and ``theta`` error on the 2 pi branch nearest the nominal plan, i.e. the
+        summary's wrapped metric at every node. ``continuous``: the unwrapped error of the
+        flight, as the paper's NTG formulation (the vehicle may have to chase the reference
+        round the circle).
+    update_s : float, optional
+        The paper's ``delta``: make a new plan every ``update_s`` seconds and fly the plan's
+        piecewise-constant forces in between (RHC only; default: a new plan every tick).
+    force_continuity : bool
+        The first force of each new plan is the force applied when the plan is made, as the
+        paper's continuous trajectories are (RHC only).
     """
 
     controller: Literal["rhc", "lqr"] = "rhc"
@@ -117,6 +130,9 @@ class ControllerSettings:
     gain: tuple[tuple[float, ...], ...] | None = None
     force_rate_limit: float | None = None
     time_budget_s: float | None = None
+    angle_cost: Literal["wrapped", "continuous"] = "wrapped"
+    update_s: float | None = None
+    force_continuity: bool = False
 
     def __post_init__(self) -> None:
         if self.controller not in ("rhc", "lqr"):
@@ -150,6 +166,19 @@ class ControllerSettings:
             _finite("force_rate_limit", self.force_rate_limit, positive=True)
         if self.time_budget_s is not None:
             _finite("time_budget_s", self.time_budget_s, positive=True)
+        if self.angle_cost not in ("wrapped", "continuous"):
+            raise ValueError(f"angle_cost={self.angle_cost!r} must be 'wrapped' or 'continuous'")
+        if self.update_s is not None:
+            upd = _finite("update_s", self.update_s, positive=True)
+            if not (tick - 1e-9 <= upd <= horizon + 1e-9):
+                raise ValueError(f"update_s={upd} s must lie in [tick_s={tick}, horizon_s={horizon}] s: a plan "
+                                 f"is made at a tick and must last until the next one")
+        if not isinstance(self.force_continuity, bool):
+            raise ValueError(f"force_continuity={self.force_continuity!r} must be true or false")
+        if self.force_continuity and (self.update_s is None or self.update_s < dtp - 1e-9):
+            # the first force of each plan is fixed for one prediction step: re-planned sooner,
+            # the force could never change
+            raise ValueError(f"force_continuity needs update_s >= dt_pred_s={dtp} s (got update_s={self.update_s})")
 
     @property
     def n_pred(self) -> int:
@@ -163,6 +192,11 @@ class ControllerSettings:
     @property
     def R(self) -> np.ndarray:
         return np.diag(self.r_diag)
+
+
+#: The paper's own receding-horizon scheme (``--paper``): continuous angle errors, a new plan every
+#: ``delta = 1 s``, forces continuous at every update.
+PAPER_RHC = {"angle_cost": "continuous", "update_s": 1.0, "force_continuity": True}
 
 
 def example1(params: VehicleParams = MVWT, rho: float = 2.0, xi: float = 0.7, beta0: float = 0.0) -> Scenario:

@@ -22,6 +22,10 @@ Example (every section and key optional except what a flight needs; unknown keys
     tick_s = 0.02
     horizon_s = 3.0
     dt_pred_s = 0.1
+    angle_cost = "wrapped"       # or "continuous"
+    update_s = 1.0               # re-plan every 1 s (default: every tick)
+    force_continuity = true
+    paper = true                 # = continuous + update_s 1.0 + force_continuity
 
     [plant]            # autopilot.scenario.PlantSettings (the true vehicle)
     mass_scale = 1.0
@@ -38,6 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .reference import reference_circle
 from .scenario import (
+    PAPER_RHC,
     ControllerSettings,
     PlantSettings,
     Scenario,
@@ -104,6 +109,10 @@ class _Controller(_Section):
     gain: list[list[float]] | None = None
     force_rate_limit: float | None = None
     time_budget_s: float | None = None
+    angle_cost: Literal["wrapped", "continuous"] | None = None
+    update_s: float | None = None
+    force_continuity: bool | None = None
+    paper: bool | None = None  # the preset of autopilot.scenario.PAPER_RHC; explicit keys win
 
 
 class _Plant(_Section):
@@ -148,6 +157,8 @@ def parse_scenario_dict(data: dict, name: str = "scenario") -> ScenarioSpec:
             z0 = tuple(f.initial.z0)
         circle = reference_circle(c.rho, c.xi, c.beta0, params)
         kw = _set(f.controller)
+        if kw.pop("paper", False):
+            kw = {**PAPER_RHC, **kw}
         for key in ("q_diag", "r_diag"):
             if key in kw:
                 kw[key] = tuple(kw[key])

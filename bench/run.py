@@ -3,7 +3,9 @@
 1. The RHC's per-tick compute on Example 2 (30 s, 50 Hz, LTV and LTI) for N = 10, 30, 60
    prediction steps (dt_pred = 0.1 s, so T = 1, 3, 6 s): p50 / p99 / max of the whole tick and
    of its linearize / update / solve phases.
-2. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
+2. Cost against the optimum: every flight of the results table (``docs/results.md``) and its
+   cost over the optimal-control oracle's (``rhc-optimum``) for the same scenario.
+3. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
    against one cold OSQP solve of ours: both times, their ratio, both objective values.
 """
@@ -142,6 +144,40 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
 
 
+#: The flights of docs/results.md's table: (scenario, label, rhc-sim options).
+RESULT_FLIGHTS = (
+    ("example1", "LQR", ["--controller", "lqr"]),
+    ("example1", "RHC (ltv, default)", []),
+    ("example2", "LQR (clipped)", ["--controller", "lqr"]),
+    ("example2", "RHC (ltv, default)", []),
+    ("example2", "RHC (lti)", ["--model", "lti"]),
+    ("example2", "RHC --paper", ["--paper"]),
+)
+
+
+def bench_cost_ratios(starts: int = 2) -> list[dict]:
+    """Each results-table flight's summary and its cost over the oracle's for its scenario."""
+    from autopilot.options import add_flight_options, resolve_spec
+    from ground.optimum import optimum_flight
+    from ground.sim import run_spec
+
+    def spec_of(scenario, extra):
+        ap = argparse.ArgumentParser()
+        add_flight_options(ap)
+        return resolve_spec(ap.parse_args(["--scenario", scenario, *extra]))
+
+    optimum = {sc: optimum_flight(spec_of(sc, []), n_starts=starts)[0] for sc in ("example1", "example2")}
+    rows = []
+    for sc, label, extra in RESULT_FLIGHTS:
+        s, _, _ = run_spec(spec_of(sc, extra))
+        rows.append({"scenario": sc, "flight": label, **{k: s[k] for k in (
+            "r_min", "radius_violation_m", "converged_s", "cost")}, "ratio": s["cost"] / optimum[sc]["cost"]})
+    for sc, s in optimum.items():
+        rows.append({"scenario": sc, "flight": f"optimum ({s['starts']} starts, {s['window_s']:g} s window)",
+                     **{k: s[k] for k in ("r_min", "radius_violation_m", "converged_s", "cost")}, "ratio": 1.0})
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -158,6 +194,14 @@ def main(argv=None) -> int:
               f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
+    print("\nCost against the optimum (rhc-optimum, 2 starts), 30 s flights:")
+    print(f"  {'scenario':<9} {'flight':<34} {'r_min':>6} {'viol':>6} {'conv s':>7} {'cost':>8} {'/ opt':>6}")
+    results["cost_ratios"] = bench_cost_ratios()
+    for r in results["cost_ratios"]:
+        conv = "never" if r["converged_s"] is None else f"{r['converged_s']:.2f}"
+        print(f"  {r['scenario']:<9} {r['flight']:<34} {r['r_min']:6.3f} {r['radius_violation_m']:6.3f} {conv:>7} "
+              f"{r['cost']:8.2f} {r['ratio']:6.3f}")
+    sys.stdout.flush()
     if not args.skip_python_control:
         r = bench_python_control()
         results["python_control"] = r

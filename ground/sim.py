@@ -18,10 +18,14 @@ from pathlib import Path
 
 from autopilot.control import make_controller
 from autopilot.options import add_flight_options, positive_int, resolve_spec
-from autopilot.scenario import ScenarioSpec
+from autopilot.scenario import PAPER_RHC, ScenarioSpec
 from sitl.closedloop import fly, summarize
 
-__all__ = ["main", "build_parser", "run_spec"]
+__all__ = ["main", "build_parser", "run_spec", "plot_flight", "write_trace", "TRACE_COLUMNS"]
+
+#: Columns of ``--trace``: time (s), Cartesian pose (m, m, rad), polar r (m) and beta (rad, continuous),
+#: the fan forces applied (N) and the tracking error norm |e| (the summary's, angles wrapped).
+TRACE_COLUMNS = ("t", "x", "y", "theta", "r", "beta", "Fs", "Fp", "error")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_flight_options(ap)
     ap.add_argument("--json", action="store_true", help="print the summary as one JSON line (last line)")
     ap.add_argument("--plot", metavar="DIR", help="write the paper's figures for the run into DIR")
+    ap.add_argument("--trace", metavar="FILE.csv",
+                    help="write one row per tick: t, x, y, theta, r, beta, Fs, Fp, error (SI units, header row)")
     ap.add_argument("--sweep", type=positive_int, metavar="N", help="fly N random initial states instead")
     ap.add_argument("--seed", type=int, default=1, help="sweep seed (default 1)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
@@ -43,6 +49,29 @@ def run_spec(spec: ScenarioSpec, *, keep_plans: bool = False, controller=None):
     log = fly(spec.scenario, spec.settings, plant_params=true_params, dt_int=spec.plant.dt_int_s,
               keep_plans=keep_plans, controller=ctrl)
     return summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), log, ctrl
+
+
+def plot_flight(log, out: Path, stem: str, title: str) -> None:
+    """The paper's figures of a one-process flight (state and floor views) into ``out``."""
+    from .figures import FlightTrace, write_figures
+
+    trace = FlightTrace.from_arrays(log.t, log.X, log.forces_applied, log.circles, title)
+    for path in write_figures(trace, out, stem):
+        print(f"wrote {path}", file=sys.stderr)
+
+
+def write_trace(log, path: Path) -> Path:
+    """One CSV row per tick of ``log`` (:data:`TRACE_COLUMNS`), for pandas and spreadsheets."""
+    import numpy as np
+
+    from autopilot.reference import tracking_error
+
+    err = np.array([np.linalg.norm(tracking_error(z, c, t)) for z, c, t in zip(log.Z, log.circles, log.t)])
+    rows = np.column_stack([log.t, log.X[:, 0], log.X[:, 1], log.X[:, 2], log.Z[:, 0], log.Z[:, 1],
+                            log.forces_applied, err])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, rows, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.10g")
+    return path
 
 
 def main(argv=None) -> int:
@@ -64,16 +93,17 @@ def main(argv=None) -> int:
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller)
+    if args.trace:
+        path = write_trace(log, Path(args.trace))
+        print(f"wrote {path}", file=sys.stderr)
     if args.plot:
-        from .figures import FlightTrace, write_figures
-
-        title = f"{spec.scenario.name}: {spec.settings.controller}" + (
-            f" ({spec.settings.model})" if spec.settings.controller == "rhc" else "")
-        stem = f"{spec.scenario.name}_{spec.settings.controller}" + (
-            f"_{spec.settings.model}" if spec.settings.controller == "rhc" else "")
-        trace = FlightTrace.from_arrays(log.t, log.X, log.forces_applied, log.circles, title)
-        for path in write_figures(trace, Path(args.plot), stem):
-            print(f"wrote {path}", file=sys.stderr)
+        st = spec.settings
+        rhc = st.controller == "rhc"
+        paper = rhc and (st.angle_cost, st.update_s, st.force_continuity) == (
+            PAPER_RHC["angle_cost"], PAPER_RHC["update_s"], PAPER_RHC["force_continuity"])
+        label = st.controller + (f"_{st.model}" if rhc else "") + ("_paper" if paper else "")
+        title = f"{spec.scenario.name}: {st.controller}" + (f" ({st.model}{', paper' if paper else ''})" if rhc else "")
+        plot_flight(log, Path(args.plot), f"{spec.scenario.name}_{label}", title)
     if args.json:
         print(json.dumps(summary))
     else:

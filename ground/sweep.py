@@ -110,7 +110,7 @@ def sweep_report_text(r: dict) -> str:
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
         f"  converged:             {100 * r['converged']:.1f}%",
         f"  both:                  {100 * r['passed']:.1f}%",
-        f"  converged_s p50 / max: {r['converged_s_p50']} / {r['converged_s_max']}",
+        f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}",
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
     ]
     if r["failures"]:

@@ -1,5 +1,7 @@
 """The receding-horizon controller in-process: known answers, constraints, fallbacks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.signal
@@ -144,3 +146,100 @@ def test_cost_from_a_gain_by_inverse_optimality():
     log = fly(example1(), st, controller=ctl)
     assert log.qp_failures == 0
     assert np.linalg.norm(log.Z[-1] - CIRCLE.state(log.t[-1])) < 0.1
+
+
+def test_clockwise_mirror_of_example2_costs_the_same():
+    """The mirror image (xi < 0, beta mirrored) is the same flight: same cost, same convergence."""
+    import math
+
+    from autopilot.scenario import Scenario
+
+    a, _, _ = run_spec(ScenarioSpec(example2()))
+    c = reference_circle(2.0, -0.7)
+    mirror = Scenario("mirror", c, (1.0, 3.0 * math.pi / 4.0, c.theta0, 0.0, 0.0, 0.0))
+    b, _, _ = run_spec(ScenarioSpec(mirror))
+    assert abs(a["cost"] - b["cost"]) <= 1e-6 * a["cost"]
+    assert a["converged_s"] == b["converged_s"]
+
+
+def test_every_node_is_scored_on_the_branch_nearest_the_nominal():
+    """Wrapped (default): node k's reference beta and theta lie within pi of the nominal plan's, so
+    every node is scored on its wrapped error. Continuous: the reference stays on one branch."""
+    rng = np.random.default_rng(4)
+    Zr0 = CIRCLE.state(0.1 * np.arange(31))
+    Zbar = Zr0 + np.column_stack([np.zeros((31, 1)), np.cumsum(rng.normal(0, 1.0, (31, 2)), axis=0),
+                                  np.zeros((31, 3))])
+    Zbar[0] = Zr0[0]
+    wrapped = RecedingHorizonController(CIRCLE, ControllerSettings())
+    Zr, _ = wrapped._branches(Zr0, Zbar)
+    assert np.all(np.abs(Zbar[:, 1:3] - Zr[:, 1:3]) <= np.pi + 1e-12)
+    assert np.abs(Zbar[:, 1:3] - Zr0[:, 1:3]).max() > 2 * np.pi  # the walk did leave the first branch
+    np.testing.assert_allclose((Zr - Zr0) / (2 * np.pi), np.round((Zr - Zr0) / (2 * np.pi)), atol=1e-12)
+    cont = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous"))
+    Zc, c = cont._branches(Zr0, Zbar)
+    assert Zc is Zr0 and c is None
+
+
+def test_continuous_angle_error_is_unwrapped_across_ticks():
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous"))
+    Z = CIRCLE.state(0.0)
+    Z[1] -= 3.0
+    assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.0)
+    Z[1] -= 0.3  # past -pi: wrapped would be +2.98, the flight's own error is -3.3
+    assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.3)
+
+
+def test_lti_branch_offsets_keep_the_model_periodic():
+    """The LTI model with a node moved by 2 pi: the constant c_k equals minus the jump."""
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti"))
+    Zr0 = CIRCLE.state(0.1 * np.arange(31))
+    Zbar = Zr0.copy()
+    Zbar[12:, 1] -= 2 * np.pi  # the nominal passes -pi at node 12
+    Zr, c = ctl._branches(Zr0, Zbar)
+    np.testing.assert_allclose(Zr[12:, 1] - Zr0[12:, 1], -2 * np.pi)
+    np.testing.assert_allclose(c[11], [0.0, 2 * np.pi, 0.0, 0.0, 0.0, 0.0])
+    assert not np.any(np.delete(c, 11, axis=0))
+
+
+def test_update_period_holds_the_plan_and_continuity_joins_the_plans():
+    """--update 1.0 --force-continuity: forces piecewise constant on the plan's 0.1 s steps, a new
+    plan only every second, and each starting with the force applied before it (jump <= 1e-6 N)."""
+    st = ControllerSettings(update_s=1.0, force_continuity=True)
+    sc = example2()
+    ctl = RecedingHorizonController(sc.circle, st)
+    log = fly(dataclasses.replace(sc, duration_s=6.0), st, controller=ctl)
+    F = log.forces_raw
+    steps = np.abs(np.diff(F, axis=0)).max(axis=1)  # steps[k]: from tick k to tick k + 1
+    k = np.arange(1, len(F))
+    changes = k[steps > 1e-6]
+    assert np.all(changes % 5 == 0), changes  # only at the 0.1 s plan steps
+    at_updates = steps[np.arange(50, len(F), 50) - 1]
+    assert at_updates.max() <= 1e-6, at_updates
+    r = np.hypot(log.X_steps[:, 0], log.X_steps[:, 1])
+    assert r.min() >= 0.8 - 1e-3 and log.qp_failures == 0
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(force_continuity=True), "force_continuity needs update_s"),
+    (dict(update_s=5.0), r"update_s=5.0 s must lie in \[tick_s=0.02, horizon_s=3.0\] s"),
+    (dict(angle_cost="unwrapped"), "angle_cost='unwrapped' must be 'wrapped' or 'continuous'"),
+])
+def test_bad_rhc_schemes_are_refused(kw, message):
+    with pytest.raises(ValueError, match=message):
+        ControllerSettings(**kw)
+
+
+def test_the_controllers_own_error_is_tracking_error():
+    """The RHC computes e(t) without circle.state (per-tick cost); it must be tracking_error's."""
+    from autopilot.reference import tracking_error
+
+    rng = np.random.default_rng(7)
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings())
+    for _ in range(500):
+        t = rng.uniform(-100, 100)
+        Z = CIRCLE.state(t) + rng.normal(0, 5, 6)
+        ctl._e_prev = None
+        np.testing.assert_allclose(ctl._initial_error(Z, t), tracking_error(Z, CIRCLE, t), atol=1e-9)
+    ctl.set_reference(CIRCLE.with_phase_at(3.0, 1.0))  # only the phase moved
+    Z = CIRCLE.state(3.0)
+    np.testing.assert_allclose(ctl._initial_error(Z, 3.0), tracking_error(Z, ctl.circle, 3.0), atol=1e-12)

@@ -2,6 +2,9 @@
 
 import json
 
+import numpy as np
+import pytest
+
 from .conftest import run_script, summary_of
 
 
@@ -10,7 +13,9 @@ def test_example2_rhc_ltv_keeps_every_constraint_and_tracks(sim):
     assert (s["controller"], s["model"], s["duration_s"], s["ticks"]) == ("rhc", "ltv", 30.0, 1500)
     assert s["radius_violation_m"] <= 1e-3
     assert s["force_violation_n"] <= 1e-6
-    assert s["converged_s"] is not None and s["converged_s"] <= 25.0
+    # within 5% of the whole-window optimum's 70.57 (rhc-optimum; tests/test_optimum.py)
+    assert s["cost"] <= 74.1
+    assert s["converged_s"] is not None and s["converged_s"] <= 15.5
     assert s["final_error"] < 0.02
     assert s["qp_failures"] == 0
     # and it beats the clipped LQR on the LQR's own cost
@@ -79,3 +84,39 @@ def test_small_sweep_is_reproducible():
     assert a["flights"] == 4 and a == b
     assert 0.0 <= a["passed"] <= a["kept_constraints"] <= 1.0
     assert len(a["failures"]) == round(4 * (1 - a["passed"]))
+
+
+def test_trace_has_one_row_per_tick(tmp_path):
+    f = tmp_path / "flight.csv"
+    p = run_script("rhc-sim", "--scenario", "example2", "--duration", "4", "--trace", str(f), "--json")
+    s = summary_of(p)
+    lines = f.read_text().splitlines()
+    assert lines[0] == "t,x,y,theta,r,beta,Fs,Fp,error"
+    rows = np.loadtxt(f, delimiter=",", skiprows=1)
+    assert rows.shape == (s["ticks"], 9)
+    np.testing.assert_allclose(rows[:, 0], 0.02 * np.arange(200), atol=1e-9)
+    np.testing.assert_allclose(rows[:, 4], np.hypot(rows[:, 1], rows[:, 2]), rtol=1e-8)
+    assert rows[0, 4] == 1.0 and rows[0, 5] == pytest.approx(-3 * np.pi / 4)
+    assert rows[-1, 8] == pytest.approx(s["final_error"], rel=1e-8)
+    assert rows[:, 6:8].min() >= 0.0 and rows[:, 6:8].max() <= 5.0
+
+
+def test_paper_scheme_from_the_command_line_and_a_file(tmp_path):
+    """--paper = continuous angle errors + a plan every 1 s + force continuity, in rhc-sim and in a
+    scenario file; the forces change only at plan steps and never jump at an update."""
+    f = tmp_path / "trace.csv"
+    s = summary_of(run_script("rhc-sim", "--scenario", "example2", "--paper", "--duration", "8",
+                              "--trace", str(f), "--json"))
+    assert s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] <= 1e-6 and s["qp_failures"] == 0
+    F = np.loadtxt(f, delimiter=",", skiprows=1)[:, 6:8]
+    jumps = np.abs(np.diff(F, axis=0)).max(axis=1)
+    assert jumps[np.arange(49, len(jumps), 50)].max() <= 1e-6  # into ticks 50, 100, ...: the updates
+    changed = np.nonzero(jumps > 1e-6)[0] + 1
+    assert np.all(changed % 5 == 0)
+    toml = tmp_path / "paper.toml"
+    toml.write_text('duration_s = 8.0\n[controller]\npaper = true\n')
+    s_file = summary_of(run_script("rhc-sim", "--scenario", str(toml), "--json"))
+    assert s_file["cost"] == s["cost"]
+    toml.write_text('duration_s = 8.0\n[controller]\nforce_continuity = true\n')
+    p = run_script("rhc-sim", "--scenario", str(toml), "--json")
+    assert p.returncode == 2 and "force_continuity needs update_s" in p.stderr

@@ -1,0 +1,269 @@
+"""An optimal-control oracle: the whole-window open-loop optimum of a tracking flight (CasADi + IPOPT).
+
+The oracle answers "how good could any controller be on this flight?": it solves one nonlinear
+program over the whole window for the forces, with the true vehicle's eq. 17, the fan limits and
+the floor as constraints, from several starts, and returns the best. ``rhc-optimum`` flies its
+forces open-loop on the true plant and prints the flight summary, so the RHC's cost can be put
+against the optimum's on the very same metric.
+
+The NLP (multiple shooting, piecewise-constant forces on steps of ``h``):
+
+.. math::
+    \\min_{Z_k, U_k} \\sum_{k=0}^{N-1} \\int_{t_k}^{t_k + h} e'Qe + (U_k - U_r)'R(U_k - U_r)\\,dt
+    \\quad \\text{s.t.}\\quad Z_0 = z_0,\\; Z_{k+1} = \\Phi_h(Z_k, U_k),\\;
+    0 \\le U_k \\le f_{max},\\; r_{min} \\le r_k \\le r_{max}\\; (k \\ge 1),
+
+with ``Phi_h`` one RK4 step of eq. 17 (the RHC's own discretization,
+:func:`autopilot.prediction.rk4_step`), the integral by the same RK4 on the cost as an extra
+state, and ``e = Z - Z_r - 2 pi m_k`` where the integers ``m_k`` put node ``k``'s ``beta`` and
+``theta`` errors on the branch nearest the iterate (``angle_cost="wrapped"``: the summary's
+wrapped metric at every node; the branches are re-chosen from each solution and the NLP solved
+again until they stay put) or on the initial error's branch for the whole window
+(``"continuous"``). The floor is a constraint at the nodes only: between nodes the true plant
+may dip below it (the flight summary measures by how much).
+
+CasADi is an optional dependency (``pip install -e '.[optimum]'``; its wheel ships IPOPT): it is
+imported when a problem is built, not with this module.
+
+References
+----------
+J. A. E. Andersson et al., "CasADi: a software framework for nonlinear optimization and optimal
+control", Math. Prog. Comp. 11 (2019). A. Waechter, L. T. Biegler, "On the implementation of an
+interior-point filter line-search algorithm for large-scale nonlinear programming", Math. Prog.
+106 (2006). H. G. Bock, K. J. Plitt, "A multiple shooting algorithm for direct solution of
+optimal control problems", IFAC 1984.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import ControlOutput
+from .prediction import rk4_rollout
+from .reference import ReferenceCircle
+from .vehicle import VehicleParams
+
+__all__ = ["OracleProblem", "OracleSolution", "solve_window", "OpenLoopForces"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class OracleProblem:
+    """One whole-window tracking problem.
+
+    Attributes
+    ----------
+    circle : ReferenceCircle
+        The reference (its trim forces are ``U_r``).
+    z0 : tuple of 6 floats
+        Polar state at ``t = 0``.
+    params : VehicleParams
+        The vehicle the NLP predicts with (the oracle knows the true plant).
+    window_s : float
+        Length of the window, s (a whole number of steps ``h``).
+    h : float
+        Step of the piecewise-constant forces and of the RK4 discretization, s.
+    Q, R : array_like
+        Stage weights (6 x 6 and 2 x 2).
+    angle_cost : {"wrapped", "continuous"}
+    floor_margin : float
+        Tightening of the floor at the nodes, m.
+    terminal : tuple of tuples, optional
+        A terminal weight ``P`` (6 x 6): ``+ e_n' P e_n`` (for a receding-horizon check).
+    """
+
+    circle: ReferenceCircle
+    z0: tuple
+    params: VehicleParams
+    window_s: float
+    h: float
+    Q: np.ndarray
+    R: np.ndarray
+    angle_cost: str = "wrapped"
+    floor_margin: float = 0.0
+    terminal: tuple | None = None
+
+    def __post_init__(self) -> None:
+        n = self.window_s / self.h
+        if not (self.h > 0 and abs(n - round(n)) < 1e-6 and round(n) >= 1):
+            raise ValueError(f"window_s={self.window_s} s must be a whole number (>= 1) of steps h={self.h} s")
+        if np.shape(self.Q) != (6, 6) or np.shape(self.R) != (2, 2):
+            raise ValueError(f"Q must be 6 x 6 and R 2 x 2 (got {np.shape(self.Q)} and {np.shape(self.R)})")
+        if self.angle_cost not in ("wrapped", "continuous"):
+            raise ValueError(f"angle_cost={self.angle_cost!r} must be 'wrapped' or 'continuous'")
+
+    @property
+    def n(self) -> int:
+        return int(round(self.window_s / self.h))
+
+    def reference(self) -> np.ndarray:
+        """``Z_r`` at the nodes, shape ``(n + 1, 6)``."""
+        return self.circle.state(self.h * np.arange(self.n + 1))
+
+
+@dataclass(frozen=True)
+class OracleSolution:
+    """The best of the starts.
+
+    Attributes
+    ----------
+    forces : ndarray, shape (n, 2)
+        Optimal piecewise-constant forces, N.
+    states : ndarray, shape (n + 1, 6)
+        The NLP's polar states at the nodes.
+    objective : float
+        The NLP's objective (the cost integral over the window).
+    best_start : int
+        Index of the start that gave it.
+    objectives : list of float or None
+        Each start's objective (None where IPOPT did not succeed).
+    """
+
+    forces: np.ndarray
+    states: np.ndarray
+    objective: float
+    best_start: int
+    objectives: list
+
+
+def _branches(problem: OracleProblem, Z: np.ndarray, Zr: np.ndarray) -> np.ndarray:
+    """``m_k`` (shape ``(n, 2)``): the 2 pi branch of each node's beta and theta errors."""
+    if problem.angle_cost == "continuous":
+        m0 = np.round((Z[0, 1:3] - Zr[0, 1:3]) / _TWO_PI)
+        return np.tile(m0, (problem.n, 1))
+    return np.round((Z[:-1, 1:3] - Zr[:-1, 1:3]) / _TWO_PI)
+
+
+def _build(problem: OracleProblem):
+    """The NLP as a CasADi ``nlpsol`` with the branch integers ``m`` as parameters."""
+    import casadi as ca
+
+    p, n, h = problem.params, problem.n, problem.h
+    Q, R = ca.DM(np.asarray(problem.Q, dtype=float)), ca.DM(np.asarray(problem.R, dtype=float))
+    Ur = ca.DM(problem.circle.trim_forces)
+    c = problem.circle
+
+    z, u, t, m = ca.SX.sym("z", 6), ca.SX.sym("u", 2), ca.SX.sym("t"), ca.SX.sym("m", 2)
+
+    def f(z, u):  # eq. 17, as autopilot.vehicle.polar_rates_and_jacobian writes it
+        r, b, th, rd, bd, thd = (z[i] for i in range(6))
+        F = u[0] + u[1]
+        return ca.vertcat(rd, bd, thd,
+                          r * bd ** 2 + (-p.eta * rd + F * ca.cos(th - b)) / p.m,
+                          (-p.eta * r * bd + F * ca.sin(th - b)) / (p.m * r) - 2.0 * rd * bd / r,
+                          (-p.psi * thd + (u[0] - u[1]) * p.r_J) / p.J)
+
+    def running(z, u, t):
+        zr = ca.vertcat(c.rho, c.xi * t + c.beta0 + _TWO_PI * m[0], c.xi * t + c.theta0 + _TWO_PI * m[1],
+                        0.0, c.xi, c.xi)
+        e, v = z - zr, u - Ur
+        return ca.mtimes([e.T, Q, e]) + ca.mtimes([v.T, R, v])
+
+    k1, q1 = f(z, u), running(z, u, t)
+    k2, q2 = f(z + 0.5 * h * k1, u), running(z + 0.5 * h * k1, u, t + 0.5 * h)
+    k3, q3 = f(z + 0.5 * h * k2, u), running(z + 0.5 * h * k2, u, t + 0.5 * h)
+    k4, q4 = f(z + h * k3, u), running(z + h * k3, u, t + h)
+    step = ca.Function("step", [z, u, t, m], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+                                               h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)])
+    steps = step.map(n, "serial")
+
+    Zv, Uv = ca.SX.sym("Z", 6, n + 1), ca.SX.sym("U", 2, n)
+    M = ca.SX.sym("M", 2, n)
+    tk = ca.DM(h * np.arange(n)).T
+    Znext, q = steps(Zv[:, :n], Uv, tk, M)
+    g = ca.vertcat(ca.vec(Zv[:, 1:] - Znext), ca.vec(Zv[0, 1:]))
+    J = ca.sum2(q)
+    if problem.terminal is not None:
+        zr_n = ca.vertcat(c.rho, c.xi * h * n + c.beta0 + _TWO_PI * M[0, n - 1],
+                          c.xi * h * n + c.theta0 + _TWO_PI * M[1, n - 1], 0.0, c.xi, c.xi)
+        e_n = Zv[:, n] - zr_n
+        J = J + ca.mtimes([e_n.T, ca.DM(np.asarray(problem.terminal)), e_n])
+    x = ca.vertcat(ca.vec(Zv), ca.vec(Uv))
+    solver = ca.nlpsol("oracle", "ipopt", {"x": x, "f": J, "g": g, "p": ca.vec(M)},
+                       {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.max_iter": 3000,
+                        "ipopt.tol": 1e-9, "ipopt.acceptable_tol": 1e-6})
+    # bounds: Z_0 fixed, fans [0, f_max], the floor at nodes 1..n
+    lbx = np.full((6, n + 1), -np.inf)
+    ubx = np.full((6, n + 1), np.inf)
+    lbx[:, 0] = ubx[:, 0] = problem.z0
+    lbx[0, 1:] = 0.1 * p.r_min  # keeps 1/r away from the origin even while infeasible
+    lbu, ubu = np.zeros((2, n)), np.full((2, n), p.f_max)
+    bounds = {
+        "lbx": np.concatenate([lbx.ravel(order="F"), lbu.ravel(order="F")]),
+        "ubx": np.concatenate([ubx.ravel(order="F"), ubu.ravel(order="F")]),
+        "lbg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_min + problem.floor_margin)]),
+        "ubg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_max - problem.floor_margin)]),
+    }
+    return solver, bounds
+
+
+def _solve_from(problem: OracleProblem, solver, bounds, U0: np.ndarray, max_rounds: int = 6):
+    """IPOPT from the forces ``U0``; branches re-chosen until they stay put. ``(U, Z, J)`` or None."""
+    n, p = problem.n, problem.params
+    Zr = problem.reference()
+    U = np.clip(np.asarray(U0, dtype=float), 0.0, p.f_max)
+    Z = rk4_rollout(np.asarray(problem.z0, dtype=float), U, problem.h, p, 0.1 * p.r_min)
+    m = _branches(problem, Z, Zr)
+    best = None
+    for _ in range(max_rounds):
+        x0 = np.concatenate([Z.T.ravel(order="F"), U.T.ravel(order="F")])
+        sol = solver(x0=x0, p=m.T.ravel(order="F"), **bounds)
+        if not solver.stats()["success"]:
+            return best
+        x = np.asarray(sol["x"]).ravel()
+        Z = x[: 6 * (n + 1)].reshape(n + 1, 6)
+        U = x[6 * (n + 1):].reshape(n, 2)
+        best = (U, Z, float(sol["f"]))
+        m_new = _branches(problem, Z, Zr)
+        if np.array_equal(m_new, m):
+            break
+        m = m_new
+    return best
+
+
+def solve_window(problem: OracleProblem, starts: list[np.ndarray]) -> OracleSolution:
+    """Solve the window's NLP from each start (forces, shape ``(n, 2)``); keep the best.
+
+    Raises
+    ------
+    RuntimeError
+        When no start gives a solution (IPOPT failed from every one).
+    """
+    solver, bounds = _build(problem)
+    results = [_solve_from(problem, solver, bounds, U0) for U0 in starts]
+    objectives = [None if r is None else r[2] for r in results]
+    ok = [i for i, r in enumerate(results) if r is not None]
+    if not ok:
+        raise RuntimeError(f"IPOPT found no solution from any of the {len(starts)} starts")
+    i = min(ok, key=lambda j: results[j][2])
+    U, Z, J = results[i]
+    return OracleSolution(forces=U, states=Z, objective=J, best_start=i, objectives=objectives)
+
+
+class OpenLoopForces:
+    """A 'controller' that flies precomputed piecewise-constant forces (``step(t, Z)`` shape).
+
+    Parameters
+    ----------
+    forces : array, shape (n, 2)
+        One force pair per step of ``h`` from ``t = 0``; after the last one, the last is held.
+    h : float
+    Q, R : arrays
+        The weights the flight's cost is measured with.
+    """
+
+    def __init__(self, forces, h: float, Q, R):
+        self.forces = np.asarray(forces, dtype=float)
+        self.h = h
+        self.Q, self.R = np.asarray(Q), np.asarray(R)
+
+    def step(self, t: float, Z):
+        k = min(int(math.floor(t / self.h + 1e-9)), len(self.forces) - 1)
+        return ControlOutput(forces=self.forces[k].copy(), mode="open_loop")
+
+    def set_reference(self, circle) -> None:
+        raise ValueError("an open-loop flight of precomputed forces cannot change its reference")
