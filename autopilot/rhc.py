@@ -133,6 +133,7 @@ class RecedingHorizonController:
         self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
         self._plan_slack = 0.0
         self._update_s = settings.update_s
+        self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._r_floor = 0.5 * circle.params.r_min
         self._build_pattern()
         self._set_circle(circle)
@@ -302,6 +303,7 @@ class RecedingHorizonController:
             self._ref0 = circle.state(0.0)
             return
         self._set_circle(circle)
+        self._replan = True  # a new circle takes effect at the next tick, even between updates
         self._solver.update(Px=self._P_values()[self._P_perm], l=self._l, u=self._u)
         if self.settings.model == "lti":
             self._solver.update(Ax=self._A_values(self.Ad_lti, self.Bd_lti)[self._A_perm])
@@ -364,6 +366,9 @@ class RecedingHorizonController:
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""
         if self._update_s is None or self._plan_t0 is None or t - self._plan_t0 >= self._update_s - 1e-9:
+            return None
+        if self._replan:
+            self._replan = False
             return None
         k = int(np.floor((t - self._plan_t0) / self.h + 1e-9))
         if not 0 <= k < self.N:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -31,7 +30,7 @@ import numpy as np
 from autopilot.options import add_flight_options, finite_float, positive_int, resolve_spec
 from autopilot.scenario import ScenarioSpec
 
-from .sim import plot_flight, run_spec, write_trace
+from .sim import plot_flight, print_summary, run_spec, write_trace
 
 __all__ = ["main", "build_parser", "optimum_flight"]
 
@@ -122,11 +121,7 @@ def main(argv=None) -> int:
         plot_flight(log, Path(args.plot), f"{spec.scenario.name}_optimum", f"{spec.scenario.name}: optimum")
     if args.trace:
         print(f"wrote {write_trace(log, Path(args.trace))}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for k, v in summary.items():
-            print(f"{k:>20}: {v}")
+    print_summary(summary, as_json=args.json)
     return 0
 
 

@@ -21,7 +21,7 @@ from autopilot.options import add_flight_options, positive_int, resolve_spec
 from autopilot.scenario import PAPER_RHC, ScenarioSpec
 from sitl.closedloop import fly, summarize
 
-__all__ = ["main", "build_parser", "run_spec", "plot_flight", "write_trace", "TRACE_COLUMNS"]
+__all__ = ["main", "build_parser", "run_spec", "print_summary", "plot_flight", "write_trace", "TRACE_COLUMNS"]
 
 #: Columns of ``--trace``: time (s), Cartesian pose (m, m, rad), polar r (m) and beta (rad, continuous),
 #: the fan forces applied (N) and the tracking error norm |e| (the summary's, angles wrapped).
@@ -49,6 +49,15 @@ def run_spec(spec: ScenarioSpec, *, keep_plans: bool = False, controller=None):
     log = fly(spec.scenario, spec.settings, plant_params=true_params, dt_int=spec.plant.dt_int_s,
               keep_plans=keep_plans, controller=ctrl)
     return summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), log, ctrl
+
+
+def print_summary(summary: dict, *, as_json: bool) -> None:
+    """The flight summary on stdout: one JSON line (the last), or one aligned field a line."""
+    if as_json:
+        print(json.dumps(summary))
+    else:
+        for k, v in summary.items():
+            print(f"{k:>20}: {v}")
 
 
 def plot_flight(log, out: Path, stem: str, title: str) -> None:
@@ -104,11 +113,7 @@ def main(argv=None) -> int:
         label = st.controller + (f"_{st.model}" if rhc else "") + ("_paper" if paper else "")
         title = f"{spec.scenario.name}: {st.controller}" + (f" ({st.model}{', paper' if paper else ''})" if rhc else "")
         plot_flight(log, Path(args.plot), f"{spec.scenario.name}_{label}", title)
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for k, v in summary.items():
-            print(f"{k:>20}: {v}")
+    print_summary(summary, as_json=args.json)
     return 0
 
 

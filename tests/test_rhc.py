@@ -243,3 +243,16 @@ def test_the_controllers_own_error_is_tracking_error():
     ctl.set_reference(CIRCLE.with_phase_at(3.0, 1.0))  # only the phase moved
     Z = CIRCLE.state(3.0)
     np.testing.assert_allclose(ctl._initial_error(Z, 3.0), tracking_error(Z, ctl.circle, 3.0), atol=1e-12)
+
+
+def test_a_new_circle_is_planned_for_at_the_next_tick_between_updates():
+    st = ControllerSettings(update_s=1.0)
+    ctl = RecedingHorizonController(CIRCLE, st)
+    Z = CIRCLE.state(0.0)
+    assert ctl.step(0.0, Z).qp_status == "solved"
+    assert ctl.step(0.02, Z).qp_status == "plan held"
+    ctl.set_reference(reference_circle(1.5, 0.7))
+    out = ctl.step(0.04, Z)
+    assert out.qp_status == "solved"
+    assert out.plan[-1, 0] == pytest.approx(1.5, abs=0.3)  # heading for the new radius
+    assert ctl.step(0.06, Z).qp_status == "plan held"
