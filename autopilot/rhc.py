@@ -365,9 +365,9 @@ class RecedingHorizonController:
 
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""
-        if self._update_s is None or self._plan_t0 is None or t - self._plan_t0 >= self._update_s - 1e-9:
+        if self._update_s is None or self._plan_t0 is None:
             return None
-        if self._replan:
+        if self._replan or t - self._plan_t0 >= self._update_s - 1e-9:
             self._replan = False
             return None
         k = int(np.floor((t - self._plan_t0) / self.h + 1e-9))
