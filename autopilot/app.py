@@ -49,6 +49,13 @@ STALE_TICKS = 5
 LINGER_S = 0.3
 #: A state at time 0 after this much flight (s) is a restarted SITL, not a stale packet.
 RESTART_JUMP_S = 1.0
+#: Real time: the SITL's tick is known from the smallest spacing of this many states (a lost state
+#: doubles one spacing); in lockstep the first spacing is the tick.
+TICK_SPACINGS = 10
+
+
+class TickMismatch(ValueError):
+    """The SITL integrates at another tick than this autopilot controls at."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,6 +179,7 @@ class Autopilot:
         self.beta = None
         self.stale = False
         self._zeroed = False
+        self._spacings: list[int] = []  # time_usec spacings of the first states (tick check)
 
     # ------------------------------------------------------------------ events and ground station
     def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
@@ -305,6 +313,8 @@ class Autopilot:
             except ValueError:
                 self.sim.counters.invalid += 1
                 return
+        if self.last_usec is not None and tu > self.last_usec:
+            self._check_tick(tu - self.last_usec)
         self.sim.adopt(m.src_addr)  # a valid state: its sender is the SITL we answer
         t = tu * 1e-6
         if self.neighbours:
@@ -337,6 +347,22 @@ class Autopilot:
             st = self.settings
             self.bus.publish(encode(telemetry_sample(t, X, Z, self.circle, forces, out, compute, self.armed,
                                                      st.controller, st.model, self.sim.counters.as_dict())))
+
+    def _check_tick(self, spacing_usec: int) -> None:
+        """Refuse a SITL whose states are not spaced by this autopilot's tick.
+
+        A tick mismatch would fly at the wrong rate and mis-scale every integral of the summary
+        (``--tick 0.04`` against a 0.02 s SITL reported twice the true cost).
+        """
+        tick_usec = link.usec(self.settings.tick_s)
+        n = round(spacing_usec / tick_usec)
+        exact = n >= 1 and abs(spacing_usec - n * tick_usec) <= 2  # usec rounding of k * tick
+        self._spacings.append(spacing_usec)
+        decided = not self.args.realtime or len(self._spacings) >= TICK_SPACINGS
+        if not exact or (decided and min(self._spacings) > tick_usec + 2):
+            sitl = min(self._spacings) * 1e-6 if exact else spacing_usec * 1e-6
+            raise TickMismatch(f"the SITL ticks every {sitl:g} s (the spacing of its states' time_usec) but this "
+                               f"autopilot's --tick is {self.settings.tick_s:g} s: give both the same --tick")
 
     def _open_loop(self, n_missed: int) -> None:
         """Stale state in real time: the rest of the last plan, then zero."""
@@ -498,6 +524,10 @@ def main(argv=None) -> int:
                  + (" real time" if args.realtime else " lockstep") + (", armed" if ap_state.armed else ", disarmed"))
     try:
         (ap_state.run_realtime if args.realtime else ap_state.run_lockstep)(stop)
+    except TickMismatch as exc:
+        ap_state.say("tick mismatch: refusing the SITL", mavlink.MAV_SEVERITY_CRITICAL)
+        print(f"rhc-autopilot: error: {exc}", file=sys.stderr)
+        return 2
     finally:
         summary = ap_state.summary()
         ap_state.close()

@@ -13,7 +13,7 @@ import math
 from .reference import reference_circle
 from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
 
-__all__ = ["add_flight_options", "add_process_options", "check_process_options", "resolve_spec", "finite_float",
+__all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "resolve_spec", "finite_float",
            "positive_int", "floats"]
 
 
@@ -52,29 +52,63 @@ def positive_int(text: str) -> int:
     return v
 
 
+#: Which processes use which flight option. A process refuses an option it does not use,
+#: naming the one that takes it (``rhc-sitl --controller lqr`` would otherwise be ignored).
+#: Scenario files are not split: each process reads its own sections of the same file.
+_CONTROL = ("rhc-sim", "rhc-autopilot", "rhc-optimum")
+_PLANT = ("rhc-sim", "rhc-sitl", "rhc-optimum")
+_BOTH = ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum")
+FLIGHT_OPTIONS = {
+    # the scenario and the circle: the SITL needs them too (the examples' z0 follows the circle)
+    "--scenario": _BOTH, "--rho": _BOTH, "--xi": _BOTH, "--beta0": _BOTH, "--z0": _BOTH,
+    "--duration": _BOTH, "--tick": _BOTH,
+    "--controller": _CONTROL, "--model": _CONTROL, "--horizon": _CONTROL, "--dt-pred": _CONTROL,
+    "--angle-cost": _CONTROL, "--update": _CONTROL, "--force-continuity": _CONTROL, "--paper": _CONTROL,
+    "--mass-scale": _PLANT,
+}
+
+
+class _NotHere(argparse.Action):
+    """An option of another process: a clear error (exit 2) naming the processes that take it."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        takers = [p for p in FLIGHT_OPTIONS[self.option_strings[0]] if p != "rhc-optimum"]
+        parser.error(f"{option_string} is an option of {' and '.join(takers)}, not of {parser.prog}")
+
+
 def add_flight_options(ap: argparse.ArgumentParser) -> None:
-    """The options every flight process shares (rhc-sim, rhc-sitl, rhc-autopilot)."""
-    ap.add_argument("--scenario", default="example2",
-                    help=f"{' | '.join(BUILTIN_SCENARIOS)} | FILE.toml (default example2)")
-    ap.add_argument("--controller", choices=("rhc", "lqr"), help="default rhc")
-    ap.add_argument("--model", choices=("ltv", "lti"), help="RHC prediction model (default ltv)")
-    ap.add_argument("--rho", type=finite_float, help="circle radius, m (default 2.0)")
-    ap.add_argument("--xi", type=finite_float, help="circle angular rate, rad/s (default 0.7)")
-    ap.add_argument("--beta0", type=finite_float, help="circle phase at t = 0, rad (default 0)")
-    ap.add_argument("--z0", type=floats(6), help="initial polar state r,beta,theta,rdot,betadot,thetadot")
-    ap.add_argument("--duration", type=finite_float, help="flight length, s (default 30)")
-    ap.add_argument("--tick", type=finite_float, help="control period, s (default 0.02)")
-    ap.add_argument("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
-    ap.add_argument("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
-    ap.add_argument("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
-    ap.add_argument("--angle-cost", choices=("wrapped", "continuous"),
-                    help="RHC: score each plan node's angle error wrapped (default) or unwrapped as the paper")
-    ap.add_argument("--update", type=finite_float, metavar="S",
-                    help="RHC: re-plan every S s, flying the plan's forces in between (default: every tick)")
-    ap.add_argument("--force-continuity", action="store_true", default=None,
-                    help="RHC: each new plan starts with the force applied at the update")
-    ap.add_argument("--paper", action="store_true",
-                    help="RHC: the paper's scheme = --angle-cost continuous --update 1.0 --force-continuity")
+    """The flight options of ``ap.prog`` (rhc-sim, rhc-sitl, rhc-autopilot, rhc-optimum).
+
+    Every process knows every flight option, so that one it does not use is refused by name
+    (:data:`FLIGHT_OPTIONS`) instead of being silently ignored.
+    """
+    def add(flag, **kw):
+        if ap.prog in FLIGHT_OPTIONS[flag]:
+            ap.add_argument(flag, **kw)
+        else:
+            nargs = 0 if kw.get("action") == "store_true" else None
+            ap.add_argument(flag, action=_NotHere, nargs=nargs, default=None, help=argparse.SUPPRESS)
+
+    add("--scenario", default="example2", help=f"{' | '.join(BUILTIN_SCENARIOS)} | FILE.toml (default example2)")
+    add("--controller", choices=("rhc", "lqr"), help="default rhc")
+    add("--model", choices=("ltv", "lti"), help="RHC prediction model (default ltv)")
+    add("--rho", type=finite_float, help="circle radius, m (default 2.0)")
+    add("--xi", type=finite_float, help="circle angular rate, rad/s (default 0.7)")
+    add("--beta0", type=finite_float, help="circle phase at t = 0, rad (default 0)")
+    add("--z0", type=floats(6), help="initial polar state r,beta,theta,rdot,betadot,thetadot")
+    add("--duration", type=finite_float, help="flight length, s (default 30)")
+    add("--tick", type=finite_float, help="control period, s (default 0.02)")
+    add("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
+    add("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
+    add("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
+    add("--angle-cost", choices=("wrapped", "continuous"),
+        help="RHC: score each plan node's angle error wrapped (default) or unwrapped as the paper")
+    add("--update", type=finite_float, metavar="S",
+        help="RHC: re-plan every S s, flying the plan's forces in between (default: every tick)")
+    add("--force-continuity", action="store_true", default=None,
+        help="RHC: each new plan starts with the force applied at the update")
+    add("--paper", action="store_true",
+        help="RHC: the paper's scheme = --angle-cost continuous --update 1.0 --force-continuity")
 
 
 def add_process_options(ap: argparse.ArgumentParser) -> None:

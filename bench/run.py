@@ -121,14 +121,19 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
     import subprocess
 
     mode = ["--realtime"] if realtime else []
-    common = ["--scenario", "example2", "--controller", controller, "--instance", str(instance), "--spin",
-              str(spin), *mode]
+    common = ["--scenario", "example2", "--instance", str(instance), "--spin", str(spin), *mode]
     t0 = time.perf_counter()
-    ap = subprocess.Popen([console_script("rhc-autopilot"), *common, "--json"], stdout=subprocess.PIPE,
+    ap = subprocess.Popen([console_script("rhc-autopilot"), *common, "--controller", controller, "--json"],
+                          stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     try:
-        while "autopilot up" not in ap.stderr.readline():
-            pass
+        deadline = time.monotonic() + 30.0
+        while True:  # bounded: an autopilot that dies or hangs before it is up ends the bench
+            line = ap.stderr.readline()
+            if "autopilot up" in line:
+                break
+            if (not line and ap.poll() is not None) or time.monotonic() > deadline:
+                raise RuntimeError(f"rhc-autopilot did not come up (exit {ap.poll()}): {ap.stderr.read()[-500:]}")
         ap_start = time.perf_counter() - t0
         t1 = time.perf_counter()
         sitl = subprocess.run([console_script("rhc-sitl"), *common, "--duration", str(duration), "--json"],
@@ -162,7 +167,7 @@ def bench_cost_ratios(starts: int = 2) -> list[dict]:
     from ground.sim import run_spec
 
     def spec_of(scenario, extra):
-        ap = argparse.ArgumentParser()
+        ap = argparse.ArgumentParser(prog="rhc-sim")
         add_flight_options(ap)
         return resolve_spec(ap.parse_args(["--scenario", scenario, *extra]))
 

@@ -6,9 +6,13 @@ import contextlib
 import io
 import random
 
+import pytest
+
 from autopilot.options import resolve_spec
 from autopilot.scenario_schema import parse_scenario_dict
 from ground.sim import build_parser
+
+from ..conftest import run_script
 
 OPTIONS = ["--scenario", "--controller", "--model", "--rho", "--xi", "--beta0", "--z0", "--duration", "--tick",
            "--horizon", "--dt-pred", "--mass-scale", "--sweep", "--seed", "--jobs", "--bogus"]
@@ -83,3 +87,31 @@ def test_ten_thousand_scenario_files():
 
 def test_parser_is_argparse():  # the fuzz above relies on argparse's exit code 2 for usage errors
     assert isinstance(build_parser(), argparse.ArgumentParser)
+
+
+
+@pytest.mark.parametrize("script, argv, message", [
+    ("rhc-sitl", ["--controller", "lqr"], "--controller is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    ("rhc-sitl", ["--horizon", "6"], "--horizon is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    ("rhc-sitl", ["--paper"], "--paper is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    ("rhc-autopilot", ["--mass-scale", "1.2"], "--mass-scale is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
+])
+def test_an_option_of_the_other_process_is_refused_by_name(script, argv, message):
+    p = run_script(script, *argv, timeout=60)
+    assert p.returncode == 2 and message in p.stderr, p.stderr
+    assert p.stdout == ""
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime):
+    """An autopilot at 0.04 s against a SITL at 0.02 s (lockstep), or the other way (real time)."""
+    mode = ["--realtime"] if realtime else []
+    i = "47" if realtime else "46"
+    ap_tick, sitl_tick = ("0.02", "0.04") if realtime else ("0.04", "0.02")
+    ap = procs.start("rhc-autopilot", "--instance", i, "--no-zenoh", "--tick", ap_tick, "--json", *mode)
+    assert "autopilot up" in ap.stderr.readline()
+    sitl = procs.start("rhc-sitl", "--instance", i, "--tick", sitl_tick, "--duration", "2", "--link-timeout", "3", *mode)
+    rc, out, err = procs.finish(ap, timeout=60)
+    assert rc == 2, err
+    assert f"the SITL ticks every {float(sitl_tick):g} s" in err and f"--tick is {float(ap_tick):g} s" in err, err
+    procs.finish(sitl, timeout=60)
