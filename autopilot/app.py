@@ -26,7 +26,6 @@ import json
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -37,8 +36,10 @@ from .control import make_controller
 from .reference import ReferenceCircle, check_alignment_gain
 from .telemetry import encode, telemetry_sample
 from .link import mavlink
-from .options import add_flight_options, add_process_options, check_process_options, finite_float, resolve_spec
-from .summary import merge, tracking_fields
+from .options import (add_flight_options, add_process_options, check_process_options, finite_float, peak_rss_mb,
+                      resolve_spec)
+from .reference import tracking_error
+from .summary import QuantileSketch, TrackingStats, merge
 from .vehicle import cartesian_to_polar
 
 __all__ = ["main", "build_parser"]
@@ -82,19 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--align-gain", type=finite_float, default=0.05,
                    help="phase rate per unit of the bounded law, rad/s (default 0.05)")
     return ap
-
-
-@dataclass
-class _FlightRecord:
-    """What the autopilot saw and did, one row per answered state."""
-
-    t: list = field(default_factory=list)
-    Z: list = field(default_factory=list)
-    raw: list = field(default_factory=list)
-    compute: list = field(default_factory=list)
-    circles: list = field(default_factory=list)
-    qp_failures: int = 0
-    wall: list = field(default_factory=list)
 
 
 class Autopilot:
@@ -145,7 +133,7 @@ class Autopilot:
         self._seen_neighbours: set[str] = set()
         self._new_flight()
         self.deadline_misses = 0
-        self.jitter: list[float] = []
+        self.jitter = QuantileSketch()  # real time: arrival jitter of the states, s
         self._hb_next = 0.0
         self._pos_next = 0.0
         self.last_X = self.last_Z = None
@@ -171,7 +159,9 @@ class Autopilot:
 
     def _new_flight(self) -> None:
         self.ctrl = make_controller(self.circle, self.settings)
-        self.rec = _FlightRecord()
+        # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
+        self.rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.params.f_max)
+        self.wall_first = self.wall_last = None
         self.last_usec = None
         self.last_answer = None
         self.last_out = None
@@ -244,6 +234,7 @@ class Autopilot:
                     st = dataclasses.replace(self.settings, controller=controller,
                                              model=model or self.settings.model)
                     self.ctrl = make_controller(self.circle, st)
+                    self.rec.set_weights(self.ctrl.Q, self.ctrl.R)  # the cost's weights from this tick on
                     self.settings = st
                     body = {"controller": st.controller, "model": st.model}
                     self.say(f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else ""))
@@ -273,7 +264,7 @@ class Autopilot:
         return {"vehicle": self.vehicle, "armed": self.armed, "controller": self.settings.controller,
                 "model": self.settings.model, "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0},
                 "t_s": self.last_state_t, "mode": self.last_out.mode if self.last_out is not None else None,
-                "ticks": len(self.rec.t), "realtime": bool(self.args.realtime)}
+                "ticks": self.rec.ticks, "realtime": bool(self.args.realtime)}
 
     def _other(self, m) -> None:
         """A sim-link message that is not a state: commands are served, heartbeats and texts
@@ -335,14 +326,11 @@ class Autopilot:
             self.say("state back: closed loop")
         self.last_usec, self.last_answer, self.last_out = tu, answer, out
         self.last_state_t, self.last_X, self.last_Z = t, X, Z
-        r = self.rec
-        r.t.append(t)
-        r.Z.append(Z)
-        r.raw.append(out.forces if self.armed else np.zeros(2))
-        r.compute.append(compute)
-        r.circles.append(self.circle)
-        r.qp_failures += int(out.qp_failed)
-        r.wall.append(wall_now)
+        self.rec.add(t, tracking_error(Z, self.circle, t), out.forces if self.armed else np.zeros(2),
+                     self.circle.trim_forces, compute, int(out.qp_failed))
+        if self.wall_first is None:
+            self.wall_first = wall_now
+        self.wall_last = wall_now
         if self.bus is not None:
             st = self.settings
             self.bus.publish(encode(telemetry_sample(t, X, Z, self.circle, forces, out, compute, self.armed,
@@ -389,18 +377,15 @@ class Autopilot:
     def summary(self) -> dict:
         r, st, sc = self.rec, self.settings, self.spec.scenario
         head = {"scenario": sc.name, "controller": st.controller, "model": st.model if st.controller == "rhc" else None,
-                "duration_s": sc.duration_s, "tick_s": st.tick_s, "ticks": len(r.t)}
-        if not r.t:
+                "duration_s": sc.duration_s, "tick_s": st.tick_s, "ticks": r.ticks}
+        if not r.ticks:
             return merge(head, {"wall_s": 0.0})
-        track = tracking_fields(r.t, np.array(r.Z), np.array(r.raw), r.circles, self.ctrl.Q, self.ctrl.R,
-                                st.tick_s, r.compute, qp_failures=r.qp_failures, deadline_misses=self.deadline_misses)
-        extra = {"wall_s": r.wall[-1] - r.wall[0], "link": self.sim.counters.as_dict(), "commands": dict(self.commands),
-                 "gcs_link": self.gcs.counters.as_dict()}
-        if self.args.realtime and self.jitter:
-            j = np.array(self.jitter) * 1e3
-            extra["jitter_ms"] = {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
-                                  "max": float(j.max())}
-        return merge(head, track, extra)
+        extra = {"wall_s": self.wall_last - self.wall_first, "link": self.sim.counters.as_dict(),
+                 "commands": dict(self.commands), "gcs_link": self.gcs.counters.as_dict(),
+                 "max_rss_mb": peak_rss_mb()}
+        if self.args.realtime and self.jitter.count:
+            extra["jitter_ms"] = self.jitter.stats_ms()
+        return merge(head, r.fields(self.deadline_misses), extra)
 
     # ------------------------------------------------------------------ loops
     def done(self) -> bool:
@@ -474,7 +459,7 @@ class Autopilot:
             now = time.monotonic()
             if newest is not None:
                 if last_arrival is not None:
-                    self.jitter.append(abs((now - last_arrival) - period))
+                    self.jitter.add(abs((now - last_arrival) - period))
                 last_arrival = now
                 self._answer(newest, now)
                 if time.monotonic() - now > period:

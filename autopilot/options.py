@@ -13,7 +13,7 @@ import math
 from .reference import reference_circle
 from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
 
-__all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "resolve_spec", "finite_float",
+__all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
            "positive_int", "floats"]
 
 
@@ -126,6 +126,13 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--spin", type=finite_float, default=0.0, metavar="S",
                     help="busy-wait up to S s for the peer before sleeping (faster lockstep when each "
                          "process has a core of its own; default 0)")
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB (Linux reports ``ru_maxrss`` in kB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def check_process_options(args) -> None:

@@ -20,9 +20,12 @@ __all__ = [
     "PLANT_FIELDS",
     "TRACKING_FIELDS",
     "CONVERGED_TOL",
+    "QuantileSketch",
+    "PlantStats",
+    "TrackingStats",
     "plant_fields",
+    "tracking_errors",
     "tracking_fields",
-    "compute_stats",
     "merge",
 ]
 
@@ -45,8 +48,165 @@ CONVERGED_TOL = 0.1
 _SATURATION_TOL = 1e-6
 
 
+class QuantileSketch:
+    """Percentiles of a stream in bounded memory: a log-spaced histogram, exact min, max and count.
+
+    Bins of 1/100 of a decade from ``lo`` to ``hi`` (values outside are kept in the end bins):
+    a percentile is the geometric middle of its bin, within 1.2% of the exact order statistic.
+    """
+
+    BINS_PER_DECADE = 100
+
+    def __init__(self, lo: float = 1e-7, hi: float = 1e3):
+        self._lo = math.log10(lo)
+        self._n_bins = int(round((math.log10(hi) - self._lo) * self.BINS_PER_DECADE))
+        self._counts = np.zeros(self._n_bins, dtype=np.int64)
+        self.count = 0
+        self.min = math.inf
+        self.max = -math.inf
+
+    def add(self, values) -> None:
+        v = np.asarray(values, dtype=float).ravel()
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return
+        idx = np.floor((np.log10(np.maximum(v, 1e-300)) - self._lo) * self.BINS_PER_DECADE).astype(np.int64)
+        np.add.at(self._counts, np.clip(idx, 0, self._n_bins - 1), 1)
+        self.count += v.size
+        self.min = min(self.min, float(v.min()))
+        self.max = max(self.max, float(v.max()))
+
+    def percentile(self, q: float) -> float:
+        """The ``q``-th percentile (0..100), clamped to the exact [min, max]; NaN when empty."""
+        if self.count == 0:
+            return math.nan
+        rank = max(1, math.ceil(q / 100.0 * self.count))
+        i = int(np.searchsorted(np.cumsum(self._counts), rank))
+        mid = 10.0 ** (self._lo + (i + 0.5) / self.BINS_PER_DECADE)
+        return float(min(max(mid, self.min), self.max))
+
+    def stats_ms(self) -> dict:
+        """``{"p50", "p99", "max"}`` in ms of values in s (zeros when empty)."""
+        if self.count == 0:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+        return {"p50": self.percentile(50) * 1e3, "p99": self.percentile(99) * 1e3, "max": self.max * 1e3}
+
+
+class PlantStats:
+    """The plant fields of the summary, accumulated over a flight in constant memory.
+
+    Feed it the true Cartesian states of every integration step and the forces really applied
+    (any number of rows at a time); :meth:`fields` gives :data:`PLANT_FIELDS`.
+    """
+
+    def __init__(self, p: VehicleParams):
+        self.p = p
+        self.r_min, self.r_max, self.viol_r = math.inf, -math.inf, 0.0
+        self.f_min, self.f_max, self.viol_f = math.inf, -math.inf, 0.0
+        self.n_forces = 0
+
+    def add_states(self, X_steps) -> None:
+        X = np.asarray(X_steps, dtype=float).reshape(-1, 6)
+        if X.shape[0] == 0:
+            return
+        r = np.hypot(X[:, 0], X[:, 1])
+        self.r_min, self.r_max = min(self.r_min, float(r.min())), max(self.r_max, float(r.max()))
+        self.viol_r = max(self.viol_r, float(np.maximum(self.p.r_min - r, r - self.p.r_max).max()))
+
+    def add_forces(self, forces_applied) -> None:
+        F = np.asarray(forces_applied, dtype=float).reshape(-1, 2)
+        if F.shape[0] == 0:
+            return
+        self.f_min, self.f_max = min(self.f_min, float(F.min())), max(self.f_max, float(F.max()))
+        self.viol_f = max(self.viol_f, float(np.maximum(-F, F - self.p.f_max).max()))
+        self.n_forces += F.shape[0]
+
+    def fields(self) -> dict:
+        some = self.n_forces > 0
+        return {
+            "r_min": self.r_min,
+            "r_max": self.r_max,
+            "radius_violation_m": max(0.0, self.viol_r),
+            "force_min_n": self.f_min if some else 0.0,
+            "force_max_n": self.f_max if some else 0.0,
+            "force_violation_n": max(0.0, self.viol_f) if some else 0.0,
+        }
+
+
+class TrackingStats:
+    """The tracking and controller fields, accumulated tick by tick in constant memory.
+
+    Parameters
+    ----------
+    Q, R : arrays
+        Weights of the cost integral (:meth:`set_weights` changes them from the next tick on).
+    tick_s : float
+    f_max : float
+        The fans' limit (the cost counts the force the fans can give; saturation is measured
+        against it).
+
+    Notes
+    -----
+    ``e = Z - Z_r`` with angle parts wrapped; ``cost = sum_k (e_k'Q e_k + u_k'R u_k) tick`` (a
+    left Riemann sum of the integral at the ticks, ``u_k`` the clipped force minus trim);
+    ``converged_s`` the earliest tick time with ``|e| < 0.1`` from there to the end; the
+    compute percentiles from a :class:`QuantileSketch`.
+    """
+
+    def __init__(self, Q, R, tick_s: float, f_max: float):
+        self.set_weights(Q, R)
+        self.tick_s, self.f_max = tick_s, f_max
+        self.ticks = 0
+        self.cost = 0.0
+        self.saturated = 0
+        self.final_error = math.nan
+        self._from: float | None = None  # time since which |e| < tol, if it is now
+        self._above = True  # no tick yet counts as "not converged"
+        self.compute = QuantileSketch()
+        self.qp_failures = 0
+
+    def set_weights(self, Q, R) -> None:
+        self.Q, self.R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
+
+    def add(self, t, E, forces_raw, trims, compute_s, qp_failures: int = 0) -> None:
+        """Ticks at times ``t`` with wrapped errors ``E``, raw commands and trims (N), compute (s)."""
+        t = np.asarray(t, dtype=float).ravel()
+        if t.size == 0:
+            return
+        E = np.asarray(E, dtype=float).reshape(-1, 6)
+        U = np.asarray(forces_raw, dtype=float).reshape(-1, 2)
+        Ue = np.clip(np.nan_to_num(U, nan=0.0), 0.0, self.f_max) - np.asarray(trims, dtype=float).reshape(-1, 2)
+        err = np.linalg.norm(E, axis=1)
+        self.cost += float(np.sum(np.einsum("ki,ij,kj->k", E, self.Q, E) + np.einsum("ki,ij,kj->k", Ue, self.R, Ue))
+                           * self.tick_s)
+        outside = np.any((U < -_SATURATION_TOL) | (U > self.f_max + _SATURATION_TOL) | ~np.isfinite(U), axis=1)
+        self.saturated += int(np.count_nonzero(outside))
+        above = np.nonzero(err >= CONVERGED_TOL)[0]
+        if above.size:
+            j = int(above[-1])
+            self._above = j == t.size - 1
+            self._from = None if self._above else float(t[j + 1])
+        elif self._above:
+            self._above, self._from = False, float(t[0])
+        self.final_error = float(err[-1])
+        self.ticks += t.size
+        self.compute.add(compute_s)
+        self.qp_failures += int(qp_failures)
+
+    def fields(self, deadline_misses: int = 0) -> dict:
+        return {
+            "raw_saturation_s": float(self.saturated * self.tick_s),
+            "converged_s": None if self._above else self._from,
+            "final_error": self.final_error,
+            "cost": self.cost,
+            "compute_ms": self.compute.stats_ms(),
+            "qp_failures": self.qp_failures,
+            "deadline_misses": int(deadline_misses),
+        }
+
+
 def plant_fields(X_steps, forces_applied, p: VehicleParams) -> dict:
-    """Plant fields from the true Cartesian states at every integration step.
+    """Plant fields of a whole flight at once (:class:`PlantStats` fed in one chunk).
 
     Parameters
     ----------
@@ -55,27 +215,21 @@ def plant_fields(X_steps, forces_applied, p: VehicleParams) -> dict:
     forces_applied : array, shape (k, 2)
         Fan forces really applied, one row per tick.
     """
-    X_steps = np.asarray(X_steps, dtype=float)
-    r = np.hypot(X_steps[:, 0], X_steps[:, 1])
-    F = np.asarray(forces_applied, dtype=float).reshape(-1, 2)
-    viol_r = np.maximum(0.0, np.maximum(p.r_min - r, r - p.r_max))
-    viol_f = np.maximum(0.0, np.maximum(-F, F - p.f_max))
-    return {
-        "r_min": float(r.min()),
-        "r_max": float(r.max()),
-        "radius_violation_m": float(viol_r.max()),
-        "force_min_n": float(F.min()) if F.size else 0.0,
-        "force_max_n": float(F.max()) if F.size else 0.0,
-        "force_violation_n": float(viol_f.max()) if F.size else 0.0,
-    }
+    stats = PlantStats(p)
+    stats.add_states(X_steps)
+    stats.add_forces(forces_applied)
+    return stats.fields()
 
 
-def compute_stats(compute_s) -> dict:
-    """``{"p50", "p99", "max"}`` of per-tick controller times, in ms."""
-    c = np.asarray(compute_s, dtype=float) * 1e3
-    if c.size == 0:
-        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-    return {"p50": float(np.percentile(c, 50)), "p99": float(np.percentile(c, 99)), "max": float(c.max())}
+def tracking_errors(Z_ticks, circles: list, t_ticks) -> tuple[np.ndarray, np.ndarray]:
+    """``(E, trims)``: wrapped errors and trim forces at each tick (one circle per tick)."""
+    Z = np.asarray(Z_ticks, dtype=float).reshape(-1, 6)
+    E = np.empty_like(Z)
+    trims = np.empty((len(Z), 2))
+    for k, c in enumerate(circles):  # one entry per tick; circles change rarely
+        E[k] = tracking_error(Z[k], c, t_ticks[k])
+        trims[k] = c.trim_forces
+    return E, trims
 
 
 def tracking_fields(
@@ -90,7 +244,7 @@ def tracking_fields(
     qp_failures: int = 0,
     deadline_misses: int = 0,
 ) -> dict:
-    """Tracking and controller fields from what the controller saw and sent at each tick.
+    """Tracking and controller fields of a whole flight at once (:class:`TrackingStats`, one chunk).
 
     Parameters
     ----------
@@ -104,48 +258,14 @@ def tracking_fields(
         The reference in force at each tick (one per tick when it changed mid-flight).
     Q, R : arrays
         Weights of the cost integral.
-
-    Notes
-    -----
-    ``e = Z - Z_r`` with angle parts wrapped; ``cost = sum_k (e_k'Q e_k + u_k'R u_k) tick``
-    (a left Riemann sum of the integral at the ticks, ``u_k`` the clipped force minus trim),
-    ``converged_s`` the earliest tick time with ``|e| < 0.1`` from there to the end.
     """
     t = np.asarray(t_ticks, dtype=float)
-    Z = np.asarray(Z_ticks, dtype=float).reshape(-1, 6)
-    U = np.asarray(forces_raw, dtype=float).reshape(-1, 2)
     circles = circle if isinstance(circle, list) else [circle] * len(t)
-    E = np.empty_like(Z)
-    trims = np.empty_like(U)
-    for k, c in enumerate(circles):  # one entry per tick; circles change rarely
-        E[k] = tracking_error(Z[k], c, t[k])
-        trims[k] = c.trim_forces
-    p = circles[0].params if circles else None
-    err = np.linalg.norm(E, axis=1)
-    Uc = np.clip(np.nan_to_num(U, nan=0.0), 0.0, p.f_max) if p else U
-    Ue = Uc - trims
-    Q = np.asarray(Q, dtype=float)
-    R = np.asarray(R, dtype=float)
-    cost = float(np.sum(np.einsum("ki,ij,kj->k", E, Q, E) + np.einsum("ki,ij,kj->k", Ue, R, Ue)) * tick_s)
-    outside = np.any((U < -_SATURATION_TOL) | (U > p.f_max + _SATURATION_TOL) | ~np.isfinite(U), axis=1)
-    above = np.nonzero(err >= CONVERGED_TOL)[0]
-    if err.size == 0:
-        converged = None
-    elif above.size == 0:
-        converged = float(t[0])
-    elif above[-1] == err.size - 1:
-        converged = None
-    else:
-        converged = float(t[above[-1] + 1])
-    return {
-        "raw_saturation_s": float(np.count_nonzero(outside) * tick_s),
-        "converged_s": converged,
-        "final_error": float(err[-1]) if err.size else math.nan,
-        "cost": cost,
-        "compute_ms": compute_stats(compute_s),
-        "qp_failures": int(qp_failures),
-        "deadline_misses": int(deadline_misses),
-    }
+    f_max = circles[0].params.f_max if circles else math.inf
+    stats = TrackingStats(Q, R, tick_s, f_max)
+    E, trims = tracking_errors(Z_ticks, circles, t)
+    stats.add(t, E, forces_raw, trims, compute_s, qp_failures)
+    return stats.fields(deadline_misses)
 
 
 def merge(*parts: dict) -> dict:

@@ -5,7 +5,8 @@
    of its linearize / update / solve phases.
 2. Cost against the optimum: every flight of the results table (``docs/results.md``) and its
    cost over the optimal-control oracle's (``rhc-optimum``) for the same scenario.
-3. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
+3. Memory: each process's peak RSS after lockstep flights of 10k and 100k ticks.
+4. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
    against one cold OSQP solve of ours: both times, their ratio, both objective values.
 """
@@ -149,6 +150,48 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
 
 
+def bench_memory(ticks: int, instance: int, controller: str = "lqr") -> dict:
+    """Peak RSS (MB) of the autopilot, the SITL and the recorder after a lockstep flight of ``ticks``.
+
+    Each process reports its own peak (``max_rss_mb`` in its JSON line). LQR by default: the
+    memory of the shells does not depend on the controller, and 100k RHC ticks take 2 minutes.
+    """
+    import os
+    import signal
+    import subprocess
+    import tempfile
+
+    duration = ticks * 0.02
+    common = ["--scenario", "example2", "--instance", str(instance), "--duration", f"{duration:g}"]
+    procs = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            procs["autopilot"] = subprocess.Popen([console_script("rhc-autopilot"), *common, "--controller", controller,
+                                                   "--json"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            procs["recorder"] = subprocess.Popen([console_script("rhc-ground"), "record", "--out", f"{tmp}/m.rrd",
+                                                  "--vehicle", str(instance)], stdout=subprocess.PIPE,
+                                                 stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + 30
+            while "recording" not in procs["recorder"].stderr.readline():
+                if procs["recorder"].poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("the recorder did not start")
+            time.sleep(1.0)  # the autopilot's Zenoh session is up (it listens before "autopilot up")
+            sitl = subprocess.run([console_script("rhc-sitl"), *common, "--json"], capture_output=True, text=True,
+                                  timeout=3600)
+            out = {"ticks": ticks, "sitl": json.loads(sitl.stdout.strip().splitlines()[-1])["max_rss_mb"]}
+            time.sleep(0.5)
+            for name in ("autopilot", "recorder"):
+                procs[name].send_signal(signal.SIGTERM)
+                text, _ = procs[name].communicate(timeout=120)
+                out[name] = json.loads(text.strip().splitlines()[-1])["max_rss_mb"]
+            return out
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    os.kill(p.pid, signal.SIGKILL)
+                    p.wait(timeout=10)
+
+
 #: The flights of docs/results.md's table: (scenario, label, rhc-sim options).
 RESULT_FLIGHTS = (
     ("example1", "LQR", ["--controller", "lqr"]),
@@ -230,6 +273,12 @@ def main(argv=None) -> int:
     results["two_process"].append(r)
     print(f"  real time rhc (10 s): state-to-controls round trip p50 {r['round_trip_ms']['p50']:.3f} ms, "
           f"p99 {r['round_trip_ms']['p99']:.3f} ms")
+    print("\nMemory in flight length: peak RSS (MB) after lockstep flights of 10k and 100k ticks (LQR, Example 2,"
+          " with the recorder):")
+    mem = [bench_memory(n, 25) for n in (10_000, 100_000)]
+    results["memory"] = mem
+    for name in ("autopilot", "sitl", "recorder"):
+        print(f"  {name:<9} {mem[0][name]:7.1f} -> {mem[1][name]:7.1f}  (+{mem[1][name] - mem[0][name]:.1f} MB)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

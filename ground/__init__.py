@@ -4,7 +4,7 @@ import json
 import os
 import sys
 
-__all__ = ["console_script", "last_json"]
+__all__ = ["console_script", "last_json", "rerun_env"]
 
 
 def console_script(name: str) -> str:
@@ -18,3 +18,9 @@ def last_json(text: str) -> dict:
     if not lines:
         raise RuntimeError("the process printed no JSON summary")
     return json.loads(lines[-1])
+
+
+def rerun_env() -> dict:
+    """The environment for the ``rerun`` CLI: it sends usage analytics unless it sees CI set, and
+    this project talks to loopback only."""
+    return {**os.environ, "CI": "1"}

@@ -24,9 +24,9 @@ import sys
 import threading
 import time
 
-from autopilot.options import finite_float
+from autopilot.options import finite_float, peak_rss_mb
 
-from . import console_script
+from . import console_script, rerun_env
 
 __all__ = ["main", "build_parser"]
 
@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("recording")
     pl.add_argument("--out", required=True, help="directory for the figures")
     pl.add_argument("--vehicle", help="vehicle id (default: the first in the recording)")
+    rp = sub.add_parser("repair", help="finish a recording whose recorder was killed (FILE.rrd.part -> FILE.rrd)")
+    rp.add_argument("part", help="the streamed recording, FILE.rrd.part")
+    rp.add_argument("--out", help="the finished recording (default: FILE.rrd)")
     f = sub.add_parser("fleet", help="N vehicles on concentric circles aligning their phases (eq. 16)")
     f.add_argument("--n", type=int, default=4)
     f.add_argument("--graph", default="ring", choices=("ring", "path", "complete", "star", "random"))
@@ -174,7 +177,7 @@ def _record(args) -> int:
         # the rerun CLI serves the web viewer bound to loopback; we stream to its gRPC port
         grpc_port = args.web_port + 1
         viewer = subprocess.Popen([console_script("rerun"), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
-                                   str(args.web_port), "--port", str(grpc_port)], env=_rerun_env())
+                                   str(args.web_port), "--port", str(grpc_port)], env=rerun_env())
         time.sleep(1.0)
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy"))
         print(f"web viewer: http://127.0.0.1:{args.web_port}", file=sys.stderr)
@@ -206,13 +209,9 @@ def _record(args) -> int:
         if viewer is not None:
             viewer.terminate()
             viewer.wait(timeout=10)
-    print(json.dumps({"recording": args.out, "rows": recorder.counts, "malformed": bad["n"]}), flush=True)
+    print(json.dumps({"recording": args.out, "rows": recorder.counts, "malformed": bad["n"],
+                      "max_rss_mb": peak_rss_mb()}), flush=True)
     return 0
-
-
-def _rerun_env() -> dict:
-    # The rerun CLI sends usage analytics unless it sees CI set; the project talks to loopback only.
-    return {**os.environ, "CI": "1"}
 
 
 def _router(args) -> int:
@@ -248,6 +247,26 @@ def _plot(args) -> int:
     return 0
 
 
+def _repair(args) -> int:
+    from pathlib import Path
+
+    from .recorder import finish_recording
+
+    part = Path(args.part)
+    if not part.is_file():
+        raise ValueError(f"recording {part} does not exist")
+    if args.out is None and part.suffix != ".part":
+        raise ValueError(f"{part} is not a streamed recording (FILE.rrd.part); give --out")
+    out = Path(args.out) if args.out else part.with_suffix("")
+    try:
+        finish_recording(part, out)
+    except RuntimeError as exc:
+        print(f"rhc-ground repair: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -278,6 +297,8 @@ def main(argv=None) -> int:
             return _record(args)
         if args.cmd == "plot":
             return _plot(args)
+        if args.cmd == "repair":
+            return _repair(args)
         if args.cmd == "fleet":
             from .fleet import run_fleet
 

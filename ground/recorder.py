@@ -4,7 +4,8 @@ Layout, per vehicle ``<id>`` (every telemetry sample is one row of each per-tick
 
 - ``floor/wall``, ``floor/obstacle`` (static circles r_max, r_min); ``floor/<id>/vehicle`` and
   ``floor/<id>/reference`` (pose: point and heading arrow), ``floor/<id>/plan`` (predicted
-  path), ``floor/<id>/path`` (the whole path, written when the recording closes);
+  path), ``floor/<id>/path`` (the whole path, written when the recording closes, decimated to at
+  most :data:`PATH_POINTS` points);
 - ``series/<id>/radius``, ``series/<id>/forces``, ``series/<id>/error``, ``series/<id>/compute_ms``;
 - ``data/<id>/X``, ``data/<id>/X_ref``, ``data/<id>/forces_n``, ``data/<id>/trim_n`` (the raw
   numbers, from which ``rhc-ground plot`` redraws the paper's figures);
@@ -18,7 +19,10 @@ than a lockstep tick.
 
 from __future__ import annotations
 
+import os
+import subprocess
 import threading
+from pathlib import Path
 
 import numpy as np
 import rerun as rr
@@ -26,9 +30,39 @@ import rerun.blueprint as rrb
 
 from autopilot.vehicle import MVWT, VehicleParams
 
-__all__ = ["FlightRecorder", "blueprint"]
+from . import console_script, rerun_env
+
+__all__ = ["FlightRecorder", "blueprint", "streaming_path", "finish_recording"]
 
 APP_ID = "rhcflight"
+#: The whole-path strip written at close keeps at most this many points per vehicle (decimated
+#: evenly: a long flight's recorder must not grow with its length).
+PATH_POINTS = 10_000
+
+
+def streaming_path(path: Path) -> Path:
+    """Where a recording of ``path`` is streamed while it runs (``flight.rrd`` -> ``flight.rrd.part``)."""
+    return path.with_name(path.name + ".part")
+
+
+def finish_recording(part: Path, out: Path) -> None:
+    """Compact a streamed recording into ``out`` with its footer (``rerun rrd optimize``).
+
+    Also the repair step for a recorder that was killed: its ``.part`` file holds every row
+    flushed before the kill (``rhc-ground repair FILE.part``).
+
+    Raises
+    ------
+    RuntimeError
+        When the rerun CLI fails; the ``.part`` file is then kept.
+    """
+    tmp = out.with_name(out.name + ".tmp")
+    p = subprocess.run([console_script("rerun"), "rrd", "optimize", str(part), "-o", str(tmp)],
+                       capture_output=True, text=True, timeout=600, env=rerun_env())
+    if p.returncode != 0:
+        raise RuntimeError(f"rerun rrd optimize {part} failed: {p.stderr.strip()[-500:]}; {part} is kept")
+    os.replace(tmp, out)
+    part.unlink()
 
 
 def blueprint(vehicles: list[str]) -> rrb.Blueprint:
@@ -60,12 +94,17 @@ class FlightRecorder:
     def __init__(self, path: str, vehicles: list[str], params: VehicleParams = MVWT, *,
                  recording_id: str | None = None, extra_sinks=()):
         self.vehicles = list(vehicles)
+        self.path = Path(path)
+        self.part = streaming_path(self.path)
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
         bp = blueprint(self.vehicles)
-        self.rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=bp)
+        # Streamed without the footer: Rerun keeps the footer's per-chunk index in memory until the
+        # file closes (it grew ~0.2 kB per telemetry row here); close() writes it by compacting.
+        self.rec.set_sinks(rr.FileSink(str(self.part), write_footer=False), *extra_sinks, default_blueprint=bp)
         self._lock = threading.Lock()
         self._rows: dict[str, list] = {v: [] for v in self.vehicles}
         self._paths: dict[str, list] = {v: [] for v in self.vehicles}
+        self._stride: dict[str, int] = {v: 1 for v in self.vehicles}
         self._events: list[tuple[float, str, str]] = []
         self.counts: dict[str, int] = {v: 0 for v in self.vehicles}
         self._last_mode: dict[str, str] = {}
@@ -130,8 +169,14 @@ class FlightRecorder:
                              rr.Scalars.columns(scalars=np.array([s["compute_ms"] for s in rows])))
             for name, arr in (("X", X), ("X_ref", Xr), ("forces_n", F), ("trim_n", T)):
                 rec.send_columns(f"data/{v}/{name}", idx, rr.Scalars.columns(scalars=arr))
+            # every stride-th row of the path, the stride doubling past PATH_POINTS: bounded memory
+            stride = self._stride[v]
+            keep = (self.counts[v] + np.arange(n)) % stride == 0
+            self._paths[v].extend(X[keep, :2].tolist())
+            if len(self._paths[v]) > PATH_POINTS:
+                self._paths[v] = self._paths[v][::2]
+                self._stride[v] = 2 * stride
             self.counts[v] += n
-            self._paths[v].extend(X[:, :2].tolist())
         if events:
             t = np.array([e[0] for e in events])
             rec.send_columns("events", [rr.TimeColumn("sim_time", duration=t)],
@@ -145,3 +190,4 @@ class FlightRecorder:
                              static=True)
         self.rec.flush()
         self.rec.disconnect()
+        finish_recording(self.part, self.path)

@@ -27,9 +27,10 @@ import numpy as np
 
 from autopilot import link
 from autopilot.link import mavlink
-from autopilot.options import add_flight_options, add_process_options, check_process_options, finite_float, resolve_spec
+from autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
+                               peak_rss_mb, resolve_spec)
 from autopilot.scenario import PlantSettings
-from autopilot.summary import compute_stats, merge, plant_fields
+from autopilot.summary import PlantStats, QuantileSketch, merge
 
 from .plant import FanActuators, Plant
 
@@ -161,7 +162,7 @@ def run(args) -> int:
     plant = Plant(true_params, sc.z0, plant_settings.dt_int_s)
     fans = FanActuators(true_params, args.fan_lag)
     tick = st.tick_s
-    n_sub = plant.substeps(tick)
+    plant.substeps(tick)  # raises unless the tick is a whole number of integration steps
     n_ticks = int(round(sc.duration_s / tick))
     rng = np.random.default_rng(args.seed)
     i = args.instance
@@ -182,9 +183,9 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    X_steps = np.empty((n_ticks * n_sub + 1, 6))
-    X_steps[0] = plant.X
-    applied = np.zeros((n_ticks, 2))
+    # the summary's plant fields, accumulated as the flight goes (constant memory in its length)
+    stats = PlantStats(true_params)
+    stats.add_states(plant.X)
     hb_next = 0.0
     last_rx_wall = time.monotonic()
     last_rx_sim = 0.0  # simulated time at which the newest controls arrived (real time)
@@ -198,7 +199,7 @@ def run(args) -> int:
     next_wall = time.monotonic()
     send_at = 0.0
     first_sent = 0.0
-    round_trips = []  # wall s from a state's first send to the controls answering it
+    round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
     # Real time starts once the autopilot answers the first state: until then the SITL waits as
     # in lockstep, so a slow-starting autopilot does not find the vehicle already adrift.
     waiting = args.realtime
@@ -228,7 +229,7 @@ def run(args) -> int:
                     break
                 batch = ep.poll(remaining)
                 if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_usec for m in batch):
-                    round_trips.append(time.monotonic() - first_sent)
+                    round_trips.add(time.monotonic() - first_sent)
                 msgs += batch
             next_wall = deadline
         newest = None  # (message, forces, armed) of the newest valid controls in this batch
@@ -255,7 +256,7 @@ def run(args) -> int:
             got = True
             last_rx_wall = time.monotonic()
             if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
-                round_trips.append(last_rx_wall - first_sent)
+                round_trips.add(last_rx_wall - first_sent)
             if waiting:
                 waiting = False
                 next_wall = time.monotonic()
@@ -282,18 +283,19 @@ def run(args) -> int:
         if wall0 is None:
             wall0 = time.monotonic()
         cmd = np.zeros(2) if (failsafe or not armed) else command
-        applied[k] = fans.update(cmd, tick)
+        applied = fans.update(cmd, tick)
         dist = rng.normal(0.0, args.disturbance, 2) if args.disturbance > 0.0 else (0.0, 0.0)
-        X_steps[1 + k * n_sub: 1 + (k + 1) * n_sub] = plant.advance(applied[k], tick, dist)
+        stats.add_forces(applied)
+        stats.add_states(plant.advance(applied, tick, dist))
         k += 1
         send_at = 0.0  # lockstep: the next state goes out at once
     wall = time.monotonic() - wall0 if wall0 is not None else 0.0
     summary = merge(
         {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
-        plant_fields(X_steps[: 1 + k * n_sub], applied[:k], true_params),
+        stats.fields(),
         {"wall_s": wall, "link": {**counters.as_dict(), **getattr(ep, "faults", {})},
          "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes,
-         "round_trip_ms": compute_stats(round_trips)},
+         "round_trip_ms": round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
     )
     say(f"sitl done: {k} ticks")
     ep.close()

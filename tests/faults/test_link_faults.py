@@ -86,6 +86,12 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     time.sleep(3.0)
     os.kill(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
+    # what the killed recorder had flushed (every 0.2 s) is in its streamed file; repair finishes it
+    assert not (tmp_path / "a.rrd").exists()
+    rp = subprocess.run([str(BIN / "rhc-ground"), "repair", str(tmp_path / "a.rrd.part")], capture_output=True,
+                        text=True, timeout=120)
+    assert rp.returncode == 0, rp.stderr
+    assert entity_rows(tmp_path / "a.rrd")["/data/43/X"] > 50  # ~3 s at 50 Hz, less the last flush
     second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", "43")
     time.sleep(3.0)
     second.send_signal(signal.SIGTERM)
@@ -94,9 +100,11 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     rows = last_json(out)["rows"]["43"]
     assert rows > 50
     assert entity_rows(tmp_path / "b.rrd")["/data/43/X"] == rows  # complete, nothing lost after SIGTERM
-    verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(tmp_path / "b.rrd")], capture_output=True,
-                            text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
-    assert verify.returncode == 0, verify.stderr
+    for name in ("a.rrd", "b.rrd"):
+        verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(tmp_path / name)], capture_output=True,
+                                text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
+        assert verify.returncode == 0, (name, verify.stderr)
+    assert not (tmp_path / "b.rrd.part").exists()
     plant, track = finish_pair(procs, ap, sitl)
     assert plant["failsafes"] == [] and plant["ticks"] == 500  # the flight never noticed
 
