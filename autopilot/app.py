@@ -32,15 +32,15 @@ import numpy as np
 from . import link
 from .commands import CommandError, circle_reply, parse_circle, parse_controller, parse_empty
 from .consensus import phase_alignment_rate
-from .control import make_controller
+from .factory import make_controller
 from .reference import ReferenceCircle, check_alignment_gain
 from .telemetry import encode, telemetry_sample
 from .link import mavlink
 from .options import (add_flight_options, add_process_options, check_process_options, finite_float, peak_rss_mb,
                       resolve_spec)
 from .reference import tracking_error
-from .summary import QuantileSketch, TrackingStats, merge
-from .vehicle import cartesian_to_polar
+from .summary import QuantileSketch, TrackingStats, merge, summary_head
+from .vehicle import cartesian_to_polar, fan_forces
 
 __all__ = ["main", "build_parser"]
 
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
                     help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
-    ap.add_argument("--time-budget", type=finite_float, help="QP time budget, s (real time default: tick / 2)")
+    ap.add_argument("--time-budget", type=finite_float, help="QP time budget, wall s (real time default: tick / (2 speed), half a wall-clock tick)")
     ap.add_argument("--json", action="store_true", help="print the tracking part of the summary as JSON")
     z = ap.add_argument_group("Zenoh (ground station commands and telemetry)")
     z.add_argument("--vehicle", help="vehicle id in the keys rhc/<id>/... (default: the instance number)")
@@ -315,7 +315,7 @@ class Autopilot:
         c0 = time.perf_counter()
         out = self.ctrl.step(t, Z)
         compute = time.perf_counter() - c0
-        forces = np.clip(np.nan_to_num(out.forces), 0.0, self.params.f_max) if self.armed else np.zeros(2)
+        forces = fan_forces(out.forces, self.params.f_max) if self.armed else np.zeros(2)
         answer = link.actuator_msg(self.sim.mav, tu, forces, self.params.f_max, self.armed,
                                    lockstep=not self.args.realtime)
         self.sim.send(answer)
@@ -376,8 +376,7 @@ class Autopilot:
 
     def summary(self) -> dict:
         r, st, sc = self.rec, self.settings, self.spec.scenario
-        head = {"scenario": sc.name, "controller": st.controller, "model": st.model if st.controller == "rhc" else None,
-                "duration_s": sc.duration_s, "tick_s": st.tick_s, "ticks": r.ticks}
+        head = summary_head(sc, st, r.ticks)
         if not r.ticks:
             return merge(head, {"wall_s": 0.0})
         extra = {"wall_s": self.wall_last - self.wall_first, "link": self.sim.counters.as_dict(),

@@ -22,9 +22,11 @@ from pathlib import Path
 
 import zenoh
 
-__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "VehicleBus", "ZENOH_PORT_BASE"]
+__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
 
 ZENOH_PORT_BASE = 7447
+#: The port of ``rhc-ground router`` (a Zenoh session in router mode), below the vehicles' ports.
+ROUTER_PORT = 7446
 COMMANDS = ("circle", "arm", "disarm", "controller")
 
 

@@ -1,6 +1,7 @@
 """The controller interface shared by LQR and the RHC, the LQR tracking law, and the factory.
 
-Every controller has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
+Every controller (this LQR law, :class:`autopilot.rhc.RecedingHorizonController`; built by
+:func:`autopilot.factory.make_controller`) has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
 with the polar state ``Z`` measured at time ``t``, and ``set_reference(circle)`` to change the
 circle from the next step on. Controllers are pure: they never read the clock; the caller times
 them.
@@ -16,7 +17,7 @@ from .reference import ReferenceCircle, linearize_polar, tracking_error
 from .scenario import ControllerSettings
 from .synthesis import lqr, synthesize_cost
 
-__all__ = ["ControlOutput", "LqrController", "design_cost", "make_controller"]
+__all__ = ["ControlOutput", "LqrController", "design_cost"]
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ class LqrController:
 
     def set_reference(self, circle: ReferenceCircle) -> None:
         same = getattr(self, "circle", None)
-        if same is not None and (circle.rho, circle.xi, circle.params) == (same.rho, same.xi, same.params):
+        if same is not None and circle.same_path(same):
             self.circle = circle  # only the phase moved: same linearization, same gain
             return
         if self.settings.gain is not None:
@@ -88,12 +89,3 @@ class LqrController:
     def step(self, t: float, Z) -> ControlOutput:
         e = tracking_error(Z, self.circle, t)
         return ControlOutput(forces=self._trim + self.K @ e, mode="lqr")
-
-
-def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
-    """Build the controller the settings ask for."""
-    if settings.controller == "lqr":
-        return LqrController(circle, settings)
-    from .rhc import RecedingHorizonController
-
-    return RecedingHorizonController(circle, settings)

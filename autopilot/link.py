@@ -9,7 +9,7 @@ Frames: the paper's ``(x, y, theta)`` is MAVLink ``LOCAL_NED`` ``(x, y, yaw)`` w
 (``child_frame_id = MAV_FRAME_LOCAL_NED``), so no rotation happens on the link.
 
 Ports follow PX4's instance offsets: simulator link ``4560 + i`` (the autopilot listens, the
-SITL connects), ground station ``14550 + i`` and API ``14540 + i`` (the autopilot sends there).
+SITL connects) and ground station ``14550 + i``. PX4's API port ``14540 + i`` is not served yet.
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ __all__ = [
     "check_instance",
     "sim_port",
     "gcs_port",
-    "api_port",
     "autopilot_sysid",
     "SITL_COMPID",
     "AUTOPILOT_COMPID",
@@ -54,7 +53,6 @@ __all__ = [
 HOST = "127.0.0.1"
 SIM_PORT_BASE = 4560
 GCS_PORT_BASE = 14550
-API_PORT_BASE = 14540
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 SITL_COMPID = mavlink.MAV_COMP_ID_USER1
 #: HIL_ACTUATOR_CONTROLS.flags bit: the simulator advances only when these controls arrive.
@@ -82,10 +80,6 @@ def sim_port(i: int = 0) -> int:
 
 def gcs_port(i: int = 0) -> int:
     return GCS_PORT_BASE + check_instance(i)
-
-
-def api_port(i: int = 0) -> int:
-    return API_PORT_BASE + check_instance(i)
 
 
 def autopilot_sysid(i: int = 0) -> int:

@@ -11,7 +11,8 @@ import dataclasses
 import math
 
 from .reference import reference_circle
-from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, load_scenario_file
+from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario
+from .scenario_schema import parse_scenario_file
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
            "positive_int", "floats"]
@@ -160,7 +161,7 @@ def resolve_spec(args) -> ScenarioSpec:
     if args.scenario in BUILTIN_SCENARIOS:
         spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
     elif args.scenario.endswith(".toml"):
-        spec = load_scenario_file(args.scenario)
+        spec = parse_scenario_file(args.scenario)
         if circle_kw:
             c = spec.scenario.circle
             kw = {"rho": c.rho, "xi": c.xi, "beta0": c.beta0, **circle_kw}

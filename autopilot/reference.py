@@ -117,6 +117,12 @@ class ReferenceCircle:
             axis=-1,
         )
 
+    def same_path(self, other: "ReferenceCircle") -> bool:
+        """The same circle up to its phase (``rho``, ``xi``, vehicle): the same trim, linearization
+        and gains; only the error is taken against another point (fleet alignment moves the phase
+        every tick)."""
+        return (self.rho, self.xi, self.params) == (other.rho, other.xi, other.params)
+
     def with_phase_at(self, t: float, beta: float) -> "ReferenceCircle":
         """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""
         return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params)

@@ -43,7 +43,7 @@ import scipy.sparse as sp
 
 from .control import ControlOutput, design_cost
 from .prediction import lti_model, rk4_rollout, rk4_step
-from .reference import ReferenceCircle, tracking_error
+from .reference import ReferenceCircle
 from .vehicle import wrap_angle
 from .scenario import ControllerSettings
 from .synthesis import dlqr
@@ -193,14 +193,12 @@ class RecedingHorizonController:
                     rows += [r + 2 + 2 * k + j] * 2; cols += [iv[k] + j, iv[k + 1] + j]; static_vals += [-1.0, 1.0]
             r += 2 * N
         self._m = r
-        n_static = len(static_vals)
         # dynamic entries: -A_k on d_k, -B_k on v_k, every entry stored
         kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(6), indexing="ij")
         rows += list((self._row_dyn + 6 * kk + ii).ravel()); cols += list((6 * kk + jj).ravel())
         kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(2), indexing="ij")
         rows += list((self._row_dyn + 6 * kk + ii).ravel()); cols += list((iv[kk] + jj).ravel())
         self._A_static = np.array(static_vals)
-        self._A_n_static = n_static
         self._A_rows, self._A_cols = np.array(rows), np.array(cols)
         self._A_perm = self._csc_perm(self._A_rows, self._A_cols, (self._m, n))
         self._P_perm = self._csc_perm(self._P_rows, self._P_cols, (n, n))
@@ -296,7 +294,7 @@ class RecedingHorizonController:
     def set_reference(self, circle: ReferenceCircle) -> None:
         """Track ``circle`` from the next step on; the stored plan stays the nominal."""
         c = self.circle
-        if (circle.rho, circle.xi, circle.params) == (c.rho, c.xi, c.params):
+        if circle.same_path(c):
             # Only the phase moved (fleet alignment does this every tick): the model, the terminal
             # cost and every bound are the same; the error is taken against the new phase.
             self.circle = circle

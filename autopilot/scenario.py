@@ -22,7 +22,6 @@ __all__ = [
     "ControllerSettings",
     "PlantSettings",
     "ScenarioSpec",
-    "load_scenario_file",
     "PAPER_Q",
     "PAPER_R",
     "PAPER_RHC",
@@ -258,16 +257,3 @@ class ScenarioSpec:
     scenario: Scenario
     settings: ControllerSettings = ControllerSettings()
     plant: PlantSettings = PlantSettings()
-
-
-def load_scenario_file(path) -> ScenarioSpec:
-    """Read a scenario TOML file (schema: :mod:`autopilot.scenario_schema`).
-
-    Raises
-    ------
-    ValueError
-        Naming the file, the offending key, its value and the rule it breaks.
-    """
-    from .scenario_schema import parse_scenario_file
-
-    return parse_scenario_file(path)

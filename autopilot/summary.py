@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from .reference import ReferenceCircle, tracking_error
-from .vehicle import VehicleParams
+from .vehicle import VehicleParams, fan_forces
 
 __all__ = [
     "SUMMARY_FIELDS",
@@ -26,6 +26,7 @@ __all__ = [
     "plant_fields",
     "tracking_errors",
     "tracking_fields",
+    "summary_head",
     "merge",
 ]
 
@@ -175,7 +176,7 @@ class TrackingStats:
             return
         E = np.asarray(E, dtype=float).reshape(-1, 6)
         U = np.asarray(forces_raw, dtype=float).reshape(-1, 2)
-        Ue = np.clip(np.nan_to_num(U, nan=0.0), 0.0, self.f_max) - np.asarray(trims, dtype=float).reshape(-1, 2)
+        Ue = fan_forces(U, self.f_max) - np.asarray(trims, dtype=float).reshape(-1, 2)
         err = np.linalg.norm(E, axis=1)
         self.cost += float(np.sum(np.einsum("ki,ij,kj->k", E, self.Q, E) + np.einsum("ki,ij,kj->k", Ue, self.R, Ue))
                            * self.tick_s)
@@ -266,6 +267,19 @@ def tracking_fields(
     E, trims = tracking_errors(Z_ticks, circles, t)
     stats.add(t, E, forces_raw, trims, compute_s, qp_failures)
     return stats.fields(deadline_misses)
+
+
+def summary_head(scenario, settings, ticks: int, *, controller: bool = True) -> dict:
+    """The summary's head fields (scenario, controller, model, duration, tick, ticks).
+
+    ``controller=False`` for the SITL's part, which knows the plant and the tick, not the controller.
+    """
+    head = {"scenario": scenario.name}
+    if controller:
+        head["controller"] = settings.controller
+        head["model"] = settings.model if settings.controller == "rhc" else None
+    head.update(duration_s=scenario.duration_s, tick_s=settings.tick_s, ticks=int(ticks))
+    return head
 
 
 def merge(*parts: dict) -> dict:

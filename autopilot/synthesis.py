@@ -78,7 +78,8 @@ def dlqr(Ad, Bd, Q, R) -> tuple[np.ndarray, np.ndarray]:
 def zoh(A, B, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretization: ``Ad = e^{A dt}``, ``Bd = int_0^dt e^{A s} ds B``.
 
-    Works on batches of matrices (``A`` of shape ``(..., n, n)``), which the LTV predictor uses.
+    Works on batches of matrices (``A`` of shape ``(..., n, n)``). A reference for the tests: the
+    RHC's own discretization is the RK4 step of :mod:`autopilot.prediction`.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)

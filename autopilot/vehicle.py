@@ -1,8 +1,9 @@
 """The planar ducted-fan vehicle (Caltech MVWT): parameters, equations of motion, state forms.
 
 This module is the one source of truth for the vehicle's physical parameters and its dynamics.
-The SITL integrates :func:`cartesian_dynamics` (the plant); the autopilot predicts with
-:func:`polar_dynamics` (eq. 17 of the paper) and its Jacobian :func:`polar_jacobian`.
+The SITL integrates the Cartesian rates :func:`cartesian_rates` by scalar RK4 (``sitl.plant``;
+:func:`cartesian_dynamics` is their array form); the autopilot predicts with eq. 17,
+:func:`polar_rates_and_jacobian` (the rates and their Jacobians in one pass).
 
 State forms
 -----------
@@ -36,6 +37,7 @@ __all__ = [
     "polar_jacobian",
     "polar_rates_and_jacobian",
     "cartesian_to_polar",
+    "fan_forces",
     "polar_to_cartesian",
     "wrap_angle",
 ]
@@ -98,6 +100,18 @@ class VehicleParams:
 
 #: The paper's vehicle (section "Simulation Study for Planar Flight Vehicle") and floor (eq. 18).
 MVWT = VehicleParams()
+
+
+def fan_forces(command, f_max: float) -> np.ndarray:
+    """The forces fans give for a command: clipped to ``[0, f_max]``, a non-finite entry -> 0.
+
+    The one rule for every place a command becomes a force (the SITL's fans, the autopilot's
+    answer, the summary's cost): the fans only push and saturate at ``f_max``, and a non-finite
+    command (a controller fault) gives no thrust rather than full thrust.
+    """
+    u = np.array(command, dtype=float)
+    u[~np.isfinite(u)] = 0.0
+    return np.clip(u, 0.0, f_max)
 
 
 def wrap_angle(a):

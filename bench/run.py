@@ -23,13 +23,16 @@ import numpy as np
 
 from autopilot.rhc import RecedingHorizonController, RhcTuning
 from autopilot.scenario import ControllerSettings, example1, example2
+from autopilot.summary import QuantileSketch, plant_fields
 from ground import console_script
-from sitl.closedloop import fly
+from ground.harness import fly
 
 
-def _stats(a) -> dict:
-    a = np.asarray(a) * 1e3
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+def _stats(seconds) -> dict:
+    """p50 / p99 / max in ms: the summary's own rule (:class:`autopilot.summary.QuantileSketch`)."""
+    q = QuantileSketch()
+    q.add(seconds)
+    return q.stats_ms()
 
 
 class _PhaseLog:
@@ -62,7 +65,7 @@ def bench_ticks(n_pred: int, model: str) -> dict:
         "solve": _stats([p["solve"] for p in ph]),
         "cold_start_ms": float(log.compute_s[0] * 1e3),
         "qp_failures": log.qp_failures,
-        "radius_violation_m": float(max(0.0, 0.8 - np.hypot(log.X_steps[:, 0], log.X_steps[:, 1]).min())),
+        "radius_violation_m": plant_fields(log.X_steps, log.forces_applied, sc.params)["radius_violation_m"],
     }
 
 
@@ -207,7 +210,7 @@ def bench_cost_ratios(starts: int = 2) -> list[dict]:
     """Each results-table flight's summary and its cost over the oracle's for its scenario."""
     from autopilot.options import add_flight_options, resolve_spec
     from ground.optimum import optimum_flight
-    from ground.sim import run_spec
+    from ground.harness import run_spec
 
     def spec_of(scenario, extra):
         ap = argparse.ArgumentParser(prog="rhc-sim")

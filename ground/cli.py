@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 
+from autopilot.bus import ROUTER_PORT
 from autopilot.options import finite_float, peak_rss_mb
 
 from . import console_script, rerun_env
@@ -93,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--realtime", action="store_true")
     f.add_argument("--json", action="store_true")
     ro = sub.add_parser("router", help="a Zenoh router session relaying between hosts (zenohd is not on PyPI)")
-    ro.add_argument("--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7446")
+    ro.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"default tcp/127.0.0.1:{ROUTER_PORT}")
     ro.add_argument("--zenoh-config", metavar="FILE")
     d = sub.add_parser("demo", help="launch SITL, autopilot and recorder, fly, change circle, summarize")
     d.add_argument("--scenario", default="example2")
@@ -219,7 +220,7 @@ def _router(args) -> int:
 
     from autopilot.bus import session_config
 
-    listen = args.listen or ["tcp/127.0.0.1:7446"]
+    listen = args.listen or [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     session = zenoh.open(session_config(mode="router", listen=listen, config_file=args.zenoh_config))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot import consensus as cs
-from autopilot.bus import default_endpoint
+from autopilot.bus import ROUTER_PORT, default_endpoint
 from autopilot.reference import ReferenceCircle, check_alignment_gain, check_reference
 from autopilot.summary import PLANT_FIELDS, merge
 from autopilot.telemetry import decode
@@ -38,7 +38,6 @@ from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
 
-ROUTER_PORT = 7446
 
 
 def fleet_layout(n: int, radii: list[float] | None, xi: float) -> list[ReferenceCircle]:

@@ -30,7 +30,8 @@ import numpy as np
 from autopilot.options import add_flight_options, finite_float, positive_int, resolve_spec
 from autopilot.scenario import ScenarioSpec
 
-from .sim import plot_flight, print_summary, run_spec, write_trace
+from .harness import run_spec
+from .sim import plot_flight, print_summary, write_trace
 
 __all__ = ["main", "build_parser", "optimum_flight"]
 

@@ -126,10 +126,6 @@ class FlightRecorder:
                 self._events.append((sample["t_s"], "INFO", f"{vehicle}: circle rho={circle['rho']:g} xi={circle['xi']:g}"))
             self._last_circle[vehicle] = circle
 
-    def event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        with self._lock:
-            self._events.append((t_s, level, text))
-
     def flush(self) -> None:
         """Send the buffered rows as columns."""
         with self._lock:

@@ -16,12 +16,13 @@ import json
 import sys
 from pathlib import Path
 
-from autopilot.control import make_controller
+from autopilot.factory import make_controller
 from autopilot.options import add_flight_options, positive_int, resolve_spec
-from autopilot.scenario import PAPER_RHC, ScenarioSpec
-from sitl.closedloop import fly, summarize
+from autopilot.scenario import PAPER_RHC
 
-__all__ = ["main", "build_parser", "run_spec", "print_summary", "plot_flight", "write_trace", "TRACE_COLUMNS"]
+from .harness import run_spec
+
+__all__ = ["main", "build_parser", "print_summary", "plot_flight", "write_trace", "TRACE_COLUMNS"]
 
 #: Columns of ``--trace``: time (s), Cartesian pose (m, m, rad), polar r (m) and beta (rad, continuous),
 #: the fan forces applied (N) and the tracking error norm |e| (the summary's, angles wrapped).
@@ -40,15 +41,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=1, help="sweep seed (default 1)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
     return ap
-
-
-def run_spec(spec: ScenarioSpec, *, keep_plans: bool = False, controller=None):
-    """Fly a spec in one process; return ``(summary, log, controller)``."""
-    ctrl = controller or make_controller(spec.scenario.circle, spec.settings)
-    true_params = spec.plant.true_params(spec.scenario.params)
-    log = fly(spec.scenario, spec.settings, plant_params=true_params, dt_int=spec.plant.dt_int_s,
-              keep_plans=keep_plans, controller=ctrl)
-    return summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), log, ctrl
 
 
 def print_summary(summary: dict, *, as_json: bool) -> None:

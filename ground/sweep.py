@@ -37,7 +37,7 @@ def sweep_states(n: int, seed: int) -> np.ndarray:
 
 def _fly_one(job):
     """Worker: one flight (module-level so that it pickles)."""
-    from .sim import run_spec
+    from .harness import run_spec
 
     index, spec = job
     summary, log, _ = run_spec(spec)

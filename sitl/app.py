@@ -30,7 +30,7 @@ from autopilot.link import mavlink
 from autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
 from autopilot.scenario import PlantSettings
-from autopilot.summary import PlantStats, QuantileSketch, merge
+from autopilot.summary import PlantStats, QuantileSketch, merge, summary_head
 
 from .plant import FanActuators, Plant
 
@@ -291,7 +291,7 @@ def run(args) -> int:
         send_at = 0.0  # lockstep: the next state goes out at once
     wall = time.monotonic() - wall0 if wall0 is not None else 0.0
     summary = merge(
-        {"scenario": sc.name, "duration_s": sc.duration_s, "tick_s": tick, "ticks": k},
+        summary_head(sc, st, k, controller=False),
         stats.fields(),
         {"wall_s": wall, "link": {**counters.as_dict(), **getattr(ep, "faults", {})},
          "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes,

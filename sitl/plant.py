@@ -9,20 +9,14 @@ import math
 
 import numpy as np
 
-from autopilot.vehicle import MVWT, VehicleParams, cartesian_rates, polar_to_cartesian
+from autopilot.vehicle import MVWT, VehicleParams, cartesian_rates, fan_forces, polar_to_cartesian
 
 __all__ = ["Plant", "FanActuators", "apply_actuators"]
 
 
 def apply_actuators(command, p: VehicleParams) -> np.ndarray:
-    """Forces the fans really produce for a command: clipped to ``[0, f_max]``, non-finite -> 0.
-
-    The fans only push and saturate at ``f_max``; a non-finite command (a controller fault)
-    produces no thrust rather than an undefined one.
-    """
-    u = np.asarray(command, dtype=float).copy()
-    u[~np.isfinite(u)] = 0.0
-    return np.clip(u, 0.0, p.f_max)
+    """Forces the fans of ``p`` really produce for a command (:func:`autopilot.vehicle.fan_forces`)."""
+    return fan_forces(command, p.f_max)
 
 
 class FanActuators:
@@ -76,7 +70,6 @@ class Plant:
         self.params = params
         self.dt_int = float(dt_int)
         self.X = polar_to_cartesian(np.asarray(z0, dtype=float))
-        self.t = 0.0
 
     def substeps(self, duration: float) -> int:
         n = duration / self.dt_int
@@ -125,5 +118,4 @@ class Plant:
             thd += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
             out[i] = (x, y, th, xd, yd, thd)
         self.X = out[-1].copy()
-        self.t += n * h
         return out

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import inspect
+
 import pytest
 
 BIN = Path(sys.executable).parent
@@ -89,3 +91,13 @@ def finish_pair(procs, ap, sitl, timeout: float = 300) -> tuple[dict, dict]:
     rc_a, out_a, err_a = procs.finish(ap)
     assert rc_a == 0, err_a
     return last_json(out_s), last_json(out_a)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark ``process`` every test that starts a real process (the process fixtures, run_script or
+    subprocess in its body): ``make check`` leaves them out, ``make test`` runs everything."""
+    for item in items:
+        fn = getattr(item, "function", None)
+        src = inspect.getsource(fn) if fn is not None else ""
+        if {"procs", "sim"} & set(item.fixturenames) or "run_script(" in src or "subprocess" in src:
+            item.add_marker(pytest.mark.process)

@@ -10,8 +10,7 @@ from autopilot.reference import linearize_polar, reference_circle
 from autopilot.rhc import RecedingHorizonController, RhcTuning
 from autopilot.scenario import ControllerSettings, ScenarioSpec, example1, example2
 from autopilot.synthesis import lqr
-from ground.sim import run_spec
-from sitl.closedloop import fly
+from ground.harness import fly, run_spec
 
 CIRCLE = reference_circle(2.0, 0.7)
 TIGHT = RhcTuning(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, cold_iterations=8)

@@ -7,7 +7,7 @@ import pytest
 
 from autopilot.scenario import ControllerSettings, example2
 from autopilot.summary import PlantStats, QuantileSketch, TrackingStats, plant_fields, tracking_errors, tracking_fields
-from sitl.closedloop import fly
+from ground.harness import fly
 
 
 @pytest.fixture(scope="module")

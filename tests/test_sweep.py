@@ -2,9 +2,12 @@
 
 import json
 
+import pytest
+
 from .conftest import run_script
 
 
+@pytest.mark.slow  # ~3 minutes on 2 cores: half of the suite's time
 def test_sweep_200_random_starts_keep_constraints_and_converge():
     p = run_script("rhc-sim", "--sweep", "200", "--seed", "1", "--json", timeout=900)
     assert p.returncode == 0, p.stderr

@@ -1,7 +1,6 @@
 """10,000 generated command lines and 10,000 generated scenario files: a flight spec or a clear
 error (exit code 2 on the command line, ValueError naming the key for files), never a crash."""
 
-import argparse
 import contextlib
 import io
 import random
@@ -85,8 +84,19 @@ def test_ten_thousand_scenario_files():
     assert ok > 100 and bad > 1000, (ok, bad)
 
 
-def test_parser_is_argparse():  # the fuzz above relies on argparse's exit code 2 for usage errors
-    assert isinstance(build_parser(), argparse.ArgumentParser)
+@pytest.mark.parametrize("argv, message", [
+    (["--tick", "nan"], "argument --tick: 'nan' is not finite"),
+    (["--controller", "pid"], "argument --controller: invalid choice: 'pid'"),
+    (["--z0", "1,2"], "argument --z0: '1,2' has 2 numbers; 6 are needed"),
+    (["--sweep", "0"], "argument --sweep: 0 must be >= 1"),
+    (["--angle-cost", "both"], "argument --angle-cost: invalid choice: 'both'"),
+])
+def test_usage_errors_exit_2_naming_the_option_and_the_value(argv, message):
+    """What the fuzz above relies on: a usage error is exit code 2 with the option and value named."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(argv)
+    assert exc.value.code == 2 and message in err.getvalue(), err.getvalue()
 
 
 

@@ -1,4 +1,8 @@
-"""One-process closed loop: the true plant and an autopilot controller, no IPC (``rhc-sim``).
+"""The in-process flight harness: the true plant and a controller in one process, no IPC.
+
+The one place that puts a plant (``sitl.plant``) and a controller (``autopilot``) in one
+process: ``rhc-sim``, the sweep, the oracle's open-loop flights, the benchmarks and the
+controller tests fly through :func:`run_spec` / :func:`fly`.
 
 The plant owns time: each tick the controller gets the state at ``t_k`` and its command is held
 (zero-order hold) while the plant integrates to ``t_k + tick``. The controller is timed here,
@@ -12,15 +16,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.control import make_controller
+from autopilot.factory import make_controller
 from autopilot.reference import ReferenceCircle
-from autopilot.scenario import ControllerSettings, Scenario
-from autopilot.summary import merge, plant_fields, tracking_fields
+from autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec
+from autopilot.summary import merge, plant_fields, summary_head, tracking_fields
 from autopilot.vehicle import VehicleParams, cartesian_to_polar
 
-from .plant import Plant, apply_actuators
+from sitl.plant import Plant, apply_actuators
 
-__all__ = ["FlightLog", "fly", "summarize"]
+__all__ = ["FlightLog", "fly", "summarize", "run_spec"]
 
 
 @dataclass
@@ -33,11 +37,8 @@ class FlightLog:
     forces_raw: np.ndarray  # (k, 2) controller command, N
     forces_applied: np.ndarray  # (k, 2) what the fans produced, N
     compute_s: np.ndarray  # (k,) controller time per tick, s
-    slack: np.ndarray  # (k,) largest radius slack of the plan, m
-    modes: list[str]
     X_steps: np.ndarray  # (n, 6) Cartesian state at every integration step, initial included
     circles: list = field(repr=False, default_factory=list)
-    plans: list = field(repr=False, default_factory=list)
     qp_failures: int = 0
     wall_s: float = 0.0
 
@@ -48,7 +49,6 @@ def fly(
     *,
     plant_params: VehicleParams | None = None,
     dt_int: float = 1e-3,
-    keep_plans: bool = False,
     controller=None,
     reference_changes: list[tuple[float, ReferenceCircle]] = (),
 ) -> FlightLog:
@@ -60,8 +60,6 @@ def fly(
         The true vehicle, when it differs from the nominal one the controller designs for.
     dt_int : float
         Plant integration step, s.
-    keep_plans : bool
-        Keep every predicted plan (for figures); off by default to save memory.
     controller : optional
         A ready controller (its reference is the scenario's circle); built from settings if None.
     reference_changes : list of (t, circle)
@@ -82,11 +80,8 @@ def fly(
     raw = np.empty((n_ticks, 2))
     applied = np.empty((n_ticks, 2))
     compute = np.empty(n_ticks)
-    slack = np.zeros(n_ticks)
     X_steps = np.empty((n_ticks * n_sub + 1, 6))
     X_steps[0] = plant.X
-    modes: list[str] = []
-    plans: list = []
     qp_failures = 0
     beta = scenario.z0[1]
     changes = sorted(reference_changes, key=lambda tc: tc[0])
@@ -106,16 +101,11 @@ def fly(
         compute[k] = time.perf_counter() - c0
         raw[k] = out.forces
         applied[k] = apply_actuators(out.forces, true_params)
-        slack[k] = out.slack
-        modes.append(out.mode)
         qp_failures += int(out.qp_failed)
-        if keep_plans:
-            plans.append(out.plan)
         X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = plant.advance(applied[k], tick)
     wall = time.perf_counter() - wall0
     return FlightLog(
-        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, slack=slack,
-        modes=modes, X_steps=X_steps, circles=circles, plans=plans,
+        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, X_steps=X_steps, circles=circles,
         qp_failures=qp_failures, wall_s=wall,
     )
 
@@ -124,14 +114,7 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
               true_params: VehicleParams | None = None) -> dict:
     """The flight summary (design notes, section 3) of a one-process flight."""
     p = true_params or scenario.params
-    head = {
-        "scenario": scenario.name,
-        "controller": settings.controller,
-        "model": settings.model if settings.controller == "rhc" else None,
-        "duration_s": scenario.duration_s,
-        "tick_s": settings.tick_s,
-        "ticks": int(len(log.t)),
-    }
+    head = summary_head(scenario, settings, len(log.t))
     track = tracking_fields(
         log.t, log.Z, log.forces_raw, log.circles, Q, R, settings.tick_s, log.compute_s,
         qp_failures=log.qp_failures,
@@ -139,3 +122,11 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
         deadline_misses=int(np.count_nonzero(log.compute_s > settings.tick_s)),
     )
     return merge(head, plant_fields(log.X_steps, log.forces_applied, p), track, {"wall_s": log.wall_s})
+
+
+def run_spec(spec: ScenarioSpec, *, controller=None):
+    """Fly a spec in one process; return ``(summary, log, controller)``."""
+    ctrl = controller or make_controller(spec.scenario.circle, spec.settings)
+    true_params = spec.plant.true_params(spec.scenario.params)
+    log = fly(spec.scenario, spec.settings, plant_params=true_params, dt_int=spec.plant.dt_int_s, controller=ctrl)
+    return summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), log, ctrl

@@ -1,0 +1,110 @@
+"""The import graph of the packages (docs/architecture.md): no cycles, imports one way, pure cores.
+
+Every import counts, at the top of a module or inside a function: an import hidden in a function
+is still an edge of the graph.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("autopilot", "sitl", "ground")
+#: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
+PURE = ("vehicle", "reference", "synthesis", "prediction", "control", "rhc", "factory", "scenario",
+        "scenario_schema", "summary", "commands", "telemetry", "clf", "consensus", "oracle")
+IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
+#: What the SITL may not import: the plant never sees the controller.
+CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
+                                                 "consensus", "oracle", "app")}
+
+
+def _modules() -> dict[str, Path]:
+    mods = {}
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).glob("*.py")):
+            mods[pkg if f.stem == "__init__" else f"{pkg}.{f.stem}"] = f
+    return mods
+
+
+def _imports(name: str, path: Path, known: set[str]) -> tuple[set[str], set[str]]:
+    """``(ours, third_party_roots)`` imported anywhere in the module."""
+    pkg = name.split(".")[0]
+    ours, others = set(), set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = (pkg if node.level else "") + ("." + node.module if node.level and node.module else "")
+            base = base if node.level else (node.module or "")
+            # "from . import x" / "from autopilot import x": x may be a module of the package
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
+        else:
+            continue
+        for t in targets:
+            root = t.split(".")[0]
+            if root in PACKAGES:
+                while t not in known and "." in t:
+                    t = t.rsplit(".", 1)[0]
+                if t != name:
+                    ours.add(t)
+            else:
+                others.add(root)
+    return ours, others
+
+
+def _graph():
+    mods = _modules()
+    known = set(mods)
+    return {m: _imports(m, p, known) for m, p in mods.items()}
+
+
+def test_the_import_graph_has_no_cycle():
+    graph = {m: ours for m, (ours, _) in _graph().items()}
+    index, low, stack, on, cycles, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    assert cycles == [], cycles
+    assert len(graph) > 30  # the walk did see the packages
+
+
+def test_imports_go_one_way():
+    for m, (ours, _) in _graph().items():
+        if m.startswith("autopilot"):
+            assert not {o for o in ours if o.split(".")[0] in ("sitl", "ground")}, (m, ours)
+        if m.startswith("sitl"):
+            assert not {o for o in ours if o.startswith("ground")}, (m, ours)
+            assert not ours & CONTROLLER_MODULES, (m, ours & CONTROLLER_MODULES)
+
+
+@pytest.mark.parametrize("module", PURE)
+def test_the_pure_modules_do_no_io_and_read_no_clock(module):
+    graph = _graph()
+    ours, others = graph[f"autopilot.{module}"]
+    assert not others & IMPURE_IMPORTS, others & IMPURE_IMPORTS
+    assert not {o for o in ours if o.split(".")[-1] not in PURE and o != "autopilot"}, ours
