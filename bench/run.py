@@ -24,7 +24,7 @@ import numpy as np
 from autopilot.rhc import RecedingHorizonController, RhcTuning
 from autopilot.scenario import ControllerSettings, example1, example2
 from autopilot.summary import QuantileSketch, plant_fields
-from ground import console_script
+from ground.launch import Launcher
 from ground.harness import fly
 
 
@@ -122,31 +122,21 @@ def bench_python_control(n_pred: int = 30) -> dict:
 def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0,
                       spin: float = 0.0) -> dict:
     """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip."""
-    import subprocess
 
     mode = ["--realtime"] if realtime else []
     common = ["--scenario", "example2", "--instance", str(instance), "--spin", str(spin), *mode]
     t0 = time.perf_counter()
-    ap = subprocess.Popen([console_script("rhc-autopilot"), *common, "--controller", controller, "--json"],
-                          stdout=subprocess.PIPE,
-                          stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 30.0
-        while True:  # bounded: an autopilot that dies or hangs before it is up ends the bench
-            line = ap.stderr.readline()
-            if "autopilot up" in line:
-                break
-            if (not line and ap.poll() is not None) or time.monotonic() > deadline:
-                raise RuntimeError(f"rhc-autopilot did not come up (exit {ap.poll()}): {ap.stderr.read()[-500:]}")
+    with Launcher() as launch:
+        ap = launch.start("rhc-autopilot", *common, "--controller", controller, "--json")
+        ap.wait_for("autopilot up", timeout=30)  # bounded: an autopilot that dies before it is up ends the bench
         ap_start = time.perf_counter() - t0
         t1 = time.perf_counter()
-        sitl = subprocess.run([console_script("rhc-sitl"), *common, "--duration", str(duration), "--json"],
-                              capture_output=True, text=True, timeout=600)
+        sitl = launch.start("rhc-sitl", *common, "--duration", str(duration), "--json")
+        rc, _, err = sitl.finish(timeout=600)
         sitl_total = time.perf_counter() - t1
-    finally:
-        ap.terminate()
-        ap.wait(timeout=30)
-    s = json.loads(sitl.stdout.strip().splitlines()[-1])
+        if rc != 0:
+            raise RuntimeError(f"rhc-sitl exited with {rc}: {err[-500:]}")
+        s = sitl.summary()
     return {"controller": controller, "mode": "realtime" if realtime else "lockstep", "spin_s": spin,
             "duration_s": duration,
             "wall_s": s["wall_s"], "speed": duration / s["wall_s"], "autopilot_startup_s": ap_start,
@@ -159,40 +149,24 @@ def bench_memory(ticks: int, instance: int, controller: str = "lqr") -> dict:
     Each process reports its own peak (``max_rss_mb`` in its JSON line). LQR by default: the
     memory of the shells does not depend on the controller, and 100k RHC ticks take 2 minutes.
     """
-    import os
-    import signal
-    import subprocess
     import tempfile
 
     duration = ticks * 0.02
     common = ["--scenario", "example2", "--instance", str(instance), "--duration", f"{duration:g}"]
-    procs = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            procs["autopilot"] = subprocess.Popen([console_script("rhc-autopilot"), *common, "--controller", controller,
-                                                   "--json"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-            procs["recorder"] = subprocess.Popen([console_script("rhc-ground"), "record", "--out", f"{tmp}/m.rrd",
-                                                  "--vehicle", str(instance)], stdout=subprocess.PIPE,
-                                                 stderr=subprocess.PIPE, text=True)
-            deadline = time.monotonic() + 30
-            while "recording" not in procs["recorder"].stderr.readline():
-                if procs["recorder"].poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("the recorder did not start")
-            time.sleep(1.0)  # the autopilot's Zenoh session is up (it listens before "autopilot up")
-            sitl = subprocess.run([console_script("rhc-sitl"), *common, "--json"], capture_output=True, text=True,
-                                  timeout=3600)
-            out = {"ticks": ticks, "sitl": json.loads(sitl.stdout.strip().splitlines()[-1])["max_rss_mb"]}
-            time.sleep(0.5)
-            for name in ("autopilot", "recorder"):
-                procs[name].send_signal(signal.SIGTERM)
-                text, _ = procs[name].communicate(timeout=120)
-                out[name] = json.loads(text.strip().splitlines()[-1])["max_rss_mb"]
-            return out
-        finally:
-            for p in procs.values():
-                if p.poll() is None:
-                    os.kill(p.pid, signal.SIGKILL)
-                    p.wait(timeout=10)
+    with tempfile.TemporaryDirectory() as tmp, Launcher() as launch:
+        ap = launch.start("rhc-autopilot", *common, "--controller", controller, "--json")
+        recorder = launch.start("rhc-ground", "record", "--out", f"{tmp}/m.rrd", "--vehicle", str(instance))
+        recorder.wait_for("recording", timeout=30)
+        ap.wait_for("autopilot up", timeout=30)
+        time.sleep(0.5)  # the recorder's subscription meets the autopilot's session
+        sitl = launch.start("rhc-sitl", *common, "--json")
+        sitl.finish(timeout=3600)
+        out = {"ticks": ticks, "sitl": sitl.summary()["max_rss_mb"]}
+        time.sleep(0.5)
+        for name, p in (("autopilot", ap), ("recorder", recorder)):
+            p.stop(timeout=120)
+            out[name] = p.summary()["max_rss_mb"]
+        return out
 
 
 #: The flights of docs/results.md's table: (scenario, label, rhc-sim options).

@@ -11,13 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import time
 
-from ground import console_script, last_json
+from ground.launch import Launcher
 from ground.station import GroundStation
 
 CIRCLES = [{"rho": 1.5, "xi": 0.7}, {"rho": 2.0, "xi": -0.6}, {"rho": 1.2, "xi": 0.9}, {"rho": 2.0, "xi": 0.7}]
@@ -40,36 +38,27 @@ def main(argv=None) -> int:
     vid = str(args.instance)
     out = os.path.join(tempfile.mkdtemp(prefix="rhc-soak-"), "soak.rrd")
     common = ["--scenario", "example2", "--realtime", "--instance", vid]
-    procs = {}
-    try:
-        procs["autopilot"] = subprocess.Popen([console_script("rhc-autopilot"), *common, "--json"],
-                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        procs["recorder"] = subprocess.Popen([console_script("rhc-ground"), "record", "--out", out, "--vehicle", vid],
-                                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        time.sleep(2.0)
-        rss0 = _rss_mb(procs["autopilot"].pid)
-        procs["sitl"] = subprocess.Popen([console_script("rhc-sitl"), *common, "--duration", f"{args.duration:g}",
-                                          "--json"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    with Launcher() as launch:
+        ap = launch.start("rhc-autopilot", *common, "--json", name="autopilot")
+        recorder = launch.start("rhc-ground", "record", "--out", out, "--vehicle", vid, name="recorder")
+        recorder.wait_for("recording")
+        ap.wait_for("autopilot up")
+        rss0 = _rss_mb(ap.pid)
+        sitl = launch.start("rhc-sitl", *common, "--duration", f"{args.duration:g}", "--json", name="sitl")
         gs = GroundStation(vehicles=[vid])
         accepted, k, t0 = 0, 0, time.monotonic()
-        while procs["sitl"].poll() is None:
+        while sitl.poll() is None:
             if time.monotonic() - t0 >= (k + 1) * args.every and time.monotonic() - t0 < args.duration - 1:
                 gs.command(vid, "circle", CIRCLES[k % len(CIRCLES)])
                 accepted += 1
                 k += 1
             time.sleep(0.1)
-        rss1 = _rss_mb(procs["autopilot"].pid)
+        rss1 = _rss_mb(ap.pid)
         gs.close()
-        plant = last_json(procs["sitl"].communicate(timeout=60)[0])
-        procs["autopilot"].send_signal(signal.SIGTERM)
-        track = last_json(procs["autopilot"].communicate(timeout=60)[0])
-        procs["recorder"].send_signal(signal.SIGTERM)
-        rec = last_json(procs["recorder"].communicate(timeout=120)[0])
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        sitl.finish(timeout=60)
+        ap.stop(timeout=60)
+        recorder.stop(timeout=120)
+        plant, track, rec = sitl.summary(), ap.summary(), recorder.summary()
     report = {
         "duration_s": args.duration, "ticks": plant["ticks"], "circles_accepted": accepted,
         "radius_violation_m": plant["radius_violation_m"], "force_violation_n": plant["force_violation_n"],

@@ -12,9 +12,6 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -22,7 +19,7 @@ from pathlib import Path
 from autopilot.summary import PLANT_FIELDS, merge
 from autopilot.telemetry import decode
 
-from . import console_script, last_json
+from .launch import Launcher
 from .station import CommandRejected, GroundStation, NoReply
 
 __all__ = ["run_demo"]
@@ -41,17 +38,12 @@ def run_demo(args) -> int:
     i, vid = args.instance, str(args.instance)
     mode = ["--realtime"] if args.realtime else []
     common = ["--scenario", args.scenario, "--instance", str(i), "--duration", f"{args.duration:g}", *mode]
-    procs: dict[str, subprocess.Popen] = {}
     events: list[str] = []
     ok = True
-    try:
-        procs["autopilot"] = subprocess.Popen([console_script("rhc-autopilot"), *common, "--json"],
-                                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        procs["recorder"] = subprocess.Popen([console_script("rhc-ground"), "record", "--out", str(out), "--vehicle", vid],
-                                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        while "recording" not in procs["recorder"].stderr.readline():
-            if procs["recorder"].poll() is not None:
-                raise RuntimeError("the recorder did not start")
+    with Launcher() as launch:
+        ap = launch.start("rhc-autopilot", *common, "--json", name="autopilot")
+        recorder = launch.start("rhc-ground", "record", "--out", str(out), "--vehicle", vid, name="recorder")
+        recorder.wait_for("recording", timeout=30)
         gs = GroundStation(vehicles=[vid])
         latest = {"t": -1.0}
         sub = gs.subscribe(vid, lambda _v, payload: latest.__setitem__("t", decode(payload)["t_s"]))
@@ -62,13 +54,12 @@ def run_demo(args) -> int:
                 gs.command(vid, "status", b"", timeout=1.0)
                 break
             except NoReply:
-                if time.monotonic() > deadline:
-                    raise RuntimeError("the autopilot never answered on Zenoh") from None
-        procs["sitl"] = subprocess.Popen([console_script("rhc-sitl"), *common, "--json"],
-                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                if ap.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the autopilot never answered on Zenoh: {ap.stderr_text[-300:]}") from None
+        sitl = launch.start("rhc-sitl", *common, "--json", name="sitl")
         _say(f"flying {args.scenario} for {args.duration:g} s ({'real time' if args.realtime else 'lockstep'})")
         sent_invalid = sent_second = False
-        while procs["sitl"].poll() is None:
+        while sitl.poll() is None:
             t = latest["t"]
             if not sent_invalid and t >= 0.5 * args.second_circle_at:
                 sent_invalid = True
@@ -90,25 +81,18 @@ def run_demo(args) -> int:
             time.sleep(0.005)
         sub.undeclare()
         gs.close()
-        sitl_out, sitl_err = procs["sitl"].communicate(timeout=60)
-        ap_out, ap_err = procs["autopilot"].communicate(timeout=60)
+        sitl.finish(timeout=60)
+        ap.finish(timeout=60)
         time.sleep(0.3)  # the last telemetry samples are in flight to the recorder
-        procs["recorder"].send_signal(signal.SIGTERM)
-        rec_out, rec_err = procs["recorder"].communicate(timeout=60)
-        for name, p, err in (("sitl", procs["sitl"], sitl_err), ("autopilot", procs["autopilot"], ap_err),
-                             ("recorder", procs["recorder"], rec_err)):
+        recorder.stop(timeout=120)
+        for p in (sitl, ap, recorder):
             if p.returncode != 0:
                 ok = False
-                events.append(f"{name} exited with {p.returncode}: {err.strip().splitlines()[-1:]}")
+                events.append(f"{p.name} exited with {p.returncode}: {p.stderr_text.strip().splitlines()[-1:]}")
         if not (sent_invalid and sent_second):
             ok = False
             events.append("the flight ended before both circle commands were sent")
-        plant, track, rec = last_json(sitl_out), last_json(ap_out), last_json(rec_out)
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        plant, track, rec = sitl.summary(), ap.summary(), recorder.summary()
     # plant fields from the SITL's true state, everything else from the autopilot
     summary = merge(track, {k: plant[k] for k in PLANT_FIELDS},
                     {"sitl_link": plant["link"], "recording": str(out), "recorded_rows": rec["rows"].get(vid, 0),

@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
 import tempfile
 import threading
 import time
@@ -33,7 +30,7 @@ from autopilot.reference import ReferenceCircle, check_alignment_gain, check_ref
 from autopilot.summary import PLANT_FIELDS, merge
 from autopilot.telemetry import decode
 
-from . import console_script, last_json
+from .launch import Launcher
 from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
@@ -78,20 +75,15 @@ def run_fleet(args) -> int:
     tmpdir = Path(tempfile.mkdtemp(prefix="rhc-fleet-"))
     ids = [str(i) for i in range(n)]
     mode = ["--realtime"] if args.realtime else []
-    procs: dict[str, subprocess.Popen] = {}
     spread_t: list[tuple[float, float]] = []
     events: list[str] = []
     latest: dict[str, dict] = {}
     history: dict[str, list] = {}
     lock = threading.Lock()
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
-    try:
+    with Launcher() as launch:
         if args.router:
-            procs["router"] = subprocess.Popen([console_script("rhc-ground"), "router", "--listen", router[0]],
-                                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            while "router up" not in procs["router"].stderr.readline():
-                if procs["router"].poll() is not None:
-                    raise RuntimeError("the router did not start")
+            launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
         for i, c in enumerate(circles):
             nb = [str(j) for j in cs.neighbours(A, i)]
             if args.router:
@@ -99,18 +91,14 @@ def run_fleet(args) -> int:
             else:
                 zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
             scen = _scenario_file(tmpdir, i, c, args.duration)
-            procs[f"autopilot{i}"] = subprocess.Popen(
-                [console_script("rhc-autopilot"), "--scenario", str(scen), "--instance", str(i), "--duration",
-                 f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                 f"{args.gain:g}", *zen, *mode], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
+                         f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
+                         f"{args.gain:g}", *zen, *mode, name=f"autopilot{i}")
         rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
             x for i in range(n) for x in ("--connect", default_endpoint(i))]
-        procs["recorder"] = subprocess.Popen(
-            [console_script("rhc-ground"), "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)], *rec_zen],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        while "recording" not in procs["recorder"].stderr.readline():
-            if procs["recorder"].poll() is not None:
-                raise RuntimeError("the recorder did not start")
+        recorder = launch.start("rhc-ground", "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)],
+                                *rec_zen, name="recorder")
+        recorder.wait_for("recording")
         gs = (GroundStation(router, mode="client") if args.router
               else GroundStation([default_endpoint(i) for i in range(n)]))
 
@@ -123,26 +111,24 @@ def run_fleet(args) -> int:
         sub = gs.subscribe("*", on_sample)
         deadline = time.monotonic() + 60
         while len(gs.alive()) < n:
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise RuntimeError(f"{name} exited with {p.returncode}: {p.stderr.read().strip()[-400:]}")
+            dead = launch.first_exited()
+            if dead is not None:
+                raise RuntimeError(f"{dead.name} exited with {dead.returncode}: {dead.stderr_text.strip()[-400:]}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"only {gs.alive()} of {n} autopilots came up")
             time.sleep(0.1)
         time.sleep(0.5)  # the neighbours find each other's phases
         for i in range(n):
             scen = tmpdir / f"vehicle{i}.toml"
-            procs[f"sitl{i}"] = subprocess.Popen(
-                [console_script("rhc-sitl"), "--scenario", str(scen), "--instance", str(i), "--json", *mode],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            launch.start("rhc-sitl", "--scenario", str(scen), "--instance", str(i), "--json", *mode, name=f"sitl{i}")
+        procs = launch.procs
         killed = False
         while any(procs[f"sitl{i}"].poll() is None for i in range(n)):
             with lock:
                 snap = dict(latest)
             if kill_id is not None and not killed and snap.get(str(kill_id), {}).get("t_s", 0.0) >= kill_t:
                 for name in (f"autopilot{kill_id}", f"sitl{kill_id}"):
-                    os.kill(procs[name].pid, signal.SIGKILL)
-                    procs[name].wait(timeout=10)
+                    procs[name].kill()
                 killed = True
                 events.append(f"vehicle {kill_id} killed (SIGKILL) at t={kill_t:g} s")
             time.sleep(0.01)
@@ -152,21 +138,16 @@ def run_fleet(args) -> int:
         for i in range(n):
             if killed and i == kill_id:
                 continue
-            s_out, s_err = procs[f"sitl{i}"].communicate(timeout=60)
-            a_out, a_err = procs[f"autopilot{i}"].communicate(timeout=60)
-            if procs[f"sitl{i}"].returncode != 0 or procs[f"autopilot{i}"].returncode != 0:
+            sitl, ap = procs[f"sitl{i}"], procs[f"autopilot{i}"]
+            rc_s, _, s_err = sitl.finish(timeout=60)
+            rc_a, _, a_err = ap.finish(timeout=60)
+            if rc_s != 0 or rc_a != 0:
                 raise RuntimeError(f"vehicle {i} failed: {s_err.strip()[-300:]} {a_err.strip()[-300:]}")
-            plant, track = last_json(s_out), last_json(a_out)
             events += [ln.split("rhc-autopilot: ", 1)[1] for ln in a_err.splitlines() if "neighbour" in ln]
-            results[str(i)] = merge(track, {k: plant[k] for k in PLANT_FIELDS})
+            results[str(i)] = merge(ap.summary(), {k: sitl.summary()[k] for k in PLANT_FIELDS})
         time.sleep(0.3)
-        procs["recorder"].send_signal(signal.SIGTERM)
-        rec_out, _ = procs["recorder"].communicate(timeout=60)
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        recorder.stop(timeout=120)
+        recorded = recorder.summary()["rows"]
     # Phase spread against simulated time: each vehicle's reference phase at its own time t (in
     # lockstep the vehicles' clocks run at different wall speeds), over the vehicles still flying.
     for t in np.arange(0.0, args.duration, 1.0):
@@ -188,7 +169,7 @@ def run_fleet(args) -> int:
         "phase_spread": spread_t, "vehicles": results, "events": events,
         "kept_constraints": all(r["radius_violation_m"] <= 1e-3 and r["force_violation_n"] <= 1e-6
                                 for r in results.values()),
-        "recording": str(out), "recorded_rows": last_json(rec_out)["rows"],
+        "recording": str(out), "recorded_rows": recorded,
     }
     print(json.dumps(summary) if args.json else json.dumps(summary, indent=1))
     return 0 if summary["kept_constraints"] else 1

@@ -10,6 +10,8 @@ import inspect
 
 import pytest
 
+from ground.launch import Launcher, Process
+
 BIN = Path(sys.executable).parent
 
 
@@ -33,29 +35,19 @@ def sim():
 
 
 class Procs:
-    """Processes a test starts; every one is ended by its PID when the test ends."""
+    """Processes a test starts (``ground.launch``); every one is ended by its PID when the test ends."""
 
     def __init__(self):
-        self.procs: list[subprocess.Popen] = []
+        self.launcher = Launcher(env={**os.environ, "PYTHONHASHSEED": "0"})
 
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        p = subprocess.Popen([str(BIN / name), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
-        self.procs.append(p)
-        return p
+    def start(self, name: str, *args: str) -> Process:
+        return self.launcher.start(name, *args)
 
-    def finish(self, p: subprocess.Popen, timeout: float = 120) -> tuple[int, str, str]:
-        out, err = p.communicate(timeout=timeout)
-        return p.returncode, out, err
+    def finish(self, p: Process, timeout: float = 120) -> tuple[int, str, str]:
+        return p.finish(timeout)
 
     def close(self) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, 9)
-                p.wait(timeout=10)
-            for f in (p.stdout, p.stderr):
-                if f:
-                    f.close()
+        self.launcher.close()
 
 
 @pytest.fixture

@@ -119,7 +119,7 @@ def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime):
     i = "47" if realtime else "46"
     ap_tick, sitl_tick = ("0.02", "0.04") if realtime else ("0.04", "0.02")
     ap = procs.start("rhc-autopilot", "--instance", i, "--no-zenoh", "--tick", ap_tick, "--json", *mode)
-    assert "autopilot up" in ap.stderr.readline()
+    ap.wait_for("autopilot up")
     sitl = procs.start("rhc-sitl", "--instance", i, "--tick", sitl_tick, "--duration", "2", "--link-timeout", "3", *mode)
     rc, out, err = procs.finish(ap, timeout=60)
     assert rc == 2, err
