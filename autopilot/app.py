@@ -32,6 +32,7 @@ import numpy as np
 from . import link
 from .commands import CommandError, circle_reply, parse_circle, parse_controller, parse_empty
 from .consensus import phase_alignment_rate
+from .admission import StateAdmission
 from .factory import make_controller
 from .reference import ReferenceCircle, check_alignment_gain
 from .telemetry import encode, telemetry_sample
@@ -48,8 +49,6 @@ __all__ = ["main", "build_parser"]
 STALE_TICKS = 5
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
-#: A state at time 0 after this much flight (s) is a restarted SITL, not a stale packet.
-RESTART_JUMP_S = 1.0
 #: Real time: the SITL's tick is known from the smallest spacing of this many states (a lost state
 #: doubles one spacing); in lockstep the first spacing is the tick.
 TICK_SPACINGS = 10
@@ -163,6 +162,7 @@ class Autopilot:
         self.rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.params.f_max)
         self.wall_first = self.wall_last = None
         self.last_usec = None
+        self.admission = StateAdmission()
         self.last_answer = None
         self.last_out = None
         self.last_state_t = None
@@ -281,29 +281,34 @@ class Autopilot:
                 self._command(self.gcs, m)
 
     # ------------------------------------------------------------------ control
-    def _answer(self, m, wall_now: float) -> None:
-        """Control for one ODOMETRY (new time_usec), or the cached answer for a repeated one."""
-        tu = m.time_usec
-        if self.last_usec is not None:
-            if tu == self.last_usec:
-                self.sim.counters.duplicate += 1
-                if self.last_answer is not None:
-                    self.sim.send(self.last_answer)
-                return
-            if tu < self.last_usec:
-                if tu == 0 and self.last_usec > RESTART_JUMP_S * 1e6:
-                    self.say("sitl restarted: new flight")
-                    self._new_flight()
-                else:
-                    self.sim.counters.stale += 1
-                    return
-        X = getattr(m, "state", None)  # the real-time loop has parsed and checked it already
-        if X is None:
+    def _admit(self, msgs, wall_now: float) -> bool:
+        """Judge a batch of ODOMETRY messages (:mod:`autopilot.admission`) and act on the verdict:
+        fly the newest fresh state, or re-send the cached answer to a repeat. True if one was flown."""
+        valid = []
+        for m in msgs:  # validated first: an invalid packet must not hide a good one
             try:
-                X = link.state_from_odometry(m)
+                m.state = link.state_from_odometry(m)
+                valid.append(m)
             except ValueError:
                 self.sim.counters.invalid += 1
-                return
+        if not valid:
+            return False
+        v = self.admission.judge([m.time_usec for m in valid])
+        self.sim.counters.stale += v.stale
+        self.sim.counters.duplicate += v.duplicate
+        if v.fly is None:
+            if v.resend and self.last_answer is not None:
+                self.sim.send(self.last_answer)
+            return False
+        if v.restart:
+            self.say("sitl restarted: new flight")
+            self._new_flight()
+        self._answer(valid[v.fly], wall_now)
+        return True
+
+    def _answer(self, m, wall_now: float) -> None:
+        """Control for one admitted ODOMETRY (its state parsed and checked by :meth:`_admit`)."""
+        tu, X = m.time_usec, m.state
         if self.last_usec is not None and tu > self.last_usec:
             self._check_tick(tu - self.last_usec)
         self.sim.adopt(m.src_addr)  # a valid state: its sender is the SITL we answer
@@ -325,6 +330,7 @@ class Autopilot:
             self.stale = self._zeroed = False
             self.say("state back: closed loop")
         self.last_usec, self.last_answer, self.last_out = tu, answer, out
+        self.admission.flown(tu)
         self.last_state_t, self.last_X, self.last_Z = t, X, Z
         self.rec.add(t, tracking_error(Z, self.circle, t), out.forces if self.armed else np.zeros(2),
                      self.circle.trim_forces, compute, int(out.qp_failed))
@@ -409,7 +415,7 @@ class Autopilot:
             for m in self.sim.poll(0.05):
                 if m.get_type() == "ODOMETRY":
                     quiet_since = None
-                    self._answer(m, time.monotonic())
+                    self._admit([m], time.monotonic())  # one at a time, in arrival order
                 else:
                     self._other(m)
             self._handle_gcs(self.gcs.poll(0.0))
@@ -436,31 +442,11 @@ class Autopilot:
                     states.append(m)
                 else:
                     self._other(m)
-            # invalid states are dropped first (a bad packet must not hide a good one), then the
-            # newest state is flown; every other one (older, repeated) is dropped and counted
-            valid = []
-            for m in states:
-                try:
-                    m.state = link.state_from_odometry(m)  # parsed once: _answer uses it
-                    valid.append(m)
-                except ValueError:
-                    self.sim.counters.invalid += 1
-            states = valid
-            fresh = [m for m in states if self.last_usec is None or m.time_usec > self.last_usec
-                     or (m.time_usec == 0 and self.last_usec > RESTART_JUMP_S * 1e6)]
-            newest = max(fresh, key=lambda m: m.time_usec) if fresh else None
-            repeats = [m for m in states if self.last_usec is not None and m.time_usec == self.last_usec]
-            self.sim.counters.stale += len(states) - (newest is not None) - len(repeats)
-            if newest is None and repeats:
-                # re-sent because our answer was lost (the SITL waits for the first one): answer again
-                self._answer(repeats[0], time.monotonic())
-                self.sim.counters.duplicate += len(repeats) - 1
             now = time.monotonic()
-            if newest is not None:
+            if self._admit(states, now):
                 if last_arrival is not None:
                     self.jitter.add(abs((now - last_arrival) - period))
                 last_arrival = now
-                self._answer(newest, now)
                 if time.monotonic() - now > period:
                     self.deadline_misses += 1
                 missed = 0
