@@ -22,7 +22,7 @@ from pathlib import Path
 
 import zenoh
 
-__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
+__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "default_endpoints", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
 
 ZENOH_PORT_BASE = 7447
 #: The port of ``rhc-ground router`` (a Zenoh session in router mode), below the vehicles' ports.
@@ -63,7 +63,30 @@ def keys(vehicle: str) -> VehicleKeys:
 
 
 def default_endpoint(instance: int) -> str:
-    return f"tcp/127.0.0.1:{ZENOH_PORT_BASE + instance}"
+    """The autopilot's default Zenoh endpoint for an instance (raises ValueError outside [0, 99])."""
+    from .link import check_instance  # the instance rule lives with the ports it offsets
+
+    return f"tcp/127.0.0.1:{ZENOH_PORT_BASE + check_instance(instance)}"
+
+
+def default_endpoints(vehicles) -> list[str]:
+    """The endpoints a ground station connects to by default: ``7447 + i`` for each vehicle whose
+    id is its instance number ``i`` (the autopilot's default). Any other id has no default.
+
+    Raises
+    ------
+    ValueError
+        For a vehicle id that is not an instance number, naming it and the way out.
+    """
+    out = []
+    for v in vehicles:
+        v = str(v)
+        if not v.isdigit():
+            raise ValueError(f"vehicle id {v!r} is not an instance number, so it has no default Zenoh endpoint: give "
+                             f"--connect tcp/HOST:PORT (the autopilot listens on tcp/127.0.0.1:{ZENOH_PORT_BASE} + its "
+                             f"--instance unless --zenoh-listen says otherwise) or --zenoh-config")
+        out.append(default_endpoint(int(v)))
+    return out or [default_endpoint(0)]
 
 
 def session_config(*, mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,

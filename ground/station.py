@@ -6,7 +6,7 @@ import json
 
 import zenoh
 
-from autopilot.bus import default_endpoint, keys, session_config
+from autopilot.bus import default_endpoints, keys, session_config
 
 __all__ = ["GroundStation", "CommandRejected", "NoReply"]
 
@@ -25,7 +25,7 @@ class GroundStation:
     def __init__(self, connect: list[str] | None = None, *, vehicles: list[str] = ("0",), mode: str = "peer",
                  config_file: str | None = None):
         if connect is None and config_file is None:
-            connect = [default_endpoint(int(v)) for v in vehicles if str(v).isdigit()] or [default_endpoint(0)]
+            connect = default_endpoints(vehicles)
         self.session = zenoh.open(session_config(mode=mode, connect=connect, config_file=config_file))
 
     def command(self, vehicle: str, name: str, payload: bytes | str | dict = b"", timeout: float = 5.0) -> dict:

@@ -61,3 +61,26 @@ def test_arm_takes_no_fields():
     parse_empty(b"{}", "cmd/arm")
     with pytest.raises(CommandError, match=r"cmd/arm: takes no fields, got \['force'\]"):
         parse_empty(json.dumps({"force": True}).encode(), "cmd/arm")
+
+
+def test_the_ground_stations_default_endpoint_is_the_instances_or_none():
+    import pytest
+
+    from autopilot.bus import default_endpoints
+
+    assert default_endpoints(["0", "3"]) == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7450"]
+    assert default_endpoints([]) == ["tcp/127.0.0.1:7447"]
+    with pytest.raises(ValueError, match="vehicle id 'alpha' is not an instance number.*--connect"):
+        default_endpoints(["alpha"])
+    with pytest.raises(ValueError, match=r"instance=120 must be a whole number in \[0, 99\]"):
+        default_endpoints(["120"])
+
+
+def test_a_named_vehicle_without_an_endpoint_exits_2():
+    from .conftest import run_script
+
+    p = run_script("rhc-ground", "circle", "--rho", "1.5", "--xi", "0.7", "--vehicle", "alpha", timeout=60)
+    assert p.returncode == 2 and "vehicle id 'alpha' is not an instance number" in p.stderr, p.stderr
+    p = run_script("rhc-ground", "arm", "--vehicle", "alpha", "--connect", "tcp/127.0.0.1:7499", "--timeout", "0.5",
+                   timeout=60)
+    assert p.returncode == 3 and "no vehicle 'alpha' answered" in p.stderr, p.stderr  # explicit: tried, no one there
