@@ -1,8 +1,8 @@
-"""``rhc-autopilot`` / ``python -m autopilot``: see :mod:`autopilot.app`."""
+"""``rhc-autopilot`` / ``python -m rhcflight.autopilot``: see :mod:`rhcflight.autopilot.app`."""
 
 import sys
 
-from autopilot.app import main
+from rhcflight.autopilot.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

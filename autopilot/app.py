@@ -282,7 +282,7 @@ class Autopilot:
 
     # ------------------------------------------------------------------ control
     def _admit(self, msgs, wall_now: float) -> bool:
-        """Judge a batch of ODOMETRY messages (:mod:`autopilot.admission`) and act on the verdict:
+        """Judge a batch of ODOMETRY messages (:mod:`rhcflight.autopilot.admission`) and act on the verdict:
         fly the newest fresh state, or re-send the cached answer to a repeat. True if one was flown."""
         valid = []
         for m in msgs:  # validated first: an invalid packet must not hide a good one

@@ -4,7 +4,7 @@ Keys per vehicle ``rhc/<id>/...`` (one source of truth, :func:`keys`):
 
 - queryables ``cmd/circle``, ``cmd/arm``, ``cmd/disarm``, ``cmd/controller``, ``status``: each
   answered with what was accepted (JSON) or ``reply_err`` with the reason (JSON ``{"error": ...}``);
-- publisher ``telemetry``: one sample per tick (schema: :mod:`autopilot.telemetry`);
+- publisher ``telemetry``: one sample per tick (schema: :mod:`rhcflight.autopilot.telemetry`);
 - liveliness token ``alive``;
 - publisher ``phase``: the reference phase offset ``{"beta0": rad, "t_s": s}`` (fleet alignment:
   neighbours subscribe to it and drop a vehicle whose ``alive`` token goes).

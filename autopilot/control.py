@@ -1,7 +1,7 @@
 """The controller interface shared by LQR and the RHC, the LQR tracking law, and the factory.
 
-Every controller (this LQR law, :class:`autopilot.rhc.RecedingHorizonController`; built by
-:func:`autopilot.factory.make_controller`) has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
+Every controller (this LQR law, :class:`rhcflight.autopilot.rhc.RecedingHorizonController`; built by
+:func:`rhcflight.autopilot.factory.make_controller`) has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
 with the polar state ``Z`` measured at time ``t``, and ``set_reference(circle)`` to change the
 circle from the next step on. Controllers are pure: they never read the clock; the caller times
 them.

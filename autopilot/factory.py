@@ -12,8 +12,8 @@ __all__ = ["make_controller"]
 
 
 def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
-    """An :class:`~autopilot.control.LqrController` or a
-    :class:`~autopilot.rhc.RecedingHorizonController`, from ``settings.controller``."""
+    """An :class:`~rhcflight.autopilot.control.LqrController` or a
+    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController`, from ``settings.controller``."""
     if settings.controller == "lqr":
         return LqrController(circle, settings)
     return RecedingHorizonController(circle, settings)

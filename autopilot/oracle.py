@@ -14,7 +14,7 @@ The NLP (multiple shooting, piecewise-constant forces on steps of ``h``):
     0 \\le U_k \\le f_{max},\\; r_{min} \\le r_k \\le r_{max}\\; (k \\ge 1),
 
 with ``Phi_h`` one RK4 step of eq. 17 (the RHC's own discretization,
-:func:`autopilot.prediction.rk4_step`), the integral by the same RK4 on the cost as an extra
+:func:`rhcflight.autopilot.prediction.rk4_step`), the integral by the same RK4 on the cost as an extra
 state, and ``e = Z - Z_r - 2 pi m_k`` where the integers ``m_k`` put node ``k``'s ``beta`` and
 ``theta`` errors on the branch nearest the iterate (``angle_cost="wrapped"``: the summary's
 wrapped metric at every node; the branches are re-chosen from each solution and the NLP solved

@@ -13,7 +13,7 @@ optional force-rate limit. ``Q_d = Q h``, ``R_d = R h`` (the integral cost over 
 ``P_T`` is the DARE solution of the discretized linearization, so that with no active constraint
 the first move of the ``lti`` model is the discrete LQR move.
 
-Prediction models (see :mod:`autopilot.prediction`):
+Prediction models (see :mod:`rhcflight.autopilot.prediction`):
 
 - ``lti``: ``A_k, B_k`` constant (eq. 20 discretized), ``c_k = 0`` - the paper's specification;
 - ``ltv``: eq. 17 re-linearized each tick along the previous plan shifted by one tick (one SQP

@@ -79,7 +79,7 @@ def zoh(A, B, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretization: ``Ad = e^{A dt}``, ``Bd = int_0^dt e^{A s} ds B``.
 
     Works on batches of matrices (``A`` of shape ``(..., n, n)``). A reference for the tests: the
-    RHC's own discretization is the RK4 step of :mod:`autopilot.prediction`.
+    RHC's own discretization is the RK4 step of :mod:`rhcflight.autopilot.prediction`.
     """
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)

@@ -44,7 +44,7 @@ def _r(a, nd: int = 7) -> list:
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None) -> dict:
-    """One sample; ``out`` is the controller's :class:`~autopilot.control.ControlOutput` (or None)."""
+    """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None)."""
     Zr = circle.state(t)
     plan = []
     if out is not None and out.plan is not None:

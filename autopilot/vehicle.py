@@ -164,7 +164,7 @@ def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarra
     """Analytic Jacobians ``(df/dZ, df/dU)`` of :func:`polar_dynamics`.
 
     Returns arrays of shape ``(..., 6, 6)`` and ``(..., 6, 2)``. At a point of the reference
-    circle this is the ``(A, B)`` of eq. 20 (see :func:`autopilot.reference.linearize_polar`).
+    circle this is the ``(A, B)`` of eq. 20 (see :func:`rhcflight.autopilot.reference.linearize_polar`).
     """
     _, A, B = polar_rates_and_jacobian(Z, U, p)
     return A, B

@@ -21,15 +21,15 @@ import warnings
 
 import numpy as np
 
-from autopilot.rhc import RecedingHorizonController, RhcTuning
-from autopilot.scenario import ControllerSettings, example1, example2
-from autopilot.summary import QuantileSketch, plant_fields
-from ground.launch import Launcher
-from ground.harness import fly
+from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
+from rhcflight.autopilot.scenario import ControllerSettings, example1, example2
+from rhcflight.autopilot.summary import QuantileSketch, plant_fields
+from rhcflight.ground.launch import Launcher
+from rhcflight.ground.harness import fly
 
 
 def _stats(seconds) -> dict:
-    """p50 / p99 / max in ms: the summary's own rule (:class:`autopilot.summary.QuantileSketch`)."""
+    """p50 / p99 / max in ms: the summary's own rule (:class:`rhcflight.autopilot.summary.QuantileSketch`)."""
     q = QuantileSketch()
     q.add(seconds)
     return q.stats_ms()
@@ -182,9 +182,9 @@ RESULT_FLIGHTS = (
 
 def bench_cost_ratios(starts: int = 2) -> list[dict]:
     """Each results-table flight's summary and its cost over the oracle's for its scenario."""
-    from autopilot.options import add_flight_options, resolve_spec
-    from ground.optimum import optimum_flight
-    from ground.harness import run_spec
+    from rhcflight.autopilot.options import add_flight_options, resolve_spec
+    from rhcflight.ground.optimum import optimum_flight
+    from rhcflight.ground.harness import run_spec
 
     def spec_of(scenario, extra):
         ap = argparse.ArgumentParser(prog="rhc-sim")

@@ -15,8 +15,8 @@ import sys
 import tempfile
 import time
 
-from ground.launch import Launcher
-from ground.station import GroundStation
+from rhcflight.ground.launch import Launcher
+from rhcflight.ground.station import GroundStation
 
 CIRCLES = [{"rho": 1.5, "xi": 0.7}, {"rho": 2.0, "xi": -0.6}, {"rho": 1.2, "xi": 0.9}, {"rho": 2.0, "xi": 0.7}]
 

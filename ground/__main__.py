@@ -1,8 +1,8 @@
-"""``rhc-ground`` / ``python -m ground``: see :mod:`ground.cli`."""
+"""``rhc-ground`` / ``python -m rhcflight.ground``: see :mod:`rhcflight.ground.cli`."""
 
 import sys
 
-from ground.cli import main
+from rhcflight.ground.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -24,8 +24,8 @@ import sys
 import threading
 import time
 
-from autopilot.bus import ROUTER_PORT
-from autopilot.options import finite_float, peak_rss_mb
+from rhcflight.autopilot.bus import ROUTER_PORT
+from rhcflight.autopilot.options import finite_float, peak_rss_mb
 
 from . import console_script, rerun_env
 
@@ -132,7 +132,7 @@ def _send(args, name: str, payload) -> int:
 
 
 def _status(args) -> int:
-    from autopilot.telemetry import decode
+    from rhcflight.autopilot.telemetry import decode
 
     from .station import NoReply
 
@@ -167,7 +167,7 @@ def _status(args) -> int:
 def _record(args) -> int:
     import rerun as rr
 
-    from autopilot.telemetry import decode
+    from rhcflight.autopilot.telemetry import decode
 
     from .recorder import FlightRecorder
 
@@ -218,7 +218,7 @@ def _record(args) -> int:
 def _router(args) -> int:
     import zenoh
 
-    from autopilot.bus import session_config
+    from rhcflight.autopilot.bus import session_config
 
     listen = args.listen or [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     session = zenoh.open(session_config(mode="router", listen=listen, config_file=args.zenoh_config))
@@ -273,7 +273,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         if args.cmd in ("circle", "arm", "disarm", "controller", "status"):
-            from autopilot.bus import keys
+            from rhcflight.autopilot.bus import keys
 
             for v in ([args.vehicle] if args.cmd != "status" else args.vehicles.split(",")):
                 keys(v)

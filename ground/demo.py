@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from autopilot.summary import PLANT_FIELDS, merge
-from autopilot.telemetry import decode
+from rhcflight.autopilot.summary import PLANT_FIELDS, merge
+from rhcflight.autopilot.telemetry import decode
 
 from .launch import Launcher
 from .station import CommandRejected, GroundStation, NoReply

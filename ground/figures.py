@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.reference import ReferenceCircle
-from autopilot.vehicle import VehicleParams, polar_to_cartesian
+from rhcflight.autopilot.reference import ReferenceCircle
+from rhcflight.autopilot.vehicle import VehicleParams, polar_to_cartesian
 
 __all__ = ["FlightTrace", "state_figure", "floor_figure", "write_figures"]
 

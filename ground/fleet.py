@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot import consensus as cs
-from autopilot.bus import ROUTER_PORT, default_endpoint
-from autopilot.reference import ReferenceCircle, check_alignment_gain, check_reference
-from autopilot.summary import PLANT_FIELDS, merge
-from autopilot.telemetry import decode
+from rhcflight.autopilot import consensus as cs
+from rhcflight.autopilot.bus import ROUTER_PORT, default_endpoint
+from rhcflight.autopilot.reference import ReferenceCircle, check_alignment_gain, check_reference
+from rhcflight.autopilot.summary import PLANT_FIELDS, merge
+from rhcflight.autopilot.telemetry import decode
 
 from .launch import Launcher
 from .station import GroundStation

@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.factory import make_controller
-from autopilot.reference import ReferenceCircle
-from autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec
-from autopilot.summary import merge, plant_fields, summary_head, tracking_fields
-from autopilot.vehicle import VehicleParams, cartesian_to_polar
+from rhcflight.autopilot.factory import make_controller
+from rhcflight.autopilot.reference import ReferenceCircle
+from rhcflight.autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec
+from rhcflight.autopilot.summary import merge, plant_fields, summary_head, tracking_fields
+from rhcflight.autopilot.vehicle import VehicleParams, cartesian_to_polar
 
-from sitl.plant import Plant, apply_actuators
+from rhcflight.sitl.plant import Plant, apply_actuators
 
 __all__ = ["FlightLog", "fly", "summarize", "run_spec"]
 

@@ -6,7 +6,7 @@ Examples::
     rhc-optimum --scenario example2 --starts 8        # more starts (the NLP is not convex)
     rhc-optimum --scenario my.toml --mass-scale 1.2   # the same scenario options as rhc-sim
 
-It solves :mod:`autopilot.oracle`'s NLP over ``--window`` seconds (default: the flight plus 10 s,
+It solves :mod:`rhcflight.autopilot.oracle`'s NLP over ``--window`` seconds (default: the flight plus 10 s,
 so that the end of the flight is not optimized as if nothing came after it) with the true
 vehicle, from several starts: 0 the RHC's own closed-loop forces, 1 the trim forces held, then
 the RHC's forces plus seeded Gaussian noise. The best forces are flown open-loop on the true
@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.options import add_flight_options, finite_float, positive_int, resolve_spec
-from autopilot.scenario import ScenarioSpec
+from rhcflight.autopilot.options import add_flight_options, finite_float, positive_int, resolve_spec
+from rhcflight.autopilot.scenario import ScenarioSpec
 
 from .harness import run_spec
 from .sim import plot_flight, print_summary, write_trace
@@ -80,8 +80,8 @@ def optimum_flight(spec: ScenarioSpec, *, window_s: float | None = None, n_start
     RuntimeError
         When IPOPT finds no solution from any start.
     """
-    from autopilot.control import design_cost
-    from autopilot.oracle import OpenLoopForces, OracleProblem, solve_window
+    from rhcflight.autopilot.control import design_cost
+    from rhcflight.autopilot.oracle import OpenLoopForces, OracleProblem, solve_window
 
     sc, st = spec.scenario, spec.settings
     h = st.dt_pred_s

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.vehicle import MVWT
+from rhcflight.autopilot.vehicle import MVWT
 
 from .figures import FlightTrace
 

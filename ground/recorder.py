@@ -28,7 +28,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from autopilot.vehicle import MVWT, VehicleParams
+from rhcflight.autopilot.vehicle import MVWT, VehicleParams
 
 from . import console_script, rerun_env
 

@@ -16,9 +16,9 @@ import json
 import sys
 from pathlib import Path
 
-from autopilot.factory import make_controller
-from autopilot.options import add_flight_options, positive_int, resolve_spec
-from autopilot.scenario import PAPER_RHC
+from rhcflight.autopilot.factory import make_controller
+from rhcflight.autopilot.options import add_flight_options, positive_int, resolve_spec
+from rhcflight.autopilot.scenario import PAPER_RHC
 
 from .harness import run_spec
 
@@ -65,7 +65,7 @@ def write_trace(log, path: Path) -> Path:
     """One CSV row per tick of ``log`` (:data:`TRACE_COLUMNS`), for pandas and spreadsheets."""
     import numpy as np
 
-    from autopilot.reference import tracking_error
+    from rhcflight.autopilot.reference import tracking_error
 
     err = np.array([np.linalg.norm(tracking_error(z, c, t)) for z, c, t in zip(log.Z, log.circles, log.t)])
     rows = np.column_stack([log.t, log.X[:, 0], log.X[:, 1], log.X[:, 2], log.Z[:, 0], log.Z[:, 1],

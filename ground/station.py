@@ -6,7 +6,7 @@ import json
 
 import zenoh
 
-from autopilot.bus import default_endpoints, keys, session_config
+from rhcflight.autopilot.bus import default_endpoints, keys, session_config
 
 __all__ = ["GroundStation", "CommandRejected", "NoReply"]
 

@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from autopilot.scenario import Scenario, ScenarioSpec
+from rhcflight.autopilot.scenario import Scenario, ScenarioSpec
 
 __all__ = ["sweep_states", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 

@@ -1,8 +1,8 @@
-"""``rhc-sitl`` / ``python -m sitl``: see :mod:`sitl.app`."""
+"""``rhc-sitl`` / ``python -m rhcflight.sitl``: see :mod:`rhcflight.sitl.app`."""
 
 import sys
 
-from sitl.app import main
+from rhcflight.sitl.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -25,12 +25,12 @@ import time
 
 import numpy as np
 
-from autopilot import link
-from autopilot.link import mavlink
-from autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
+from rhcflight.autopilot import link
+from rhcflight.autopilot.link import mavlink
+from rhcflight.autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
-from autopilot.scenario import PlantSettings
-from autopilot.summary import PlantStats, QuantileSketch, merge, summary_head
+from rhcflight.autopilot.scenario import PlantSettings
+from rhcflight.autopilot.summary import PlantStats, QuantileSketch, merge, summary_head
 
 from .plant import FanActuators, Plant
 

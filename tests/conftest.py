@@ -10,7 +10,7 @@ import inspect
 
 import pytest
 
-from ground.launch import Launcher, Process
+from rhcflight.ground.launch import Launcher, Process
 
 BIN = Path(sys.executable).parent
 

@@ -1,6 +1,6 @@
 """The autopilot's state admission rule, in-process: new, repeat, stale, restarted SITL."""
 
-from autopilot.admission import StateAdmission, Verdict
+from rhcflight.autopilot.admission import StateAdmission, Verdict
 
 
 def _flown(*usecs):

@@ -43,6 +43,7 @@ def _imports(name: str, path: Path, known: set[str]) -> tuple[set[str], set[str]
         else:
             continue
         for t in targets:
+            t = t.removeprefix("rhcflight.")  # installed as rhcflight.<package>: the folders' names here
             root = t.split(".")[0]
             if root in PACKAGES:
                 while t not in known and "." in t:

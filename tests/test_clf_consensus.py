@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from autopilot import consensus as cs
-from autopilot.clf import SontagController
-from autopilot.reference import linearize_polar, reference_circle
-from autopilot.synthesis import lqr
+from rhcflight.autopilot import consensus as cs
+from rhcflight.autopilot.clf import SontagController
+from rhcflight.autopilot.reference import linearize_polar, reference_circle
+from rhcflight.autopilot.synthesis import lqr
 
 
 def _linear_system():

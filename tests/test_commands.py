@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
-from autopilot.reference import reference_circle
+from rhcflight.autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
+from rhcflight.autopilot.reference import reference_circle
 
 CURRENT = reference_circle(2.0, 0.7, 0.0)
 
@@ -66,7 +66,7 @@ def test_arm_takes_no_fields():
 def test_the_ground_stations_default_endpoint_is_the_instances_or_none():
     import pytest
 
-    from autopilot.bus import default_endpoints
+    from rhcflight.autopilot.bus import default_endpoints
 
     assert default_endpoints(["0", "3"]) == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7450"]
     assert default_endpoints([]) == ["tcp/127.0.0.1:7447"]

@@ -2,7 +2,7 @@
 
 import json
 
-from ground.playback import entity_rows
+from rhcflight.ground.playback import entity_rows
 
 from .conftest import run_script
 

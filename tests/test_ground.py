@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from autopilot.telemetry import decode
-from ground.playback import blueprint_entities, entity_rows, trace_from_recording
-from ground.station import CommandRejected, GroundStation
+from rhcflight.autopilot.telemetry import decode
+from rhcflight.ground.playback import blueprint_entities, entity_rows, trace_from_recording
+from rhcflight.ground.station import CommandRejected, GroundStation
 
 from .conftest import BIN, last_json, run_script
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from autopilot.oracle import OpenLoopForces, OracleProblem
-from autopilot.scenario import example2
+from rhcflight.autopilot.oracle import OpenLoopForces, OracleProblem
+from rhcflight.autopilot.scenario import example2
 
 from .conftest import run_script, summary_of
 

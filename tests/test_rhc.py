@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from autopilot.reference import linearize_polar, reference_circle
-from autopilot.rhc import RecedingHorizonController, RhcTuning
-from autopilot.scenario import ControllerSettings, ScenarioSpec, example1, example2
-from autopilot.synthesis import lqr
-from ground.harness import fly, run_spec
+from rhcflight.autopilot.reference import linearize_polar, reference_circle
+from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
+from rhcflight.autopilot.scenario import ControllerSettings, ScenarioSpec, example1, example2
+from rhcflight.autopilot.synthesis import lqr
+from rhcflight.ground.harness import fly, run_spec
 
 CIRCLE = reference_circle(2.0, 0.7)
 TIGHT = RhcTuning(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, cold_iterations=8)
@@ -151,7 +151,7 @@ def test_clockwise_mirror_of_example2_costs_the_same():
     """The mirror image (xi < 0, beta mirrored) is the same flight: same cost, same convergence."""
     import math
 
-    from autopilot.scenario import Scenario
+    from rhcflight.autopilot.scenario import Scenario
 
     a, _, _ = run_spec(ScenarioSpec(example2()))
     c = reference_circle(2.0, -0.7)
@@ -230,7 +230,7 @@ def test_bad_rhc_schemes_are_refused(kw, message):
 
 def test_the_controllers_own_error_is_tracking_error():
     """The RHC computes e(t) without circle.state (per-tick cost); it must be tracking_error's."""
-    from autopilot.reference import tracking_error
+    from rhcflight.autopilot.reference import tracking_error
 
     rng = np.random.default_rng(7)
     ctl = RecedingHorizonController(CIRCLE, ControllerSettings())

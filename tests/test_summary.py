@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.scenario import ControllerSettings, example2
-from autopilot.summary import PlantStats, QuantileSketch, TrackingStats, plant_fields, tracking_errors, tracking_fields
-from ground.harness import fly
+from rhcflight.autopilot.scenario import ControllerSettings, example2
+from rhcflight.autopilot.summary import PlantStats, QuantileSketch, TrackingStats, plant_fields, tracking_errors, tracking_fields
+from rhcflight.ground.harness import fly
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from autopilot.reference import linearize_polar, reference_circle
-from autopilot.scenario import PAPER_Q, PAPER_R
-from autopilot.synthesis import NotOptimalError, dlqr, lqr, synthesize_cost, zoh
+from rhcflight.autopilot.reference import linearize_polar, reference_circle
+from rhcflight.autopilot.scenario import PAPER_Q, PAPER_R
+from rhcflight.autopilot.synthesis import NotOptimalError, dlqr, lqr, synthesize_cost, zoh
 
 K_PAPER = np.array([
     [1.684993, 1.335985, -2.742581, 1.598279, 2.455045, -0.951682],

@@ -8,10 +8,10 @@ import time
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
-from autopilot.reference import reference_circle
-from autopilot.telemetry import decode
-from ground.station import CommandRejected, GroundStation
+from rhcflight.autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
+from rhcflight.autopilot.reference import reference_circle
+from rhcflight.autopilot.telemetry import decode
+from rhcflight.ground.station import CommandRejected, GroundStation
 
 CURRENT = reference_circle(2.0, 0.7)
 json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(),

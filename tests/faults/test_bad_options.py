@@ -7,9 +7,9 @@ import random
 
 import pytest
 
-from autopilot.options import resolve_spec
-from autopilot.scenario_schema import parse_scenario_dict
-from ground.sim import build_parser
+from rhcflight.autopilot.options import resolve_spec
+from rhcflight.autopilot.scenario_schema import parse_scenario_dict
+from rhcflight.ground.sim import build_parser
 
 from ..conftest import run_script
 

@@ -40,8 +40,8 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
     import threading
     import time
 
-    from autopilot.telemetry import decode
-    from ground.station import GroundStation
+    from rhcflight.autopilot.telemetry import decode
+    from rhcflight.ground.station import GroundStation
 
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "35")
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", "35")
@@ -75,7 +75,7 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     import subprocess
     import time
 
-    from ground.playback import entity_rows
+    from rhcflight.ground.playback import entity_rows
 
     from ..conftest import BIN, last_json
 

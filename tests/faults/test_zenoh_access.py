@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from autopilot.bus import default_endpoint
-from ground.station import GroundStation, NoReply
+from rhcflight.autopilot.bus import default_endpoint
+from rhcflight.ground.station import GroundStation, NoReply
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "zenoh"
 
