@@ -77,10 +77,11 @@ def test_autopilot_killed_in_real_time_then_restarted(procs):
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "26",
                        "--instance", "6", "--json")
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6")
-    time.sleep(5.0)
+    sitl.wait_for("autopilot answered: real time starts", timeout=30)
+    time.sleep(2.0)  # fly a little under the first autopilot
     os.kill(ap.pid, signal.SIGKILL)
     ap.wait(timeout=10)
-    time.sleep(1.5)
+    sitl.wait_for("failsafe: no actuator controls", timeout=10)
     ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6", "--json")
     plant, track = finish_pair(procs, ap2, sitl)
     fs = plant["failsafes"]

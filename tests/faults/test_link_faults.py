@@ -55,9 +55,14 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
             time.sleep(0.05)
         os.kill(sitl.pid, signal.SIGKILL)
         sitl.wait(timeout=10)
-        time.sleep(4.5)  # 5 ticks to notice, then the 3 s plan, then zero
-        with lock:
-            tail = list(samples[-40:])
+        ap.wait_for("link lost: plan used up, commanding zero", timeout=20)  # 5 ticks, the 3 s plan, then zero
+        deadline = time.monotonic() + 5
+        while True:  # the zero-force sample is published right after the event
+            with lock:
+                tail = list(samples[-40:])
+            if tail[-1]["forces_n"] == [0.0, 0.0] or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         assert tail[-1]["mode"] == "open_loop" and tail[-1]["forces_n"] == [0.0, 0.0]
         assert any(s["mode"] == "open_loop" and s["forces_n"] != [0.0, 0.0] for s in samples)  # the plan first
     finally:
