@@ -50,6 +50,18 @@ class Procs:
         self.launcher.close()
 
 
+#: Vehicle instances handed out to the tests: each test's own, never reused in a run (instance 0
+#: is the user's default; the fleet test's launcher takes 0..N-1 by design).
+_INSTANCES = iter(range(1, 100))
+
+
+@pytest.fixture
+def new_instance():
+    """``new_instance()`` -> a vehicle instance no other test of this run has used (1..99); its
+    ports come from :mod:`rhcflight.autopilot.link` (``sim_port``, ``gcs_port``)."""
+    return lambda: next(_INSTANCES)
+
+
 @pytest.fixture
 def procs():
     ps = Procs()

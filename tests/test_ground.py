@@ -25,24 +25,25 @@ INVALID = [
 ]
 
 
-def test_circle_commands_over_zenoh(procs):
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "10")
-    procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40", "--instance", "10")
-    gs = GroundStation(vehicles=["10"])
+def test_circle_commands_over_zenoh(procs, new_instance):
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
+    procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40", "--instance", vid)
+    gs = GroundStation(vehicles=[vid])
     samples, lock = [], threading.Lock()
 
     def on_sample(_v, payload):
         with lock:
             samples.append(decode(payload))
 
-    sub = gs.subscribe("10", on_sample)
+    sub = gs.subscribe(vid, on_sample)
     try:
         deadline = time.monotonic() + 20
         while len(samples) < 20:
             assert time.monotonic() < deadline, "no telemetry"
             time.sleep(0.05)
-        assert gs.alive() == ["10"]
-        ack = gs.command("10", "circle", {"rho": 1.5, "xi": 0.7})
+        assert gs.alive() == [vid]
+        ack = gs.command(vid, "circle", {"rho": 1.5, "xi": 0.7})
         assert ack["rho"] == 1.5 and len(ack["trim_forces_n"]) == 2
         te = ack["effective_from_s"]
         time.sleep(0.5)
@@ -57,7 +58,7 @@ def test_circle_commands_over_zenoh(procs):
         # every invalid command: its reason, and the vehicle keeps flying the accepted circle
         for payload, reason in INVALID:
             with pytest.raises(CommandRejected) as exc:
-                gs.command("10", "circle", payload)
+                gs.command(vid, "circle", payload)
             assert reason in str(exc.value), (payload, str(exc.value))
         t_check = seen[-1]["t_s"]
         time.sleep(0.3)
@@ -66,13 +67,13 @@ def test_circle_commands_over_zenoh(procs):
         assert last["t_s"] > t_check and last["circle"]["rho"] == 1.5 and last["armed"]
         assert last["link"]["received"] > 20 and set(last["link"]) >= {"malformed", "stale", "duplicate"}
         with pytest.raises(CommandRejected, match="controller: Input should be 'rhc' or 'lqr'"):
-            gs.command("10", "controller", {"controller": "pid"})
+            gs.command(vid, "controller", {"controller": "pid"})
         # the command-line client, as another process
-        p = run_script("rhc-ground", "circle", "--rho", "0.5", "--xi", "0.7", "--vehicle", "10", timeout=60)
+        p = run_script("rhc-ground", "circle", "--rho", "0.5", "--xi", "0.7", "--vehicle", vid, timeout=60)
         assert p.returncode == 1 and "off the floor" in p.stderr
-        p = run_script("rhc-ground", "circle", "--rho", "1.8", "--xi", "0.6", "--vehicle", "10", timeout=60)
+        p = run_script("rhc-ground", "circle", "--rho", "1.8", "--xi", "0.6", "--vehicle", vid, timeout=60)
         assert p.returncode == 0 and json.loads(p.stdout)["rho"] == 1.8
-        p = run_script("rhc-ground", "status", "--vehicles", "10", timeout=60)
+        p = run_script("rhc-ground", "status", "--vehicles", vid, timeout=60)
         st = json.loads(p.stdout.strip().splitlines()[-1])
         assert p.returncode == 0 and st["alive"] and st["circle"]["rho"] == 1.8 and st["telemetry_age_s"] < 1.0
         assert ap.poll() is None  # nothing took the autopilot down
@@ -87,9 +88,10 @@ def test_no_vehicle_means_no_answer():
     assert p.returncode == 3 and "no vehicle '42' answered" in p.stderr
 
 
-def test_demo_flies_records_and_plots(tmp_path):
+def test_demo_flies_records_and_plots(tmp_path, new_instance):
+    vid = str(new_instance())
     out = tmp_path / "flight.rrd"
-    p = run_script("rhc-ground", "demo", "--out", str(out), "--instance", "11", "--json", timeout=600)
+    p = run_script("rhc-ground", "demo", "--out", str(out), "--instance", vid, "--json", timeout=600)
     assert p.returncode == 0, p.stderr
     s = last_json(p.stdout)
     assert s["scenario"] == "example2" and s["ticks"] == 2500
@@ -98,7 +100,7 @@ def test_demo_flies_records_and_plots(tmp_path):
     assert any("rejected as it must be" in e for e in s["events"])
     # the recording: one telemetry row per tick flown, the blueprint, rerun's own check
     rows = entity_rows(out)
-    for entity in ("/data/11/X", "/series/11/radius", "/floor/11/vehicle", "/floor/11/plan"):
+    for entity in (f"/data/{vid}/X", f"/series/{vid}/radius", f"/floor/{vid}/vehicle", f"/floor/{vid}/plan"):
         assert rows[entity] == s["ticks"], entity
     views = [e for e in blueprint_entities(out) if e.startswith("/view/")]
     assert len(views) >= 5

@@ -8,6 +8,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from rhcflight.autopilot.link import autopilot_sysid, gcs_port
+
 from .conftest import BIN, finish_pair, last_json, physical
 
 def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "example2"), tlog=None):
@@ -27,10 +29,10 @@ def collect(procs, ap, sitl):
     return last_json(out_s), last_json(out_a)
 
 
-def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path):
+def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path, new_instance):
     # two vehicles side by side (instances 1 and 2), the same scenario: the determinism check
-    a1, s1 = fly_pair(procs, 1, tlog=tmp_path / "v1.tlog")
-    a2, s2 = fly_pair(procs, 2)
+    a1, s1 = fly_pair(procs, new_instance(), tlog=tmp_path / "v1.tlog")
+    a2, s2 = fly_pair(procs, new_instance())
     plant1, track1 = collect(procs, a1, s1)
     plant2, track2 = collect(procs, a2, s2)
     ref = sim("--scenario", "example2")
@@ -50,19 +52,20 @@ def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_pa
     assert dump.stdout.count("ODOMETRY") >= 1500
 
 
-def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs):
-    a1, s1 = fly_pair(procs, 3, "--duration", "8", scenario=("--scenario", "example1"))
-    a2, s2 = fly_pair(procs, 4, "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
+def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs, new_instance):
+    a1, s1 = fly_pair(procs, new_instance(), "--duration", "8", scenario=("--scenario", "example1"))
+    a2, s2 = fly_pair(procs, new_instance(), "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
     plant1, _ = finish_pair(procs, a1, s1)
     plant2, _ = finish_pair(procs, a2, s2)
     assert plant2["link"]["dropped"] > 50
     assert physical(plant1) == physical(plant2)
 
 
-def test_realtime_flight_keeps_its_deadlines(procs):
-    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", "5", "--json")
+def test_realtime_flight_keeps_its_deadlines(procs, new_instance):
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", vid, "--json")
     sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
-                       "--instance", "5", "--json")
+                       "--instance", vid, "--json")
     plant, track = finish_pair(procs, ap, sitl)
     assert plant["ticks"] == 1000
     assert plant["radius_violation_m"] <= 1e-3 and plant["force_violation_n"] == 0.0
@@ -73,16 +76,17 @@ def test_realtime_flight_keeps_its_deadlines(procs):
     assert plant["failsafes"] == []
 
 
-def test_autopilot_killed_in_real_time_then_restarted(procs):
+def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
+    vid = str(new_instance())
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "26",
-                       "--instance", "6", "--json")
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6")
+                       "--instance", vid, "--json")
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
     sitl.wait_for("autopilot answered: real time starts", timeout=30)
     time.sleep(2.0)  # fly a little under the first autopilot
     os.kill(ap.pid, signal.SIGKILL)
     ap.wait(timeout=10)
     sitl.wait_for("failsafe: no actuator controls", timeout=10)
-    ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "6", "--json")
+    ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--json")
     plant, track = finish_pair(procs, ap2, sitl)
     fs = plant["failsafes"]
     assert len(fs) >= 1
@@ -94,8 +98,9 @@ def test_autopilot_killed_in_real_time_then_restarted(procs):
     assert track["final_error"] < 0.1  # tracking again
 
 
-def test_ground_station_sees_telemetry_and_arms(procs):
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14557", source_system=255, source_component=190)
+def test_ground_station_sees_telemetry_and_arms(procs, new_instance):
+    vid = str(new_instance())
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port(int(vid))}", source_system=255, source_component=190)
     texts = []
 
     def wait_for(pred, timeout=10.0):
@@ -112,8 +117,8 @@ def test_ground_station_sees_telemetry_and_arms(procs):
         pytest.fail("expected message never came")
 
     try:
-        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "7", "--start-disarmed")
-        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", "7")
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--start-disarmed")
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", vid)
         hb = wait_for(lambda m: m.get_type() == "HEARTBEAT")
         assert hb.get_srcSystem() == 8  # instance 7 -> system id 8
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -122,7 +127,7 @@ def test_ground_station_sees_telemetry_and_arms(procs):
         wait_for(lambda m: m.get_type() == "ATTITUDE")
         wait_for(lambda m: m.get_type() == "SYS_STATUS")
         for arm in (1, 0):
-            gcs.mav.command_long_send(8, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, 0, 0, 0, 0, 0)
+            gcs.mav.command_long_send(autopilot_sysid(int(vid)), 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm, 0, 0, 0, 0, 0, 0)
             ack = wait_for(lambda m: m.get_type() == "COMMAND_ACK")
             assert ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
             assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
@@ -130,7 +135,7 @@ def test_ground_station_sees_telemetry_and_arms(procs):
                      and bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == bool(arm))
         assert "armed" in texts and "disarmed" in texts
         # anything but arm/disarm is refused, with an ACK that says so
-        gcs.mav.command_long_send(8, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(autopilot_sysid(int(vid)), 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = wait_for(lambda m: m.get_type() == "COMMAND_ACK")
         assert ack.result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
     finally:
@@ -149,12 +154,13 @@ def test_bad_process_options_exit_2():
         assert message in p.stderr, (name, p.stderr)
 
 
-def test_sitl_restart_starts_a_new_flight_without_restarting_the_autopilot(procs):
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", "8", "--json")
-    first = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "8", "--duration", "4", "--json")
+def test_sitl_restart_starts_a_new_flight_without_restarting_the_autopilot(procs, new_instance):
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", vid, "--json")
+    first = procs.start("rhc-sitl", "--scenario", "example1", "--instance", vid, "--duration", "4", "--json")
     rc, out, err = procs.finish(first)
     assert rc == 0 and last_json(out)["ticks"] == 200, err
-    second = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "8", "--duration", "3", "--json")
+    second = procs.start("rhc-sitl", "--scenario", "example1", "--instance", vid, "--duration", "3", "--json")
     rc, out, err = procs.finish(second)
     assert rc == 0 and last_json(out)["ticks"] == 150, err
     ap.send_signal(signal.SIGTERM)

@@ -55,12 +55,13 @@ def _payloads(rng: random.Random, n: int) -> list[bytes]:
     return out
 
 
-def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs):
-    procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "34")
-    procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", "34")
-    gs = GroundStation(vehicles=["34"])
+def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs, new_instance):
+    vid = str(new_instance())
+    procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
+    procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", vid)
+    gs = GroundStation(vehicles=[vid])
     samples, lock = [], threading.Lock()
-    sub = gs.subscribe("34", lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
+    sub = gs.subscribe(vid, lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
     try:
         deadline = time.monotonic() + 20
         while not samples:
@@ -69,7 +70,7 @@ def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs):
         payloads = _payloads(random.Random(11), 10_000)
         rejected = 0
         for start in range(0, len(payloads), 250):  # 250 queries in flight at once
-            handlers = [gs.session.get("rhc/34/cmd/circle", payload=p, timeout=10.0)
+            handlers = [gs.session.get(f"rhc/{vid}/cmd/circle", payload=p, timeout=10.0)
                         for p in payloads[start:start + 250]]
             for h in handlers:
                 replies = list(h)
@@ -78,13 +79,13 @@ def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs):
                 assert reason.startswith("cmd/circle: ")
                 rejected += 1
         assert rejected == 10_000
-        status = gs.command("34", "status", b"")
+        status = gs.command(vid, "status", b"")
         assert status["circle"]["rho"] == 2.0  # still flying the circle it had
         t1 = samples[-1]["t_s"]
         time.sleep(0.3)
         assert samples[-1]["t_s"] > t1 and samples[-1]["circle"]["rho"] == 2.0
         with pytest.raises(CommandRejected, match="off the floor"):
-            gs.command("34", "circle", {"rho": 0.1, "xi": 0.7})
+            gs.command(vid, "circle", {"rho": 0.1, "xi": 0.7})
     finally:
         sub.undeclare()
         gs.close()

@@ -10,6 +10,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from rhcflight.autopilot.link import gcs_port, sim_port
 from ..conftest import last_json  # noqa: E402
 
 N_PER_PORT = 10_000
@@ -47,8 +48,8 @@ def _fuzz_datagrams(rng: random.Random, n: int, sysid: int) -> list[bytes]:
     return out
 
 
-def test_fuzzed_mavlink_ports_change_nothing(procs):
-    i = 33
+def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
+    i = new_instance()
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i), "--json",
                      "--no-zenoh")
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "25",
@@ -59,12 +60,12 @@ def test_fuzzed_mavlink_ports_change_nothing(procs):
     time.sleep(3.0)  # flying
     inj = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs.bind(("127.0.0.1", 14550 + i))  # the autopilot sends its telemetry here and reads replies
+    gcs.bind(("127.0.0.1", gcs_port(i)))  # the autopilot sends its telemetry here and reads replies
     gcs.setblocking(False)
     try:
         t0 = time.monotonic()
         for k, (a, b) in enumerate(zip(sim_data, gcs_data)):
-            inj.sendto(a, ("127.0.0.1", 4560 + i))  # the autopilot's sim port
+            inj.sendto(a, ("127.0.0.1", sim_port(i)))  # the autopilot's sim port
             try:
                 _, ap_gcs_addr = gcs.recvfrom(4096)
                 gcs.sendto(b, ap_gcs_addr)  # answer on the GCS link with garbage
@@ -93,12 +94,12 @@ def test_fuzzed_mavlink_ports_change_nothing(procs):
     assert c["invalid"] + c["stale"] >= N_PER_PORT // 6
 
 
-def test_fuzzed_sitl_port_changes_nothing(procs):
+def test_fuzzed_sitl_port_changes_nothing(procs, new_instance):
     """A fake autopilot answers each state with garbage, absurd controls and stale echoes, then
     the real answer: the SITL flies every tick with the real controls only, and counts the rest."""
-    i = 45
+    i = new_instance()
     srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    srv.bind(("127.0.0.1", 4560 + i))  # where the SITL sends its states
+    srv.bind(("127.0.0.1", sim_port(i)))  # where the SITL sends its states
     srv.settimeout(10.0)
     mav = mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=1)
     parser = mavlink.MAVLink(None)

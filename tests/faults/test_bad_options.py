@@ -113,10 +113,10 @@ def test_an_option_of_the_other_process_is_refused_by_name(script, argv, message
 
 
 @pytest.mark.parametrize("realtime", [False, True])
-def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime):
+def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime, new_instance):
     """An autopilot at 0.04 s against a SITL at 0.02 s (lockstep), or the other way (real time)."""
     mode = ["--realtime"] if realtime else []
-    i = "47" if realtime else "46"
+    i = str(new_instance())
     ap_tick, sitl_tick = ("0.02", "0.04") if realtime else ("0.04", "0.02")
     ap = procs.start("rhc-autopilot", "--instance", i, "--no-zenoh", "--tick", ap_tick, "--json", *mode)
     ap.wait_for("autopilot up")

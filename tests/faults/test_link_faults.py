@@ -14,9 +14,9 @@ def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realt
     return finish_pair(procs, ap, sitl)
 
 
-def test_lockstep_under_every_fault_flies_the_clean_flight(procs):
-    clean, clean_ap = _pair(procs, 30)
-    faulty, faulty_ap = _pair(procs, 31, "--loss", "0.1", "--delay", "0.002", "--jitter", "0.002",
+def test_lockstep_under_every_fault_flies_the_clean_flight(procs, new_instance):
+    clean, clean_ap = _pair(procs, new_instance())
+    faulty, faulty_ap = _pair(procs, new_instance(), "--loss", "0.1", "--delay", "0.002", "--jitter", "0.002",
                               "--duplicate", "0.1", "--reorder", "0.1", "--seed", "3")
     f = faulty["link"]
     assert f["dropped"] > 20 and f["duplicated"] > 20 and f["reordered"] > 20
@@ -27,15 +27,16 @@ def test_lockstep_under_every_fault_flies_the_clean_flight(procs):
     assert faulty_ap["link"]["duplicate"] + faulty_ap["link"]["stale"] > 10
 
 
-def test_realtime_example2_with_20_percent_loss_both_ways(procs):
-    plant, track = _pair(procs, 32, "--loss", "0.2", "--seed", "1", scenario="example2", duration="45",
+def test_realtime_example2_with_20_percent_loss_both_ways(procs, new_instance):
+    plant, track = _pair(procs, new_instance(), "--loss", "0.2", "--seed", "1", scenario="example2", duration="45",
                          realtime=True)
     assert plant["link"]["dropped"] > 0.15 * plant["link"]["sent"]
     assert plant["radius_violation_m"] <= 0.02
     assert track["converged_s"] is not None and track["converged_s"] <= 40.0
 
 
-def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
+def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs, new_instance):
+    vid = str(new_instance())
     import os
     import threading
     import time
@@ -43,11 +44,11 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
     from rhcflight.autopilot.telemetry import decode
     from rhcflight.ground.station import GroundStation
 
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "35")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", "35")
-    gs = GroundStation(vehicles=["35"])
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60", "--instance", vid)
+    gs = GroundStation(vehicles=[vid])
     samples, lock = [], threading.Lock()
-    sub = gs.subscribe("35", lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
+    sub = gs.subscribe(vid, lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
     try:
         deadline = time.monotonic() + 20
         while len(samples) < 100:
@@ -75,7 +76,8 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs):
     assert "link lost: plan used up, commanding zero" in err
 
 
-def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
+def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance):
+    vid = str(new_instance())
     import os
     import subprocess
     import time
@@ -84,10 +86,10 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
 
     from ..conftest import BIN, last_json
 
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "43", "--json")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "10", "--instance", "43",
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "10", "--instance", vid,
                        "--json")
-    first = procs.start("rhc-ground", "record", "--out", str(tmp_path / "a.rrd"), "--vehicle", "43")
+    first = procs.start("rhc-ground", "record", "--out", str(tmp_path / "a.rrd"), "--vehicle", vid)
     time.sleep(3.0)
     os.kill(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
@@ -96,15 +98,15 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     rp = subprocess.run([str(BIN / "rhc-ground"), "repair", str(tmp_path / "a.rrd.part")], capture_output=True,
                         text=True, timeout=120)
     assert rp.returncode == 0, rp.stderr
-    assert entity_rows(tmp_path / "a.rrd")["/data/43/X"] > 50  # ~3 s at 50 Hz, less the last flush
-    second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", "43")
+    assert entity_rows(tmp_path / "a.rrd")[f"/data/{vid}/X"] > 50  # ~3 s at 50 Hz, less the last flush
+    second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", vid)
     time.sleep(3.0)
     second.send_signal(signal.SIGTERM)
     rc, out, err = procs.finish(second)
     assert rc == 0, err
-    rows = last_json(out)["rows"]["43"]
+    rows = last_json(out)["rows"][vid]
     assert rows > 50
-    assert entity_rows(tmp_path / "b.rrd")["/data/43/X"] == rows  # complete, nothing lost after SIGTERM
+    assert entity_rows(tmp_path / "b.rrd")[f"/data/{vid}/X"] == rows  # complete, nothing lost after SIGTERM
     for name in ("a.rrd", "b.rrd"):
         verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(tmp_path / name)], capture_output=True,
                                 text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
@@ -114,15 +116,16 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path):
     assert plant["failsafes"] == [] and plant["ticks"] == 500  # the flight never noticed
 
 
-def test_solver_overrun_in_flight_is_counted_said_and_flown_by_the_fallback(procs, tmp_path):
+def test_solver_overrun_in_flight_is_counted_said_and_flown_by_the_fallback(procs, tmp_path, new_instance):
+    vid = str(new_instance())
     import subprocess
 
     from ..conftest import BIN
 
     tlog = tmp_path / "f.tlog"
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", "44", "--json", "--no-zenoh",
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", vid, "--json", "--no-zenoh",
                      "--time-budget", "0.000001", "--tlog", str(tlog))
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--instance", "44", "--duration", "3", "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--instance", vid, "--duration", "3", "--json")
     rc, out, err = procs.finish(sitl)
     assert rc == 0, err
     ap.send_signal(signal.SIGTERM)  # SIGTERM: a clean stop, the .tlog closed and readable

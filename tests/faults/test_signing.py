@@ -17,21 +17,23 @@ def _key(tmp_path, name="key", raw=None):
     return str(f)
 
 
-def test_signed_lockstep_flight_is_the_unsigned_flight(procs, tmp_path):
+def test_signed_lockstep_flight_is_the_unsigned_flight(procs, tmp_path, new_instance):
+    vid_a = str(new_instance())
+    vid_b = str(new_instance())
     key = _key(tmp_path)
-    plain = finish_pair(procs, procs.start("rhc-autopilot", "--instance", "36", "--json", "--no-zenoh"),
-                        procs.start("rhc-sitl", "--instance", "36", "--duration", "10", "--json"))
-    signed = finish_pair(procs, procs.start("rhc-autopilot", "--instance", "37", "--json", "--no-zenoh",
+    plain = finish_pair(procs, procs.start("rhc-autopilot", "--instance", vid_a, "--json", "--no-zenoh"),
+                        procs.start("rhc-sitl", "--instance", vid_a, "--duration", "10", "--json"))
+    signed = finish_pair(procs, procs.start("rhc-autopilot", "--instance", vid_b, "--json", "--no-zenoh",
                                             "--signing-key", key),
-                         procs.start("rhc-sitl", "--instance", "37", "--duration", "10", "--json",
+                         procs.start("rhc-sitl", "--instance", vid_b, "--duration", "10", "--json",
                                      "--signing-key", key))
     assert physical(signed[0]) == physical(plain[0]) and physical(signed[1]) == physical(plain[1])
     assert signed[0]["link"]["unsigned"] == 0 and signed[1]["link"]["unsigned"] == 0
 
 
-def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path):
+def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path, new_instance):
     key = _key(tmp_path)
-    i = 38
+    i = new_instance()
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i), "--json",
                      "--no-zenoh", "--signing-key", key)
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "12", "--instance", str(i),
@@ -56,20 +58,21 @@ def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path):
     assert plant["radius_violation_m"] == 0.0 and track["final_error"] < 0.3
 
 
-def test_gcs_commands_must_be_signed_when_required(procs, tmp_path):
+def test_gcs_commands_must_be_signed_when_required(procs, tmp_path, new_instance):
+    vid = str(new_instance())
     raw = os.urandom(32)
     key = _key(tmp_path, raw=raw.hex().encode())  # the hex form of a key works too
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14589", source_system=255, source_component=190)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{link.gcs_port(int(vid))}", source_system=255, source_component=190)
     try:
-        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", "39", "--no-zenoh",
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--no-zenoh",
                     "--signing-key", key, "--gcs-require-signing", "--start-disarmed")
-        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20", "--instance", "39",
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20", "--instance", vid,
                     "--signing-key", key)
         assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-        gcs.mav.command_long_send(40, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(link.autopilot_sysid(int(vid)), 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         assert gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3) is None  # unsigned: ignored
         gcs.setup_signing(raw, sign_outgoing=True, allow_unsigned_callback=lambda *_: True)
-        gcs.mav.command_long_send(40, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        gcs.mav.command_long_send(link.autopilot_sysid(int(vid)), 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
         assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
     finally:

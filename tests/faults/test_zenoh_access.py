@@ -12,8 +12,8 @@ from rhcflight.ground.station import GroundStation, NoReply
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "zenoh"
 
 
-def test_only_the_operator_commands_while_viewers_read_telemetry(procs):
-    i = 42
+def test_only_the_operator_commands_while_viewers_read_telemetry(procs, new_instance):
+    i = new_instance()
     ep = default_endpoint(i)
     procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i),
                 "--zenoh-config", str(CONFIG / "vehicle-acl.json5"), "--zenoh-listen", ep)
