@@ -17,6 +17,7 @@ at every integration step) as the last line of stdout.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import heapq
 import json
 import signal
@@ -29,10 +30,9 @@ from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 from rhcflight.autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
-from rhcflight.autopilot.scenario import PlantSettings
-from rhcflight.autopilot.summary import PlantStats, QuantileSketch, merge, summary_head
+from rhcflight.autopilot.summary import QuantileSketch, merge, summary_head
 
-from .plant import FanActuators, Plant
+from .simulator import Controls, LinkFaults, SitlConfig, Simulator, select_controls
 
 __all__ = ["main", "build_parser"]
 
@@ -138,42 +138,45 @@ class _Say:
         self.ep.send(self.ep.mav.statustext_encode(severity, text[:50].encode()))
 
 
-def run(args) -> int:
+def sitl_config(args) -> SitlConfig:
+    """The typed, checked configuration from the command line (ValueError names the option)."""
     spec = resolve_spec(args)
-    plant_kw = {k: v for k, v in (("inertia_scale", args.inertia_scale), ("friction_scale", args.friction_scale),
-                                  ("dt_int_s", args.dt_int)) if v is not None}
-    plant_settings = PlantSettings(**{**spec.plant.__dict__, **plant_kw})
-    if not (0.001 <= args.resend <= 5.0):
-        raise ValueError(f"--resend {args.resend} s must lie in [0.001, 5] s")
-    if args.disturbance < 0.0 or args.disturbance > 10.0:
-        raise ValueError(f"--disturbance {args.disturbance} N must lie in [0, 10] N")
-    for name in ("loss", "duplicate", "reorder"):
-        v = getattr(args, name)
-        if not (0.0 <= v < 1.0):
-            raise ValueError(f"--{name} {v} must lie in [0, 1)")
-    for name in ("delay", "jitter"):
-        v = getattr(args, name)
-        if not (0.0 <= v <= 1.0):
-            raise ValueError(f"--{name} {v} s must lie in [0, 1] s")
-    if args.link_timeout <= 0.0:
-        raise ValueError(f"--link-timeout {args.link_timeout} s must be > 0")
-    sc, st = spec.scenario, spec.settings
-    true_params = plant_settings.true_params(sc.params)
-    plant = Plant(true_params, sc.z0, plant_settings.dt_int_s)
-    fans = FanActuators(true_params, args.fan_lag)
-    tick = st.tick_s
-    plant.substeps(tick)  # raises unless the tick is a whole number of integration steps
-    n_ticks = int(round(sc.duration_s / tick))
-    rng = np.random.default_rng(args.seed)
+    plant = SitlConfig.plant_settings(spec, inertia_scale=args.inertia_scale, friction_scale=args.friction_scale,
+                                      dt_int_s=args.dt_int)
+    return SitlConfig(
+        spec=dataclasses.replace(spec, plant=plant), fan_lag_s=args.fan_lag, disturbance_n=args.disturbance,
+        seed=args.seed, resend_s=args.resend, link_timeout_s=args.link_timeout, realtime=args.realtime,
+        speed=args.speed, faults=LinkFaults(loss=args.loss, delay=args.delay, jitter=args.jitter,
+                                            duplicate=args.duplicate, reorder=args.reorder))
+
+
+def _controls(msgs, f_max: float) -> list[Controls]:
+    """The HIL_ACTUATOR_CONTROLS of a batch, each parsed (forces None when it is invalid)."""
+    out = []
+    for m in msgs:
+        if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+            continue
+        try:
+            forces, armed = link.forces_from_actuator(m, f_max)
+            out.append(Controls(m.time_usec, forces, armed))
+        except ValueError:
+            out.append(Controls(m.time_usec))
+    return out
+
+
+def run(args) -> int:
+    cfg = sitl_config(args)
+    sim = Simulator(cfg)
+    sc, st = cfg.spec.scenario, cfg.spec.settings
+    tick, n_ticks, f_max = cfg.tick_s, cfg.n_ticks, cfg.true_params.f_max
     i = args.instance
     ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
     ep.spin_s = args.spin
     if args.signing_key_bytes is not None:
         ep.setup_signing(args.signing_key_bytes, link_id=1)
-    faults = dict(loss=args.loss, delay=args.delay, jitter=args.jitter, duplicate=args.duplicate,
-                  reorder=args.reorder)
-    if any(faults.values()):
-        ep = _FaultyLink(ep, np.random.default_rng([args.seed, 1]), hold=tick / args.speed, **faults)
+    if cfg.faults.any:
+        ep = _FaultyLink(ep, np.random.default_rng([cfg.seed, 1]), hold=tick / cfg.speed,
+                         **dataclasses.asdict(cfg.faults))
     say = _Say(ep)
     stop = {"now": False}
 
@@ -183,9 +186,6 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    # the summary's plant fields, accumulated as the flight goes (constant memory in its length)
-    stats = PlantStats(true_params)
-    stats.add_states(plant.X)
     hb_next = 0.0
     last_rx_wall = time.monotonic()
     last_rx_sim = 0.0  # simulated time at which the newest controls arrived (real time)
@@ -193,115 +193,91 @@ def run(args) -> int:
     failsafes = []  # real time: when the fans were switched off, and how long after the last controls
     command, armed = np.zeros(2), False
     counters = ep.counters
-    k = 0
     wall0 = None
-    period = tick / args.speed
+    period = tick / cfg.speed
     next_wall = time.monotonic()
     send_at = 0.0
     first_sent = 0.0
     round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
     # Real time starts once the autopilot answers the first state: until then the SITL waits as
     # in lockstep, so a slow-starting autopilot does not find the vehicle already adrift.
-    waiting = args.realtime
-    say(f"sitl up: {'real time x%g' % args.speed if args.realtime else 'lockstep'}, {n_ticks} ticks")
-    while k < n_ticks and not stop["now"]:
-        t_usec = link.usec(k * tick)
+    waiting = cfg.realtime
+    say(f"sitl up: {'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'}, {n_ticks} ticks")
+    while not sim.done and not stop["now"]:
+        t_usec = link.usec(sim.t)
         now = time.monotonic()
         if now >= hb_next:
             ep.send(ep.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                             mavlink.MAV_STATE_ACTIVE))
             hb_next = now + 1.0
-        got = False
-        if not args.realtime or waiting:
+        if not cfg.realtime or waiting:
+            # lockstep (and real time's start-up handshake): the state until it is answered
             if now >= send_at:
-                ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+                ep.send(link.odometry_msg(ep.mav, t_usec, sim.plant.X))
                 first_sent = first_sent if send_at else now  # send_at == 0: first send of this tick
-                send_at = now + args.resend
+                send_at = now + cfg.resend_s
             msgs = ep.poll(min(send_at, hb_next) - time.monotonic())
         else:
-            ep.send(link.odometry_msg(ep.mav, t_usec, plant.X))
+            # real time: the state now, then every controls until the next tick is due
+            ep.send(link.odometry_msg(ep.mav, t_usec, sim.plant.X))
             first_sent = time.monotonic()
             msgs = []
             deadline = next_wall + period
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
-                    break
+            while (remaining := deadline - time.monotonic()) > 0.0:
                 batch = ep.poll(remaining)
                 if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_usec for m in batch):
                     round_trips.add(time.monotonic() - first_sent)
                 msgs += batch
             next_wall = deadline
-        newest = None  # (message, forces, armed) of the newest valid controls in this batch
-        for m in msgs:
-            if m.get_type() != "HIL_ACTUATOR_CONTROLS":
-                continue
-            if m.time_usec > t_usec:
-                counters.invalid += 1  # controls for a time not simulated yet: a confused peer
-                continue
-            if not args.realtime and m.time_usec < t_usec:
-                counters.duplicate += 1  # the answer to a resend, or a duplicate datagram
-                continue
-            try:  # validated before it can displace anything: a bad packet must not hide a good one
-                forces, arm_flag = link.forces_from_actuator(m, true_params.f_max)
-            except ValueError:
-                counters.invalid += 1
-                continue
-            if newest is not None and m.time_usec <= newest[0].time_usec:
-                counters.stale += 1
-            else:
-                newest = (m, forces, arm_flag)
-        if newest is not None:
-            newest, command, armed = newest
-            got = True
+        batch = _controls(msgs, f_max)
+        pick = select_controls(batch, t_usec, lockstep=not cfg.realtime)
+        counters.invalid += pick.invalid
+        counters.duplicate += pick.duplicate
+        counters.stale += pick.stale
+        got = pick.fly is not None
+        if got:
+            chosen = batch[pick.fly]
+            command, armed = chosen.forces, chosen.armed
             last_rx_wall = time.monotonic()
-            if newest.time_usec == t_usec and not args.realtime:  # lockstep round trip
+            if chosen.time_usec == t_usec and not cfg.realtime:  # lockstep round trip
                 round_trips.add(last_rx_wall - first_sent)
             if waiting:
                 waiting = False
                 next_wall = time.monotonic()
                 say("autopilot answered: real time starts")
-            last_rx_sim = k * tick
+            last_rx_sim = sim.t
             if failsafe:
                 failsafe = False
-                failsafes[-1]["until_s"] = round(k * tick, 6)
+                failsafes[-1]["until_s"] = round(sim.t, 6)
                 say("actuator controls back: fans on")
-        if args.realtime and not waiting:
-            if (k * tick - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
+        if cfg.realtime and not waiting:
+            if (sim.t - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
                 failsafe = True
-                failsafes.append({"t_s": round(k * tick, 6), "after_s": round(k * tick - last_rx_sim, 6)})
+                failsafes.append({"t_s": round(sim.t, 6), "after_s": round(sim.t - last_rx_sim, 6)})
                 say(f"failsafe: no actuator controls for {ACTUATOR_TIMEOUT_S:g} s: fans off",
                     mavlink.MAV_SEVERITY_CRITICAL)
-            step = True
-        else:
-            step = got
-            if not got and time.monotonic() - last_rx_wall > args.link_timeout:
-                say(f"no controls for {args.link_timeout:g} s of wall time: giving up", mavlink.MAV_SEVERITY_CRITICAL)
+        elif not got:
+            if time.monotonic() - last_rx_wall > cfg.link_timeout_s:
+                say(f"no controls for {cfg.link_timeout_s:g} s of wall time: giving up", mavlink.MAV_SEVERITY_CRITICAL)
                 break
-        if not step:
-            continue
+            continue  # lockstep: time advances only with the answer
         if wall0 is None:
             wall0 = time.monotonic()
-        cmd = np.zeros(2) if (failsafe or not armed) else command
-        applied = fans.update(cmd, tick)
-        dist = rng.normal(0.0, args.disturbance, 2) if args.disturbance > 0.0 else (0.0, 0.0)
-        stats.add_forces(applied)
-        stats.add_states(plant.advance(applied, tick, dist))
-        k += 1
+        sim.step(command, fans_on=armed and not failsafe)
         send_at = 0.0  # lockstep: the next state goes out at once
     wall = time.monotonic() - wall0 if wall0 is not None else 0.0
     summary = merge(
-        summary_head(sc, st, k, controller=False),
-        stats.fields(),
+        summary_head(sc, st, sim.k, controller=False),
+        sim.stats.fields(),
         {"wall_s": wall, "link": {**counters.as_dict(), **getattr(ep, "faults", {})},
-         "mode": "realtime" if args.realtime else "lockstep", "failsafes": failsafes,
+         "mode": "realtime" if cfg.realtime else "lockstep", "failsafes": failsafes,
          "round_trip_ms": round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
     )
-    say(f"sitl done: {k} ticks")
+    say(f"sitl done: {sim.k} ticks")
     ep.close()
     if args.json:
         print(json.dumps(summary), flush=True)
-    return 0 if k == n_ticks or stop["now"] else 3
+    return 0 if sim.done or stop["now"] else 3
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,191 @@
+"""The SITL's pure core: its typed configuration, one tick of the simulated vehicle, and which of
+the received actuator controls it flies. No sockets, no clock: ``sitl.app`` wires them to the
+MAVLink link and the wall clock, and the unit tests drive them directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from rhcflight.autopilot.scenario import PlantSettings, ScenarioSpec
+from rhcflight.autopilot.summary import PlantStats
+from rhcflight.autopilot.vehicle import VehicleParams
+
+from .plant import FanActuators, Plant
+
+__all__ = ["LinkFaults", "SitlConfig", "Simulator", "Controls", "Selection", "select_controls"]
+
+
+def _in(name: str, v: float, lo: float, hi: float, unit: str = "", *, open_hi: bool = False) -> float:
+    ok = math.isfinite(v) and lo <= v and (v < hi if open_hi else v <= hi)
+    if not ok:
+        raise ValueError(f"--{name} {v:g}{unit} must lie in [{lo:g}, {hi:g}{')' if open_hi else ']'}{unit}")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Seeded faults on the sim link, both ways: fractions of datagrams and wall-clock delays (s)."""
+
+    loss: float = 0.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate", "reorder"):
+            _in(name, getattr(self, name), 0.0, 1.0, open_hi=True)
+        for name in ("delay", "jitter"):
+            _in(name, getattr(self, name), 0.0, 1.0, " s")
+
+    @property
+    def any(self) -> bool:
+        return any((self.loss, self.delay, self.jitter, self.duplicate, self.reorder))
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """Everything ``rhc-sitl`` runs with, checked once (each bad value names the option and its limit).
+
+    Attributes
+    ----------
+    spec : ScenarioSpec
+        The scenario (initial state, duration), the tick, and the true plant.
+    fan_lag_s, disturbance_n : float
+        Fan time constant (s) and the std of the seeded random force on the body (N, new each tick).
+    seed : int
+    resend_s, link_timeout_s : float
+        Lockstep resend period and the give-up time without controls (wall s).
+    realtime : bool
+    speed : float
+        Real-time factor.
+    faults : LinkFaults
+    """
+
+    spec: ScenarioSpec
+    fan_lag_s: float = 0.0
+    disturbance_n: float = 0.0
+    seed: int = 0
+    resend_s: float = 0.02
+    link_timeout_s: float = 60.0
+    realtime: bool = False
+    speed: float = 1.0
+    faults: LinkFaults = field(default_factory=LinkFaults)
+
+    def __post_init__(self) -> None:
+        _in("resend", self.resend_s, 0.001, 5.0, " s")
+        _in("disturbance", self.disturbance_n, 0.0, 10.0, " N")
+        _in("fan-lag", self.fan_lag_s, 0.0, 5.0, " s")
+        if not (math.isfinite(self.link_timeout_s) and self.link_timeout_s > 0.0):
+            raise ValueError(f"--link-timeout {self.link_timeout_s:g} s must be > 0")
+        tick, dt = self.spec.settings.tick_s, self.spec.plant.dt_int_s
+        n = tick / dt
+        if abs(n - round(n)) > 1e-6 or round(n) < 1:
+            raise ValueError(f"--tick {tick:g} s must be a whole number (>= 1) of integration steps of {dt:g} s")
+
+    @property
+    def tick_s(self) -> float:
+        return self.spec.settings.tick_s
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.spec.scenario.duration_s / self.tick_s))
+
+    @property
+    def true_params(self) -> VehicleParams:
+        return self.spec.plant.true_params(self.spec.scenario.params)
+
+    @staticmethod
+    def plant_settings(spec: ScenarioSpec, **overrides) -> PlantSettings:
+        """The spec's plant with the given fields (not None) replaced."""
+        return PlantSettings(**{**spec.plant.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+class Simulator:
+    """The true vehicle behind its fans, one tick at a time; the plant part of the summary as it goes.
+
+    ``step(command, fans_on)`` holds the command (zero when ``fans_on`` is False) for one tick with
+    the seeded disturbance, and accumulates the plant fields at every integration step.
+    """
+
+    def __init__(self, cfg: SitlConfig):
+        p = cfg.true_params
+        sc = cfg.spec.scenario
+        self.cfg = cfg
+        self.plant = Plant(p, sc.z0, cfg.spec.plant.dt_int_s)
+        self.fans = FanActuators(p, cfg.fan_lag_s)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.stats = PlantStats(p)
+        self.stats.add_states(self.plant.X)
+        self.k = 0  # ticks flown
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the current state, s."""
+        return self.k * self.cfg.tick_s
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.cfg.n_ticks
+
+    def step(self, command, fans_on: bool) -> np.ndarray:
+        """One tick; returns the forces the fans applied (N)."""
+        tick = self.cfg.tick_s
+        applied = self.fans.update(command if fans_on else np.zeros(2), tick)
+        d = self.cfg.disturbance_n
+        dist = self.rng.normal(0.0, d, 2) if d > 0.0 else (0.0, 0.0)
+        self.stats.add_forces(applied)
+        self.stats.add_states(self.plant.advance(applied, tick, dist))
+        self.k += 1
+        return applied
+
+
+@dataclass(frozen=True)
+class Controls:
+    """One received HIL_ACTUATOR_CONTROLS: its ``time_usec`` and, if it was valid, its forces and arm flag."""
+
+    time_usec: int
+    forces: np.ndarray | None = None
+    armed: bool = False
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which controls of a batch to fly (index or None) and what to count of the others."""
+
+    fly: int | None
+    invalid: int = 0
+    duplicate: int = 0
+    stale: int = 0
+
+
+def select_controls(batch: Sequence[Controls], t_usec: int, lockstep: bool) -> Selection:
+    """The controls the SITL flies for its state ``t_usec``, and how to count every other one.
+
+    - controls for a time not simulated yet are invalid (a confused peer);
+    - in lockstep only the answer to the current state counts; an older one is the answer to a
+      resend, or a duplicate datagram;
+    - an invalid one (its forces unparsable) is counted before it can displace anything;
+    - of the rest, the newest is flown (the first of equals) and every other one is stale.
+    """
+    invalid = duplicate = stale = 0
+    fly = None
+    for i, c in enumerate(batch):
+        if c.time_usec > t_usec:
+            invalid += 1
+        elif lockstep and c.time_usec < t_usec:
+            duplicate += 1
+        elif c.forces is None:
+            invalid += 1
+        elif fly is not None and c.time_usec <= batch[fly].time_usec:
+            stale += 1
+        else:
+            if fly is not None:
+                stale += 1
+            fly = i
+    return Selection(fly=fly, invalid=invalid, duplicate=duplicate, stale=stale)

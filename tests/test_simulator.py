@@ -1,0 +1,59 @@
+"""The SITL's pure core in-process: its config, one tick of the vehicle, which controls it flies."""
+
+import numpy as np
+import pytest
+
+from rhcflight.autopilot.scenario import ScenarioSpec, example2
+from rhcflight.ground.harness import fly
+from rhcflight.autopilot.scenario import ControllerSettings
+from rhcflight.sitl.simulator import Controls, LinkFaults, SitlConfig, Simulator, select_controls
+
+F = np.array([1.0, 2.0])
+
+
+def test_lockstep_flies_the_answer_to_the_current_state_only():
+    batch = [Controls(20_000, F), Controls(40_000, F), Controls(60_000, F), Controls(40_000)]
+    assert select_controls(batch, 40_000, lockstep=True).__dict__ == {"fly": 1, "invalid": 2, "duplicate": 1,
+                                                                       "stale": 0}
+
+
+def test_real_time_flies_the_newest_and_counts_the_others_stale():
+    batch = [Controls(20_000, F), Controls(40_000, F), Controls(0, F), Controls(40_000, F), Controls(30_000)]
+    s = select_controls(batch, 40_000, lockstep=False)
+    assert (s.fly, s.invalid, s.duplicate, s.stale) == (1, 1, 0, 3)  # every one counted once
+    assert select_controls([], 0, lockstep=False).fly is None
+
+
+def test_the_simulator_flies_as_the_harness_does():
+    """Simulator.step with the harness's LQR commands gives the harness's plant fields exactly."""
+    sc = example2()
+    st = ControllerSettings(controller="lqr")
+    log = fly(sc, st)
+    sim = Simulator(SitlConfig(ScenarioSpec(sc, st)))
+    for k in range(len(log.t)):
+        np.testing.assert_array_equal(sim.plant.X, log.X[k])
+        sim.step(log.forces_raw[k], fans_on=True)
+    assert sim.done and sim.k == 1500
+    from rhcflight.autopilot.summary import plant_fields
+
+    assert sim.stats.fields() == plant_fields(log.X_steps, log.forces_applied, sc.params)
+
+
+def test_fans_off_is_zero_force():
+    sim = Simulator(SitlConfig(ScenarioSpec(example2())))
+    assert list(sim.step([3.0, 3.0], fans_on=False)) == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(resend_s=0.0), r"--resend 0 s must lie in \[0.001, 5\] s"),
+    (dict(disturbance_n=11.0), r"--disturbance 11 N must lie in \[0, 10\] N"),
+    (dict(link_timeout_s=0.0), "--link-timeout 0 s must be > 0"),
+    (dict(faults=None), None),
+])
+def test_bad_configs_name_the_option_and_the_limit(kw, message):
+    if message is None:
+        with pytest.raises(ValueError, match=r"--loss 1 must lie in \[0, 1\)"):
+            LinkFaults(loss=1.0)
+        return
+    with pytest.raises(ValueError, match=message):
+        SitlConfig(ScenarioSpec(example2()), **kw)
