@@ -30,7 +30,7 @@ def collect(procs, ap, sitl):
 
 
 def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path, new_instance):
-    # two vehicles side by side (instances 1 and 2), the same scenario: the determinism check
+    # two vehicles side by side (two instances), the same scenario: the determinism check
     a1, s1 = fly_pair(procs, new_instance(), tlog=tmp_path / "v1.tlog")
     a2, s2 = fly_pair(procs, new_instance())
     plant1, track1 = collect(procs, a1, s1)
@@ -120,7 +120,7 @@ def test_ground_station_sees_telemetry_and_arms(procs, new_instance):
         procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--start-disarmed")
         procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "15", "--instance", vid)
         hb = wait_for(lambda m: m.get_type() == "HEARTBEAT")
-        assert hb.get_srcSystem() == 8  # instance 7 -> system id 8
+        assert hb.get_srcSystem() == autopilot_sysid(int(vid))  # instance i -> system id i + 1
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         pos = wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED")
         assert abs((pos.x ** 2 + pos.y ** 2) ** 0.5 - 3.0) < 0.5  # Example 1 starts at r = 3 m
