@@ -50,8 +50,9 @@ STALE_TICKS = 5
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
 #: Real time: the SITL's tick is known from the smallest spacing of this many states (a lost state
-#: doubles one spacing); in lockstep the first spacing is the tick.
-TICK_SPACINGS = 10
+#: doubles one spacing: even at 50% loss, all 20 are that wide with probability ~1e-6); in lockstep
+#: the first spacing is the tick.
+TICK_SPACINGS = 20
 
 
 class TickMismatch(ValueError):
