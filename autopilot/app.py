@@ -39,7 +39,6 @@ from .telemetry import encode, telemetry_sample
 from .link import mavlink
 from .options import (add_flight_options, add_process_options, check_process_options, finite_float, peak_rss_mb,
                       resolve_spec)
-from .reference import tracking_error
 from .summary import QuantileSketch, TrackingStats, merge, summary_head
 from .vehicle import cartesian_to_polar, fan_forces
 
@@ -333,8 +332,7 @@ class Autopilot:
         self.last_usec, self.last_answer, self.last_out = tu, answer, out
         self.admission.flown(tu)
         self.last_state_t, self.last_X, self.last_Z = t, X, Z
-        self.rec.add(t, tracking_error(Z, self.circle, t), out.forces if self.armed else np.zeros(2),
-                     self.circle.trim_forces, compute, int(out.qp_failed))
+        self.rec.add_tick(t, Z, out.forces if self.armed else (0.0, 0.0), self.circle, compute, out.qp_failed)
         if self.wall_first is None:
             self.wall_first = wall_now
         self.wall_last = wall_now

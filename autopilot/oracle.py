@@ -46,7 +46,7 @@ from .prediction import rk4_rollout
 from .reference import ReferenceCircle
 from .vehicle import VehicleParams
 
-__all__ = ["OracleProblem", "OracleSolution", "solve_window", "OpenLoopForces"]
+__all__ = ["OracleProblem", "OracleSolution", "solve_window", "OpenLoopForces", "polar_rates_casadi"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -138,6 +138,27 @@ def _branches(problem: OracleProblem, Z: np.ndarray, Zr: np.ndarray) -> np.ndarr
     return np.round((Z[:-1, 1:3] - Zr[:-1, 1:3]) / _TWO_PI)
 
 
+def polar_rates_casadi(z, u, p: VehicleParams):
+    """Eq. 17 on CasADi symbols (or numbers), written as
+    :func:`rhcflight.autopilot.vehicle.polar_rates_and_jacobian` writes it (tested equal)."""
+    import casadi as ca
+
+    r, b, th, rd, bd, thd = (z[i] for i in range(6))
+    F = u[0] + u[1]
+    return ca.vertcat(rd, bd, thd,
+                      r * bd ** 2 + (-p.eta * rd + F * ca.cos(th - b)) / p.m,
+                      (-p.eta * r * bd + F * ca.sin(th - b)) / (p.m * r) - 2.0 * rd * bd / r,
+                      (-p.psi * thd + (u[0] - u[1]) * p.r_J) / p.J)
+
+
+def _reference_casadi(c: ReferenceCircle, t, m):
+    """``Z_r(t)`` (eq. 19) with ``beta`` and ``theta`` on the branches ``m = (m_beta, m_theta)``."""
+    import casadi as ca
+
+    return ca.vertcat(c.rho, c.xi * t + c.beta0 + _TWO_PI * m[0], c.xi * t + c.theta0 + _TWO_PI * m[1],
+                      0.0, c.xi, c.xi)
+
+
 def _build(problem: OracleProblem):
     """The NLP as a CasADi ``nlpsol`` with the branch integers ``m`` as parameters."""
     import casadi as ca
@@ -149,18 +170,11 @@ def _build(problem: OracleProblem):
 
     z, u, t, m = ca.SX.sym("z", 6), ca.SX.sym("u", 2), ca.SX.sym("t"), ca.SX.sym("m", 2)
 
-    def f(z, u):  # eq. 17, as autopilot.vehicle.polar_rates_and_jacobian writes it
-        r, b, th, rd, bd, thd = (z[i] for i in range(6))
-        F = u[0] + u[1]
-        return ca.vertcat(rd, bd, thd,
-                          r * bd ** 2 + (-p.eta * rd + F * ca.cos(th - b)) / p.m,
-                          (-p.eta * r * bd + F * ca.sin(th - b)) / (p.m * r) - 2.0 * rd * bd / r,
-                          (-p.psi * thd + (u[0] - u[1]) * p.r_J) / p.J)
+    def f(z, u):
+        return polar_rates_casadi(z, u, p)
 
     def running(z, u, t):
-        zr = ca.vertcat(c.rho, c.xi * t + c.beta0 + _TWO_PI * m[0], c.xi * t + c.theta0 + _TWO_PI * m[1],
-                        0.0, c.xi, c.xi)
-        e, v = z - zr, u - Ur
+        e, v = z - _reference_casadi(c, t, m), u - Ur
         return ca.mtimes([e.T, Q, e]) + ca.mtimes([v.T, R, v])
 
     k1, q1 = f(z, u), running(z, u, t)
@@ -178,9 +192,7 @@ def _build(problem: OracleProblem):
     g = ca.vertcat(ca.vec(Zv[:, 1:] - Znext), ca.vec(Zv[0, 1:]))
     J = ca.sum2(q)
     if problem.terminal is not None:
-        zr_n = ca.vertcat(c.rho, c.xi * h * n + c.beta0 + _TWO_PI * M[0, n - 1],
-                          c.xi * h * n + c.theta0 + _TWO_PI * M[1, n - 1], 0.0, c.xi, c.xi)
-        e_n = Zv[:, n] - zr_n
+        e_n = Zv[:, n] - _reference_casadi(c, h * n, M[:, n - 1])
         J = J + ca.mtimes([e_n.T, ca.DM(np.asarray(problem.terminal)), e_n])
     x = ca.vertcat(ca.vec(Zv), ca.vec(Uv))
     solver = ca.nlpsol("oracle", "ipopt", {"x": x, "f": J, "g": g, "p": ca.vec(M)},

@@ -132,7 +132,6 @@ class RecedingHorizonController:
         self._u_prev: np.ndarray | None = None
         self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
         self._plan_slack = 0.0
-        self._update_s = settings.update_s
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._r_floor = 0.5 * circle.params.r_min
         self._build_pattern()
@@ -353,8 +352,7 @@ class RecedingHorizonController:
         """``e(t)``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch of the last one."""
         # tracking_error(Z, circle, t), without building the reference through circle.state
         e = Z - (self._ref0 + t * self._rate_dir)
-        e[1:3] -= _TWO_PI * np.floor((e[1:3] + np.pi) * _INV_TWO_PI)  # to [-pi, pi)
-        e[1:3][e[1:3] == -np.pi] = np.pi  # (-pi, pi], tracking_error's convention
+        e[1:3] = wrap_angle(e[1:3])
         if self.settings.angle_cost == "continuous" and self._e_prev is not None:
             # The unwrapped error of a continuous flight: angles move far less than pi per tick.
             e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
@@ -363,9 +361,10 @@ class RecedingHorizonController:
 
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""
-        if self._update_s is None or self._plan_t0 is None:
+        update_s = self.settings.update_s
+        if update_s is None or self._plan_t0 is None:
             return None
-        if self._replan or t - self._plan_t0 >= self._update_s - 1e-9:
+        if self._replan or t - self._plan_t0 >= update_s - 1e-9:
             self._replan = False
             return None
         k = int(np.floor((t - self._plan_t0) / self.h + 1e-9))
@@ -401,7 +400,7 @@ class RecedingHorizonController:
         # Force continuity: the new plan starts with the force applied when the update comes.
         u_fixed = self._u_prev if (self.settings.force_continuity and self._u_prev is not None) else None
         ltv = self.settings.model == "ltv"
-        if ltv and self._update_s is not None:
+        if ltv and self.settings.update_s is not None:
             planned = self._converge(Z, e0, Zr0, Ubar, u_fixed)
         else:
             iterations = self.tuning.cold_iterations if (ltv and self._plan_Z is None) else 1
@@ -455,13 +454,17 @@ class RecedingHorizonController:
         if self.settings.angle_cost == "wrapped":
             d[..., 1:3] = wrap_angle(d[..., 1:3])
         v = Us - self._Ur
-        tn, p = self.tuning, self.params
-        r = Zs[..., 1:, 0]
-        s = np.maximum(0.0, np.maximum(p.r_min + tn.radius_margin - r, r - p.r_max + tn.radius_margin))
+        tn = self.tuning
+        s = self._floor_excess(Zs[..., 1:, 0])
         return (np.einsum("...ki,i,...ki->...", d[..., :-1, :], np.diag(self.Qd), d[..., :-1, :])
                 + np.einsum("...ki,ij,...kj->...", v, self.Rd, v)
                 + np.einsum("...i,ij,...j->...", d[..., -1, :], self.P_T, d[..., -1, :])
                 + (tn.slack_weight * s + tn.slack_quadratic * s * s).sum(axis=-1))
+
+    def _floor_excess(self, r: np.ndarray) -> np.ndarray:
+        """How far predicted radii ``r`` lie outside the tightened floor, m (the QP's slack)."""
+        p, margin = self.params, self.tuning.radius_margin
+        return np.maximum(0.0, np.maximum(p.r_min + margin - r, r - p.r_max + margin))
 
     def _converge(self, Z, e0, Zr0, Ubar, u_fixed):
         """A new plan by SQP iterated to convergence, globalized for the long open-loop stretch.
@@ -480,16 +483,13 @@ class RecedingHorizonController:
             planned = self._descend(Z, e0, Zr0, U0, u_fixed)
             if isinstance(planned, str):
                 return planned
-            if best is None or planned[3] < best[3]:
+            if best is None or planned[2] < best[2]:
                 best = planned
-        Zbar, Ubar, _, _ = best
-        r = Zbar[1:, 0]
-        p, tn = self.params, self.tuning
-        slack = float(max(0.0, (p.r_min + tn.radius_margin - r).max(), (r - p.r_max + tn.radius_margin).max()))
-        return Zbar, Ubar, slack
+        Zbar, Ubar, _ = best
+        return Zbar, Ubar, float(self._floor_excess(Zbar[1:, 0]).max())
 
     def _descend(self, Z, e0, Zr0, Ubar, u_fixed):
-        """Line-searched SQP from the forces ``Ubar``: ``(Zplan, Uplan, slack, J)`` or OSQP's status."""
+        """Line-searched SQP from the forces ``Ubar``: ``(Zplan, Uplan, J)`` or OSQP's status."""
         Ubar = np.array(Ubar, dtype=float)
         if u_fixed is not None:
             Ubar[0] = u_fixed
@@ -511,7 +511,7 @@ class RecedingHorizonController:
             Zbar, Ubar, J = Ztry[i], Utry[i], float(Jtry[i])
             if moved <= self.tuning.sqp_tol:
                 break
-        return Zbar, Ubar, 0.0, J
+        return Zbar, Ubar, J
 
     def _branches(self, Zr0: np.ndarray, Zbar: np.ndarray):
         """The reference at the nodes on the angle branches of :attr:`settings.angle_cost`.

@@ -154,20 +154,52 @@ class TrackingStats:
     compute percentiles from a :class:`QuantileSketch`.
     """
 
+    #: Ticks :meth:`add_tick` buffers before it accumulates them in one vectorized chunk.
+    CHUNK = 512
+
     def __init__(self, Q, R, tick_s: float, f_max: float):
-        self.set_weights(Q, R)
+        self.Q, self.R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
         self.tick_s, self.f_max = tick_s, f_max
-        self.ticks = 0
+        self._ticks = 0
         self.cost = 0.0
         self.saturated = 0
-        self.final_error = math.nan
-        self._from: float | None = None  # time since which |e| < tol, if it is now
-        self._above = True  # no tick yet counts as "not converged"
+        self._final_error = math.nan
+        self._from: float | None = None  # time since which |e| < tol (None: not below it now)
         self.compute = QuantileSketch()
         self.qp_failures = 0
+        # add_tick's bounded buffer: a few array writes per tick on the control loop's path,
+        # the arithmetic once per chunk
+        self._bt = np.empty(self.CHUNK)
+        self._bZ = np.empty((self.CHUNK, 6))
+        self._bU = np.empty((self.CHUNK, 2))
+        self._bc = np.empty(self.CHUNK)
+        self._bcircles: list = []
 
     def set_weights(self, Q, R) -> None:
+        """New cost weights from the next tick on (the ticks buffered so far keep the old ones)."""
+        self._flush()
         self.Q, self.R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)
+
+    def add_tick(self, t: float, Z, forces_raw, circle: ReferenceCircle, compute_s: float,
+                 qp_failed: bool = False) -> None:
+        """One tick: polar state ``Z`` at ``t`` against ``circle``, the raw command, compute (s)."""
+        i = len(self._bcircles)
+        self._bt[i], self._bZ[i], self._bU[i], self._bc[i] = t, Z, forces_raw, compute_s
+        self._bcircles.append(circle)
+        self.qp_failures += int(qp_failed)
+        if i + 1 == self.CHUNK:
+            self._flush()
+
+    def _flush(self) -> None:
+        n = len(self._bcircles)
+        if n:
+            E, trims = tracking_errors(self._bZ[:n], self._bcircles, self._bt[:n])
+            self._bcircles = []
+            self.add(self._bt[:n], E, self._bU[:n], trims, self._bc[:n])
+
+    @property
+    def ticks(self) -> int:
+        return self._ticks + len(self._bcircles)
 
     def add(self, t, E, forces_raw, trims, compute_s, qp_failures: int = 0) -> None:
         """Ticks at times ``t`` with wrapped errors ``E``, raw commands and trims (N), compute (s)."""
@@ -185,20 +217,20 @@ class TrackingStats:
         above = np.nonzero(err >= CONVERGED_TOL)[0]
         if above.size:
             j = int(above[-1])
-            self._above = j == t.size - 1
-            self._from = None if self._above else float(t[j + 1])
-        elif self._above:
-            self._above, self._from = False, float(t[0])
-        self.final_error = float(err[-1])
-        self.ticks += t.size
+            self._from = float(t[j + 1]) if j + 1 < t.size else None
+        elif self._from is None:
+            self._from = float(t[0])
+        self._final_error = float(err[-1])
+        self._ticks += t.size
         self.compute.add(compute_s)
         self.qp_failures += int(qp_failures)
 
     def fields(self, deadline_misses: int = 0) -> dict:
+        self._flush()
         return {
             "raw_saturation_s": float(self.saturated * self.tick_s),
-            "converged_s": None if self._above else self._from,
-            "final_error": self.final_error,
+            "converged_s": self._from,
+            "final_error": self._final_error,
             "cost": self.cost,
             "compute_ms": self.compute.stats_ms(),
             "qp_failures": self.qp_failures,
@@ -225,11 +257,18 @@ def plant_fields(X_steps, forces_applied, p: VehicleParams) -> dict:
 def tracking_errors(Z_ticks, circles: list, t_ticks) -> tuple[np.ndarray, np.ndarray]:
     """``(E, trims)``: wrapped errors and trim forces at each tick (one circle per tick)."""
     Z = np.asarray(Z_ticks, dtype=float).reshape(-1, 6)
+    t = np.asarray(t_ticks, dtype=float)
     E = np.empty_like(Z)
     trims = np.empty((len(Z), 2))
-    for k, c in enumerate(circles):  # one entry per tick; circles change rarely
-        E[k] = tracking_error(Z[k], c, t_ticks[k])
-        trims[k] = c.trim_forces
+    a = 0
+    while a < len(circles):  # one entry per tick; circles change rarely: one vector op per run
+        c = circles[a]
+        b = a + 1
+        while b < len(circles) and circles[b] is c:
+            b += 1
+        E[a:b] = tracking_error(Z[a:b], c, t[a:b])
+        trims[a:b] = c.trim_forces
+        a = b
     return E, trims
 
 

@@ -65,9 +65,9 @@ def write_trace(log, path: Path) -> Path:
     """One CSV row per tick of ``log`` (:data:`TRACE_COLUMNS`), for pandas and spreadsheets."""
     import numpy as np
 
-    from rhcflight.autopilot.reference import tracking_error
+    from rhcflight.autopilot.summary import tracking_errors
 
-    err = np.array([np.linalg.norm(tracking_error(z, c, t)) for z, c, t in zip(log.Z, log.circles, log.t)])
+    err = np.linalg.norm(tracking_errors(log.Z, log.circles, log.t)[0], axis=1)  # the summary's |e|
     rows = np.column_stack([log.t, log.X[:, 0], log.X[:, 1], log.X[:, 2], log.Z[:, 0], log.Z[:, 1],
                             log.forces_applied, err])
     path.parent.mkdir(parents=True, exist_ok=True)

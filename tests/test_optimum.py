@@ -39,3 +39,16 @@ def test_open_loop_forces_hold_each_step():
     assert list(ol.step(5.0, None).forces) == [3.0, 4.0]  # the last held
     with pytest.raises(ValueError, match="cannot change its reference"):
         ol.set_reference(example2().circle)
+
+
+def test_the_oracles_eq17_is_the_controllers():
+    """The NLP's dynamics (CasADi) and the RHC's (numpy) are one equation: equal at random points."""
+    from rhcflight.autopilot.oracle import polar_rates_casadi
+    from rhcflight.autopilot.vehicle import MVWT, polar_dynamics
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        z = np.r_[rng.uniform(0.5, 3.0), rng.uniform(-7, 7, 2), rng.normal(0, 1, 3)]
+        u = rng.uniform(0, 5, 2)
+        np.testing.assert_allclose(np.asarray(polar_rates_casadi(z, u, MVWT)).ravel(), polar_dynamics(z, u, MVWT),
+                                   rtol=1e-13, atol=1e-13)

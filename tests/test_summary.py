@@ -21,10 +21,16 @@ def test_tick_by_tick_equals_the_whole_flight(flight):
     Q, R = st.Q, st.R
     whole = tracking_fields(log.t, log.Z, log.forces_raw, log.circles, Q, R, st.tick_s, log.compute_s)
     stats = TrackingStats(Q, R, st.tick_s, 5.0)
+    for k in range(len(log.t)):  # the autopilot's path: one tick at a time, chunks of CHUNK inside
+        stats.add_tick(log.t[k], log.Z[k], log.forces_raw[k], log.circles[k], log.compute_s[k])
+    assert stats.ticks == len(log.t) > 2 * TrackingStats.CHUNK
+    one = stats.fields()
+    # and the chunk API fed one tick at a time
+    single = TrackingStats(Q, R, st.tick_s, 5.0)
     E, trims = tracking_errors(log.Z, log.circles, log.t)
     for k in range(len(log.t)):
-        stats.add(log.t[k:k + 1], E[k], log.forces_raw[k], trims[k], log.compute_s[k])
-    one = stats.fields()
+        single.add(log.t[k:k + 1], E[k], log.forces_raw[k], trims[k], log.compute_s[k])
+    assert single.fields()["cost"] == pytest.approx(whole["cost"], rel=1e-12)
     for key in ("raw_saturation_s", "converged_s", "final_error"):
         assert one[key] == whole[key], key
     assert one["cost"] == pytest.approx(whole["cost"], rel=1e-12)
