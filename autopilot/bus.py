@@ -22,12 +22,13 @@ from pathlib import Path
 
 import zenoh
 
+from .commands import COMMANDS
+
 __all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "default_endpoints", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
 
 ZENOH_PORT_BASE = 7447
 #: The port of ``rhc-ground router`` (a Zenoh session in router mode), below the vehicles' ports.
 ROUTER_PORT = 7446
-COMMANDS = ("circle", "arm", "disarm", "controller")
 
 
 @dataclass(frozen=True)

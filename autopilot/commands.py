@@ -21,7 +21,11 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from .reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
 
-__all__ = ["CommandError", "parse_circle", "parse_controller", "parse_empty", "circle_reply", "MAX_PAYLOAD"]
+__all__ = ["CommandError", "CommandHandler", "parse_circle", "parse_controller", "parse_empty", "circle_reply",
+           "COMMANDS", "MAX_PAYLOAD"]
+
+#: The commands, ``rhc/<id>/cmd/<name>`` (and the query ``rhc/<id>/status``).
+COMMANDS = ("circle", "arm", "disarm", "controller")
 
 #: Largest command payload accepted, bytes.
 MAX_PAYLOAD = 4096
@@ -108,3 +112,52 @@ def circle_reply(c: ReferenceCircle, t_effective: float) -> dict:
     fs, fp = c.trim_forces
     return {"rho": c.rho, "xi": c.xi, "beta0": c.beta0, "theta0": c.theta0, "alpha0": c.alpha0,
             "trim_forces_n": [fs, fp], "effective_from_s": t_effective}
+
+
+class CommandHandler:
+    """The ground-station commands applied to a flight: validated, applied from the next tick on,
+    each answered once (the Zenoh shell replies with what :meth:`handle` returns).
+
+    Parameters
+    ----------
+    tick : ControllerTick
+        The flight the commands change (:mod:`rhcflight.autopilot.tick`).
+    vehicle : str
+        This vehicle's id, reported by ``status``.
+    """
+
+    def __init__(self, tick, vehicle: str):
+        self.tick, self.vehicle = tick, vehicle
+        self.counts = {"accepted": 0, "rejected": 0}
+
+    def handle(self, name: str, payload: bytes | None) -> tuple[bool, dict | str]:
+        """``(True, reply body)`` for an accepted command, ``(False, reason)`` for a rejected one
+        (which changed nothing). ``status`` is a query: answered, not counted."""
+        tick = self.tick
+        try:
+            if name == "circle":
+                t_next = tick.t_next
+                new = parse_circle(payload, tick.circle, t_next)
+                tick.set_circle(new)
+                tick.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
+                body = circle_reply(new, t_next)
+            elif name == "controller":
+                controller, model = parse_controller(payload)
+                tick.set_controller(controller, model)
+                body = {"controller": tick.settings.controller, "model": tick.settings.model}
+            elif name in ("arm", "disarm"):
+                parse_empty(payload, f"cmd/{name}")
+                tick.set_armed(name == "arm")
+                body = {"armed": tick.armed}
+            elif name == "status":
+                return True, {"vehicle": self.vehicle, **tick.status()}
+            else:
+                raise CommandError(f"cmd/{name}: unknown command; the commands are {', '.join(COMMANDS)} and status")
+        except CommandError as exc:
+            self.counts["rejected"] += 1
+            return False, str(exc)
+        except Exception as exc:  # a command must never take the autopilot down
+            self.counts["rejected"] += 1
+            return False, f"cmd/{name}: internal error: {exc}"
+        self.counts["accepted"] += 1
+        return True, body

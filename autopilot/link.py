@@ -46,6 +46,11 @@ __all__ = [
     "state_from_odometry",
     "actuator_msg",
     "forces_from_actuator",
+    "heartbeat_msg",
+    "sys_status_msg",
+    "position_msgs",
+    "statustext_msg",
+    "command_ack_msg",
     "usec",
     "read_signing_key",
 ]
@@ -145,6 +150,43 @@ def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
         raise ValueError(f"HIL_ACTUATOR_CONTROLS fan controls ({fs}, {fp}) outside [-{MAX_CONTROL}, {MAX_CONTROL}]")
     armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     return np.array([fs * f_max, fp * f_max]), armed  # normalized -> N
+
+
+def heartbeat_msg(mav, armed: bool):
+    """HEARTBEAT: a ground rover (the floor vehicle), generic autopilot, auto mode; armed flag."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    if armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+    return mav.heartbeat_encode(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, base, 0, state)
+
+
+def sys_status_msg(mav):
+    """SYS_STATUS: motor outputs present, enabled and healthy; no battery, no load figure."""
+    present = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    return mav.sys_status_encode(present, present, present, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
+
+
+def position_msgs(mav, time_usec: int, X) -> list:
+    """LOCAL_POSITION_NED and ATTITUDE of the Cartesian state ``X``.
+
+    The paper's ``(x, y, theta)`` is LOCAL_NED ``(x, y, z = 0)`` and yaw, as on the sim link;
+    ``time_boot_ms`` is the simulated time in ms (wrapping at 2**32 as MAVLink's uint32).
+    """
+    t_ms = int(time_usec / 1000) & 0xFFFFFFFF
+    x, y, th, xd, yd, thd = (float(v) for v in X)
+    return [mav.local_position_ned_encode(t_ms, x, y, 0.0, xd, yd, 0.0),
+            mav.attitude_encode(t_ms, 0.0, 0.0, th, 0.0, 0.0, thd)]
+
+
+def statustext_msg(mav, severity: int, text: str):
+    """STATUSTEXT: the text cut to MAVLink's 50 bytes."""
+    return mav.statustext_encode(severity, text.encode()[:50])
+
+
+def command_ack_msg(mav, cmd, result: int):
+    """COMMAND_ACK answering the COMMAND_LONG ``cmd`` (to its sender)."""
+    return mav.command_ack_encode(cmd.command, result, 0, 0, cmd.get_srcSystem(), cmd.get_srcComponent())
 
 
 def read_signing_key(path: str) -> bytes:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import heapq
 import json
 import signal
 import sys
@@ -32,12 +31,10 @@ from rhcflight.autopilot.options import (add_flight_options, add_process_options
                                peak_rss_mb, resolve_spec)
 from rhcflight.autopilot.summary import QuantileSketch, merge, summary_head
 
-from .simulator import Controls, LinkFaults, SitlConfig, Simulator, select_controls
+from .faults import FaultyLink
+from .simulator import ACTUATOR_TIMEOUT_S, ActuatorFailsafe, Controls, LinkFaults, SitlConfig, Simulator, select_controls
 
-__all__ = ["main", "build_parser"]
-
-#: Real-time failsafe: fans off after this much simulated time without actuator controls.
-ACTUATOR_TIMEOUT_S = 0.2
+__all__ = ["main", "build_parser", "SitlProcess"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,68 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="give up after this many wall seconds without controls (default 60)")
     ap.add_argument("--json", action="store_true", help="print the plant part of the summary as JSON")
     return ap
-
-
-class _FaultyLink:
-    """Fault injection on the sim link, both ways, seeded: loss, delay + jitter, duplication,
-    reordering (a reordered datagram is held back by an extra ``2 * jitter + tick``)."""
-
-    def __init__(self, ep: link.Endpoint, rng: np.random.Generator, *, loss=0.0, delay=0.0, jitter=0.0,
-                 duplicate=0.0, reorder=0.0, hold=0.02):
-        self._ep, self._rng = ep, rng
-        self._loss, self._delay, self._jitter = loss, delay, jitter
-        self._dup, self._reorder, self._hold = duplicate, reorder, hold
-        self.mav, self.counters = ep.mav, ep.counters
-        self.faults = {"dropped": 0, "duplicated": 0, "reordered": 0}
-        self._out: list = []  # heap of (due, seq, bytes)
-        self._in: list = []  # heap of (due, seq, message)
-        self._seq = 0
-
-    def _schedule(self, heap, item) -> None:
-        """Copies of ``item`` into ``heap`` with their faults (none if it is lost)."""
-        r = self._rng
-        if r.random() < self._loss:
-            self.faults["dropped"] += 1
-            return
-        copies = 2 if r.random() < self._dup else 1
-        self.faults["duplicated"] += copies - 1
-        now = time.monotonic()
-        for _ in range(copies):
-            due = now + self._delay + self._jitter * r.random()
-            if r.random() < self._reorder:
-                due += 2.0 * self._jitter + self._hold
-                self.faults["reordered"] += 1
-            self._seq += 1
-            heapq.heappush(heap, (due, self._seq, item))
-
-    def _due(self, heap) -> list:
-        now, out = time.monotonic(), []
-        while heap and heap[0][0] <= now:
-            out.append(heapq.heappop(heap)[2])
-        return out
-
-    def send(self, msg) -> None:
-        buf = msg.pack(self.mav)  # packed now: the sequence number is the sender's
-        self._schedule(self._out, buf)
-        for b in self._due(self._out):
-            self._ep.send_bytes(b)
-
-    def poll(self, timeout: float) -> list:
-        end = time.monotonic() + max(0.0, timeout)
-        while True:
-            for b in self._due(self._out):
-                self._ep.send_bytes(b)
-            ready = self._due(self._in)
-            if ready:
-                return ready
-            nxt = min([end] + [h[0][0] for h in (self._out, self._in) if h])
-            for m in self._ep.poll(max(0.0, nxt - time.monotonic())):
-                self._schedule(self._in, m)
-            if time.monotonic() >= end and not (self._in and self._in[0][0] <= end):
-                return self._due(self._in)
-
-    def close(self) -> None:
-        self._ep.close()
 
 
 class _Say:
@@ -164,20 +99,134 @@ def _controls(msgs, f_max: float) -> list[Controls]:
     return out
 
 
+class SitlProcess:
+    """The shell around the :class:`Simulator`: the sim link (faults and signing on it), events,
+    and the two loops, which only move bytes and time."""
+
+    def __init__(self, cfg: SitlConfig, *, instance: int = 0, spin_s: float = 0.0, signing_key: bytes | None = None):
+        self.cfg = cfg
+        self.sim = Simulator(cfg)
+        self.f_max = cfg.true_params.f_max
+        ep = link.connect(link.sim_port(instance), sysid=link.autopilot_sysid(instance), compid=link.SITL_COMPID)
+        ep.spin_s = spin_s
+        if signing_key is not None:
+            ep.setup_signing(signing_key, link_id=1)
+        if cfg.faults.any:
+            ep = FaultyLink(ep, cfg.faults, np.random.default_rng([cfg.seed, 1]), hold=cfg.tick_s / cfg.speed)
+        self.ep = ep
+        self.say = _Say(ep)
+        self.command, self.armed = np.zeros(2), False
+        self.failsafe = ActuatorFailsafe(ACTUATOR_TIMEOUT_S)
+        self.round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
+        self.wall0 = None
+        self._hb_next = 0.0
+        self._last_rx_wall = time.monotonic()
+
+    def _heartbeat(self, now: float) -> None:
+        if now >= self._hb_next:
+            self.ep.send(self.ep.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                      mavlink.MAV_STATE_ACTIVE))
+            self._hb_next = now + 1.0
+
+    def _send_state(self) -> None:
+        self.ep.send(link.odometry_msg(self.ep.mav, link.usec(self.sim.t), self.sim.plant.X))
+
+    def _apply(self, msgs, t_usec: int, *, lockstep: bool) -> Controls | None:
+        """The controls of a batch to fly for the state ``t_usec`` (each other one counted once)."""
+        batch = _controls(msgs, self.f_max)
+        pick = select_controls(batch, t_usec, lockstep=lockstep)
+        c = self.ep.counters
+        c.invalid += pick.invalid
+        c.duplicate += pick.duplicate
+        c.stale += pick.stale
+        if pick.fly is None:
+            return None
+        chosen = batch[pick.fly]
+        self.command, self.armed = chosen.forces, chosen.armed
+        self._last_rx_wall = time.monotonic()
+        return chosen
+
+    def _step(self) -> None:
+        if self.wall0 is None:
+            self.wall0 = time.monotonic()
+        self.sim.step(self.command, fans_on=self.armed and not self.failsafe.active)
+
+    def _await_answer(self, stop, *, lockstep: bool) -> bool:
+        """The current state, re-sent every ``resend`` s until controls answer it (True), the link
+        stays silent ``link_timeout`` s, or a stop (False)."""
+        t_usec = link.usec(self.sim.t)
+        first_sent = send_at = 0.0
+        while not stop["now"]:
+            now = time.monotonic()
+            self._heartbeat(now)
+            if now >= send_at:
+                self._send_state()
+                first_sent = first_sent or now
+                send_at = now + self.cfg.resend_s
+            chosen = self._apply(self.ep.poll(min(send_at, self._hb_next) - time.monotonic()), t_usec,
+                                 lockstep=lockstep)
+            if chosen is not None:
+                if lockstep and chosen.time_usec == t_usec:
+                    self.round_trips.add(self._last_rx_wall - first_sent)
+                return True
+            if time.monotonic() - self._last_rx_wall > self.cfg.link_timeout_s:
+                self.say(f"no controls for {self.cfg.link_timeout_s:g} s of wall time: giving up",
+                         mavlink.MAV_SEVERITY_CRITICAL)
+                return False
+        return False
+
+    def run_lockstep(self, stop) -> None:
+        """Time advances one tick only when the controls echoing the current state arrive."""
+        while not self.sim.done and self._await_answer(stop, lockstep=True):
+            self._step()
+
+    def run_realtime(self, stop) -> None:
+        """One tick per ``tick / speed`` wall seconds with the newest controls, the actuator
+        failsafe on simulated time. It starts once the autopilot answers the first state (until
+        then the SITL waits as in lockstep, so a slow-starting autopilot does not find the vehicle
+        already adrift)."""
+        if not self._await_answer(stop, lockstep=False):
+            return
+        self.say("autopilot answered: real time starts")
+        self.failsafe.controls(self.sim.t)
+        self._step()
+        period = self.cfg.tick_s / self.cfg.speed
+        next_wall = time.monotonic()
+        while not self.sim.done and not stop["now"]:
+            t_usec = link.usec(self.sim.t)
+            self._heartbeat(time.monotonic())
+            self._send_state()  # the state now, then every controls until the next tick is due
+            first_sent = time.monotonic()
+            msgs = []
+            deadline = next_wall + period
+            while (remaining := deadline - time.monotonic()) > 0.0:
+                batch = self.ep.poll(remaining)
+                if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_usec for m in batch):
+                    self.round_trips.add(time.monotonic() - first_sent)
+                msgs += batch
+            next_wall = deadline
+            if self._apply(msgs, t_usec, lockstep=False) is not None and self.failsafe.controls(self.sim.t):
+                self.say("actuator controls back: fans on")
+            if self.failsafe.check(self.sim.t):
+                self.say(f"failsafe: no actuator controls for {ACTUATOR_TIMEOUT_S:g} s: fans off",
+                         mavlink.MAV_SEVERITY_CRITICAL)
+            self._step()
+
+    def summary(self) -> dict:
+        cfg, sim = self.cfg, self.sim
+        wall = time.monotonic() - self.wall0 if self.wall0 is not None else 0.0
+        return merge(
+            summary_head(cfg.spec.scenario, cfg.spec.settings, sim.k, controller=False),
+            sim.stats.fields(),
+            {"wall_s": wall, "link": {**self.ep.counters.as_dict(), **getattr(self.ep, "faults", {})},
+             "mode": "realtime" if cfg.realtime else "lockstep", "failsafes": self.failsafe.episodes,
+             "round_trip_ms": self.round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
+        )
+
+
 def run(args) -> int:
     cfg = sitl_config(args)
-    sim = Simulator(cfg)
-    sc, st = cfg.spec.scenario, cfg.spec.settings
-    tick, n_ticks, f_max = cfg.tick_s, cfg.n_ticks, cfg.true_params.f_max
-    i = args.instance
-    ep = link.connect(link.sim_port(i), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID)
-    ep.spin_s = args.spin
-    if args.signing_key_bytes is not None:
-        ep.setup_signing(args.signing_key_bytes, link_id=1)
-    if cfg.faults.any:
-        ep = _FaultyLink(ep, np.random.default_rng([cfg.seed, 1]), hold=tick / cfg.speed,
-                         **dataclasses.asdict(cfg.faults))
-    say = _Say(ep)
+    proc = SitlProcess(cfg, instance=args.instance, spin_s=args.spin, signing_key=args.signing_key_bytes)
     stop = {"now": False}
 
     def _stop(signum, frame):
@@ -185,99 +234,14 @@ def run(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-
-    hb_next = 0.0
-    last_rx_wall = time.monotonic()
-    last_rx_sim = 0.0  # simulated time at which the newest controls arrived (real time)
-    failsafe = False
-    failsafes = []  # real time: when the fans were switched off, and how long after the last controls
-    command, armed = np.zeros(2), False
-    counters = ep.counters
-    wall0 = None
-    period = tick / cfg.speed
-    next_wall = time.monotonic()
-    send_at = 0.0
-    first_sent = 0.0
-    round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
-    # Real time starts once the autopilot answers the first state: until then the SITL waits as
-    # in lockstep, so a slow-starting autopilot does not find the vehicle already adrift.
-    waiting = cfg.realtime
-    say(f"sitl up: {'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'}, {n_ticks} ticks")
-    while not sim.done and not stop["now"]:
-        t_usec = link.usec(sim.t)
-        now = time.monotonic()
-        if now >= hb_next:
-            ep.send(ep.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                            mavlink.MAV_STATE_ACTIVE))
-            hb_next = now + 1.0
-        if not cfg.realtime or waiting:
-            # lockstep (and real time's start-up handshake): the state until it is answered
-            if now >= send_at:
-                ep.send(link.odometry_msg(ep.mav, t_usec, sim.plant.X))
-                first_sent = first_sent if send_at else now  # send_at == 0: first send of this tick
-                send_at = now + cfg.resend_s
-            msgs = ep.poll(min(send_at, hb_next) - time.monotonic())
-        else:
-            # real time: the state now, then every controls until the next tick is due
-            ep.send(link.odometry_msg(ep.mav, t_usec, sim.plant.X))
-            first_sent = time.monotonic()
-            msgs = []
-            deadline = next_wall + period
-            while (remaining := deadline - time.monotonic()) > 0.0:
-                batch = ep.poll(remaining)
-                if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_usec for m in batch):
-                    round_trips.add(time.monotonic() - first_sent)
-                msgs += batch
-            next_wall = deadline
-        batch = _controls(msgs, f_max)
-        pick = select_controls(batch, t_usec, lockstep=not cfg.realtime)
-        counters.invalid += pick.invalid
-        counters.duplicate += pick.duplicate
-        counters.stale += pick.stale
-        got = pick.fly is not None
-        if got:
-            chosen = batch[pick.fly]
-            command, armed = chosen.forces, chosen.armed
-            last_rx_wall = time.monotonic()
-            if chosen.time_usec == t_usec and not cfg.realtime:  # lockstep round trip
-                round_trips.add(last_rx_wall - first_sent)
-            if waiting:
-                waiting = False
-                next_wall = time.monotonic()
-                say("autopilot answered: real time starts")
-            last_rx_sim = sim.t
-            if failsafe:
-                failsafe = False
-                failsafes[-1]["until_s"] = round(sim.t, 6)
-                say("actuator controls back: fans on")
-        if cfg.realtime and not waiting:
-            if (sim.t - last_rx_sim) >= ACTUATOR_TIMEOUT_S - 1e-9 and not failsafe:
-                failsafe = True
-                failsafes.append({"t_s": round(sim.t, 6), "after_s": round(sim.t - last_rx_sim, 6)})
-                say(f"failsafe: no actuator controls for {ACTUATOR_TIMEOUT_S:g} s: fans off",
-                    mavlink.MAV_SEVERITY_CRITICAL)
-        elif not got:
-            if time.monotonic() - last_rx_wall > cfg.link_timeout_s:
-                say(f"no controls for {cfg.link_timeout_s:g} s of wall time: giving up", mavlink.MAV_SEVERITY_CRITICAL)
-                break
-            continue  # lockstep: time advances only with the answer
-        if wall0 is None:
-            wall0 = time.monotonic()
-        sim.step(command, fans_on=armed and not failsafe)
-        send_at = 0.0  # lockstep: the next state goes out at once
-    wall = time.monotonic() - wall0 if wall0 is not None else 0.0
-    summary = merge(
-        summary_head(sc, st, sim.k, controller=False),
-        sim.stats.fields(),
-        {"wall_s": wall, "link": {**counters.as_dict(), **getattr(ep, "faults", {})},
-         "mode": "realtime" if cfg.realtime else "lockstep", "failsafes": failsafes,
-         "round_trip_ms": round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
-    )
-    say(f"sitl done: {sim.k} ticks")
-    ep.close()
+    proc.say(f"sitl up: {'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'}, {cfg.n_ticks} ticks")
+    (proc.run_realtime if cfg.realtime else proc.run_lockstep)(stop)
+    summary = proc.summary()
+    proc.say(f"sitl done: {proc.sim.k} ticks")
+    proc.ep.close()
     if args.json:
         print(json.dumps(summary), flush=True)
-    return 0 if sim.done or stop["now"] else 3
+    return 0 if proc.sim.done or stop["now"] else 3
 
 
 def main(argv=None) -> int:

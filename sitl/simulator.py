@@ -17,7 +17,11 @@ from rhcflight.autopilot.vehicle import VehicleParams
 
 from .plant import FanActuators, Plant
 
-__all__ = ["LinkFaults", "SitlConfig", "Simulator", "Controls", "Selection", "select_controls"]
+__all__ = ["LinkFaults", "SitlConfig", "Simulator", "Controls", "Selection", "select_controls", "ActuatorFailsafe",
+           "ACTUATOR_TIMEOUT_S"]
+
+#: Real-time failsafe: fans off after this much simulated time without actuator controls.
+ACTUATOR_TIMEOUT_S = 0.2
 
 
 def _in(name: str, v: float, lo: float, hi: float, unit: str = "", *, open_hi: bool = False) -> float:
@@ -189,3 +193,33 @@ def select_controls(batch: Sequence[Controls], t_usec: int, lockstep: bool) -> S
                 stale += 1
             fly = i
     return Selection(fly=fly, invalid=invalid, duplicate=duplicate, stale=stale)
+
+
+class ActuatorFailsafe:
+    """Real time: the fans go off after ``timeout_s`` of simulated time without actuator
+    controls, and back on with the next ones. Each episode is kept for the summary
+    (``{"t_s", "after_s", "until_s"}``).
+    """
+
+    def __init__(self, timeout_s: float = ACTUATOR_TIMEOUT_S):
+        self.timeout_s = timeout_s
+        self.active = False
+        self.episodes: list[dict] = []
+        self._last_rx_t = 0.0
+
+    def controls(self, t: float) -> bool:
+        """Controls arrived at simulated time ``t``; True if that ends a failsafe."""
+        self._last_rx_t = t
+        if not self.active:
+            return False
+        self.active = False
+        self.episodes[-1]["until_s"] = round(t, 6)
+        return True
+
+    def check(self, t: float) -> bool:
+        """True if the failsafe trips at ``t`` (once per episode)."""
+        if self.active or (t - self._last_rx_t) < self.timeout_s - 1e-9:
+            return False
+        self.active = True
+        self.episodes.append({"t_s": round(t, 6), "after_s": round(t - self._last_rx_t, 6)})
+        return True

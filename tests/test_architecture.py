@@ -12,12 +12,14 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
-PURE = ("vehicle", "reference", "synthesis", "prediction", "control", "rhc", "factory", "admission", "scenario",
+PURE = ("vehicle", "reference", "synthesis", "prediction", "control", "rhc", "factory", "admission", "config", "tick", "scenario",
         "scenario_schema", "summary", "commands", "telemetry", "clf", "consensus", "oracle")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
 #: What the SITL may not import: the plant never sees the controller.
 CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
-                                                 "consensus", "oracle", "app")}
+                                                 "consensus", "oracle", "tick", "gcs", "app")}
+#: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
+SITL_PURE = ("plant", "simulator")
 
 
 def _modules() -> dict[str, Path]:
@@ -103,9 +105,10 @@ def test_imports_go_one_way():
             assert not ours & CONTROLLER_MODULES, (m, ours & CONTROLLER_MODULES)
 
 
-@pytest.mark.parametrize("module", PURE)
+@pytest.mark.parametrize("module", [f"autopilot.{m}" for m in PURE] + [f"sitl.{m}" for m in SITL_PURE])
 def test_the_pure_modules_do_no_io_and_read_no_clock(module):
     graph = _graph()
-    ours, others = graph[f"autopilot.{module}"]
+    ours, others = graph[module]
     assert not others & IMPURE_IMPORTS, others & IMPURE_IMPORTS
-    assert not {o for o in ours if o.split(".")[-1] not in PURE and o != "autopilot"}, ours
+    pure = {f"autopilot.{m}" for m in PURE} | {f"sitl.{m}" for m in SITL_PURE} | {"autopilot", "sitl"}
+    assert not ours - pure, ours - pure

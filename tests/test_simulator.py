@@ -57,3 +57,14 @@ def test_bad_configs_name_the_option_and_the_limit(kw, message):
         return
     with pytest.raises(ValueError, match=message):
         SitlConfig(ScenarioSpec(example2()), **kw)
+
+
+def test_the_actuator_failsafe_trips_once_after_its_timeout_and_ends_with_controls():
+    from rhcflight.sitl.simulator import ActuatorFailsafe
+
+    fs = ActuatorFailsafe(0.2)
+    fs.controls(1.0)
+    assert not fs.check(1.18) and not fs.active
+    assert fs.check(1.2) and fs.active and not fs.check(1.4)  # tripped once per episode
+    assert fs.controls(1.5) and not fs.active and not fs.controls(1.52)  # only the first controls end it
+    assert fs.episodes == [{"t_s": 1.2, "after_s": 0.2, "until_s": 1.5}]

@@ -1,0 +1,155 @@
+"""The autopilot's typed configuration: built once from the command line, frozen, checked once.
+
+Pure (no sockets, no clock). ``autopilot.app`` builds an :class:`AutopilotConfig` from argparse's
+namespace with :func:`autopilot_config`; every part of the process (the controller tick, the
+ground-station handler, the Zenoh command handler, the loops) is built from its own piece of it,
+so each can be built in a unit test without a command line or a socket.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from .reference import check_alignment_gain
+from .scenario import ControllerSettings, ScenarioSpec
+
+__all__ = ["FlightConfig", "GcsConfig", "ZenohConfig", "LinkConfig", "AutopilotConfig", "autopilot_config"]
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """What the controller tick runs with.
+
+    Attributes
+    ----------
+    spec : ScenarioSpec
+        The scenario (circle, duration) and the controller settings as given.
+    settings : ControllerSettings
+        The settings flown: ``spec.settings`` with the QP time budget resolved (real time: half a
+        wall-clock tick unless given, so a solve never eats the whole tick).
+    realtime : bool
+        Real time decides the SITL's tick from several state spacings (a lost state doubles one);
+        lockstep from the first.
+    start_armed : bool
+    duration_given : bool
+        ``--duration`` was given: the process ends after the flight's last tick.
+    neighbours : tuple of str
+        Vehicle ids whose reference phases this vehicle aligns with (eq. 16); empty: no alignment.
+    align_gain : float
+        Phase rate per unit of the bounded alignment law, rad/s.
+    """
+
+    spec: ScenarioSpec
+    settings: ControllerSettings
+    realtime: bool = False
+    start_armed: bool = True
+    duration_given: bool = False
+    neighbours: tuple[str, ...] = ()
+    align_gain: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.neighbours:
+            check_alignment_gain(self.spec.scenario.circle, self.align_gain, len(self.neighbours))
+
+    @classmethod
+    def of(cls, spec: ScenarioSpec, **kw) -> "FlightConfig":
+        """A lockstep flight of ``spec`` as given (the unit tests' way in)."""
+        return cls(spec=spec, settings=spec.settings, **kw)
+
+    @property
+    def tick_s(self) -> float:
+        return self.settings.tick_s
+
+    @property
+    def last_tick_t(self) -> float:
+        """Simulated time of the flight's last tick, s."""
+        tick = self.tick_s
+        return (round(self.spec.scenario.duration_s / tick) - 1) * tick
+
+
+@dataclass(frozen=True)
+class GcsConfig:
+    """The ground-station port: its system id and whether commands must be signed."""
+
+    sysid: int
+    require_signing: bool = False
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """The autopilot's Zenoh session (``None`` in :class:`AutopilotConfig` when ``--no-zenoh``)."""
+
+    vehicle: str
+    mode: str = "peer"
+    listen: tuple[str, ...] | None = None
+    connect: tuple[str, ...] | None = None
+    config_file: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"--zenoh-mode {self.mode!r} must be peer, client or router")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """The sim link: instance (ports and ids), busy-wait, telemetry log, signing key."""
+
+    instance: int = 0
+    spin_s: float = 0.0
+    tlog: str | None = None
+    signing_key: bytes | None = None
+    speed: float = 1.0
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """Everything ``rhc-autopilot`` runs with."""
+
+    flight: FlightConfig
+    gcs: GcsConfig
+    link: LinkConfig
+    zenoh: ZenohConfig | None
+    json: bool = False
+
+    def __post_init__(self) -> None:
+        if self.gcs.require_signing and self.link.signing_key is None:
+            raise ValueError("--gcs-require-signing needs --signing-key")
+        if self.flight.neighbours and self.zenoh is None:
+            raise ValueError("--align-neighbours needs Zenoh (drop --no-zenoh)")
+
+
+def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: str) -> AutopilotConfig:
+    """The config from argparse's namespace (``check_process_options`` already applied) and the
+    resolved spec. Raises ValueError naming the option and its limit.
+
+    ``sysid`` and ``default_listen`` come from the link and bus contracts (the instance's system id
+    and Zenoh endpoint), so this module stays free of them.
+    """
+    st = spec.settings
+    budget = args.time_budget
+    if budget is not None and not (math.isfinite(budget) and 0.0 < budget <= 1.0):
+        raise ValueError(f"--time-budget {budget} s must lie in (0, 1] s")
+    if args.realtime and st.controller == "rhc" and st.time_budget_s is None:
+        # a solve may not eat the whole tick: over half of it, fly the fallback instead
+        st = dataclasses.replace(st, time_budget_s=budget or 0.5 * st.tick_s / args.speed)
+    elif budget is not None:
+        st = dataclasses.replace(st, time_budget_s=budget)
+    neighbours = tuple(v for v in (args.align_neighbours or "").split(",") if v)
+    zenoh = None
+    if not args.no_zenoh:
+        listen = args.zenoh_listen if args.zenoh_listen is not None else (
+            None if args.zenoh_config else [default_listen])
+        zenoh = ZenohConfig(vehicle=args.vehicle if args.vehicle is not None else str(args.instance),
+                            mode=args.zenoh_mode, listen=tuple(listen) if listen is not None else None,
+                            connect=tuple(args.zenoh_connect) if args.zenoh_connect else None,
+                            config_file=args.zenoh_config)
+    return AutopilotConfig(
+        flight=FlightConfig(spec=spec, settings=st, realtime=args.realtime, start_armed=not args.start_disarmed,
+                            duration_given=args.duration is not None, neighbours=neighbours,
+                            align_gain=args.align_gain),
+        gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing),
+        link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
+                        signing_key=args.signing_key_bytes, speed=args.speed),
+        zenoh=zenoh, json=args.json)

@@ -1,0 +1,306 @@
+"""The autopilot's controller tick: admitted state in, fan forces out; arming, failsafe, record.
+
+Pure (no sockets, no clock: the caller hands in a ``clock`` to time the controller with). The
+process shell (``autopilot.app``) parses the MAVLink states, hands them here in batches, and sends
+the :class:`Answer` it gets back; the unit tests feed states directly.
+
+One class owns the flight's state, so the rules live once:
+
+- which received state is flown (:class:`~rhcflight.autopilot.admission.StateAdmission`; every
+  dropped state counted once, in :attr:`ControllerTick.drops`);
+- the SITL's tick checked against ours from the ``time_usec`` spacing of its states;
+- arming (:meth:`ControllerTick.set_armed`, the one switch for the GCS and Zenoh commands);
+- the reference and controller changes commands ask for, from the next tick on;
+- the real-time stale-link failsafe (:meth:`ControllerTick.open_loop`);
+- fleet alignment of the reference phase (eq. 16) from the neighbours' phases;
+- the tracking part of the summary, in constant memory.
+
+Events (armed, fallback, failsafe, ...) are queued as ``(severity, text)`` for the shell to print
+and send as STATUSTEXT; severities are MAVLink's ``MAV_SEVERITY`` values (the syslog levels).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from .admission import StateAdmission
+from .config import FlightConfig
+from .consensus import phase_alignment_rate
+from .control import ControlOutput
+from .factory import make_controller
+from .reference import ReferenceCircle
+from .summary import TrackingStats, merge, summary_head
+from .telemetry import telemetry_sample
+from .vehicle import cartesian_to_polar, fan_forces
+
+__all__ = ["ControllerTick", "Answer", "Drops", "TickMismatch", "INFO", "WARNING", "CRITICAL", "TICK_SPACINGS"]
+
+#: MAV_SEVERITY values (RFC 5424 levels) of the events.
+CRITICAL, WARNING, INFO = 2, 4, 6
+#: Real time: the SITL's tick is known from the smallest spacing of this many states (a lost state
+#: doubles one spacing: even at 50% loss, all 20 are that wide with probability ~1e-6); in lockstep
+#: the first spacing is the tick.
+TICK_SPACINGS = 20
+
+
+class TickMismatch(ValueError):
+    """The SITL integrates at another tick than this autopilot controls at."""
+
+
+def _usec(t_s: float) -> int:
+    # the link's time_usec rule (link.usec), restated here so this module stays free of sockets
+    return int(round(t_s * 1e6))
+
+
+@dataclass
+class Drops:
+    """Received states not flown, by reason (each counted once)."""
+
+    invalid: int = 0
+    stale: int = 0
+    duplicate: int = 0
+
+
+@dataclass(frozen=True)
+class Answer:
+    """The controls for one tick.
+
+    Attributes
+    ----------
+    time_usec : int
+        The state's ``time_usec`` (echoed to the SITL).
+    forces : ndarray, shape (2,)
+        Fan forces to command, N: clipped to ``[0, f_max]``, zero when disarmed.
+    armed : bool
+    t, X, Z :
+        The state's time (s), Cartesian and polar state (``X``/``Z`` are the last known ones for
+        an open-loop answer).
+    out : ControlOutput or None
+        The controller's output (None for an open-loop answer).
+    compute_s : float
+        Controller time, s (0 open loop).
+    """
+
+    time_usec: int
+    forces: np.ndarray
+    armed: bool
+    t: float
+    X: np.ndarray
+    Z: np.ndarray
+    out: ControlOutput | None = None
+    compute_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Reply:
+    """What to do after a batch: send ``answer`` (a new one) to the sender of state ``index`` of
+    the batch, or the cached answer again (``resend``)."""
+
+    answer: Answer | None = None
+    index: int | None = None
+    resend: bool = False
+
+
+class ControllerTick:
+    """The flight, one admitted state at a time (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : FlightConfig
+    clock : callable
+        A monotonic clock in s, read only around the controller's step to time it.
+    """
+
+    def __init__(self, cfg: FlightConfig, clock: Callable[[], float]):
+        self.cfg = cfg
+        self._clock = clock
+        self.settings = cfg.settings
+        self.circle: ReferenceCircle = cfg.spec.scenario.circle
+        self.f_max = self.circle.params.f_max
+        self.armed = cfg.start_armed
+        self.drops = Drops()
+        self.events: list[tuple[int, str]] = []
+        self._neighbours_seen: set[str] = set()
+        self._new_flight()
+
+    # ------------------------------------------------------------------ state of one flight
+    def _new_flight(self) -> None:
+        self.ctrl = make_controller(self.circle, self.settings)
+        # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
+        self.rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
+        self.admission = StateAdmission()
+        self.last: Answer | None = None  # the last closed-loop answer
+        self.last_usec: int | None = None
+        self.beta: float | None = None  # beta unwrapped along the flight
+        self.stale = False
+        self._zeroed = False
+        self._spacings: list[int] = []
+
+    def say(self, text: str, severity: int = INFO) -> None:
+        self.events.append((severity, text))
+
+    def pop_events(self) -> list[tuple[int, str]]:
+        ev, self.events = self.events, []
+        return ev
+
+    @property
+    def t(self) -> float | None:
+        """Simulated time of the last state flown, s (None before the first)."""
+        return self.last.t if self.last is not None else None
+
+    @property
+    def t_next(self) -> float:
+        """When a change made now takes effect: the next tick's time, s."""
+        return self.t + self.settings.tick_s if self.t is not None else 0.0
+
+    @property
+    def done(self) -> bool:
+        """``--duration`` given and its last tick answered."""
+        if not self.cfg.duration_given or self.t is None:
+            return False
+        return self.t >= self.cfg.last_tick_t - 0.5 * self.settings.tick_s
+
+    # ------------------------------------------------------------------ commands
+    def set_armed(self, arm: bool) -> None:
+        """Arm or disarm (from the next answer on); says so when it changes."""
+        if arm != self.armed:
+            self.armed = arm
+            self.say("armed" if arm else "disarmed")
+
+    def set_circle(self, circle: ReferenceCircle) -> None:
+        """A new reference from the next tick on."""
+        self.circle = circle
+        self.ctrl.set_reference(circle)
+
+    def set_controller(self, controller: str, model: str | None = None) -> None:
+        """Another controller (and RHC model) from the next tick on; the cost's weights follow it."""
+        st = dataclasses.replace(self.settings, controller=controller, model=model or self.settings.model)
+        self.ctrl = make_controller(self.circle, st)
+        self.rec.set_weights(self.ctrl.Q, self.ctrl.R)
+        self.settings = st
+        self.say(f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else ""))
+
+    # ------------------------------------------------------------------ the tick
+    def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
+                neighbour_phases: Mapping[str, float] | None = None) -> Reply:
+        """A batch of received states ``(time_usec, X)`` (``X`` None: it failed validation).
+
+        Returns the answer to the newest fresh state, or ``resend`` for a repeat that came alone.
+        ``neighbour_phases`` (fleet alignment): the neighbours' latest reference phases.
+        Raises :class:`TickMismatch` when the states are not spaced by this tick.
+        """
+        valid = [i for i, (_, X) in enumerate(states) if X is not None]
+        self.drops.invalid += len(states) - len(valid)
+        if not valid:
+            return Reply()
+        v = self.admission.judge([states[i][0] for i in valid])
+        self.drops.stale += v.stale
+        self.drops.duplicate += v.duplicate
+        if v.fly is None:
+            return Reply(resend=v.resend and self.last is not None)
+        if v.restart:
+            self.say("sitl restarted: new flight")
+            self._new_flight()
+        i = valid[v.fly]
+        tu, X = states[i]
+        return Reply(answer=self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), index=i)
+
+    def _fly(self, tu: int, X: np.ndarray, phases: Mapping[str, float] | None) -> Answer:
+        if self.last_usec is not None and tu > self.last_usec:
+            self._check_tick(tu - self.last_usec)
+        t = tu * 1e-6
+        if phases is not None:
+            self._align(t, phases)
+        Z = cartesian_to_polar(X, beta_near=self.beta)
+        self.beta = Z[1]
+        c0 = self._clock()
+        out = self.ctrl.step(t, Z)
+        compute = self._clock() - c0
+        forces = fan_forces(out.forces, self.f_max) if self.armed else np.zeros(2)
+        if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
+            self.say(f"fallback: {out.mode} ({out.qp_status})", WARNING)
+        if self.stale:
+            self.stale = self._zeroed = False
+            self.say("state back: closed loop")
+        ans = Answer(tu, forces, self.armed, t, X, Z, out, compute)
+        self.last, self.last_usec = ans, tu
+        self.admission.flown(tu)
+        self.rec.add_tick(t, Z, out.forces if self.armed else (0.0, 0.0), self.circle, compute, out.qp_failed)
+        return ans
+
+    def _check_tick(self, spacing_usec: int) -> None:
+        """Refuse a SITL whose states are not spaced by this autopilot's tick.
+
+        A tick mismatch would fly at the wrong rate and mis-scale every integral of the summary
+        (``--tick 0.04`` against a 0.02 s SITL reported twice the true cost).
+        """
+        tick_usec = _usec(self.settings.tick_s)
+        n = round(spacing_usec / tick_usec)
+        exact = n >= 1 and abs(spacing_usec - n * tick_usec) <= 2  # usec rounding of k * tick
+        self._spacings.append(spacing_usec)
+        decided = not self.cfg.realtime or len(self._spacings) >= TICK_SPACINGS
+        if not exact or (decided and min(self._spacings) > tick_usec + 2):
+            sitl = min(self._spacings) * 1e-6 if exact else spacing_usec * 1e-6
+            raise TickMismatch(f"the SITL ticks every {sitl:g} s (the spacing of its states' time_usec) but this "
+                               f"autopilot's --tick is {self.settings.tick_s:g} s: give both the same --tick")
+
+    def _align(self, t: float, phases: Mapping[str, float]) -> None:
+        """One step of the bounded alignment law on this vehicle's reference phase (eq. 16)."""
+        if set(phases) != self._neighbours_seen:
+            for j in sorted(self._neighbours_seen - set(phases)):
+                self.say(f"neighbour {j} gone: dropped from the alignment")
+            for j in sorted(set(phases) - self._neighbours_seen):
+                self.say(f"neighbour {j} joined the alignment")
+            self._neighbours_seen = set(phases)
+        if self.t is not None and phases:
+            dt = t - self.t
+            if 0.0 < dt <= 1.0:
+                rate = self.cfg.align_gain * phase_alignment_rate(self.circle.beta0, phases.values())
+                c = self.circle
+                self.set_circle(ReferenceCircle(c.rho, c.xi, c.beta0 + rate * dt, c.params))
+
+    def open_loop(self, n_missed: int) -> Answer | None:
+        """Real time, no new state for ``n_missed`` ticks: the rest of the last plan, then zero.
+
+        None before the first state (nothing to continue)."""
+        if self.last is None:
+            return None
+        if not self.stale:
+            self.stale = True
+            self.say(f"failsafe: no state for {n_missed} ticks: open loop", CRITICAL)
+        tick = self.settings.tick_s
+        t = self.last.t + n_missed * tick
+        forces = np.zeros(2)
+        out = self.last.out
+        k = int((n_missed * tick) / self.settings.dt_pred_s)
+        if self.armed and out is not None and out.plan_forces is not None and k < len(out.plan_forces):
+            forces = fan_forces(out.plan_forces[k], self.f_max)
+        elif not self._zeroed:
+            self._zeroed = True
+            self.say("link lost: plan used up, commanding zero", CRITICAL)
+        return Answer(_usec(t), forces, self.armed, t, self.last.X, self.last.Z)
+
+    # ------------------------------------------------------------------ outputs
+    def sample(self, ans: Answer, link: dict | None = None) -> dict:
+        """The telemetry sample of an answer (:mod:`rhcflight.autopilot.telemetry`)."""
+        st = self.settings
+        return telemetry_sample(ans.t, ans.X, ans.Z, self.circle, ans.forces, ans.out, ans.compute_s, ans.armed,
+                                st.controller, st.model, link)
+
+    def status(self) -> dict:
+        c = self.circle
+        return {"armed": self.armed, "controller": self.settings.controller, "model": self.settings.model,
+                "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
+                "mode": self.last.out.mode if self.last is not None else None, "ticks": self.rec.ticks,
+                "realtime": self.cfg.realtime}
+
+    def summary(self, deadline_misses: int = 0) -> dict:
+        """The tracking and controller part of the flight summary (its head first)."""
+        head = summary_head(self.cfg.spec.scenario, self.settings, self.rec.ticks)
+        if not self.rec.ticks:
+            return head
+        return merge(head, self.rec.fields(deadline_misses))

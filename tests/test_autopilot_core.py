@@ -1,0 +1,237 @@
+"""The autopilot's pure parts in-process, built from their configs and fed states: no socket.
+
+ControllerTick (admission, tick check, arming, failsafe, record), GcsHandler (MAVLink commands
+and telemetry, encoded with a file-less pymavlink encoder) and CommandHandler (Zenoh commands).
+"""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rhcflight.autopilot import link
+from rhcflight.autopilot.commands import CommandHandler
+from rhcflight.autopilot.config import FlightConfig, GcsConfig
+from rhcflight.autopilot.gcs import GcsHandler
+from rhcflight.autopilot.link import mavlink
+from rhcflight.autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec, example2
+from rhcflight.autopilot import tick as tick_mod
+from rhcflight.autopilot.tick import ControllerTick, TickMismatch
+from rhcflight.autopilot.vehicle import polar_to_cartesian
+from rhcflight.ground.harness import run_spec
+from rhcflight.sitl.simulator import SitlConfig, Simulator
+
+TICK_US = 20_000
+
+
+class FakeClock:
+    """A clock that advances 1 ms per read (the controller's 'compute' is 1 ms)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 1e-3
+        return self.t
+
+
+def _tick(settings=None, duration=30.0, **kw) -> ControllerTick:
+    sc = example2()
+    if duration != sc.duration_s:
+        sc = Scenario(sc.name, sc.circle, sc.z0, duration)
+    spec = ScenarioSpec(sc, settings or ControllerSettings())
+    return ControllerTick(FlightConfig.of(spec, **kw), clock=FakeClock())
+
+
+def _X0():
+    return polar_to_cartesian(np.asarray(example2().z0, dtype=float))
+
+
+def test_the_lockstep_tick_flies_the_in_process_flight_exactly():
+    """ControllerTick driven by the SITL's Simulator is rhc-sim's flight: the same summary fields."""
+    spec = ScenarioSpec(Scenario("example2", example2().circle, example2().z0, 20.0), ControllerSettings())
+    ref, _, _ = run_spec(spec)
+    tk = ControllerTick(FlightConfig.of(spec, duration_given=True), clock=FakeClock())
+    sim = Simulator(SitlConfig(spec))
+    while not sim.done:
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+    assert tk.done
+    got = {**tk.summary(), **sim.stats.fields()}
+    for k in ("cost", "converged_s", "final_error", "r_min", "radius_violation_m", "force_max_n", "qp_failures"):
+        assert got[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), k  # same flight, summed in chunks
+
+
+def test_repeats_are_answered_again_and_older_states_are_stale():
+    tk = _tick()
+    X = _X0()
+    first = tk.receive([(0, X)])
+    assert first.answer is not None and first.index == 0
+    again = tk.receive([(0, X)])
+    assert again.answer is None and again.resend
+    assert tk.receive([(TICK_US, X)]).answer.time_usec == TICK_US
+    assert tk.receive([(0, X)]).answer is None  # older: dropped
+    assert vars(tk.drops) == {"invalid": 0, "stale": 1, "duplicate": 1}
+    assert tk.rec.ticks == 2
+
+
+def test_a_batch_flies_its_newest_state_and_counts_every_other_once():
+    tk = _tick(realtime=True)  # real time: one poll may bring several states
+    X = _X0()
+    tk.receive([(0, X)])
+    r = tk.receive([(0, X), (2 * TICK_US, X), (TICK_US, X), (3 * TICK_US, None)])
+    assert r.index == 1 and r.answer.time_usec == 2 * TICK_US and not r.resend  # the repeat is not re-answered
+    assert vars(tk.drops) == {"invalid": 1, "stale": 1, "duplicate": 1}
+
+
+def test_an_invalid_state_never_displaces_a_valid_one():
+    tk = _tick()
+    r = tk.receive([(TICK_US, None), (0, _X0())])
+    assert r.index == 1 and tk.drops.invalid == 1
+
+
+def test_a_restarted_sitl_starts_a_new_flight():
+    tk = _tick()
+    X = _X0()
+    for k in range(60):
+        tk.receive([(k * TICK_US, X)])
+    assert tk.rec.ticks == 60
+    r = tk.receive([(0, X)])
+    assert r.answer is not None and tk.rec.ticks == 1
+    assert (tick_mod.INFO, "sitl restarted: new flight") in tk.pop_events()
+
+
+def test_a_tick_mismatch_names_both_ticks():
+    tk = _tick()
+    tk.receive([(0, _X0())])
+    with pytest.raises(TickMismatch, match=r"every 0\.04 s .* --tick is 0\.02 s"):
+        tk.receive([(2 * TICK_US, _X0())])
+
+
+def test_real_time_decides_the_tick_from_many_spacings():
+    tk = _tick(realtime=True)
+    X = _X0()
+    tk.receive([(0, X)])
+    for k in range(1, tick_mod.TICK_SPACINGS):  # every spacing doubled (a lost state each time) ...
+        tk.receive([(2 * k * TICK_US, X)])
+    with pytest.raises(TickMismatch):  # ... 20 in a row: the SITL ticks at 0.04 s
+        tk.receive([(2 * tick_mod.TICK_SPACINGS * TICK_US, X)])
+    ok = _tick(realtime=True)
+    for k in (0, 2, 3, 5, 6):  # a lost state now and then is no mismatch
+        ok.receive([(k * TICK_US, X)])
+
+
+def test_disarmed_commands_zero_and_arming_is_said_once():
+    tk = _tick(start_armed=False)
+    assert list(tk.receive([(0, _X0())]).answer.forces) == [0.0, 0.0]
+    tk.set_armed(True)
+    tk.set_armed(True)
+    assert tk.pop_events() == [(tick_mod.INFO, "armed")]
+    f = tk.receive([(TICK_US, _X0())]).answer.forces
+    assert np.all(f > 0.0) and np.all(f <= example2().params.f_max)
+
+
+def test_open_loop_flies_the_plan_then_zero():
+    tk = _tick()
+    assert tk.open_loop(5) is None  # nothing flown yet: nothing to continue
+    tk.receive([(0, _X0())])
+    plan = tk.last.out.plan_forces
+    a = tk.open_loop(5)
+    np.testing.assert_array_equal(a.forces, plan[1])  # 5 ticks = 0.1 s = the plan's second step
+    assert a.time_usec == 5 * TICK_US and a.out is None
+    late = tk.open_loop(len(plan) * 5 + 5)
+    assert list(late.forces) == [0.0, 0.0]
+    texts = [t for _, t in tk.pop_events()]
+    assert texts == ["failsafe: no state for 5 ticks: open loop", "link lost: plan used up, commanding zero"]
+    tk.receive([(TICK_US, _X0())])
+    assert [t for _, t in tk.pop_events()] == ["state back: closed loop"]
+
+
+def test_done_after_the_last_tick_of_a_given_duration():
+    tk = _tick(duration=0.1, duration_given=True)
+    for k in range(4):
+        tk.receive([(k * TICK_US, _X0())])
+        assert not tk.done
+    tk.receive([(4 * TICK_US, _X0())])
+    assert tk.done
+    assert not _tick(duration=0.1).done
+
+
+def test_severities_are_mavlinks():
+    assert (tick_mod.CRITICAL, tick_mod.WARNING, tick_mod.INFO) == (
+        mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_INFO)
+
+
+# ---------------------------------------------------------------------------- GCS (MAVLink)
+def _gcs(**kw):
+    tk = _tick(**kw)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
+    return tk, GcsHandler(GcsConfig(sysid=1), tk, mav), mav
+
+
+def _cmd(mav, command, p1, target=1):
+    m = mav.command_long_encode(target, 1, command, 0, p1, 0, 0, 0, 0, 0, 0)
+    m._header = mavlink.MAVLink_header(m.id, srcSystem=255, srcComponent=190)
+    return m
+
+
+def test_gcs_arm_disarm_and_refusals():
+    tk, g, mav = _gcs(start_armed=False)
+    (ack,) = g.handle([_cmd(mav, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)])
+    assert (ack.command, ack.result, ack.target_system) == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                            mavlink.MAV_RESULT_ACCEPTED, 255)
+    assert tk.armed
+    (nan,) = g.handle([_cmd(mav, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, math.nan)])
+    assert nan.result == mavlink.MAV_RESULT_DENIED and tk.armed and g.invalid == 1
+    (other,) = g.handle([_cmd(mav, mavlink.MAV_CMD_DO_SET_HOME, 0.0)])
+    assert other.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert g.handle([_cmd(mav, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, target=7)]) == []  # not for us
+    assert tk.armed
+    g.handle([_cmd(mav, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, target=0)])  # broadcast
+    assert not tk.armed
+
+
+def test_gcs_telemetry_at_its_rates():
+    tk, g, mav = _gcs()
+    assert [m.get_type() for m in g.periodic(0.0)] == ["HEARTBEAT", "SYS_STATUS"]  # no state yet
+    tk.receive([(0, _X0())])
+    assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE"]
+    assert g.periodic(0.1) == []
+    hb = g.periodic(1.0)[0]
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    pos = g.periodic(1.2)
+    assert pos[0].x == pytest.approx(_X0()[0]) and pos[1].yaw == pytest.approx(_X0()[2])
+
+
+# ---------------------------------------------------------------------------- Zenoh commands
+def test_commands_apply_from_the_next_tick_and_refusals_change_nothing():
+    tk = _tick()
+    h = CommandHandler(tk, "7")
+    tk.receive([(0, _X0())])
+    before = tk.circle
+    ok, reason = h.handle("circle", json.dumps({"rho": 9.0, "xi": 0.7}).encode())
+    assert not ok and "rho" in reason and tk.circle is before
+    ok, body = h.handle("circle", json.dumps({"rho": 1.5, "xi": 0.7}).encode())
+    assert ok and body["effective_from_s"] == pytest.approx(0.02) and tk.circle.rho == 1.5
+    # the phase is kept at the time it takes effect: no jump of the reference point
+    assert tk.circle.beta0 + 0.7 * 0.02 == pytest.approx(before.beta0 + before.xi * 0.02)
+    ok, body = h.handle("controller", b'{"controller": "lqr"}')
+    assert ok and tk.settings.controller == "lqr" and tk.receive([(TICK_US, _X0())]).answer.out.mode == "lqr"
+    ok, body = h.handle("disarm", b"")
+    assert ok and body == {"armed": False} and not tk.armed
+    ok, _ = h.handle("arm", b'{"now": 1}')
+    assert not ok and not tk.armed
+    ok, status = h.handle("status", b"")
+    assert ok and status["vehicle"] == "7" and status["controller"] == "lqr" and status["ticks"] == 2
+    ok, reason = h.handle("land", b"")
+    assert not ok and "unknown command" in reason
+    assert h.counts == {"accepted": 3, "rejected": 3}
+
+
+def test_flight_config_checks_the_alignment_gain():
+    spec = ScenarioSpec(example2())
+    with pytest.raises(ValueError, match="alignment gain 2"):
+        FlightConfig.of(spec, neighbours=("1",), align_gain=2.0)
+    assert dataclasses.replace(FlightConfig.of(spec), realtime=True).realtime
