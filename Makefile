@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench soak clean
+.PHONY: demo test check bench robustness soak clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -27,6 +27,11 @@ check: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
+	$(BIN)/python bench/robustness.py
+
+# The robustness table of docs/results.md alone (plant mismatch and sensor cases, RHC and LQR)
+robustness: $(STAMP)
+	$(BIN)/python bench/robustness.py
 
 # 10 minutes of real-time flight with a new circle every 30 s (not part of the tests)
 soak: $(STAMP)

@@ -1,9 +1,12 @@
 """The controller interface shared by LQR and the RHC, the LQR tracking law, and the factory.
 
-Every controller (this LQR law, :class:`rhcflight.autopilot.rhc.RecedingHorizonController`; built by
+Every controller (this LQR law, :class:`rhcflight.autopilot.rhc.RecedingHorizonController`, either
+wrapped in :class:`rhcflight.autopilot.estimator.OffsetFreeController`; built by
 :func:`rhcflight.autopilot.factory.make_controller`) has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
-with the polar state ``Z`` measured at time ``t``, and ``set_reference(circle)`` to change the
-circle from the next step on. Controllers are pure: they never read the clock; the caller times
+with the polar state ``Z`` measured at time ``t``, ``set_reference(circle)`` to change the
+circle from the next step on, ``reference`` (the circle tracked, against which the summary takes
+the error), ``applied(t, forces)`` (the forces really flown from ``t``, when they differ from the
+command: disarmed) and the cost weights ``Q``, ``R``. Controllers are pure: they never read the clock; the caller times
 them.
 """
 
@@ -76,7 +79,9 @@ class LqrController:
     def set_reference(self, circle: ReferenceCircle) -> None:
         same = getattr(self, "circle", None)
         if same is not None and circle.same_path(same):
-            self.circle = circle  # only the phase moved: same linearization, same gain
+            # only the phase or the bias moved: same linearization, same gain, the bias's trim
+            self.circle = circle
+            self._trim = np.array(circle.trim_forces)
             return
         if self.settings.gain is not None:
             self.K = np.asarray(self.settings.gain, dtype=float)
@@ -85,6 +90,14 @@ class LqrController:
             self.K, _ = lqr(A, B, self.Q, self.R)
         self.circle = circle
         self._trim = np.array(circle.trim_forces)
+
+    @property
+    def reference(self) -> ReferenceCircle:
+        """The circle tracked (the error of the summary is taken against it)."""
+        return self.circle
+
+    def applied(self, t: float, forces) -> None:
+        """The forces really applied from ``t`` on: this law does not need them."""
 
     def step(self, t: float, Z) -> ControlOutput:
         e = tracking_error(Z, self.circle, t)

@@ -4,6 +4,7 @@ neither imports the other's module)."""
 from __future__ import annotations
 
 from .control import LqrController
+from .estimator import OffsetFreeController
 from .reference import ReferenceCircle
 from .rhc import RecedingHorizonController
 from .scenario import ControllerSettings
@@ -13,7 +14,8 @@ __all__ = ["make_controller"]
 
 def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
     """An :class:`~rhcflight.autopilot.control.LqrController` or a
-    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController`, from ``settings.controller``."""
-    if settings.controller == "lqr":
-        return LqrController(circle, settings)
-    return RecedingHorizonController(circle, settings)
+    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController`, from ``settings.controller``,
+    wrapped in an :class:`~rhcflight.autopilot.estimator.OffsetFreeController` when
+    ``settings.estimator == "kf"``."""
+    inner = LqrController(circle, settings) if settings.controller == "lqr" else RecedingHorizonController(circle, settings)
+    return OffsetFreeController(inner, circle, settings) if settings.estimator == "kf" else inner

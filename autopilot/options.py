@@ -11,7 +11,7 @@ import dataclasses
 import math
 
 from .reference import reference_circle
-from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario
+from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, kf_for_sensor
 from .scenario_schema import parse_scenario_file
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
@@ -65,7 +65,11 @@ FLIGHT_OPTIONS = {
     "--duration": _BOTH, "--tick": _BOTH,
     "--controller": _CONTROL, "--model": _CONTROL, "--horizon": _CONTROL, "--dt-pred": _CONTROL,
     "--angle-cost": _CONTROL, "--update": _CONTROL, "--force-continuity": _CONTROL, "--paper": _CONTROL,
-    "--mass-scale": _PLANT,
+    "--mass-scale": _PLANT, "--inertia-scale": _PLANT, "--fan-gain": _PLANT, "--disturbance-force": _PLANT,
+    "--disturbance-torque": _PLANT, "--meas-rate": _PLANT,
+    # the sensor's noise and latency: the SITL simulates them, the autopilot's filter assumes them
+    "--pos-noise": _BOTH, "--angle-noise": _BOTH, "--vel-noise": _BOTH, "--latency": _BOTH,
+    "--estimator": _CONTROL,
 }
 
 
@@ -102,6 +106,19 @@ def add_flight_options(ap: argparse.ArgumentParser) -> None:
     add("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
     add("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
     add("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
+    add("--inertia-scale", type=finite_float, help="true inertia / nominal (default 1)")
+    add("--fan-gain", type=floats(2), metavar="GS,GP",
+        help="true force / command of the starboard and port fans (default 1,1)")
+    add("--disturbance-force", type=floats(2), metavar="FX,FY", help="constant force on the body, N, floor frame")
+    add("--disturbance-torque", type=finite_float, metavar="NM", help="constant torque on the body, N m")
+    add("--pos-noise", type=finite_float, metavar="M", help="sensor: std of the x, y noise, m (default 0)")
+    add("--angle-noise", type=finite_float, metavar="RAD", help="sensor: std of the heading noise, rad (default 0)")
+    add("--vel-noise", type=finite_float, metavar="M_S",
+        help="sensor: std of the noise on xdot, ydot (m/s) and thetadot (rad/s) (default 0)")
+    add("--meas-rate", type=finite_float, metavar="HZ", help="sensor: measurements per s (default: one per tick)")
+    add("--latency", type=finite_float, metavar="S", help="sensor: age of each measurement when it arrives, s")
+    add("--estimator", choices=("kf", "none"),
+        help="kf (default): Kalman filter + offset-free tracking; none: fly the measured state")
     add("--angle-cost", choices=("wrapped", "continuous"),
         help="RHC: score each plan node's angle error wrapped (default) or unwrapped as the paper")
     add("--update", type=finite_float, metavar="S",
@@ -178,10 +195,20 @@ def resolve_spec(args) -> ScenarioSpec:
     overrides.update({k: v for k, v in (
         ("controller", args.controller), ("model", args.model), ("tick_s", args.tick),
         ("horizon_s", args.horizon), ("dt_pred_s", args.dt_pred), ("angle_cost", args.angle_cost),
-        ("update_s", args.update), ("force_continuity", args.force_continuity)) if v is not None})
+        ("update_s", args.update), ("force_continuity", args.force_continuity),
+        ("estimator", getattr(args, "estimator", None))) if v is not None})
     if overrides:
         st = dataclasses.replace(st, **overrides)
-    plant = spec.plant
-    if args.mass_scale is not None:
-        plant = dataclasses.replace(plant, mass_scale=args.mass_scale)
-    return ScenarioSpec(sc, st, plant)
+    plant = dataclasses.replace(spec.plant, **_given(args, (
+        ("mass_scale", "mass_scale"), ("inertia_scale", "inertia_scale"), ("fan_gain", "fan_gain"),
+        ("disturbance_force", "disturbance_force_n"), ("disturbance_torque", "disturbance_torque_nm"))))
+    sensor = dataclasses.replace(spec.sensor, **_given(args, (
+        ("pos_noise", "pos_noise_m"), ("angle_noise", "angle_noise_rad"), ("vel_noise", "vel_noise"),
+        ("meas_rate", "meas_rate_hz"), ("latency", "latency_s"))))
+    st = dataclasses.replace(st, kf=kf_for_sensor(st.kf, sensor))
+    return ScenarioSpec(sc, st, plant, sensor)
+
+
+def _given(args, names) -> dict:
+    """``{field: value}`` for the options given (``None``: not given, or not this process's)."""
+    return {f: getattr(args, a) for a, f in names if getattr(args, a, None) is not None}

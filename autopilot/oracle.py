@@ -268,10 +268,11 @@ class OpenLoopForces:
         The weights the flight's cost is measured with.
     """
 
-    def __init__(self, forces, h: float, Q, R):
+    def __init__(self, forces, h: float, Q, R, circle=None):
         self.forces = np.asarray(forces, dtype=float)
         self.h = h
         self.Q, self.R = np.asarray(Q), np.asarray(R)
+        self.reference = circle  # the circle the flight's error is taken against
 
     def step(self, t: float, Z):
         k = min(int(math.floor(t / self.h + 1e-9)), len(self.forces) - 1)
@@ -279,3 +280,6 @@ class OpenLoopForces:
 
     def set_reference(self, circle) -> None:
         raise ValueError("an open-loop flight of precomputed forces cannot change its reference")
+
+    def applied(self, t: float, forces) -> None:
+        """Open loop: the forces flown do not change the next ones."""

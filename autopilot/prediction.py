@@ -25,7 +25,7 @@ __all__ = ["rk4_step", "rk4_rollout", "lti_model"]
 _I6 = np.eye(6)
 
 
-def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rk4_step(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One RK4 step of eq. 17 with the input held, and its exact Jacobians.
 
     Parameters
@@ -34,6 +34,8 @@ def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, 
     U : array, shape (..., 2)
     h : float
         Step, s.
+    bias : array, shape (3,), optional
+        Constant accelerations added to eq. 17 (the estimated disturbance).
 
     Returns
     -------
@@ -50,14 +52,14 @@ def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, 
     the very map the defects are computed with (a consistent discretization for SQP).
     """
     fj = polar_rates_and_jacobian
-    k1, A1, B1 = fj(Z, U, p)
-    k2, A2, B2 = fj(Z + 0.5 * h * k1, U, p)
+    k1, A1, B1 = fj(Z, U, p, bias=bias)
+    k2, A2, B2 = fj(Z + 0.5 * h * k1, U, p, bias=bias)
     d2 = A2 + 0.5 * h * (A2 @ A1)
     e2 = B2 + 0.5 * h * (A2 @ B1)
-    k3, A3, B3 = fj(Z + 0.5 * h * k2, U, p)
+    k3, A3, B3 = fj(Z + 0.5 * h * k2, U, p, bias=bias)
     d3 = A3 + 0.5 * h * (A3 @ d2)
     e3 = B3 + 0.5 * h * (A3 @ e2)
-    k4, A4, B4 = fj(Z + h * k3, U, p)
+    k4, A4, B4 = fj(Z + h * k3, U, p, bias=bias)
     d4 = A4 + h * (A4 @ d3)
     e4 = B4 + h * (A4 @ e3)
     Z_next = Z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
@@ -68,11 +70,12 @@ def rk4_step(Z, U, h: float, p: VehicleParams) -> tuple[np.ndarray, np.ndarray, 
 
 def lti_model(circle: ReferenceCircle, h: float) -> tuple[np.ndarray, np.ndarray]:
     """``(Ad, Bd)``: eq. 20 discretized by the RK4 step of :func:`rk4_step` at the reference."""
-    _, Ad, Bd = rk4_step(circle.state(0.0), np.array(circle.trim_forces), h, circle.params)
+    _, Ad, Bd = rk4_step(circle.state(0.0), np.array(circle.trim_forces), h, circle.params,
+                         np.asarray(circle.accel_bias) if circle.biased else None)
     return Ad, Bd
 
 
-def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0) -> np.ndarray:
+def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0, bias=None) -> np.ndarray:
     """Fly the forces ``U`` from ``Z0`` through the RK4 step of eq. 17 (no Jacobians).
 
     Parameters
@@ -95,10 +98,10 @@ def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0) -> np.n
     f = polar_rates_and_jacobian
     for k in range(N):
         z, u = Z[..., k, :], U[..., k, :]
-        k1 = f(z, u, p, jacobian=False)[0]
-        k2 = f(z + 0.5 * h * k1, u, p, jacobian=False)[0]
-        k3 = f(z + 0.5 * h * k2, u, p, jacobian=False)[0]
-        k4 = f(z + h * k3, u, p, jacobian=False)[0]
+        k1 = f(z, u, p, jacobian=False, bias=bias)[0]
+        k2 = f(z + 0.5 * h * k1, u, p, jacobian=False, bias=bias)[0]
+        k3 = f(z + 0.5 * h * k2, u, p, jacobian=False, bias=bias)[0]
+        k4 = f(z + h * k3, u, p, jacobian=False, bias=bias)[0]
         nxt = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         np.maximum(nxt[..., 0], r_floor, out=nxt[..., 0])
         Z[..., k + 1, :] = nxt

@@ -48,6 +48,12 @@ class ReferenceCircle:
         Polar angle at ``t = 0``, rad.
     params : VehicleParams
         The vehicle the trim is computed for.
+    accel_bias : tuple of 3 floats
+        Constant accelerations ``(b_r, b_beta, b_theta)`` (m/s^2, rad/s^2, rad/s^2) the model adds
+        to eq. 17's ``(rddot, betaddot, thetaddot)``: an estimated disturbance
+        (:mod:`rhcflight.autopilot.estimator`). The heading offset and the trim forces balance it,
+        so the biased circle is an equilibrium of the biased model (the offset-free target).
+        Zero for the paper's circle.
 
     Notes
     -----
@@ -56,7 +62,7 @@ class ReferenceCircle:
     .. math:: \\alpha_0 = \\arctan(m\\xi/\\eta), \\quad
               \\theta_{r0} = \\beta_{r0} + \\alpha_0 + \\pi\\,\\mathrm{sign}(\\xi)/2,
 
-    and the trim forces
+    and the trim forces (with no bias)
 
     .. math:: F_{sr} = \\tfrac12\\left(\\psi\\xi/r_J + \\rho|\\xi|\\sqrt{\\eta^2 + (m\\xi)^2}\\right),
               \\quad F_{pr} = F_{sr} - \\psi\\xi/r_J.
@@ -69,6 +75,7 @@ class ReferenceCircle:
     xi: float
     beta0: float = 0.0
     params: VehicleParams = field(default=MVWT, repr=False)
+    accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("rho", "xi", "beta0"):
@@ -81,11 +88,35 @@ class ReferenceCircle:
             raise InfeasibleReference(f"rho={self.rho} m must be > 0")
         if self.xi == 0.0:
             raise InfeasibleReference("xi=0 rad/s: a circle needs a non-zero angular rate (eq. 19)")
+        b = self.accel_bias
+        if len(b) != 3 or not all(isinstance(v, (int, float, np.floating)) and math.isfinite(v) for v in b):
+            raise InfeasibleReference(f"accel_bias={b!r} must be 3 finite numbers")
+
+    @property
+    def biased(self) -> bool:
+        return any(self.accel_bias)
+
+    def _balance(self) -> tuple[float, float, float]:
+        """``(F cos(theta - beta), F sin(theta - beta), Fs - Fp)`` holding the biased circle.
+
+        Eq. 17 with ``r = rho``, ``rdot = 0``, ``betadot = thetadot = xi`` and the bias added:
+        ``0 = rho xi^2 + F cos / m + b_r``, ``0 = -eta xi / m + F sin / (m rho) + b_beta``,
+        ``0 = (-psi xi + (Fs - Fp) r_J) / J + b_theta``.
+        """
+        p, (br, bb, bt) = self.params, self.accel_bias
+        return (-p.m * (self.rho * self.xi ** 2 + br), p.eta * self.rho * self.xi - p.m * self.rho * bb,
+                (p.psi * self.xi - p.J * bt) / p.r_J)
 
     @property
     def alpha0(self) -> float:
         """Constant angle of attack, rad."""
-        return math.atan(self.params.m * self.xi / self.params.eta)
+        a = math.atan(self.params.m * self.xi / self.params.eta)
+        if not self.biased:
+            return a
+        fc, fs, _ = self._balance()
+        # the bias turns the thrust direction theta - beta; alpha0 follows it on the same branch
+        phi0 = a + math.pi * math.copysign(1.0, self.xi) / 2.0
+        return a + math.remainder(math.atan2(fs, fc) - phi0, 2.0 * math.pi)
 
     @property
     def theta0(self) -> float:
@@ -96,10 +127,18 @@ class ReferenceCircle:
     def trim_forces(self) -> tuple[float, float]:
         """``(F_sr, F_pr)``, N: the constant fan forces that hold the circle."""
         p = self.params
-        torque = p.psi * self.xi / p.r_J
-        thrust = self.rho * abs(self.xi) * math.hypot(p.eta, p.m * self.xi)
+        if self.biased:
+            fc, fs, torque = self._balance()
+            thrust = math.hypot(fc, fs)
+        else:
+            torque = p.psi * self.xi / p.r_J
+            thrust = self.rho * abs(self.xi) * math.hypot(p.eta, p.m * self.xi)
         f_s = 0.5 * (torque + thrust)
         return f_s, f_s - torque
+
+    def with_bias(self, accel_bias) -> "ReferenceCircle":
+        """The same circle balancing the constant accelerations ``accel_bias`` (see the class)."""
+        return ReferenceCircle(self.rho, self.xi, self.beta0, self.params, tuple(float(v) for v in accel_bias))
 
     def state(self, t) -> np.ndarray:
         """Reference polar state(s) at time(s) ``t`` (shape ``(6,)`` or ``(len(t), 6)``)."""
@@ -118,14 +157,15 @@ class ReferenceCircle:
         )
 
     def same_path(self, other: "ReferenceCircle") -> bool:
-        """The same circle up to its phase (``rho``, ``xi``, vehicle): the same trim, linearization
-        and gains; only the error is taken against another point (fleet alignment moves the phase
-        every tick)."""
+        """The same circle up to its phase and bias (``rho``, ``xi``, vehicle): the same nominal
+        linearization and gains; only the error is taken against another point (fleet alignment
+        moves the phase every tick) and, with a new bias, about another trim (the estimator
+        moves it every tick)."""
         return (self.rho, self.xi, self.params) == (other.rho, other.xi, other.params)
 
     def with_phase_at(self, t: float, beta: float) -> "ReferenceCircle":
         """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""
-        return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params)
+        return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params, self.accel_bias)
 
 
 def reference_circle(

@@ -235,10 +235,7 @@ class RecedingHorizonController:
     def _set_circle(self, circle: ReferenceCircle) -> None:
         if circle.params != self.params:
             raise ValueError("a new reference must be for the same vehicle parameters")
-        self.circle = circle
-        self._Ur = np.array(circle.trim_forces)
         self._rate_dir = np.array([0.0, circle.xi, circle.xi, 0.0, 0.0, 0.0])
-        self._ref0 = circle.state(0.0)
         self._node_offsets = np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
         self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
@@ -246,9 +243,7 @@ class RecedingHorizonController:
         # bounds that change only with the circle
         self._l = np.zeros(self._m)
         self._u = np.zeros(self._m)
-        f = slice(self._row_force, self._row_force + 2 * N)
-        self._l[f] = np.tile(-self._Ur, N)
-        self._u[f] = np.tile(p.f_max - self._Ur, N)
+        self._set_trim(circle)
         lo = slice(self._row_rlo, self._row_rlo + N)
         hi = slice(self._row_rhi, self._row_rhi + N)
         self._l[lo], self._u[lo] = p.r_min + tn.radius_margin - circle.rho, np.inf
@@ -259,6 +254,17 @@ class RecedingHorizonController:
             d = self._rate * self.h / self.settings.tick_s
             rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
             self._l[rr], self._u[rr] = -d, d
+
+    def _set_trim(self, circle: ReferenceCircle) -> None:
+        """The circle's phase, bias and trim: its reference point, the trim the forces are taken
+        about, the force bounds in those terms, and the bias the predictions add."""
+        self.circle = circle
+        self._Ur = np.array(circle.trim_forces)
+        self._ref0 = circle.state(0.0)
+        self._bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
+        f = slice(self._row_force, self._row_force + 2 * self.N)
+        self._l[f] = np.tile(-self._Ur, self.N)
+        self._u[f] = np.tile(self.params.f_max - self._Ur, self.N)
 
     def _setup_solver(self) -> None:
         n = self._nx + self._nu + self._ns
@@ -290,14 +296,28 @@ class RecedingHorizonController:
             self._solver.update_settings(**kw)
 
     # ------------------------------------------------------------------ per tick
+    @property
+    def reference(self) -> ReferenceCircle:
+        """The circle tracked (the error of the summary is taken against it)."""
+        return self.circle
+
+    def applied(self, t: float, forces) -> None:
+        """The forces really applied from ``t`` on: the plans do not need them."""
+
     def set_reference(self, circle: ReferenceCircle) -> None:
         """Track ``circle`` from the next step on; the stored plan stays the nominal."""
         c = self.circle
         if circle.same_path(c):
-            # Only the phase moved (fleet alignment does this every tick): the model, the terminal
-            # cost and every bound are the same; the error is taken against the new phase.
-            self.circle = circle
-            self._ref0 = circle.state(0.0)
+            # Only the phase moved (fleet alignment does this every tick) or the bias (the
+            # estimator, every tick): the nominal model and terminal cost stay; the error is taken
+            # against the new point, the forces about the new trim, and the predictions add the
+            # bias. (The LTI model and P_T stay the unbiased circle's: the bias is small, and the
+            # LTV model relinearizes along the biased predictions anyway.)
+            if circle.accel_bias == c.accel_bias:
+                self.circle = circle
+                self._ref0 = circle.state(0.0)
+            else:
+                self._set_trim(circle)
             return
         self._set_circle(circle)
         self._replan = True  # a new circle takes effect at the next tick, even between updates
@@ -333,7 +353,7 @@ class RecedingHorizonController:
         Zbar = np.empty((N + 1, 6))
         Zbar[0] = Z
         for k in range(N):
-            Zbar[k + 1] = rk4_step(Zbar[k], Ubar[k], self.h, self.params)[0]
+            Zbar[k + 1] = rk4_step(Zbar[k], Ubar[k], self.h, self.params, self._bias)[0]
             Zbar[k + 1, 0] = max(Zbar[k + 1, 0], self._r_floor)
         return Zbar, Ubar
 
@@ -343,7 +363,7 @@ class RecedingHorizonController:
         # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
         Zbar = Zbar.copy()
         np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
-        Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params)
+        Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params, self._bias)
         c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
              - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
         return Ad, Bd, c
@@ -493,7 +513,7 @@ class RecedingHorizonController:
         Ubar = np.array(Ubar, dtype=float)
         if u_fixed is not None:
             Ubar[0] = u_fixed
-        Zbar = rk4_rollout(Z, Ubar, self.h, self.params, self._r_floor)
+        Zbar = rk4_rollout(Z, Ubar, self.h, self.params, self._r_floor, self._bias)
         J = float(self._plan_cost(Zbar, Ubar, Zr0))
         steps = _LINE_SEARCH[:, None, None]
         for _ in range(self.tuning.update_iterations):
@@ -501,7 +521,7 @@ class RecedingHorizonController:
             if isinstance(planned, str):
                 return planned
             Utry = Ubar + steps * (planned[1] - Ubar)
-            Ztry = rk4_rollout(Z, Utry, self.h, self.params, self._r_floor)
+            Ztry = rk4_rollout(Z, Utry, self.h, self.params, self._r_floor, self._bias)
             Jtry = self._plan_cost(Ztry, Utry, Zr0)
             i = int(np.argmin(Jtry))
             self._lap("linearize")

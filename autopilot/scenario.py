@@ -8,6 +8,7 @@ scenario the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -21,6 +22,9 @@ __all__ = [
     "Scenario",
     "ControllerSettings",
     "PlantSettings",
+    "SensorSettings",
+    "EstimatorSettings",
+    "kf_for_sensor",
     "ScenarioSpec",
     "PAPER_Q",
     "PAPER_R",
@@ -81,6 +85,57 @@ class Scenario:
         return self.circle.params
 
 
+def _in_range(name: str, value, lo: float, hi: float, unit: str = "") -> float:
+    v = _finite(name, value)
+    if not (lo <= v <= hi):
+        raise ValueError(f"{name}={v:g}{unit} must lie in [{lo:g}, {hi:g}]{unit}")
+    return v
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The Kalman filter's tuning (:mod:`rhcflight.autopilot.estimator`).
+
+    Attributes
+    ----------
+    pos_std_m, angle_std_rad, vel_std : float
+        The measurement noise the filter assumes: position (m), heading (rad), velocities (m/s
+        for x and y, rad/s for the yaw rate). ``--pos-noise`` etc. set them to the sensor's
+        (never below these defaults' floor: a filter that trusts a measurement completely has no
+        disturbance to estimate from its velocity innovations).
+    accel_std : float
+        Process noise on the velocity rates, (m/s^2) / sqrt(s): how far eq. 17 may be off beyond
+        a constant bias (unmodelled, fast).
+    bias_rate : float
+        Random walk of the bias, (m/s^2) / sqrt(s) per s: how fast the filter lets the estimated
+        disturbance move (larger: faster, noisier).
+    bias_std0 : float
+        Prior std of each bias, m/s^2 (rad/s^2 for the angles).
+    force_rate, force_std0 : float
+        Random walk ((m/s^2) / sqrt(s) per s) and prior std (m/s^2) of the floor-frame force
+        per unit mass (a push constant on the floor, not in the vehicle's frame).
+    latency_s : float
+        The measurements' known age when they arrive, s: the filter fuses each at its own time
+        and predicts to the tick with the forces applied since.
+    """
+
+    pos_std_m: float = 0.002
+    angle_std_rad: float = 0.004
+    vel_std: float = 0.01
+    accel_std: float = 0.02
+    bias_rate: float = 0.02
+    bias_std0: float = 1.0
+    force_rate: float = 0.01
+    force_std0: float = 0.2
+    latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("pos_std_m", "angle_std_rad", "vel_std", "accel_std", "bias_rate", "bias_std0", "force_rate",
+                     "force_std0"):
+            _finite(name, getattr(self, name), positive=True)
+        _in_range("latency_s", self.latency_s, 0.0, 1.0, " s")
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """How the vehicle is controlled.
@@ -117,6 +172,11 @@ class ControllerSettings:
     force_continuity : bool
         The first force of each new plan is the force applied when the plan is made, as the
         paper's continuous trajectories are (RHC only).
+    estimator : {"kf", "none"}
+        ``kf`` (default): a Kalman filter estimates the state and a constant disturbance, and
+        the controller tracks offset-free (:mod:`rhcflight.autopilot.estimator`); ``none``: the
+        controller flies the measured state as it comes.
+    kf : EstimatorSettings
     """
 
     controller: Literal["rhc", "lqr"] = "rhc"
@@ -132,6 +192,8 @@ class ControllerSettings:
     angle_cost: Literal["wrapped", "continuous"] = "wrapped"
     update_s: float | None = None
     force_continuity: bool = False
+    estimator: Literal["kf", "none"] = "kf"
+    kf: EstimatorSettings = EstimatorSettings()
 
     def __post_init__(self) -> None:
         if self.controller not in ("rhc", "lqr"):
@@ -172,6 +234,10 @@ class ControllerSettings:
             if not (tick - 1e-9 <= upd <= horizon + 1e-9):
                 raise ValueError(f"update_s={upd} s must lie in [tick_s={tick}, horizon_s={horizon}] s: a plan "
                                  f"is made at a tick and must last until the next one")
+        if self.estimator not in ("kf", "none"):
+            raise ValueError(f"estimator={self.estimator!r} must be 'kf' or 'none'")
+        if not isinstance(self.kf, EstimatorSettings):
+            raise ValueError(f"kf={self.kf!r} must be EstimatorSettings")
         if not isinstance(self.force_continuity, bool):
             raise ValueError(f"force_continuity={self.force_continuity!r} must be true or false")
         if self.force_continuity and (self.update_s is None or self.update_s < dtp - 1e-9):
@@ -228,6 +294,13 @@ class PlantSettings:
     ----------
     mass_scale, inertia_scale, friction_scale : float
         True parameter over nominal (model mismatch the controller does not know of).
+    fan_gain : tuple of 2 floats
+        True force over commanded, starboard and port fan (the order of the forces ``(Fs, Fp)``
+        everywhere here).
+    disturbance_force_n : tuple of 2 floats
+        A constant external force on the body, N, floor frame ``(F_x, F_y)``.
+    disturbance_torque_nm : float
+        A constant external torque about the vertical axis, N m.
     dt_int_s : float
         Integration step, s.
     """
@@ -236,6 +309,9 @@ class PlantSettings:
     inertia_scale: float = 1.0
     friction_scale: float = 1.0
     dt_int_s: float = 1e-3
+    fan_gain: tuple[float, float] = (1.0, 1.0)
+    disturbance_force_n: tuple[float, float] = (0.0, 0.0)
+    disturbance_torque_nm: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("mass_scale", "inertia_scale", "friction_scale"):
@@ -245,15 +321,74 @@ class PlantSettings:
         dt = _finite("dt_int_s", self.dt_int_s, positive=True)
         if dt > 0.01:
             raise ValueError(f"dt_int_s={dt} s must be <= 0.01 s (the plant runs at >= 100 Hz)")
+        if len(self.fan_gain) != 2:
+            raise ValueError(f"fan_gain={self.fan_gain!r} must be 2 numbers (starboard, port)")
+        object.__setattr__(self, "fan_gain", tuple(_in_range("fan_gain", g, 0.5, 1.5) for g in self.fan_gain))
+        if len(self.disturbance_force_n) != 2:
+            raise ValueError(f"disturbance_force_n={self.disturbance_force_n!r} must be 2 numbers (F_x, F_y) N")
+        object.__setattr__(self, "disturbance_force_n", tuple(
+            _in_range("disturbance_force_n", f, -5.0, 5.0, " N") for f in self.disturbance_force_n))
+        _in_range("disturbance_torque_nm", self.disturbance_torque_nm, -1.0, 1.0, " N m")
+
+    @property
+    def mismatched(self) -> bool:
+        """Anything the controller's model does not know of."""
+        return (self.mass_scale, self.inertia_scale, self.friction_scale, self.fan_gain, self.disturbance_force_n,
+                self.disturbance_torque_nm) != (1.0, 1.0, 1.0, (1.0, 1.0), (0.0, 0.0), 0.0)
 
     def true_params(self, nominal: VehicleParams) -> VehicleParams:
         return nominal.scaled(mass=self.mass_scale, inertia=self.inertia_scale, friction=self.friction_scale)
 
 
 @dataclass(frozen=True)
+class SensorSettings:
+    """What the autopilot measures, as the SITL (or ``rhc-sim``) simulates it: an overhead camera.
+
+    Attributes
+    ----------
+    pos_noise_m, angle_noise_rad, vel_noise : float
+        Std of the Gaussian noise on x and y (m), theta (rad), and the rates (m/s for xdot and
+        ydot, rad/s for thetadot), drawn per measurement from the seed.
+    meas_rate_hz : float, optional
+        Measurements per second (default: one per tick). Each tick the autopilot gets the newest
+        measurement that has arrived (a tick with none brings the previous one again).
+    latency_s : float
+        Age of each measurement when it arrives, s.
+    """
+
+    pos_noise_m: float = 0.0
+    angle_noise_rad: float = 0.0
+    vel_noise: float = 0.0
+    meas_rate_hz: float | None = None
+    latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _in_range("pos_noise_m", self.pos_noise_m, 0.0, 0.5, " m")
+        _in_range("angle_noise_rad", self.angle_noise_rad, 0.0, 0.5, " rad")
+        _in_range("vel_noise", self.vel_noise, 0.0, 1.0)
+        if self.meas_rate_hz is not None:
+            _in_range("meas_rate_hz", self.meas_rate_hz, 1.0, 1000.0, " Hz")
+        _in_range("latency_s", self.latency_s, 0.0, 1.0, " s")
+
+    @property
+    def ideal(self) -> bool:
+        """The true state at every tick."""
+        return self == SensorSettings()
+
+
+def kf_for_sensor(kf: EstimatorSettings, sensor: SensorSettings) -> EstimatorSettings:
+    """The filter told about the sensor: its noise (never below the filter's own floor) and its
+    latency."""
+    return dataclasses.replace(kf, pos_std_m=max(kf.pos_std_m, sensor.pos_noise_m),
+                               angle_std_rad=max(kf.angle_std_rad, sensor.angle_noise_rad),
+                               vel_std=max(kf.vel_std, sensor.vel_noise), latency_s=sensor.latency_s)
+
+
+@dataclass(frozen=True)
 class ScenarioSpec:
-    """A whole experiment: what is flown, how it is controlled, and the true plant."""
+    """A whole experiment: what is flown, how it is controlled, the true plant and its sensor."""
 
     scenario: Scenario
     settings: ControllerSettings = ControllerSettings()
     plant: PlantSettings = PlantSettings()
+    sensor: SensorSettings = SensorSettings()

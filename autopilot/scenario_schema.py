@@ -27,12 +27,26 @@ Example (every section and key optional except what a flight needs; unknown keys
     force_continuity = true
     paper = true                 # = continuous + update_s 1.0 + force_continuity
 
+    estimator = "kf"             # or "none"
+
     [plant]            # autopilot.scenario.PlantSettings (the true vehicle)
     mass_scale = 1.0
+    inertia_scale = 1.0
+    fan_gain = [1.0, 1.0]        # starboard, port
+    disturbance_force_n = [0.0, 0.0]
+    disturbance_torque_nm = 0.0
+
+    [sensor]           # autopilot.scenario.SensorSettings (what the autopilot measures)
+    pos_noise_m = 0.01
+    angle_noise_rad = 0.02
+    vel_noise = 0.02
+    meas_rate_hz = 60.0
+    latency_s = 0.03
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -47,7 +61,9 @@ from .scenario import (
     PlantSettings,
     Scenario,
     ScenarioSpec,
+    SensorSettings,
     builtin_scenario,
+    kf_for_sensor,
 )
 from .vehicle import MVWT, VehicleParams
 
@@ -113,6 +129,7 @@ class _Controller(_Section):
     update_s: float | None = None
     force_continuity: bool | None = None
     paper: bool | None = None  # the preset of autopilot.scenario.PAPER_RHC; explicit keys win
+    estimator: Literal["kf", "none"] | None = None
 
 
 class _Plant(_Section):
@@ -120,6 +137,17 @@ class _Plant(_Section):
     inertia_scale: float | None = None
     friction_scale: float | None = None
     dt_int_s: float | None = None
+    fan_gain: list[float] | None = Field(default=None, min_length=2, max_length=2)
+    disturbance_force_n: list[float] | None = Field(default=None, min_length=2, max_length=2)
+    disturbance_torque_nm: float | None = None
+
+
+class _Sensor(_Section):
+    pos_noise_m: float | None = None
+    angle_noise_rad: float | None = None
+    vel_noise: float | None = None
+    meas_rate_hz: float | None = None
+    latency_s: float | None = None
 
 
 class _ScenarioFile(_Section):
@@ -130,6 +158,7 @@ class _ScenarioFile(_Section):
     initial: _Initial = _Initial(preset="example2")
     controller: _Controller = _Controller()
     plant: _Plant = _Plant()
+    sensor: _Sensor = _Sensor()
 
 
 def _set(section: BaseModel) -> dict:
@@ -164,10 +193,14 @@ def parse_scenario_dict(data: dict, name: str = "scenario") -> ScenarioSpec:
                 kw[key] = tuple(kw[key])
         if "gain" in kw:
             kw["gain"] = tuple(tuple(row) for row in kw["gain"])
+        plant = {k: tuple(v) if isinstance(v, list) else v for k, v in _set(f.plant).items()}
+        sensor = SensorSettings(**_set(f.sensor))
+        settings = ControllerSettings(**kw)
         return ScenarioSpec(
             scenario=Scenario(f.name or name, circle, z0, f.duration_s),
-            settings=ControllerSettings(**kw),
-            plant=PlantSettings(**_set(f.plant)),
+            settings=dataclasses.replace(settings, kf=kf_for_sensor(settings.kf, sensor)),
+            plant=PlantSettings(**plant),
+            sensor=sensor,
         )
     except ValueError as exc:  # the frozen settings' own checks (they name value and limit)
         raise ValueError(f"{name}: {exc}") from None

@@ -8,6 +8,7 @@ computed here from one log; in a two-process flight the plant fields come from t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -27,12 +28,13 @@ __all__ = [
     "tracking_errors",
     "tracking_fields",
     "summary_head",
+    "realism_fields",
     "merge",
 ]
 
 #: Every field of the summary, in print order.
 SUMMARY_FIELDS = (
-    "scenario", "controller", "model", "duration_s", "tick_s", "ticks",
+    "scenario", "controller", "model", "estimator", "duration_s", "tick_s", "ticks",
     "r_min", "r_max", "radius_violation_m",
     "force_min_n", "force_max_n", "force_violation_n",
     "raw_saturation_s", "converged_s", "final_error", "cost",
@@ -317,8 +319,20 @@ def summary_head(scenario, settings, ticks: int, *, controller: bool = True) -> 
     if controller:
         head["controller"] = settings.controller
         head["model"] = settings.model if settings.controller == "rhc" else None
+        head["estimator"] = settings.estimator
     head.update(duration_s=scenario.duration_s, tick_s=settings.tick_s, ticks=int(ticks))
     return head
+
+
+def realism_fields(spec) -> dict:
+    """The summary's record of a mismatched plant (``plant``) and a real sensor (``sensor``):
+    nothing when both are ideal."""
+    out = {}
+    if spec.plant.mismatched:
+        out["plant"] = dataclasses.asdict(spec.plant)
+    if not spec.sensor.ideal:
+        out["sensor"] = dataclasses.asdict(spec.sensor)
+    return out
 
 
 def merge(*parts: dict) -> dict:

@@ -20,7 +20,14 @@ JSON object, units in the names, frames as on the MAVLink link (the paper's x, y
 ``controller``     ``rhc`` | ``lqr``;  ``model``: ``ltv`` | ``lti``
 ``link``           the sim link's counters: received, sent, malformed, stale, duplicate,
                    invalid, foreign, unsigned (what was dropped, and why)
+``X_est``          the estimator's Cartesian state, the one the controller flew (= ``X``
+                   without an estimator)
+``disturbance_n``  the estimated disturbance as the force and torque that cause it:
+                   radial N, tangential N, N m (zeros without an estimator)
 =================  ======================================================================
+
+``Z_ref``, ``X_ref`` and ``trim_n`` are the target the controller tracks: with the estimator, the
+commanded circle with the estimated disturbance balanced (its heading offset and trim move).
 """
 
 from __future__ import annotations
@@ -30,12 +37,13 @@ import json
 import numpy as np
 
 from .reference import ReferenceCircle
-from .vehicle import polar_to_cartesian
+from .vehicle import VehicleParams, polar_to_cartesian
 
-__all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "encode", "decode"]
+__all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "decode"]
 
 TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "circle", "compute_ms", "mode",
-                    "qp_status", "slack_m", "plan_xy", "armed", "controller", "model", "link")
+                    "qp_status", "slack_m", "plan_xy", "armed", "controller", "model", "link", "X_est",
+                    "disturbance_n")
 
 
 def _r(a, nd: int = 7) -> list:
@@ -43,9 +51,13 @@ def _r(a, nd: int = 7) -> list:
 
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
-                     armed: bool, controller: str, model: str, link: dict | None = None) -> dict:
-    """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None)."""
+                     armed: bool, controller: str, model: str, link: dict | None = None, *,
+                     Z_est=None, bias=None) -> dict:
+    """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
+    ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
     Zr = circle.state(t)
+    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
+    dist = np.zeros(3) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
     plan = []
     if out is not None and out.plan is not None:
         plan = np.round(polar_to_cartesian(out.plan)[:, :2], 5).tolist()
@@ -67,7 +79,16 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "controller": controller,
         "model": model,
         "link": dict(link or {}),
+        "X_est": _r(X_est),
+        "disturbance_n": _r(dist, 6),
     }
+
+
+def bias_forces(bias, r: float, p: VehicleParams) -> np.ndarray:
+    """A bias of eq. 17 (polar accelerations) as the force and torque that cause it: radial N,
+    tangential N (at radius ``r``), N m."""
+    b = np.asarray(bias, dtype=float)
+    return np.array([p.m * b[0], p.m * r * b[1], p.J * b[2]])
 
 
 def encode(sample: dict) -> bytes:

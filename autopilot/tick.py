@@ -83,6 +83,10 @@ class Answer:
         The controller's output (None for an open-loop answer).
     compute_s : float
         Controller time, s (0 open loop).
+    Z_est : ndarray or None
+        The estimator's polar state, the one the controller flew (None without an estimator).
+    bias : ndarray or None
+        The estimator's disturbance, polar accelerations (None without an estimator).
     """
 
     time_usec: int
@@ -93,6 +97,8 @@ class Answer:
     Z: np.ndarray
     out: ControlOutput | None = None
     compute_s: float = 0.0
+    Z_est: np.ndarray | None = None
+    bias: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -220,16 +226,25 @@ class ControllerTick:
         c0 = self._clock()
         out = self.ctrl.step(t, Z)
         compute = self._clock() - c0
-        forces = fan_forces(out.forces, self.f_max) if self.armed else np.zeros(2)
+        if self.armed:
+            forces = fan_forces(out.forces, self.f_max)
+        else:
+            forces = np.zeros(2)
+            self.ctrl.applied(t, forces)  # the estimator predicts with what is really flown
         if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
             self.say(f"fallback: {out.mode} ({out.qp_status})", WARNING)
         if self.stale:
             self.stale = self._zeroed = False
             self.say("state back: closed loop")
-        ans = Answer(tu, forces, self.armed, t, X, Z, out, compute)
+        est = getattr(self.ctrl, "estimate", None)
+        ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
+                     self.ctrl.bias if est is not None else None)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
-        self.rec.add_tick(t, Z, out.forces if self.armed else (0.0, 0.0), self.circle, compute, out.qp_failed)
+        # the error of the state flown against the circle tracked (with an estimator: its
+        # estimate against the biased target), as in rhc-sim
+        self.rec.add_tick(t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
+                          self.ctrl.reference, compute, out.qp_failed)
         return ans
 
     def _check_tick(self, spacing_usec: int) -> None:
@@ -282,18 +297,20 @@ class ControllerTick:
         elif not self._zeroed:
             self._zeroed = True
             self.say("link lost: plan used up, commanding zero", CRITICAL)
+        self.ctrl.applied(t, forces)
         return Answer(_usec(t), forces, self.armed, t, self.last.X, self.last.Z)
 
     # ------------------------------------------------------------------ outputs
     def sample(self, ans: Answer, link: dict | None = None) -> dict:
         """The telemetry sample of an answer (:mod:`rhcflight.autopilot.telemetry`)."""
         st = self.settings
-        return telemetry_sample(ans.t, ans.X, ans.Z, self.circle, ans.forces, ans.out, ans.compute_s, ans.armed,
-                                st.controller, st.model, link)
+        return telemetry_sample(ans.t, ans.X, ans.Z, self.ctrl.reference, ans.forces, ans.out, ans.compute_s,
+                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias)
 
     def status(self) -> dict:
         c = self.circle
         return {"armed": self.armed, "controller": self.settings.controller, "model": self.settings.model,
+                "estimator": self.settings.estimator,
                 "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
                 "mode": self.last.out.mode if self.last is not None else None, "ticks": self.rec.ticks,
                 "realtime": self.cfg.realtime}

@@ -36,6 +36,7 @@ __all__ = [
     "polar_dynamics",
     "polar_jacobian",
     "polar_rates_and_jacobian",
+    "polar_accelerations",
     "cartesian_to_polar",
     "fan_forces",
     "polar_to_cartesian",
@@ -155,9 +156,20 @@ def cartesian_dynamics(X, U, p: VehicleParams = MVWT) -> np.ndarray:
     return np.stack(np.broadcast_arrays(*rates), axis=-1)
 
 
-def polar_dynamics(Z, U, p: VehicleParams = MVWT) -> np.ndarray:
+def polar_accelerations(r, rd, bd, thd, fsum, fdiff, c, s, p: VehicleParams):
+    """``(rddot, betaddot, thetaddot)`` of eq. 17 for floats and arrays alike, with ``c, s`` the
+    cosine and sine of ``theta - beta`` (:func:`polar_rates_and_jacobian` writes them into its
+    rates; the estimator's single-state RK4 calls it on floats, where numpy's per-call cost
+    would dominate)."""
+    inv_m = 1.0 / p.m
+    return (r * bd * bd - p.eta * inv_m * rd + fsum * c * inv_m,
+            -p.eta * inv_m * bd + (fsum * s * inv_m - 2.0 * rd * bd) / r,
+            (-p.psi * thd + fdiff * p.r_J) / p.J)
+
+
+def polar_dynamics(Z, U, p: VehicleParams = MVWT, bias=None) -> np.ndarray:
     """Time derivative of the polar state, eq. 17 (see :func:`polar_rates_and_jacobian`)."""
-    return polar_rates_and_jacobian(Z, U, p, jacobian=False)[0]
+    return polar_rates_and_jacobian(Z, U, p, jacobian=False, bias=bias)[0]
 
 
 def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarray]:
@@ -170,12 +182,15 @@ def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarra
     return A, B
 
 
-def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = True):
+def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = True, bias=None):
     """Eq. 17 and, optionally, its analytic Jacobians, sharing their common terms.
 
     Returns ``(f, A, B)`` with ``f = dZ/dt`` of shape ``(..., 6)`` and ``A = df/dZ``, ``B = df/dU``
     (``None`` when ``jacobian`` is False). The one place eq. 17 is written; the MPC evaluates it
     for every node of the horizon four times a tick, so it avoids temporaries where it can.
+    ``bias`` (3 accelerations, or None) is added to ``(rddot, betaddot, thetaddot)``: a constant
+    disturbance the estimator found (:class:`rhcflight.autopilot.reference.ReferenceCircle`'s
+    ``accel_bias``); being constant, it leaves the Jacobians as they are.
 
     Notes
     -----
@@ -202,12 +217,11 @@ def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = Tru
     f[..., 0] = rd
     f[..., 1] = bd
     f[..., 2] = thd
-    # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m
-    f[..., 3] = r * bd * bd - p.eta * inv_m * rd + fc_m
-    # bddot = (-eta r bd + F sin(th - b)) / (m r) - 2 rd bd / r
-    f[..., 4] = -p.eta * inv_m * bd + (fs_m - 2.0 * rd * bd) * inv_r
-    # thddot = (-psi thd + (Fs - Fp) r_J) / J
-    f[..., 5] = (-p.psi * thd + (U[..., 0] - U[..., 1]) * p.r_J) / p.J
+    # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m; bddot = (-eta r bd + F sin(th - b)) / (m r)
+    # - 2 rd bd / r; thddot = (-psi thd + (Fs - Fp) r_J) / J
+    f[..., 3], f[..., 4], f[..., 5] = polar_accelerations(r, rd, bd, thd, fsum, U[..., 0] - U[..., 1], c, s, p)
+    if bias is not None:
+        f[..., 3:] += bias
     if not jacobian:
         return f, None, None
     # Constant entries come from a template; the state-dependent ones are filled in below.

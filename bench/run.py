@@ -50,6 +50,10 @@ class _PhaseLog:
     def set_reference(self, circle):
         self.ctl.set_reference(circle)
 
+    @property
+    def reference(self):
+        return self.ctl.reference
+
 
 def bench_ticks(n_pred: int, model: str) -> dict:
     sc = example2()

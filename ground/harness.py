@@ -18,13 +18,14 @@ import numpy as np
 
 from rhcflight.autopilot.factory import make_controller
 from rhcflight.autopilot.reference import ReferenceCircle
-from rhcflight.autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec
-from rhcflight.autopilot.summary import merge, plant_fields, summary_head, tracking_fields
+from rhcflight.autopilot.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, SensorSettings
+from rhcflight.autopilot.summary import (merge, plant_fields, realism_fields, summary_head, tracking_errors,
+                                        tracking_fields)
 from rhcflight.autopilot.vehicle import VehicleParams, cartesian_to_polar
 
-from rhcflight.sitl.plant import Plant, apply_actuators
+from rhcflight.sitl.simulator import SitlConfig, Simulator
 
-__all__ = ["FlightLog", "fly", "summarize", "run_spec"]
+__all__ = ["FlightLog", "fly", "summarize", "run_spec", "true_tracking"]
 
 
 @dataclass
@@ -32,34 +33,41 @@ class FlightLog:
     """Everything recorded during a one-process flight (arrays stacked at the end)."""
 
     t: np.ndarray  # (k,) tick times, s
-    Z: np.ndarray  # (k, 6) polar state at each tick
-    X: np.ndarray  # (k, 6) Cartesian state at each tick
+    Z: np.ndarray  # (k, 6) polar state the controller flew at each tick (measured, or estimated)
+    X: np.ndarray  # (k, 6) true Cartesian state at each tick
     forces_raw: np.ndarray  # (k, 2) controller command, N
-    forces_applied: np.ndarray  # (k, 2) what the fans produced, N
+    forces_applied: np.ndarray  # (k, 2) what the fans were told (clipped, lagged), N
     compute_s: np.ndarray  # (k,) controller time per tick, s
-    X_steps: np.ndarray  # (n, 6) Cartesian state at every integration step, initial included
-    circles: list = field(repr=False, default_factory=list)
+    X_steps: np.ndarray  # (n, 6) true Cartesian state at every integration step, initial included
+    circles: list = field(repr=False, default_factory=list)  # the circle tracked at each tick (the target)
     qp_failures: int = 0
     wall_s: float = 0.0
+    Z_true: np.ndarray | None = None  # (k, 6) true polar state at each tick
+    bias: np.ndarray | None = None  # (k, 3) the estimator's disturbance (polar accelerations), if any
 
 
 def fly(
     scenario: Scenario,
     settings: ControllerSettings,
     *,
-    plant_params: VehicleParams | None = None,
-    dt_int: float = 1e-3,
+    plant: PlantSettings = PlantSettings(),
+    sensor: SensorSettings = SensorSettings(),
+    seed: int = 0,
     controller=None,
     reference_changes: list[tuple[float, ReferenceCircle]] = (),
 ) -> FlightLog:
     """Fly ``scenario`` with the controller ``settings`` describe; return the log.
 
+    The plant is the SITL's own pure core (:class:`rhcflight.sitl.simulator.Simulator`: the true
+    vehicle, its fans, its disturbances and its sensor, seeded by ``seed``), so one process and
+    two fly the same plant.
+
     Parameters
     ----------
-    plant_params : VehicleParams, optional
+    plant : PlantSettings
         The true vehicle, when it differs from the nominal one the controller designs for.
-    dt_int : float
-        Plant integration step, s.
+    sensor : SensorSettings
+        What the controller measures (default: the true state every tick).
     controller : optional
         A ready controller (its reference is the scenario's circle); built from settings if None.
     reference_changes : list of (t, circle)
@@ -69,45 +77,59 @@ def fly(
     n_ticks = int(round(scenario.duration_s / tick))
     if abs(n_ticks * tick - scenario.duration_s) > 1e-9 * max(1.0, scenario.duration_s):
         raise ValueError(f"duration {scenario.duration_s} s must be a whole number of ticks of {tick} s")
-    true_params = plant_params or scenario.params
-    plant = Plant(true_params, scenario.z0, dt_int)
-    n_sub = plant.substeps(tick)
+    sim = Simulator(SitlConfig(ScenarioSpec(scenario, settings, plant, sensor), seed=seed))
+    n_sub = int(round(tick / plant.dt_int_s))
     ctrl = controller or make_controller(scenario.circle, settings)
 
     t = np.arange(n_ticks) * tick
     Z = np.empty((n_ticks, 6))
+    Z_true = np.empty((n_ticks, 6))
     X = np.empty((n_ticks, 6))
     raw = np.empty((n_ticks, 2))
     applied = np.empty((n_ticks, 2))
     compute = np.empty(n_ticks)
     X_steps = np.empty((n_ticks * n_sub + 1, 6))
-    X_steps[0] = plant.X
+    X_steps[0] = sim.plant.X
+    estimating = hasattr(ctrl, "bias")
+    bias = np.zeros((n_ticks, 3)) if estimating else None
     qp_failures = 0
-    beta = scenario.z0[1]
+    beta = beta_true = scenario.z0[1]
     changes = sorted(reference_changes, key=lambda tc: tc[0])
-    circle = scenario.circle
     circles = []
     wall0 = time.perf_counter()
     for k in range(n_ticks):
         while changes and changes[0][0] <= t[k] + 1e-9:
-            circle = changes.pop(0)[1]
-            ctrl.set_reference(circle)
-        circles.append(circle)
-        X[k] = plant.X
-        Z[k] = cartesian_to_polar(plant.X, beta_near=beta)
-        beta = Z[k, 1]
+            ctrl.set_reference(changes.pop(0)[1])
+        X[k] = sim.plant.X
+        Z_true[k] = cartesian_to_polar(X[k], beta_near=beta_true)
+        beta_true = Z_true[k, 1]
+        Zm = cartesian_to_polar(sim.measurement(), beta_near=beta)
+        beta = Zm[1]
         c0 = time.perf_counter()
-        out = ctrl.step(t[k], Z[k])
+        out = ctrl.step(t[k], Zm)
         compute[k] = time.perf_counter() - c0
+        Z[k] = ctrl.estimate if estimating else Zm
+        circles.append(ctrl.reference)
+        if estimating:
+            bias[k] = ctrl.bias
         raw[k] = out.forces
-        applied[k] = apply_actuators(out.forces, true_params)
         qp_failures += int(out.qp_failed)
-        X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = plant.advance(applied[k], tick)
+        applied[k] = sim.step(out.forces, fans_on=True)
+        X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
     wall = time.perf_counter() - wall0
     return FlightLog(
         t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, X_steps=X_steps, circles=circles,
-        qp_failures=qp_failures, wall_s=wall,
+        qp_failures=qp_failures, wall_s=wall, Z_true=Z_true, bias=bias,
     )
+
+
+def true_tracking(log: FlightLog, window_s: float = 10.0) -> dict:
+    """The tracking error of the TRUE state against the targets (only one process knows both):
+    its final value and its RMS over the last ``window_s`` s."""
+    E, _ = tracking_errors(log.Z_true, log.circles, log.t)
+    err = np.linalg.norm(E, axis=1)
+    last = log.t >= log.t[-1] - window_s + 1e-9
+    return {"final_error": float(err[-1]), "rms_error_last_10s": float(np.sqrt(np.mean(err[last] ** 2)))}
 
 
 def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, Q, R,
@@ -124,9 +146,16 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
     return merge(head, plant_fields(log.X_steps, log.forces_applied, p), track, {"wall_s": log.wall_s})
 
 
-def run_spec(spec: ScenarioSpec, *, controller=None):
-    """Fly a spec in one process; return ``(summary, log, controller)``."""
+def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):
+    """Fly a spec in one process; return ``(summary, log, controller)``.
+
+    With a mismatched plant or a real sensor, the summary also carries ``plant`` (what was
+    mismatched), ``sensor`` and ``true_tracking`` (:func:`true_tracking`)."""
     ctrl = controller or make_controller(spec.scenario.circle, spec.settings)
     true_params = spec.plant.true_params(spec.scenario.params)
-    log = fly(spec.scenario, spec.settings, plant_params=true_params, dt_int=spec.plant.dt_int_s, controller=ctrl)
-    return summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), log, ctrl
+    log = fly(spec.scenario, spec.settings, plant=spec.plant, sensor=spec.sensor, seed=seed, controller=ctrl)
+    summary = summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params)
+    extra = realism_fields(spec)
+    if extra:
+        extra["true_tracking"] = true_tracking(log)
+    return merge(summary, extra), log, ctrl

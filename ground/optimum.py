@@ -95,7 +95,7 @@ def optimum_flight(spec: ScenarioSpec, *, window_s: float | None = None, n_start
     true_params = spec.plant.true_params(sc.params)
     problem = OracleProblem(sc.circle, sc.z0, true_params, window_s, h, Q, R)
     sol = solve_window(problem, _start_forces(spec, window_s, h, n_starts, seed))
-    controller = OpenLoopForces(sol.forces, h, Q, R)
+    controller = OpenLoopForces(sol.forces, h, Q, R, spec.scenario.circle)
     summary, log, _ = run_spec(spec, controller=controller)
     summary.update(controller="optimum", model=None, window_s=window_s, starts=n_starts, best_start=sol.best_start,
                    start_objectives=sol.objectives, nlp_objective=sol.objective,

@@ -6,9 +6,11 @@ Layout, per vehicle ``<id>`` (every telemetry sample is one row of each per-tick
   ``floor/<id>/reference`` (pose: point and heading arrow), ``floor/<id>/plan`` (predicted
   path), ``floor/<id>/path`` (the whole path, written when the recording closes, decimated to at
   most :data:`PATH_POINTS` points);
-- ``series/<id>/radius``, ``series/<id>/forces``, ``series/<id>/error``, ``series/<id>/compute_ms``;
-- ``data/<id>/X``, ``data/<id>/X_ref``, ``data/<id>/forces_n``, ``data/<id>/trim_n`` (the raw
-  numbers, from which ``rhc-ground plot`` redraws the paper's figures);
+- ``series/<id>/radius``, ``series/<id>/forces``, ``series/<id>/error``, ``series/<id>/compute_ms``,
+  ``series/<id>/disturbance`` (the estimator's: radial N, tangential N, N m);
+- ``data/<id>/X`` (measured), ``data/<id>/X_est`` (estimated), ``data/<id>/X_ref``,
+  ``data/<id>/forces_n``, ``data/<id>/trim_n``, ``data/<id>/disturbance_n`` (the raw numbers, from
+  which ``rhc-ground plot`` redraws the paper's figures);
 - ``events`` (text log: commands, mode changes).
 
 Rerun's 2D view draws +y downward; the floor entities are logged with y negated so that the
@@ -71,7 +73,8 @@ def blueprint(vehicles: list[str]) -> rrb.Blueprint:
         series += [rrb.TimeSeriesView(origin=f"series/{v}/radius", name=f"{v}: radius [m]"),
                    rrb.TimeSeriesView(origin=f"series/{v}/forces", name=f"{v}: forces [N]"),
                    rrb.TimeSeriesView(origin=f"series/{v}/error", name=f"{v}: |e|"),
-                   rrb.TimeSeriesView(origin=f"series/{v}/compute_ms", name=f"{v}: compute [ms]")]
+                   rrb.TimeSeriesView(origin=f"series/{v}/compute_ms", name=f"{v}: compute [ms]"),
+                   rrb.TimeSeriesView(origin=f"series/{v}/disturbance", name=f"{v}: est. disturbance [N, N m]")]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial2DView(origin="floor", name="floor (y up)"),
@@ -143,6 +146,8 @@ class FlightRecorder:
             Zr = np.array([s["Z_ref"] for s in rows])
             F = np.array([s["forces_n"] for s in rows])
             T = np.array([s["trim_n"] for s in rows])
+            Xe = np.array([s["X_est"] for s in rows])
+            D = np.array([s["disturbance_n"] for s in rows])
             E = Z - Zr
             E[:, 1:3] = np.mod(E[:, 1:3] + np.pi, 2 * np.pi) - np.pi
             flip = np.array([1.0, -1.0])  # y up on screen
@@ -163,7 +168,9 @@ class FlightRecorder:
             rec.send_columns(f"series/{v}/error", idx, rr.Scalars.columns(scalars=np.linalg.norm(E, axis=1)))
             rec.send_columns(f"series/{v}/compute_ms", idx,
                              rr.Scalars.columns(scalars=np.array([s["compute_ms"] for s in rows])))
-            for name, arr in (("X", X), ("X_ref", Xr), ("forces_n", F), ("trim_n", T)):
+            rec.send_columns(f"series/{v}/disturbance", idx, rr.Scalars.columns(scalars=D))
+            for name, arr in (("X", X), ("X_est", Xe), ("X_ref", Xr), ("forces_n", F), ("trim_n", T),
+                              ("disturbance_n", D)):
                 rec.send_columns(f"data/{v}/{name}", idx, rr.Scalars.columns(scalars=arr))
             # every stride-th row of the path, the stride doubling past PATH_POINTS: bounded memory
             stride = self._stride[v]

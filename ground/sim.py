@@ -6,6 +6,8 @@ Examples::
     rhc-sim --scenario example2 --controller lqr       # the clipped LQR that cuts the obstacle
     rhc-sim --scenario my.toml --model lti --plot out/ # a scenario file, the paper's LTI model
     rhc-sim --sweep 200 --seed 1                       # random initial states, all cores
+    rhc-sim --sweep 200 --seed 1 --mismatch            # ... each with its own mismatched plant
+    rhc-sim --mass-scale 1.2 --pos-noise 0.01 --latency 0.03   # a real vehicle and its camera
 """
 
 from __future__ import annotations
@@ -38,7 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--trace", metavar="FILE.csv",
                     help="write one row per tick: t, x, y, theta, r, beta, Fs, Fp, error (SI units, header row)")
     ap.add_argument("--sweep", type=positive_int, metavar="N", help="fly N random initial states instead")
-    ap.add_argument("--seed", type=int, default=1, help="sweep seed (default 1)")
+    ap.add_argument("--seed", type=int,
+                    help="seed: of the sweep (default 1), or of one flight's sensor noise and disturbances as "
+                         "rhc-sitl's --seed (default 0)")
+    ap.add_argument("--mismatch", action="store_true",
+                    help="sweep: each flight draws its own plant (mass, inertia, fan gains, a constant force)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
     return ap
 
@@ -80,6 +86,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         spec = resolve_spec(args)
+        if args.mismatch and args.sweep is None:
+            raise ValueError("--mismatch is a sweep option: give --sweep N too")
         if args.sweep is not None:
             from .sweep import run_sweep, sweep_report_text
 
@@ -90,10 +98,11 @@ def main(argv=None) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     if args.sweep is not None:
-        report = run_sweep(spec, args.sweep, args.seed, jobs=args.jobs, progress=not args.json)
+        report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
+                           progress=not args.json, mismatch=args.mismatch)
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
-    summary, log, _ = run_spec(spec, controller=controller)
+    summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)
     if args.trace:
         path = write_trace(log, Path(args.trace))
         print(f"wrote {path}", file=sys.stderr)

@@ -1,9 +1,12 @@
-"""``rhc-sim --sweep N --seed S``: fly N random initial states inside the floor, over all cores.
+"""``rhc-sim --sweep N --seed S [--mismatch]``: fly N random initial states inside the floor, over all cores.
 
 Initial states: ``r`` uniform in [1.2, 2.6] m, ``beta`` and heading uniform in [-pi, pi),
-velocities zero (numpy's seeded generator: the same seed flies the same states). A flight
-*passes* when it keeps every constraint (``radius_violation_m <= 1e-3``, ``force_violation_n <=
-1e-6``) and converges (``converged_s`` not null) within the run.
+velocities zero (numpy's seeded generator: the same seed flies the same states). With
+``--mismatch`` each flight also draws its own plant (:func:`sweep_plants`): mass x[0.8, 1.2],
+inertia x[0.7, 1.3], each fan's gain in [0.9, 1.1], and a constant floor-frame force of magnitude
+uniform in [0, 0.3] N in a uniform direction. A flight *passes* when it keeps every constraint
+(``radius_violation_m <= 1e-3``, ``force_violation_n <= 1e-6``) and converges (``converged_s`` not
+null) within the run.
 """
 
 from __future__ import annotations
@@ -15,9 +18,9 @@ import os
 
 import numpy as np
 
-from rhcflight.autopilot.scenario import Scenario, ScenarioSpec
+from rhcflight.autopilot.scenario import PlantSettings, Scenario, ScenarioSpec
 
-__all__ = ["sweep_states", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
+__all__ = ["sweep_states", "sweep_plants", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 
 #: Constraint tolerances a flight must meet to count as "kept every constraint".
 RADIUS_TOL = 1e-3
@@ -33,6 +36,21 @@ def sweep_states(n: int, seed: int) -> np.ndarray:
     Z[:, 1] = rng.uniform(-math.pi, math.pi, n)
     Z[:, 2] = rng.uniform(-math.pi, math.pi, n)
     return Z
+
+
+def sweep_plants(n: int, seed: int, base: PlantSettings = PlantSettings()) -> list[PlantSettings]:
+    """``n`` mismatched plants (module docstring), reproducible from ``seed`` (a stream of its own,
+    so the initial states are those of the sweep without ``--mismatch``)."""
+    rng = np.random.default_rng([seed, 1])
+    out = []
+    for _ in range(n):
+        mass, inertia = rng.uniform(0.8, 1.2), rng.uniform(0.7, 1.3)
+        gains = rng.uniform(0.9, 1.1, 2)
+        f, a = rng.uniform(0.0, 0.3), rng.uniform(-math.pi, math.pi)
+        out.append(dataclasses.replace(base, mass_scale=float(mass), inertia_scale=float(inertia),
+                                       fan_gain=(float(gains[0]), float(gains[1])),
+                                       disturbance_force_n=(float(f * math.cos(a)), float(f * math.sin(a)))))
+    return out
 
 
 def _fly_one(job):
@@ -57,12 +75,21 @@ def _why(s: dict) -> str:
     return "; ".join(reasons)
 
 
-def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True) -> dict:
-    """Fly ``n`` random initial states of ``spec``; return the report (a JSON-able dict)."""
+def _plant_text(p: PlantSettings) -> str:
+    return (f"mass x{p.mass_scale:.3f}, inertia x{p.inertia_scale:.3f}, fan gains ({p.fan_gain[0]:.3f}, "
+            f"{p.fan_gain[1]:.3f}), force ({p.disturbance_force_n[0]:.3f}, {p.disturbance_force_n[1]:.3f}) N")
+
+
+def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
+              mismatch: bool = False) -> dict:
+    """Fly ``n`` random initial states of ``spec`` (with ``mismatch``, each with its own plant);
+    return the report (a JSON-able dict)."""
     Z0 = sweep_states(n, seed)
+    plants = sweep_plants(n, seed, spec.plant) if mismatch else [spec.plant] * n
     sc = spec.scenario
     jobs_in = [
-        (i, dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", sc.circle, tuple(Z0[i]), sc.duration_s)))
+        (i, dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", sc.circle, tuple(Z0[i]), sc.duration_s),
+                                plant=plants[i]))
         for i in range(n)
     ]
     workers = jobs or os.cpu_count() or 1
@@ -81,6 +108,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
     passed = [k and c for k, c in zip(kept, conv)]
     failures = [
         {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s),
+         **({"plant": _plant_text(plants[i])} if mismatch else {}),
          "radius_violation_m": s["radius_violation_m"], "final_error": s["final_error"],
          "converged_s": s["converged_s"]}
         for i, s in enumerate(results) if not passed[i]
@@ -92,6 +120,8 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "seed": seed,
         "controller": spec.settings.controller,
         "model": spec.settings.model,
+        "estimator": spec.settings.estimator,
+        "mismatch": mismatch,
         "duration_s": sc.duration_s,
         "kept_constraints": sum(kept) / n,
         "converged": sum(conv) / n,
@@ -106,7 +136,8 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
 
 def sweep_report_text(r: dict) -> str:
     lines = [
-        f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, {r['duration_s']:g} s each)",
+        f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, estimator "
+        f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}, {r['duration_s']:g} s each)",
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
         f"  converged:             {100 * r['converged']:.1f}%",
         f"  both:                  {100 * r['passed']:.1f}%",
@@ -116,5 +147,6 @@ def sweep_report_text(r: dict) -> str:
     if r["failures"]:
         lines.append("  the others:")
         for f in r["failures"][:20]:
-            lines.append(f"    #{f['index']} z0={f['z0']}: {f['why']}")
+            lines.append(f"    #{f['index']} z0={f['z0']}" + (f" [{f['plant']}]" if "plant" in f else "")
+                         + f": {f['why']}")
     return "\n".join(lines)

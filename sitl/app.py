@@ -29,7 +29,7 @@ from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 from rhcflight.autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
-from rhcflight.autopilot.summary import QuantileSketch, merge, summary_head
+from rhcflight.autopilot.summary import QuantileSketch, merge, realism_fields, summary_head
 
 from .faults import FaultyLink
 from .simulator import ACTUATOR_TIMEOUT_S, ActuatorFailsafe, Controls, LinkFaults, SitlConfig, Simulator, select_controls
@@ -42,7 +42,6 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flight_options(ap)
     add_process_options(ap)
-    ap.add_argument("--inertia-scale", type=finite_float, help="true inertia / nominal (default 1)")
     ap.add_argument("--friction-scale", type=finite_float, help="true frictions / nominal (default 1)")
     ap.add_argument("--dt-int", type=finite_float, help="integration step, s (default 0.001)")
     ap.add_argument("--fan-lag", type=finite_float, default=0.0, help="fan time constant, s (default 0)")
@@ -76,7 +75,7 @@ class _Say:
 def sitl_config(args) -> SitlConfig:
     """The typed, checked configuration from the command line (ValueError names the option)."""
     spec = resolve_spec(args)
-    plant = SitlConfig.plant_settings(spec, inertia_scale=args.inertia_scale, friction_scale=args.friction_scale,
+    plant = SitlConfig.plant_settings(spec, friction_scale=args.friction_scale,
                                       dt_int_s=args.dt_int)
     return SitlConfig(
         spec=dataclasses.replace(spec, plant=plant), fan_lag_s=args.fan_lag, disturbance_n=args.disturbance,
@@ -129,7 +128,7 @@ class SitlProcess:
             self._hb_next = now + 1.0
 
     def _send_state(self) -> None:
-        self.ep.send(link.odometry_msg(self.ep.mav, link.usec(self.sim.t), self.sim.plant.X))
+        self.ep.send(link.odometry_msg(self.ep.mav, link.usec(self.sim.t), self.sim.measurement()))
 
     def _apply(self, msgs, t_usec: int, *, lockstep: bool) -> Controls | None:
         """The controls of a batch to fly for the state ``t_usec`` (each other one counted once)."""
@@ -221,6 +220,7 @@ class SitlProcess:
             {"wall_s": wall, "link": {**self.ep.counters.as_dict(), **getattr(self.ep, "faults", {})},
              "mode": "realtime" if cfg.realtime else "lockstep", "failsafes": self.failsafe.episodes,
              "round_trip_ms": self.round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
+            realism_fields(cfg.spec),
         )
 
 

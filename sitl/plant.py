@@ -20,13 +20,15 @@ def apply_actuators(command, p: VehicleParams) -> np.ndarray:
 
 
 class FanActuators:
-    """The fans: clipped to ``[0, f_max]`` and, optionally, a first-order lag.
+    """The fans: clipped to ``[0, f_max]``, optionally a first-order lag, and their true gains.
 
     Parameters
     ----------
     params : VehicleParams
     lag_s : float
         Time constant of the fans, s (0: the force follows the command at once).
+    gain : tuple of 2 floats
+        True force over commanded, starboard and port (a fan stronger or weaker than the model).
 
     Notes
     -----
@@ -34,21 +36,24 @@ class FanActuators:
     exactly over each held command: ``F += (1 - exp(-dt / lag_s)) (u - F)``.
     """
 
-    def __init__(self, params: VehicleParams, lag_s: float = 0.0):
+    def __init__(self, params: VehicleParams, lag_s: float = 0.0, gain=(1.0, 1.0)):
         if not (math.isfinite(lag_s) and 0.0 <= lag_s <= 5.0):
             raise ValueError(f"fan lag={lag_s!r} s must lie in [0, 5] s")
         self.params = params
         self.lag_s = float(lag_s)
-        self.forces = np.zeros(2)
+        self.gain = np.asarray(gain, dtype=float)
+        self._unit_gain = bool(np.all(self.gain == 1.0))
+        self.forces = np.zeros(2)  # what the fans were told, after the lag (N)
 
     def update(self, command, dt: float) -> np.ndarray:
-        """The forces held over the next ``dt`` s for ``command`` (N)."""
+        """The forces the fans give over the next ``dt`` s for ``command`` (N): the clipped
+        command (after the lag) times the true gains. :attr:`forces` keeps it before the gains."""
         u = apply_actuators(command, self.params)
         if self.lag_s > 0.0:
             self.forces = self.forces + (1.0 - math.exp(-dt / self.lag_s)) * (u - self.forces)
         else:
             self.forces = u
-        return self.forces.copy()
+        return self.forces.copy() if self._unit_gain else self.forces * self.gain
 
 
 class Plant:
@@ -77,11 +82,12 @@ class Plant:
             raise ValueError(f"duration {duration} s must be a whole number (>= 1) of dt_int={self.dt_int} s steps")
         return int(round(n))
 
-    def advance(self, forces, duration: float, disturbance=(0.0, 0.0)) -> np.ndarray:
+    def advance(self, forces, duration: float, disturbance=(0.0, 0.0), torque: float = 0.0) -> np.ndarray:
         """Hold the applied ``forces`` for ``duration`` s; return the state after each step.
 
-        ``disturbance`` is an external force ``(F_x, F_y)`` in N on the body, held as well (wind,
-        a tether, a bump: the SITL's seeded disturbances).
+        ``disturbance`` is an external force ``(F_x, F_y)`` in N on the body (floor frame), and
+        ``torque`` an external torque in N m, held as well (wind, a tether, a bump: the SITL's
+        constant and seeded disturbances).
 
         Returns an array of shape ``(n, 6)``: the Cartesian state at ``t + dt_int, ..., t +
         duration`` (every integration step, so that constraints are checked between ticks).
@@ -92,6 +98,7 @@ class Plant:
         fs, fp = (float(v) for v in forces)
         fsum, fdiff = fs + fp, fs - fp
         ax, ay = (float(v) / p.m for v in disturbance)
+        fdiff += float(torque) / p.r_J  # an external torque enters as the fans' torque does
         rates = cartesian_rates
         cos, sin = math.cos, math.sin
         x, y, th, xd, yd, thd = (float(v) for v in self.X)

@@ -16,6 +16,7 @@ from rhcflight.autopilot.summary import PlantStats
 from rhcflight.autopilot.vehicle import VehicleParams
 
 from .plant import FanActuators, Plant
+from .sensor import Sensor
 
 __all__ = ["LinkFaults", "SitlConfig", "Simulator", "Controls", "Selection", "select_controls", "ActuatorFailsafe",
            "ACTUATOR_TIMEOUT_S"]
@@ -111,21 +112,30 @@ class SitlConfig:
 
 
 class Simulator:
-    """The true vehicle behind its fans, one tick at a time; the plant part of the summary as it goes.
+    """The true vehicle behind its fans and its sensor, one tick at a time; the plant part of the
+    summary as it goes.
 
     ``step(command, fans_on)`` holds the command (zero when ``fans_on`` is False) for one tick with
-    the seeded disturbance, and accumulates the plant fields at every integration step.
+    the constant and the seeded disturbances, and accumulates the plant fields at every
+    integration step (from the forces the fans were told, before their true gains: the limit is
+    on the command). :meth:`measurement` is what the autopilot gets at the current tick.
     """
 
     def __init__(self, cfg: SitlConfig):
         p = cfg.true_params
         sc = cfg.spec.scenario
+        ps = cfg.spec.plant
         self.cfg = cfg
-        self.plant = Plant(p, sc.z0, cfg.spec.plant.dt_int_s)
-        self.fans = FanActuators(p, cfg.fan_lag_s)
+        self.plant = Plant(p, sc.z0, ps.dt_int_s)
+        self.fans = FanActuators(p, cfg.fan_lag_s, ps.fan_gain)
         self.rng = np.random.default_rng(cfg.seed)
+        self.sensor = Sensor(cfg.spec.sensor, cfg.tick_s, ps.dt_int_s, np.random.default_rng([cfg.seed, 2]))
+        self.sensor.observe(0.0, self.plant.X, ())
+        self._force = np.asarray(ps.disturbance_force_n, dtype=float)
+        self._torque = ps.disturbance_torque_nm
         self.stats = PlantStats(p)
         self.stats.add_states(self.plant.X)
+        self.last_steps: np.ndarray | None = None  # the true states at the last tick's integration steps
         self.k = 0  # ticks flown
 
     @property
@@ -137,16 +147,23 @@ class Simulator:
     def done(self) -> bool:
         return self.k >= self.cfg.n_ticks
 
+    def measurement(self) -> np.ndarray:
+        """The Cartesian state the autopilot gets now (the true one with the ideal sensor)."""
+        return self.sensor.measurement(self.t, self.plant.X)
+
     def step(self, command, fans_on: bool) -> np.ndarray:
-        """One tick; returns the forces the fans applied (N)."""
-        tick = self.cfg.tick_s
-        applied = self.fans.update(command if fans_on else np.zeros(2), tick)
+        """One tick; returns the forces the fans were told, after their lag (N)."""
+        tick, t0, X0 = self.cfg.tick_s, self.t, self.plant.X
+        true = self.fans.update(command if fans_on else np.zeros(2), tick)
         d = self.cfg.disturbance_n
-        dist = self.rng.normal(0.0, d, 2) if d > 0.0 else (0.0, 0.0)
-        self.stats.add_forces(applied)
-        self.stats.add_states(self.plant.advance(applied, tick, dist))
+        dist = self._force + self.rng.normal(0.0, d, 2) if d > 0.0 else self._force
+        told = self.fans.forces.copy()
+        self.stats.add_forces(told)
+        self.last_steps = self.plant.advance(true, tick, dist, self._torque)
+        self.stats.add_states(self.last_steps)
+        self.sensor.observe(t0, X0, self.last_steps)
         self.k += 1
-        return applied
+        return told
 
 
 @dataclass(frozen=True)

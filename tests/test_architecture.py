@@ -12,14 +12,14 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
-PURE = ("vehicle", "reference", "synthesis", "prediction", "control", "rhc", "factory", "admission", "config", "tick", "scenario",
+PURE = ("vehicle", "reference", "synthesis", "prediction", "control", "rhc", "estimator", "factory", "admission", "config", "tick", "scenario",
         "scenario_schema", "summary", "commands", "telemetry", "clf", "consensus", "oracle")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
 #: What the SITL may not import: the plant never sees the controller.
 CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
-                                                 "consensus", "oracle", "tick", "gcs", "app")}
+                                                 "consensus", "oracle", "tick", "gcs", "estimator", "app")}
 #: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
-SITL_PURE = ("plant", "simulator")
+SITL_PURE = ("plant", "simulator", "sensor")
 
 
 def _modules() -> dict[str, Path]:

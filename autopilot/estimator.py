@@ -1,0 +1,295 @@
+"""State and disturbance estimation for offset-free tracking: a Kalman filter on eq. 17 with an
+augmented constant disturbance, and the controller wrapper that tracks with its estimate.
+
+Pure (no I/O, no clock). :func:`rhcflight.autopilot.factory.make_controller` wraps the LQR or the
+RHC in an :class:`OffsetFreeController` when ``settings.estimator == "kf"`` (the default).
+
+Notes
+-----
+The disturbance is a constant acceleration bias ``b = (b_r, b_beta, b_theta)`` added to eq. 17's
+``(rddot, betaddot, thetaddot)``; the filter's model is
+
+.. math:: \\dot Z = f(Z, U) + G b, \\quad \\dot b = w_b, \\quad y = Z + v, \\quad G = [0; I_3],
+
+discretized by an RK4 step as the RHC's (:func:`rhcflight.autopilot.prediction.rk4_step`, with the
+bias; on floats for one state), its covariance propagated with ``F = I + hA + (hA)^2/2`` and
+``G_d = h (I + hA/2 + (hA)^2/6) G`` from eq. 17's Jacobian at the step's start (an extended
+Kalman filter). The polar frame is
+the one in which the circle's steady state is constant, so a body-fixed mismatch (mass, inertia,
+fan gains) is a constant ``b`` there; a constant floor-frame force turns with ``beta`` and is
+tracked as a slowly moving one (the random walk ``w_b``).
+
+Offset-free tracking follows Pannocchia & Rawlings (2003) and Maeder, Borrelli & Morari (2009):
+the disturbances (3) do not outnumber the measured outputs (6), and the augmented pair is
+observable (``[[I - A_d, -G_d], [C, 0]]`` has full column rank 9 since ``C = I`` and ``G_d`` has rank
+3). The target is the biased circle (:meth:`ReferenceCircle.with_bias`): its trim forces and its
+heading offset balance ``b``, so it is an equilibrium of the biased model. At a closed-loop steady
+state with the filter converged, the innovations vanish, the biased model reproduces the true
+motion, and the controller, which predicts with the bias (RHC) or feeds the bias's trim forward
+(LQR), has zero error against its target: ``r`` and ``beta`` track the commanded circle, and
+``theta`` settles at the heading the true vehicle needs.
+
+Measurements may be ``latency_s`` old (known): each is fused at its own time, and the state the
+controller gets is predicted from there to the tick with the forces applied since. A tick with
+no new measurement (the same one again) is a prediction only.
+
+References
+----------
+G. Pannocchia, J. B. Rawlings, "Disturbance models for offset-free model-predictive control",
+AIChE Journal 49(2), 2003. U. Maeder, F. Borrelli, M. Morari, "Linear offset-free model predictive
+control", Automatica 45(10), 2009.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .control import ControlOutput
+from .reference import ReferenceCircle, InfeasibleReference
+from .scenario import ControllerSettings, EstimatorSettings
+from .vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
+
+__all__ = ["DisturbanceKF", "ForceHistory", "OffsetFreeController"]
+
+
+
+def total_bias(x) -> np.ndarray:
+    """The disturbance of the filter state ``x`` as polar accelerations: the polar bias ``b``
+    plus the floor-frame acceleration ``f`` seen in the polar frame at ``x``'s ``r`` and ``beta``."""
+    r, beta = max(float(x[0]), 0.1), float(x[1])
+    cb, sb = math.cos(beta), math.sin(beta)
+    fx, fy = float(x[9]), float(x[10])
+    return np.array([x[6] + fx * cb + fy * sb, x[7] + (fy * cb - fx * sb) / r, x[8]])
+_TWO_PI = 2.0 * np.pi
+
+
+class DisturbanceKF:
+    """The extended Kalman filter of the module notes: state ``(Z, b, f)``, 11 entries.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The model's vehicle (the nominal one).
+    est : EstimatorSettings
+    max_step_s : float
+        Longest RK4 step of a prediction, s (a longer interval is split).
+    """
+
+    N = 11
+
+    def __init__(self, params: VehicleParams, est: EstimatorSettings, max_step_s: float = 0.02):
+        self.p, self.est, self.max_step_s = params, est, max_step_s
+        self.x: np.ndarray | None = None
+        self.P: np.ndarray | None = None
+        self.t: float | None = None  # time of the estimate, s
+        # the polar bias's random walk per component: radial as given, tangential over r, angular
+        # by m r_J / J (a force error on one fan moves theta that much more than r)
+        self._theta_scale = params.m * params.r_J / params.J
+
+    @property
+    def ready(self) -> bool:
+        return self.x is not None
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The whole disturbance now, as polar accelerations: ``b`` plus the floor-frame ``f``
+        turned into the polar frame at the estimate's ``beta`` and ``r``."""
+        return total_bias(self.x)
+
+    def _meas_var(self, r: float) -> np.ndarray:
+        e = self.est
+        r = max(r, 0.1)
+        return np.array([e.pos_std_m, e.pos_std_m / r, e.angle_std_rad, e.vel_std, e.vel_std / r, e.vel_std]) ** 2
+
+    def reset(self, t: float, Z) -> None:
+        """Start from the measurement ``Z`` at ``t`` and no disturbance (prior stds ``bias_std0``
+        for ``b``, ``force_std0`` for ``f``)."""
+        Z = np.asarray(Z, dtype=float)
+        e, r = self.est, max(Z[0], 0.1)
+        self.x = np.concatenate([Z, np.zeros(5)])
+        prior = [e.bias_std0, e.bias_std0 / r, e.bias_std0 * self._theta_scale, e.force_std0, e.force_std0]
+        self.P = np.diag(np.concatenate([self._meas_var(Z[0]), np.square(prior)]))
+        self.t = t
+
+    def _rk4(self, x, u, h) -> np.ndarray:
+        """One RK4 step of the disturbed eq. 17 on floats (a single state: no numpy per stage)."""
+        p = self.p
+        r, b, th, rd, bd, thd, b0, b1, b2, fx, fy = (float(v) for v in x)
+        fsum, fdiff = float(u[0] + u[1]), float(u[0] - u[1])
+        cos, sin = math.cos, math.sin
+
+        def rates(r, b, th, rd, bd, thd):
+            phi = th - b
+            a0, a1, a2 = polar_accelerations(r, rd, bd, thd, fsum, fdiff, cos(phi), sin(phi), p)
+            cb, sb = cos(b), sin(b)
+            return rd, bd, thd, a0 + b0 + fx * cb + fy * sb, a1 + b1 + (fy * cb - fx * sb) / r, a2 + b2
+
+        z = (r, b, th, rd, bd, thd)
+        k1 = rates(*z)
+        k2 = rates(*(zi + 0.5 * h * ki for zi, ki in zip(z, k1)))
+        k3 = rates(*(zi + 0.5 * h * ki for zi, ki in zip(z, k2)))
+        k4 = rates(*(zi + h * ki for zi, ki in zip(z, k3)))
+        c = h / 6.0
+        return np.array([zi + c * (a + 2.0 * b_ + 2.0 * d + e) for zi, a, b_, d, e in zip(z, k1, k2, k3, k4)]
+                        + [b0, b1, b2, fx, fy])
+
+    def _step(self, x, P, u, h):
+        xn = self._rk4(x, u, h)
+        if P is None:
+            return xn, None
+        # the covariance through the step's Jacobian to second order, F = I + hA + (hA)^2 / 2 (one
+        # Jacobian, not RK4's four: the gain, not the state, depends on it)
+        Z, fx, fy = x[:6], x[9], x[10]
+        r, beta = max(Z[0], 0.1), Z[1]
+        cb, sb = math.cos(beta), math.sin(beta)
+        A = np.zeros((11, 11))
+        A[:6, :6] = polar_rates_and_jacobian(Z, u, self.p, bias=x[6:9])[1]
+        A[3:6, 6:9] = np.eye(3)
+        ft = fy * cb - fx * sb  # the floor force's tangential part
+        A[3, 1] += ft
+        A[4, 1] += -(fx * cb + fy * sb) / r
+        A[4, 0] += -ft / (r * r)
+        A[3, 9], A[3, 10], A[4, 9], A[4, 10] = cb, sb, -sb / r, cb / r
+        hA = h * A
+        F = np.eye(11) + hA + 0.5 * hA @ hA
+        e = self.est
+        th = self._theta_scale
+        q = np.array([0.0, 0.0, 0.0,
+                      e.accel_std, e.accel_std / r, e.accel_std * th,
+                      e.bias_rate, e.bias_rate / r, e.bias_rate * th, e.force_rate, e.force_rate]) ** 2 * h
+        return xn, F @ P @ F.T + np.diag(q)
+
+    def propagate(self, t_to: float, forces: "ForceHistory", *, covariance: bool = True):
+        """``(x, P)`` predicted from the estimate's time to ``t_to`` with the forces applied
+        (``P`` None when ``covariance`` is False); the filter itself is not changed."""
+        x, P = self.x.copy(), (self.P.copy() if covariance else None)
+        for u, h in forces.segments(self.t, t_to, self.max_step_s):
+            x, P = self._step(x, P, u, h)
+        return x, P
+
+    def update(self, t: float, Z, forces: "ForceHistory") -> None:
+        """Fuse the measurement ``Z`` taken at ``t`` (predicting to it first)."""
+        x, P = self.propagate(t, forces)
+        innov = np.asarray(Z, dtype=float) - x[:6]
+        innov[1] = math.remainder(innov[1], _TWO_PI)  # angle innovations wrapped
+        innov[2] = math.remainder(innov[2], _TWO_PI)
+        S = P[:6, :6] + np.diag(self._meas_var(x[0]))
+        K = np.linalg.solve(S, P[:6, :]).T  # P H' S^-1 with H = [I 0] (S symmetric)
+        x = x + K @ innov
+        P = P - K @ P[:6, :]  # (I - K H) P
+        self.P = 0.5 * (P + P.T)  # kept symmetric against round-off
+        self.x, self.t = x, t
+
+
+class ForceHistory:
+    """The forces applied, piecewise constant from each tick on (bounded: the last ``keep``)."""
+
+    def __init__(self, keep: int = 64):
+        self._t: deque = deque(maxlen=keep)
+        self._u: deque = deque(maxlen=keep)
+
+    def add(self, t: float, u) -> None:
+        self._t.append(t)
+        self._u.append(np.asarray(u, dtype=float).copy())
+
+    def segments(self, t0: float, t1: float, max_step: float):
+        """``(u, h)`` pieces covering ``[t0, t1]``, none longer than ``max_step``."""
+        if t1 <= t0 + 1e-12:
+            return
+        ts = list(self._t)
+        edges = [t0] + [t for t in ts if t0 + 1e-12 < t < t1 - 1e-12] + [t1]
+        for a, b in zip(edges[:-1], edges[1:]):
+            u = self._at(a, ts)
+            n = max(1, int(np.ceil((b - a) / max_step - 1e-9)))
+            for _ in range(n):
+                yield u, (b - a) / n
+
+    def _at(self, t: float, ts) -> np.ndarray:
+        """The force applied at time ``t`` (zero before the first)."""
+        i = np.searchsorted(ts, t + 1e-12, side="right") - 1
+        return self._u[i] if i >= 0 else np.zeros(2)
+
+
+class OffsetFreeController:
+    """A controller (LQR or RHC) tracking with the filter's state and disturbance estimates.
+
+    Each step: fuse the measurement (if new) at its time ``t - latency_s``, predict to ``t`` with
+    the forces applied, give the controller the biased circle as its reference (the target) and
+    the estimated state, and remember the force it commands.
+
+    Parameters
+    ----------
+    inner : controller
+        Built for the nominal circle; this wrapper moves its reference's bias.
+    circle : ReferenceCircle
+        The commanded (nominal) circle.
+    settings : ControllerSettings
+    """
+
+    def __init__(self, inner, circle: ReferenceCircle, settings: ControllerSettings):
+        self.inner = inner
+        self.settings = settings
+        self.Q, self.R = inner.Q, inner.R
+        self.nominal = circle
+        self.kf = DisturbanceKF(circle.params, settings.kf, max_step_s=settings.tick_s)
+        self.forces = ForceHistory()
+        self._last_meas: np.ndarray | None = None
+        self._bias = np.zeros(3)
+        self.estimate: np.ndarray | None = None  # the state given to the controller last tick
+
+    @property
+    def reference(self) -> ReferenceCircle:
+        """The target tracked last tick: the commanded circle with the estimated bias."""
+        return self.inner.reference
+
+    @property
+    def bias(self) -> np.ndarray:
+        return self._bias.copy()
+
+    def set_reference(self, circle: ReferenceCircle) -> None:
+        self.nominal = circle
+        self.inner.set_reference(self._target(self._bias))
+
+    def _target(self, bias) -> ReferenceCircle:
+        return self.nominal.with_bias(bias) if np.any(bias) else self.nominal
+
+    def _retarget(self, bias: np.ndarray) -> None:
+        """The biased circle as the reference, if its trim stays within the fans' limits (a bias
+        the fans cannot balance is not a target: the last feasible one stays)."""
+        try:
+            target = self._target(bias)
+            fs, fp = target.trim_forces
+        except InfeasibleReference:
+            return
+        f_max = self.nominal.params.f_max
+        if 0.0 <= fs <= f_max and 0.0 <= fp <= f_max:
+            self._bias = bias
+            self.inner.set_reference(target)
+
+    def applied(self, t: float, forces) -> None:
+        """The forces really applied from ``t`` on (zero when disarmed), for the predictions."""
+        self.forces.add(t, forces)
+
+    def step(self, t: float, Z) -> ControlOutput:
+        Z = np.asarray(Z, dtype=float)
+        if not (Z.shape == (6,) and np.all(np.isfinite(Z)) and np.isfinite(t)):
+            return self.inner.step(t, Z)  # the controller's own fallback for a bad state
+        lat = self.settings.kf.latency_s
+        kf = self.kf
+        if not kf.ready:
+            kf.reset(t - lat, Z)
+        elif self._last_meas is None or not np.array_equal(Z, self._last_meas):
+            if t - lat > kf.t + 1e-9:
+                kf.update(t - lat, Z, self.forces)
+        self._last_meas = Z.copy()
+        Zhat = (kf.propagate(t, self.forces, covariance=False)[0] if t > kf.t + 1e-12 else kf.x)[:6].copy()
+        # the estimate on the measurement's angle branch, as the controller would have got it
+        Zhat[1:3] += _TWO_PI * np.round((Z[1:3] - Zhat[1:3]) / _TWO_PI)
+        self.estimate = Zhat
+        self._retarget(kf.bias)
+        out = self.inner.step(t, Zhat)
+        self.forces.add(t, fan_forces(out.forces, self.nominal.params.f_max))
+        return out
