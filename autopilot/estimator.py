@@ -6,28 +6,33 @@ RHC in an :class:`OffsetFreeController` when ``settings.estimator == "kf"`` (the
 
 Notes
 -----
-The disturbance is a constant acceleration bias ``b = (b_r, b_beta, b_theta)`` added to eq. 17's
-``(rddot, betaddot, thetaddot)``; the filter's model is
+The disturbance is two constant parts: a polar bias ``b = (b_r, b_beta, b_theta)`` added to eq.
+17's ``(rddot, betaddot, thetaddot)``, and a floor-frame acceleration ``f = (f_x, f_y)`` (a push
+per unit mass) seen in the polar frame through ``beta``:
 
-.. math:: \\dot Z = f(Z, U) + G b, \\quad \\dot b = w_b, \\quad y = Z + v, \\quad G = [0; I_3],
+.. math:: \dot Z = f_{17}(Z, U) + G\,(b + T(r, \beta) f), \quad \dot b = w_b, \quad \dot f = w_f,
+          \quad y = Z + v,
 
-discretized by an RK4 step as the RHC's (:func:`rhcflight.autopilot.prediction.rk4_step`, with the
-bias; on floats for one state), its covariance propagated with ``F = I + hA + (hA)^2/2`` and
-``G_d = h (I + hA/2 + (hA)^2/6) G`` from eq. 17's Jacobian at the step's start (an extended
-Kalman filter). The polar frame is
-the one in which the circle's steady state is constant, so a body-fixed mismatch (mass, inertia,
-fan gains) is a constant ``b`` there; a constant floor-frame force turns with ``beta`` and is
-tracked as a slowly moving one (the random walk ``w_b``).
+with ``G = [0; I_3]`` and ``T(r, beta) f = (f_x cos beta + f_y sin beta, (f_y cos beta - f_x sin
+beta) / r, 0)``. The polar frame is the one in which the circle's steady state is constant, so a
+body-fixed mismatch (mass, inertia, fan gains) is a constant ``b``; a constant push on the floor
+turns with ``beta`` and is ``f``. The model is discretized by an RK4 step as the RHC's
+(:func:`rhcflight.autopilot.prediction.rk4_step`, with the bias; on floats for one state), its
+covariance propagated with ``F = I + hA + (hA)^2/2`` from the augmented Jacobian at the step's
+start (an extended Kalman filter, 11 states).
 
 Offset-free tracking follows Pannocchia & Rawlings (2003) and Maeder, Borrelli & Morari (2009):
-the disturbances (3) do not outnumber the measured outputs (6), and the augmented pair is
-observable (``[[I - A_d, -G_d], [C, 0]]`` has full column rank 9 since ``C = I`` and ``G_d`` has rank
-3). The target is the biased circle (:meth:`ReferenceCircle.with_bias`): its trim forces and its
-heading offset balance ``b``, so it is an equilibrium of the biased model. At a closed-loop steady
-state with the filter converged, the innovations vanish, the biased model reproduces the true
+the disturbances (5) do not outnumber the measured outputs (6), and the augmented pair is
+observable (``C = I``; the ``b`` columns are independent, and ``f`` differs from ``b`` as ``beta``
+turns). The target is the circle balancing the current disturbance
+(:meth:`ReferenceCircle.with_bias` of ``b + T f``): its trim forces and heading offset solve the
+disturbed eq. 17, so it is an equilibrium of the disturbed model. At a closed-loop steady state
+with the filter converged, the innovations vanish, the disturbed model reproduces the true
 motion, and the controller, which predicts with the bias (RHC) or feeds the bias's trim forward
 (LQR), has zero error against its target: ``r`` and ``beta`` track the commanded circle, and
-``theta`` settles at the heading the true vehicle needs.
+``theta`` settles at the heading the true vehicle needs. (A push on the floor calls for a target
+that moves once a lap; the quasi-static one here leaves a small periodic error:
+docs/estimation.md.)
 
 Measurements may be ``latency_s`` old (known): each is fused at its own time, and the state the
 controller gets is predicted from there to the tick with the forces applied since. A tick with

@@ -2,7 +2,8 @@
 
 1. The RHC's per-tick compute on Example 2 (30 s, 50 Hz, LTV and LTI) for N = 10, 30, 60
    prediction steps (dt_pred = 0.1 s, so T = 1, 3, 6 s): p50 / p99 / max of the whole tick and
-   of its linearize / update / solve phases.
+   of its linearize / update / solve phases; then the default controller's tick with the
+   offset-free estimator against the bare RHC's (the estimator's share).
 2. Cost against the optimum: every flight of the results table (``docs/results.md``) and its
    cost over the optimal-control oracle's (``rhc-optimum``) for the same scenario.
 3. Memory: each process's peak RSS after lockstep flights of 10k and 100k ticks.
@@ -71,6 +72,23 @@ def bench_ticks(n_pred: int, model: str) -> dict:
         "qp_failures": log.qp_failures,
         "radius_violation_m": plant_fields(log.X_steps, log.forces_applied, sc.params)["radius_violation_m"],
     }
+
+
+def bench_estimator(n_pred: int = 30) -> dict:
+    """The N = 30 tick with the offset-free estimator (the default controller) against the bare
+    RHC, Example 2 with mass x1.2: p50s and the estimator's share of the tick."""
+    from rhcflight.autopilot.factory import make_controller
+    from rhcflight.autopilot.scenario import PlantSettings
+
+    sc = example2()
+    plant = PlantSettings(mass_scale=1.2)
+    out = {}
+    for est in ("kf", "none"):
+        st = ControllerSettings(horizon_s=0.1 * n_pred, dt_pred_s=0.1, estimator=est)
+        log = fly(sc, st, plant=plant, controller=make_controller(sc.circle, st))
+        out[est] = _stats(log.compute_s[1:])
+    share = (out["kf"]["p50"] - out["none"]["p50"]) / out["kf"]["p50"]
+    return {"N": n_pred, "with_kf": out["kf"], "without": out["none"], "estimator_share_p50": share}
 
 
 def _objective(ctl, X, U) -> float:
@@ -223,6 +241,11 @@ def main(argv=None) -> int:
               f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
+    r = bench_estimator()
+    results["estimator"] = r
+    print(f"\nWith the estimator (default; Example 2, mass x1.2, N = {r['N']}): tick p50 {r['with_kf']['p50']:.3f} ms, "
+          f"p99 {r['with_kf']['p99']:.2f} ms; without {r['without']['p50']:.3f} ms: the estimator's share of the p50 "
+          f"tick {100 * r['estimator_share_p50']:.0f}%")
     print("\nCost against the optimum (rhc-optimum, 2 starts), 30 s flights:")
     print(f"  {'scenario':<9} {'flight':<34} {'r_min':>6} {'viol':>6} {'conv s':>7} {'cost':>8} {'/ opt':>6}")
     results["cost_ratios"] = bench_cost_ratios()

@@ -3,7 +3,10 @@
 - :func:`state_figure`: Cartesian state and fan forces against time, reference dashed
   (as the paper's Figs. 3, 5, 7, 9);
 - :func:`floor_figure`: the floor in x-y with the outer wall and the obstacle, the path, and the
-  vehicle and the reference drawn at t = 0, 5 and 20 s, fan-force cones (Figs. 4, 6, 8, 10).
+  vehicle and the reference drawn at t = 0, 5 and 20 s, fan-force cones (Figs. 4, 6, 8, 10);
+- :func:`estimation_figure`: the estimator against the truth (a one-process flight knows both):
+  the estimated disturbance against time, and the estimated and the measured state's error from
+  the true one.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import numpy as np
 from rhcflight.autopilot.reference import ReferenceCircle
 from rhcflight.autopilot.vehicle import VehicleParams, polar_to_cartesian
 
-__all__ = ["FlightTrace", "state_figure", "floor_figure", "write_figures"]
+__all__ = ["FlightTrace", "state_figure", "floor_figure", "estimation_figure", "write_figures"]
 
 
 @dataclass(frozen=True)
@@ -131,3 +134,31 @@ def write_figures(tr: FlightTrace, out_dir, stem: str) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return [state_figure(tr, out / f"{stem}_state.png"), floor_figure(tr, out / f"{stem}_floor.png")]
+
+
+def estimation_figure(t, Z_true, Z_est, Z_meas, disturbance_n, path, title: str) -> Path:
+    """The estimated disturbance (radial N, tangential N, N m) against time, and ``|r|`` and
+    ``theta`` errors of the estimate and of the measurement from the true state."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    D = np.asarray(disturbance_n, dtype=float)
+    for j, name in enumerate(("radial [N]", "tangential [N]", "torque [N m]")):
+        axes[0].plot(t, D[:, j], lw=1.0, label=name)
+    axes[0].set_ylabel("est. disturbance")
+    axes[0].legend(loc="upper right", fontsize=7)
+    for ax, i, name in ((axes[1], 0, "r error [m]"), (axes[2], 2, "theta error [rad]")):
+        em = np.asarray(Z_meas)[:, i] - np.asarray(Z_true)[:, i]
+        ee = np.asarray(Z_est)[:, i] - np.asarray(Z_true)[:, i]
+        if i == 2:
+            em, ee = np.mod(em + np.pi, 2 * np.pi) - np.pi, np.mod(ee + np.pi, 2 * np.pi) - np.pi
+        ax.plot(t, em, ".", color="0.6", ms=1.0, label="measured - true")
+        ax.plot(t, ee, "k-", lw=0.8, label="estimated - true")
+        ax.set_ylabel(name)
+        ax.legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

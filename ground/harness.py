@@ -44,6 +44,7 @@ class FlightLog:
     wall_s: float = 0.0
     Z_true: np.ndarray | None = None  # (k, 6) true polar state at each tick
     bias: np.ndarray | None = None  # (k, 3) the estimator's disturbance (polar accelerations), if any
+    Z_meas: np.ndarray | None = None  # (k, 6) the measured polar state (= Z without an estimator)
 
 
 def fly(
@@ -84,6 +85,7 @@ def fly(
     t = np.arange(n_ticks) * tick
     Z = np.empty((n_ticks, 6))
     Z_true = np.empty((n_ticks, 6))
+    Z_meas = np.empty((n_ticks, 6))
     X = np.empty((n_ticks, 6))
     raw = np.empty((n_ticks, 2))
     applied = np.empty((n_ticks, 2))
@@ -103,7 +105,7 @@ def fly(
         X[k] = sim.plant.X
         Z_true[k] = cartesian_to_polar(X[k], beta_near=beta_true)
         beta_true = Z_true[k, 1]
-        Zm = cartesian_to_polar(sim.measurement(), beta_near=beta)
+        Zm = Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
         beta = Zm[1]
         c0 = time.perf_counter()
         out = ctrl.step(t[k], Zm)
@@ -119,7 +121,7 @@ def fly(
     wall = time.perf_counter() - wall0
     return FlightLog(
         t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, X_steps=X_steps, circles=circles,
-        qp_failures=qp_failures, wall_s=wall, Z_true=Z_true, bias=bias,
+        qp_failures=qp_failures, wall_s=wall, Z_true=Z_true, bias=bias, Z_meas=Z_meas,
     )
 
 

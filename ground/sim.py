@@ -65,6 +65,18 @@ def plot_flight(log, out: Path, stem: str, title: str) -> None:
     trace = FlightTrace.from_arrays(log.t, log.X, log.forces_applied, log.circles, title)
     for path in write_figures(trace, out, stem):
         print(f"wrote {path}", file=sys.stderr)
+    if log.bias is not None:  # the estimator against the truth, which only one process knows
+        import numpy as np
+
+        from rhcflight.autopilot.telemetry import bias_forces
+
+        from .figures import estimation_figure
+
+        p = log.circles[0].params
+        D = np.array([bias_forces(b, z[0], p) for b, z in zip(log.bias, log.Z)])
+        path = estimation_figure(log.t, log.Z_true, log.Z, log.Z_meas, D, out / f"{stem}_estimation.png",
+                                 f"{title}: estimator")
+        print(f"wrote {path}", file=sys.stderr)
 
 
 def write_trace(log, path: Path) -> Path:

@@ -168,3 +168,24 @@ def test_sitl_restart_starts_a_new_flight_without_restarting_the_autopilot(procs
     assert rc == 0
     assert "sitl restarted: new flight" in err
     assert last_json(out)["ticks"] == 150  # the summary is the new flight's
+
+
+def test_a_mismatched_vehicle_with_a_camera_flies_as_in_rhc_sim(procs, sim, new_instance):
+    """The SITL simulates the plant and the sensor (noise from its seed); the autopilot's filter is
+    told the sensor's noise and latency: together they fly rhc-sim's flight of the same case."""
+    sensor = ("--pos-noise", "0.01", "--angle-noise", "0.02", "--vel-noise", "0.02", "--latency", "0.03")
+    plant = ("--mass-scale", "1.2", "--meas-rate", "60", "--seed", "3")
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--instance", vid, "--duration", "20", "--json",
+                     "--no-zenoh", *sensor)
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", vid, "--duration", "20", "--json",
+                       *sensor, *plant)
+    p, t = collect(procs, ap, sitl)
+    ref = sim("--scenario", "example2", "--duration", "20", *sensor, *plant)
+    assert p["plant"] == ref["plant"] and p["sensor"] == ref["sensor"]
+    assert t["estimator"] == ref["estimator"] == "kf"
+    for key in ("r_min", "radius_violation_m"):
+        assert abs(p[key] - ref[key]) <= 1e-4, key
+    assert abs(t["cost"] - ref["cost"]) <= 1e-4
+    assert abs(t["final_error"] - ref["final_error"]) <= 1e-4
+    assert abs(t["converged_s"] - ref["converged_s"]) <= ref["tick_s"] + 1e-9

@@ -90,6 +90,8 @@ def test_ten_thousand_scenario_files():
     (["--z0", "1,2"], "argument --z0: '1,2' has 2 numbers; 6 are needed"),
     (["--sweep", "0"], "argument --sweep: 0 must be >= 1"),
     (["--angle-cost", "both"], "argument --angle-cost: invalid choice: 'both'"),
+    (["--fan-gain", "1.1"], "argument --fan-gain: '1.1' has 1 numbers; 2 are needed"),
+    (["--estimator", "ukf"], "argument --estimator: invalid choice: 'ukf'"),
 ])
 def test_usage_errors_exit_2_naming_the_option_and_the_value(argv, message):
     """What the fuzz above relies on: a usage error is exit code 2 with the option and value named."""
@@ -105,6 +107,11 @@ def test_usage_errors_exit_2_naming_the_option_and_the_value(argv, message):
     ("rhc-sitl", ["--horizon", "6"], "--horizon is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
     ("rhc-sitl", ["--paper"], "--paper is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
     ("rhc-autopilot", ["--mass-scale", "1.2"], "--mass-scale is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
+    ("rhc-autopilot", ["--meas-rate", "60"], "--meas-rate is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
+    ("rhc-sitl", ["--estimator", "none"], "--estimator is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    ("rhc-sim", ["--fan-gain", "2,1"], "fan_gain=2 must lie in [0.5, 1.5]"),
+    ("rhc-sim", ["--latency", "2"], "latency_s=2 s must lie in [0, 1] s"),
+    ("rhc-sim", ["--mismatch"], "--mismatch is a sweep option: give --sweep N too"),
 ])
 def test_an_option_of_the_other_process_is_refused_by_name(script, argv, message):
     p = run_script(script, *argv, timeout=60)
