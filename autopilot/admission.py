@@ -41,6 +41,9 @@ class Verdict:
         No state to fly, but a repeat came: send the cached answer again.
     stale, duplicate : int
         How many states of the batch to count as stale and as duplicates.
+    superseded : int
+        Of the stale ones, how many were fresh but not the newest: states that came in time and
+        were not answered before the next (in real time, each is a missed deadline).
     """
 
     fly: int | None
@@ -48,6 +51,7 @@ class Verdict:
     resend: bool = False
     stale: int = 0
     duplicate: int = 0
+    superseded: int = 0
 
 
 class StateAdmission:
@@ -68,7 +72,8 @@ class StateAdmission:
         fly = max(fresh, key=lambda i: usecs[i]) if fresh else None
         stale = len(usecs) - len(fresh) - repeats + max(0, len(fresh) - 1)
         return Verdict(fly=fly, restart=fly is not None and self._is_restart(usecs[fly]),
-                       resend=fly is None and repeats > 0, stale=stale, duplicate=repeats)
+                       resend=fly is None and repeats > 0, stale=stale, duplicate=repeats,
+                       superseded=max(0, len(fresh) - 1))
 
     def flown(self, tu: int) -> None:
         """Record that the state of ``time_usec = tu`` was flown."""

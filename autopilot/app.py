@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
                     help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
+    ap.add_argument("--link-timeout", type=finite_float, default=30.0, metavar="S",
+                    help="lockstep: once flying, end the flight after S wall seconds without a state (default 30)")
     ap.add_argument("--time-budget", type=finite_float, help="QP time budget, wall s (real time default: tick / (2 speed), half a wall-clock tick)")
     ap.add_argument("--json", action="store_true", help="print the tracking part of the summary as JSON")
     z = ap.add_argument_group("Zenoh (ground station commands and telemetry)")
@@ -88,7 +90,9 @@ class AutopilotProcess:
         self.cfg = cfg
         self.tick = ControllerTick(cfg.flight, clock=time.perf_counter)
         i, key = cfg.link.instance, cfg.link.signing_key
-        self.sim = link.listen(link.sim_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=cfg.link.tlog)
+        # the sim port hears only this instance's SITL (its fixed port): any other sender is foreign
+        self.sim = link.listen(link.sim_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=cfg.link.tlog,
+                               peer_port=link.sitl_port(i))
         self.sim.spin_s = cfg.link.spin_s
         if key is not None:
             self.sim.setup_signing(key, link_id=0)
@@ -142,18 +146,17 @@ class AutopilotProcess:
         self._events()
 
     def _other(self, m) -> None:
-        """A sim-link message that is not a state: commands are served, heartbeats and texts
-        are expected, anything else is counted as invalid and dropped."""
-        typ = m.get_type()
-        if typ == "COMMAND_LONG":
-            self.sim.send(self.gcs_handler.command(m))
-        elif typ not in ("HEARTBEAT", "STATUSTEXT"):
+        """A sim-link message that is not a state: heartbeats and texts are expected, anything
+        else (a command among them: commands are obeyed on the GCS port only) is counted as
+        invalid and dropped."""
+        if m.get_type() not in ("HEARTBEAT", "STATUSTEXT"):
             self.sim.counters.invalid += 1
 
     # ------------------------------------------------------------------ the tick's bytes
     def _admit(self, msgs, wall_now: float) -> bool:
         """A batch of ODOMETRY to the controller tick; its answer (or the cached one) sent back.
-        True if a state was flown."""
+        True if a state was flown. In real time every state overtaken unanswered by a newer one
+        of the same batch is a missed deadline (a 3 s stall at 50 Hz: ~150)."""
         states = []
         for m in msgs:  # validated first: an invalid packet must not hide a good one
             try:
@@ -161,13 +164,14 @@ class AutopilotProcess:
             except ValueError:
                 states.append((m.time_usec, None))
         phases = self.bus.neighbour_phases() if self.cfg.flight.neighbours else None
-        reply = self.tick.receive(states, phases)
+        reply = self.tick.receive(states, phases, now=wall_now)
         if reply.resend and self._answer_msg is not None:
             self.sim.send(self._answer_msg)
         ans = reply.answer
         if ans is None:
             return False
-        self.sim.adopt(msgs[reply.index].src_addr)  # a valid state: its sender is the SITL we answer
+        if self.cfg.flight.realtime:
+            self.deadline_misses += reply.superseded
         self._answer_msg = link.actuator_msg(self.sim.mav, ans.time_usec, ans.forces, self.tick.f_max, ans.armed,
                                              lockstep=not self.cfg.flight.realtime)
         self.sim.send(self._answer_msg)
@@ -202,25 +206,32 @@ class AutopilotProcess:
         return merge(head, extra)
 
     # ------------------------------------------------------------------ loops
-    def run_lockstep(self, stop) -> None:
+    def run_lockstep(self, stop) -> bool:
         """Lockstep: each state answered as it comes, in arrival order; after the last tick,
-        linger until the SITL stops re-sending (our last answer may have been lost)."""
+        linger until the SITL stops re-sending (our last answer may have been lost). Once flying,
+        a SITL silent for ``--link-timeout`` s of wall time is gone: False (the flight ends)."""
         quiet_since = None
+        last_state = time.monotonic()
         while not stop["now"]:
             now = time.monotonic()
             if self.tick.done:
                 quiet_since = quiet_since or now
                 if now - quiet_since > LINGER_S:
                     break
+            elif self.tick.t is not None and now - last_state > self.cfg.link.link_timeout_s:
+                self.say(f"no state for {self.cfg.link.link_timeout_s:g} s: the SITL is gone", mavlink.MAV_SEVERITY_CRITICAL)
+                return False
             self._service(now)
             for m in self.sim.poll(0.05):
                 if m.get_type() == "ODOMETRY":
                     quiet_since = None
-                    self._admit([m], time.monotonic())
+                    last_state = time.monotonic()
+                    self._admit([m], last_state)
                 else:
                     self._other(m)
+        return True
 
-    def run_realtime(self, stop) -> None:
+    def run_realtime(self, stop) -> bool:
         """Real time: one control per simulator tick, each due within a tick of its state.
 
         The loop runs at the simulator's rate (a state every ``tick / speed`` s, as PX4's
@@ -257,6 +268,7 @@ class AutopilotProcess:
                     if missed >= STALE_TICKS:
                         self._open_loop(missed)
             self._service(time.monotonic())
+        return True
 
     def close(self) -> None:
         self.sim.close()
@@ -275,6 +287,9 @@ def main(argv=None) -> int:
         cfg = autopilot_config(args, resolve_spec(args), sysid=link.autopilot_sysid(args.instance),
                                default_listen=default_endpoint(args.instance))
         proc = AutopilotProcess(cfg)
+    except link.PortInUse as exc:
+        ap.error(f"{exc.strerror} (instance {args.instance}: sim port {link.sim_port(args.instance)}): another "
+                 f"rhc-autopilot of this instance is running")
     except ValueError as exc:
         ap.error(str(exc))
     except OSError as exc:
@@ -291,7 +306,7 @@ def main(argv=None) -> int:
     proc.say(f"autopilot up: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else "")
              + (" real time" if cfg.flight.realtime else " lockstep") + (", armed" if proc.tick.armed else ", disarmed"))
     try:
-        (proc.run_realtime if cfg.flight.realtime else proc.run_lockstep)(stop)
+        ok = (proc.run_realtime if cfg.flight.realtime else proc.run_lockstep)(stop)
     except TickMismatch as exc:
         proc.say("tick mismatch: refusing the SITL", CRITICAL)
         print(f"rhc-autopilot: error: {exc}", file=sys.stderr)
@@ -301,4 +316,4 @@ def main(argv=None) -> int:
         proc.close()
     if cfg.json:
         print(json.dumps(summary), flush=True)
-    return 0
+    return 0 if ok else 3

@@ -24,7 +24,7 @@ import zenoh
 
 from .commands import COMMANDS
 
-__all__ = ["keys", "VehicleKeys", "session_config", "default_endpoint", "default_endpoints", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
+__all__ = ["open_session", "keys", "VehicleKeys", "session_config", "default_endpoint", "default_endpoints", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
 
 ZENOH_PORT_BASE = 7447
 #: The port of ``rhc-ground router`` (a Zenoh session in router mode), below the vehicles' ports.
@@ -108,6 +108,9 @@ def session_config(*, mode: str = "peer", listen: list[str] | None = None, conne
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("scouting/multicast/enabled", "false")  # loopback only: no multicast discovery
+        if listen is None:
+            # Zenoh's own default listens on every interface (tcp/[::]:0): loopback unless told otherwise
+            listen = ["tcp/127.0.0.1:0"]
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode {mode!r} must be peer, client or router")
     cfg.insert_json5("mode", json.dumps(mode))
@@ -116,6 +119,21 @@ def session_config(*, mode: str = "peer", listen: list[str] | None = None, conne
     if connect is not None:
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
     return cfg
+
+
+def open_session(cfg: zenoh.Config) -> "zenoh.Session":
+    """``zenoh.open``, with a taken listening port as a ValueError naming the endpoint (a second
+    process of the same instance, usually) instead of Zenoh's own error."""
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        text = str(exc)
+        if "Address already in use" in text:
+            endpoint = text.split("bound to ", 1)[-1].split(":", 2)
+            where = ":".join(endpoint[:2]) if len(endpoint) >= 2 else "its endpoint"
+            raise ValueError(f"zenoh: cannot listen on {where}: the port is in use (another process of this "
+                             f"instance? give --zenoh-listen or --vehicle/--instance)") from None
+        raise ValueError(f"zenoh: cannot open the session: {text.split(' at /')[0]}") from None
 
 
 class VehicleBus:
@@ -127,7 +145,7 @@ class VehicleBus:
 
     def __init__(self, vehicle: str, cfg: zenoh.Config):
         self.keys = keys(vehicle)
-        self.session = zenoh.open(cfg)
+        self.session = open_session(cfg)
         self._queryables = {name: self.session.declare_queryable(self.keys.cmd(name)) for name in COMMANDS}
         self._queryables["status"] = self.session.declare_queryable(self.keys.status)
         self._pub = self.session.declare_publisher(self.keys.telemetry, congestion_control=zenoh.CongestionControl.BLOCK)

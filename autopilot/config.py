@@ -39,6 +39,8 @@ class FlightConfig:
         Vehicle ids whose reference phases this vehicle aligns with (eq. 16); empty: no alignment.
     align_gain : float
         Phase rate per unit of the bounded alignment law, rad/s.
+    speed : float
+        Real-time factor (simulated s per wall s).
     """
 
     spec: ScenarioSpec
@@ -48,6 +50,7 @@ class FlightConfig:
     duration_given: bool = False
     neighbours: tuple[str, ...] = ()
     align_gain: float = 0.05
+    speed: float = 1.0
 
     def __post_init__(self) -> None:
         if self.neighbours:
@@ -94,13 +97,19 @@ class ZenohConfig:
 
 @dataclass(frozen=True)
 class LinkConfig:
-    """The sim link: instance (ports and ids), busy-wait, telemetry log, signing key."""
+    """The sim link: instance (ports and ids), busy-wait, telemetry log, signing key, and how long
+    a lockstep SITL may stay silent once flying (wall s)."""
 
     instance: int = 0
     spin_s: float = 0.0
     tlog: str | None = None
     signing_key: bytes | None = None
     speed: float = 1.0
+    link_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.link_timeout_s) and 0.1 <= self.link_timeout_s <= 3600.0):
+            raise ValueError(f"--link-timeout {self.link_timeout_s:g} s must lie in [0.1, 3600] s")
 
 
 @dataclass(frozen=True)
@@ -148,8 +157,8 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
     return AutopilotConfig(
         flight=FlightConfig(spec=spec, settings=st, realtime=args.realtime, start_armed=not args.start_disarmed,
                             duration_given=args.duration is not None, neighbours=neighbours,
-                            align_gain=args.align_gain),
+                            align_gain=args.align_gain, speed=args.speed),
         gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
-                        signing_key=args.signing_key_bytes, speed=args.speed),
+                        signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout),
         zenoh=zenoh, json=args.json)

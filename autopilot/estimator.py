@@ -1,4 +1,4 @@
-"""State and disturbance estimation for offset-free tracking: a Kalman filter on eq. 17 with an
+r"""State and disturbance estimation for offset-free tracking: a Kalman filter on eq. 17 with an
 augmented constant disturbance, and the controller wrapper that tracks with its estimate.
 
 Pure (no I/O, no clock). :func:`rhcflight.autopilot.factory.make_controller` wraps the LQR or the

@@ -9,11 +9,18 @@ Frames: the paper's ``(x, y, theta)`` is MAVLink ``LOCAL_NED`` ``(x, y, yaw)`` w
 (``child_frame_id = MAV_FRAME_LOCAL_NED``), so no rotation happens on the link.
 
 Ports follow PX4's instance offsets: simulator link ``4560 + i`` (the autopilot listens, the
-SITL connects) and ground station ``14550 + i``. PX4's API port ``14540 + i`` is not served yet.
+SITL connects from its own fixed port ``4660 + i``, so that a restarted SITL is the same peer) and
+ground station ``14550 + i``. PX4's API port ``14540 + i`` is not served yet.
+
+Security (docs/reliability.md): no listener shares its port (no ``SO_REUSEADDR``: a taken port is
+an error naming it); the autopilot's sim port hears only the SITL's fixed port on loopback (which no
+other process can bind while the SITL runs, and a SITL cannot start while another holds it); signing timestamps follow MAVLink 2's rule (10 us units since
+2015-01-01 UTC, never behind the clock, strictly increasing), so a restarted peer re-syncs.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import select
@@ -33,7 +40,9 @@ __all__ = [
     "mavlink",
     "check_instance",
     "sim_port",
+    "sitl_port",
     "gcs_port",
+    "PortInUse",
     "autopilot_sysid",
     "SITL_COMPID",
     "AUTOPILOT_COMPID",
@@ -57,7 +66,10 @@ __all__ = [
 
 HOST = "127.0.0.1"
 SIM_PORT_BASE = 4560
+SITL_PORT_BASE = 4660
 GCS_PORT_BASE = 14550
+#: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
+SIGNING_EPOCH_S = 1420070400
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 SITL_COMPID = mavlink.MAV_COMP_ID_USER1
 #: HIL_ACTUATOR_CONTROLS.flags bit: the simulator advances only when these controls arrive.
@@ -81,6 +93,16 @@ def check_instance(i: int) -> int:
 
 def sim_port(i: int = 0) -> int:
     return SIM_PORT_BASE + check_instance(i)
+
+
+def sitl_port(i: int = 0) -> int:
+    """The SITL's own port (it sends its states from here): fixed, so a restarted SITL is the peer
+    the autopilot pinned."""
+    return SITL_PORT_BASE + check_instance(i)
+
+
+class PortInUse(OSError):
+    """A port this process must bind is taken (another process of the same instance?)."""
 
 
 def gcs_port(i: int = 0) -> int:
@@ -227,24 +249,28 @@ class LinkCounters:
 class Endpoint:
     """A MAVLink 2 endpoint over one UDP socket on loopback.
 
-    ``listen(port)`` binds a port and answers the sender it last :meth:`adopt`-ed;
+    ``listen(port)`` binds a port and hears anyone (answering nobody), or hears and answers only
+    a given peer;
     ``connect(port)`` sends to a fixed peer and hears only that peer (anything else is counted in
-    ``counters.foreign`` and dropped). Parsing is robust: a datagram that
+    ``counters.foreign`` and dropped), from an ephemeral port or a given ``bind`` one. Parsing is robust: a datagram that
     does not hold valid MAVLink is counted in ``counters.malformed`` and dropped. Every packet
     sent or received is appended to the ``.tlog`` when one is given.
     """
 
     def __init__(self, *, sysid: int, compid: int, bind: tuple[str, int] | None = None,
                  peer: tuple[str, int] | None = None, tlog: str | None = None):
-        if (bind is None) == (peer is None):
-            raise ValueError("an endpoint binds a port (listen) or sends to a peer (connect), not both")
+        if bind is None and peer is None:
+            raise ValueError("an endpoint binds a port (listen) or sends to a peer (connect)")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        if bind is not None:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind(bind)
-        else:
-            self.sock.bind((HOST, 0))
+        # no SO_REUSEADDR: on UDP it would let another process bind the same port and take the link
+        try:
+            self.sock.bind(bind if bind is not None else (HOST, 0))
+        except OSError as exc:
+            self.sock.close()
+            if exc.errno == errno.EADDRINUSE:
+                raise PortInUse(exc.errno, f"UDP port {bind[1]} on {bind[0]} is in use") from None
+            raise
         self.sock.setblocking(False)
         self.peer = peer
         self._fixed_peer = peer is not None
@@ -252,16 +278,36 @@ class Endpoint:
         self.mav.robust_parsing = True
         self.counters = LinkCounters()
         self._tlog = open(tlog, "wb") if tlog else None
+        self._tlog_flushed = time.time()
+
+    #: The .tlog is flushed at least this often (wall s): a killed process loses at most that much.
+    TLOG_FLUSH_S = 1.0
 
     def _log(self, buf: bytes) -> None:
         if self._tlog is not None:
             # .tlog: 8-byte big-endian wall-clock microseconds, then the raw packet (MAVProxy's format)
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))
+            now = time.time()
+            self._tlog.write(struct.pack(">Q", int(now * 1e6)) + bytes(buf))
+            if now - self._tlog_flushed >= self.TLOG_FLUSH_S:
+                self._tlog.flush()
+                self._tlog_flushed = now
+
+    def pack(self, msg) -> bytes:
+        """``msg`` as a datagram: this endpoint's next sequence number and, when signing, a
+        timestamp by MAVLink 2's rule (never behind the clock; pymavlink adds 1 per packet after it)."""
+        sg = self.mav.signing
+        if sg.sign_outgoing:
+            sg.timestamp = max(sg.timestamp, signing_now())
+        buf = msg.pack(self.mav)
+        # msg.pack reads the sequence number but does not advance it (MAVLink.send would): each
+        # packet of this endpoint gets the next one, so a GCS counts no loss on a lossless link
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
 
     def send(self, msg) -> None:
         if self.peer is None:
             return  # nobody has spoken yet: nothing to answer (as pymavlink's udpin)
-        self.send_bytes(msg.pack(self.mav))
+        self.send_bytes(self.pack(msg))
 
     def send_bytes(self, buf: bytes) -> None:
         """Send an already packed datagram to the peer."""
@@ -328,15 +374,9 @@ class Endpoint:
             if good:
                 self._log(data)
                 for m in good:
-                    m.src_addr = addr  # the caller decides whom to answer (see adopt)
+                    m.src_addr = addr
                 out.extend(good)
         return out
-
-    def adopt(self, addr) -> None:
-        """Answer ``addr`` from now on (a listening endpoint adopts the sender of a message it
-        accepted: random or invalid datagrams never redirect the replies)."""
-        if not self._fixed_peer:
-            self.peer = addr
 
     def setup_signing(self, key: bytes, *, link_id: int, allow_unsigned=None) -> None:
         """MAVLink 2 signing: sign every packet sent; accept only correctly signed packets, except
@@ -348,8 +388,7 @@ class Endpoint:
         sg.secret_key = bytes(key)
         sg.sign_outgoing = True
         sg.link_id = link_id
-        # MAVLink's signing clock: 10 us units since 2015-01-01 (as pymavlink's mavutil sets it)
-        sg.timestamp = int(max(0.0, time.time() - 1420070400) * 1e5)
+        sg.timestamp = signing_now()
         sg.allow_unsigned_callback = (lambda _mav, msg_id: bool(allow_unsigned(msg_id))) if allow_unsigned else None
         # pymavlink's own check records a stream's timestamp before it verifies the signature, so
         # one forged packet with a future timestamp would make it reject the genuine stream after
@@ -380,11 +419,22 @@ class Endpoint:
             self._tlog = None
 
 
-def connect(peer_port: int, *, sysid: int, compid: int, tlog: str | None = None) -> Endpoint:
-    """An endpoint that sends to ``127.0.0.1:peer_port`` (and hears its replies)."""
-    return Endpoint(sysid=sysid, compid=compid, peer=(HOST, peer_port), tlog=tlog)
+def signing_now() -> int:
+    """MAVLink 2's signing clock now: 10 us units since 2015-01-01 00:00 UTC."""
+    return int(max(0.0, time.time() - SIGNING_EPOCH_S) * 1e5)
 
 
-def listen(port: int, *, sysid: int, compid: int, tlog: str | None = None) -> Endpoint:
-    """An endpoint bound to ``127.0.0.1:port`` that answers whoever spoke last."""
-    return Endpoint(sysid=sysid, compid=compid, bind=(HOST, port), tlog=tlog)
+def connect(peer_port: int, *, sysid: int, compid: int, tlog: str | None = None,
+            local_port: int | None = None) -> Endpoint:
+    """An endpoint that sends to ``127.0.0.1:peer_port`` (and hears only its replies), from
+    ``local_port`` when given (raises :class:`PortInUse` when it is taken)."""
+    bind = (HOST, local_port) if local_port is not None else None
+    return Endpoint(sysid=sysid, compid=compid, peer=(HOST, peer_port), bind=bind, tlog=tlog)
+
+
+def listen(port: int, *, sysid: int, compid: int, tlog: str | None = None, peer_port: int | None = None) -> Endpoint:
+    """An endpoint bound to ``127.0.0.1:port`` (raises :class:`PortInUse` when it is taken) that
+    hears anyone, or, given ``peer_port``, hears and answers only ``127.0.0.1:peer_port`` (the
+    autopilot's sim port hears only its SITL's :func:`sitl_port`)."""
+    peer = (HOST, peer_port) if peer_port is not None else None
+    return Endpoint(sysid=sysid, compid=compid, bind=(HOST, port), peer=peer, tlog=tlog)

@@ -10,8 +10,9 @@ import argparse
 import dataclasses
 import math
 
-from .reference import reference_circle
-from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, kf_for_sensor
+from .reference import check_reference, reference_circle
+from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
+                       kf_for_sensor)
 from .scenario_schema import parse_scenario_file
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
@@ -176,6 +177,9 @@ def resolve_spec(args) -> ScenarioSpec:
     """
     circle_kw = {k: getattr(args, k) for k in ("rho", "xi", "beta0") if getattr(args, k) is not None}
     if args.scenario in BUILTIN_SCENARIOS:
+        # the circle first: the examples' start follows it (--rho 0.5 is a circle off the floor,
+        # not a start at r = -0.5 m)
+        check_reference(reference_circle(**{"rho": 2.0, "xi": 0.7, **circle_kw}))
         spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
     elif args.scenario.endswith(".toml"):
         spec = parse_scenario_file(args.scenario)
@@ -206,7 +210,8 @@ def resolve_spec(args) -> ScenarioSpec:
         ("pos_noise", "pos_noise_m"), ("angle_noise", "angle_noise_rad"), ("vel_noise", "vel_noise"),
         ("meas_rate", "meas_rate_hz"), ("latency", "latency_s"))))
     st = dataclasses.replace(st, kf=kf_for_sensor(st.kf, sensor))
-    return ScenarioSpec(sc, st, plant, sensor)
+    return check_flight(ScenarioSpec(sc, st, plant, sensor), realtime=bool(getattr(args, "realtime", False)),
+                        speed=getattr(args, "speed", 1.0))
 
 
 def _given(args, names) -> dict:

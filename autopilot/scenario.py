@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from .reference import ReferenceCircle, reference_circle
+from .reference import ReferenceCircle, check_reference, reference_circle
 from .vehicle import MVWT, VehicleParams
 
 __all__ = [
@@ -25,6 +25,9 @@ __all__ = [
     "SensorSettings",
     "EstimatorSettings",
     "kf_for_sensor",
+    "check_flight",
+    "realtime_compute_estimate_ms",
+    "MAX_DURATION_S",
     "ScenarioSpec",
     "PAPER_Q",
     "PAPER_R",
@@ -392,3 +395,67 @@ class ScenarioSpec:
     settings: ControllerSettings = ControllerSettings()
     plant: PlantSettings = PlantSettings()
     sensor: SensorSettings = SensorSettings()
+
+
+#: The longest flight, s (a week): time_usec and every accumulator stay exact far beyond it.
+MAX_DURATION_S = 7 * 86400.0
+
+
+def realtime_compute_estimate_ms(settings: ControllerSettings) -> float:
+    """A per-tick compute estimate, ms: the RHC's N = 30 tick is ~0.9 ms on a 2-core machine with
+    the estimator (docs/results.md), growing about linearly in N; LQR ~0.3 ms."""
+    if settings.controller == "lqr":
+        return 0.3
+    return 0.3 + 0.02 * settings.n_pred
+
+
+def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float = 1.0) -> "ScenarioSpec":
+    """The one feasibility check of every entry point (command line, scenario file; the Zenoh
+    commands check their circle by the same :func:`check_reference`). Raises ValueError naming the
+    option, the value and the limit; returns ``spec`` unchanged.
+
+    Rules:
+
+    - the circle on the floor with its trim forces within the margin (:func:`check_reference`);
+    - the start ``z0`` on the floor, ``r`` in ``[r_min, r_max]``;
+    - the duration a whole number (>= 1) of ticks, at most :data:`MAX_DURATION_S`;
+    - the tick a whole number of the plant's integration steps;
+    - RHC: the horizon at least the vehicle's velocity time constant ``m / eta`` (1.1 s for the
+      MVWT; a plan shorter than it cannot see the floor before it is too late to brake: 0.1 s
+      flew 0.65 m into the obstacle), and the tick no longer than the prediction step (a plan's
+      first step must last a tick: 1 s ticks failed 25 of 30 QPs);
+    - real time: the compute estimate (:func:`realtime_compute_estimate_ms`) within half a
+      wall-clock tick (a 50 s horizon took 553 ms per 20 ms tick).
+    """
+    sc, st, pl = spec.scenario, spec.settings, spec.plant
+    p = sc.params
+    check_reference(sc.circle)
+    r0 = sc.z0[0]
+    if not (p.r_min <= r0 <= p.r_max):
+        raise ValueError(f"--z0 radius r={r0:g} m is off the floor: it must lie in [r_min={p.r_min:g}, "
+                         f"r_max={p.r_max:g}] m")
+    tick = st.tick_s
+    n = sc.duration_s / tick
+    if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:
+        raise ValueError(f"--duration {sc.duration_s:g} s must be a whole number (>= 1) of ticks of {tick:g} s")
+    if sc.duration_s > MAX_DURATION_S:
+        raise ValueError(f"--duration {sc.duration_s:g} s exceeds the limit of {MAX_DURATION_S:g} s (a week)")
+    m = tick / pl.dt_int_s
+    if abs(m - round(m)) > 1e-6 or round(m) < 1:
+        raise ValueError(f"--tick {tick:g} s must be a whole number (>= 1) of the plant's integration steps of "
+                         f"{pl.dt_int_s:g} s")
+    if st.controller == "rhc":
+        t_min = p.m / p.eta
+        if st.horizon_s < t_min - 1e-9:
+            raise ValueError(f"--horizon {st.horizon_s:g} s is too short to see the floor: it must be at least the "
+                             f"vehicle's velocity time constant m/eta = {t_min:.2f} s")
+        if tick > st.dt_pred_s + 1e-9:
+            raise ValueError(f"--tick {tick:g} s must not exceed --dt-pred {st.dt_pred_s:g} s: a plan's first step "
+                             f"must last at least a tick")
+    if realtime:
+        est, budget = realtime_compute_estimate_ms(st), 0.5e3 * tick / speed
+        if est > budget:
+            raise ValueError(f"--horizon {st.horizon_s:g} s (N = {st.n_pred} steps) needs ~{est:.1f} ms a tick, over "
+                             f"half a wall-clock tick ({budget:.1f} ms at --tick {tick:g} s, --speed {speed:g}) in "
+                             f"real time")
+    return spec

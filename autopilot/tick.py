@@ -37,10 +37,15 @@ from .summary import TrackingStats, merge, summary_head
 from .telemetry import telemetry_sample
 from .vehicle import cartesian_to_polar, fan_forces
 
-__all__ = ["ControllerTick", "Answer", "Drops", "TickMismatch", "INFO", "WARNING", "CRITICAL", "TICK_SPACINGS"]
+__all__ = ["ControllerTick", "Answer", "Drops", "TickMismatch", "INFO", "WARNING", "CRITICAL", "TICK_SPACINGS",
+           "MAX_JUMP_S"]
 
 #: MAV_SEVERITY values (RFC 5424 levels) of the events.
 CRITICAL, WARNING, INFO = 2, 4, 6
+#: A state more than this far (simulated s) ahead of where the last one and the wall clock since
+#: put the SITL is refused as invalid (never adopted): lockstep advances a tick per answer, real
+#: time ``speed`` s a wall second.
+MAX_JUMP_S = 1.0
 #: Real time: the SITL's tick is known from the smallest spacing of this many states (a lost state
 #: doubles one spacing: even at 50% loss, all 20 are that wide with probability ~1e-6); in lockstep
 #: the first spacing is the tick.
@@ -109,6 +114,7 @@ class Reply:
     answer: Answer | None = None
     index: int | None = None
     resend: bool = False
+    superseded: int = 0  # states of the batch that came in time but were overtaken unanswered
 
 
 class ControllerTick:
@@ -145,6 +151,7 @@ class ControllerTick:
         self.stale = False
         self._zeroed = False
         self._spacings: list[int] = []
+        self._last_wall: float | None = None
 
     def say(self, text: str, severity: int = INFO) -> None:
         self.events.append((severity, text))
@@ -192,13 +199,16 @@ class ControllerTick:
 
     # ------------------------------------------------------------------ the tick
     def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
-                neighbour_phases: Mapping[str, float] | None = None) -> Reply:
+                neighbour_phases: Mapping[str, float] | None = None, now: float | None = None) -> Reply:
         """A batch of received states ``(time_usec, X)`` (``X`` None: it failed validation).
 
         Returns the answer to the newest fresh state, or ``resend`` for a repeat that came alone.
-        ``neighbour_phases`` (fleet alignment): the neighbours' latest reference phases.
-        Raises :class:`TickMismatch` when the states are not spaced by this tick.
+        ``neighbour_phases`` (fleet alignment): the neighbours' latest reference phases. ``now``
+        (wall s): a state more than :data:`MAX_JUMP_S` ahead of the last one (plus, in real time,
+        the wall time since it times the speed) is invalid. Raises :class:`TickMismatch` when the
+        states are not spaced by this tick.
         """
+        states = [(tu, None if X is not None and self._jumps(tu, now) else X) for tu, X in states]
         valid = [i for i, (_, X) in enumerate(states) if X is not None]
         self.drops.invalid += len(states) - len(valid)
         if not valid:
@@ -213,7 +223,17 @@ class ControllerTick:
             self._new_flight()
         i = valid[v.fly]
         tu, X = states[i]
-        return Reply(answer=self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), index=i)
+        self._last_wall = now
+        return Reply(answer=self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), index=i,
+                     superseded=v.superseded)
+
+    def _jumps(self, tu: int, now: float | None) -> bool:
+        if self.last_usec is None or tu <= self.last_usec:
+            return False
+        ahead = MAX_JUMP_S
+        if self.cfg.realtime and now is not None and self._last_wall is not None:
+            ahead += max(0.0, now - self._last_wall) * self.cfg.speed
+        return tu - self.last_usec > _usec(ahead)
 
     def _fly(self, tu: int, X: np.ndarray, phases: Mapping[str, float] | None) -> Answer:
         if self.last_usec is not None and tu > self.last_usec:

@@ -106,7 +106,8 @@ class SitlProcess:
         self.cfg = cfg
         self.sim = Simulator(cfg)
         self.f_max = cfg.true_params.f_max
-        ep = link.connect(link.sim_port(instance), sysid=link.autopilot_sysid(instance), compid=link.SITL_COMPID)
+        ep = link.connect(link.sim_port(instance), sysid=link.autopilot_sysid(instance), compid=link.SITL_COMPID,
+                          local_port=link.sitl_port(instance))
         ep.spin_s = spin_s
         if signing_key is not None:
             ep.setup_signing(signing_key, link_id=1)
@@ -250,5 +251,8 @@ def main(argv=None) -> int:
     try:
         check_process_options(args)
         return run(args)
+    except link.PortInUse:
+        ap.error(f"the SITL's port {link.sitl_port(args.instance)} (instance {args.instance}) is in use: "
+                 f"another rhc-sitl of this instance is running")
     except ValueError as exc:
         ap.error(str(exc))

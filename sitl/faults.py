@@ -55,7 +55,7 @@ class FaultyLink:
         return out
 
     def send(self, msg) -> None:
-        buf = msg.pack(self.mav)  # packed now: the sequence number is the sender's
+        buf = self._ep.pack(msg)  # packed now: the sequence number and signing time are the sender's
         self._schedule(self._out, buf)
         for b in self._due(self._out):
             self._ep.send_bytes(b)

@@ -35,7 +35,7 @@ def test_a_batch_flies_its_newest_and_counts_every_other_state_once():
     dropped it uncounted, unlike its lockstep loop)."""
     a = _flown(0, 20_000)
     v = a.judge([20_000, 60_000, 40_000, 0, 20_000])
-    assert v == Verdict(fly=1, stale=2, duplicate=2)  # 40_000 and 0 stale, two repeats
+    assert v == Verdict(fly=1, stale=2, duplicate=2, superseded=1)  # 40_000 (overtaken) and 0 stale, two repeats
     assert v.stale + v.duplicate + 1 == 5
 
 

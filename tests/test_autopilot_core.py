@@ -235,3 +235,15 @@ def test_flight_config_checks_the_alignment_gain():
     with pytest.raises(ValueError, match="alignment gain 2"):
         FlightConfig.of(spec, neighbours=("1",), align_gain=2.0)
     assert dataclasses.replace(FlightConfig.of(spec), realtime=True).realtime
+
+
+def test_a_jump_ahead_is_refused_not_adopted():
+    tk = _tick()
+    X = _X0()
+    tk.receive([(0, X)], now=0.0)
+    r = tk.receive([(5_000_000, X)], now=0.01)  # 5 s ahead of a lockstep SITL: a forgery
+    assert r.answer is None and tk.drops.invalid == 1
+    assert tk.receive([(TICK_US, X)], now=0.02).answer is not None  # the genuine stream goes on
+    rt = _tick(realtime=True)
+    rt.receive([(0, X)], now=0.0)
+    assert rt.receive([(3_000_000, X)], now=3.0).answer is not None  # real time: 3 s of wall, 3 s ahead

@@ -14,7 +14,6 @@ from rhcflight.autopilot.scenario import (ControllerSettings, EstimatorSettings,
                                           SensorSettings, example2, kf_for_sensor)
 from rhcflight.autopilot.vehicle import MVWT, polar_dynamics
 from rhcflight.ground.harness import run_spec, true_tracking
-from rhcflight.sitl.sensor import Sensor
 from rhcflight.sitl.simulator import SitlConfig, Simulator
 
 CAMERA = SensorSettings(pos_noise_m=0.01, angle_noise_rad=0.02, vel_noise=0.02, meas_rate_hz=60.0, latency_s=0.03)

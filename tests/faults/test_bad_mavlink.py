@@ -88,10 +88,10 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
     assert plant["ticks"] == 1250 and plant["failsafes"] == []
     assert plant["radius_violation_m"] == 0.0
     assert track["final_error"] < 0.1
-    # and every bad datagram was counted: malformed, invalid values, or a time going backwards
+    # and every injected datagram was counted: the sim port hears only the SITL it pinned, so all
+    # of them are foreign, dropped unread
     c = track["link"]
-    assert c["malformed"] >= (2 * N_PER_PORT) // 3 - 10
-    assert c["invalid"] + c["stale"] >= N_PER_PORT // 6
+    assert c["foreign"] >= N_PER_PORT - 10
 
 
 def test_fuzzed_sitl_port_changes_nothing(procs, new_instance):

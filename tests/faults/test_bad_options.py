@@ -132,3 +132,40 @@ def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime, new_insta
     assert rc == 2, err
     assert f"the SITL ticks every {float(sitl_tick):g} s" in err and f"--tick is {float(ap_tick):g} s" in err, err
     procs.finish(sitl, timeout=60)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--controller", "lqr", "--rho", "3.0", "--xi", "1.0"], "trim force F_sr=10.43 N for rho=3 m, xi=1 rad/s is outside"),
+    (["--rho", "0.5"], "rho=0.5 m is off the floor: it must lie in [r_min=0.8, r_max=3] m"),
+    (["--z0", "3.5,0,0,0,0,0"], "--z0 radius r=3.5 m is off the floor: it must lie in [r_min=0.8, r_max=3] m"),
+    (["--duration", "0.03"], "--duration 0.03 s must be a whole number (>= 1) of ticks of 0.02 s"),
+    (["--duration", "1e6"], "--duration 1e+06 s exceeds the limit of 604800 s (a week)"),
+    (["--tick", "0.0015"], "--tick 0.0015 s must be a whole number (>= 1) of the plant's integration steps of 0.001 s"),
+    (["--horizon", "0.1", "--dt-pred", "0.1"], "--horizon 0.1 s is too short to see the floor: it must be at least"),
+    (["--tick", "1.0", "--duration", "30"], "--tick 1 s must not exceed --dt-pred 0.1 s"),
+])
+def test_every_feasibility_rule_names_the_option_the_value_and_the_limit(argv, message):
+    """The one check of every entry point (autopilot.scenario.check_flight), rule by rule."""
+    with pytest.raises(ValueError) as exc:
+        resolve_spec(build_parser().parse_args(argv))
+    assert message in str(exc.value), str(exc.value)
+
+
+@pytest.mark.parametrize("script, argv, message", [
+    ("rhc-sim", ["--controller", "lqr", "--rho", "3.0", "--xi", "1.0"], "trim force F_sr=10.43 N"),
+    ("rhc-sitl", ["--duration", "1e6"], "exceeds the limit of 604800 s"),
+    ("rhc-autopilot", ["--realtime", "--horizon", "50"], "needs ~10.3 ms a tick, over half a wall-clock tick"),
+])
+def test_infeasible_flights_exit_2_without_a_traceback(script, argv, message):
+    p = run_script(script, *argv, timeout=60)
+    assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_a_zenoh_port_in_use_exits_2(procs, new_instance):
+    a, b = str(new_instance()), str(new_instance())
+    ap = procs.start("rhc-autopilot", "--instance", a)
+    ap.wait_for("autopilot up")
+    endpoint = f"tcp/127.0.0.1:{7447 + int(a)}"
+    p = run_script("rhc-autopilot", "--instance", b, "--zenoh-listen", endpoint, timeout=60)
+    assert p.returncode == 2 and f"zenoh: cannot listen on {endpoint}: the port is in use" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr

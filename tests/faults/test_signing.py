@@ -53,7 +53,8 @@ def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path, new_instanc
         plain.close()
         forger.close()
     plant, track = finish_pair(procs, ap, sitl)
-    assert track["link"]["unsigned"] >= 400
+    # the sim port hears only the SITL it pinned: both streams are dropped unread, as foreign
+    assert track["link"]["foreign"] + track["link"]["unsigned"] >= 400
     assert plant["failsafes"] == [] and plant["ticks"] == 600  # genuine traffic went on being accepted
     assert plant["radius_violation_m"] == 0.0 and track["final_error"] < 0.3
 

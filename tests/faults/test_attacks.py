@@ -1,0 +1,229 @@
+"""Attacks from a second socket on this machine's loopback, each refused with the flight unchanged.
+
+Each lockstep flight under attack is compared with the same flight left alone: lockstep is
+deterministic, so "unchanged" is bit-identical apart from the timing fields (``physical``).
+"""
+
+import errno
+import math
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+
+import pytest
+
+from rhcflight.autopilot import link
+from rhcflight.autopilot.link import mavlink
+
+from ..conftest import BIN, last_json, physical
+
+FLIGHT = ("--scenario", "example1", "--duration", "6")
+
+
+def _pair(procs, i, *ap_extra, sitl_extra=()):
+    ap = procs.start("rhc-autopilot", *FLIGHT, "--instance", str(i), "--json", "--no-zenoh", *ap_extra)
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", *FLIGHT, "--instance", str(i), "--json", *sitl_extra)
+    return ap, sitl
+
+
+def _finish(procs, ap, sitl):
+    rc_s, out_s, err_s = procs.finish(sitl)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_s == 0, err_s
+    assert rc_a == 0, err_a
+    return last_json(out_s), last_json(out_a)
+
+
+def _attack_while_flying(i, packets, stop: threading.Event, period=0.002):
+    """Send ``packets`` (bytes, cycled) to the autopilot's sim port from a socket of our own."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+    try:
+        while not stop.is_set():
+            s.sendto(packets[sent % len(packets)], (link.HOST, link.sim_port(i)))
+            sent += 1
+            time.sleep(period)
+    finally:
+        s.close()
+    return sent
+
+
+def _run_attacked(procs, i, packets):
+    stop = threading.Event()
+    ap, sitl = _pair(procs, i)
+    count = {}
+    t = threading.Thread(target=lambda: count.setdefault("sent", _attack_while_flying(i, packets, stop)))
+    t.start()
+    try:
+        plant, track = _finish(procs, ap, sitl)
+    finally:
+        stop.set()
+        t.join()
+    return plant, track, count["sent"]
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    """The flight left alone (its own processes, its own instance)."""
+    from ..conftest import Procs
+
+    ps = Procs()
+    try:
+        ap, sitl = _pair(ps, 98)
+        return _finish(ps, ap, sitl)
+    finally:
+        ps.close()
+
+
+def _mav(sysid=None):
+    return mavlink.MAVLink(None, srcSystem=sysid or 1, srcComponent=link.SITL_COMPID)
+
+
+def test_a_command_on_the_sim_port_is_not_obeyed(procs, clean, new_instance):
+    i = new_instance()
+    mav = _mav(link.autopilot_sysid(i))
+    disarm = mav.command_long_encode(link.autopilot_sysid(i), 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                     0, 0, 0, 0, 0, 0, 0).pack(mav)
+    plant, track, sent = _run_attacked(procs, i, [disarm])
+    assert sent > 100
+    assert physical(plant) == physical(clean[0]) and physical(track) == physical(clean[1])
+    assert track["link"]["foreign"] >= sent // 2  # heard only as a stranger's, dropped unread
+
+
+def test_forged_future_and_zero_time_usec_are_refused(procs, clean, new_instance):
+    i = new_instance()
+    mav = _mav(link.autopilot_sysid(i))
+    X = [2.0, 0.5, 1.0, 0.0, 0.0, 0.0]
+    forged = [link.odometry_msg(mav, 10**12, X).pack(mav), link.odometry_msg(mav, 0, X).pack(mav)]
+    plant, track, sent = _run_attacked(procs, i, forged)
+    assert physical(plant) == physical(clean[0]) and physical(track) == physical(clean[1])
+    assert track["ticks"] == 300 and track["link"]["foreign"] >= sent // 2
+
+
+def test_the_ports_cannot_be_shared(procs, new_instance):
+    """No SO_REUSEADDR: a second process cannot bind a port in use, and a second autopilot or SITL
+    of the same instance exits 2 naming the port."""
+    i = new_instance()
+    long = ("--scenario", "example1", "--duration", "600", "--instance", str(i))
+    ap = procs.start("rhc-autopilot", *long, "--no-zenoh")
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", *long)
+    sitl.wait_for("sitl up")
+    for port in (link.sim_port(i), link.sitl_port(i)):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        with pytest.raises(OSError) as exc:
+            s.bind((link.HOST, port))
+        s.close()
+        assert exc.value.errno == errno.EADDRINUSE
+    second = subprocess.run([str(BIN / "rhc-autopilot"), "--instance", str(i), "--no-zenoh"], capture_output=True,
+                            text=True, timeout=60)
+    assert second.returncode == 2
+    assert f"UDP port {link.sim_port(i)}" in second.stderr and f"instance {i}" in second.stderr
+    other = subprocess.run([str(BIN / "rhc-sitl"), "--instance", str(i)], capture_output=True, text=True, timeout=60)
+    assert other.returncode == 2 and f"port {link.sitl_port(i)} (instance {i}) is in use" in other.stderr
+    assert sitl.poll() is None and ap.poll() is None  # the flight goes on
+    for p in (sitl, ap):
+        p.send_signal(signal.SIGTERM)
+        assert procs.finish(p)[0] == 0
+
+
+def test_a_signed_peer_restarted_after_90_s_is_accepted():
+    """MAVLink 2's timestamp rule: a sender's signing time never falls behind the clock, so a
+    receiver that starts now (a restarted autopilot) accepts a stream that has run for 90 s,
+    however many packets it sent (the first release advanced 10 us a packet and fell behind)."""
+    key = os.urandom(32)
+    rx = link.listen(0, sysid=1, compid=link.AUTOPILOT_COMPID)
+    port = rx.sock.getsockname()[1]
+    tx = link.connect(port, sysid=1, compid=link.SITL_COMPID)
+    try:
+        tx.setup_signing(key, link_id=1)
+        tx.mav.signing.timestamp -= 90 * 100_000  # its clock as it was 90 s ago, 10 us units
+        rx.setup_signing(key, link_id=0)
+        stamps = []
+        for k in range(50):
+            buf = tx.pack(link.odometry_msg(tx.mav, 20_000 * k, [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+            stamps.append(int.from_bytes(buf[-12:-6], "little"))
+            tx.send_bytes(buf)
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))  # strictly increasing
+        assert stamps[0] >= link.signing_now() - 100_000  # not behind the clock (1 s of slack)
+        got = []
+        deadline = time.monotonic() + 5.0
+        while len(got) < 50 and time.monotonic() < deadline:
+            got += [m for m in rx.poll(0.1) if m.get_type() == "ODOMETRY"]
+        assert len(got) == 50 and rx.counters.unsigned == 0
+    finally:
+        tx.close()
+        rx.close()
+
+
+def test_a_3_s_stall_counts_its_missed_deadlines(procs, new_instance):
+    i = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", i, "--json", "--no-zenoh")
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "8", "--instance", i, "--json")
+    sitl.wait_for("real time starts", timeout=30)
+    time.sleep(2.0)
+    os.kill(ap.pid, signal.SIGSTOP)
+    time.sleep(3.0)
+    os.kill(ap.pid, signal.SIGCONT)
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    plant = last_json(out)
+    ap.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    track = last_json(out)
+    assert 120 <= track["deadline_misses"] <= 160, track["deadline_misses"]  # 3 s at 50 Hz: ~150
+    assert len(plant["failsafes"]) == 1  # the SITL switched the fans off meanwhile, and on again
+
+
+def test_killed_autopilot_leaves_a_readable_tlog_and_the_sitl_its_summary(procs, tmp_path, new_instance):
+    i = str(new_instance())
+    tlog = tmp_path / "ap.tlog"
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", i, "--no-zenoh", "--tlog", str(tlog))
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i, "--json",
+                       "--link-timeout", "2")
+    time.sleep(4.0)
+    ap.kill()
+    rc, out, err = procs.finish(sitl, timeout=60)
+    assert rc == 3 and "giving up" in err  # the survivor says so and prints its own summary
+    assert last_json(out)["ticks"] > 100
+    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "HIL_ACTUATOR_CONTROLS", str(tlog)],
+                          capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0 and dump.stdout.count("HIL_ACTUATOR_CONTROLS") > 100  # up to ~its last second
+
+
+def test_killed_sitl_ends_the_lockstep_autopilots_flight_with_its_summary(procs, new_instance):
+    i = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", i, "--no-zenoh", "--json",
+                     "--link-timeout", "2")
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i)
+    time.sleep(3.0)
+    sitl.kill()
+    rc, out, err = procs.finish(ap, timeout=60)
+    assert rc == 3 and "no state for 2 s: the SITL is gone" in err
+    s = last_json(out)
+    assert s["ticks"] > 100 and not math.isnan(s["cost"])
+
+
+def test_every_packet_of_an_endpoint_has_the_next_sequence_number():
+    """What MAVProxy's link loss and mavloss.py count from (the first release sent seq 0 always)."""
+    rx = link.listen(0, sysid=9, compid=1)
+    tx = link.connect(rx.sock.getsockname()[1], sysid=1, compid=link.SITL_COMPID)
+    try:
+        for k in range(300):
+            tx.send(tx.mav.heartbeat_encode(0, 0, 0, 0, 0))
+        got = []
+        deadline = time.monotonic() + 5.0
+        while len(got) < 300 and time.monotonic() < deadline:
+            got += rx.poll(0.1)
+        assert [m.get_seq() for m in got] == [k % 256 for k in range(300)]
+    finally:
+        tx.close()
+        rx.close()
