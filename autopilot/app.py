@@ -2,9 +2,9 @@
 
 It listens for the SITL on ``127.0.0.1:4560 + i``, converts each ``ODOMETRY`` to the polar state,
 runs the RHC (or LQR) and answers with ``HIL_ACTUATOR_CONTROLS`` echoing the state's
-``time_usec``. It serves a ground station on UDP ``14550 + i`` (HEARTBEAT, SYS_STATUS,
-LOCAL_POSITION_NED, ATTITUDE, STATUSTEXT; COMMAND_LONG arm/disarm with COMMAND_ACK) and writes the
-sim link to a ``.tlog``.
+``time_usec``. It serves a ground station on UDP ``14550 + i`` and an API client on ``14540 + i``
+(telemetry, commands, parameters, modes: ``docs/mavlink.md``) and writes the sim link to a
+``.tlog``.
 
 - ``--lockstep`` (default): event-driven; each new ``time_usec`` is answered once; a repeated one
   (the SITL re-sent it: our answer was lost) gets the cached answer again, so a resend never
@@ -31,16 +31,15 @@ from .commands import CommandHandler
 from .config import AutopilotConfig, autopilot_config
 from .gcs import GcsHandler
 from .link import mavlink
-from .options import (add_flight_options, add_process_options, check_process_options, finite_float, peak_rss_mb,
-                      resolve_spec)
+from .options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
+                      peak_rss_mb, resolve_spec)
+from .params import STALE_TICKS, read_param_file
 from .summary import QuantileSketch, merge
 from .telemetry import encode
 from .tick import CRITICAL, ControllerTick, TickMismatch
 
 __all__ = ["main", "build_parser", "AutopilotProcess"]
 
-#: Real time: this many ticks without a new state is a stale link.
-STALE_TICKS = 5
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
 
@@ -54,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
                     help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
+    ap.add_argument("--params", metavar="FILE",
+                    help="load MAVLink parameters at start (MAVProxy's 'param save' format; docs/mavlink.md)")
+    ap.add_argument("--home", type=floats(3), metavar="LAT,LON,ALT",
+                    help="WGS-84 position of the floor's origin (default the MVWT lab at Caltech)")
     ap.add_argument("--link-timeout", type=finite_float, default=30.0, metavar="S",
                     help="lockstep: once flying, end the flight after S wall seconds without a state (default 30)")
     ap.add_argument("--time-budget", type=finite_float, help="QP time budget, wall s (real time default: tick / (2 speed), half a wall-clock tick)")
@@ -71,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--align-gain", type=finite_float, default=0.05,
                    help="phase rate per unit of the bounded law, rad/s (default 0.05)")
     return ap
+
+
+#: With --gcs-require-signing, what the GCS and API ports obey only when signed.
+_SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET}
 
 
 def _sum_counts(*parts: dict) -> dict:
@@ -96,15 +103,17 @@ class AutopilotProcess:
         self.sim.spin_s = cfg.link.spin_s
         if key is not None:
             self.sim.setup_signing(key, link_id=0)
+        # the ground station (14550+i) and PX4's API port (14540+i): two clients at once, one handler
         self.gcs = link.connect(link.gcs_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID)
+        self.api = link.connect(link.api_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID)
         if cfg.gcs.require_signing:
-            # telemetry goes out signed; a command is obeyed only when it is signed with the key
-            self.gcs.setup_signing(key, link_id=2,
-                                   allow_unsigned=lambda msg_id: msg_id != mavlink.MAVLINK_MSG_ID_COMMAND_LONG)
-        self.gcs_handler = GcsHandler(cfg.gcs, self.tick, self.gcs.mav)
+            # telemetry goes out signed; a command or a parameter change is obeyed only when signed
+            for ep, link_id in ((self.gcs, 2), (self.api, 3)):
+                ep.setup_signing(key, link_id=link_id, allow_unsigned=lambda msg_id: msg_id not in _SIGNED_ONLY)
         self.bus = None
         vehicle = cfg.zenoh.vehicle if cfg.zenoh is not None else str(i)
         self.commands = CommandHandler(self.tick, vehicle)
+        self.gcs_handler = GcsHandler(cfg.gcs, self.tick, self.commands, self.gcs.mav)
         if cfg.zenoh is not None:
             from .bus import VehicleBus, session_config
 
@@ -122,7 +131,8 @@ class AutopilotProcess:
     # ------------------------------------------------------------------ events, GCS, Zenoh
     def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         print(f"rhc-autopilot: {text}", file=sys.stderr, flush=True)
-        self.gcs.send(link.statustext_msg(self.gcs.mav, severity, text))
+        for ep in (self.gcs, self.api):
+            ep.send(link.statustext_msg(ep.mav, severity, text))
 
     def _events(self) -> None:
         for severity, text in self.tick.pop_events():
@@ -136,9 +146,11 @@ class AutopilotProcess:
         """Telemetry due, GCS commands, Zenoh commands: between ticks, never inside one."""
         g = self.gcs_handler
         if g.heartbeat_due(now):
-            self.sim.send(link.heartbeat_msg(self.sim.mav, self.tick.armed))
-        for m in g.periodic(now) + g.handle(self.gcs.poll(0.0)):
-            self.gcs.send(m)
+            self.sim.send(g.heartbeat())
+        periodic = g.periodic(now)
+        for ep in (self.gcs, self.api):  # each client its telemetry, and the replies to its own messages
+            for m in periodic + g.handle(ep.poll(0.0)):
+                ep.send(m)
         if self.bus is not None:
             for name, query in self.bus.poll():
                 ok, body = self.commands.handle(name, self.bus.payload(query))
@@ -198,7 +210,8 @@ class AutopilotProcess:
         head = self.tick.summary(self.deadline_misses)
         if not self.tick.rec.ticks:
             return merge(head, {"wall_s": 0.0})
-        gcs_link = _sum_counts(self.gcs.counters.as_dict(), {"invalid": self.gcs_handler.invalid})
+        gcs_link = _sum_counts(self.gcs.counters.as_dict(), self.api.counters.as_dict(),
+                               {"invalid": self.gcs_handler.invalid})
         extra = {"wall_s": self.wall_last - self.wall_first, "link": self.link_counts(),
                  "commands": dict(self.commands.counts), "gcs_link": gcs_link, "max_rss_mb": peak_rss_mb()}
         if self.cfg.flight.realtime and self.jitter.count:
@@ -270,9 +283,18 @@ class AutopilotProcess:
             self._service(time.monotonic())
         return True
 
+    def load_params(self, path) -> None:
+        """``--params FILE``: each value set as a PARAM_SET would be (ValueError names the line)."""
+        for n, name, value in read_param_file(path):
+            ok, reason = self.commands.set_param(name, value)
+            if not ok:
+                raise ValueError(f"--params {path!r} line {n}: {reason}")
+        self._events()
+
     def close(self) -> None:
         self.sim.close()
         self.gcs.close()
+        self.api.close()
         if self.bus is not None:
             self.bus.close()
 
@@ -287,6 +309,8 @@ def main(argv=None) -> int:
         cfg = autopilot_config(args, resolve_spec(args), sysid=link.autopilot_sysid(args.instance),
                                default_listen=default_endpoint(args.instance))
         proc = AutopilotProcess(cfg)
+        if args.params:
+            proc.load_params(args.params)
     except link.PortInUse as exc:
         ap.error(f"{exc.strerror} (instance {args.instance}: sim port {link.sim_port(args.instance)}): another "
                  f"rhc-autopilot of this instance is running")

@@ -13,6 +13,7 @@ the rule; a rejected command changes nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from typing import Literal
@@ -161,3 +162,66 @@ class CommandHandler:
             return False, f"cmd/{name}: internal error: {exc}"
         self.counts["accepted"] += 1
         return True, body
+
+    def set_param(self, name: str, value: float) -> tuple[bool, str]:
+        """``PARAM_SET``: the same rules as the commands (a circle through ``cmd/circle``'s check,
+        a controller through ``cmd/controller``'s, settings through the frozen settings' own and
+        the flight's feasibility check). ``(True, "")``, or ``(False, reason)`` with nothing changed."""
+        from .params import PARAMS, param_index
+
+        i = param_index(name)
+        if i is None:
+            self.counts["rejected"] += 1
+            return False, f"{name}: no such parameter"
+        if not PARAMS[i].settable:
+            self.counts["rejected"] += 1
+            return False, f"{name}: read only"
+        tick = self.tick
+        if not math.isfinite(value):
+            self.counts["rejected"] += 1
+            return False, f"{name}={value}: not finite"
+        c = tick.circle
+        if name.startswith("CIRC_"):
+            circle = {"rho": c.rho, "xi": c.xi}
+            if name == "CIRC_PHASE":
+                circle["beta0"] = value
+            else:
+                circle["rho" if name == "CIRC_RADIUS" else "xi"] = value
+            ok, body = self.handle("circle", json.dumps(circle).encode())
+            return ok, "" if ok else body
+        if name in ("CTRL_TYPE", "RHC_MODEL"):
+            choices = ("rhc", "lqr") if name == "CTRL_TYPE" else ("ltv", "lti")
+            if value not in (0.0, 1.0):
+                self.counts["rejected"] += 1
+                return False, f"{name}={value:g}: must be 0 ({choices[0]}) or 1 ({choices[1]})"
+            key = "controller" if name == "CTRL_TYPE" else "model"
+            payload = {"controller": tick.settings.controller, key: choices[int(value)]}
+            ok, body = self.handle("controller", json.dumps(payload).encode())
+            return ok, "" if ok else body
+        st = tick.settings
+        try:
+            if name == "RHC_HORIZON":
+                st = dataclasses.replace(st, horizon_s=value)
+            elif name == "RHC_DT_PRED":
+                st = dataclasses.replace(st, dt_pred_s=value)
+            elif name.startswith("Q_"):
+                q = list(st.q_diag)
+                q[i - param_index("Q_R")] = value
+                st = dataclasses.replace(st, q_diag=tuple(q))
+            elif name.startswith("R_F"):
+                r = list(st.r_diag)
+                r[0 if name == "R_FS" else 1] = value
+                st = dataclasses.replace(st, r_diag=tuple(r))
+            elif name == "EST_TYPE":
+                if value not in (0.0, 1.0):
+                    raise ValueError(f"must be 0 (none) or 1 (kf), got {value:g}")
+                st = dataclasses.replace(st, estimator="kf" if value == 1.0 else "none")
+            else:  # KF_*
+                field = {"KF_BIAS_RATE": "bias_rate", "KF_FORCE_RATE": "force_rate", "KF_ACCEL_STD": "accel_std"}[name]
+                st = dataclasses.replace(st, kf=dataclasses.replace(st.kf, **{field: value}))
+            tick.set_settings(st)
+        except ValueError as exc:
+            self.counts["rejected"] += 1
+            return False, f"{name}={value:g}: {exc}"
+        self.counts["accepted"] += 1
+        return True, ""

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from .reference import check_alignment_gain
 from .scenario import ControllerSettings, ScenarioSpec
 
-__all__ = ["FlightConfig", "GcsConfig", "ZenohConfig", "LinkConfig", "AutopilotConfig", "autopilot_config"]
+__all__ = ["DEFAULT_HOME", "FlightConfig", "GcsConfig", "ZenohConfig", "LinkConfig", "AutopilotConfig", "autopilot_config"]
 
 
 @dataclass(frozen=True)
@@ -72,12 +72,26 @@ class FlightConfig:
         return (round(self.spec.scenario.duration_s / tick) - 1) * tick
 
 
+#: The MVWT lab at Caltech (Pasadena, CA): the default home, WGS-84 degrees and m above MSL
+#: (the MAVLink contract's own, link.CALTECH_HOME; restated so this module stays free of pymavlink).
+DEFAULT_HOME = (34.13765, -118.12530, 237.0)
+
+
 @dataclass(frozen=True)
 class GcsConfig:
-    """The ground-station port: its system id and whether commands must be signed."""
+    """The ground-station ports: the system id, whether commands must be signed, and the home
+    (lat, lon in degrees, alt in m) the local frame's origin stands at."""
 
     sysid: int
     require_signing: bool = False
+    home: tuple[float, float, float] = DEFAULT_HOME
+
+    def __post_init__(self) -> None:
+        lat, lon, alt = self.home
+        if not (all(math.isfinite(v) for v in self.home) and -90 < lat < 90 and -180 <= lon <= 180
+                and -1000 <= alt <= 10000):
+            raise ValueError(f"--home {lat:g},{lon:g},{alt:g} must be a latitude in (-90, 90), a longitude in "
+                             f"[-180, 180] degrees and an altitude in [-1000, 10000] m")
 
 
 @dataclass(frozen=True)
@@ -158,7 +172,8 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
         flight=FlightConfig(spec=spec, settings=st, realtime=args.realtime, start_armed=not args.start_disarmed,
                             duration_given=args.duration is not None, neighbours=neighbours,
                             align_gain=args.align_gain, speed=args.speed),
-        gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing),
+        gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing,
+                      home=tuple(args.home) if args.home is not None else DEFAULT_HOME),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
                         signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout),
         zenoh=zenoh, json=args.json)

@@ -10,7 +10,8 @@ Frames: the paper's ``(x, y, theta)`` is MAVLink ``LOCAL_NED`` ``(x, y, yaw)`` w
 
 Ports follow PX4's instance offsets: simulator link ``4560 + i`` (the autopilot listens, the
 SITL connects from its own fixed port ``4660 + i``, so that a restarted SITL is the same peer) and
-ground station ``14550 + i``. PX4's API port ``14540 + i`` is not served yet.
+ground station ``14550 + i`` and PX4's API port ``14540 + i`` (the autopilot sends to both; a
+GCS and an API client at once). docs/mavlink.md lists every message.
 
 Security (docs/reliability.md): no listener shares its port (no ``SO_REUSEADDR``: a taken port is
 an error naming it); the autopilot's sim port hears only the SITL's fixed port on loopback (which no
@@ -57,6 +58,16 @@ __all__ = [
     "forces_from_actuator",
     "heartbeat_msg",
     "sys_status_msg",
+    "extended_sys_state_msg",
+    "home_position_msg",
+    "gps_global_origin_msg",
+    "global_position_msg",
+    "autopilot_version_msg",
+    "local_to_global",
+    "api_port",
+    "MAV_TYPE",
+    "MAV_AUTOPILOT",
+    "CALTECH_HOME",
     "position_msgs",
     "statustext_msg",
     "command_ack_msg",
@@ -68,6 +79,7 @@ HOST = "127.0.0.1"
 SIM_PORT_BASE = 4560
 SITL_PORT_BASE = 4660
 GCS_PORT_BASE = 14550
+API_PORT_BASE = 14540
 #: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
 SIGNING_EPOCH_S = 1420070400
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -103,6 +115,11 @@ def sitl_port(i: int = 0) -> int:
 
 class PortInUse(OSError):
     """A port this process must bind is taken (another process of the same instance?)."""
+
+
+def api_port(i: int = 0) -> int:
+    """PX4's API port (MAVSDK, MAVROS) of an instance: served as the GCS port is."""
+    return API_PORT_BASE + check_instance(i)
 
 
 def gcs_port(i: int = 0) -> int:
@@ -174,19 +191,77 @@ def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
     return np.array([fs * f_max, fp * f_max]), armed  # normalized -> N
 
 
-def heartbeat_msg(mav, armed: bool):
-    """HEARTBEAT: a ground rover (the floor vehicle), generic autopilot, auto mode; armed flag."""
+#: The vehicle type and autopilot in HEARTBEAT: no MAV_TYPE describes a planar ducted-fan vehicle
+#: on a floor, and GROUND_ROVER made GCSs offer ArduRover's modes; GENERIC + GENERIC makes them
+#: take this autopilot's own custom modes (docs/mavlink.md).
+MAV_TYPE = mavlink.MAV_TYPE_GENERIC
+MAV_AUTOPILOT = mavlink.MAV_AUTOPILOT_GENERIC
+#: The MVWT lab at Caltech (Pasadena, CA): the default home, WGS-84 degrees and m above MSL.
+CALTECH_HOME = (34.13765, -118.12530, 237.0)
+_EARTH_R = 6378137.0  # WGS-84 equatorial radius, m: the floor is 3 m across, so a flat earth will do
+
+
+def heartbeat_msg(mav, armed: bool, custom_mode: int = 0):
+    """HEARTBEAT: :data:`MAV_TYPE`, :data:`MAV_AUTOPILOT`, the custom mode (gcs.MODES), armed flag."""
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
     if armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
-    return mav.heartbeat_encode(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_GENERIC, base, 0, state)
+    return mav.heartbeat_encode(MAV_TYPE, MAV_AUTOPILOT, base, custom_mode, state)
 
 
-def sys_status_msg(mav):
-    """SYS_STATUS: motor outputs present, enabled and healthy; no battery, no load figure."""
-    present = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    return mav.sys_status_encode(present, present, present, 0, 0, -1, -1, 0, 0, 0, 0, 0, 0)
+def sys_status_msg(mav, camera_ok: bool = True):
+    """SYS_STATUS: the fans (motor outputs) and the camera (vision position) present and enabled;
+    the camera healthy while states arrive. No battery (UINT16_MAX voltage, -1 current and
+    remaining: "not sent"), no fence, no GPS."""
+    present = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    health = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | (
+        mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION if camera_ok else 0)
+    return mav.sys_status_encode(present, present, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+
+
+def extended_sys_state_msg(mav, armed: bool):
+    """EXTENDED_SYS_STATE: not a VTOL; on the ground disarmed, 'in air' (flying its circle) armed."""
+    landed = mavlink.MAV_LANDED_STATE_IN_AIR if armed else mavlink.MAV_LANDED_STATE_ON_GROUND
+    return mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def local_to_global(home, x: float, y: float) -> tuple[float, float]:
+    """(lat, lon) in degrees of the LOCAL_NED point (x north, y east) from ``home`` (flat earth)."""
+    lat0, lon0 = home[0], home[1]
+    return (lat0 + math.degrees(x / _EARTH_R), lon0 + math.degrees(y / (_EARTH_R * math.cos(math.radians(lat0)))))
+
+
+def home_position_msg(mav, home):
+    """HOME_POSITION: ``home`` (the floor's origin) in WGS-84 and as local (0, 0, 0)."""
+    lat, lon, alt = home
+    return mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
+                                    0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+
+def gps_global_origin_msg(mav, home):
+    """GPS_GLOBAL_ORIGIN: the local frame's origin, the same point as home."""
+    lat, lon, alt = home
+    return mav.gps_global_origin_encode(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)))
+
+
+def global_position_msg(mav, time_usec: int, X, home):
+    """GLOBAL_POSITION_INT of the Cartesian state: lat/lon from the local frame (1e-7 deg), the
+    floor's altitude (mm), velocities in cm/s (north, east, down), heading in centidegrees."""
+    x, y, th, xd, yd, _ = (float(v) for v in X)
+    lat, lon = local_to_global(home, x, y)
+    hdg = int(round(math.degrees(th) % 360.0 * 100.0)) % 36000
+    return mav.global_position_int_encode(int(time_usec / 1000) & 0xFFFFFFFF, int(round(lat * 1e7)),
+                                          int(round(lon * 1e7)), int(round(home[2] * 1e3)), 0,
+                                          int(round(xd * 100)), int(round(yd * 100)), 0, hdg)
+
+
+def autopilot_version_msg(mav, sysid: int):
+    """AUTOPILOT_VERSION: MAVLink 2, the C-cast parameter encoding, COMMAND_INT (what it really
+    does: no missions, no FTP, no offboard setpoints)."""
+    caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+    return mav.autopilot_version_encode(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid, [0] * 18)
 
 
 def position_msgs(mav, time_usec: int, X) -> list:

@@ -33,6 +33,7 @@ from .consensus import phase_alignment_rate
 from .control import ControlOutput
 from .factory import make_controller
 from .reference import ReferenceCircle
+from .scenario import check_flight
 from .summary import TrackingStats, merge, summary_head
 from .telemetry import telemetry_sample
 from .vehicle import cartesian_to_polar, fan_forces
@@ -189,6 +190,17 @@ class ControllerTick:
         self.circle = circle
         self.ctrl.set_reference(circle)
 
+    def set_settings(self, st) -> None:
+        """Other controller settings (horizon, weights, estimator, ...) from the next tick on,
+        checked as the command line's are (:func:`rhcflight.autopilot.scenario.check_flight`;
+        ValueError names the value and the limit, and nothing changes)."""
+        spec = dataclasses.replace(self.cfg.spec, settings=st)
+        check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed)
+        ctrl = make_controller(self.circle, st)
+        self.ctrl, self.settings = ctrl, st
+        self.rec.set_weights(ctrl.Q, ctrl.R)
+        self.say(f"settings: {st.controller} horizon {st.horizon_s:g} s, step {st.dt_pred_s:g} s, estimator {st.estimator}")
+
     def set_controller(self, controller: str, model: str | None = None) -> None:
         """Another controller (and RHC model) from the next tick on; the cost's weights follow it."""
         st = dataclasses.replace(self.settings, controller=controller, model=model or self.settings.model)
@@ -329,8 +341,10 @@ class ControllerTick:
 
     def status(self) -> dict:
         c = self.circle
-        return {"armed": self.armed, "controller": self.settings.controller, "model": self.settings.model,
-                "estimator": self.settings.estimator,
+        st = self.settings
+        return {"armed": self.armed, "controller": st.controller, "model": st.model,
+                "estimator": st.estimator, "horizon_s": st.horizon_s, "dt_pred_s": st.dt_pred_s,
+                "q_diag": list(st.q_diag), "r_diag": list(st.r_diag),
                 "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
                 "mode": self.last.out.mode if self.last is not None else None, "ticks": self.rec.ticks,
                 "realtime": self.cfg.realtime}

@@ -168,7 +168,12 @@ def test_severities_are_mavlinks():
 def _gcs(**kw):
     tk = _tick(**kw)
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
-    return tk, GcsHandler(GcsConfig(sysid=1), tk, mav), mav
+    return tk, GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mav), mav
+
+
+def _from_gcs(m):
+    m._header = mavlink.MAVLink_header(m.id, srcSystem=255, srcComponent=190)
+    return m
 
 
 def _cmd(mav, command, p1, target=1):
@@ -195,14 +200,81 @@ def test_gcs_arm_disarm_and_refusals():
 
 def test_gcs_telemetry_at_its_rates():
     tk, g, mav = _gcs()
-    assert [m.get_type() for m in g.periodic(0.0)] == ["HEARTBEAT", "SYS_STATUS"]  # no state yet
+    first = [m.get_type() for m in g.periodic(0.0)]
+    assert first == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"]
     tk.receive([(0, _X0())])
-    assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE"]
+    assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"]
     assert g.periodic(0.1) == []
     hb = g.periodic(1.0)[0]
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_GENERIC, 1)
     pos = g.periodic(1.2)
     assert pos[0].x == pytest.approx(_X0()[0]) and pos[1].yaw == pytest.approx(_X0()[2])
+    # the global position: home plus the local offset (x north, y east), 1e-7 degrees
+    lat, lon = link.local_to_global(link.CALTECH_HOME, _X0()[0], _X0()[1])
+    assert pos[2].lat == round(lat * 1e7) and pos[2].lon == round(lon * 1e7)
+    assert pos[2].lat - round(link.CALTECH_HOME[0] * 1e7) == pytest.approx(math.degrees(_X0()[0] / 6378137.0) * 1e7,
+                                                                           abs=1.0)
+
+
+def test_gcs_parameters_list_read_and_set_through_the_command_layer():
+    from rhcflight.autopilot.params import PARAMS
+
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+    values = g.handle([_from_gcs(mav.param_request_list_encode(1, 1))])
+    assert [v.param_index for v in values] == list(range(len(PARAMS)))
+    assert {v.param_count for v in values} == {len(PARAMS)}
+    by = {v.param_id: v for v in values}
+    assert by["CIRC_RADIUS"].param_value == 2.0 and by["CTRL_TYPE"].param_type == mavlink.MAV_PARAM_TYPE_INT32
+    (one,) = g.handle([_from_gcs(mav.param_request_read_encode(1, 1, b"RHC_HORIZON", -1))])
+    assert (one.param_id, one.param_value, one.param_index) == ("RHC_HORIZON", 3.0, by["RHC_HORIZON"].param_index)
+    (ok,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CIRC_RADIUS", 1.5, mavlink.MAV_PARAM_TYPE_REAL32))])
+    assert ok.param_value == 1.5 and tk.circle.rho == 1.5  # from the next tick on, as cmd/circle
+    (bad,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CIRC_RADIUS", 9.0, mavlink.MAV_PARAM_TYPE_REAL32))])
+    assert bad.param_value == 1.5 and tk.circle.rho == 1.5  # refused: the unchanged value ...
+    assert any("rho=9 m is off the floor" in t for _, t in tk.pop_events())  # ... and the reason
+    (h,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"RHC_HORIZON", 0.5, mavlink.MAV_PARAM_TYPE_REAL32))])
+    assert h.param_value == 3.0 and any("too short to see the floor" in t for _, t in tk.pop_events())
+    (q,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"Q_RDOT", 20.0, mavlink.MAV_PARAM_TYPE_REAL32))])
+    assert q.param_value == 20.0 and tk.settings.q_diag[3] == 20.0 and tk.rec.Q[3, 3] == 20.0
+    (c,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CTRL_TYPE", 1, mavlink.MAV_PARAM_TYPE_INT32))])
+    assert c.param_value == 1 and tk.settings.controller == "lqr"
+    (ro,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"FS_STALE_TICKS", 9, mavlink.MAV_PARAM_TYPE_INT32))])
+    assert ro.param_value == 5
+
+
+def test_gcs_modes_and_orbit():
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+
+    def cmd(command, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return g.handle([_from_gcs(mav.command_long_encode(1, 1, command, 0, *p))])
+
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 2)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert tk.settings.controller == "lqr" and g.heartbeat().custom_mode == 2
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 4)[0].result == mavlink.MAV_RESULT_DENIED  # FAILSAFE
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 0)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert not tk.armed and g.heartbeat().custom_mode == 0
+    # an orbit of radius 1.5 m at 1.05 m/s, clockwise seen from above (LOCAL_NED): xi = +0.7
+    assert cmd(mavlink.MAV_CMD_DO_ORBIT, 1.5, 1.05, 0, 0, math.nan, math.nan)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert (tk.circle.rho, tk.circle.xi) == (1.5, pytest.approx(0.7))
+    assert cmd(mavlink.MAV_CMD_DO_ORBIT, -2.0, 1.4)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert tk.circle.xi == pytest.approx(-0.7)
+    assert cmd(mavlink.MAV_CMD_DO_ORBIT, 2.0, 1.4, 0, 0, 1.0, 0.0)[0].result == mavlink.MAV_RESULT_DENIED  # off-centre
+    assert cmd(mavlink.MAV_CMD_DO_ORBIT, 3.0, 3.0)[0].result == mavlink.MAV_RESULT_DENIED  # infeasible trim
+    assert tk.circle.xi == pytest.approx(-0.7)
+    home = cmd(mavlink.MAV_CMD_GET_HOME_POSITION)
+    assert [m.get_type() for m in home] == ["COMMAND_ACK", "HOME_POSITION"]
+    ver = cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+    assert ver[1].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -1)[0].result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert "ATTITUDE" not in [m.get_type() for m in g.periodic(10.0)]
+    caps = cmd(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)[1]
+    assert caps.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 
 
 # ---------------------------------------------------------------------------- Zenoh commands

@@ -1,0 +1,111 @@
+"""Real MAVLink clients (pymavlink's mavutil, as MAVProxy and MAVSDK use the protocol) on the GCS
+port and the API port of a flying autopilot: parameters, modes, orbit, home, no sequence gaps."""
+
+import subprocess
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from rhcflight.autopilot.link import api_port, autopilot_sysid, gcs_port
+from rhcflight.autopilot.params import PARAMS
+
+from .conftest import BIN, last_json
+
+
+def _client(port):
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+
+
+def _wait(conn, pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(blocking=True, timeout=0.5)
+        if m is not None and pred(m):
+            return m
+    pytest.fail("expected message never came")
+
+
+def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, new_instance):
+    vid = new_instance()
+    sysid = autopilot_sysid(vid)
+    gcs, api = _client(gcs_port(vid)), _client(api_port(vid))
+    params = tmp_path / "start.parm"
+    params.write_text("# MAVProxy's param save format\nRHC_HORIZON 2.5\nQ_RDOT,10\n")
+    try:
+        ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                         "--no-zenoh", "--params", str(params), "--tlog", str(tmp_path / "sim.tlog"))
+        sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14",
+                           "--instance", str(vid), "--json")
+        for c in (gcs, api):  # both clients at once; RHC_CIRCLE once flying (FALLBACK while a QP fails)
+            hb = _wait(c, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 1)
+            assert (hb.get_srcSystem(), hb.type) == (sysid, mavutil.mavlink.MAV_TYPE_GENERIC)
+        # every parameter, with its count and index; the file's values loaded
+        gcs.mav.param_request_list_send(sysid, 1)
+        got = {}
+        end = time.monotonic() + 10
+        while len(got) < len(PARAMS) and time.monotonic() < end:
+            m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+            if m is not None:
+                got[m.param_index] = m
+        assert sorted(got) == list(range(len(PARAMS))) and {m.param_count for m in got.values()} == {len(PARAMS)}
+        values = {m.param_id: m.param_value for m in got.values()}
+        assert values["RHC_HORIZON"] == 2.5 and values["Q_RDOT"] == 10.0
+        # the circle's radius set as a parameter: accepted, flown from the next tick
+        gcs.mav.param_set_send(sysid, 1, b"CIRC_RADIUS", 1.5, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        v = _wait(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CIRC_RADIUS")
+        assert v.param_value == 1.5
+        # a refused one: the unchanged value and the reason as STATUSTEXT
+        gcs.mav.param_set_send(sysid, 1, b"CIRC_RADIUS", 9.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        v = _wait(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CIRC_RADIUS")
+        assert v.param_value == 1.5
+        _wait(gcs, lambda m: m.get_type() == "STATUSTEXT" and "off the floor" in m.text)
+        # modes: LQR by DO_SET_MODE, then an orbit from the API client
+        gcs.mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                  mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, 0, 0, 0, 0, 0)
+        assert _wait(gcs, lambda m: m.get_type() == "COMMAND_ACK").result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 2)
+        api.mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_DO_ORBIT, 0, 2.0, 1.4, 0, 0, 0, 0, 0)
+        ack = _wait(api, lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavutil.mavlink.MAV_CMD_DO_ORBIT)
+        assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        api.mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+        home = _wait(api, lambda m: m.get_type() == "HOME_POSITION")
+        assert abs(home.latitude / 1e7 - 34.13765) < 1e-6
+        gp = _wait(gcs, lambda m: m.get_type() == "GLOBAL_POSITION_INT")
+        assert abs(gp.lat / 1e7 - 34.13765) < 1e-4  # within the floor's few metres of home
+        rc, out, err = procs.finish(sitl)
+        assert rc == 0, err
+        ap.send_signal(15)
+        rc, out, err = procs.finish(ap)
+        assert rc == 0, err
+        s = last_json(out)
+        assert s["controller"] == "lqr"
+    finally:
+        gcs.close()
+        api.close()
+
+
+def _sitl_loss_percent(tlog, sysid: int) -> float:
+    """mavloss.py's loss% of the SITL's stream (its component) in the autopilot's .tlog."""
+    p = subprocess.run([str(BIN / "mavloss.py"), str(tlog)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    for line in p.stdout.splitlines():
+        f = line.split()
+        if len(f) == 5 and f[0] == str(sysid) and f[1] == "25":  # MAV_COMP_ID_USER1: the SITL
+            return float(f[4].rstrip("%"))
+    pytest.fail(p.stdout)
+
+
+@pytest.mark.parametrize("loss, expected", [("0", (0.0, 0.0)), ("0.2", (15.0, 25.0))])
+def test_mavloss_counts_the_loss_the_link_has(procs, tmp_path, new_instance, loss, expected):
+    """Every packet of an endpoint carries the next sequence number, so mavloss.py on the .tlog
+    counts what the link lost: nothing without faults, about 20% with --loss 0.2."""
+    vid = str(new_instance())
+    tlog = tmp_path / "sim.tlog"
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--duration", "6", "--instance", vid, "--no-zenoh",
+                     "--tlog", str(tlog))
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "6", "--instance", vid, "--loss", loss,
+                       "--seed", "2")
+    assert procs.finish(sitl)[0] == 0 and procs.finish(ap)[0] == 0
+    lo, hi = expected
+    assert lo <= _sitl_loss_percent(tlog, autopilot_sysid(int(vid))) <= hi
