@@ -14,8 +14,9 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The whole stack as separate processes (SITL, autopilot, recorder) flying Example 2, recorded.
+INSTANCE ?= 0
 demo: $(STAMP)
-	$(BIN)/rhc-ground demo --scenario example2 --out out/flight.rrd
+	$(BIN)/rhc-ground demo --scenario example2 --instance $(INSTANCE) --out out/flight.rrd
 	$(BIN)/rhc-ground plot out/flight.rrd --out out/figures
 
 test: $(STAMP)

@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--router", action="store_true", help="relay through a Zenoh router session")
     f.add_argument("--kill", metavar="ID@T", help="SIGKILL vehicle ID's processes at its t = T s (a test)")
     f.add_argument("--realtime", action="store_true")
+    f.add_argument("--no-signing", action="store_true",
+                   help="leave the sim links unsigned (default: signed with a fresh key per flight)")
     f.add_argument("--json", action="store_true")
     ro = sub.add_parser("router", help="a Zenoh router session relaying between hosts (zenohd is not on PyPI)")
     ro.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"default tcp/127.0.0.1:{ROUTER_PORT}")
@@ -103,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--second-circle-at", type=finite_float, default=30.0, help="s (default 30)")
     d.add_argument("--instance", type=int, default=0)
     d.add_argument("--realtime", action="store_true", help="fly in real time (default: lockstep)")
+    d.add_argument("--no-signing", action="store_true",
+                   help="leave the sim link unsigned (default: signed with a fresh key per flight)")
     d.add_argument("--json", action="store_true", help="print the merged summary as one JSON line")
     return ap
 

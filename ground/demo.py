@@ -1,6 +1,7 @@
 """``rhc-ground demo``: the whole stack as separate processes, one flight, recorded.
 
-1. starts ``rhc-autopilot``, ``rhc-ground record`` and ``rhc-sitl`` (lockstep by default);
+1. starts ``rhc-autopilot``, ``rhc-ground record`` and ``rhc-sitl`` (lockstep by default; the sim
+   link signed with a fresh random key in a 0600 file unless ``--no-signing``);
 2. while it flies, sends an invalid circle (rho off the floor), which must be rejected, and at
    ``--second-circle-at`` s a second circle (rho = 1.5 m), which must be accepted;
 3. waits for the flight to end, stops the recorder with SIGTERM (it writes a complete ``.rrd``),
@@ -12,14 +13,17 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
-from .launch import Launcher
+from . import console_script
+from .launch import Launcher, flight_key
 from .station import CommandRejected, GroundStation, NoReply
 
 __all__ = ["run_demo"]
@@ -40,7 +44,9 @@ def run_demo(args) -> int:
     common = ["--scenario", args.scenario, "--instance", str(i), "--duration", f"{args.duration:g}", *mode]
     events: list[str] = []
     ok = True
-    with Launcher() as launch:
+    with tempfile.TemporaryDirectory(prefix="rhc-demo-") as keydir, Launcher() as launch:
+        if not args.no_signing:  # the sim link signed with a fresh key per flight (0600)
+            common += ["--signing-key", str(flight_key(keydir))]
         ap = launch.start("rhc-autopilot", *common, "--json", name="autopilot")
         recorder = launch.start("rhc-ground", "record", "--out", str(out), "--vehicle", vid, name="recorder")
         recorder.wait_for("recording", timeout=30)
@@ -105,8 +111,10 @@ def run_demo(args) -> int:
         for k, v in summary.items():
             if k != "events":
                 print(f"{k:>20}: {v}")
+    bin_dir = os.path.relpath(os.path.dirname(console_script("rerun")))  # .venv/bin, as the user typed make
     print(f"\nrecording: {out}  ({rec['rows'].get(vid, 0)} telemetry rows, {track['ticks']} ticks flown)\n"
-          f"  open it on a desktop:       rerun {out}\n"
-          f"  or in a browser (no display): rerun {out} --serve-web --bind 127.0.0.1   then open http://127.0.0.1:9090\n"
-          f"  redraw the paper's figures: rhc-ground plot {out} --out out/figures", file=sys.stderr)
+          f"  open it on a desktop:       {bin_dir}/rerun {out}\n"
+          f"  or in a browser (no display): {bin_dir}/rerun {out} --serve-web --bind 127.0.0.1   then open the URL "
+          f"it prints (with its ?url= part)\n"
+          f"  redraw the paper's figures: {bin_dir}/rhc-ground plot {out} --out out/figures", file=sys.stderr)
     return 0 if ok else 1

@@ -30,7 +30,7 @@ from rhcflight.autopilot.reference import ReferenceCircle, check_alignment_gain,
 from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
-from .launch import Launcher
+from .launch import Launcher, flight_key
 from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
@@ -73,6 +73,8 @@ def run_fleet(args) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix="rhc-fleet-"))
+    # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
+    signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
     ids = [str(i) for i in range(n)]
     mode = ["--realtime"] if args.realtime else []
     spread_t: list[tuple[float, float]] = []
@@ -93,7 +95,7 @@ def run_fleet(args) -> int:
             scen = _scenario_file(tmpdir, i, c, args.duration)
             launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
                          f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                         f"{args.gain:g}", *zen, *mode, name=f"autopilot{i}")
+                         f"{args.gain:g}", *zen, *mode, *signing, name=f"autopilot{i}")
         rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
             x for i in range(n) for x in ("--connect", default_endpoint(i))]
         recorder = launch.start("rhc-ground", "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)],
@@ -120,7 +122,8 @@ def run_fleet(args) -> int:
         time.sleep(0.5)  # the neighbours find each other's phases
         for i in range(n):
             scen = tmpdir / f"vehicle{i}.toml"
-            launch.start("rhc-sitl", "--scenario", str(scen), "--instance", str(i), "--json", *mode, name=f"sitl{i}")
+            launch.start("rhc-sitl", "--scenario", str(scen), "--instance", str(i), "--json", *mode, *signing,
+                         name=f"sitl{i}")
         procs = launch.procs
         killed = False
         while any(procs[f"sitl{i}"].poll() is None for i in range(n)):

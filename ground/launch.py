@@ -10,14 +10,16 @@ it started and that is still running when it closes is killed by its PID.
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 from . import console_script, last_json
 
-__all__ = ["LaunchError", "Process", "Launcher"]
+__all__ = ["flight_key", "LaunchError", "Process", "Launcher"]
 
 
 class LaunchError(RuntimeError):
@@ -126,6 +128,16 @@ class Process:
         for f in (self.popen.stdout, self.popen.stderr):
             if f:
                 f.close()
+
+
+def flight_key(directory) -> Path:
+    """A fresh random MAVLink signing key for one flight, in a file only this user may read
+    (0600): ``rhc-ground demo`` and ``fleet`` sign the sim links of the stacks they launch with it."""
+    path = Path(directory) / "signing.key"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(32))  # 64 hex characters: 32 bytes, as --signing-key reads them
+    return path
 
 
 class Launcher:
