@@ -240,7 +240,8 @@ class OffsetFreeController:
         self.Q, self.R = inner.Q, inner.R
         self.nominal = circle
         self.kf = DisturbanceKF(circle.params, settings.kf, max_step_s=settings.tick_s)
-        self.forces = ForceHistory()
+        # the forces of every tick back to the oldest measurement still to come (the latency), and some
+        self.forces = ForceHistory(keep=int(math.ceil(settings.kf.latency_s / settings.tick_s)) + 16)
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick

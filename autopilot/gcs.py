@@ -31,6 +31,7 @@ HOME_PERIOD_S = 5.0
 MODES = ((0, "IDLE", True), (1, "RHC_CIRCLE", True), (2, "LQR_CIRCLE", True), (3, "FALLBACK", False),
          (4, "FAILSAFE", False))
 _MODE_NUMBER = {name: n for n, name, _ in MODES}
+_INT32_MAX = 2**31 - 1
 #: The messages a GCS may ask for (MAV_CMD_REQUEST_MESSAGE) or set the rate of
 #: (MAV_CMD_SET_MESSAGE_INTERVAL): id -> default period, wall s.
 STREAMS = {
@@ -172,9 +173,13 @@ class GcsHandler:
     def _orbit(self, m) -> int:
         """MAV_CMD_DO_ORBIT: param1 radius (m; > 0 clockwise seen from above, which in LOCAL_NED is
         the paper's xi > 0), param2 tangential speed (m/s; NaN keeps the rate), params 5, 6 the
-        centre (the floor's origin: 0 or NaN). The same circle command and check as Zenoh's."""
+        centre (the floor's origin: 0 or NaN; in COMMAND_INT x, y 0 or INT32_MAX). The same circle
+        command and check as Zenoh's."""
         radius, speed = m.param1, m.param2
-        centre = (m.x, m.y) if m.get_type() == "COMMAND_INT" else (m.param5, m.param6)
+        if m.get_type() == "COMMAND_INT":  # x, y are int32; INT32_MAX means "unset"
+            centre = tuple(math.nan if v == _INT32_MAX else v for v in (m.x, m.y))
+        else:
+            centre = (m.param5, m.param6)
         if any(math.isfinite(v) and v != 0 for v in centre):
             return self._deny(f"orbit: the centre must be the floor's origin (0 or NaN), got {centre}")
         if not (math.isfinite(radius) and radius != 0.0):

@@ -28,6 +28,7 @@ __all__ = [
     "check_flight",
     "realtime_compute_estimate_ms",
     "MAX_DURATION_S",
+    "MIN_HORIZON_S",
     "ScenarioSpec",
     "PAPER_Q",
     "PAPER_R",
@@ -399,6 +400,8 @@ class ScenarioSpec:
 
 #: The longest flight, s (a week): time_usec and every accumulator stay exact far beyond it.
 MAX_DURATION_S = 7 * 86400.0
+#: The shortest RHC horizon, s.
+MIN_HORIZON_S = 1.0
 
 
 def realtime_compute_estimate_ms(settings: ControllerSettings) -> float:
@@ -420,9 +423,9 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
     - the start ``z0`` on the floor, ``r`` in ``[r_min, r_max]``;
     - the duration a whole number (>= 1) of ticks, at most :data:`MAX_DURATION_S`;
     - the tick a whole number of the plant's integration steps;
-    - RHC: the horizon at least the vehicle's velocity time constant ``m / eta`` (1.1 s for the
-      MVWT; a plan shorter than it cannot see the floor before it is too late to brake: 0.1 s
-      flew 0.65 m into the obstacle), and the tick no longer than the prediction step (a plan's
+    - RHC: the horizon at least :data:`MIN_HORIZON_S` = 1 s, about the MVWT's velocity time
+      constant ``m / eta`` = 1.1 s (a plan much shorter cannot see the floor before it is too late
+      to brake: 0.1 s flew 0.65 m into the obstacle), and the tick no longer than the prediction step (a plan's
       first step must last a tick: 1 s ticks failed 25 of 30 QPs);
     - real time: the compute estimate (:func:`realtime_compute_estimate_ms`) within half a
       wall-clock tick (a 50 s horizon took 553 ms per 20 ms tick).
@@ -445,10 +448,10 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
         raise ValueError(f"--tick {tick:g} s must be a whole number (>= 1) of the plant's integration steps of "
                          f"{pl.dt_int_s:g} s")
     if st.controller == "rhc":
-        t_min = p.m / p.eta
-        if st.horizon_s < t_min - 1e-9:
-            raise ValueError(f"--horizon {st.horizon_s:g} s is too short to see the floor: it must be at least the "
-                             f"vehicle's velocity time constant m/eta = {t_min:.2f} s")
+        if st.horizon_s < MIN_HORIZON_S - 1e-9:
+            raise ValueError(f"--horizon {st.horizon_s:g} s is too short to see the floor: it must be at least "
+                             f"{MIN_HORIZON_S:g} s (about the vehicle's velocity time constant m/eta = "
+                             f"{p.m / p.eta:.2f} s)")
         if tick > st.dt_pred_s + 1e-9:
             raise ValueError(f"--tick {tick:g} s must not exceed --dt-pred {st.dt_pred_s:g} s: a plan's first step "
                              f"must last at least a tick")

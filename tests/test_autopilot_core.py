@@ -319,3 +319,12 @@ def test_a_jump_ahead_is_refused_not_adopted():
     rt = _tick(realtime=True)
     rt.receive([(0, X)], now=0.0)
     assert rt.receive([(3_000_000, X)], now=3.0).answer is not None  # real time: 3 s of wall, 3 s ahead
+
+
+def test_gcs_orbit_by_command_int_with_the_centre_unset():
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+    m = _from_gcs(mav.command_int_encode(1, 1, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_DO_ORBIT, 0, 0,
+                                         1.5, 1.05, 0, 0, 2**31 - 1, 2**31 - 1, 0))
+    (ack,) = g.handle([m])
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and tk.circle.rho == 1.5
