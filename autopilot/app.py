@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_flight_options(ap)
     add_process_options(ap)
     ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
+    ap.add_argument("--gcs-tlog", metavar="FILE", help="write the GCS and API links' traffic to this telemetry log")
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
                     help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
@@ -104,8 +105,9 @@ class AutopilotProcess:
         if key is not None:
             self.sim.setup_signing(key, link_id=0)
         # the ground station (14550+i) and PX4's API port (14540+i): two clients at once, one handler
-        self.gcs = link.connect(link.gcs_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID)
-        self.api = link.connect(link.api_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID)
+        self._gcs_tlog = open(cfg.link.gcs_tlog, "wb") if cfg.link.gcs_tlog else None  # one log for both ports
+        self.gcs = link.connect(link.gcs_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
+        self.api = link.connect(link.api_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
         if cfg.gcs.require_signing:
             # telemetry goes out signed; a command or a parameter change is obeyed only when signed
             for ep, link_id in ((self.gcs, 2), (self.api, 3)):
@@ -295,6 +297,8 @@ class AutopilotProcess:
         self.sim.close()
         self.gcs.close()
         self.api.close()
+        if self._gcs_tlog is not None:
+            self._gcs_tlog.close()
         if self.bus is not None:
             self.bus.close()
 

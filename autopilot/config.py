@@ -112,7 +112,7 @@ class ZenohConfig:
 @dataclass(frozen=True)
 class LinkConfig:
     """The sim link: instance (ports and ids), busy-wait, telemetry log, signing key, and how long
-    a lockstep SITL may stay silent once flying (wall s)."""
+    a lockstep SITL may stay silent once flying (wall s); the GCS and API links' log."""
 
     instance: int = 0
     spin_s: float = 0.0
@@ -120,6 +120,7 @@ class LinkConfig:
     signing_key: bytes | None = None
     speed: float = 1.0
     link_timeout_s: float = 30.0
+    gcs_tlog: str | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.link_timeout_s) and 0.1 <= self.link_timeout_s <= 3600.0):
@@ -175,5 +176,6 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
         gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing,
                       home=tuple(args.home) if args.home is not None else DEFAULT_HOME),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
-                        signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout),
+                        signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout,
+                        gcs_tlog=args.gcs_tlog),
         zenoh=zenoh, json=args.json)

@@ -333,7 +333,7 @@ class Endpoint:
     """
 
     def __init__(self, *, sysid: int, compid: int, bind: tuple[str, int] | None = None,
-                 peer: tuple[str, int] | None = None, tlog: str | None = None):
+                 peer: tuple[str, int] | None = None, tlog=None):
         if bind is None and peer is None:
             raise ValueError("an endpoint binds a port (listen) or sends to a peer (connect)")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -352,7 +352,9 @@ class Endpoint:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.counters = LinkCounters()
-        self._tlog = open(tlog, "wb") if tlog else None
+        # a path (this endpoint's own log) or an open binary file shared with other endpoints
+        self._own_tlog = isinstance(tlog, (str, os.PathLike))
+        self._tlog = open(tlog, "wb") if self._own_tlog else tlog
         self._tlog_flushed = time.time()
 
     #: The .tlog is flushed at least this often (wall s): a killed process loses at most that much.
@@ -490,7 +492,10 @@ class Endpoint:
     def close(self) -> None:
         self.sock.close()
         if self._tlog is not None:
-            self._tlog.close()
+            if self._own_tlog:
+                self._tlog.close()
+            else:
+                self._tlog.flush()
             self._tlog = None
 
 
@@ -499,8 +504,7 @@ def signing_now() -> int:
     return int(max(0.0, time.time() - SIGNING_EPOCH_S) * 1e5)
 
 
-def connect(peer_port: int, *, sysid: int, compid: int, tlog: str | None = None,
-            local_port: int | None = None) -> Endpoint:
+def connect(peer_port: int, *, sysid: int, compid: int, tlog=None, local_port: int | None = None) -> Endpoint:
     """An endpoint that sends to ``127.0.0.1:peer_port`` (and hears only its replies), from
     ``local_port`` when given (raises :class:`PortInUse` when it is taken)."""
     bind = (HOST, local_port) if local_port is not None else None

@@ -180,7 +180,8 @@ def bench_memory(ticks: int, instance: int, controller: str = "lqr") -> dict:
         recorder = launch.start("rhc-ground", "record", "--out", f"{tmp}/m.rrd", "--vehicle", str(instance))
         recorder.wait_for("recording", timeout=30)
         ap.wait_for("autopilot up", timeout=30)
-        time.sleep(0.5)  # the recorder's subscription meets the autopilot's session
+        recorder.wait_for(f"vehicle {instance} seen", timeout=30)
+        time.sleep(0.3)  # the recorder's subscription meets the autopilot's session
         sitl = launch.start("rhc-sitl", *common, "--json")
         sitl.finish(timeout=3600)
         out = {"ticks": ticks, "sitl": sitl.summary()["max_rss_mb"]}

@@ -203,9 +203,16 @@ def _record(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     print(f"recording {', '.join(vehicles)} to {args.out}", file=sys.stderr, flush=True)
+    unseen = set(vehicles)
     try:
         while not stop.wait(0.2):
             recorder.flush()
+            if unseen:
+                # a vehicle's liveliness token here means our sessions are connected and our
+                # subscription is declared to it: say so, so that a launcher can start flying then
+                for v in sorted(unseen & set(gs.alive(timeout=0.2))):
+                    unseen.discard(v)
+                    print(f"recorder: vehicle {v} seen", file=sys.stderr, flush=True)
     finally:
         for s in subs:
             s.undeclare()

@@ -62,6 +62,10 @@ def run_demo(args) -> int:
             except NoReply:
                 if ap.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError(f"the autopilot never answered on Zenoh: {ap.stderr_text[-300:]}") from None
+        # the recorder connected to the vehicle (its subscription declared there) before the first tick:
+        # otherwise the first samples may go out before it is matched, and the recording misses them
+        recorder.wait_for(f"vehicle {vid} seen", timeout=30)
+        time.sleep(0.3)
         sitl = launch.start("rhc-sitl", *common, "--json", name="sitl")
         _say(f"flying {args.scenario} for {args.duration:g} s ({'real time' if args.realtime else 'lockstep'})")
         sent_invalid = sent_second = False

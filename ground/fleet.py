@@ -119,6 +119,8 @@ def run_fleet(args) -> int:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"only {gs.alive()} of {n} autopilots came up")
             time.sleep(0.1)
+        for v in ids:  # the recorder connected to every vehicle before the first tick
+            recorder.wait_for(f"vehicle {v} seen", timeout=60)
         time.sleep(0.5)  # the neighbours find each other's phases
         for i in range(n):
             scen = tmpdir / f"vehicle{i}.toml"

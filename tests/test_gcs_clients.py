@@ -34,7 +34,8 @@ def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, n
     params.write_text("# MAVProxy's param save format\nRHC_HORIZON 2.5\nQ_RDOT,10\n")
     try:
         ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                         "--no-zenoh", "--params", str(params), "--tlog", str(tmp_path / "sim.tlog"))
+                         "--no-zenoh", "--params", str(params), "--tlog", str(tmp_path / "sim.tlog"),
+                         "--gcs-tlog", str(tmp_path / "gcs.tlog"))
         sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14",
                            "--instance", str(vid), "--json")
         for c in (gcs, api):  # both clients at once; RHC_CIRCLE once flying (FALLBACK while a QP fails)
@@ -83,6 +84,12 @@ def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, n
     finally:
         gcs.close()
         api.close()
+    # both clients' traffic in the GCS log, which MAVLink's tools read
+    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "PARAM_SET,COMMAND_LONG,PARAM_VALUE",
+                           str(tmp_path / "gcs.tlog")], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0
+    assert dump.stdout.count("PARAM_SET") == 2 and dump.stdout.count("COMMAND_LONG") == 3
+    assert dump.stdout.count("PARAM_VALUE") >= len(PARAMS)
 
 
 def _sitl_loss_percent(tlog, sysid: int) -> float:
