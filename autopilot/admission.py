@@ -21,10 +21,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
-__all__ = ["Verdict", "StateAdmission", "RESTART_JUMP_S"]
+__all__ = ["Verdict", "StateAdmission", "RESTART_JUMP_S", "usec"]
 
 #: A state at time 0 after this much flight (s) is a restarted SITL, not a stale packet.
 RESTART_JUMP_S = 1.0
+
+
+def usec(t_s: float) -> int:
+    """Simulated time in s -> MAVLink ``time_usec`` (integer microseconds, exact on the tick grid)."""
+    return int(round(t_s * 1e6))
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,7 @@ class StateAdmission:
     """The rule above, with the ``time_usec`` of the last state flown as its only state."""
 
     def __init__(self, restart_jump_s: float = RESTART_JUMP_S):
-        self.restart_jump_usec = int(round(restart_jump_s * 1e6))
+        self.restart_jump_usec = usec(restart_jump_s)
         self.last_usec: int | None = None
 
     def _is_restart(self, tu: int) -> bool:

@@ -20,6 +20,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from .params import PARAMS, param_index
 from .reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
 
 __all__ = ["CommandError", "CommandHandler", "parse_circle", "parse_controller", "parse_empty", "circle_reply",
@@ -167,8 +168,6 @@ class CommandHandler:
         """``PARAM_SET``: the same rules as the commands (a circle through ``cmd/circle``'s check,
         a controller through ``cmd/controller``'s, settings through the frozen settings' own and
         the flight's feasibility check). ``(True, "")``, or ``(False, reason)`` with nothing changed."""
-        from .params import PARAMS, param_index
-
         i = param_index(name)
         if i is None:
             self.counts["rejected"] += 1

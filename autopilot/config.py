@@ -73,7 +73,7 @@ class FlightConfig:
 
 
 #: The MVWT lab at Caltech (Pasadena, CA): the default home, WGS-84 degrees and m above MSL
-#: (the MAVLink contract's own, link.CALTECH_HOME; restated so this module stays free of pymavlink).
+#: (``link.CALTECH_HOME`` is this one).
 DEFAULT_HOME = (34.13765, -118.12530, 237.0)
 
 

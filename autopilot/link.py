@@ -37,6 +37,9 @@ os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from .admission import usec  # noqa: E402  (the time_usec rule, pure, shared with the tick)
+from .config import DEFAULT_HOME  # noqa: E402
+
 __all__ = [
     "mavlink",
     "check_instance",
@@ -130,10 +133,6 @@ def autopilot_sysid(i: int = 0) -> int:
     return check_instance(i) + 1
 
 
-def usec(t_s: float) -> int:
-    """Simulated time in s -> MAVLink ``time_usec`` (integer microseconds, exact on the tick grid)."""
-    return int(round(t_s * 1e6))
-
 
 # ---------------------------------------------------------------------------- message mapping
 def odometry_msg(mav: "mavlink.MAVLink", time_usec: int, X) -> "mavlink.MAVLink_odometry_message":
@@ -197,7 +196,7 @@ def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
 MAV_TYPE = mavlink.MAV_TYPE_GENERIC
 MAV_AUTOPILOT = mavlink.MAV_AUTOPILOT_GENERIC
 #: The MVWT lab at Caltech (Pasadena, CA): the default home, WGS-84 degrees and m above MSL.
-CALTECH_HOME = (34.13765, -118.12530, 237.0)
+CALTECH_HOME = DEFAULT_HOME
 _EARTH_R = 6378137.0  # WGS-84 equatorial radius, m: the floor is 3 m across, so a flat earth will do
 
 

@@ -27,7 +27,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .admission import StateAdmission
+from .admission import StateAdmission, usec
 from .config import FlightConfig
 from .consensus import phase_alignment_rate
 from .control import ControlOutput
@@ -55,11 +55,6 @@ TICK_SPACINGS = 20
 
 class TickMismatch(ValueError):
     """The SITL integrates at another tick than this autopilot controls at."""
-
-
-def _usec(t_s: float) -> int:
-    # the link's time_usec rule (link.usec), restated here so this module stays free of sockets
-    return int(round(t_s * 1e6))
 
 
 @dataclass
@@ -245,7 +240,7 @@ class ControllerTick:
         ahead = MAX_JUMP_S
         if self.cfg.realtime and now is not None and self._last_wall is not None:
             ahead += max(0.0, now - self._last_wall) * self.cfg.speed
-        return tu - self.last_usec > _usec(ahead)
+        return tu - self.last_usec > usec(ahead)
 
     def _fly(self, tu: int, X: np.ndarray, phases: Mapping[str, float] | None) -> Answer:
         if self.last_usec is not None and tu > self.last_usec:
@@ -285,7 +280,7 @@ class ControllerTick:
         A tick mismatch would fly at the wrong rate and mis-scale every integral of the summary
         (``--tick 0.04`` against a 0.02 s SITL reported twice the true cost).
         """
-        tick_usec = _usec(self.settings.tick_s)
+        tick_usec = usec(self.settings.tick_s)
         n = round(spacing_usec / tick_usec)
         exact = n >= 1 and abs(spacing_usec - n * tick_usec) <= 2  # usec rounding of k * tick
         self._spacings.append(spacing_usec)
@@ -330,7 +325,7 @@ class ControllerTick:
             self._zeroed = True
             self.say("link lost: plan used up, commanding zero", CRITICAL)
         self.ctrl.applied(t, forces)
-        return Answer(_usec(t), forces, self.armed, t, self.last.X, self.last.Z)
+        return Answer(usec(t), forces, self.armed, t, self.last.X, self.last.Z)
 
     # ------------------------------------------------------------------ outputs
     def sample(self, ans: Answer, link: dict | None = None) -> dict:

@@ -48,12 +48,11 @@ class Sensor:
         self._current: np.ndarray | None = None
         self.samples = 0
 
-    def _sample(self, t: float, X) -> None:
-        X = np.array(X, dtype=float)
-        if self._noisy:
-            X = X + self._std * self.rng.standard_normal(6)
+    def _measure(self, X) -> np.ndarray:
+        """One measurement of the true state ``X``: a copy, with its noise drawn."""
         self.samples += 1
-        self._pending.append((t + self.settings.latency_s, X))
+        X = np.array(X, dtype=float)
+        return X + self._std * self.rng.standard_normal(6) if self._noisy else X
 
     def observe(self, t0: float, X0, X_steps) -> None:
         """The true states at ``t0`` (``X0``) and at each integration step after it (``X_steps``)."""
@@ -61,15 +60,12 @@ class Sensor:
             return
         if self._current is None and self._next_k == 0:
             self._next_k = 1
-            self._current = np.array(X0, dtype=float)  # the first sample: there from the start
-            if self._noisy:
-                self._current = self._current + self._std * self.rng.standard_normal(6)
-            self.samples += 1
+            self._current = self._measure(X0)  # the first sample: there from the start
         n = len(X_steps)
         for i in range(n):
             t = t0 + (i + 1) * self.dt
             if t + 1e-9 >= self._next_k * self.period:
-                self._sample(t, X_steps[i])
+                self._pending.append((t + self.settings.latency_s, self._measure(X_steps[i])))
                 self._next_k = int(np.floor((t + 1e-9) / self.period)) + 1
 
     def measurement(self, t: float, X_true) -> np.ndarray:

@@ -85,6 +85,15 @@ def physical(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in TIMING_FIELDS}
 
 
+def collect(procs, ap, sitl) -> tuple[dict, dict]:
+    """Both processes end by themselves (``--duration``), both exit 0: their summaries."""
+    rc_s, out_s, err_s = procs.finish(sitl)
+    rc_a, out_a, err_a = procs.finish(ap)
+    assert rc_s == 0, err_s
+    assert rc_a == 0, err_a
+    return last_json(out_s), last_json(out_a)
+
+
 def finish_pair(procs, ap, sitl, timeout: float = 300) -> tuple[dict, dict]:
     """The SITL ends at its own --duration; the autopilot is then stopped by SIGTERM."""
     import signal

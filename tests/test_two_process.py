@@ -10,7 +10,7 @@ from pymavlink import mavutil
 
 from rhcflight.autopilot.link import autopilot_sysid, gcs_port
 
-from .conftest import BIN, finish_pair, last_json, physical
+from .conftest import BIN, collect, finish_pair, last_json, physical
 
 def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "example2"), tlog=None):
     ap_args = [*scenario, "--instance", str(instance), "--duration", "30", "--json"]
@@ -19,14 +19,6 @@ def fly_pair(procs, instance: int, *extra_sitl: str, scenario=("--scenario", "ex
     ap = procs.start("rhc-autopilot", *ap_args)
     sitl = procs.start("rhc-sitl", *scenario, "--instance", str(instance), "--json", *extra_sitl)
     return ap, sitl
-
-
-def collect(procs, ap, sitl):
-    rc_s, out_s, err_s = procs.finish(sitl)
-    rc_a, out_a, err_a = procs.finish(ap)
-    assert rc_s == 0, err_s
-    assert rc_a == 0, err_a
-    return last_json(out_s), last_json(out_a)
 
 
 def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_path, new_instance):

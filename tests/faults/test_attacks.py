@@ -18,7 +18,7 @@ import pytest
 from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 
-from ..conftest import BIN, last_json, physical
+from ..conftest import BIN, collect, last_json, physical
 
 FLIGHT = ("--scenario", "example1", "--duration", "6")
 
@@ -28,14 +28,6 @@ def _pair(procs, i, *ap_extra, sitl_extra=()):
     ap.wait_for("autopilot up")
     sitl = procs.start("rhc-sitl", *FLIGHT, "--instance", str(i), "--json", *sitl_extra)
     return ap, sitl
-
-
-def _finish(procs, ap, sitl):
-    rc_s, out_s, err_s = procs.finish(sitl)
-    rc_a, out_a, err_a = procs.finish(ap)
-    assert rc_s == 0, err_s
-    assert rc_a == 0, err_a
-    return last_json(out_s), last_json(out_a)
 
 
 def _attack_while_flying(i, packets, stop: threading.Event, period=0.002):
@@ -59,7 +51,7 @@ def _run_attacked(procs, i, packets):
     t = threading.Thread(target=lambda: count.setdefault("sent", _attack_while_flying(i, packets, stop)))
     t.start()
     try:
-        plant, track = _finish(procs, ap, sitl)
+        plant, track = collect(procs, ap, sitl)
     finally:
         stop.set()
         t.join()
@@ -74,7 +66,7 @@ def clean(tmp_path_factory):
     ps = Procs()
     try:
         ap, sitl = _pair(ps, 98)
-        return _finish(ps, ap, sitl)
+        return collect(ps, ap, sitl)
     finally:
         ps.close()
 
