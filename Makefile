@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness soak clean
+.PHONY: demo test check bench robustness sweep soak clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -33,6 +33,11 @@ bench: $(STAMP)
 # The robustness table of docs/results.md alone (plant mismatch and sensor cases, RHC and LQR)
 robustness: $(STAMP)
 	$(BIN)/python bench/robustness.py
+
+# The two 200-flight sweeps of docs/results.md (nominal, then mismatched plants): ~4 minutes each
+sweep: $(STAMP)
+	$(BIN)/rhc-sim --sweep 200 --seed 1
+	$(BIN)/rhc-sim --sweep 200 --seed 1 --mismatch
 
 # 10 minutes of real-time flight with a new circle every 30 s (not part of the tests)
 soak: $(STAMP)

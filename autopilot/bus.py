@@ -9,9 +9,13 @@ Keys per vehicle ``rhc/<id>/...`` (one source of truth, :func:`keys`):
 - publisher ``phase``: the reference phase offset ``{"beta0": rad, "t_s": s}`` (fleet alignment:
   neighbours subscribe to it and drop a vehicle whose ``alive`` token goes).
 
-Sessions default to embedded peers on loopback: peer mode, no router, multicast scouting off;
-the autopilot listens on ``tcp/127.0.0.1:7447 + i``, the ground station connects. Mode,
-endpoints, or a whole Zenoh config file (JSON5: a router, TLS, user/password) are configuration.
+Sessions default to embedded peers on loopback: peer mode, no router, multicast scouting and
+gossip off; the autopilot listens on ``tcp/127.0.0.1:7447 + i``, the ground station and the
+recorder connect and listen nowhere. So a stranger that connects to a vehicle's port learns of no
+other session and reaches no other session: a peer does not forward between two others, and
+without gossip nobody tells the stranger where the recorder is (docs/reliability.md). Mode,
+endpoints, or a whole Zenoh config file (JSON5: a router, TLS, user/password, access control:
+``rhc-ground demo --secure``) are configuration.
 """
 
 from __future__ import annotations
@@ -108,9 +112,13 @@ def session_config(*, mode: str = "peer", listen: list[str] | None = None, conne
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("scouting/multicast/enabled", "false")  # loopback only: no multicast discovery
+        # no gossip: every link here is configured, and gossip would tell anyone who connects to
+        # one session where the others listen (and have ours connect to it)
+        cfg.insert_json5("scouting/gossip/enabled", "false")
         if listen is None:
-            # Zenoh's own default listens on every interface (tcp/[::]:0): loopback unless told otherwise
-            listen = ["tcp/127.0.0.1:0"]
+            # Zenoh's own default listens on every interface (tcp/[::]:0). A session that connects
+            # out needs no listener; any other listens on loopback only
+            listen = [] if connect else ["tcp/127.0.0.1:0"]
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode {mode!r} must be peer, client or router")
     cfg.insert_json5("mode", json.dumps(mode))

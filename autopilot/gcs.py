@@ -18,7 +18,7 @@ from .link import mavlink
 from .params import PARAMS, param_index, param_values
 from .tick import WARNING, ControllerTick
 
-__all__ = ["GcsHandler", "MODES", "mode_of", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
+__all__ = ["GcsHandler", "MODES", "mode_of", "intended_mode", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
 
 #: HEARTBEAT, SYS_STATUS and EXTENDED_SYS_STATE period (MAVLink's 1 Hz), wall s.
 HEARTBEAT_PERIOD_S = 1.0
@@ -26,11 +26,16 @@ HEARTBEAT_PERIOD_S = 1.0
 POSITION_PERIOD_S = 0.1
 #: HOME_POSITION and GPS_GLOBAL_ORIGIN period, wall s.
 HOME_PERIOD_S = 5.0
+#: CURRENT_MODE period (MAVLink's nominal 0.5 Hz; also sent at every mode change), wall s.
+CURRENT_MODE_PERIOD_S = 2.0
 
-#: HEARTBEAT.custom_mode: (number, name, commandable by MAV_CMD_DO_SET_MODE).
-MODES = ((0, "IDLE", True), (1, "RHC_CIRCLE", True), (2, "LQR_CIRCLE", True), (3, "FALLBACK", False),
-         (4, "FAILSAFE", False))
-_MODE_NUMBER = {name: n for n, name, _ in MODES}
+_STD = mavlink.MAV_STANDARD_MODE_NON_STANDARD
+#: HEARTBEAT.custom_mode: (number, name, commandable by MAV_CMD_DO_SET_MODE, MAVLink standard mode).
+#: RHC_CIRCLE is the vehicle's standard ORBIT (MAV_CMD_DO_SET_STANDARD_MODE); a standard mode names
+#: one custom mode at most, so the LQR circle is non-standard.
+MODES = ((0, "IDLE", True, _STD), (1, "RHC_CIRCLE", True, mavlink.MAV_STANDARD_MODE_ORBIT),
+         (2, "LQR_CIRCLE", True, _STD), (3, "FALLBACK", False, _STD), (4, "FAILSAFE", False, _STD))
+_MODE_NUMBER = {md[1]: md[0] for md in MODES}
 _INT32_MAX = 2**31 - 1
 #: The messages a GCS may ask for (MAV_CMD_REQUEST_MESSAGE) or set the rate of
 #: (MAV_CMD_SET_MESSAGE_INTERVAL): id -> default period, wall s.
@@ -40,6 +45,7 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: POSITION_PERIOD_S, mavlink.MAVLINK_MSG_ID_ATTITUDE: POSITION_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: POSITION_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: HOME_PERIOD_S, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: HOME_PERIOD_S,
+    mavlink.MAVLINK_MSG_ID_CURRENT_MODE: CURRENT_MODE_PERIOD_S,
 }
 
 
@@ -53,6 +59,14 @@ def mode_of(tick: ControllerTick) -> int:
     last = tick.last
     if last is not None and last.out is not None and last.out.qp_failed:
         return _MODE_NUMBER["FALLBACK"]
+    return intended_mode(tick)
+
+
+def intended_mode(tick: ControllerTick) -> int:
+    """The mode last commanded: IDLE disarmed, else the controller's circle mode (CURRENT_MODE's
+    ``intended_custom_mode``: it differs from :func:`mode_of` in FALLBACK and FAILSAFE)."""
+    if not tick.armed:
+        return _MODE_NUMBER["IDLE"]
     return _MODE_NUMBER["RHC_CIRCLE" if tick.settings.controller == "rhc" else "LQR_CIRCLE"]
 
 
@@ -75,6 +89,7 @@ class GcsHandler:
         self.invalid = 0  # commands refused as malformed (a NaN arm parameter, ...)
         self.periods = dict(STREAMS)  # message id -> period (s), None: off
         self._next = {mid: 0.0 for mid in STREAMS}
+        self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
 
     # ------------------------------------------------------------------ incoming
     def for_us(self, m) -> bool:
@@ -129,10 +144,12 @@ class GcsHandler:
                 result = mavlink.MAV_RESULT_ACCEPTED
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
             result = self._set_mode(m)
+        elif c == mavlink.MAV_CMD_DO_SET_STANDARD_MODE:
+            result = self._set_standard_mode(m)
         elif c == mavlink.MAV_CMD_DO_ORBIT:
             result = self._orbit(m)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            msg = self._message(int(m.param1)) if math.isfinite(m.param1) else None
+            msg = self._message(int(m.param1), m.param2) if math.isfinite(m.param1) else None
             result = mavlink.MAV_RESULT_ACCEPTED if msg else mavlink.MAV_RESULT_DENIED
             extra = msg or []
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -158,8 +175,19 @@ class GcsHandler:
         mode = next((md for md in MODES if md[0] == n), None)
         if mode is None:
             return self._deny(f"set mode: no custom mode {m.param2:g}")
+        return self._enter(mode)
+
+    def _set_standard_mode(self, m) -> int:
+        """MAV_CMD_DO_SET_STANDARD_MODE: param1 a MAV_STANDARD_MODE; only ORBIT (RHC_CIRCLE) is one."""
+        n = int(m.param1) if math.isfinite(m.param1) else -1
+        mode = next((md for md in MODES if md[3] == n and n != _STD), None)
+        if mode is None:
+            return self._deny(f"set standard mode: {m.param1:g} is not one of this vehicle's (ORBIT)")
+        return self._enter(mode)
+
+    def _enter(self, mode) -> int:
         if not mode[2]:
-            return self._deny(f"set mode: {mode[1]} is entered by the autopilot, not commanded")
+            return self._deny(f"set mode: {mode[1]} is not commandable")
         if mode[1] == "IDLE":
             self.tick.set_armed(False)
             return mavlink.MAV_RESULT_ACCEPTED
@@ -211,12 +239,22 @@ class GcsHandler:
     def heartbeat(self):
         return link.heartbeat_msg(self.mav, self.tick.armed, mode_of(self.tick))
 
-    def _message(self, mid: int) -> list:
-        """The message ``mid`` now (a list: empty when it has nothing to say yet)."""
+    def _message(self, mid: int, index: float = 0.0) -> list:
+        """The message ``mid`` now (a list: empty when it has nothing to say yet); ``index`` is
+        MAV_CMD_REQUEST_MESSAGE's param2 (AVAILABLE_MODES: 0 all modes, k the k-th)."""
         tk, mav, home = self.tick, self.mav, self.cfg.home
         last = tk.last
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return [self.heartbeat()]
+        if mid == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            k = int(index) if math.isfinite(index) else -1
+            if not 0 <= k <= len(MODES):
+                return []
+            return [link.available_modes_msg(mav, len(MODES), i + 1, md[3], md[0], md[2], md[1])
+                    for i, md in enumerate(MODES) if k in (0, i + 1)]
+        if mid == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
+            std = next(md[3] for md in MODES if md[0] == mode_of(tk))
+            return [link.current_mode_msg(mav, std, mode_of(tk), intended_mode(tk))]
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return [link.sys_status_msg(mav, camera_ok=last is not None and not tk.stale)]
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -241,6 +279,10 @@ class GcsHandler:
     def periodic(self, now: float) -> list:
         """The telemetry due at wall time ``now`` (s), each message at its own period."""
         out = []
+        mode = mode_of(self.tick)
+        if mode != self._mode:  # MAVLink's standard modes: CURRENT_MODE at every change
+            self._mode = mode
+            self._next[mavlink.MAVLINK_MSG_ID_CURRENT_MODE] = now
         for mid, period in self.periods.items():
             if period is not None and now >= self._next[mid]:
                 msgs = self._message(mid)

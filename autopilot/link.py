@@ -35,7 +35,9 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before pymavlink loads
 
 import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+# The development dialect: common plus the standard-modes messages (AVAILABLE_MODES, CURRENT_MODE)
+# that a GCS lists a vehicle's modes from; every common message is the same there.
+from pymavlink.dialects.v20 import development as mavlink  # noqa: E402
 
 from .admission import usec  # noqa: E402  (the time_usec rule, pure, shared with the tick)
 from .config import DEFAULT_HOME  # noqa: E402
@@ -73,6 +75,8 @@ __all__ = [
     "CALTECH_HOME",
     "position_msgs",
     "statustext_msg",
+    "available_modes_msg",
+    "current_mode_msg",
     "command_ack_msg",
     "usec",
     "read_signing_key",
@@ -273,6 +277,19 @@ def position_msgs(mav, time_usec: int, X) -> list:
     x, y, th, xd, yd, thd = (float(v) for v in X)
     return [mav.local_position_ned_encode(t_ms, x, y, 0.0, xd, yd, 0.0),
             mav.attitude_encode(t_ms, 0.0, 0.0, th, 0.0, 0.0, thd)]
+
+
+def available_modes_msg(mav, count: int, index: int, standard_mode: int, custom_mode: int, selectable: bool,
+                        name: str):
+    """AVAILABLE_MODES: mode ``index`` (1-based) of ``count``; a mode the autopilot enters by itself
+    carries MAV_MODE_PROPERTY_NOT_USER_SELECTABLE."""
+    props = 0 if selectable else mavlink.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE
+    return mav.available_modes_encode(count, index, standard_mode, custom_mode, props, name.encode()[:35])
+
+
+def current_mode_msg(mav, standard_mode: int, custom_mode: int, intended_custom_mode: int):
+    """CURRENT_MODE: the mode flown and the one last commanded (they differ in FALLBACK/FAILSAFE)."""
+    return mav.current_mode_encode(standard_mode, custom_mode, intended_custom_mode)
 
 
 def statustext_msg(mav, severity: int, text: str):

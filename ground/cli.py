@@ -94,6 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--realtime", action="store_true")
     f.add_argument("--no-signing", action="store_true",
                    help="leave the sim links unsigned (default: signed with a fresh key per flight)")
+    f.add_argument("--secure", action="store_true",
+                   help="Zenoh with fresh passwords and access control (operator, viewer, vehicle roles)")
     f.add_argument("--json", action="store_true")
     ro = sub.add_parser("router", help="a Zenoh router session relaying between hosts (zenohd is not on PyPI)")
     ro.add_argument("--listen", action="append", metavar="ENDPOINT", help=f"default tcp/127.0.0.1:{ROUTER_PORT}")
@@ -107,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--realtime", action="store_true", help="fly in real time (default: lockstep)")
     d.add_argument("--no-signing", action="store_true",
                    help="leave the sim link unsigned (default: signed with a fresh key per flight)")
+    d.add_argument("--secure", action="store_true",
+                   help="Zenoh with fresh passwords and access control (operator, viewer, vehicle roles)")
     d.add_argument("--json", action="store_true", help="print the merged summary as one JSON line")
     return ap
 

@@ -1,7 +1,8 @@
 """``rhc-ground demo``: the whole stack as separate processes, one flight, recorded.
 
 1. starts ``rhc-autopilot``, ``rhc-ground record`` and ``rhc-sitl`` (lockstep by default; the sim
-   link signed with a fresh random key in a 0600 file unless ``--no-signing``);
+   link signed with a fresh random key in a 0600 file unless ``--no-signing``; with ``--secure``
+   every Zenoh session authenticated and access-controlled, :mod:`rhcflight.ground.secure`);
 2. while it flies, sends an invalid circle (rho off the floor), which must be rejected, and at
    ``--second-circle-at`` s a second circle (rho = 1.5 m), which must be accepted;
 3. waits for the flight to end, stops the recorder with SIGTERM (it writes a complete ``.rrd``),
@@ -23,7 +24,10 @@ from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from . import console_script
+from rhcflight.autopilot.bus import default_endpoint
+
 from .launch import Launcher, flight_key
+from .secure import write_secure_configs
 from .station import CommandRejected, GroundStation, NoReply
 
 __all__ = ["run_demo"]
@@ -47,10 +51,17 @@ def run_demo(args) -> int:
     with tempfile.TemporaryDirectory(prefix="rhc-demo-") as keydir, Launcher() as launch:
         if not args.no_signing:  # the sim link signed with a fresh key per flight (0600)
             common += ["--signing-key", str(flight_key(keydir))]
-        ap = launch.start("rhc-autopilot", *common, "--json", name="autopilot")
-        recorder = launch.start("rhc-ground", "record", "--out", str(out), "--vehicle", vid, name="recorder")
+        ap_zen, rec_zen, gs_cfg = [], [], None
+        if args.secure:  # fresh passwords and access control for every Zenoh session
+            st = write_secure_configs(keydir, [i])
+            ap_zen = ["--zenoh-config", str(st.vehicles[i])]
+            rec_zen = ["--zenoh-config", str(st.viewer), "--connect", default_endpoint(i)]
+            gs_cfg = str(st.operator)
+        ap = launch.start("rhc-autopilot", *common, "--json", *ap_zen, name="autopilot")
+        recorder = launch.start("rhc-ground", "record", "--out", str(out), "--vehicle", vid, *rec_zen,
+                                name="recorder")
         recorder.wait_for("recording", timeout=30)
-        gs = GroundStation(vehicles=[vid])
+        gs = GroundStation([default_endpoint(i)], config_file=gs_cfg)
         latest = {"t": -1.0}
         sub = gs.subscribe(vid, lambda _v, payload: latest.__setitem__("t", decode(payload)["t_s"]))
         # the vehicle is up once it answers
@@ -106,7 +117,7 @@ def run_demo(args) -> int:
     # plant fields from the SITL's true state, everything else from the autopilot
     summary = merge(track, {k: plant[k] for k in PLANT_FIELDS},
                     {"sitl_link": plant["link"], "recording": str(out), "recorded_rows": rec["rows"].get(vid, 0),
-                     "events": events})
+                     "zenoh": "secure" if args.secure else "open", "events": events})
     for e in events:
         _say(e)
     if args.json:

@@ -10,13 +10,16 @@ reference phase offsets, as the telemetry shows them) and each vehicle's own fli
 
 Zenoh: by default embedded peers (vehicle ``i`` listens on ``tcp/127.0.0.1:7447+i`` and connects
 to its neighbours); with ``--router`` a router session (``rhc-ground router``) relays between
-client sessions instead, as for several hosts.
+client sessions instead, as for several hosts. ``--secure``: every session with a fresh password
+and access control (:mod:`rhcflight.ground.secure`; peers only, not with ``--router``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import shutil
 import tempfile
 import threading
 import time
@@ -31,6 +34,7 @@ from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from .launch import Launcher, flight_key
+from .secure import write_secure_configs
 from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
@@ -55,6 +59,15 @@ def _scenario_file(tmpdir: Path, i: int, c: ReferenceCircle, duration: float) ->
     return f
 
 
+@contextlib.contextmanager
+def _removed(directory: Path):
+    """The flight's scratch directory (scenarios, signing key, passwords), removed at the end."""
+    try:
+        yield directory
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
+
+
 def run_fleet(args) -> int:
     n = args.n
     if not (2 <= n <= 8):
@@ -70,9 +83,11 @@ def run_fleet(args) -> int:
         kill_id, kill_t = int(kid), float(kt)
         if not (0 <= kill_id < n) or not math.isfinite(kill_t):
             raise ValueError(f"--kill {args.kill!r} must be ID@T with ID in [0, {n - 1}]")
+    if args.secure and args.router:
+        raise ValueError("--secure runs the fleet as authenticated peers; it does not configure --router")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = Path(tempfile.mkdtemp(prefix="rhc-fleet-"))
+    tmpdir = Path(tempfile.mkdtemp(prefix="rhc-fleet-"))  # 0700: the key and passwords stay ours
     # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
     signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
     ids = [str(i) for i in range(n)]
@@ -83,7 +98,8 @@ def run_fleet(args) -> int:
     history: dict[str, list] = {}
     lock = threading.Lock()
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
-    with Launcher() as launch:
+    st = write_secure_configs(tmpdir, range(n)) if args.secure else None
+    with Launcher() as launch, _removed(tmpdir):
         if args.router:
             launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
         for i, c in enumerate(circles):
@@ -92,17 +108,22 @@ def run_fleet(args) -> int:
                 zen = ["--zenoh-mode", "client", "--zenoh-connect", router[0]]
             else:
                 zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
+                if st is not None:
+                    zen += ["--zenoh-config", str(st.vehicles[i])]
             scen = _scenario_file(tmpdir, i, c, args.duration)
             launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
                          f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
                          f"{args.gain:g}", *zen, *mode, *signing, name=f"autopilot{i}")
         rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
             x for i in range(n) for x in ("--connect", default_endpoint(i))]
+        if st is not None:
+            rec_zen += ["--zenoh-config", str(st.viewer)]
         recorder = launch.start("rhc-ground", "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)],
                                 *rec_zen, name="recorder")
         recorder.wait_for("recording")
         gs = (GroundStation(router, mode="client") if args.router
-              else GroundStation([default_endpoint(i) for i in range(n)]))
+              else GroundStation([default_endpoint(i) for i in range(n)],
+                                 config_file=str(st.operator) if st is not None else None))
 
         def on_sample(vid, payload):
             s = decode(payload)
@@ -168,7 +189,7 @@ def run_fleet(args) -> int:
     final = {v: s["circle"]["beta0"] for v, s in latest.items() if not (kill_id is not None and v == str(kill_id))}
     summary = {
         "fleet": n, "graph": args.graph, "xi": args.xi, "gain": args.gain, "duration_s": args.duration,
-        "zenoh": "router" if args.router else "peers",
+        "zenoh": "router" if args.router else ("secure peers" if st is not None else "peers"),
         "radii": [c.rho for c in circles], "beta0_initial": [c.beta0 for c in circles],
         "beta0_final": final, "phase_spread_final": cs.phase_spread(final.values()),
         "phase_spread": spread_t, "vehicles": results, "events": events,

@@ -201,7 +201,8 @@ def test_gcs_arm_disarm_and_refusals():
 def test_gcs_telemetry_at_its_rates():
     tk, g, mav = _gcs()
     first = [m.get_type() for m in g.periodic(0.0)]
-    assert first == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"]
+    assert first == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                     "CURRENT_MODE"]
     tk.receive([(0, _X0())])
     assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"]
     assert g.periodic(0.1) == []
@@ -275,6 +276,45 @@ def test_gcs_modes_and_orbit():
     assert "ATTITUDE" not in [m.get_type() for m in g.periodic(10.0)]
     caps = cmd(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)[1]
     assert caps.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+
+def test_gcs_standard_modes_list_report_and_switch():
+    """MAVLink's standard-modes messages: AVAILABLE_MODES (all, or one by its 1-based index),
+    CURRENT_MODE at 0.5 Hz and at once on a change (flown vs. commanded), DO_SET_STANDARD_MODE."""
+    from rhcflight.autopilot.gcs import MODES
+
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+
+    def cmd(command, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return g.handle([_from_gcs(mav.command_long_encode(1, 1, command, 0, *p))])
+
+    ack, *modes = cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 0)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert [(m.mode_index, m.number_modes, m.custom_mode, m.mode_name) for m in modes] == [
+        (i + 1, len(MODES), md[0], md[1]) for i, md in enumerate(MODES)]
+    selectable = {m.mode_name for m in modes if not m.properties & mavlink.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE}
+    assert selectable == {"IDLE", "RHC_CIRCLE", "LQR_CIRCLE"}
+    assert [m.standard_mode for m in modes if m.mode_name == "RHC_CIRCLE"] == [mavlink.MAV_STANDARD_MODE_ORBIT]
+    ack, one = cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 3)
+    assert one.mode_name == "LQR_CIRCLE"
+    assert cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 9)[0].result == \
+        mavlink.MAV_RESULT_DENIED
+    cur = [m for m in g.periodic(0.0) if m.get_type() == "CURRENT_MODE"]
+    assert [(m.custom_mode, m.intended_custom_mode, m.standard_mode) for m in cur] == [
+        (1, 1, mavlink.MAV_STANDARD_MODE_ORBIT)]
+    assert not [m for m in g.periodic(1.0) if m.get_type() == "CURRENT_MODE"]  # 0.5 Hz ...
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 2)
+    cur = [m for m in g.periodic(1.1) if m.get_type() == "CURRENT_MODE"]  # ... and at once on a change
+    assert [(m.custom_mode, m.intended_custom_mode) for m in cur] == [(2, 2)]
+    assert cmd(mavlink.MAV_CMD_DO_SET_STANDARD_MODE, mavlink.MAV_STANDARD_MODE_ORBIT)[0].result == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert tk.settings.controller == "rhc"
+    assert cmd(mavlink.MAV_CMD_DO_SET_STANDARD_MODE, mavlink.MAV_STANDARD_MODE_LAND)[0].result == \
+        mavlink.MAV_RESULT_DENIED
+    assert any("not one of this vehicle's" in t for _, t in tk.pop_events())
 
 
 # ---------------------------------------------------------------------------- Zenoh commands

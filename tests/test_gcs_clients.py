@@ -116,3 +116,99 @@ def test_mavloss_counts_the_loss_the_link_has(procs, tmp_path, new_instance, los
     assert procs.finish(sitl)[0] == 0 and procs.finish(ap)[0] == 0
     lo, hi = expected
     assert lo <= _sitl_loss_percent(tlog, autopilot_sysid(int(vid))) <= hi
+
+
+class MavProxy:
+    """MAVProxy itself, headless, on a pipe: commands in, its console lines out (a reader thread)."""
+
+    def __init__(self, port: int, state_dir):
+        import queue
+        import threading
+
+        self.p = subprocess.Popen(
+            [str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}", "--source-system=255",
+             f"--state-basedir={state_dir}", "--dialect=development",
+             "--default-modules=param,mode,link,cmdlong,arm", "--load-module=rhcflight.ground.mavproxy_modes"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=state_dir)
+        self.lines: "queue.Queue[str]" = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=lambda: [self.lines.put(ln) for ln in self.p.stdout], daemon=True).start()
+
+    def send(self, cmd: str) -> None:
+        self.p.stdin.write(cmd + "\n")
+        self.p.stdin.flush()
+
+    def expect(self, text: str, timeout: float = 10.0) -> str:
+        import queue
+
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                ln = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.seen.append(ln)
+            if text in ln:
+                return ln
+        pytest.fail(f"MAVProxy never printed {text!r}; it printed:\n" + "".join(self.seen[-30:]))
+
+    def close(self) -> str:
+        if self.p.poll() is None:
+            self.p.stdin.close()  # MAVProxy ends at the end of its input
+            try:
+                self.p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        while not self.lines.empty():
+            self.seen.append(self.lines.get())
+        return "".join(self.seen)
+
+
+def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs, tmp_path, new_instance):
+    """MAVProxy 1.8 as the user runs it: it detects the vehicle, fetches every parameter, sets the
+    circle's radius (the vehicle flies the new circle), lists the modes the vehicle sends
+    (AVAILABLE_MODES, through rhcflight.ground.mavproxy_modes) and switches to LQR, and its `link`
+    counts no loss; no "fence breach" from honest SYS_STATUS bits."""
+    import math
+    import re
+
+    vid = new_instance()
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40",
+                       "--instance", str(vid), "--json")
+    mp = MavProxy(gcs_port(vid), tmp_path)
+    try:
+        mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
+        mp.expect("modes: IDLE, RHC_CIRCLE, LQR_CIRCLE, FALLBACK, FAILSAFE")
+        mp.send("param fetch")
+        mp.expect(f"Received {len(PARAMS)} parameters")
+        mp.send("param set CIRC_RADIUS 1.5")
+        mp.expect("reference changed: rho=1.5")
+        mp.send("mode")
+        mp.expect("Available modes:  IDLE, RHC_CIRCLE, LQR_CIRCLE")
+        mp.send("mode LQR_CIRCLE")
+        mp.expect("DO_SET_MODE: ACCEPTED")
+        mp.expect("Mode LQR_CIRCLE")
+        # the vehicle reaches the new circle: MAVProxy's own view of LOCAL_POSITION_NED
+        r, end = None, time.monotonic() + 20
+        while time.monotonic() < end and not (r is not None and abs(r - 1.5) < 0.05):
+            time.sleep(1.0)
+            mp.send("status LOCAL_POSITION_NED")
+            ln = mp.expect("LOCAL_POSITION_NED {")
+            x, y = (float(re.search(rf"\b{k} : (-?[0-9.e+-]+)", ln).group(1)) for k in ("x", "y"))
+            r = math.hypot(x, y)
+        assert r is not None and abs(r - 1.5) < 0.05, r
+        mp.send("link")
+        assert "0.0% loss" in mp.expect("link 1 OK")
+    finally:
+        text = mp.close()
+    assert "fence breach" not in text.lower()
+    sitl.send_signal(15)  # both end on SIGTERM with their summaries
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    assert last_json(out)["controller"] == "lqr"

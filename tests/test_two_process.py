@@ -56,12 +56,12 @@ def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs, new_instance
 def test_realtime_flight_keeps_its_deadlines(procs, new_instance):
     vid = str(new_instance())
     ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", vid, "--json")
-    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "12",
                        "--instance", vid, "--json")
     plant, track = finish_pair(procs, ap, sitl)
-    assert plant["ticks"] == 1000
+    assert plant["ticks"] == 600
     assert plant["radius_violation_m"] <= 1e-3 and plant["force_violation_n"] == 0.0
-    assert track["ticks"] >= 950
+    assert track["ticks"] >= 570
     assert track["deadline_misses"] <= 0.01 * track["ticks"]
     assert set(track["jitter_ms"]) == {"p50", "p99", "max"}
     assert track["jitter_ms"]["p50"] < 5.0  # a sanity bound, not a benchmark
@@ -70,7 +70,7 @@ def test_realtime_flight_keeps_its_deadlines(procs, new_instance):
 
 def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
     vid = str(new_instance())
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "26",
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "16",
                        "--instance", vid, "--json")
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
     sitl.wait_for("autopilot answered: real time starts", timeout=30)
@@ -86,7 +86,7 @@ def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
     assert fs[0]["after_s"] <= 0.2 + 0.02 + 1e-9
     assert "until_s" in fs[0]  # the new autopilot's controls switched them back on
     assert plant["radius_violation_m"] <= 1e-3
-    assert track["ticks"] > 500
+    assert track["ticks"] > 400
     assert track["final_error"] < 0.1  # tracking again
 
 

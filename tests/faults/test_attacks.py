@@ -219,3 +219,95 @@ def test_every_packet_of_an_endpoint_has_the_next_sequence_number():
     finally:
         tx.close()
         rx.close()
+
+
+def _forged_telemetry() -> dict:
+    """A well-formed telemetry sample (the autopilot's own), the vehicle drawn 9 m out: with a
+    time no flight reaches, one such row in a recording is the attack succeeding."""
+    from rhcflight.autopilot.config import FlightConfig
+    from rhcflight.autopilot.scenario import ScenarioSpec, example1
+    from rhcflight.autopilot.tick import ControllerTick
+    from rhcflight.autopilot.vehicle import polar_to_cartesian
+
+    tk = ControllerTick(FlightConfig.of(ScenarioSpec(example1())), clock=lambda: 0.0)
+    ans = tk.receive([(0, polar_to_cartesian([9.0, 0.0, 0.0, 0.0, 0.0, 0.0]))]).answer
+    return tk.sample(ans)
+
+
+def _zenoh_attack(vid: int, stop: threading.Event, seen: dict, config_file=None):
+    """From a session of our own on the vehicle's Zenoh port (the one port a stranger can find):
+    forge its telemetry, and disarm it, until ``stop``."""
+    from rhcflight.autopilot.bus import default_endpoint, keys
+    from rhcflight.autopilot.telemetry import decode, encode
+    from rhcflight.ground.station import CommandRejected, GroundStation, NoReply
+
+    forged = _forged_telemetry()
+
+    gs = GroundStation([default_endpoint(vid)], config_file=config_file)
+    try:
+        def on_sample(_v, payload):  # the vehicle's own samples (a session also hears its own puts)
+            if decode(payload)["t_s"] < 1000.0:
+                seen["telemetry"] += 1
+
+        sub = gs.subscribe(str(vid), on_sample)
+        k = 0
+        while not stop.is_set():
+            gs.session.put(keys(str(vid)).telemetry, encode({**forged, "t_s": 1000.0 + k}))
+            k += 1
+            seen["forged"] = k
+            if k % 50 == 0:
+                try:
+                    gs.command(str(vid), "disarm", b"", timeout=0.2)
+                    seen["disarmed"] += 1
+                except (NoReply, CommandRejected):
+                    seen["refused"] += 1
+            time.sleep(0.002)
+        sub.undeclare()
+    finally:
+        gs.close()
+
+
+@pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
+def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, new_instance, secure):
+    """A stranger's Zenoh session on the vehicle's port, while ``rhc-ground demo`` flies. Open (the
+    default): it can read and command (Zenoh without access control: docs/reliability.md), but
+    its forged telemetry never reaches the recorder, which listens nowhere and hears no gossip.
+    ``--secure``: it is not let in at all, with no password or with the repository's sample one."""
+    vid = new_instance()
+    stop = threading.Event()
+    seen = {"telemetry": 0, "forged": 0, "disarmed": 0, "refused": 0}
+    sample_creds = os.path.join(os.path.dirname(__file__), "..", "..", "config", "zenoh", "operator.json5")
+    attackers = []
+    cmd = [str(BIN / "rhc-ground"), "demo", "--out", str(tmp_path / "f.rrd"), "--instance", str(vid), "--duration",
+           "30", "--second-circle-at", "15", "--json", *(["--secure"] if secure else [])]
+    demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)  # the vehicle's port is up
+        configs = [None, sample_creds] if secure else [None]
+        seens = [dict(seen) for _ in configs]
+        attackers = [threading.Thread(target=_zenoh_attack, args=(vid, stop, sn, cfg)) for sn, cfg in zip(seens, configs)]
+        for t in attackers:
+            t.start()
+        out, err = demo.communicate(timeout=300)
+    finally:
+        stop.set()
+        for t in attackers:
+            t.join(timeout=30)
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+    s = last_json(out)
+    from rhcflight.ground.playback import entity_rows, trace_from_recording
+
+    assert all(sn["forged"] > 200 for sn in seens), seens  # the attack ran through the flight
+    rows = entity_rows(tmp_path / "f.rrd")
+    assert rows[f"/data/{vid}/X"] == s["ticks"] == 1500  # one row per tick flown, not one more
+    assert max(trace_from_recording(tmp_path / "f.rrd").t) < 30.0  # no forged row (t >= 1000 s)
+    if secure:
+        assert demo.returncode == 0, err
+        assert s["zenoh"] == "secure" and s["commands"] == {"accepted": 1, "rejected": 1}  # the demo's own
+        for sn in seens:
+            assert sn["telemetry"] == 0 and sn["disarmed"] == 0 and sn["refused"] > 0
+    else:
+        assert seens[0]["telemetry"] > 0  # open Zenoh: anyone on this machine reads ...
+        assert seens[0]["disarmed"] > 0  # ... and commands (use --secure or config/zenoh/)

@@ -28,11 +28,12 @@ def test_lockstep_under_every_fault_flies_the_clean_flight(procs, new_instance):
 
 
 def test_realtime_example2_with_20_percent_loss_both_ways(procs, new_instance):
-    plant, track = _pair(procs, new_instance(), "--loss", "0.2", "--seed", "1", scenario="example2", duration="45",
+    # Example 2 converges at ~18.6 s with 20% loss (docs/reliability.md): 25 s leave it room
+    plant, track = _pair(procs, new_instance(), "--loss", "0.2", "--seed", "1", scenario="example2", duration="25",
                          realtime=True)
     assert plant["link"]["dropped"] > 0.15 * plant["link"]["sent"]
     assert plant["radius_violation_m"] <= 0.02
-    assert track["converged_s"] is not None and track["converged_s"] <= 40.0
+    assert track["converged_s"] is not None and track["converged_s"] <= 23.0
 
 
 def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs, new_instance):
