@@ -6,16 +6,17 @@ from __future__ import annotations
 from .control import LqrController
 from .estimator import OffsetFreeController
 from .reference import ReferenceCircle
-from .rhc import RecedingHorizonController
+from .rhc import RecedingHorizonController, RhcTuning
 from .scenario import ControllerSettings
 
 __all__ = ["make_controller"]
 
 
-def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
+def make_controller(circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning()):
     """An :class:`~rhcflight.autopilot.control.LqrController` or a
-    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController`, from ``settings.controller``,
-    wrapped in an :class:`~rhcflight.autopilot.estimator.OffsetFreeController` when
-    ``settings.estimator == "kf"``."""
-    inner = LqrController(circle, settings) if settings.controller == "lqr" else RecedingHorizonController(circle, settings)
+    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController` (with ``tuning``), from
+    ``settings.controller``, wrapped in an :class:`~rhcflight.autopilot.estimator.OffsetFreeController`
+    when ``settings.estimator == "kf"``."""
+    inner = (LqrController(circle, settings) if settings.controller == "lqr"
+             else RecedingHorizonController(circle, settings, tuning))
     return OffsetFreeController(inner, circle, settings) if settings.estimator == "kf" else inner

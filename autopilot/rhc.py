@@ -51,6 +51,7 @@ from .synthesis import dlqr
 __all__ = ["RhcTuning", "RecedingHorizonController"]
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
+_OSQP_INFTY = osqp.constant("OSQP_INFTY")
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
 _LINE_SEARCH = np.array([1.0, 0.5, 0.25, 0.125])
@@ -75,6 +76,9 @@ class RhcTuning:
     eps_abs, eps_rel, max_iter : OSQP tolerances and iteration cap.
     check_termination : int
         OSQP checks its termination criteria every this many iterations.
+    scaling : int
+        OSQP's Ruiz equilibration passes, redone at every matrix update (each tick of the LTV
+        model): 0 turns scaling off.
     cold_iterations : int
         SQP iterations on the first tick (no previous plan to linearize along).
     update_iterations : int
@@ -83,6 +87,9 @@ class RhcTuning:
         A cap: the iterations stop once the plan moves by at most ``sqp_tol``.
     sqp_tol : float
         SQP convergence: largest change of any planned force between iterations, N.
+    kernels : {"compiled", "numpy"}
+        The per-tick linearization compiled (:mod:`rhcflight.autopilot.kernels`) or the numpy
+        reference (:func:`rhcflight.autopilot.prediction.rk4_step`); they agree to rounding.
     """
 
     slack_weight: float = 1e2
@@ -92,9 +99,15 @@ class RhcTuning:
     eps_rel: float = 1e-4
     max_iter: int = 4000
     check_termination: int = 10
+    scaling: int = 1
     cold_iterations: int = 5
     update_iterations: int = 30
     sqp_tol: float = 1e-3
+    kernels: str = "compiled"
+
+    def __post_init__(self):
+        if self.kernels not in ("compiled", "numpy"):
+            raise ValueError(f"kernels={self.kernels!r} must be 'compiled' or 'numpy'")
 
 
 class RecedingHorizonController:
@@ -134,6 +147,14 @@ class RecedingHorizonController:
         self._plan_slack = 0.0
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._r_floor = 0.5 * circle.params.r_min
+        if tuning.kernels == "compiled":
+            from .kernels import rk4_linearize  # numba: imported only where it is used
+
+            self._rk4 = rk4_linearize
+            # its first call loads (or compiles) the kernel, ~0.3 s: paid here, not by the first tick
+            rk4_linearize(np.ones((1, 6)), np.zeros((1, 2)), self.h, self.params)
+        else:
+            self._rk4 = rk4_step
         self._build_pattern()
         self._set_circle(circle)
         self._setup_solver()
@@ -274,12 +295,18 @@ class RecedingHorizonController:
         P = self._csc(self._P_rows, self._P_cols, self._P_shape, self._P_values(), self._P_perm)
         A = self._csc(self._A_rows, self._A_cols, (self._m, n), self._A_values(self.Ad_lti, self.Bd_lti), self._A_perm)
         t = self.tuning
-        kw = dict(eps_abs=t.eps_abs, eps_rel=t.eps_rel, max_iter=t.max_iter, check_termination=t.check_termination, polishing=False,
+        kw = dict(eps_abs=t.eps_abs, eps_rel=t.eps_rel, max_iter=t.max_iter, check_termination=t.check_termination, scaling=t.scaling,
+                  polishing=False,
                   warm_starting=True, verbose=False)
         if self.settings.time_budget_s is not None:
             kw["time_limit"] = self.settings.time_budget_s
         self._solver = osqp.OSQP()
         self._solver.setup(P, q, A, self._l, self._u, **kw)
+        # Per tick the extension object itself is driven (update_data_*, warm_start, solve): the
+        # Python wrapper's update and solve add clipping, a derivative cache and a namespace of
+        # every info field per call, ~15 us a tick that the RHC does not use (osqp 1.x's layout).
+        self._ext = self._solver._solver
+        self._lb, self._ub = np.empty_like(self._l), np.empty_like(self._u)
 
     def set_solver_limits(self, *, max_iter: int | None = None, time_budget_s: float | None = None) -> None:
         """Change OSQP's iteration cap or time budget (s) from the next solve on."""
@@ -346,16 +373,10 @@ class RecedingHorizonController:
 
         Unlike the reference itself, it is a trajectory of eq. 17 that starts where the vehicle
         is (the LTI plan of a far-off start may cut through r = 0, where eq. 17 is singular).
-        Sequential over the horizon, but only on the first tick.
+        Sequential over the horizon (no Jacobians), but only on the first tick.
         """
-        N = self.N
-        Ubar = np.tile(self._Ur, (N, 1))
-        Zbar = np.empty((N + 1, 6))
-        Zbar[0] = Z
-        for k in range(N):
-            Zbar[k + 1] = rk4_step(Zbar[k], Ubar[k], self.h, self.params, self._bias)[0]
-            Zbar[k + 1, 0] = max(Zbar[k + 1, 0], self._r_floor)
-        return Zbar, Ubar
+        Ubar = np.tile(self._Ur, (self.N, 1))
+        return rk4_rollout(Z, Ubar, self.h, self.params, self._r_floor, self._bias), Ubar
 
     def _linearize(self, Zr, Zbar, Ubar):
         """``(A_k, B_k, c_k)`` along the nominal ``(Zbar, Ubar)`` (LTV), all nodes at once."""
@@ -363,7 +384,7 @@ class RecedingHorizonController:
         # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
         Zbar = Zbar.copy()
         np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
-        Zn, Ad, Bd = rk4_step(Zbar[:N], Ubar, self.h, self.params, self._bias)
+        Zn, Ad, Bd = self._rk4(Zbar[:N], Ubar, self.h, self.params, self._bias)
         c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
              - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
         return Ad, Bd, c
@@ -454,19 +475,21 @@ class RecedingHorizonController:
         self._lap("linearize")
         self._update(e0, lin, x0, u_fixed)
         self._lap("update")
-        res = self._solver.solve(raise_error=False)
+        ext = self._ext
+        ext.solve()
         self._lap("solve")
-        if res.info.status_val != _SOLVED or not np.all(np.isfinite(res.x)):
-            return res.info.status
-        d = res.x[: self._nx].reshape(self.N + 1, 6)
-        v = res.x[self._nx: self._nx + self._nu].reshape(self.N, 2)
+        info, x = ext.info, ext.solution.x
+        if info.status_val != _SOLVED or not np.all(np.isfinite(x)):
+            return info.status
+        d = x[: self._nx].reshape(self.N + 1, 6)
+        v = x[self._nx: self._nx + self._nu].reshape(self.N, 2)
         Zplan = Zr + d
         Zplan[0] = Z
         # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
         Uplan = np.clip(self._Ur + v, 0.0, self.params.f_max)
         if u_fixed is not None:
             Uplan[0] = u_fixed  # exact, not to the solver's tolerance
-        return Zplan, Uplan, float(max(0.0, res.x[self._nx + self._nu:].max()))
+        return Zplan, Uplan, float(max(0.0, x[self._nx + self._nu:].max()))
 
     def _plan_cost(self, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
         """The QP's objective evaluated on nonlinear rollouts ``Zs (..., N+1, 6)``, ``Us (..., N, 2)``."""
@@ -572,11 +595,14 @@ class RecedingHorizonController:
                 l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
         Ad, Bd, c = lin
         l[dyn] = u[dyn] = 0.0 if c is None else c.ravel()
-        if Ad is None:  # LTI: the model's values never change per tick
-            self._solver.update(l=l, u=u)
-        else:
-            self._solver.update(Ax=self._A_values(Ad, Bd)[self._A_perm], l=l, u=u)
-        self._solver.warm_start(x=x0)
+        # OSQP's infinity is 1e30 (the wrapper's clipping, done here into our own buffers)
+        np.maximum(l, -_OSQP_INFTY, out=self._lb)
+        np.minimum(u, _OSQP_INFTY, out=self._ub)
+        ext = self._ext
+        ext.update_data_vec(q=None, l=self._lb, u=self._ub)
+        if Ad is not None:  # LTV: the model's values change per tick (LTI: never)
+            ext.update_data_mat(P_x=None, P_i=None, A_x=self._A_values(Ad, Bd)[self._A_perm], A_i=None)
+        ext.warm_start(x0, None)
 
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:
         """Previous plan shifted while it lasts, then the saturated discrete LQR law."""

@@ -26,7 +26,7 @@ from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
 from rhcflight.autopilot.scenario import ControllerSettings, example1, example2
 from rhcflight.autopilot.summary import QuantileSketch, plant_fields
 from rhcflight.ground.launch import Launcher
-from rhcflight.ground.harness import fly
+from rhcflight.ground.harness import fly, summarize
 
 
 def _stats(seconds) -> dict:
@@ -56,11 +56,12 @@ class _PhaseLog:
         return self.ctl.reference
 
 
-def bench_ticks(n_pred: int, model: str) -> dict:
+def bench_ticks(n_pred: int, model: str, tuning: RhcTuning = RhcTuning()) -> dict:
     sc = example2()
     st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1)
-    ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, clock=time.perf_counter))
+    ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, tuning, clock=time.perf_counter))
     log = fly(sc, st, controller=ctl)
+    s = summarize(log, sc, st, ctl.Q, ctl.R, sc.params)
     ph = ctl.phases[1:]  # the first tick is the cold start (several SQP iterations): reported apart
     return {
         "N": n_pred, "model": model, "ticks": len(log.t),
@@ -71,6 +72,7 @@ def bench_ticks(n_pred: int, model: str) -> dict:
         "cold_start_ms": float(log.compute_s[0] * 1e3),
         "qp_failures": log.qp_failures,
         "radius_violation_m": plant_fields(log.X_steps, log.forces_applied, sc.params)["radius_violation_m"],
+        "cost": s["cost"], "converged_s": s["converged_s"],
     }
 
 
@@ -242,6 +244,13 @@ def main(argv=None) -> int:
               f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
+    ref = bench_ticks(30, "ltv", RhcTuning(kernels="numpy"))
+    new = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))
+    results["reference_path"] = ref
+    print(f"\nThe numpy reference path (RhcTuning(kernels='numpy'); ltv, N = 30): tick p50 {ref['tick']['p50']:.3f} ms "
+          f"(linearize {ref['linearize']['p50']:.3f}), p99 {ref['tick']['p99']:.2f}, max {ref['tick']['max']:.2f} ms; "
+          f"compiled / reference p50 {new['tick']['p50'] / ref['tick']['p50']:.2f}; cost {new['cost']:.6f} vs "
+          f"{ref['cost']:.6f}, converged {new['converged_s']} vs {ref['converged_s']} s")
     r = bench_estimator()
     results["estimator"] = r
     print(f"\nWith the estimator (default; Example 2, mass x1.2, N = {r['N']}): tick p50 {r['with_kf']['p50']:.3f} ms, "

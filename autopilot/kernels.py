@@ -1,0 +1,139 @@
+"""The RHC's per-tick linearization compiled with numba: the RK4 step of eq. 17 and its Jacobians.
+
+:func:`rk4_linearize` computes exactly what :func:`rhcflight.autopilot.prediction.rk4_step`
+computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
+loops instead of numpy's whole-array operations, whose per-call overhead dominates at the
+horizon's 30 nodes (~165 us per tick in numpy, ~15 us compiled). The numpy function stays the
+reference: ``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
+"numpy")`` flies the reference path (``make bench`` compares both).
+
+Why numba: the kernel is plain Python loops over floats, it compiles at the first call into an
+on-disk cache (``cache=True``: ``__pycache__`` beside this file), and later processes load it
+from there. Measured costs are in ``docs/results.md`` (benchmark section): importing numba and
+loading the cached kernel at a process's start, and the first compile of a fresh checkout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .vehicle import VehicleParams
+
+__all__ = ["rk4_linearize"]
+
+
+@njit(cache=True)
+def _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f, A, B):
+    """Eq. 17 at one state into ``f`` and its Jacobians into ``A``, ``B`` (every entry written);
+    the same expressions as :func:`rhcflight.autopilot.vehicle.polar_rates_and_jacobian`."""
+    r, b, th, rd, bd, thd = z[0], z[1], z[2], z[3], z[4], z[5]
+    fsum = u0 + u1
+    c, s = np.cos(th - b), np.sin(th - b)
+    inv_m, inv_r = 1.0 / m, 1.0 / r
+    fc_m, fs_m = fsum * c * inv_m, fsum * s * inv_m
+    f[0], f[1], f[2] = rd, bd, thd
+    f[3] = r * bd * bd - eta * inv_m * rd + fc_m + b3
+    f[4] = -eta * inv_m * bd + (fs_m - 2.0 * rd * bd) / r + b4
+    f[5] = (-psi * thd + (u0 - u1) * rJ) / J + b5
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = 0.0
+        B[i, 0] = 0.0
+        B[i, 1] = 0.0
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 3] = -eta * inv_m
+    A[5, 5] = -psi / J
+    B[5, 0] = rJ / J
+    B[5, 1] = -rJ / J
+    fc_mr = fc_m * inv_r
+    A[3, 0] = bd * bd
+    A[3, 1] = fs_m
+    A[3, 2] = -fs_m
+    A[3, 4] = 2.0 * r * bd
+    B[3, 0] = B[3, 1] = c * inv_m
+    A[4, 0] = (2.0 * rd * bd - fs_m) * inv_r * inv_r
+    A[4, 1] = -fc_mr
+    A[4, 2] = fc_mr
+    A[4, 3] = -2.0 * bd * inv_r
+    A[4, 4] = -eta * inv_m - 2.0 * rd * inv_r
+    B[4, 0] = B[4, 1] = s * inv_m * inv_r
+
+
+@njit(cache=True)
+def _chain(Ai, a, D, E, Dout, Eout):
+    """``Dout = Ai + a Ai @ D``, ``Eout = Bi + a Ai @ E`` (``Eout`` holds ``Bi`` on entry)."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += Ai[i, k] * D[k, j]
+            Dout[i, j] = Ai[i, j] + a * acc
+        for j in range(2):
+            acc = 0.0
+            for k in range(6):
+                acc += Ai[i, k] * E[k, j]
+            Eout[i, j] = Eout[i, j] + a * acc
+
+
+@njit(cache=True)
+def _rk4_batch(Z, U, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd):
+    N = Z.shape[0]
+    f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    A1, A2, A3, A4 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    B1, B2, B3, B4 = np.empty((6, 2)), np.empty((6, 2)), np.empty((6, 2)), np.empty((6, 2))
+    d2, d3, d4 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    zs = np.empty(6)
+    b3, b4, b5 = bias[0], bias[1], bias[2]
+    for n in range(N):
+        z = Z[n]
+        u0, u1 = U[n, 0], U[n, 1]
+        _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f1, A1, B1)
+        for i in range(6):
+            zs[i] = z[i] + 0.5 * h * f1[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f2, A2, B2)
+        _chain(A2, 0.5 * h, A1, B1, d2, B2)  # B2 becomes e2
+        for i in range(6):
+            zs[i] = z[i] + 0.5 * h * f2[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f3, A3, B3)
+        _chain(A3, 0.5 * h, d2, B2, d3, B3)  # B3 becomes e3
+        for i in range(6):
+            zs[i] = z[i] + h * f3[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f4, A4, B4)
+        _chain(A4, h, d3, B3, d4, B4)  # B4 becomes e4
+        w = h / 6.0
+        for i in range(6):
+            Zn[n, i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
+            for j in range(6):
+                Ad[n, i, j] = (1.0 if i == j else 0.0) + w * (A1[i, j] + 2.0 * d2[i, j] + 2.0 * d3[i, j] + d4[i, j])
+            for j in range(2):
+                Bd[n, i, j] = w * (B1[i, j] + 2.0 * B2[i, j] + 2.0 * B3[i, j] + B4[i, j])
+
+
+_NO_BIAS = np.zeros(3)
+
+
+def rk4_linearize(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`rhcflight.autopilot.prediction.rk4_step` for a batch of nodes, compiled.
+
+    Parameters
+    ----------
+    Z : array, shape (N, 6)
+    U : array, shape (N, 2)
+    h : float
+        Step, s.
+    bias : array, shape (3,), optional
+
+    Returns
+    -------
+    Z_next : (N, 6), Ad : (N, 6, 6), Bd : (N, 6, 2)
+    """
+    Z = np.ascontiguousarray(Z, dtype=float)
+    U = np.ascontiguousarray(U, dtype=float)
+    if Z.ndim != 2 or Z.shape[1] != 6 or U.shape != (Z.shape[0], 2):
+        raise ValueError(f"rk4_linearize takes Z (N, 6) and U (N, 2), got {Z.shape} and {U.shape}")
+    N = Z.shape[0]
+    Zn, Ad, Bd = np.empty((N, 6)), np.empty((N, 6, 6)), np.empty((N, 6, 2))
+    b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
+    _rk4_batch(Z, U, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, Zn, Ad, Bd)
+    return Zn, Ad, Bd
