@@ -148,10 +148,18 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
 
 
 def peak_rss_mb() -> float:
-    """This process's peak resident memory, MB (Linux reports ``ru_maxrss`` in kB)."""
+    """This process's peak resident memory, MB: Linux's ``VmHWM``. (``ru_maxrss`` is not it: Linux
+    carries it over ``execve``, so a child of a large parent reports the parent's peak.)"""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     import resource
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
 def check_process_options(args) -> None:

@@ -10,6 +10,9 @@
 4. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
    against one cold OSQP solve of ours: both times, their ratio, both objective values.
+5. The controller's time per tick over the first 50 flights of the mismatched sweep (the
+   compiled path; ``make sweep`` prints it for all 200), and above, the numpy reference path's
+   N = 30 tick beside the compiled one.
 """
 
 from __future__ import annotations
@@ -293,6 +296,16 @@ def main(argv=None) -> int:
     results["memory"] = mem
     for name in ("autopilot", "sitl", "recorder"):
         print(f"  {name:<9} {mem[0][name]:7.1f} -> {mem[1][name]:7.1f}  (+{mem[1][name] - mem[0][name]:.1f} MB)")
+    from rhcflight.autopilot.scenario import ScenarioSpec
+    from rhcflight.ground.sweep import run_sweep
+
+    sw = run_sweep(ScenarioSpec(example2()), 50, 1, mismatch=True, progress=False)
+    results["sweep_ticks"] = sw["compute_ms"]
+    c = sw["compute_ms"]
+    print(f"\nThe first 50 flights of the mismatched sweep (make sweep flies 200), controller time per tick: p50 "
+          f"(median of flights) {c['p50_median']:.3f} ms, p99 (worst flight) {c['p99_max']:.2f} ms, max "
+          f"{c['max']:.2f} ms (#{c['max_flight']}), cold first tick up to {c['cold_max']:.2f} ms; "
+          f"{sw['qp_failures']} QP fallbacks")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

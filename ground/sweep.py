@@ -59,7 +59,9 @@ def _fly_one(job):
 
     index, spec = job
     summary, log, _ = run_spec(spec)
-    return index, summary
+    # the controller's time per tick, ms: the first (cold-start) tick apart from the others
+    c = np.asarray(log.compute_s) * 1e3
+    return index, summary, (float(c[0]), float(c[1:].max()) if len(c) > 1 else 0.0)
 
 
 def _why(s: dict) -> str:
@@ -94,6 +96,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
     ]
     workers = jobs or os.cpu_count() or 1
     results: list = [None] * n
+    ticks: list = [None] * n
     # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
     with mp.get_context("spawn").Pool(workers) as pool:
         it = pool.imap_unordered(_fly_one, jobs_in)
@@ -101,8 +104,8 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
             from tqdm import tqdm
 
             it = tqdm(it, total=n, desc="sweep", unit="flight")
-        for i, summary in it:
-            results[i] = summary
+        for i, summary, t in it:
+            results[i], ticks[i] = summary, t
     kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL for s in results]
     conv = [s["converged_s"] is not None for s in results]
     passed = [k and c for k, c in zip(kept, conv)]
@@ -130,6 +133,11 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "converged_s_max": float(np.max(conv_t)) if conv_t else None,
         "worst_radius_violation_m": max(s["radius_violation_m"] for s in results),
         "qp_failures": sum(s["qp_failures"] for s in results),
+        # wall-clock figures (machine-dependent, unlike everything else here)
+        "compute_ms": {"p50_median": float(np.median([s["compute_ms"]["p50"] for s in results])),
+                       "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
+                       "max": max(t[1] for t in ticks), "max_flight": int(np.argmax([t[1] for t in ticks])),
+                       "cold_max": max(t[0] for t in ticks)},
         "failures": failures,
     }
 
@@ -143,6 +151,9 @@ def sweep_report_text(r: dict) -> str:
         f"  both:                  {100 * r['passed']:.1f}%",
         f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}",
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
+        f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
+        f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}); "
+        f"the cold first tick up to {r['compute_ms']['cold_max']:.2f}",
     ]
     if r["failures"]:
         lines.append("  the others:")

@@ -68,3 +68,18 @@ def test_quantile_sketch_is_within_its_stated_error():
     assert q.max == x.max() and q.count == x.size
     assert math.isnan(QuantileSketch().percentile(50))
     assert QuantileSketch().stats_ms() == {"p50": 0.0, "p99": 0.0, "max": 0.0}
+
+
+def test_a_process_reports_its_own_peak_memory_not_its_parents():
+    """``max_rss_mb`` is the process's own peak (VmHWM): Linux carries ``ru_maxrss`` over execve, so
+    children of a large parent (``make bench`` after its oracle runs) all printed the parent's."""
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    big = np.ones(50_000_000)  # 400 MB touched in this (parent) process
+    p = subprocess.run([sys.executable, "-c", "from rhcflight.autopilot.options import peak_rss_mb; print(peak_rss_mb())"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert 5.0 < float(p.stdout) < 200.0 and big.sum() == 50_000_000
