@@ -70,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="connect endpoint (repeatable)")
     z.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (router, TLS, auth)")
     z.add_argument("--no-zenoh", action="store_true", help="no Zenoh session (MAVLink only)")
+    z.add_argument("--telemetry-hz", type=finite_float, metavar="HZ",
+                   help="telemetry samples per second, at most the tick rate (default: every tick)")
     f = ap.add_argument_group("fleet alignment (eq. 16 on the reference phases)")
     f.add_argument("--align-neighbours", metavar="IDS", help="comma-separated neighbour vehicle ids")
     f.add_argument("--align-gain", type=finite_float, default=0.05,
@@ -195,7 +197,11 @@ class AutopilotProcess:
         if self.bus is not None:
             if phases is not None:
                 self.bus.publish_phase(self.tick.circle.beta0, ans.t)
-            self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
+            every = self.cfg.zenoh.telemetry_every
+            # by simulated time, so lockstep runs publish the same ticks (the sample and its JSON
+            # are a fifth of a lockstep tick's cost: skipped on the ticks not published)
+            if every == 1 or round(ans.t / self.cfg.flight.tick_s) % every == 0:
+                self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
         self._events()
         return True
 

@@ -103,10 +103,25 @@ class ZenohConfig:
     listen: tuple[str, ...] | None = None
     connect: tuple[str, ...] | None = None
     config_file: str | None = None
+    #: publish the telemetry sample every this many ticks (``--telemetry-hz``; 1: every tick)
+    telemetry_every: int = 1
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"--zenoh-mode {self.mode!r} must be peer, client or router")
+        if self.telemetry_every < 1:
+            raise ValueError(f"telemetry_every={self.telemetry_every} must be >= 1 tick")
+
+
+def telemetry_every(hz: float | None, tick_s: float) -> int:
+    """Ticks between telemetry samples for ``--telemetry-hz HZ`` (None: every tick). The rate must
+    be positive and at most the tick rate; it is rounded to a whole number of ticks."""
+    if hz is None:
+        return 1
+    rate = 1.0 / tick_s
+    if not (math.isfinite(hz) and 0.0 < hz <= rate + 1e-9):
+        raise ValueError(f"--telemetry-hz {hz:g} must lie in (0, {rate:g}] Hz (the tick rate)")
+    return max(1, round(rate / hz))
 
 
 @dataclass(frozen=True)
@@ -162,13 +177,16 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
         st = dataclasses.replace(st, time_budget_s=budget)
     neighbours = tuple(v for v in (args.align_neighbours or "").split(",") if v)
     zenoh = None
+    if args.no_zenoh and args.telemetry_hz is not None:
+        raise ValueError("--telemetry-hz sets the Zenoh telemetry rate: it means nothing with --no-zenoh")
     if not args.no_zenoh:
         listen = args.zenoh_listen if args.zenoh_listen is not None else (
             None if args.zenoh_config else [default_listen])
         zenoh = ZenohConfig(vehicle=args.vehicle if args.vehicle is not None else str(args.instance),
                             mode=args.zenoh_mode, listen=tuple(listen) if listen is not None else None,
                             connect=tuple(args.zenoh_connect) if args.zenoh_connect else None,
-                            config_file=args.zenoh_config)
+                            config_file=args.zenoh_config,
+                            telemetry_every=telemetry_every(args.telemetry_hz, st.tick_s))
     return AutopilotConfig(
         flight=FlightConfig(spec=spec, settings=st, realtime=args.realtime, start_armed=not args.start_disarmed,
                             duration_given=args.duration is not None, neighbours=neighbours,

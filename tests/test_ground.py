@@ -82,6 +82,30 @@ def test_circle_commands_over_zenoh(procs, new_instance):
         gs.close()
 
 
+def test_telemetry_at_a_lower_rate(procs, new_instance):
+    """``--telemetry-hz 10`` at the 50 Hz tick: every fifth tick's sample, by simulated time."""
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--duration", "6", "--instance", vid,
+                     "--telemetry-hz", "10")
+    ap.wait_for("autopilot up")
+    gs = GroundStation(vehicles=[vid])
+    times, lock = [], threading.Lock()
+    sub = gs.subscribe(vid, lambda _v, p: (lock.acquire(), times.append(decode(p)["t_s"]), lock.release()))
+    try:
+        deadline = time.monotonic() + 20
+        while vid not in gs.alive():  # our subscription is declared at the vehicle
+            assert time.monotonic() < deadline
+        time.sleep(0.3)
+        sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "6", "--instance", vid)
+        assert procs.finish(sitl)[0] == 0 and procs.finish(ap)[0] == 0
+        time.sleep(0.3)
+    finally:
+        sub.undeclare()
+        gs.close()
+    assert len(times) == 60
+    assert times == pytest.approx([0.1 * k for k in range(60)], abs=1e-9)
+
+
 def test_no_vehicle_means_no_answer():
     p = run_script("rhc-ground", "circle", "--rho", "2", "--xi", "0.7", "--vehicle", "42", "--timeout", "1",
                    timeout=60)

@@ -112,6 +112,8 @@ def test_usage_errors_exit_2_naming_the_option_and_the_value(argv, message):
     ("rhc-sim", ["--fan-gain", "2,1"], "fan_gain=2 must lie in [0.5, 1.5]"),
     ("rhc-sim", ["--latency", "2"], "latency_s=2 s must lie in [0, 1] s"),
     ("rhc-sim", ["--mismatch"], "--mismatch is a sweep option: give --sweep N too"),
+    ("rhc-autopilot", ["--telemetry-hz", "100"], "--telemetry-hz 100 must lie in (0, 50] Hz (the tick rate)"),
+    ("rhc-autopilot", ["--telemetry-hz", "5", "--no-zenoh"], "--telemetry-hz sets the Zenoh telemetry rate"),
 ])
 def test_an_option_of_the_other_process_is_refused_by_name(script, argv, message):
     p = run_script(script, *argv, timeout=60)
