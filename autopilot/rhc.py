@@ -304,7 +304,8 @@ class RecedingHorizonController:
         self._solver.setup(P, q, A, self._l, self._u, **kw)
         # Per tick the extension object itself is driven (update_data_*, warm_start, solve): the
         # Python wrapper's update and solve add clipping, a derivative cache and a namespace of
-        # every info field per call, ~15 us a tick that the RHC does not use (osqp 1.x's layout).
+        # every info field per call, which the RHC does not use (issue 15's profile: 6% of the
+        # tick). This is osqp 1.x's layout (pinned <2 in pyproject.toml).
         self._ext = self._solver._solver
         self._lb, self._ub = np.empty_like(self._l), np.empty_like(self._u)
 

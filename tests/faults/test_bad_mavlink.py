@@ -52,7 +52,7 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
     i = new_instance()
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(i), "--json",
                      "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "25",
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14",
                        "--instance", str(i), "--json")
     rng = random.Random(7)
     sim_data = _fuzz_datagrams(rng, N_PER_PORT, i + 1)
@@ -73,7 +73,7 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
                 pass
             if k % 50 == 0:
                 time.sleep(0.01)  # ~5,000 datagrams a second
-        assert time.monotonic() - t0 < 20
+        assert time.monotonic() - t0 < 10  # the flight (14 s) outlasts the injection
     finally:
         inj.close()
         gcs.close()
@@ -85,7 +85,7 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
     assert rc_a == 0, err_a
     track = last_json(out_a)
     # the flight went on as if nothing happened
-    assert plant["ticks"] == 1250 and plant["failsafes"] == []
+    assert plant["ticks"] == 700 and plant["failsafes"] == []
     assert plant["radius_violation_m"] == 0.0
     assert track["final_error"] < 0.1
     # and every injected datagram was counted: the sim port hears only the SITL it pinned, so all
