@@ -234,9 +234,9 @@ def _forged_telemetry() -> dict:
     return tk.sample(ans)
 
 
-def _zenoh_attack(vid: int, stop: threading.Event, seen: dict, config_file=None):
+def _zenoh_attack(vid: int, stop: threading.Event, seen: dict, config_file=None, command="disarm"):
     """From a session of our own on the vehicle's Zenoh port (the one port a stranger can find):
-    forge its telemetry, and disarm it, until ``stop``."""
+    forge its telemetry, and send it ``command``, until ``stop``."""
     from rhcflight.autopilot.bus import default_endpoint, keys
     from rhcflight.autopilot.telemetry import decode, encode
     from rhcflight.ground.station import CommandRejected, GroundStation, NoReply
@@ -257,11 +257,11 @@ def _zenoh_attack(vid: int, stop: threading.Event, seen: dict, config_file=None)
             seen["forged"] = k
             if k % 50 == 0:
                 try:
-                    gs.command(str(vid), "disarm", b"", timeout=0.2)
-                    seen["disarmed"] += 1
+                    gs.command(str(vid), command, b"", timeout=0.2)
+                    seen["obeyed"] += 1
                 except (NoReply, CommandRejected):
                     seen["refused"] += 1
-            time.sleep(0.002)
+            time.sleep(0.005)
         sub.undeclare()
     finally:
         gs.close()
@@ -275,17 +275,29 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
     ``--secure``: it is not let in at all, with no password or with the repository's sample one."""
     vid = new_instance()
     stop = threading.Event()
-    seen = {"telemetry": 0, "forged": 0, "disarmed": 0, "refused": 0}
+    seen = {"telemetry": 0, "forged": 0, "obeyed": 0, "refused": 0}
     sample_creds = os.path.join(os.path.dirname(__file__), "..", "..", "config", "zenoh", "operator.json5")
     attackers = []
     cmd = [str(BIN / "rhc-ground"), "demo", "--out", str(tmp_path / "f.rrd"), "--instance", str(vid), "--duration",
            "30", "--second-circle-at", "15", "--json", *(["--secure"] if secure else [])]
     demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(2.0)  # the vehicle's port is up
+        from rhcflight.autopilot.bus import ZENOH_PORT_BASE
+
+        deadline = time.monotonic() + 60
+        while True:  # the vehicle's Zenoh port is up (what a stranger would wait for, too)
+            try:
+                socket.create_connection((link.HOST, ZENOH_PORT_BASE + vid), timeout=0.5).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline and demo.poll() is None, "the demo's vehicle never came up"
+                time.sleep(0.1)
         configs = [None, sample_creds] if secure else [None]
         seens = [dict(seen) for _ in configs]
-        attackers = [threading.Thread(target=_zenoh_attack, args=(vid, stop, sn, cfg)) for sn, cfg in zip(seens, configs)]
+        # open: "arm" (the vehicle is armed: harmless, and it shows anyone is obeyed); secure: "disarm"
+        command = "disarm" if secure else "arm"
+        attackers = [threading.Thread(target=_zenoh_attack, args=(vid, stop, sn, cfg, command))
+                     for sn, cfg in zip(seens, configs)]
         for t in attackers:
             t.start()
         out, err = demo.communicate(timeout=300)
@@ -303,11 +315,12 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
     rows = entity_rows(tmp_path / "f.rrd")
     assert rows[f"/data/{vid}/X"] == s["ticks"] == 1500  # one row per tick flown, not one more
     assert max(trace_from_recording(tmp_path / "f.rrd").t) < 30.0  # no forged row (t >= 1000 s)
+    assert demo.returncode == 0, err
     if secure:
-        assert demo.returncode == 0, err
         assert s["zenoh"] == "secure" and s["commands"] == {"accepted": 1, "rejected": 1}  # the demo's own
         for sn in seens:
-            assert sn["telemetry"] == 0 and sn["disarmed"] == 0 and sn["refused"] > 0
+            assert sn["telemetry"] == 0 and sn["obeyed"] == 0 and sn["refused"] > 0
     else:
         assert seens[0]["telemetry"] > 0  # open Zenoh: anyone on this machine reads ...
-        assert seens[0]["disarmed"] > 0  # ... and commands (use --secure or config/zenoh/)
+        assert seens[0]["obeyed"] > 0  # ... and commands (use --secure or config/zenoh/)
+        assert s["commands"]["accepted"] >= 1 + seens[0]["obeyed"]  # (a late reply counts at the vehicle only)
