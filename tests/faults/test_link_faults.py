@@ -88,10 +88,11 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance)
     from ..conftest import BIN, last_json
 
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid, "--json")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "10", "--instance", vid,
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14", "--instance", vid,
                        "--json")
     first = procs.start("rhc-ground", "record", "--out", str(tmp_path / "a.rrd"), "--vehicle", vid)
-    time.sleep(3.0)
+    first.wait_for(f"vehicle {vid} seen", timeout=30)  # its subscription is at the vehicle
+    time.sleep(2.0)  # ~100 samples, flushed every 0.2 s
     os.kill(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
     # what the killed recorder had flushed (every 0.2 s) is in its streamed file; repair finishes it
@@ -99,9 +100,10 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance)
     rp = subprocess.run([str(BIN / "rhc-ground"), "repair", str(tmp_path / "a.rrd.part")], capture_output=True,
                         text=True, timeout=120)
     assert rp.returncode == 0, rp.stderr
-    assert entity_rows(tmp_path / "a.rrd")[f"/data/{vid}/X"] > 50  # ~3 s at 50 Hz, less the last flush
+    assert entity_rows(tmp_path / "a.rrd")[f"/data/{vid}/X"] > 50  # ~2 s at 50 Hz, less the last flush
     second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", vid)
-    time.sleep(3.0)
+    second.wait_for(f"vehicle {vid} seen", timeout=30)
+    time.sleep(2.0)
     second.send_signal(signal.SIGTERM)
     rc, out, err = procs.finish(second)
     assert rc == 0, err
@@ -114,7 +116,7 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance)
         assert verify.returncode == 0, (name, verify.stderr)
     assert not (tmp_path / "b.rrd.part").exists()
     plant, track = finish_pair(procs, ap, sitl)
-    assert plant["failsafes"] == [] and plant["ticks"] == 500  # the flight never noticed
+    assert plant["failsafes"] == [] and plant["ticks"] == 700  # the flight never noticed
 
 
 def test_solver_overrun_in_flight_is_counted_said_and_flown_by_the_fallback(procs, tmp_path, new_instance):
