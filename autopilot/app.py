@@ -198,8 +198,8 @@ class AutopilotProcess:
             if phases is not None:
                 self.bus.publish_phase(self.tick.circle.beta0, ans.t)
             every = self.cfg.zenoh.telemetry_every
-            # by simulated time, so lockstep runs publish the same ticks (the sample and its JSON
-            # are a fifth of a lockstep tick's cost: skipped on the ticks not published)
+            # by simulated time, so lockstep runs publish the same ticks; the sample and its JSON
+            # are skipped on the ticks not published (issue 15's profile: ~86 us a tick)
             if every == 1 or round(ans.t / self.cfg.flight.tick_s) % every == 0:
                 self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
         self._events()

@@ -20,12 +20,11 @@ import tempfile
 import time
 from pathlib import Path
 
+from rhcflight.autopilot.bus import default_endpoint
 from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from . import console_script
-from rhcflight.autopilot.bus import default_endpoint
-
 from .launch import Launcher, flight_key
 from .secure import write_secure_configs
 from .station import CommandRejected, GroundStation, NoReply

@@ -99,7 +99,7 @@ def run_fleet(args) -> int:
     lock = threading.Lock()
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     st = write_secure_configs(tmpdir, range(n)) if args.secure else None
-    with Launcher() as launch, _removed(tmpdir):
+    with _removed(tmpdir), Launcher() as launch:  # every process ended before the directory goes
         if args.router:
             launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
         for i, c in enumerate(circles):
