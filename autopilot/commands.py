@@ -168,17 +168,28 @@ class CommandHandler:
         """``PARAM_SET``: the same rules as the commands (a circle through ``cmd/circle``'s check,
         a controller through ``cmd/controller``'s, settings through the frozen settings' own and
         the flight's feasibility check). ``(True, "")``, or ``(False, reason)`` with nothing changed."""
+        try:
+            command = self._param_change(name, value)
+        except ValueError as exc:
+            self.counts["rejected"] += 1
+            return False, str(exc)
+        if command is None:  # a controller setting, applied
+            self.counts["accepted"] += 1
+            return True, ""
+        ok, body = self.handle(*command)  # counted there
+        return ok, "" if ok else body
+
+    def _param_change(self, name: str, value: float):
+        """The command a PARAM_SET amounts to, ``(name, payload)``, or None once a controller setting
+        has been applied; ValueError with the reason (nothing changed)."""
         i = param_index(name)
         if i is None:
-            self.counts["rejected"] += 1
-            return False, f"{name}: no such parameter"
+            raise ValueError(f"{name}: no such parameter")
         if not PARAMS[i].settable:
-            self.counts["rejected"] += 1
-            return False, f"{name}: read only"
-        tick = self.tick
+            raise ValueError(f"{name}: read only")
         if not math.isfinite(value):
-            self.counts["rejected"] += 1
-            return False, f"{name}={value}: not finite"
+            raise ValueError(f"{name}={value}: not finite")
+        tick = self.tick
         c = tick.circle
         if name.startswith("CIRC_"):
             circle = {"rho": c.rho, "xi": c.xi}
@@ -186,17 +197,13 @@ class CommandHandler:
                 circle["beta0"] = value
             else:
                 circle["rho" if name == "CIRC_RADIUS" else "xi"] = value
-            ok, body = self.handle("circle", json.dumps(circle).encode())
-            return ok, "" if ok else body
+            return "circle", json.dumps(circle).encode()
         if name in ("CTRL_TYPE", "RHC_MODEL"):
             choices = ("rhc", "lqr") if name == "CTRL_TYPE" else ("ltv", "lti")
             if value not in (0.0, 1.0):
-                self.counts["rejected"] += 1
-                return False, f"{name}={value:g}: must be 0 ({choices[0]}) or 1 ({choices[1]})"
+                raise ValueError(f"{name}={value:g}: must be 0 ({choices[0]}) or 1 ({choices[1]})")
             key = "controller" if name == "CTRL_TYPE" else "model"
-            payload = {"controller": tick.settings.controller, key: choices[int(value)]}
-            ok, body = self.handle("controller", json.dumps(payload).encode())
-            return ok, "" if ok else body
+            return "controller", json.dumps({"controller": tick.settings.controller, key: choices[int(value)]}).encode()
         st = tick.settings
         try:
             if name == "RHC_HORIZON":
@@ -220,7 +227,5 @@ class CommandHandler:
                 st = dataclasses.replace(st, kf=dataclasses.replace(st.kf, **{field: value}))
             tick.set_settings(st)
         except ValueError as exc:
-            self.counts["rejected"] += 1
-            return False, f"{name}={value:g}: {exc}"
-        self.counts["accepted"] += 1
-        return True, ""
+            raise ValueError(f"{name}={value:g}: {exc}") from None
+        return None

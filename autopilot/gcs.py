@@ -253,8 +253,9 @@ class GcsHandler:
             return [link.available_modes_msg(mav, len(MODES), i + 1, md[3], md[0], md[2], md[1])
                     for i, md in enumerate(MODES) if k in (0, i + 1)]
         if mid == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
-            std = next(md[3] for md in MODES if md[0] == mode_of(tk))
-            return [link.current_mode_msg(mav, std, mode_of(tk), intended_mode(tk))]
+            mode = mode_of(tk)
+            std = next(md[3] for md in MODES if md[0] == mode)
+            return [link.current_mode_msg(mav, std, mode, intended_mode(tk))]
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return [link.sys_status_msg(mav, camera_ok=last is not None and not tk.stale)]
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:

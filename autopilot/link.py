@@ -363,8 +363,7 @@ class Endpoint:
                 raise PortInUse(exc.errno, f"UDP port {bind[1]} on {bind[0]} is in use") from None
             raise
         self.sock.setblocking(False)
-        self.peer = peer
-        self._fixed_peer = peer is not None
+        self.peer = peer  # fixed for the endpoint's life: None hears anyone and answers nobody
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.counters = LinkCounters()
@@ -449,7 +448,7 @@ class Endpoint:
             except OSError:  # ICMP port unreachable from an earlier send: nothing to read
                 continue
             self.counters.received += 1
-            if self._fixed_peer and addr != self.peer:
+            if self.peer is not None and addr != self.peer:
                 self.counters.foreign += 1  # not our peer: dropped unread
                 continue
             try:
@@ -466,8 +465,6 @@ class Endpoint:
                 self.counters.malformed += 1
             if good:
                 self._log(data)
-                for m in good:
-                    m.src_addr = addr
                 out.extend(good)
         return out
 

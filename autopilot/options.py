@@ -10,7 +10,7 @@ import argparse
 import dataclasses
 import math
 
-from .reference import check_reference, reference_circle
+from .reference import reference_circle
 from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
                        kf_for_sensor)
 from .scenario_schema import parse_scenario_file
@@ -185,9 +185,6 @@ def resolve_spec(args) -> ScenarioSpec:
     """
     circle_kw = {k: getattr(args, k) for k in ("rho", "xi", "beta0") if getattr(args, k) is not None}
     if args.scenario in BUILTIN_SCENARIOS:
-        # the circle first: the examples' start follows it (--rho 0.5 is a circle off the floor,
-        # not a start at r = -0.5 m)
-        check_reference(reference_circle(**{"rho": 2.0, "xi": 0.7, **circle_kw}))
         spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
     elif args.scenario.endswith(".toml"):
         spec = parse_scenario_file(args.scenario)

@@ -268,15 +268,21 @@ class ControllerSettings:
 PAPER_RHC = {"angle_cost": "continuous", "update_s": 1.0, "force_continuity": True}
 
 
+def _checked_circle(rho, xi, beta0, params) -> ReferenceCircle:
+    # the circle is checked first: the examples' start follows it, and a circle off the floor
+    # (--rho 0.5) must be refused as such, not as a start at r = -0.5 m
+    return check_reference(reference_circle(rho, xi, beta0, params))
+
+
 def example1(params: VehicleParams = MVWT, rho: float = 2.0, xi: float = 0.7, beta0: float = 0.0) -> Scenario:
     """Example 1 (linear regime): ``Z(0) = (rho + 1, beta_r0, theta_r0, 0, 0, 0)``."""
-    c = reference_circle(rho, xi, beta0, params)
+    c = _checked_circle(rho, xi, beta0, params)
     return Scenario("example1", c, (rho + 1.0, beta0, c.theta0, 0.0, 0.0, 0.0))
 
 
 def example2(params: VehicleParams = MVWT, rho: float = 2.0, xi: float = 0.7, beta0: float = 0.0) -> Scenario:
     """Example 2 (nonlinear regime): ``Z(0) = (rho - 1, beta_r0 - 3 pi/4, theta_r0, 0, 0, 0)``."""
-    c = reference_circle(rho, xi, beta0, params)
+    c = _checked_circle(rho, xi, beta0, params)
     return Scenario("example2", c, (rho - 1.0, beta0 - 3.0 * math.pi / 4.0, c.theta0, 0.0, 0.0, 0.0))
 
 

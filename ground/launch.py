@@ -19,7 +19,7 @@ from pathlib import Path
 
 from . import console_script, last_json
 
-__all__ = ["flight_key", "LaunchError", "Process", "Launcher"]
+__all__ = ["flight_key", "write_private", "LaunchError", "Process", "Launcher"]
 
 
 class LaunchError(RuntimeError):
@@ -130,14 +130,21 @@ class Process:
                 f.close()
 
 
+def write_private(path, text: str) -> Path:
+    """A new file only this user may read (0600, created so: never readable in between); an
+    existing file is an error, not overwritten."""
+    path = Path(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    return path
+
+
 def flight_key(directory) -> Path:
     """A fresh random MAVLink signing key for one flight, in a file only this user may read
     (0600): ``rhc-ground demo`` and ``fleet`` sign the sim links of the stacks they launch with it."""
-    path = Path(directory) / "signing.key"
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(secrets.token_hex(32))  # 64 hex characters: 32 bytes, as --signing-key reads them
-    return path
+    # 64 hex characters: 32 bytes, as --signing-key reads them
+    return write_private(Path(directory) / "signing.key", secrets.token_hex(32))
 
 
 class Launcher:

@@ -41,6 +41,8 @@ from pathlib import Path
 
 from rhcflight.autopilot.bus import default_endpoint
 
+from .launch import write_private
+
 __all__ = ["SecureStack", "write_secure_configs", "ROLES"]
 
 ROLES = ("operator", "viewer", "vehicle")
@@ -111,13 +113,6 @@ def _recorder_acl(zids: list[str]) -> dict:
     }
 
 
-def _write(path: Path, text: str) -> Path:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    return path
-
-
 def write_secure_configs(directory, instances) -> SecureStack:
     """Fresh passwords and the Zenoh configs of a stack of vehicles ``instances`` (module docstring).
 
@@ -128,7 +123,7 @@ def write_secure_configs(directory, instances) -> SecureStack:
     if os.stat(d).st_mode & 0o077:
         raise ValueError(f"{d} is readable by others: the passwords must not be")
     passwords = {r: secrets.token_urlsafe(24) for r in ROLES}
-    users = _write(d / "users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()))
+    users = write_private(d / "users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()))
 
     # a Zenoh id is 1-16 bytes in hex without a leading zero: the top bit set keeps 32 digits
     zids = {i: f"{secrets.randbits(128) | 1 << 127:032x}" for i in instances}
@@ -145,9 +140,9 @@ def write_secure_configs(directory, instances) -> SecureStack:
         return c
 
     ids = list(zids.values())
-    vehicles = {i: _write(d / f"vehicle{i}.json5", json.dumps(
+    vehicles = {i: write_private(d / f"vehicle{i}.json5", json.dumps(
                     config("vehicle", [default_endpoint(i)], _vehicle_acl(ids), True, zids[i]), indent=1))
                 for i in instances}
-    operator = _write(d / "operator.json5", json.dumps(config("operator", [], None, False), indent=1))
-    viewer = _write(d / "viewer.json5", json.dumps(config("viewer", [], _recorder_acl(ids), False), indent=1))
+    operator = write_private(d / "operator.json5", json.dumps(config("operator", [], None, False), indent=1))
+    viewer = write_private(d / "viewer.json5", json.dumps(config("viewer", [], _recorder_acl(ids), False), indent=1))
     return SecureStack(d, vehicles, operator, viewer)

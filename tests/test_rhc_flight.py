@@ -62,6 +62,8 @@ def test_bad_scenario_files_exit_2_naming_the_problem(tmp_path):
         "both.toml": ('[initial]\npreset = "example1"\nz0 = [1, 0, 0, 0, 0, 0]\n', "exactly one of 'preset' and 'z0'"),
         "short.toml": ('[initial]\nz0 = [1, 0, 0]\n', "initial.z0: List should have at least 6 items"),
         "floor.toml": ('[circle]\nrho = -2.0\n', "rho=-2.0 m must be > 0"),
+        # the preset's start follows the circle: refused as the circle, not as a start at r = -0.5 m
+        "obstacle.toml": ('[circle]\nrho = 0.5\n[initial]\npreset = "example2"\n', "rho=0.5 m is off the floor"),
         "tick.toml": ('[controller]\ntick_s = 5.0\n', "tick_s=5.0 s must lie in [0.001, 1] s"),
         "syntax.toml": ('[circle\n', "is not valid TOML"),
         "nan.toml": ('[circle]\nxi = nan\n', "is not finite"),

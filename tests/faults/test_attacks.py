@@ -18,7 +18,7 @@ import pytest
 from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 
-from ..conftest import BIN, collect, last_json, physical
+from ..conftest import BIN, collect, finish_pair, last_json, physical
 
 FLIGHT = ("--scenario", "example1", "--duration", "6")
 
@@ -162,13 +162,7 @@ def test_a_3_s_stall_counts_its_missed_deadlines(procs, new_instance):
     os.kill(ap.pid, signal.SIGSTOP)
     time.sleep(3.0)
     os.kill(ap.pid, signal.SIGCONT)
-    rc, out, err = procs.finish(sitl)
-    assert rc == 0, err
-    plant = last_json(out)
-    ap.send_signal(signal.SIGTERM)
-    rc, out, err = procs.finish(ap)
-    assert rc == 0, err
-    track = last_json(out)
+    plant, track = finish_pair(procs, ap, sitl)
     assert 120 <= track["deadline_misses"] <= 160, track["deadline_misses"]  # 3 s at 50 Hz: ~150
     assert len(plant["failsafes"]) == 1  # the SITL switched the fans off meanwhile, and on again
 

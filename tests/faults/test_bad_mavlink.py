@@ -3,7 +3,6 @@
 import math
 import os
 import random
-import signal
 import socket
 import time
 
@@ -11,7 +10,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from rhcflight.autopilot.link import gcs_port, sim_port
-from ..conftest import last_json  # noqa: E402
+from ..conftest import finish_pair, last_json  # noqa: E402
 
 N_PER_PORT = 10_000
 
@@ -78,13 +77,7 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
     finally:
         inj.close()
         gcs.close()
-    rc, out, err = procs.finish(sitl, timeout=120)
-    assert rc == 0, err
-    plant = last_json(out)
-    ap.send_signal(signal.SIGTERM)
-    rc_a, out_a, err_a = procs.finish(ap)
-    assert rc_a == 0, err_a
-    track = last_json(out_a)
+    plant, track = finish_pair(procs, ap, sitl, timeout=120)
     # the flight went on as if nothing happened
     assert plant["ticks"] == 700 and plant["failsafes"] == []
     assert plant["radius_violation_m"] == 0.0
