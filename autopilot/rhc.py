@@ -256,6 +256,7 @@ class RecedingHorizonController:
     def _set_circle(self, circle: ReferenceCircle) -> None:
         if circle.params != self.params:
             raise ValueError("a new reference must be for the same vehicle parameters")
+        self._e_prev = None  # a new path: the continuous error starts again from its wrapped value
         self._rate_dir = np.array([0.0, circle.xi, circle.xi, 0.0, 0.0, 0.0])
         self._node_offsets = np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
@@ -430,17 +431,19 @@ class RecedingHorizonController:
         if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
             # A NaN never reaches the solver: fly the fallback instead.
             return self._fallback(t, None, "non-finite state")
+        # Every tick, the held ones too: the continuous error is unwrapped against the last one,
+        # and between updates the angles move by more than pi (Example 2's heading turns ~3 rad
+        # in its first second; unwrapped once a second, the error fell on the wrong turn).
+        e0 = self._initial_error(Z, t)
         held = self._held(t)
         if held is not None:
             return held
         if self._clock:
             self._t_phase = self._clock()
             self.phase_s = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
-        e0 = self._initial_error(Z, t)
         Zr0 = (Z - e0) + self._node_offsets
         Zbar, Ubar = self._nominal(t, Z, Zr0)
-        # Force continuity: the new plan starts with the force applied when the update comes.
-        u_fixed = self._u_prev if (self.settings.force_continuity and self._u_prev is not None) else None
+        u_fixed = self._continuity_force(e0) if self.settings.force_continuity else None
         ltv = self.settings.model == "ltv"
         if ltv and self.settings.update_s is not None:
             planned = self._converge(Z, e0, Zr0, Ubar, u_fixed)
@@ -459,6 +462,28 @@ class RecedingHorizonController:
         self._u_prev = forces
         return ControlOutput(forces=forces, mode="rhc", qp_status="solved", slack=slack,
                              plan=Zbar, plan_forces=Ubar)
+
+    def _continuity_force(self, e0: np.ndarray) -> np.ndarray:
+        """The force a new plan must start with (``force_continuity``): the one applied when the
+        update comes; before anything was flown, the saturated discrete LQR force, as the paper
+        sets "the initial force values in the first optimization to be approximately equal to the
+        initial values of the LQR forces"."""
+        if self._u_prev is not None:
+            return self._u_prev
+        return np.clip(self._Ur + self.K_d @ e0, 0.0, self.params.f_max)
+
+    def _lqr_forces(self, Z: np.ndarray, Zr: np.ndarray) -> np.ndarray:
+        """The saturated discrete LQR closed loop flown over the horizon from ``Z`` (a start for
+        :meth:`_converge`): its forces, shape ``(N, 2)``. Sequential, but only on a cold start."""
+        U = np.empty((self.N, 2))
+        z = Z
+        for k in range(self.N):
+            d = z - Zr[k]
+            if self.settings.angle_cost == "wrapped":
+                d[1:3] = wrap_angle(d[1:3])
+            U[k] = np.clip(self._Ur + self.K_d @ d, 0.0, self.params.f_max)
+            z = rk4_rollout(z, U[k:k + 1], self.h, self.params, self._r_floor, self._bias)[1]
+        return U
 
     def _lap(self, phase: str) -> None:
         if self._clock:
@@ -518,10 +543,17 @@ class RecedingHorizonController:
         line search (the best of steps 1, 1/2, 1/4, 1/8, batched in one rollout) on the objective
         evaluated on the rollout, and the iterations stop once no step lowers it or the forces
         move by less than ``sqp_tol``. Full steps alone diverge from far-off starts such as
-        Example 2. The problem is not convex: it is solved from two starts, the previous plan
-        shifted and the trim forces held, and the better local optimum is kept.
+        Example 2. The problem is not convex: it is solved from two starts and the better local
+        optimum is kept. Warm, the starts are the previous plan shifted and the trim forces held;
+        cold, the trim held and the saturated LQR closed loop (the paper seeds its first
+        optimization with the LQR's forces). From Example 2's start the trim's local optimum turns
+        the heading the long way round (+3 rad, the short way is -3): with continuous angle errors
+        that leaves the heading a turn off the reference's, and the flight never converges.
         """
-        starts = [Ubar] if self._plan_U is None else [Ubar, np.tile(self._Ur, (self.N, 1))]
+        if self._plan_U is None:
+            starts = [Ubar, self._lqr_forces(Z, Zr0)]
+        else:
+            starts = [Ubar, np.tile(self._Ur, (self.N, 1))]
         best = None
         for U0 in starts:
             planned = self._descend(Z, e0, Zr0, U0, u_fixed)

@@ -8,7 +8,7 @@ import scipy.signal
 
 from rhcflight.autopilot.reference import linearize_polar, reference_circle
 from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
-from rhcflight.autopilot.scenario import ControllerSettings, ScenarioSpec, example1, example2
+from rhcflight.autopilot.scenario import PAPER_RHC, ControllerSettings, ScenarioSpec, example1, example2
 from rhcflight.autopilot.synthesis import lqr
 from rhcflight.ground.harness import fly, run_spec
 
@@ -147,16 +147,18 @@ def test_cost_from_a_gain_by_inverse_optimality():
     assert np.linalg.norm(log.Z[-1] - CIRCLE.state(log.t[-1])) < 0.1
 
 
-def test_clockwise_mirror_of_example2_costs_the_same():
+@pytest.mark.parametrize("scheme", [{}, PAPER_RHC], ids=["default", "paper"])
+def test_clockwise_mirror_of_example2_costs_the_same(scheme):
     """The mirror image (xi < 0, beta mirrored) is the same flight: same cost, same convergence."""
     import math
 
     from rhcflight.autopilot.scenario import Scenario
 
-    a, _, _ = run_spec(ScenarioSpec(example2()))
+    st = ControllerSettings(**scheme)
+    a, _, _ = run_spec(ScenarioSpec(example2(), settings=st))
     c = reference_circle(2.0, -0.7)
     mirror = Scenario("mirror", c, (1.0, 3.0 * math.pi / 4.0, c.theta0, 0.0, 0.0, 0.0))
-    b, _, _ = run_spec(ScenarioSpec(mirror))
+    b, _, _ = run_spec(ScenarioSpec(mirror, settings=st))
     assert abs(a["cost"] - b["cost"]) <= 1e-6 * a["cost"]
     assert a["converged_s"] == b["converged_s"]
 
@@ -186,6 +188,20 @@ def test_continuous_angle_error_is_unwrapped_across_ticks():
     assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.0)
     Z[1] -= 0.3  # past -pi: wrapped would be +2.98, the flight's own error is -3.3
     assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.3)
+
+
+def test_continuous_angle_error_is_tracked_through_held_ticks():
+    """With a plan every second, the ticks in between fly the held plan, yet each still unwraps
+    the continuous error: at the update the heading error is the flight's own -3.5 rad, not the
+    +2.78 rad that unwrapping against the previous update's error (0) would give."""
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous", update_s=1.0))
+    for k in range(51):  # the heading falls behind by 0.07 rad a tick: 3.5 rad at t = 1 s
+        t = 0.02 * k
+        Z = CIRCLE.state(t)
+        Z[2] -= 0.07 * k
+        out = ctl.step(t, Z)
+        assert (out.qp_status == "plan held") == (0 < k < 50)
+    assert ctl._e_prev[2] == pytest.approx(-3.5)
 
 
 def test_lti_branch_offsets_keep_the_model_periodic():

@@ -108,18 +108,22 @@ def test_trace_has_one_row_per_tick(tmp_path):
 
 def test_paper_scheme_from_the_command_line_and_a_file(tmp_path):
     """--paper = continuous angle errors + a plan every 1 s + force continuity, in rhc-sim and in a
-    scenario file; the forces change only at plan steps and never jump at an update."""
+    scenario file: Example 2 rides the inner boundary (the paper's Fig. 10) and tracks after
+    roughly 15 s; the forces change only at plan steps and never jump at an update."""
     f = tmp_path / "trace.csv"
-    s = summary_of(run_script("rhc-sim", "--scenario", "example2", "--paper", "--duration", "8",
-                              "--trace", str(f), "--json"))
+    s = summary_of(run_script("rhc-sim", "--scenario", "example2", "--paper", "--trace", str(f), "--json"))
     assert s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] <= 1e-6 and s["qp_failures"] == 0
-    F = np.loadtxt(f, delimiter=",", skiprows=1)[:, 6:8]
+    assert s["converged_s"] is not None and s["converged_s"] <= 14.6
+    rows = np.loadtxt(f, delimiter=",", skiprows=1)
+    t, r = rows[:, 0], rows[:, 4]
+    assert 0.02 * np.count_nonzero((t < 10.0) & (r < 0.85)) >= 2.5  # on the lower boundary
+    F = rows[:, 6:8]
     jumps = np.abs(np.diff(F, axis=0)).max(axis=1)
     assert jumps[np.arange(49, len(jumps), 50)].max() <= 1e-6  # into ticks 50, 100, ...: the updates
     changed = np.nonzero(jumps > 1e-6)[0] + 1
     assert np.all(changed % 5 == 0)
     toml = tmp_path / "paper.toml"
-    toml.write_text('duration_s = 8.0\n[controller]\npaper = true\n')
+    toml.write_text('[controller]\npaper = true\n')
     s_file = summary_of(run_script("rhc-sim", "--scenario", str(toml), "--json"))
     assert s_file["cost"] == s["cost"]
     toml.write_text('duration_s = 8.0\n[controller]\nforce_continuity = true\n')
