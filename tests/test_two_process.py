@@ -44,6 +44,18 @@ def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_pa
     assert dump.stdout.count("ODOMETRY") >= 1500
 
 
+def test_lockstep_paper_scheme_matches_rhc_sim(procs, sim, new_instance):
+    """--paper in the autopilot: plans held between updates across MAVLink ticks, the same flight."""
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--paper", "--instance", vid,
+                     "--duration", "30", "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", vid, "--json")
+    plant, track = collect(procs, ap, sitl)
+    ref = sim("--scenario", "example2", "--paper")
+    assert abs(track["cost"] - ref["cost"]) <= 1e-4
+    assert track["converged_s"] == ref["converged_s"] and abs(plant["r_min"] - ref["r_min"]) <= 1e-4
+
+
 def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs, new_instance):
     a1, s1 = fly_pair(procs, new_instance(), "--duration", "8", scenario=("--scenario", "example1"))
     a2, s2 = fly_pair(procs, new_instance(), "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))
