@@ -23,9 +23,12 @@ Prediction models (see :mod:`rhcflight.autopilot.prediction`):
 The OSQP problem is built once with a fixed sparsity pattern (every block entry stored, zeros
 too) and only its values and bounds change per tick, warm-started from the shifted plan.
 
-When OSQP does not solve (status, iteration cap, its time limit) or the state is not finite, the
-controller falls back to the previous plan shifted, then, once that is used up, to the saturated
-discrete LQR law; every fallback tick is flagged (``qp_failed``).
+OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
+finish are condensed onto the forces and solved exactly by DAQP's active-set method
+(:mod:`rhcflight.autopilot.condensed`), which bounds every tick's time by an iteration count, so
+lockstep runs stay deterministic. When neither solves (or OSQP hits its time limit, or the state
+is not finite), the controller falls back to the previous plan shifted, then, once that is used
+up, to the saturated discrete LQR law; every fallback tick is flagged (``qp_failed``).
 
 References
 ----------
@@ -51,6 +54,9 @@ from .synthesis import dlqr
 __all__ = ["RhcTuning", "RecedingHorizonController"]
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
+#: OSQP statuses the hard solver takes over from: the iteration cap and inaccurate answers (a time
+#: limit is the controller's budget, not OSQP's difficulty: that tick falls back at once).
+_HARD = frozenset(int(s) for s in (osqp.SolverStatus.OSQP_MAX_ITER_REACHED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -73,7 +79,14 @@ class RhcTuning:
     radius_margin : float
         Tightening of the floor constraint, m: the plan is checked only at its nodes, the
         plant between them.
-    eps_abs, eps_rel, max_iter : OSQP tolerances and iteration cap.
+    eps_abs, eps_rel : OSQP tolerances.
+    max_iter : int
+        OSQP's iteration cap. A typical tick takes ~10 iterations; the few that need hundreds
+        (30-90 ms at 4000) are handed to ``hard_solver`` instead, which bounds the tick's time
+        deterministically (an iteration count, not a clock).
+    hard_solver : {"daqp", None}
+        What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
+        (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
     check_termination : int
         OSQP checks its termination criteria every this many iterations.
     scaling : int
@@ -97,7 +110,8 @@ class RhcTuning:
     radius_margin: float = 0.005
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
-    max_iter: int = 4000
+    max_iter: int = 60
+    hard_solver: str | None = "daqp"
     check_termination: int = 10
     scaling: int = 1
     cold_iterations: int = 5
@@ -108,6 +122,8 @@ class RhcTuning:
     def __post_init__(self):
         if self.kernels not in ("compiled", "numpy"):
             raise ValueError(f"kernels={self.kernels!r} must be 'compiled' or 'numpy'")
+        if self.hard_solver not in ("daqp", None):
+            raise ValueError(f"hard_solver={self.hard_solver!r} must be 'daqp' or None")
 
 
 class RecedingHorizonController:
@@ -158,6 +174,7 @@ class RecedingHorizonController:
         self._build_pattern()
         self._set_circle(circle)
         self._setup_solver()
+        self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
 
     # ------------------------------------------------------------------ set-up (once)
     def _build_pattern(self) -> None:
@@ -261,6 +278,12 @@ class RecedingHorizonController:
         self._node_offsets = np.outer(self.h * np.arange(self.N + 1), self._rate_dir)
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
         self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
+        if self.tuning.hard_solver == "daqp":
+            # built here, not at the first hard tick (its import alone took 57 ms of a sweep's tick)
+            from .condensed import CondensedQp
+
+            self._condensed = CondensedQp(self.Qd, self.Rd, self.P_T, self.tuning.slack_weight,
+                                          self.tuning.slack_quadratic, self.N)
         p, N, tn = self.params, self.N, self.tuning
         # bounds that change only with the circle
         self._l = np.zeros(self._m)
@@ -506,7 +529,12 @@ class RecedingHorizonController:
         self._lap("solve")
         info, x = ext.info, ext.solution.x
         if info.status_val != _SOLVED or not np.all(np.isfinite(x)):
-            return info.status
+            hard = self.tuning.hard_solver and info.status_val in _HARD
+            x = self._solve_hard(e0, lin) if hard else None
+            self._lap("solve")
+            if x is None:
+                return info.status
+            self.hard_ticks += 1
         d = x[: self._nx].reshape(self.N + 1, 6)
         v = x[self._nx: self._nx + self._nu].reshape(self.N, 2)
         Zplan = Zr + d
@@ -516,6 +544,29 @@ class RecedingHorizonController:
         if u_fixed is not None:
             Uplan[0] = u_fixed  # exact, not to the solver's tolerance
         return Zplan, Uplan, float(max(0.0, x[self._nx + self._nu:].max()))
+
+    def _solve_hard(self, e0, lin):
+        """The QP just put into OSQP, condensed and solved by DAQP: OSQP's ``x`` layout, or None."""
+        from .condensed import condense
+
+        N = self.N
+        Ad, Bd, c = lin
+        if Ad is None:  # LTI: one model for every node
+            Ad, Bd = np.broadcast_to(self.Ad_lti, (N, 6, 6)), np.broadcast_to(self.Bd_lti, (N, 6, 2))
+        if c is None:
+            c = np.zeros((N, 6))
+        G, h = condense(Ad, Bd, c, e0)
+        l, u = self._l, self._u
+        f = slice(self._row_force, self._row_force + 2 * N)
+        rate = None
+        if self._rate is not None:
+            r = self._row_rate
+            rate = (l[r:r + 2], u[r:r + 2], u[r + 2])
+        vs = self._condensed.solve(G, h, l[f], u[f], l[self._row_rlo], u[self._row_rhi], rate)
+        if vs is None:
+            return None
+        v, s = vs
+        return np.concatenate([e0, (G.reshape(6 * N, 2 * N) @ v + h.ravel()), v, s])
 
     def _plan_cost(self, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
         """The QP's objective evaluated on nonlinear rollouts ``Zs (..., N+1, 6)``, ``Us (..., N, 2)``."""

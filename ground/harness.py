@@ -37,7 +37,7 @@ class FlightLog:
     X: np.ndarray  # (k, 6) true Cartesian state at each tick
     forces_raw: np.ndarray  # (k, 2) controller command, N
     forces_applied: np.ndarray  # (k, 2) what the fans were told (clipped, lagged), N
-    compute_s: np.ndarray  # (k,) controller time per tick, s
+    compute_s: np.ndarray  # (k,) controller time per tick, s (wall clock)
     X_steps: np.ndarray  # (n, 6) true Cartesian state at every integration step, initial included
     circles: list = field(repr=False, default_factory=list)  # the circle tracked at each tick (the target)
     qp_failures: int = 0
@@ -45,6 +45,7 @@ class FlightLog:
     Z_true: np.ndarray | None = None  # (k, 6) true polar state at each tick
     bias: np.ndarray | None = None  # (k, 3) the estimator's disturbance (polar accelerations), if any
     Z_meas: np.ndarray | None = None  # (k, 6) the measured polar state (= Z without an estimator)
+    compute_cpu_s: np.ndarray | None = None  # (k,) controller time per tick in its thread's CPU time (no preemption), s
 
 
 def fly(
@@ -90,6 +91,7 @@ def fly(
     raw = np.empty((n_ticks, 2))
     applied = np.empty((n_ticks, 2))
     compute = np.empty(n_ticks)
+    compute_cpu = np.empty(n_ticks)
     X_steps = np.empty((n_ticks * n_sub + 1, 6))
     X_steps[0] = sim.plant.X
     estimating = hasattr(ctrl, "bias")
@@ -107,9 +109,12 @@ def fly(
         beta_true = Z_true[k, 1]
         Zm = Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
         beta = Zm[1]
-        c0 = time.perf_counter()
+        c0, cpu0 = time.perf_counter(), time.thread_time()
         out = ctrl.step(t[k], Zm)
         compute[k] = time.perf_counter() - c0
+        # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
+        # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
+        compute_cpu[k] = time.thread_time() - cpu0
         Z[k] = ctrl.estimate if estimating else Zm
         circles.append(ctrl.reference)
         if estimating:
@@ -120,7 +125,8 @@ def fly(
         X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
     wall = time.perf_counter() - wall0
     return FlightLog(
-        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, X_steps=X_steps, circles=circles,
+        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, compute_cpu_s=compute_cpu,
+        X_steps=X_steps, circles=circles,
         qp_failures=qp_failures, wall_s=wall, Z_true=Z_true, bias=bias, Z_meas=Z_meas,
     )
 

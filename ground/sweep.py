@@ -59,9 +59,11 @@ def _fly_one(job):
 
     index, spec = job
     summary, log, _ = run_spec(spec)
-    # the controller's time per tick, ms: the first (cold-start) tick apart from the others
-    c = np.asarray(log.compute_s) * 1e3
-    return index, summary, (float(c[0]), float(c[1:].max()) if len(c) > 1 else 0.0)
+    # the controller's time per tick, ms: the first (cold-start) tick apart from the others; wall
+    # clock and CPU time (the workers share the cores with each other and the OS)
+    c, cpu = np.asarray(log.compute_s) * 1e3, np.asarray(log.compute_cpu_s) * 1e3
+    rest = (float(c[1:].max()), float(cpu[1:].max())) if len(c) > 1 else (0.0, 0.0)
+    return index, summary, (float(c[0]), *rest)
 
 
 def _why(s: dict) -> str:
@@ -137,6 +139,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "compute_ms": {"p50_median": float(np.median([s["compute_ms"]["p50"] for s in results])),
                        "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
                        "max": max(t[1] for t in ticks), "max_flight": int(np.argmax([t[1] for t in ticks])),
+                       "cpu_max": max(t[2] for t in ticks), "cpu_max_flight": int(np.argmax([t[2] for t in ticks])),
                        "cold_max": max(t[0] for t in ticks)},
         "failures": failures,
     }
@@ -152,7 +155,8 @@ def sweep_report_text(r: dict) -> str:
         f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}",
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
         f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
-        f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}); "
+        f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}), "
+        f"max in CPU time {r['compute_ms']['cpu_max']:.2f} (#{r['compute_ms']['cpu_max_flight']}); "
         f"the cold first tick up to {r['compute_ms']['cold_max']:.2f}",
     ]
     if r["failures"]:

@@ -89,9 +89,10 @@ def test_force_rate_limit_is_kept():
 
 
 def test_forced_solver_failure_takes_the_fallback_path():
-    """Iteration cap of 1 after a good start: previous plan shifted while it lasts, then LQR."""
+    """Iteration cap of 1 after a good start, no hard solver: previous plan shifted while it
+    lasts, then LQR."""
     st = ControllerSettings()
-    ctl = RecedingHorizonController(CIRCLE, st)
+    ctl = RecedingHorizonController(CIRCLE, st, RhcTuning(hard_solver=None, max_iter=4000))
     Z = np.array(example1().z0)
     first = ctl.step(0.0, Z)
     assert first.mode == "rhc"
@@ -103,6 +104,28 @@ def test_forced_solver_failure_takes_the_fallback_path():
     # the plan lasts N * dt_pred = 3 s; then the saturated discrete LQR law
     assert modes[148].mode == "fallback_plan" and modes[149].mode == "fallback_lqr"
     assert all(0.0 <= o.forces.min() and o.forces.max() <= 5.0 for o in modes)
+
+
+@pytest.mark.parametrize("rate", [None, 20.0])
+def test_hard_solver_finishes_what_osqp_does_not(rate):
+    """OSQP capped at 1 iteration: every tick goes to DAQP's condensed QP, which gives the plan
+    an uncapped OSQP gives (to OSQP's tolerance), flagged as no failure; with and without the
+    force-rate limit (rows of the condensed QP of their own)."""
+    sc = example2()
+    st = ControllerSettings(estimator="none", force_rate_limit=rate)
+    ref = RecedingHorizonController(sc.circle, st)
+    capped = RecedingHorizonController(sc.circle, st)
+    Z = np.array(sc.z0)
+    a, b = ref.step(0.0, Z), capped.step(0.0, Z)
+    capped.set_solver_limits(max_iter=1)
+    ref.set_solver_limits(max_iter=100_000)
+    before = capped.hard_ticks
+    for k in range(1, 40):
+        Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]  # one tick along the plan (0.02 s of a 0.1 s step)
+        a, b = ref.step(0.02 * k, Z), capped.step(0.02 * k, Z)
+        assert b.qp_status == "solved" and not b.qp_failed
+        np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
+    assert capped.hard_ticks - before == 39
 
 
 def test_time_budget_overrun_takes_the_fallback_path():

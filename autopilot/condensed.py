@@ -1,0 +1,133 @@
+"""The RHC's QP condensed onto the forces and slacks, for an active-set solve of the hard ticks.
+
+OSQP (ADMM) solves the sparse QP of :mod:`rhcflight.autopilot.rhc` in ~10 iterations on a typical
+tick, but a few ticks of a hard flight (a floor constraint coming active while the plan turns)
+take hundreds to thousands of iterations: 30-90 ms. An active-set method on the condensed QP
+(the states eliminated through the prediction model) solves those exactly in a bounded handful
+of active-set changes, so the RHC caps OSQP's iterations and hands the ticks it does not finish
+to DAQP.
+
+Notes
+-----
+With ``d_0 = e``, ``d_{k+1} = A_k d_k + B_k v_k + c_k`` the predicted errors are affine in the
+force errors, ``d_{1..N} = G v + h`` (``h`` the free response of ``e`` and the defects ``c``).
+The sparse QP's objective ``1/2 x'Px + q'x`` becomes
+
+.. math::
+    \\tfrac12 v'(G'\\bar P G + \\bar R)v + h'\\bar P G v + \\tfrac12 \\epsilon s's + w 1's
+
+with ``Pbar = blockdiag(Q_d, ..., Q_d, P_T)`` over ``d_1 .. d_N`` and ``Rbar = blockdiag(R_d)``;
+its floor rows ``r_lo <= rho + d_k[0] + s_k`` and ``rho + d_k[0] - s_k <= r_hi`` become rows
+of ``G[:, 0]``, and the fan limits, the fixed first force and ``s >= 0`` stay simple bounds.
+The same minimizer as the sparse QP (tested to solver tolerance).
+
+References
+----------
+D. Arnstrom, A. Bemporad, D. Axehill, "A dual active-set solver for embedded quadratic
+programming using recursive LDL' updates", IEEE TAC 67(8), 2022 (DAQP). J. M. Maciejowski,
+"Predictive Control with Constraints", 2002, section 3.2 (condensing).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["condense", "CondensedQp"]
+
+_INF = 1e30  # DAQP's infinity
+
+
+def condense(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, e0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, h)`` with ``d_{1..N} = G v + h``: ``G`` shape ``(N, 6, N, 2)``, ``h`` shape ``(N, 6)``.
+
+    Block ``G[k, :, j]`` is ``A_k ... A_{j+1} B_j`` for ``j <= k`` (zero above the diagonal).
+    """
+    N = Ad.shape[0]
+    G = np.zeros((N, 6, 2 * N))
+    h = np.empty((N, 6))
+    prev = e0
+    for k in range(N):
+        h[k] = Ad[k] @ prev + c[k]
+        prev = h[k]
+        if k:
+            np.matmul(Ad[k], G[k - 1], out=G[k])  # the columns of v_k and later are zero
+        G[k, :, 2 * k: 2 * k + 2] = Bd[k]
+    G = G.reshape(N, 6, N, 2)
+    return G, h
+
+
+class CondensedQp:
+    """The condensed QP of one RHC tick, solved by DAQP (``solve`` returns ``(v, s)`` or None).
+
+    Parameters
+    ----------
+    Qd, Rd, P_T : arrays
+        The sparse QP's weights (``Qd`` diagonal).
+    slack_weight, slack_quadratic : float
+        ``w`` and ``epsilon`` of the slack's penalty.
+    """
+
+    def __init__(self, Qd, Rd, P_T, slack_weight: float, slack_quadratic: float, N: int):
+        import daqp  # imported by the first controller that may need it (not at a hard tick: ~50 ms)
+
+        self._daqp = daqp
+        self.N = N
+        self._qd = np.diag(Qd).copy()
+        self._P_T = np.asarray(P_T, dtype=float)
+        self._Rbar = np.kron(np.eye(N), Rd)
+        self._w, self._eps = float(slack_weight), float(slack_quadratic)
+
+    def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
+        """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
+
+        Parameters
+        ----------
+        G, h : from :func:`condense`
+        v_lo, v_hi : arrays (2N,)
+            Bounds on the force errors (equal where a force is fixed).
+        r_lo, r_hi : float
+            The floor on ``d_k[0]`` (the radius minus ``rho``), softened by ``s_k``.
+        rate : tuple (lo, hi, d) or None
+            ``lo <= v_0 <= hi`` and ``|v_{k+1} - v_k| <= d`` (the force-rate limit).
+
+        Notes
+        -----
+        DAQP starts cold, from the unconstrained minimizer: on the sweep's hardest flight (#132) it
+        then takes 34-42 active-set changes on every hard tick (0.4-0.7 ms), where a primal warm
+        start from the nominal plan took 4 on most but 180 (4.6 ms) on the worst. A bounded worst
+        case is the point of this solver.
+        """
+        N = self.N
+        nv = 2 * N
+        Gm = G.reshape(6 * N, nv)
+        W = Gm * np.tile(self._qd, N)[:, None]  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
+        W[-6:] = self._P_T @ Gm[-6:]  # P_T on d_N
+        H = np.zeros((nv + N, nv + N))
+        H[:nv, :nv] = Gm.T @ W + self._Rbar
+        H[nv:, nv:] = np.eye(N) * self._eps
+        f = np.concatenate([W.T @ h.ravel(), np.full(N, self._w)])
+        Gr = G[:, 0, :, :].reshape(N, nv)  # radius rows
+        hr = h[:, 0]
+        eye = np.eye(N)
+        rows = [np.hstack([Gr, eye]), np.hstack([Gr, -eye])]
+        lo = [r_lo - hr, np.full(N, -_INF)]
+        hi = [np.full(N, _INF), r_hi - hr]
+        if rate is not None:
+            r_first_lo, r_first_hi, d = rate
+            D = np.zeros((nv, nv + N))
+            D[0, 0] = D[1, 1] = 1.0
+            k = np.arange(2, nv)
+            D[k, k] = 1.0
+            D[k, k - 2] = -1.0
+            rows.append(D)
+            lo.append(np.concatenate([r_first_lo, np.full(nv - 2, -d)]))
+            hi.append(np.concatenate([r_first_hi, np.full(nv - 2, d)]))
+        A = np.vstack(rows)
+        bupper = np.concatenate([v_hi, np.full(N, _INF), *hi])
+        blower = np.concatenate([v_lo, np.zeros(N), *lo])
+        sense = np.zeros(len(bupper), dtype=np.int32)
+        sense[: nv][v_lo == v_hi] = 5  # a fixed force: an equality
+        x, _, exitflag, _ = self._daqp.solve(H, f, A, bupper, blower, sense)
+        if exitflag != 1 or not np.all(np.isfinite(x)):
+            return None
+        return x[:nv], x[nv:]
