@@ -21,6 +21,7 @@ tracking and controller part of the flight summary as the last line of stdout.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -336,6 +337,11 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    # Everything built so far (modules, solver, sessions) frozen out of the garbage collector's
+    # reach: its full collections would otherwise traverse it inside a tick (45-50 ms measured in
+    # a long-lived process; rhcflight.ground.harness does the same before a flight).
+    gc.collect()
+    gc.freeze()
     st = cfg.flight.settings
     proc.say(f"autopilot up: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else "")
              + (" real time" if cfg.flight.realtime else " lockstep") + (", armed" if proc.tick.armed else ", disarmed"))

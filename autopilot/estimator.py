@@ -81,12 +81,25 @@ class DisturbanceKF:
     est : EstimatorSettings
     max_step_s : float
         Longest RK4 step of a prediction, s (a longer interval is split).
+    compiled : bool
+        The covariance step and the update through :mod:`rhcflight.autopilot.kernels` (numba;
+        default), or the numpy reference (:meth:`_step`, the update's ``solve``): the same numbers
+        to rounding (``tests/test_kernels.py``), 3.5 us instead of 51 for a step.
     """
 
     N = 11
 
-    def __init__(self, params: VehicleParams, est: EstimatorSettings, max_step_s: float = 0.02):
+    def __init__(self, params: VehicleParams, est: EstimatorSettings, max_step_s: float = 0.02,
+                 compiled: bool = True):
         self.p, self.est, self.max_step_s = params, est, max_step_s
+        self._kernels = None
+        if compiled:
+            from . import kernels  # numba: imported only where it is used
+
+            self._kernels = kernels
+            # the first calls load (or compile) the kernels: paid here, not by the first tick
+            x, P = np.r_[1.0, np.zeros(10)], np.eye(11)
+            kernels.kf_fuse(*kernels.kf_step(x, P, (0.0, 0.0), 0.01, params, 0.0, 0.0, 0.0, 1.0), np.zeros(6), np.ones(6))
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
         self.t: float | None = None  # time of the estimate, s
@@ -171,8 +184,12 @@ class DisturbanceKF:
         """``(x, P)`` predicted from the estimate's time to ``t_to`` with the forces applied
         (``P`` None when ``covariance`` is False); the filter itself is not changed."""
         x, P = self.x.copy(), (self.P.copy() if covariance else None)
+        k, e = self._kernels, self.est
         for u, h in forces.segments(self.t, t_to, self.max_step_s):
-            x, P = self._step(x, P, u, h)
+            if k is not None and P is not None:
+                x, P = k.kf_step(x, P, u, h, self.p, e.accel_std, e.bias_rate, e.force_rate, self._theta_scale)
+            else:
+                x, P = self._step(x, P, u, h)
         return x, P
 
     def update(self, t: float, Z, forces: "ForceHistory") -> None:
@@ -181,6 +198,10 @@ class DisturbanceKF:
         innov = np.asarray(Z, dtype=float) - x[:6]
         innov[1] = math.remainder(innov[1], _TWO_PI)  # angle innovations wrapped
         innov[2] = math.remainder(innov[2], _TWO_PI)
+        if self._kernels is not None:
+            self.x, self.P = self._kernels.kf_fuse(x, P, innov, self._meas_var(x[0]))
+            self.t = t
+            return
         S = P[:6, :6] + np.diag(self._meas_var(x[0]))
         K = np.linalg.solve(S, P[:6, :]).T  # P H' S^-1 with H = [I 0] (S symmetric)
         x = x + K @ innov

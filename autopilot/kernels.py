@@ -1,4 +1,4 @@
-"""The RHC's per-tick linearization compiled with numba: the RK4 step of eq. 17 and its Jacobians.
+"""The per-tick numerics compiled with numba: the RHC's RK4 step of eq. 17 and its Jacobians, the estimator's step.
 
 :func:`rk4_linearize` computes exactly what :func:`rhcflight.autopilot.prediction.rk4_step`
 computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
@@ -6,6 +6,11 @@ loops instead of numpy's whole-array operations, whose per-call overhead dominat
 horizon's 30 nodes (N = 30: 180 us in numpy, 17 us compiled; best of 5 x 2000 calls, timeit). The numpy function stays the
 reference: ``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
 "numpy")`` flies the reference path (``make bench`` compares both).
+
+:func:`kf_step` and :func:`kf_fuse` are the disturbance estimator's covariance step and Kalman
+update (:class:`rhcflight.autopilot.estimator.DisturbanceKF`, whose numpy methods stay the
+reference, tested equal): the estimator was 37% of the default tick (``make bench``), its step
+51 us in numpy and 3.5 us compiled, its update 92 us and 19 us (timeit, 2000 calls).
 
 Why numba: the kernel is plain Python loops over floats, it compiles at the first call into an
 on-disk cache (``cache=True``: ``__pycache__`` beside this file), and later processes load it
@@ -20,7 +25,7 @@ from numba import njit
 
 from .vehicle import VehicleParams
 
-__all__ = ["rk4_linearize"]
+__all__ = ["rk4_linearize", "kf_step", "kf_fuse"]
 
 
 @njit(cache=True)
@@ -137,3 +142,126 @@ def rk4_linearize(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarr
     b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
     _rk4_batch(Z, U, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, Zn, Ad, Bd)
     return Zn, Ad, Bd
+
+
+@njit(cache=True)
+def _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f, A, B):
+    """The disturbed eq. 17 of the estimator: the floor-frame force turned into polar accelerations
+    at the stage's own ``beta`` and ``r`` (as ``DisturbanceKF._rk4``)."""
+    cb, sb = np.cos(z[1]), np.sin(z[1])
+    _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b0 + fx * cb + fy * sb, b1 + (fy * cb - fx * sb) / z[0], b2, f, A, B)
+
+
+@njit(cache=True)
+def _kf_step(x, P, u0, u1, h, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, xn, Pn):
+    b0, b1, b2, fx, fy = x[6], x[7], x[8], x[9], x[10]
+    f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    A6, B6 = np.empty((6, 6)), np.empty((6, 2))
+    zs = np.empty(6)
+    z = x[:6]
+    _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f1, A6, B6)
+    for i in range(6):
+        zs[i] = z[i] + 0.5 * h * f1[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, A6, B6)
+    for i in range(6):
+        zs[i] = z[i] + 0.5 * h * f2[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, A6, B6)
+    for i in range(6):
+        zs[i] = z[i] + h * f3[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, A6, B6)
+    w = h / 6.0
+    for i in range(6):
+        xn[i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
+    for i in range(6, 11):
+        xn[i] = x[i]
+    # the covariance: F = I + hA + (hA)^2 / 2 with A the Jacobian at x (DisturbanceKF._step)
+    r = max(z[0], 0.1)
+    cb, sb = np.cos(z[1]), np.sin(z[1])
+    A = np.zeros((11, 11))
+    _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, f4, A6, B6)
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = A6[i, j]
+    A[3, 6] = A[4, 7] = A[5, 8] = 1.0
+    ft = fy * cb - fx * sb
+    A[3, 1] += ft
+    A[4, 1] += -(fx * cb + fy * sb) / r
+    A[4, 0] += -ft / (r * r)
+    A[3, 9], A[3, 10], A[4, 9], A[4, 10] = cb, sb, -sb / r, cb / r
+    F = np.empty((11, 11))
+    for i in range(11):
+        for j in range(11):
+            acc = 0.0
+            for k in range(11):
+                acc += A[i, k] * A[k, j]
+            F[i, j] = (1.0 if i == j else 0.0) + h * A[i, j] + 0.5 * h * h * acc
+    FP = F @ P
+    Pn[:, :] = FP @ F.T
+    q = np.array([0.0, 0.0, 0.0, accel_std, accel_std / r, accel_std * th_scale,
+                  bias_rate, bias_rate / r, bias_rate * th_scale, force_rate, force_rate])
+    for i in range(11):
+        Pn[i, i] += q[i] * q[i] * h
+
+
+@njit(cache=True)
+def _kf_fuse(x, P, innov, meas_var, xn, Pn):
+    """Fuse a measurement of the first 6 states: ``K = P H' S^-1``, ``S = P[:6, :6] + R``,
+    through S's Cholesky factor (S is symmetric positive definite)."""
+    S = P[:6, :6].copy()
+    for i in range(6):
+        S[i, i] += meas_var[i]
+    L = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = np.sqrt(acc) if i == j else acc / L[j, j]
+    # Kt = S^-1 P[:6, :] (11 right-hand sides): forward then back substitution
+    Kt = P[:6, :].copy()
+    n = P.shape[0]
+    for c in range(n):
+        for i in range(6):
+            acc = Kt[i, c]
+            for k in range(i):
+                acc -= L[i, k] * Kt[k, c]
+            Kt[i, c] = acc / L[i, i]
+        for i in range(5, -1, -1):
+            acc = Kt[i, c]
+            for k in range(i + 1, 6):
+                acc -= L[k, i] * Kt[k, c]
+            Kt[i, c] = acc / L[i, i]
+    for i in range(n):
+        acc = x[i]
+        for k in range(6):
+            acc += Kt[k, i] * innov[k]
+        xn[i] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = P[i, j]
+            for k in range(6):
+                acc -= Kt[k, i] * P[k, j]
+            Pn[i, j] = acc
+    for i in range(n):  # kept symmetric against round-off
+        for j in range(i):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            Pn[i, j] = Pn[j, i] = v
+
+
+def kf_step(x, P, u, h: float, p: VehicleParams, accel_std: float, bias_rate: float, force_rate: float,
+            theta_scale: float):
+    """:meth:`rhcflight.autopilot.estimator.DisturbanceKF._step` with the covariance, compiled:
+    ``(x_next, P_next)``."""
+    xn, Pn = np.empty(11), np.empty((11, 11))
+    _kf_step(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float), float(u[0]), float(u[1]),
+             float(h), p.m, p.eta, p.psi, p.J, p.r_J, accel_std, bias_rate, force_rate, theta_scale, xn, Pn)
+    return xn, Pn
+
+
+def kf_fuse(x, P, innov, meas_var):
+    """The Kalman update of :meth:`rhcflight.autopilot.estimator.DisturbanceKF.update`, compiled:
+    ``(x, P)`` after fusing ``innov`` (the wrapped innovation of the 6 measured states)."""
+    xn, Pn = np.empty(11), np.empty((11, 11))
+    _kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
+             np.ascontiguousarray(innov, dtype=float), np.ascontiguousarray(meas_var, dtype=float), xn, Pn)
+    return xn, Pn

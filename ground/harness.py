@@ -11,6 +11,7 @@ state in to command out, with ``time.perf_counter``.
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -100,6 +101,11 @@ def fly(
     beta = beta_true = scenario.z0[1]
     changes = sorted(reference_changes, key=lambda tc: tc[0])
     circles = []
+    # What exists now (modules, solvers, earlier flights' survivors) frozen out of the garbage
+    # collector's reach, so that its full collections do not land inside a tick: a sweep worker's
+    # took 45-50 ms of one tick's CPU time in a later flight.
+    gc.collect()
+    gc.freeze()
     wall0 = time.perf_counter()
     for k in range(n_ticks):
         while changes and changes[0][0] <= t[k] + 1e-9:

@@ -44,3 +44,37 @@ def test_example2_flies_the_same_on_the_compiled_and_the_reference_path():
     assert fast["converged_s"] == ref["converged_s"]
     assert fast["cost"] == pytest.approx(ref["cost"], rel=1e-9)
     assert fast["r_min"] == pytest.approx(ref["r_min"], abs=1e-9)
+
+
+def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
+    """The estimator's covariance step on random states and covariances, and 300 updates of a
+    filter run on both paths, agree to 1e-9."""
+    from rhcflight.autopilot.estimator import DisturbanceKF, ForceHistory
+    from rhcflight.autopilot.kernels import kf_step
+    from rhcflight.autopilot.scenario import EstimatorSettings
+
+    rng = np.random.default_rng(5)
+    est = EstimatorSettings()
+    ref = DisturbanceKF(MVWT, est, compiled=False)
+    got = DisturbanceKF(MVWT, est)
+    for _ in range(100):
+        x = np.concatenate([[rng.uniform(0.3, 3.0)], rng.uniform(-7, 7, 2), rng.normal(0, 1, 3), rng.normal(0, 0.3, 5)])
+        M = rng.normal(0, 1, (11, 11))
+        P = M @ M.T + 0.1 * np.eye(11)
+        u = rng.uniform(0, 5, 2)
+        xa, Pa = ref._step(x, P, u, 0.02)
+        xb, Pb = kf_step(x, P, u, 0.02, MVWT, est.accel_std, est.bias_rate, est.force_rate, ref._theta_scale)
+        np.testing.assert_allclose(xb, xa, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(Pb, Pa, rtol=1e-9, atol=1e-9)
+    z0 = np.array(example2().z0)
+    ref.reset(0.0, z0)
+    got.reset(0.0, z0)
+    forces = ForceHistory()
+    for k in range(1, 301):
+        forces.add(0.02 * (k - 1), rng.uniform(0, 5, 2))
+        Z = z0 + 0.01 * k + rng.normal(0, 0.01, 6)
+        ref.update(0.02 * k, Z, forces)
+        got.update(0.02 * k, Z, forces)
+    np.testing.assert_allclose(got.x, ref.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got.P, ref.P, rtol=1e-9, atol=1e-9)
+    assert np.any(ref.x[6:] != 0.0)  # the filter did move its disturbance estimate
