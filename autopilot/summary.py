@@ -156,8 +156,11 @@ class TrackingStats:
     compute percentiles from a :class:`QuantileSketch`.
     """
 
-    #: Ticks :meth:`add_tick` buffers before it accumulates them in one vectorized chunk.
-    CHUNK = 512
+    #: Ticks :meth:`add_tick` buffers before it accumulates them in one vectorized chunk. Small:
+    #: the chunk's arithmetic runs inside the tick that fills it, and with the estimator every
+    #: tick has a circle of its own (one error and trim each): 512 ticks took 11 ms, a missed
+    #: deadline every 5.12 s at 100 Hz; 32 take 0.8 ms.
+    CHUNK = 32
 
     def __init__(self, Q, R, tick_s: float, f_max: float):
         self.Q, self.R = np.asarray(Q, dtype=float), np.asarray(R, dtype=float)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import signal
 import sys
@@ -235,6 +236,8 @@ def run(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    gc.collect()
+    gc.freeze()  # what exists now out of the collector's reach (as the autopilot's: no full collection inside a tick)
     proc.say(f"sitl up: {'real time x%g' % cfg.speed if cfg.realtime else 'lockstep'}, {cfg.n_ticks} ticks")
     (proc.run_realtime if cfg.realtime else proc.run_lockstep)(stop)
     summary = proc.summary()
