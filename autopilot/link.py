@@ -337,6 +337,53 @@ class LinkCounters:
         return dataclasses.asdict(self)
 
 
+class SpinPolicy:
+    """How long an endpoint busy-waits for its peer before it sleeps in ``select``: adaptive.
+
+    Waking a sleeping process costs ~0.1-0.3 ms on this 2-core VM, a lockstep tick ~1 ms, so
+    spinning pays while the peer answers within the window and has a core of its own. It costs
+    when neither holds: a window that expires unanswered (real time, where the next state is a
+    period away) is halved, and a spin that was preempted (a gap of more than ``PREEMPTED_S``
+    between two looks at the socket: the cores are busy, and the spin takes a core from the peer,
+    which is how a fixed spin fell from 17x to 2.6x real time under two CPU hogs) stops spinning
+    at once. A window that paid grows back by a quarter. After a stop it probes again every
+    ``PROBE_EVERY`` polls with an eighth of the maximum.
+
+    Parameters
+    ----------
+    max_s : float
+        The largest window, s.
+    """
+
+    PREEMPTED_S = 5e-4
+    PROBE_EVERY = 256
+    MIN_S = 5e-5  # below this a window is no window
+
+    def __init__(self, max_s: float):
+        self.max_s = max_s
+        self._w = max_s
+        self._idle = 0  # polls since spinning stopped
+
+    def window(self) -> float:
+        """The spin window for the next poll, s (0: sleep at once)."""
+        if self._w > 0.0:
+            return self._w
+        self._idle += 1
+        if self._idle >= self.PROBE_EVERY:
+            self._idle = 0
+            return self.max_s / 8.0
+        return 0.0
+
+    def record(self, answered: bool, gap_s: float) -> None:
+        """What the last spin bought: the peer ``answered`` within it; the longest gap between looks."""
+        if gap_s > self.PREEMPTED_S:
+            self._w = 0.0
+        elif answered:
+            self._w = min(self.max_s, max(self._w, self.max_s / 8.0) * 1.25)
+        else:
+            self._w = self._w / 2.0 if self._w / 2.0 >= self.MIN_S else 0.0
+
+
 class Endpoint:
     """A MAVLink 2 endpoint over one UDP socket on loopback.
 
@@ -421,21 +468,29 @@ class Endpoint:
         m.expected_length = mavlink.HEADER_LEN_V1 + 2
         m.have_prefix_error = False
 
-    #: Busy-wait this long (s) before sleeping in select: in lockstep the answer usually comes
-    #: within a millisecond, and waking a sleeping process costs more than that on a 2-core box.
+    #: Busy-wait up to this long (s) before sleeping in select (:class:`SpinPolicy` adapts the
+    #: window below it; 0: never spin).
     spin_s = 0.0
+    _spin: "SpinPolicy | None" = None
 
     def poll(self, timeout: float) -> list:
         """Messages received within ``timeout`` s (returns once a datagram arrived and was read)."""
         out = []
         timeout = max(0.0, timeout)
         ready = False
-        if self.spin_s > 0.0 and timeout > 0.0:
-            t0 = time.monotonic()
-            spin_end = t0 + min(self.spin_s, timeout)
-            while not ready and time.monotonic() < spin_end:
+        if self.spin_s > 0.0 and (self._spin is None or self._spin.max_s != self.spin_s):
+            self._spin = SpinPolicy(self.spin_s)
+        window = self._spin.window() if self.spin_s > 0.0 else 0.0
+        if window > 0.0 and timeout > 0.0:
+            t0 = now = time.monotonic()
+            spin_end = t0 + min(window, timeout)
+            gap = 0.0  # the longest stretch between two looks: a preemption when the cores are busy
+            while not ready and now < spin_end:
                 ready = bool(select.select([self.sock], [], [], 0.0)[0])
-            timeout -= time.monotonic() - t0
+                t = time.monotonic()
+                gap, now = max(gap, t - now), t
+            self._spin.record(ready, gap)
+            timeout -= now - t0
         if not ready:
             ready = bool(select.select([self.sock], [], [], max(0.0, timeout))[0])
         if not ready:

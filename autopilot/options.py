@@ -143,8 +143,9 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
                     help="MAVLink 2 signing on the sim link with this 32-byte key (raw or 64 hex characters): "
                          "unsigned or wrongly signed packets are dropped and counted")
     ap.add_argument("--spin", type=finite_float, default=0.0, metavar="S",
-                    help="busy-wait up to S s for the peer before sleeping (faster lockstep when each "
-                         "process has a core of its own; default 0)")
+                    help="busy-wait up to S s for the peer before sleeping, adaptively: only while the peer "
+                         "answers within the window and the spin is not preempted (faster lockstep on idle "
+                         "cores, no collapse on busy ones; default 0: never)")
 
 
 def peak_rss_mb() -> float:

@@ -368,3 +368,29 @@ def test_gcs_orbit_by_command_int_with_the_centre_unset():
                                          1.5, 1.05, 0, 0, 2**31 - 1, 2**31 - 1, 0))
     (ack,) = g.handle([m])
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and tk.circle.rho == 1.5
+
+
+def test_spin_policy_spins_only_while_it_pays():
+    """The busy-wait window: shrinks when the peer does not answer within it (real time), stops at
+    once when the spin was preempted (busy cores: the spin would take the peer's), probes again
+    after PROBE_EVERY polls, and grows back while answers come within it."""
+    from rhcflight.autopilot.link import SpinPolicy
+
+    sp = SpinPolicy(0.004)
+    assert sp.window() == 0.004
+    sp.record(False, 1e-5)
+    assert sp.window() == 0.002
+    for _ in range(10):
+        sp.record(False, 1e-5)
+    assert sp.window() == 0.0  # below MIN_S: no window
+    windows = [sp.window() for _ in range(SpinPolicy.PROBE_EVERY)]
+    # the poll above was the first without a window: the PROBE_EVERY-th probes with max / 8
+    assert [i for i, w in enumerate(windows) if w] == [SpinPolicy.PROBE_EVERY - 2]
+    assert windows[SpinPolicy.PROBE_EVERY - 2] == 0.004 / 8
+    sp.record(True, 1e-5)  # the probe paid
+    assert sp.window() == pytest.approx(0.004 / 8 * 1.25)
+    for _ in range(20):
+        sp.record(True, 1e-5)
+    assert sp.window() == 0.004  # never beyond the maximum
+    sp.record(True, 2e-3)  # answered, but the spin was preempted for 2 ms: the cores are busy
+    assert sp.window() == 0.0
