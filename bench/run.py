@@ -304,7 +304,8 @@ def main(argv=None) -> int:
     c = sw["compute_ms"]
     print(f"\nThe first 50 flights of the mismatched sweep (make sweep flies 200), controller time per tick: p50 "
           f"(median of flights) {c['p50_median']:.3f} ms, p99 (worst flight) {c['p99_max']:.2f} ms, max "
-          f"{c['max']:.2f} ms (#{c['max_flight']}; in CPU time {c['cpu_max']:.2f} ms, #{c['cpu_max_flight']}), "
+          f"{c['max']:.2f} ms (#{c['max_flight']}; in CPU time {c['cpu_max']:.2f} ms, #{c['cpu_max_flight']}; "
+          f"{c['cpu_over_3ms']} warm ticks over 3 ms of CPU), "
           f"cold first tick up to {c['cold_max']:.2f} ms; "
           f"{sw['qp_failures']} QP fallbacks")
     if args.json:

@@ -26,6 +26,8 @@ __all__ = ["sweep_states", "sweep_plants", "run_sweep", "sweep_report_text", "RA
 RADIUS_TOL = 1e-3
 FORCE_TOL = 1e-6
 R_RANGE = (1.2, 2.6)
+#: A warm tick slower than this (CPU time, ms) is counted: issue 15's bound on the sweep's ticks.
+SLOW_TICK_MS = 3.0
 
 
 def sweep_states(n: int, seed: int) -> np.ndarray:
@@ -63,7 +65,7 @@ def _fly_one(job):
     # clock and CPU time (the workers share the cores with each other and the OS)
     c, cpu = np.asarray(log.compute_s) * 1e3, np.asarray(log.compute_cpu_s) * 1e3
     rest = (float(c[1:].max()), float(cpu[1:].max())) if len(c) > 1 else (0.0, 0.0)
-    return index, summary, (float(c[0]), *rest)
+    return index, summary, (float(c[0]), *rest, int(np.count_nonzero(cpu[1:] > SLOW_TICK_MS)))
 
 
 def _why(s: dict) -> str:
@@ -140,6 +142,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
                        "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
                        "max": max(t[1] for t in ticks), "max_flight": int(np.argmax([t[1] for t in ticks])),
                        "cpu_max": max(t[2] for t in ticks), "cpu_max_flight": int(np.argmax([t[2] for t in ticks])),
+                       "cpu_over_3ms": sum(t[3] for t in ticks),
                        "cold_max": max(t[0] for t in ticks)},
         "failures": failures,
     }
@@ -156,7 +159,8 @@ def sweep_report_text(r: dict) -> str:
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
         f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
         f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}), "
-        f"max in CPU time {r['compute_ms']['cpu_max']:.2f} (#{r['compute_ms']['cpu_max_flight']}); "
+        f"max in CPU time {r['compute_ms']['cpu_max']:.2f} (#{r['compute_ms']['cpu_max_flight']}), "
+        f"{r['compute_ms']['cpu_over_3ms']} warm ticks over {SLOW_TICK_MS:g} ms of CPU; "
         f"the cold first tick up to {r['compute_ms']['cold_max']:.2f}",
     ]
     if r["failures"]:

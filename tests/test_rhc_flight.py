@@ -84,7 +84,8 @@ def test_small_sweep_is_reproducible():
     a = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
     b = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
     # everything but the wall-clock compute times is reproducible
-    assert set(a["compute_ms"]) == {"p50_median", "p99_max", "max", "max_flight", "cpu_max", "cpu_max_flight", "cold_max"}
+    assert set(a["compute_ms"]) == {"p50_median", "p99_max", "max", "max_flight", "cpu_max", "cpu_max_flight",
+                                    "cpu_over_3ms", "cold_max"}
     a.pop("compute_ms"), b.pop("compute_ms")
     assert a["flights"] == 4 and a == b
     assert 0.0 <= a["passed"] <= a["kept_constraints"] <= 1.0
