@@ -143,18 +143,13 @@ class ReferenceCircle:
     def state(self, t) -> np.ndarray:
         """Reference polar state(s) at time(s) ``t`` (shape ``(6,)`` or ``(len(t), 6)``)."""
         t = np.asarray(t, dtype=float)
-        one = np.ones_like(t)
-        return np.stack(
-            [
-                self.rho * one,
-                self.xi * t + self.beta0,
-                self.xi * t + self.theta0,
-                0.0 * one,
-                self.xi * one,
-                self.xi * one,
-            ],
-            axis=-1,
-        )
+        Z = np.empty(t.shape + (6,))  # filled column by column (np.stack: ~6 us a call, every tick)
+        Z[..., 0] = self.rho
+        Z[..., 1] = self.xi * t + self.beta0
+        Z[..., 2] = self.xi * t + self.theta0
+        Z[..., 3] = 0.0
+        Z[..., 4] = Z[..., 5] = self.xi
+        return Z
 
     def same_path(self, other: "ReferenceCircle") -> bool:
         """The same circle up to its phase and bias (``rho``, ``xi``, vehicle): the same nominal

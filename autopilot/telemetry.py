@@ -56,19 +56,26 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
     Zr = circle.state(t)
-    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
+    # the states converted in one call and rounded in one pass (built every tick: issue 15's
+    # profile put the sample at 83 us, eight small roundings and three conversions among it)
+    polar = np.stack([Zr, Z if Z_est is None else Z_est])
+    Xr, X_est = polar_to_cartesian(polar)
+    if Z_est is None:
+        X_est = X
+    six = np.round(np.concatenate([np.asarray(X, dtype=float), np.asarray(Z, dtype=float), Zr, Xr, X_est]), 7).tolist()
     dist = np.zeros(3) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
+    small = np.round(np.concatenate([np.asarray(forces, dtype=float), circle.trim_forces, dist]), 6).tolist()
     plan = []
     if out is not None and out.plan is not None:
         plan = np.round(polar_to_cartesian(out.plan)[:, :2], 5).tolist()
     return {
         "t_s": float(t),
-        "X": _r(X),
-        "Z": _r(Z),
-        "Z_ref": _r(Zr),
-        "X_ref": _r(polar_to_cartesian(Zr)),
-        "forces_n": _r(forces, 6),
-        "trim_n": _r(circle.trim_forces, 6),
+        "X": six[0:6],
+        "Z": six[6:12],
+        "Z_ref": six[12:18],
+        "X_ref": six[18:24],
+        "forces_n": small[0:2],
+        "trim_n": small[2:4],
         "circle": {"rho": circle.rho, "xi": circle.xi, "beta0": circle.beta0},
         "compute_ms": round(compute_s * 1e3, 4),
         "mode": out.mode if out is not None else "open_loop",
@@ -79,8 +86,8 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "controller": controller,
         "model": model,
         "link": dict(link or {}),
-        "X_est": _r(X_est),
-        "disturbance_n": _r(dist, 6),
+        "X_est": six[24:30],
+        "disturbance_n": small[4:7],
     }
 
 

@@ -266,9 +266,10 @@ def polar_to_cartesian(Z) -> np.ndarray:
     Z = np.asarray(Z, dtype=float)
     r, b, th, rd, bd, thd = (Z[..., i] for i in range(6))
     cb, sb = np.cos(b), np.sin(b)
-    return np.stack(
-        [r * cb, r * sb, th, rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd], axis=-1
-    )
+    X = np.empty(Z.shape)  # filled column by column: np.stack's generality cost ~6 us a call
+    X[..., 0], X[..., 1], X[..., 2] = r * cb, r * sb, th
+    X[..., 3], X[..., 4], X[..., 5] = rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd
+    return X
 
 
 def cartesian_to_polar(X, beta_near=None) -> np.ndarray:
