@@ -67,23 +67,14 @@ class Plant:
         Initial polar state.
     dt_int : float
         Integration step, s (1 kHz by default).
-    compiled : bool
-        Integrate with :func:`rhcflight.sitl.kernels.rk4_hold` (numba; default) or the
-        interpreted loop below (the reference, tested equal).
     """
 
-    def __init__(self, params: VehicleParams = MVWT, z0=None, dt_int: float = 1e-3, compiled: bool = True):
+    def __init__(self, params: VehicleParams = MVWT, z0=None, dt_int: float = 1e-3):
         if not (math.isfinite(dt_int) and 0.0 < dt_int <= 0.01):
             raise ValueError(f"dt_int={dt_int!r} s must lie in (0, 0.01] s (>= 100 Hz)")
         self.params = params
         self.dt_int = float(dt_int)
         self.X = polar_to_cartesian(np.asarray(z0, dtype=float))
-        self._kernel = None
-        if compiled:
-            from . import kernels  # numba: imported only where it is used
-
-            kernels.warm()
-            self._kernel = kernels.rk4_hold
 
     def substeps(self, duration: float) -> int:
         n = duration / self.dt_int
@@ -112,10 +103,6 @@ class Plant:
         cos, sin = math.cos, math.sin
         x, y, th, xd, yd, thd = (float(v) for v in self.X)
         out = np.empty((n, 6))
-        if self._kernel is not None:
-            self._kernel(self.X, n, h, fsum, fdiff, ax, ay, p.m, p.eta, p.psi, p.J, p.r_J, out)
-            self.X = out[-1].copy()
-            return out
         # Scalar RK4 on floats: ~10x faster than numpy on a 6-vector at 1 kHz. x and y enter
         # the rates only through their derivatives, so the stages need th, xd, yd, thd only.
         for i in range(n):

@@ -19,7 +19,7 @@ IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time",
 CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
                                                  "consensus", "oracle", "tick", "gcs", "estimator", "app")}
 #: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
-SITL_PURE = ("plant", "kernels", "simulator", "sensor")
+SITL_PURE = ("plant", "simulator", "sensor")
 
 
 def _modules() -> dict[str, Path]:

@@ -68,18 +68,3 @@ def test_the_actuator_failsafe_trips_once_after_its_timeout_and_ends_with_contro
     assert fs.check(1.2) and fs.active and not fs.check(1.4)  # tripped once per episode
     assert fs.controls(1.5) and not fs.active and not fs.controls(1.52)  # only the first controls end it
     assert fs.episodes == [{"t_s": 1.2, "after_s": 0.2, "until_s": 1.5}]
-
-
-def test_compiled_plant_integrates_as_the_interpreted_reference():
-    """The compiled RK4 loop (sitl.kernels) against the interpreted one: the same operations in
-    the same order, so the same numbers, with forces, an external force and a torque held."""
-    from rhcflight.autopilot.vehicle import MVWT
-    from rhcflight.sitl.plant import Plant
-
-    z0 = (1.0, -2.3, 2.2, 0.1, 0.2, -0.3)
-    ref, got = Plant(MVWT, z0, compiled=False), Plant(MVWT, z0)
-    rng = np.random.default_rng(1)
-    for _ in range(200):
-        f, d, tq = rng.uniform(0, 5, 2), rng.normal(0, 0.2, 2), rng.normal(0, 0.01)
-        np.testing.assert_allclose(got.advance(f, 0.02, d, tq), ref.advance(f, 0.02, d, tq), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(got.X, ref.X, rtol=1e-12, atol=1e-12)
