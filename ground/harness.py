@@ -106,30 +106,33 @@ def fly(
     # took 45-50 ms of one tick's CPU time in a later flight.
     gc.collect()
     gc.freeze()
-    wall0 = time.perf_counter()
-    for k in range(n_ticks):
-        while changes and changes[0][0] <= t[k] + 1e-9:
-            ctrl.set_reference(changes.pop(0)[1])
-        X[k] = sim.plant.X
-        Z_true[k] = cartesian_to_polar(X[k], beta_near=beta_true)
-        beta_true = Z_true[k, 1]
-        Zm = Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
-        beta = Zm[1]
-        c0, cpu0 = time.perf_counter(), time.thread_time()
-        out = ctrl.step(t[k], Zm)
-        compute[k] = time.perf_counter() - c0
-        # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
-        # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
-        compute_cpu[k] = time.thread_time() - cpu0
-        Z[k] = ctrl.estimate if estimating else Zm
-        circles.append(ctrl.reference)
-        if estimating:
-            bias[k] = ctrl.bias
-        raw[k] = out.forces
-        qp_failures += int(out.qp_failed)
-        applied[k] = sim.step(out.forces, fans_on=True)
-        X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
-    wall = time.perf_counter() - wall0
+    try:
+        wall0 = time.perf_counter()
+        for k in range(n_ticks):
+            while changes and changes[0][0] <= t[k] + 1e-9:
+                ctrl.set_reference(changes.pop(0)[1])
+            X[k] = sim.plant.X
+            Z_true[k] = cartesian_to_polar(X[k], beta_near=beta_true)
+            beta_true = Z_true[k, 1]
+            Zm = Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
+            beta = Zm[1]
+            c0, cpu0 = time.perf_counter(), time.thread_time()
+            out = ctrl.step(t[k], Zm)
+            compute[k] = time.perf_counter() - c0
+            # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
+            # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
+            compute_cpu[k] = time.thread_time() - cpu0
+            Z[k] = ctrl.estimate if estimating else Zm
+            circles.append(ctrl.reference)
+            if estimating:
+                bias[k] = ctrl.bias
+            raw[k] = out.forces
+            qp_failures += int(out.qp_failed)
+            applied[k] = sim.step(out.forces, fans_on=True)
+            X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
+        wall = time.perf_counter() - wall0
+    finally:
+        gc.unfreeze()  # within the collector's reach again after the flight: cycles frozen for good would leak
     return FlightLog(
         t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, compute_cpu_s=compute_cpu,
         X_steps=X_steps, circles=circles,
