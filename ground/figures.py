@@ -53,9 +53,10 @@ def _plt():
 
 
 def state_figure(tr: FlightTrace, path) -> Path:
-    """x, y, theta (mod 2 pi) and both fan forces against time; the reference dashed."""
+    """x, y, theta (mod 2 pi), the radius with the floor, and both fan forces against time; the
+    reference dashed."""
     plt = _plt()
-    fig, axes = plt.subplots(5, 1, figsize=(7, 9), sharex=True)
+    fig, axes = plt.subplots(6, 1, figsize=(7, 10.5), sharex=True)
     labels = ["x [m]", "y [m]", "theta mod 2pi [rad]"]
     for i, ax in enumerate(axes[:3]):
         a, b = tr.X[:, i], tr.X_ref[:, i]
@@ -67,7 +68,13 @@ def state_figure(tr: FlightTrace, path) -> Path:
             ax.plot(tr.t, a, "k-", lw=1.2, label="vehicle")
             ax.plot(tr.t, b, "--", color="tab:blue", lw=1.0, label="reference")
         ax.set_ylabel(labels[i])
-    for j, (ax, name) in enumerate(zip(axes[3:], ("F_s [N]", "F_p [N]"))):
+    ax = axes[3]  # the radius: how close the flight comes to the obstacle (r_min) and the wall (r_max)
+    ax.plot(tr.t, np.hypot(tr.X[:, 0], tr.X[:, 1]), "k-", lw=1.2)
+    ax.plot(tr.t, np.hypot(tr.X_ref[:, 0], tr.X_ref[:, 1]), "--", color="tab:blue", lw=1.0)
+    for bound in (tr.params.r_min, tr.params.r_max):
+        ax.axhline(bound, color="tab:red", lw=0.6, ls=":")
+    ax.set_ylabel("r [m]")
+    for j, (ax, name) in enumerate(zip(axes[4:], ("F_s [N]", "F_p [N]"))):
         ax.plot(tr.t, tr.forces[:, j], "k-", lw=1.2)
         ax.plot(tr.t, tr.F_ref[:, j], "--", color="tab:blue", lw=1.0)
         ax.axhline(tr.params.f_max, color="tab:red", lw=0.6, ls=":")
