@@ -72,10 +72,12 @@ class CondensedQp:
 
         self._daqp = daqp
         self.N = N
-        self._qd = np.diag(Qd).copy()
+        self._qd_rows = np.tile(np.diag(Qd), N)  # Q_d's diagonal down the rows of d_1 .. d_N
         self._P_T = np.asarray(P_T, dtype=float)
         self._Rbar = np.kron(np.eye(N), Rd)
-        self._w, self._eps = float(slack_weight), float(slack_quadratic)
+        self._eye = np.eye(N)
+        self._H_slack = np.eye(N) * float(slack_quadratic)
+        self._f_slack = np.full(N, float(slack_weight))
 
     def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
         """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
@@ -100,15 +102,15 @@ class CondensedQp:
         N = self.N
         nv = 2 * N
         Gm = G.reshape(6 * N, nv)
-        W = Gm * np.tile(self._qd, N)[:, None]  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
+        W = Gm * self._qd_rows[:, None]  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
         W[-6:] = self._P_T @ Gm[-6:]  # P_T on d_N
         H = np.zeros((nv + N, nv + N))
         H[:nv, :nv] = Gm.T @ W + self._Rbar
-        H[nv:, nv:] = np.eye(N) * self._eps
-        f = np.concatenate([W.T @ h.ravel(), np.full(N, self._w)])
+        H[nv:, nv:] = self._H_slack
+        f = np.concatenate([W.T @ h.ravel(), self._f_slack])
         Gr = G[:, 0, :, :].reshape(N, nv)  # radius rows
         hr = h[:, 0]
-        eye = np.eye(N)
+        eye = self._eye
         rows = [np.hstack([Gr, eye]), np.hstack([Gr, -eye])]
         lo = [r_lo - hr, np.full(N, -_INF)]
         hi = [np.full(N, _INF), r_hi - hr]

@@ -156,29 +156,29 @@ def _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f, A, B):
 def _kf_step(x, P, u0, u1, h, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, xn, Pn):
     b0, b1, b2, fx, fy = x[6], x[7], x[8], x[9], x[10]
     f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
-    A6, B6 = np.empty((6, 6)), np.empty((6, 2))
+    A6, As, B6 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2))  # A6: the Jacobian at x
     zs = np.empty(6)
     z = x[:6]
     _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f1, A6, B6)
     for i in range(6):
         zs[i] = z[i] + 0.5 * h * f1[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, A6, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, As, B6)
     for i in range(6):
         zs[i] = z[i] + 0.5 * h * f2[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, A6, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, As, B6)
     for i in range(6):
         zs[i] = z[i] + h * f3[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, A6, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, As, B6)
     w = h / 6.0
     for i in range(6):
         xn[i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
     for i in range(6, 11):
         xn[i] = x[i]
-    # the covariance: F = I + hA + (hA)^2 / 2 with A the Jacobian at x (DisturbanceKF._step)
+    # the covariance: F = I + hA + (hA)^2 / 2 with A the Jacobian at x (DisturbanceKF._step); the
+    # first stage's (the biases are constants of the rates: they do not enter it)
     r = max(z[0], 0.1)
     cb, sb = np.cos(z[1]), np.sin(z[1])
     A = np.zeros((11, 11))
-    _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, f4, A6, B6)
     for i in range(6):
         for j in range(6):
             A[i, j] = A6[i, j]

@@ -346,8 +346,8 @@ class SpinPolicy:
     period away) is halved, and a spin that was preempted (a gap of more than ``PREEMPTED_S``
     between two looks at the socket: the cores are busy, and the spin takes a core from the peer;
     a fixed 5 ms spin flew lockstep Example 2 at 3.5-6.1x real time under two CPU hogs, this one at
-    9.5-10.4x, no spin at 9.1-11.9x) stops spinning at once. A window that paid grows back by a quarter. After a stop it probes again every
-    ``PROBE_EVERY`` polls with an eighth of the maximum.
+    9.5-10.4x, no spin at 9.1-11.9x) stops spinning at once. A window that paid grows back by a
+    quarter. After a stop it probes again every ``PROBE_EVERY`` polls with an eighth of the maximum.
 
     Parameters
     ----------
@@ -468,19 +468,24 @@ class Endpoint:
         m.expected_length = mavlink.HEADER_LEN_V1 + 2
         m.have_prefix_error = False
 
-    #: Busy-wait up to this long (s) before sleeping in select (:class:`SpinPolicy` adapts the
-    #: window below it; 0: never spin).
-    spin_s = 0.0
     _spin: "SpinPolicy | None" = None
+
+    @property
+    def spin_s(self) -> float:
+        """Busy-wait up to this long (s) before sleeping in select (:class:`SpinPolicy` adapts the
+        window below it; 0: never spin)."""
+        return self._spin.max_s if self._spin is not None else 0.0
+
+    @spin_s.setter
+    def spin_s(self, s: float) -> None:
+        self._spin = SpinPolicy(s) if s > 0.0 else None
 
     def poll(self, timeout: float) -> list:
         """Messages received within ``timeout`` s (returns once a datagram arrived and was read)."""
         out = []
         timeout = max(0.0, timeout)
         ready = False
-        if self.spin_s > 0.0 and (self._spin is None or self._spin.max_s != self.spin_s):
-            self._spin = SpinPolicy(self.spin_s)
-        window = self._spin.window() if self.spin_s > 0.0 else 0.0
+        window = self._spin.window() if self._spin is not None else 0.0
         if window > 0.0 and timeout > 0.0:
             t0 = now = time.monotonic()
             spin_end = t0 + min(window, timeout)

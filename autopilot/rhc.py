@@ -44,6 +44,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from .condensed import CondensedQp, condense
 from .control import ControlOutput, design_cost
 from .prediction import lti_model, rk4_rollout, rk4_step
 from .reference import ReferenceCircle
@@ -279,9 +280,7 @@ class RecedingHorizonController:
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
         self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
         if self.tuning.hard_solver == "daqp":
-            # built here, not at the first hard tick (its import alone took 57 ms of a sweep's tick)
-            from .condensed import CondensedQp
-
+            # built here, not at the first hard tick (daqp's import alone took 57 ms of a sweep's tick)
             self._condensed = CondensedQp(self.Qd, self.Rd, self.P_T, self.tuning.slack_weight,
                                           self.tuning.slack_quadratic, self.N)
         p, N, tn = self.params, self.N, self.tuning
@@ -491,9 +490,11 @@ class RecedingHorizonController:
         update comes; before anything was flown, the saturated discrete LQR force, as the paper
         sets "the initial force values in the first optimization to be approximately equal to the
         initial values of the LQR forces"."""
-        if self._u_prev is not None:
-            return self._u_prev
-        return np.clip(self._Ur + self.K_d @ e0, 0.0, self.params.f_max)
+        return self._u_prev if self._u_prev is not None else self._lqr_law(e0)
+
+    def _lqr_law(self, e: np.ndarray) -> np.ndarray:
+        """The saturated discrete LQR force for the error ``e``."""
+        return np.clip(self._Ur + self.K_d @ e, 0.0, self.params.f_max)
 
     def _lqr_forces(self, Z: np.ndarray, Zr: np.ndarray) -> np.ndarray:
         """The saturated discrete LQR closed loop flown over the horizon from ``Z`` (a start for
@@ -504,7 +505,7 @@ class RecedingHorizonController:
             d = z - Zr[k]
             if self.settings.angle_cost == "wrapped":
                 d[1:3] = wrap_angle(d[1:3])
-            U[k] = np.clip(self._Ur + self.K_d @ d, 0.0, self.params.f_max)
+            U[k] = self._lqr_law(d)
             z = rk4_rollout(z, U[k:k + 1], self.h, self.params, self._r_floor, self._bias)[1]
         return U
 
@@ -547,8 +548,6 @@ class RecedingHorizonController:
 
     def _solve_hard(self, e0, lin):
         """The QP just put into OSQP, condensed and solved by DAQP: OSQP's ``x`` layout, or None."""
-        from .condensed import condense
-
         N = self.N
         Ad, Bd, c = lin
         if Ad is None:  # LTI: one model for every node
@@ -701,6 +700,6 @@ class RecedingHorizonController:
         if e0 is None:  # no usable state and no plan left: command the trim, clipped
             forces = np.clip(self._Ur, 0.0, p.f_max)
         else:
-            forces = np.clip(self._Ur + self.K_d @ e0, 0.0, p.f_max)
+            forces = self._lqr_law(e0)
         self._u_prev = forces
         return ControlOutput(forces=forces, mode="fallback_lqr", qp_status=status, qp_failed=True)

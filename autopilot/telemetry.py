@@ -46,10 +46,6 @@ TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "ci
                     "disturbance_n")
 
 
-def _r(a, nd: int = 7) -> list:
-    return np.round(np.asarray(a, dtype=float), nd).ravel().tolist()
-
-
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None, *,
                      Z_est=None, bias=None) -> dict:
