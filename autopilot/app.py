@@ -203,6 +203,7 @@ class AutopilotProcess:
             # are skipped on the ticks not published (issue 15's profile: ~86 us a tick)
             if every == 1 or round(ans.t / self.cfg.flight.tick_s) % every == 0:
                 self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
+        self.tick.record()  # the tick's bookkeeping, now that the answer is out
         self._events()
         return True
 

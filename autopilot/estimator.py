@@ -225,16 +225,22 @@ class ForceHistory:
         """``(u, h)`` pieces covering ``[t0, t1]``, none longer than ``max_step``."""
         if t1 <= t0 + 1e-12:
             return
-        ts = list(self._t)
-        edges = [t0] + [t for t in ts if t0 + 1e-12 < t < t1 - 1e-12] + [t1]
+        if not self._t or self._t[-1] <= t0 + 1e-12:
+            # nothing applied after t0 (every tick: the filter is a tick behind): one piece
+            edges, ts = (t0, t1), None
+        else:
+            ts = list(self._t)
+            edges = [t0] + [t for t in ts if t0 + 1e-12 < t < t1 - 1e-12] + [t1]
         for a, b in zip(edges[:-1], edges[1:]):
             u = self._at(a, ts)
-            n = max(1, int(np.ceil((b - a) / max_step - 1e-9)))
+            n = max(1, math.ceil((b - a) / max_step - 1e-9))
             for _ in range(n):
                 yield u, (b - a) / n
 
     def _at(self, t: float, ts) -> np.ndarray:
-        """The force applied at time ``t`` (zero before the first)."""
+        """The force applied at time ``t`` (zero before the first; ``ts`` None: the last one)."""
+        if ts is None:
+            return self._u[-1] if self._u else np.zeros(2)
         i = np.searchsorted(ts, t + 1e-12, side="right") - 1
         return self._u[i] if i >= 0 else np.zeros(2)
 
@@ -281,7 +287,7 @@ class OffsetFreeController:
         self.inner.set_reference(self._target(self._bias))
 
     def _target(self, bias) -> ReferenceCircle:
-        return self.nominal.with_bias(bias) if np.any(bias) else self.nominal
+        return self.nominal.with_bias(bias) if bias.any() else self.nominal
 
     def _retarget(self, bias: np.ndarray) -> None:
         """The biased circle as the reference, if its trim stays within the fans' limits (a bias
@@ -302,7 +308,7 @@ class OffsetFreeController:
 
     def step(self, t: float, Z) -> ControlOutput:
         Z = np.asarray(Z, dtype=float)
-        if not (Z.shape == (6,) and np.all(np.isfinite(Z)) and np.isfinite(t)):
+        if not (Z.shape == (6,) and np.isfinite(Z).all() and math.isfinite(t)):
             return self.inner.step(t, Z)  # the controller's own fallback for a bad state
         lat = self.settings.kf.latency_s
         kf = self.kf
@@ -314,7 +320,8 @@ class OffsetFreeController:
         self._last_meas = Z.copy()
         Zhat = (kf.propagate(t, self.forces, covariance=False)[0] if t > kf.t + 1e-12 else kf.x)[:6].copy()
         # the estimate on the measurement's angle branch, as the controller would have got it
-        Zhat[1:3] += _TWO_PI * np.round((Z[1:3] - Zhat[1:3]) / _TWO_PI)
+        for j in (1, 2):
+            Zhat[j] += _TWO_PI * round((Z[j] - Zhat[j]) / _TWO_PI)
         self.estimate = Zhat
         self._retarget(kf.bias)
         out = self.inner.step(t, Zhat)

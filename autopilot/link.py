@@ -28,7 +28,6 @@ import select
 import socket
 import struct
 import time
-import dataclasses
 import hashlib
 from dataclasses import dataclass
 
@@ -334,7 +333,7 @@ class LinkCounters:
     unsigned: int = 0
 
     def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return dict(self.__dict__)  # (dataclasses.asdict deep-copies: 20 us, and telemetry asks every tick)
 
 
 class SpinPolicy:

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
-from .vehicle import MVWT, VehicleParams, polar_jacobian, wrap_angle
+from .vehicle import MVWT, VehicleParams, polar_jacobian, wrap_angle, wrap_angle_float
 
 __all__ = [
     "ReferenceCircle",
@@ -107,7 +108,9 @@ class ReferenceCircle:
         return (-p.m * (self.rho * self.xi ** 2 + br), p.eta * self.rho * self.xi - p.m * self.rho * bb,
                 (p.psi * self.xi - p.J * bt) / p.r_J)
 
-    @property
+    # alpha0, theta0 and the trim are cached on the (frozen) circle: the estimator makes a new
+    # biased circle every tick, and the controller, the summary and the telemetry each ask for them
+    @cached_property
     def alpha0(self) -> float:
         """Constant angle of attack, rad."""
         a = math.atan(self.params.m * self.xi / self.params.eta)
@@ -118,12 +121,12 @@ class ReferenceCircle:
         phi0 = a + math.pi * math.copysign(1.0, self.xi) / 2.0
         return a + math.remainder(math.atan2(fs, fc) - phi0, 2.0 * math.pi)
 
-    @property
+    @cached_property
     def theta0(self) -> float:
         """Heading at ``t = 0``, rad."""
         return self.beta0 + self.alpha0 + math.pi * math.copysign(1.0, self.xi) / 2.0
 
-    @property
+    @cached_property
     def trim_forces(self) -> tuple[float, float]:
         """``(F_sr, F_pr)``, N: the constant fan forces that hold the circle."""
         p = self.params
@@ -142,6 +145,9 @@ class ReferenceCircle:
 
     def state(self, t) -> np.ndarray:
         """Reference polar state(s) at time(s) ``t`` (shape ``(6,)`` or ``(len(t), 6)``)."""
+        if isinstance(t, float):  # one time (every tick): one small array, not a column at a time
+            b = self.xi * t
+            return np.array([self.rho, b + self.beta0, b + self.theta0, 0.0, self.xi, self.xi])
         t = np.asarray(t, dtype=float)
         Z = np.empty(t.shape + (6,))  # filled column by column (np.stack: ~6 us a call, every tick)
         Z[..., 0] = self.rho
@@ -230,6 +236,9 @@ def linearize_polar(circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:
 def tracking_error(Z, circle: ReferenceCircle, t) -> np.ndarray:
     """Polar error ``Z - Z_r(t)`` with the ``beta`` and ``theta`` parts wrapped to ``(-pi, pi]``."""
     e = np.asarray(Z, dtype=float) - circle.state(t)
+    if e.shape == (6,):
+        e[1], e[2] = wrap_angle_float(float(e[1])), wrap_angle_float(float(e[2]))
+        return e
     e[..., 1] = wrap_angle(e[..., 1])
     e[..., 2] = wrap_angle(e[..., 2])
     return e

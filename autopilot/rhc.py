@@ -38,6 +38,7 @@ et al., "Real-time optimization for large scale nonlinear processes" (real-time 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,7 @@ from .condensed import CondensedQp, condense
 from .control import ControlOutput, design_cost
 from .prediction import lti_model, rk4_rollout, rk4_step
 from .reference import ReferenceCircle
-from .vehicle import wrap_angle
+from .vehicle import wrap_angle, wrap_angle_float
 from .scenario import ControllerSettings
 from .synthesis import dlqr
 
@@ -162,6 +163,7 @@ class RecedingHorizonController:
         self._u_prev: np.ndarray | None = None
         self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
         self._plan_slack = 0.0
+        self._shift_offset, self._shift = None, None  # _shift_map's last offset and map
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._r_floor = 0.5 * circle.params.r_min
         if tuning.kernels == "compiled":
@@ -271,6 +273,14 @@ class RecedingHorizonController:
         return np.concatenate([self._A_static, -np.broadcast_to(Ad, (self.N, 6, 6)).ravel(),
                                -np.broadcast_to(Bd, (self.N, 6, 2)).ravel()])
 
+    def _A_x(self, Ad, Bd) -> np.ndarray:
+        """:meth:`_A_values` in OSQP's order, built in buffers kept for it (every LTV tick)."""
+        v = self._A_buf
+        k = len(self._A_static)
+        np.negative(Ad, out=v[k:k + 36 * self.N].reshape(self.N, 6, 6))
+        np.negative(Bd, out=v[k + 36 * self.N:].reshape(self.N, 6, 2))
+        return np.take(v, self._A_perm, out=self._A_out)
+
     def _set_circle(self, circle: ReferenceCircle) -> None:
         if circle.params != self.params:
             raise ValueError("a new reference must be for the same vehicle parameters")
@@ -307,8 +317,8 @@ class RecedingHorizonController:
         self._ref0 = circle.state(0.0)
         self._bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
         f = slice(self._row_force, self._row_force + 2 * self.N)
-        self._l[f] = np.tile(-self._Ur, self.N)
-        self._u[f] = np.tile(self.params.f_max - self._Ur, self.N)
+        self._l[f].reshape(self.N, 2)[:] = -self._Ur  # views: every node's rows at once
+        self._u[f].reshape(self.N, 2)[:] = self.params.f_max - self._Ur
 
     def _setup_solver(self) -> None:
         n = self._nx + self._nu + self._ns
@@ -331,6 +341,9 @@ class RecedingHorizonController:
         # tick). This is osqp 1.x's layout (pinned <2 in pyproject.toml).
         self._ext = self._solver._solver
         self._lb, self._ub = np.empty_like(self._l), np.empty_like(self._u)
+        self._x0 = np.zeros(n)
+        self._A_buf = self._A_values(self.Ad_lti, self.Bd_lti)
+        self._A_out = np.empty_like(self._A_buf)
 
     def set_solver_limits(self, *, max_iter: int | None = None, time_budget_s: float | None = None) -> None:
         """Change OSQP's iteration cap or time budget (s) from the next solve on."""
@@ -378,19 +391,31 @@ class RecedingHorizonController:
 
     def _nominal(self, t: float, Z: np.ndarray, Zr: np.ndarray):
         """The previous plan shifted to this tick's nodes (or the reference and trim)."""
-        N, h = self.N, self.h
         if self._plan_Z is None:
             return self._rollout(Z)
-        s = (t - self._plan_t0) / h + np.arange(N + 1)  # new nodes in old-plan step units
-        idx = np.clip(np.floor(s + 1e-9).astype(int), 0, N - 1)
-        w = (s - idx)[:, None]  # > 1 on the tail: extrapolate the last segment
-        Zbar = self._plan_Z[idx] + w * (self._plan_Z[idx + 1] - self._plan_Z[idx])
-        Ubar = self._plan_U[idx[:N]]  # the force of the old interval each new node starts in
-        # keep the plan's angles on the measured branch
-        shift = 2 * np.pi * np.round((Z[1:3] - Zbar[0, 1:3]) / (2 * np.pi))
-        Zbar[:, 1:3] += shift
+        idx, idx1, w = self._shift_map((t - self._plan_t0) / self.h)
+        P = self._plan_Z
+        Zbar = P[idx] + w * (P[idx1] - P[idx])
+        Ubar = self._plan_U[idx[:self.N]]  # the force of the old interval each new node starts in
+        # keep the plan's angles on the measured branch (a whole turn apart, or none: usually none)
+        for j in (1, 2):
+            m = round((Z[j] - Zbar[0, j]) * _INV_TWO_PI)
+            if m:
+                Zbar[:, j] += _TWO_PI * m
         Zbar[0] = Z
         return Zbar, Ubar
+
+    def _shift_map(self, offset: float):
+        """Old-plan node indices and weights of the new nodes, ``offset`` old steps on: the same
+        offset every tick once flying (a tick after the last plan), so it is kept. (The offset
+        comes from float times: ticks apart by the same tick differ by ~1e-15 in it, which moves
+        the weights by as little; 1e-12 tells the same shift from another.)"""
+        if self._shift_offset is None or abs(offset - self._shift_offset) > 1e-12:
+            s = offset + np.arange(self.N + 1)  # new nodes in old-plan step units
+            idx = np.clip(np.floor(s + 1e-9).astype(int), 0, self.N - 1)
+            w = (s - idx)[:, None]  # > 1 on the tail: extrapolate the last segment
+            self._shift_offset, self._shift = offset, (idx, idx + 1, w)
+        return self._shift
 
     def _rollout(self, Z: np.ndarray):
         """Cold-start nominal: the trim forces held from the measured state.
@@ -417,7 +442,8 @@ class RecedingHorizonController:
         """``e(t)``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch of the last one."""
         # tracking_error(Z, circle, t), without building the reference through circle.state
         e = Z - (self._ref0 + t * self._rate_dir)
-        e[1:3] = wrap_angle(e[1:3])
+        e[1] = wrap_angle_float(float(e[1]))
+        e[2] = wrap_angle_float(float(e[2]))
         if self.settings.angle_cost == "continuous" and self._e_prev is not None:
             # The unwrapped error of a continuous flight: angles move far less than pi per tick.
             e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
@@ -450,7 +476,7 @@ class RecedingHorizonController:
         Z = np.asarray(Z, dtype=float)
         if Z.shape != (6,):
             raise ValueError(f"state has shape {Z.shape}; the polar state has shape (6,)")
-        if not (np.all(np.isfinite(Z)) and np.isfinite(t)):
+        if not (np.isfinite(Z).all() and math.isfinite(t)):
             # A NaN never reaches the solver: fly the fallback instead.
             return self._fallback(t, None, "non-finite state")
         # Every tick, the held ones too: the continuous error is unwrapped against the last one,
@@ -520,7 +546,9 @@ class RecedingHorizonController:
         ltv = self.settings.model == "ltv"
         Zr, lti_c = self._branches(Zr0, Zbar)
         lin = self._linearize(Zr, Zbar, Ubar) if ltv else (None, None, lti_c)
-        x0 = np.concatenate([(Zbar - Zr).ravel(), (Ubar - self._Ur).ravel(), np.zeros(self.N)])
+        x0 = self._x0  # the warm start: the nominal as errors, no slack
+        np.subtract(Zbar, Zr, out=x0[:self._nx].reshape(-1, 6))
+        np.subtract(Ubar, self._Ur, out=x0[self._nx:self._nx + self._nu].reshape(-1, 2))
         x0[:6] = e0
         self._lap("linearize")
         self._update(e0, lin, x0, u_fixed)
@@ -529,7 +557,7 @@ class RecedingHorizonController:
         ext.solve()
         self._lap("solve")
         info, x = ext.info, ext.solution.x
-        if info.status_val != _SOLVED or not np.all(np.isfinite(x)):
+        if info.status_val != _SOLVED or not np.isfinite(x).all():
             hard = self.tuning.hard_solver and info.status_val in _HARD
             x = self._solve_hard(e0, lin) if hard else None
             self._lap("solve")
@@ -544,7 +572,7 @@ class RecedingHorizonController:
         Uplan = np.clip(self._Ur + v, 0.0, self.params.f_max)
         if u_fixed is not None:
             Uplan[0] = u_fixed  # exact, not to the solver's tolerance
-        return Zplan, Uplan, float(max(0.0, x[self._nx + self._nu:].max()))
+        return Zplan, Uplan, max(0.0, float(x[self._nx + self._nu:].max()))
 
     def _solve_hard(self, e0, lin):
         """The QP just put into OSQP, condensed and solved by DAQP: OSQP's ``x`` layout, or None."""
@@ -684,7 +712,7 @@ class RecedingHorizonController:
         ext = self._ext
         ext.update_data_vec(q=None, l=self._lb, u=self._ub)
         if Ad is not None:  # LTV: the model's values change per tick (LTI: never)
-            ext.update_data_mat(P_x=None, P_i=None, A_x=self._A_values(Ad, Bd)[self._A_perm], A_i=None)
+            ext.update_data_mat(P_x=None, P_i=None, A_x=self._A_x(Ad, Bd), A_i=None)
         ext.warm_start(x0, None)
 
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:

@@ -69,6 +69,13 @@ class QuantileSketch:
         self.max = -math.inf
 
     def add(self, values) -> None:
+        if isinstance(values, float):  # one value (a round trip, a jitter): no arrays, ~1 us not 19
+            if math.isfinite(values):
+                i = math.floor((math.log10(max(values, 1e-300)) - self._lo) * self.BINS_PER_DECADE)
+                self._counts[min(max(i, 0), self._n_bins - 1)] += 1
+                self.count += 1
+                self.min, self.max = min(self.min, values), max(self.max, values)
+            return
         v = np.asarray(values, dtype=float).ravel()
         v = v[np.isfinite(v)]
         if v.size == 0:
@@ -271,7 +278,8 @@ def tracking_errors(Z_ticks, circles: list, t_ticks) -> tuple[np.ndarray, np.nda
         b = a + 1
         while b < len(circles) and circles[b] is c:
             b += 1
-        E[a:b] = tracking_error(Z[a:b], c, t[a:b])
+        # a circle of its own (the estimator's target moves every tick): one state, on floats
+        E[a:b] = tracking_error(Z[a], c, float(t[a])) if b == a + 1 else tracking_error(Z[a:b], c, t[a:b])
         trims[a:b] = c.trim_forces
         a = b
     return E, trims

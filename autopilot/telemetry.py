@@ -32,12 +32,15 @@ commanded circle with the estimated disturbance balanced (its heading offset and
 
 from __future__ import annotations
 
-import json
+import math
 
 import numpy as np
+# orjson encodes the sample every tick: 8 us where json.dumps took 75 (its 31 plan points are
+# most of it); the same JSON text up to the spelling of exponents
+import orjson
 
 from .reference import ReferenceCircle
-from .vehicle import VehicleParams, polar_to_cartesian
+from .vehicle import VehicleParams
 
 __all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "decode"]
 
@@ -52,18 +55,17 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
     Zr = circle.state(t)
-    # the states converted in one call and rounded in one pass (built every tick: issue 15's
-    # profile put the sample at 83 us, eight small roundings and three conversions among it)
-    polar = np.stack([Zr, Z if Z_est is None else Z_est])
-    Xr, X_est = polar_to_cartesian(polar)
-    if Z_est is None:
-        X_est = X
-    six = np.round(np.concatenate([np.asarray(X, dtype=float), np.asarray(Z, dtype=float), Zr, Xr, X_est]), 7).tolist()
-    dist = np.zeros(3) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
+    # built every tick (issue 15's profile: 83 us, then 107): the two single states converted on
+    # floats, everything rounded in one pass per precision, the plan's x, y only
+    X = np.asarray(X, dtype=float)
+    X_est = X if Z_est is None else _cartesian(Z_est)
+    six = np.round(np.concatenate([X, np.asarray(Z, dtype=float), Zr, _cartesian(Zr), X_est]), 7).tolist()
+    dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
     small = np.round(np.concatenate([np.asarray(forces, dtype=float), circle.trim_forces, dist]), 6).tolist()
     plan = []
     if out is not None and out.plan is not None:
-        plan = np.round(polar_to_cartesian(out.plan)[:, :2], 5).tolist()
+        r, b = out.plan[:, 0], out.plan[:, 1]
+        plan = np.round(np.column_stack((r * np.cos(b), r * np.sin(b))), 5).tolist()
     return {
         "t_s": float(t),
         "X": six[0:6],
@@ -87,6 +89,13 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     }
 
 
+def _cartesian(z) -> np.ndarray:
+    """:func:`~rhcflight.autopilot.vehicle.polar_to_cartesian` of one state, on floats."""
+    r, b, th, rd, bd, thd = (float(v) for v in z)
+    cb, sb = math.cos(b), math.sin(b)
+    return np.array([r * cb, r * sb, th, rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd])
+
+
 def bias_forces(bias, r: float, p: VehicleParams) -> np.ndarray:
     """A bias of eq. 17 (polar accelerations) as the force and torque that cause it: radial N,
     tangential N (at radius ``r``), N m."""
@@ -95,11 +104,12 @@ def bias_forces(bias, r: float, p: VehicleParams) -> np.ndarray:
 
 
 def encode(sample: dict) -> bytes:
-    return json.dumps(sample, separators=(",", ":")).encode()
+    """The sample as compact JSON (numpy scalars and arrays as numbers and lists)."""
+    return orjson.dumps(sample, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def decode(payload: bytes) -> dict:
-    d = json.loads(payload)
+    d = orjson.loads(payload)  # its JSONDecodeError is json's, a ValueError
     missing = [k for k in TELEMETRY_FIELDS if k not in d]
     if missing:
         raise ValueError(f"telemetry sample lacks {missing}")

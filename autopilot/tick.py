@@ -139,14 +139,16 @@ class ControllerTick:
     def _new_flight(self) -> None:
         self.ctrl = make_controller(self.circle, self.settings)
         # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
-        self.rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
+        self._rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
+        self._pending: tuple | None = None  # the last tick flown, not yet in the record
         self.admission = StateAdmission()
         self.last: Answer | None = None  # the last closed-loop answer
         self.last_usec: int | None = None
         self.beta: float | None = None  # beta unwrapped along the flight
         self.stale = False
         self._zeroed = False
-        self._spacings: list[int] = []
+        self._n_spacings = 0  # state spacings seen, and the smallest (usec)
+        self._min_spacing: int | None = None
         self._last_wall: float | None = None
 
     def say(self, text: str, severity: int = INFO) -> None:
@@ -269,10 +271,25 @@ class ControllerTick:
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
-        # estimate against the biased target), as in rhc-sim
-        self.rec.add_tick(t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
-                          self.ctrl.reference, compute, out.qp_failed)
+        # estimate against the biased target), as in rhc-sim; recorded once the answer is out
+        self.record()
+        self._pending = (t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
+                         self.ctrl.reference, compute, out.qp_failed)
         return ans
+
+    @property
+    def rec(self) -> TrackingStats:
+        """The flight's tracking record, the last tick included."""
+        self.record()
+        return self._rec
+
+    def record(self) -> None:
+        """Put the last tick flown into the record. The shell calls it after sending the answer
+        (the record's bookkeeping is then off the state-to-controls path); anything that reads
+        the record calls it first."""
+        if self._pending is not None:
+            p, self._pending = self._pending, None
+            self._rec.add_tick(*p)
 
     def _check_tick(self, spacing_usec: int) -> None:
         """Refuse a SITL whose states are not spaced by this autopilot's tick.
@@ -283,10 +300,11 @@ class ControllerTick:
         tick_usec = usec(self.settings.tick_s)
         n = round(spacing_usec / tick_usec)
         exact = n >= 1 and abs(spacing_usec - n * tick_usec) <= 2  # usec rounding of k * tick
-        self._spacings.append(spacing_usec)
-        decided = not self.cfg.realtime or len(self._spacings) >= TICK_SPACINGS
-        if not exact or (decided and min(self._spacings) > tick_usec + 2):
-            sitl = min(self._spacings) * 1e-6 if exact else spacing_usec * 1e-6
+        self._n_spacings += 1
+        self._min_spacing = spacing_usec if self._min_spacing is None else min(self._min_spacing, spacing_usec)
+        decided = not self.cfg.realtime or self._n_spacings >= TICK_SPACINGS
+        if not exact or (decided and self._min_spacing > tick_usec + 2):
+            sitl = self._min_spacing * 1e-6 if exact else spacing_usec * 1e-6
             raise TickMismatch(f"the SITL ticks every {sitl:g} s (the spacing of its states' time_usec) but this "
                                f"autopilot's --tick is {self.settings.tick_s:g} s: give both the same --tick")
 

@@ -38,6 +38,7 @@ __all__ = [
     "polar_rates_and_jacobian",
     "polar_accelerations",
     "cartesian_to_polar",
+    "wrap_angle_float",
     "fan_forces",
     "polar_to_cartesian",
     "wrap_angle",
@@ -111,6 +112,10 @@ def fan_forces(command, f_max: float) -> np.ndarray:
     command (a controller fault) gives no thrust rather than full thrust.
     """
     u = np.array(command, dtype=float)
+    if u.shape == (2,):  # one command (every tick): on floats, 1.5 us not 4.7
+        a, b = u.tolist()
+        return np.array([min(max(a, 0.0), f_max) if math.isfinite(a) else 0.0,
+                         min(max(b, 0.0), f_max) if math.isfinite(b) else 0.0])
     u[~np.isfinite(u)] = 0.0
     return np.clip(u, 0.0, f_max)
 
@@ -123,12 +128,24 @@ def wrap_angle(a):
     return np.where(w == -np.pi, np.pi, w)
 
 
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle_float(a: float) -> float:
+    """:func:`wrap_angle` of one float, without arrays (Python's ``%`` is numpy's ``mod``: the
+    same numbers), for the per-tick code."""
+    w = (a + math.pi) % _TWO_PI - math.pi
+    return math.pi if w == -math.pi else w
+
+
 def cartesian_rates(th, xd, yd, thd, fsum, fdiff, p: VehicleParams, cos=np.cos, sin=np.sin):
     """The Cartesian equations of motion, written once for floats and arrays alike.
 
     Returns ``(xdot, ydot, thetadot, xddot, yddot, thetaddot)``. ``fsum = Fs + Fp`` and
-    ``fdiff = Fs - Fp``. The plant passes ``math.cos``/``math.sin`` and floats (its RK4 loop runs
-    at 1 kHz, where numpy's per-call cost dominates); :func:`cartesian_dynamics` passes arrays.
+    ``fdiff = Fs - Fp``. :func:`cartesian_dynamics` passes arrays; the SITL's plant writes the same
+    expressions into its RK4 stages on floats (``sitl.plant.Plant.advance``: its loop runs at 1 kHz,
+    where numpy's per-call cost, and even a call's, dominates; ``tests/test_plant.py`` holds the two
+    equal).
 
     Notes
     -----
@@ -284,6 +301,13 @@ def cartesian_to_polar(X, beta_near=None) -> np.ndarray:
         ``(-pi, pi]``. ``theta`` is passed through unchanged.
     """
     X = np.asarray(X, dtype=float)
+    if X.shape == (6,):  # one state (every tick of the autopilot): on floats, ~3 us not 19
+        x, y, th, xd, yd, thd = X.tolist()
+        r = math.hypot(x, y)
+        b = math.atan2(y, x)
+        if beta_near is not None:
+            b = beta_near + wrap_angle_float(b - float(beta_near))
+        return np.array([r, b, th, (x * xd + y * yd) / r, (x * yd - y * xd) / (r * r), thd])
     x, y, th, xd, yd, thd = (X[..., i] for i in range(6))
     r = np.hypot(x, y)
     b = np.arctan2(y, x)

@@ -150,7 +150,7 @@ class SitlProcess:
     def _step(self) -> None:
         if self.wall0 is None:
             self.wall0 = time.monotonic()
-        self.sim.step(self.command, fans_on=self.armed and not self.failsafe.active)
+        self.sim.step(self.command, fans_on=self.armed and not self.failsafe.active, record=False)
 
     def _await_answer(self, stop, *, lockstep: bool) -> bool:
         """The current state, re-sent every ``resend`` s until controls answer it (True), the link
@@ -164,6 +164,7 @@ class SitlProcess:
                 self._send_state()
                 first_sent = first_sent or now
                 send_at = now + self.cfg.resend_s
+                self.sim.record()  # the last tick's statistics while the autopilot computes
             chosen = self._apply(self.ep.poll(min(send_at, self._hb_next) - time.monotonic()), t_usec,
                                  lockstep=lockstep)
             if chosen is not None:
@@ -198,6 +199,7 @@ class SitlProcess:
             self._heartbeat(time.monotonic())
             self._send_state()  # the state now, then every controls until the next tick is due
             first_sent = time.monotonic()
+            self.sim.record()
             msgs = []
             deadline = next_wall + period
             while (remaining := deadline - time.monotonic()) > 0.0:
@@ -215,6 +217,7 @@ class SitlProcess:
 
     def summary(self) -> dict:
         cfg, sim = self.cfg, self.sim
+        sim.record()
         wall = time.monotonic() - self.wall0 if self.wall0 is not None else 0.0
         return merge(
             summary_head(cfg.spec.scenario, cfg.spec.settings, sim.k, controller=False),

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from rhcflight.autopilot.vehicle import MVWT, VehicleParams, cartesian_rates, fan_forces, polar_to_cartesian
+from rhcflight.autopilot.vehicle import MVWT, VehicleParams, fan_forces, polar_to_cartesian
 
 __all__ = ["Plant", "FanActuators", "apply_actuators"]
 
@@ -99,30 +99,38 @@ class Plant:
         fsum, fdiff = fs + fp, fs - fp
         ax, ay = (float(v) / p.m for v in disturbance)
         fdiff += float(torque) / p.r_J  # an external torque enters as the fans' torque does
-        rates = cartesian_rates
         cos, sin = math.cos, math.sin
+        m, neta, npsi, J = p.m, -p.eta, -p.psi, p.J
+        tq = fdiff * p.r_J
         x, y, th, xd, yd, thd = (float(v) for v in self.X)
-        out = np.empty((n, 6))
-        # Scalar RK4 on floats: ~10x faster than numpy on a 6-vector at 1 kHz. x and y enter
-        # the rates only through their derivatives, so the stages need th, xd, yd, thd only.
-        for i in range(n):
-            k1 = rates(th, xd, yd, thd, fsum, fdiff, p, cos, sin)
-            a1, b1 = k1[3] + ax, k1[4] + ay  # the external force enters the velocity rates
-            k2 = rates(th + 0.5 * h * k1[2], xd + 0.5 * h * a1, yd + 0.5 * h * b1, thd + 0.5 * h * k1[5],
-                       fsum, fdiff, p, cos, sin)
-            a2, b2 = k2[3] + ax, k2[4] + ay
-            k3 = rates(th + 0.5 * h * k2[2], xd + 0.5 * h * a2, yd + 0.5 * h * b2, thd + 0.5 * h * k2[5],
-                       fsum, fdiff, p, cos, sin)
-            a3, b3 = k3[3] + ax, k3[4] + ay
-            k4 = rates(th + h * k3[2], xd + h * a3, yd + h * b3, thd + h * k3[5], fsum, fdiff, p, cos, sin)
-            a4, b4 = k4[3] + ax, k4[4] + ay
-            c = h / 6.0
-            x += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            y += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            th += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        rows = []
+        hh, c = 0.5 * h, h / 6.0
+        # Scalar RK4 on floats, :func:`cartesian_rates` written into the stages (the same
+        # expressions in the same order: the same numbers, at half the time of calling it four
+        # times a step at 1 kHz). x and y enter the rates only through their derivatives.
+        for _ in range(n):
+            a1 = (neta * xd + fsum * cos(th)) / m + ax  # the external force enters the velocity rates
+            b1 = (neta * yd + fsum * sin(th)) / m + ay
+            w1 = (npsi * thd + tq) / J
+            th2, xd2, yd2, thd2 = th + hh * thd, xd + hh * a1, yd + hh * b1, thd + hh * w1
+            a2 = (neta * xd2 + fsum * cos(th2)) / m + ax
+            b2 = (neta * yd2 + fsum * sin(th2)) / m + ay
+            w2 = (npsi * thd2 + tq) / J
+            th3, xd3, yd3, thd3 = th + hh * thd2, xd + hh * a2, yd + hh * b2, thd + hh * w2
+            a3 = (neta * xd3 + fsum * cos(th3)) / m + ax
+            b3 = (neta * yd3 + fsum * sin(th3)) / m + ay
+            w3 = (npsi * thd3 + tq) / J
+            th4, xd4, yd4, thd4 = th + h * thd3, xd + h * a3, yd + h * b3, thd + h * w3
+            a4 = (neta * xd4 + fsum * cos(th4)) / m + ax
+            b4 = (neta * yd4 + fsum * sin(th4)) / m + ay
+            w4 = (npsi * thd4 + tq) / J
+            x += c * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
+            y += c * (yd + 2.0 * yd2 + 2.0 * yd3 + yd4)
+            th += c * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
             xd += c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
             yd += c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            thd += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-            out[i] = (x, y, th, xd, yd, thd)
+            thd += c * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+            rows.append((x, y, th, xd, yd, thd))
+        out = np.array(rows)
         self.X = out[-1].copy()
         return out

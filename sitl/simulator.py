@@ -135,6 +135,7 @@ class Simulator:
         self._torque = ps.disturbance_torque_nm
         self.stats = PlantStats(p)
         self.stats.add_states(self.plant.X)
+        self._unrecorded = None  # (forces, states) of a tick stepped with record=False
         self.last_steps: np.ndarray | None = None  # the true states at the last tick's integration steps
         self.k = 0  # ticks flown
 
@@ -151,19 +152,32 @@ class Simulator:
         """The Cartesian state the autopilot gets now (the true one with the ideal sensor)."""
         return self.sensor.measurement(self.t, self.plant.X)
 
-    def step(self, command, fans_on: bool) -> np.ndarray:
-        """One tick; returns the forces the fans were told, after their lag (N)."""
+    def step(self, command, fans_on: bool, record: bool = True) -> np.ndarray:
+        """One tick; returns the forces the fans were told, after their lag (N).
+
+        ``record=False`` leaves the tick out of :attr:`stats` until :meth:`record` (the SITL
+        process sends the new state first: the statistics are not on the lockstep path)."""
         tick, t0, X0 = self.cfg.tick_s, self.t, self.plant.X
         true = self.fans.update(command if fans_on else np.zeros(2), tick)
         d = self.cfg.disturbance_n
         dist = self._force + self.rng.normal(0.0, d, 2) if d > 0.0 else self._force
         told = self.fans.forces.copy()
-        self.stats.add_forces(told)
+        self.record()
         self.last_steps = self.plant.advance(true, tick, dist, self._torque)
-        self.stats.add_states(self.last_steps)
+        self._unrecorded = (told, self.last_steps)
+        if record:
+            self.record()
         self.sensor.observe(t0, X0, self.last_steps)
         self.k += 1
         return told
+
+    def record(self) -> None:
+        """The last tick's forces and states into :attr:`stats` (if not there yet)."""
+        if self._unrecorded is not None:
+            told, steps = self._unrecorded
+            self._unrecorded = None
+            self.stats.add_forces(told)
+            self.stats.add_states(steps)
 
 
 @dataclass(frozen=True)

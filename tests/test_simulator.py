@@ -68,3 +68,28 @@ def test_the_actuator_failsafe_trips_once_after_its_timeout_and_ends_with_contro
     assert fs.check(1.2) and fs.active and not fs.check(1.4)  # tripped once per episode
     assert fs.controls(1.5) and not fs.active and not fs.controls(1.52)  # only the first controls end it
     assert fs.episodes == [{"t_s": 1.2, "after_s": 0.2, "until_s": 1.5}]
+
+
+def test_the_plant_integrates_the_cartesian_model_with_its_external_force_and_torque():
+    """Plant.advance writes cartesian_rates into its RK4 stages on floats: it must stay the RK4 of
+    cartesian_dynamics (the one statement of the equations), the push and the torque included."""
+    from rhcflight.autopilot.vehicle import MVWT, cartesian_dynamics
+    from rhcflight.sitl.plant import Plant
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        z0 = np.array([rng.uniform(0.8, 2.0), rng.uniform(-3, 3), rng.uniform(-3, 3), *rng.normal(0, 0.5, 3)])
+        plant = Plant(z0=z0)
+        forces, push, torque = rng.uniform(0, 4, 2), rng.normal(0, 0.3, 2), float(rng.normal(0, 0.02))
+        X = plant.X.copy()
+        steps = plant.advance(forces, 0.02, push, torque)
+        # the torque as a fan-force difference, the push as an acceleration on the velocities
+        U = forces + np.array([0.5, -0.5]) * torque / MVWT.r_J
+        a = np.r_[0.0, 0.0, 0.0, push / MVWT.m, 0.0]
+        f = lambda x: cartesian_dynamics(x, U) + a  # noqa: E731
+        h = plant.dt_int
+        for k in range(20):
+            k1 = f(X); k2 = f(X + 0.5 * h * k1); k3 = f(X + 0.5 * h * k2); k4 = f(X + h * k3)
+            X = X + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            np.testing.assert_allclose(steps[k], X, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(plant.X, steps[-1])
