@@ -1,6 +1,8 @@
 """The per-tick numerics compiled with numba: the RHC's RK4 step of eq. 17 and its Jacobians, the estimator's step.
 
-:func:`rk4_linearize` computes exactly what :func:`rhcflight.autopilot.prediction.rk4_step`
+:func:`linearize_nodes` is what the RHC calls each tick: the LTV model and its defects along the
+nominal (:func:`rhcflight.autopilot.prediction.linearize_nodes`, compiled). Its RK4 part,
+:func:`rk4_linearize`, computes exactly what :func:`rhcflight.autopilot.prediction.rk4_step`
 computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
 loops instead of numpy's whole-array operations, whose per-call overhead dominates at the
 horizon's 30 nodes (N = 30: 180 us in numpy, 17 us compiled; best of 5 x 2000 calls, timeit). The numpy function stays the
@@ -25,7 +27,7 @@ from numba import njit
 
 from .vehicle import VehicleParams
 
-__all__ = ["rk4_linearize", "kf_step", "kf_fuse"]
+__all__ = ["rk4_linearize", "linearize_nodes", "kf_step", "kf_fuse"]
 
 
 @njit(cache=True)
@@ -142,6 +144,43 @@ def rk4_linearize(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarr
     b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
     _rk4_batch(Z, U, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, Zn, Ad, Bd)
     return Zn, Ad, Bd
+
+
+@njit(cache=True)
+def _linearize_nodes(Zbar, Ubar, Zr, Ur, h, m, eta, psi, J, rJ, bias, r_floor, Zc, Zn, Ad, Bd, c):
+    N = Ubar.shape[0]
+    for n in range(N):
+        for i in range(6):
+            Zc[n, i] = Zbar[n, i]
+        if Zc[n, 0] < r_floor:
+            Zc[n, 0] = r_floor
+    _rk4_batch(Zc, Ubar, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd)
+    for n in range(N):
+        for i in range(6):
+            a = 0.0
+            for j in range(6):
+                a += Ad[n, i, j] * (Zc[n, j] - Zr[n, j])
+            b = 0.0
+            for j in range(2):
+                b += Bd[n, i, j] * (Ubar[n, j] - Ur[j])
+            c[n, i] = Zn[n, i] - Zr[n + 1, i] - a - b
+
+
+def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r_floor: float = 0.0):
+    """:func:`rhcflight.autopilot.prediction.linearize_nodes` compiled: the RK4 Jacobians and the
+    defects of every node in one call (the numpy reference is a dozen array operations, ~25 us
+    a tick of glue around the step itself). Arrays as the reference's, C-contiguous float."""
+    # one array type for every call: another layout or dtype would compile a new version mid-flight
+    Zbar, Ubar, Zr, Ur = (np.ascontiguousarray(a, dtype=float) for a in (Zbar, Ubar, Zr, Ur))
+    N = Ubar.shape[0]
+    if Ubar.shape != (N, 2) or Zbar.shape != (N + 1, 6) or Zr.shape != (N + 1, 6) or Ur.shape != (2,):
+        raise ValueError(f"linearize_nodes takes Zbar, Zr (N+1, 6), Ubar (N, 2), Ur (2,); got {Zbar.shape}, "
+                         f"{Zr.shape}, {Ubar.shape}, {Ur.shape}")
+    Zc, Zn = np.empty((N, 6)), np.empty((N, 6))
+    Ad, Bd, c = np.empty((N, 6, 6)), np.empty((N, 6, 2)), np.empty((N, 6))
+    b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
+    _linearize_nodes(Zbar, Ubar, Zr, Ur, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, float(r_floor), Zc, Zn, Ad, Bd, c)
+    return Ad, Bd, c
 
 
 @njit(cache=True)

@@ -20,7 +20,7 @@ import numpy as np
 from .reference import ReferenceCircle
 from .vehicle import VehicleParams, polar_rates_and_jacobian
 
-__all__ = ["rk4_step", "rk4_rollout", "lti_model"]
+__all__ = ["rk4_step", "rk4_rollout", "lti_model", "linearize_nodes"]
 
 _I6 = np.eye(6)
 
@@ -66,6 +66,43 @@ def rk4_step(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarray, n
     Ad = _I6 + (h / 6.0) * (A1 + 2.0 * d2 + 2.0 * d3 + d4)
     Bd = (h / 6.0) * (B1 + 2.0 * e2 + 2.0 * e3 + e4)
     return Z_next, Ad, Bd
+
+
+def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r_floor: float = 0.0):
+    """The LTV model ``(A_k, B_k, c_k)`` of the error along a nominal, every node at once.
+
+    Parameters
+    ----------
+    Zbar : array, shape (N + 1, 6)
+        The nominal states (only nodes ``0..N-1`` are linearized about).
+    Ubar : array, shape (N, 2)
+        The nominal forces.
+    Zr : array, shape (N + 1, 6)
+        The reference at the nodes.
+    Ur : array, shape (2,)
+        The trim forces.
+    r_floor : float
+        Nodes are linearized no closer to ``r = 0`` than this (eq. 17 is singular there).
+
+    Returns
+    -------
+    Ad : (N, 6, 6), Bd : (N, 6, 2), c : (N, 6)
+
+    Notes
+    -----
+    With ``(Z_k^+, A_k, B_k)`` the RK4 step and its Jacobians at ``(Zbar_k, Ubar_k)``
+    (:func:`rk4_step`), the error ``d_k = Z_k - Zr_k`` and ``v_k = U_k - Ur`` follow
+    ``d_{k+1} = A_k d_k + B_k v_k + c_k`` to first order, with the defect
+    ``c_k = Z_k^+ - Zr_{k+1} - A_k (Zbar_k - Zr_k) - B_k (Ubar_k - Ur)``.
+    ``rhcflight.autopilot.kernels.linearize_nodes`` is the compiled twin (tested equal).
+    """
+    N = len(Ubar)
+    Zc = np.array(Zbar[:N], dtype=float)
+    np.maximum(Zc[:, 0], r_floor, out=Zc[:, 0])
+    Zn, Ad, Bd = rk4_step(Zc, Ubar, h, p, bias)
+    c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zc - Zr[:N])
+         - np.einsum("kij,kj->ki", Bd, Ubar - Ur))
+    return Ad, Bd, c
 
 
 def lti_model(circle: ReferenceCircle, h: float) -> tuple[np.ndarray, np.ndarray]:

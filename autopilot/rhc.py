@@ -47,7 +47,7 @@ import scipy.sparse as sp
 
 from .condensed import CondensedQp, condense
 from .control import ControlOutput, design_cost
-from .prediction import lti_model, rk4_rollout, rk4_step
+from .prediction import linearize_nodes, lti_model, rk4_rollout
 from .reference import ReferenceCircle
 from .vehicle import wrap_angle, wrap_angle_float
 from .scenario import ControllerSettings
@@ -90,7 +90,10 @@ class RhcTuning:
         What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
         (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
     check_termination : int
-        OSQP checks its termination criteria every this many iterations.
+        OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
+        take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
+        iterations it saves; tick p50 0.343 -> 0.313 ms, interleaved runs of ``make bench``'s
+        N = 30 flight).
     scaling : int
         OSQP's Ruiz equilibration passes, redone at every matrix update (each tick of the LTV
         model): 0 turns scaling off.
@@ -104,7 +107,7 @@ class RhcTuning:
         SQP convergence: largest change of any planned force between iterations, N.
     kernels : {"compiled", "numpy"}
         The per-tick linearization compiled (:mod:`rhcflight.autopilot.kernels`) or the numpy
-        reference (:func:`rhcflight.autopilot.prediction.rk4_step`); they agree to rounding.
+        reference (:func:`rhcflight.autopilot.prediction.linearize_nodes`); they agree to rounding.
     """
 
     slack_weight: float = 1e2
@@ -114,7 +117,7 @@ class RhcTuning:
     eps_rel: float = 1e-4
     max_iter: int = 60
     hard_solver: str | None = "daqp"
-    check_termination: int = 10
+    check_termination: int = 5
     scaling: int = 1
     cold_iterations: int = 5
     update_iterations: int = 30
@@ -167,13 +170,13 @@ class RecedingHorizonController:
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._r_floor = 0.5 * circle.params.r_min
         if tuning.kernels == "compiled":
-            from .kernels import rk4_linearize  # numba: imported only where it is used
+            from . import kernels  # numba: imported only where it is used
 
-            self._rk4 = rk4_linearize
+            self._linearize_nodes = kernels.linearize_nodes
             # its first call loads (or compiles) the kernel, ~0.3 s: paid here, not by the first tick
-            rk4_linearize(np.ones((1, 6)), np.zeros((1, 2)), self.h, self.params)
+            kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), self.h, self.params)
         else:
-            self._rk4 = rk4_step
+            self._linearize_nodes = linearize_nodes
         self._build_pattern()
         self._set_circle(circle)
         self._setup_solver()
@@ -429,14 +432,8 @@ class RecedingHorizonController:
 
     def _linearize(self, Zr, Zbar, Ubar):
         """``(A_k, B_k, c_k)`` along the nominal ``(Zbar, Ubar)`` (LTV), all nodes at once."""
-        N = self.N
-        # Linearize no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms).
-        Zbar = Zbar.copy()
-        np.maximum(Zbar[:, 0], self._r_floor, out=Zbar[:, 0])
-        Zn, Ad, Bd = self._rk4(Zbar[:N], Ubar, self.h, self.params, self._bias)
-        c = (Zn - Zr[1:] - np.einsum("kij,kj->ki", Ad, Zbar[:N] - Zr[:N])
-             - np.einsum("kij,kj->ki", Bd, Ubar - self._Ur))
-        return Ad, Bd, c
+        # no closer to r = 0 than r_floor: eq. 17 is singular there (1/r terms)
+        return self._linearize_nodes(Zbar, Ubar, Zr, self._Ur, self.h, self.params, self._bias, self._r_floor)
 
     def _initial_error(self, Z: np.ndarray, t: float) -> np.ndarray:
         """``e(t)``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch of the last one."""

@@ -26,6 +26,26 @@ def test_compiled_rk4_step_equals_the_numpy_reference(bias):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("bias", [None, np.array([0.03, -0.01, 0.2])])
+def test_compiled_node_linearization_equals_the_numpy_reference(bias):
+    """The RHC's LTV model with its defects, nodes below the floor radius included (clamped)."""
+    from rhcflight.autopilot import kernels, prediction
+
+    rng = np.random.default_rng(11)
+    N = 30
+    Zbar = np.column_stack([rng.uniform(0.1, 3.0, N + 1), rng.uniform(-4, 4, N + 1), rng.uniform(-4, 4, N + 1),
+                            rng.normal(0, 1, N + 1), rng.normal(0, 1, N + 1), rng.normal(0, 2, N + 1)])
+    Zr = Zbar + rng.normal(0, 0.2, (N + 1, 6))
+    U, Ur = rng.uniform(0.0, 5.0, (N, 2)), rng.uniform(1.0, 3.0, 2)
+    ref = prediction.linearize_nodes(Zbar, U, Zr, Ur, 0.1, MVWT, bias, r_floor=0.4)
+    got = kernels.linearize_nodes(Zbar, U, Zr, Ur, 0.1, MVWT, bias, r_floor=0.4)
+    for a, b in zip(got, ref):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(30, 6\)"):
+        kernels.linearize_nodes(Zbar[:N], U, Zr, Ur, 0.1, MVWT)
+
+
 def test_bad_shapes_are_refused_naming_them():
     with pytest.raises(ValueError, match=r"\(3, 5\)"):
         rk4_linearize(np.zeros((3, 5)), np.zeros((3, 2)), 0.1, MVWT)
