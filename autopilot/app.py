@@ -43,6 +43,11 @@ __all__ = ["main", "build_parser", "AutopilotProcess"]
 
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
+#: Lockstep: the GCS, API and Zenoh links are served at most this often (wall s). Lockstep ticks
+#: come every ~1 ms; serving them (two socket polls, the telemetry due, Zenoh's queue: ~25 us,
+#: 0.4 ms when a burst of GCS telemetry is due) between every two would sit on the state's path
+#: whenever the SITL answers first. Every telemetry period is longer than this.
+SERVICE_S = 0.002
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -235,6 +240,7 @@ class AutopilotProcess:
         a SITL silent for ``--link-timeout`` s of wall time is gone: False (the flight ends)."""
         quiet_since = None
         last_state = time.monotonic()
+        served = -SERVICE_S
         while not stop["now"]:
             now = time.monotonic()
             if self.tick.done:
@@ -244,7 +250,9 @@ class AutopilotProcess:
             elif self.tick.t is not None and now - last_state > self.cfg.link.link_timeout_s:
                 self.say(f"no state for {self.cfg.link.link_timeout_s:g} s: the SITL is gone", mavlink.MAV_SEVERITY_CRITICAL)
                 return False
-            self._service(now)
+            if now - served >= SERVICE_S:
+                self._service(now)
+                served = now
             for m in self.sim.poll(0.05):
                 if m.get_type() == "ODOMETRY":
                     quiet_since = None

@@ -124,13 +124,19 @@ def telemetry_every(hz: float | None, tick_s: float) -> int:
     return max(1, round(rate / hz))
 
 
+#: ``--spin``'s default window, s: on, as it pays on idle cores (lockstep Example 2 22 -> 24x) and,
+#: adaptive (``link.SpinPolicy``), costs nothing on busy ones (two CPU hogs: 13.6x against 13.5x
+#: without, mean of 4 interleaved runs; docs/results.md).
+DEFAULT_SPIN_S = 0.005
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """The sim link: instance (ports and ids), busy-wait, telemetry log, signing key, and how long
     a lockstep SITL may stay silent once flying (wall s); the GCS and API links' log."""
 
     instance: int = 0
-    spin_s: float = 0.0
+    spin_s: float = DEFAULT_SPIN_S
     tlog: str | None = None
     signing_key: bytes | None = None
     speed: float = 1.0

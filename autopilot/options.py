@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import math
 
+from .config import DEFAULT_SPIN_S
 from .reference import reference_circle
 from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
                        kf_for_sensor)
@@ -142,10 +143,10 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--signing-key", metavar="FILE",
                     help="MAVLink 2 signing on the sim link with this 32-byte key (raw or 64 hex characters): "
                          "unsigned or wrongly signed packets are dropped and counted")
-    ap.add_argument("--spin", type=finite_float, default=0.0, metavar="S",
+    ap.add_argument("--spin", type=finite_float, default=DEFAULT_SPIN_S, metavar="S",
                     help="busy-wait up to S s for the peer before sleeping, adaptively: only while the peer "
                          "answers within the window and the spin is not preempted (faster lockstep on idle "
-                         "cores, no collapse on busy ones; default 0: never)")
+                         f"cores, no collapse on busy ones; default {DEFAULT_SPIN_S:g}; 0: never)")
 
 
 def peak_rss_mb() -> float:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
@@ -29,6 +28,23 @@ __all__ = [
 #: Default margin kept between the trim forces and the fan limits, as a fraction of ``f_max``:
 #: the controller needs authority on both sides of the trim to correct errors.
 DEFAULT_TRIM_MARGIN = 0.1
+
+
+class _cached:
+    """A property computed once per (frozen) instance: functools.cached_property without its
+    per-instance lock (Python 3.11 takes one on every first access, 1-2 us a circle)."""
+
+    def __init__(self, f):
+        self.f, self.__doc__ = f, f.__doc__
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        v = obj.__dict__[self.name] = self.f(obj)  # the instance's dict shadows this from now on
+        return v
 
 
 class InfeasibleReference(ValueError):
@@ -110,7 +126,7 @@ class ReferenceCircle:
 
     # alpha0, theta0 and the trim are cached on the (frozen) circle: the estimator makes a new
     # biased circle every tick, and the controller, the summary and the telemetry each ask for them
-    @cached_property
+    @_cached
     def alpha0(self) -> float:
         """Constant angle of attack, rad."""
         a = math.atan(self.params.m * self.xi / self.params.eta)
@@ -121,12 +137,12 @@ class ReferenceCircle:
         phi0 = a + math.pi * math.copysign(1.0, self.xi) / 2.0
         return a + math.remainder(math.atan2(fs, fc) - phi0, 2.0 * math.pi)
 
-    @cached_property
+    @_cached
     def theta0(self) -> float:
         """Heading at ``t = 0``, rad."""
         return self.beta0 + self.alpha0 + math.pi * math.copysign(1.0, self.xi) / 2.0
 
-    @cached_property
+    @_cached
     def trim_forces(self) -> tuple[float, float]:
         """``(F_sr, F_pr)``, N: the constant fan forces that hold the circle."""
         p = self.params
@@ -141,7 +157,16 @@ class ReferenceCircle:
 
     def with_bias(self, accel_bias) -> "ReferenceCircle":
         """The same circle balancing the constant accelerations ``accel_bias`` (see the class)."""
-        return ReferenceCircle(self.rho, self.xi, self.beta0, self.params, tuple(float(v) for v in accel_bias))
+        b = tuple(float(v) for v in accel_bias)
+        if len(b) != 3 or not all(map(math.isfinite, b)):
+            raise InfeasibleReference(f"accel_bias={b!r} must be 3 finite numbers")
+        # The estimator asks for a new target every tick: the circle's own fields are checked
+        # already, so only the bias is (building through __init__ re-checks them all, ~4 us).
+        c = object.__new__(ReferenceCircle)
+        for name, v in (("rho", self.rho), ("xi", self.xi), ("beta0", self.beta0), ("params", self.params),
+                        ("accel_bias", b)):
+            object.__setattr__(c, name, v)
+        return c
 
     def state(self, t) -> np.ndarray:
         """Reference polar state(s) at time(s) ``t`` (shape ``(6,)`` or ``(len(t), 6)``)."""
@@ -162,7 +187,8 @@ class ReferenceCircle:
         linearization and gains; only the error is taken against another point (fleet alignment
         moves the phase every tick) and, with a new bias, about another trim (the estimator
         moves it every tick)."""
-        return (self.rho, self.xi, self.params) == (other.rho, other.xi, other.params)
+        return self.rho == other.rho and self.xi == other.xi and (self.params is other.params
+                                                                  or self.params == other.params)
 
     def with_phase_at(self, t: float, beta: float) -> "ReferenceCircle":
         """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""

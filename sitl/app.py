@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from rhcflight.autopilot import link
+from rhcflight.autopilot.config import DEFAULT_SPIN_S
 from rhcflight.autopilot.link import mavlink
 from rhcflight.autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
@@ -103,7 +104,8 @@ class SitlProcess:
     """The shell around the :class:`Simulator`: the sim link (faults and signing on it), events,
     and the two loops, which only move bytes and time."""
 
-    def __init__(self, cfg: SitlConfig, *, instance: int = 0, spin_s: float = 0.0, signing_key: bytes | None = None):
+    def __init__(self, cfg: SitlConfig, *, instance: int = 0, spin_s: float = DEFAULT_SPIN_S,
+                 signing_key: bytes | None = None):
         self.cfg = cfg
         self.sim = Simulator(cfg)
         self.f_max = cfg.true_params.f_max
