@@ -33,7 +33,7 @@ from .config import AutopilotConfig, autopilot_config
 from .gcs import GcsHandler
 from .link import mavlink
 from .options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
-                      peak_rss_mb, resolve_spec)
+                      limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
 from .summary import QuantileSketch, merge
 from .telemetry import encode
@@ -322,6 +322,7 @@ class AutopilotProcess:
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    limit_blas_threads()
     try:
         check_process_options(args)
         from .bus import default_endpoint  # the instance's Zenoh endpoint (the bus contract)

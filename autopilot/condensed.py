@@ -78,6 +78,8 @@ class CondensedQp:
         self._eye = np.eye(N)
         self._H_slack = np.eye(N) * float(slack_quadratic)
         self._f_slack = np.full(N, float(slack_weight))
+        self._lam = None  # the multipliers of the last solve, DAQP's warm start
+        self.last_iterations = 0  # DAQP's active-set changes in the last solve
 
     def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
         """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
@@ -94,10 +96,11 @@ class CondensedQp:
 
         Notes
         -----
-        DAQP starts cold, from the unconstrained minimizer: on the sweep's hardest flight (#132) it
-        then takes 34-42 active-set changes on every hard tick (0.4-0.7 ms), where a primal warm
-        start from the nominal plan took 4 on most but 180 (4.6 ms) on the worst. A bounded worst
-        case is the point of this solver.
+        DAQP starts from the active set of the last solve (``dual_start``: the signs of its
+        multipliers), the previous hard tick's: 1-2 active-set changes on the sweep's hard
+        flights (#132, #189, #33) where a cold start took 32-42 (and a primal warm start from the
+        nominal plan 4 on most but 180, 4.6 ms, on the worst). Its set-up (the factorization,
+        ~0.3 ms) is then most of the solve.
         """
         N = self.N
         nv = 2 * N
@@ -129,7 +132,13 @@ class CondensedQp:
         blower = np.concatenate([v_lo, np.zeros(N), *lo])
         sense = np.zeros(len(bupper), dtype=np.int32)
         sense[: nv][v_lo == v_hi] = 5  # a fixed force: an equality
-        x, _, exitflag, _ = self._daqp.solve(H, f, A, bupper, blower, sense)
+        warm = {}
+        if self._lam is not None and len(self._lam) == len(bupper):
+            warm["dual_start"] = self._lam  # the last hard tick's active set (its multipliers' signs)
+        x, _, exitflag, info = self._daqp.solve(H, f, A, bupper, blower, sense, **warm)
+        self.last_iterations = info["iterations"]
         if exitflag != 1 or not np.all(np.isfinite(x)):
+            self._lam = None
             return None
+        self._lam = np.array(info["lam"], dtype=float)
         return x[:nv], x[nv:]

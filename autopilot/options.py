@@ -149,6 +149,19 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
                          f"cores, no collapse on busy ones; default {DEFAULT_SPIN_S:g}; 0: never)")
 
 
+def limit_blas_threads() -> None:
+    """One BLAS thread for this process (threadpoolctl: the one portable switch for OpenBLAS,
+    MKL and BLIS at run time, after numpy is loaded).
+
+    The controller's matrices are small; the largest products, the condensed QP of a hard tick
+    (60 x 180 by 180 x 60), are just big enough for OpenBLAS to wake its threads, which took
+    3-4 ms of a tick now and then on this 2-core VM (0.5 ms single-threaded), and in a sweep, two
+    workers' threads fought for the same two cores."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")
+
+
 def peak_rss_mb() -> float:
     """This process's peak resident memory, MB: Linux's ``VmHWM``. (``ru_maxrss`` is not it: Linux
     carries it over ``execve``, so a child of a large parent reports the parent's peak.)"""

@@ -83,9 +83,11 @@ class RhcTuning:
         plant between them.
     eps_abs, eps_rel : OSQP tolerances.
     max_iter : int
-        OSQP's iteration cap. A typical tick takes ~10 iterations; the few that need hundreds
+        OSQP's iteration cap. A typical tick takes 5-15 iterations; the few that need hundreds
         (30-90 ms at 4000) are handed to ``hard_solver`` instead, which bounds the tick's time
-        deterministically (an iteration count, not a clock).
+        deterministically (an iteration count, not a clock). 30, not 60: a hard tick spent its
+        cap first (60: ~0.9 ms of 1.6), and the 200-flight sweep's largest tick in CPU time fell
+        from 3.6 to 2.9 ms, none over 3 ms where 35 were (20 handed more ticks to DAQP: 3.2 ms).
     hard_solver : {"daqp", None}
         What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
         (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
@@ -115,7 +117,7 @@ class RhcTuning:
     radius_margin: float = 0.005
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
-    max_iter: int = 60
+    max_iter: int = 30
     hard_solver: str | None = "daqp"
     check_termination: int = 5
     scaling: int = 1

@@ -25,6 +25,7 @@ import warnings
 
 import numpy as np
 
+from rhcflight.autopilot.options import limit_blas_threads
 from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
 from rhcflight.autopilot.scenario import ControllerSettings, example1, example2
 from rhcflight.autopilot.summary import QuantileSketch, plant_fields
@@ -236,6 +237,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     ap.add_argument("--skip-python-control", action="store_true")
     args = ap.parse_args(argv)
+    limit_blas_threads()  # as the processes measured here do
     results = {"ticks": [], "python_control": None}
     print("RHC per-tick compute, Example 2 (30 s at 50 Hz), ms  [command: make bench]")
     print(f"{'model':>5} {'N':>3} | {'tick p50':>8} {'p99':>6} {'max':>6} | {'lin p50':>7} {'upd p50':>7} {'sol p50':>7} "

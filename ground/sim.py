@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.autopilot.options import add_flight_options, positive_int, resolve_spec
+from rhcflight.autopilot.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
 from rhcflight.autopilot.scenario import PAPER_RHC
 
 from .harness import run_spec
@@ -96,6 +96,7 @@ def write_trace(log, path: Path) -> Path:
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    limit_blas_threads()
     try:
         spec = resolve_spec(args)
         if args.mismatch and args.sweep is None:

@@ -18,6 +18,7 @@ import os
 
 import numpy as np
 
+from rhcflight.autopilot.options import limit_blas_threads
 from rhcflight.autopilot.scenario import PlantSettings, Scenario, ScenarioSpec
 
 __all__ = ["sweep_states", "sweep_plants", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
@@ -102,7 +103,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
     results: list = [None] * n
     ticks: list = [None] * n
     # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
-    with mp.get_context("spawn").Pool(workers) as pool:
+    with mp.get_context("spawn").Pool(workers, initializer=limit_blas_threads) as pool:
         it = pool.imap_unordered(_fly_one, jobs_in)
         if progress:
             from tqdm import tqdm
