@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["condense", "CondensedQp"]
+__all__ = ["condense", "costates", "CondensedQp"]
 
 _INF = 1e30  # DAQP's infinity
 
@@ -54,6 +54,46 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, e0: np.ndarray) -> t
         G[k, :, 2 * k: 2 * k + 2] = Bd[k]
     G = G.reshape(N, 6, N, 2)
     return G, h
+
+
+def costates(Ad: np.ndarray, d: np.ndarray, qd: np.ndarray, P_T: np.ndarray, phi: np.ndarray):
+    """The multipliers of the sparse QP's equality rows at a solution, backwards from ``d_N``.
+
+    Parameters
+    ----------
+    Ad : (N, 6, 6)
+        The prediction model's state matrices.
+    d : (N + 1, 6)
+        The solution's errors ``d_0 .. d_N``.
+    qd : (6,)
+        ``Q_d``'s diagonal.
+    P_T : (6, 6)
+    phi : (N,)
+        The floor rows' multipliers (lower plus upper) acting on ``d_1[0] .. d_N[0]``.
+
+    Returns
+    -------
+    mu : (N, 6)
+        Of the dynamics rows ``d_{k+1} - A_k d_k - B_k v_k = c_k``.
+    y0 : (6,)
+        Of the initial rows ``d_0 = e``.
+
+    Notes
+    -----
+    Stationarity of the sparse QP in the states (its linear term is zero there):
+    ``mu_{N-1} = -(P_T d_N + phi_N e_1)``, ``mu_{j-1} = A_j' mu_j - Q_d d_j - phi_j e_1``,
+    ``y0 = A_0' mu_0 - Q_d d_0``. ``rhcflight.autopilot.kernels.costates`` is the compiled twin.
+    """
+    N = Ad.shape[0]
+    mu = np.empty((N, 6))
+    m = -(P_T @ d[N])
+    m[0] -= phi[N - 1]
+    mu[N - 1] = m
+    for j in range(N - 1, 0, -1):
+        m = Ad[j].T @ mu[j] - qd * d[j]
+        m[0] -= phi[j - 1]
+        mu[j - 1] = m
+    return mu, Ad[0].T @ mu[0] - qd * d[0]
 
 
 class CondensedQp:
@@ -142,3 +182,10 @@ class CondensedQp:
             return None
         self._lam = np.array(info["lam"], dtype=float)
         return x[:nv], x[nv:]
+
+    @property
+    def multipliers(self) -> np.ndarray | None:
+        """The last solve's multipliers: the bounds on ``v`` (2N) and ``s`` (N), then the floor's
+        lower rows (N), upper rows (N) and the rate rows (2N, when given); < 0 where a lower
+        bound is active."""
+        return self._lam

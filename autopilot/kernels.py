@@ -27,7 +27,7 @@ from numba import njit
 
 from .vehicle import VehicleParams
 
-__all__ = ["rk4_linearize", "linearize_nodes", "kf_step", "kf_fuse"]
+__all__ = ["rk4_linearize", "linearize_nodes", "condense", "costates", "kf_step", "kf_fuse"]
 
 
 @njit(cache=True)
@@ -181,6 +181,70 @@ def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r
     b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
     _linearize_nodes(Zbar, Ubar, Zr, Ur, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, float(r_floor), Zc, Zn, Ad, Bd, c)
     return Ad, Bd, c
+
+
+@njit(cache=True)
+def _condense(Ad, Bd, c, e0, G, h):
+    N = Ad.shape[0]
+    prev = e0.copy()
+    for k in range(N):
+        for i in range(6):
+            a = 0.0
+            for j in range(6):
+                a += Ad[k, i, j] * prev[j]
+            h[k, i] = a + c[k, i]
+        for i in range(6):
+            prev[i] = h[k, i]
+        for i in range(6):  # G[k] = A_k G[k-1]: its columns of v_k and later are zero
+            for col in range(2 * k):
+                a = 0.0
+                for j in range(6):
+                    a += Ad[k, i, j] * G[k - 1, j, col]
+                G[k, i, col] = a
+            G[k, i, 2 * k] = Bd[k, i, 0]
+            G[k, i, 2 * k + 1] = Bd[k, i, 1]
+
+
+def condense(Ad, Bd, c, e0):
+    """:func:`rhcflight.autopilot.condensed.condense` compiled (the hard ticks'; 30 small matrix
+    products in numpy, ~0.2-0.45 ms)."""
+    Ad, Bd, c, e0 = (np.ascontiguousarray(a, dtype=float) for a in (Ad, Bd, c, e0))
+    N = Ad.shape[0]
+    G, h = np.zeros((N, 6, 2 * N)), np.empty((N, 6))
+    _condense(Ad, Bd, c, e0, G, h)
+    return G.reshape(N, 6, N, 2), h
+
+
+@njit(cache=True)
+def _costates(Ad, d, qd, PT, phi, mu, y0):
+    N = Ad.shape[0]
+    for i in range(6):
+        a = 0.0
+        for j in range(6):
+            a += PT[i, j] * d[N, j]
+        mu[N - 1, i] = -a
+    mu[N - 1, 0] -= phi[N - 1]
+    for jn in range(N - 1, 0, -1):
+        for i in range(6):
+            a = 0.0
+            for r in range(6):
+                a += Ad[jn, r, i] * mu[jn, r]
+            mu[jn - 1, i] = a - qd[i] * d[jn, i]
+        mu[jn - 1, 0] -= phi[jn - 1]
+    for i in range(6):
+        a = 0.0
+        for r in range(6):
+            a += Ad[0, r, i] * mu[0, r]
+        y0[i] = a - qd[i] * d[0, i]
+
+
+def costates(Ad, d, qd, P_T, phi):
+    """:func:`rhcflight.autopilot.condensed.costates` compiled: ``(mu, y0)``."""
+    Ad, d, qd, P_T, phi = (np.ascontiguousarray(a, dtype=float) for a in (Ad, d, qd, P_T, phi))
+    N = Ad.shape[0]
+    mu, y0 = np.empty((N, 6)), np.empty(6)
+    _costates(Ad, d, qd, P_T, phi, mu, y0)
+    return mu, y0
 
 
 @njit(cache=True)

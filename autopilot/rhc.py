@@ -45,7 +45,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from .condensed import CondensedQp, condense
+from .condensed import CondensedQp, condense, costates
 from .control import ControlOutput, design_cost
 from .prediction import linearize_nodes, lti_model, rk4_rollout
 from .reference import ReferenceCircle
@@ -85,12 +85,18 @@ class RhcTuning:
     max_iter : int
         OSQP's iteration cap. A typical tick takes 5-15 iterations; the few that need hundreds
         (30-90 ms at 4000) are handed to ``hard_solver`` instead, which bounds the tick's time
-        deterministically (an iteration count, not a clock). 30, not 60: a hard tick spent its
-        cap first (60: ~0.9 ms of 1.6), and the 200-flight sweep's largest tick in CPU time fell
-        from 3.6 to 2.9 ms, none over 3 ms where 35 were (20 handed more ticks to DAQP: 3.2 ms).
+        deterministically (an iteration count, not a clock). Not lower: Example 2 has ticks that
+        take 35-55 (30 or 45 sent them to DAQP, ~0.7 ms each: its p99 tick went 0.42 -> 1.3-1.5
+        ms, the LTI model's p50 0.36 -> 1.1-1.4 ms).
     hard_solver : {"daqp", None}
         What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
         (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
+    hard_hold : int
+        After a tick OSQP did not finish and the hard solver did, the next ``hard_hold`` ticks
+        go to the hard solver at once (per-tick plans; not the ``update_s`` scheme's SQP): hard
+        ticks come in stretches (a far-off start, a floor constraint coming active), and OSQP
+        spent its whole cap on each first (60 iterations: ~0.9 ms of a 1.6 ms tick). OSQP then
+        resumes from the hard solver's multipliers (:meth:`_osqp_duals`).
     check_termination : int
         OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
         take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
@@ -117,8 +123,9 @@ class RhcTuning:
     radius_margin: float = 0.005
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
-    max_iter: int = 30
+    max_iter: int = 60
     hard_solver: str | None = "daqp"
+    hard_hold: int = 10
     check_termination: int = 5
     scaling: int = 1
     cold_iterations: int = 5
@@ -160,6 +167,7 @@ class RecedingHorizonController:
         self.h = settings.dt_pred_s
         self.Q, self.R = design_cost(settings, circle)
         self.Qd, self.Rd = self.Q * self.h, self.R * self.h
+        self._qd = np.ascontiguousarray(np.diag(self.Qd))
         self._rate = settings.force_rate_limit
         self._nx, self._nu, self._ns = 6 * (N + 1), 2 * N, N
         self._plan_t0: float | None = None  # time of node 0 of the stored plan
@@ -174,15 +182,19 @@ class RecedingHorizonController:
         if tuning.kernels == "compiled":
             from . import kernels  # numba: imported only where it is used
 
-            self._linearize_nodes = kernels.linearize_nodes
+            self._linearize_nodes, self._condense, self._costates = (kernels.linearize_nodes, kernels.condense,
+                                                                     kernels.costates)
             # its first call loads (or compiles) the kernel, ~0.3 s: paid here, not by the first tick
             kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), self.h, self.params)
+            kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
+            kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.ones(6), np.eye(6), np.zeros(1))
         else:
-            self._linearize_nodes = linearize_nodes
+            self._linearize_nodes, self._condense, self._costates = linearize_nodes, condense, costates
         self._build_pattern()
         self._set_circle(circle)
         self._setup_solver()
         self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
+        self._hard_hold = 0  # ticks still to go straight to the hard solver
 
     # ------------------------------------------------------------------ set-up (once)
     def _build_pattern(self) -> None:
@@ -550,7 +562,17 @@ class RecedingHorizonController:
         np.subtract(Ubar, self._Ur, out=x0[self._nx:self._nx + self._nu].reshape(-1, 2))
         x0[:6] = e0
         self._lap("linearize")
-        self._update(e0, lin, x0, u_fixed)
+        self._set_bounds(e0, lin, u_fixed)
+        if self._hard_hold > 0 and self.settings.update_s is None:
+            # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
+            # whole iteration cap first, half of such a tick)
+            self._hard_hold -= 1
+            x = self._solve_hard(e0, lin)
+            self._lap("solve")
+            if x is not None:
+                self.hard_ticks += 1
+                return self._plan_of(x, Z, Zr, u_fixed)
+        self._update(lin, x0)
         self._lap("update")
         ext = self._ext
         ext.solve()
@@ -563,6 +585,11 @@ class RecedingHorizonController:
             if x is None:
                 return info.status
             self.hard_ticks += 1
+            self._hard_hold = self.tuning.hard_hold
+        return self._plan_of(x, Z, Zr, u_fixed)
+
+    def _plan_of(self, x, Z, Zr, u_fixed):
+        """``(Zplan, Uplan, slack)`` of a QP solution ``x`` (OSQP's layout)."""
         d = x[: self._nx].reshape(self.N + 1, 6)
         v = x[self._nx: self._nx + self._nu].reshape(self.N, 2)
         Zplan = Zr + d
@@ -581,7 +608,7 @@ class RecedingHorizonController:
             Ad, Bd = np.broadcast_to(self.Ad_lti, (N, 6, 6)), np.broadcast_to(self.Bd_lti, (N, 6, 2))
         if c is None:
             c = np.zeros((N, 6))
-        G, h = condense(Ad, Bd, c, e0)
+        G, h = self._condense(Ad, Bd, c, e0)
         l, u = self._l, self._u
         f = slice(self._row_force, self._row_force + 2 * N)
         rate = None
@@ -592,7 +619,37 @@ class RecedingHorizonController:
         if vs is None:
             return None
         v, s = vs
-        return np.concatenate([e0, (G.reshape(6 * N, 2 * N) @ v + h.ravel()), v, s])
+        x = np.concatenate([e0, (G.reshape(6 * N, 2 * N) @ v + h.ravel()), v, s])
+        # OSQP resumes from this solution's multipliers: from those of its own unfinished solve,
+        # the next ticks met its tolerances up to 0.03 N off the optimum, or failed again
+        self._ext.warm_start(x, self._osqp_duals(x, Ad, Bd, self._condensed.multipliers))
+        return x
+
+    def _osqp_duals(self, x, Ad, Bd, lam) -> np.ndarray:
+        """OSQP's multipliers ``y`` (its rows' order) of the sparse QP at the solution ``x``, from
+        the condensed QP's ``lam`` (DAQP's: the force and slack bounds, the floor rows, the rate
+        rows; the same multipliers, elimination leaves them as they are).
+
+        Notes
+        -----
+        The equality rows' multipliers follow from stationarity in the states, backwards from
+        ``d_N`` (:func:`rhcflight.autopilot.condensed.costates`). Signs as OSQP's and DAQP's: < 0
+        on an active lower bound.
+        """
+        N = self.N
+        y = np.zeros(self._m)
+        nv = 2 * N
+        y[self._row_force:self._row_force + nv] = lam[:nv]
+        y[self._row_slack:self._row_slack + N] = lam[nv:nv + N]
+        lo, hi = lam[nv + N:nv + 2 * N], lam[nv + 2 * N:nv + 3 * N]
+        y[self._row_rlo:self._row_rlo + N] = lo
+        y[self._row_rhi:self._row_rhi + N] = hi
+        if self._rate is not None:
+            y[self._row_rate:self._row_rate + nv] = lam[nv + 3 * N:]
+        # the floor rows act on d_{k+1}[0]
+        mu, y[:6] = self._costates(Ad, x[:self._nx].reshape(N + 1, 6), self._qd, self.P_T, lo + hi)
+        y[self._row_dyn:self._row_dyn + 6 * N] = mu.ravel()
+        return y
 
     def _plan_cost(self, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
         """The QP's objective evaluated on nonlinear rollouts ``Zs (..., N+1, 6)``, ``Us (..., N, 2)``."""
@@ -685,8 +742,9 @@ class RecedingHorizonController:
         shift[1:, 1:3] = _TWO_PI * m
         return Zr0 + shift, -(shift[1:] - shift[:-1])
 
-    def _update(self, e0, lin, x0, u_fixed=None) -> None:
-        """Put this tick's values and bounds into OSQP (one update call) and warm-start it."""
+    def _set_bounds(self, e0, lin, u_fixed=None) -> None:
+        """This tick's bounds into ``_l``, ``_u``: the initial error, the defects, the first force
+        (fixed, or the fans' range) and the rate limit."""
         N = self.N
         l, u = self._l, self._u
         l[:6] = u[:6] = e0
@@ -703,8 +761,14 @@ class RecedingHorizonController:
             else:
                 dv = self._u_prev - self._Ur
                 l[r:r + 2], u[r:r + 2] = dv - self._rate, dv + self._rate
-        Ad, Bd, c = lin
+        c = lin[2]
         l[dyn] = u[dyn] = 0.0 if c is None else c.ravel()
+
+    def _update(self, lin, x0) -> None:
+        """Put this tick's values and bounds (:meth:`_set_bounds`) into OSQP (one update call)
+        and warm-start it (its multipliers are the last solve's, OSQP's or the hard solver's)."""
+        l, u = self._l, self._u
+        Ad, Bd, _ = lin
         # OSQP's infinity is 1e30 (the wrapper's clipping, done here into our own buffers)
         np.maximum(l, -_OSQP_INFTY, out=self._lb)
         np.minimum(u, _OSQP_INFTY, out=self._ub)

@@ -10,21 +10,26 @@
 4. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
    against one cold OSQP solve of ours: both times, their ratio, both objective values.
-5. The controller's time per tick over the first 50 flights of the mismatched sweep (the
-   compiled path; ``make sweep`` prints it for all 200), and above, the numpy reference path's
-   N = 30 tick beside the compiled one.
+5. The controller's time per tick over the 200-flight sweep (``rhc-sim --sweep 200 --seed 1``),
+   and above, the numpy reference path's N = 30 tick beside the compiled one.
+6. Two processes over MAVLink: lockstep speed of the RHC (default adaptive spin, and none), of
+   the LQR, and of the RHC with two CPU hogs running; a real-time round trip.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
+import subprocess
 import sys
 import time
 import warnings
 
 import numpy as np
 
+from rhcflight.autopilot.config import DEFAULT_SPIN_S
 from rhcflight.autopilot.options import limit_blas_threads
 from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
 from rhcflight.autopilot.scenario import ControllerSettings, example1, example2
@@ -37,7 +42,7 @@ def _stats(seconds) -> dict:
     """p50 / p99 / max in ms: the summary's own rule (:class:`rhcflight.autopilot.summary.QuantileSketch`)."""
     q = QuantileSketch()
     q.add(seconds)
-    return q.stats_ms()
+    return {**q.stats_ms(), "mean": float(np.mean(seconds)) * 1e3}
 
 
 class _PhaseLog:
@@ -148,11 +153,13 @@ def bench_python_control(n_pred: int = 30) -> dict:
 
 
 def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0,
-                      spin: float = 0.0) -> dict:
-    """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip."""
+                      spin: float | None = None) -> dict:
+    """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip
+    (``spin`` None: the processes' default)."""
 
     mode = ["--realtime"] if realtime else []
-    common = ["--scenario", "example2", "--instance", str(instance), "--spin", str(spin), *mode]
+    spin_opt = [] if spin is None else ["--spin", str(spin)]
+    common = ["--scenario", "example2", "--instance", str(instance), *spin_opt, *mode]
     t0 = time.perf_counter()
     with Launcher() as launch:
         ap = launch.start("rhc-autopilot", *common, "--controller", controller, "--json")
@@ -165,10 +172,23 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
         if rc != 0:
             raise RuntimeError(f"rhc-sitl exited with {rc}: {err[-500:]}")
         s = sitl.summary()
-    return {"controller": controller, "mode": "realtime" if realtime else "lockstep", "spin_s": spin,
+    return {"controller": controller, "mode": "realtime" if realtime else "lockstep",
+            "spin_s": DEFAULT_SPIN_S if spin is None else spin,
             "duration_s": duration,
             "wall_s": s["wall_s"], "speed": duration / s["wall_s"], "autopilot_startup_s": ap_start,
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
+
+
+@contextlib.contextmanager
+def cpu_hogs(n: int):
+    """``n`` busy processes (``python -c "while True: pass"``) for the duration, ended by PID."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=10)
 
 
 def bench_memory(ticks: int, instance: int, controller: str = "lqr") -> dict:
@@ -249,6 +269,10 @@ def main(argv=None) -> int:
               f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
+    r = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))
+    shares = {k: r[k]["mean"] / r["tick"]["mean"] for k in ("linearize", "update", "solve")}
+    print("  ltv N = 30, shares of the mean tick: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in shares.items())
+          + f", the rest {100 * (1 - sum(shares.values())):.0f}% (initial error, nominal shift, the plan out)")
     ref = bench_ticks(30, "ltv", RhcTuning(kernels="numpy"))
     new = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))
     results["reference_path"] = ref
@@ -277,13 +301,15 @@ def main(argv=None) -> int:
         print(f"  python-control solve_ocp: {r['python_control_ms']:9.2f} ms   objective {r['python_control_objective']:.6f}"
               f"   success={r['python_control_success']} ({r['python_control_message']})")
         print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
-    print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz), best of 3 lockstep runs:")
+    print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz, telemetry on), best of 3 lockstep runs:")
     results["two_process"] = []
-    for controller, spin in (("rhc", 0.0), ("rhc", 0.005), ("lqr", 0.0)):
-        runs = [bench_two_process(controller, 20 + k, spin=spin) for k in range(3)]
+    for controller, spin, hogs in (("rhc", None, 0), ("rhc", 0.0, 0), ("lqr", None, 0), ("rhc", None, 2)):
+        with cpu_hogs(hogs):
+            runs = [bench_two_process(controller, 20 + k, spin=spin) for k in range(3)]
         r = max(runs, key=lambda x: x["speed"])
-        results["two_process"].append({**r, "speeds": [x["speed"] for x in runs]})
-        print(f"  lockstep {controller} --spin {spin:g}: 30 s flown in {r['wall_s']:.2f} s = {r['speed']:.1f}x real time "
+        results["two_process"].append({**r, "speeds": [x["speed"] for x in runs], "cpu_hogs": hogs})
+        label = f"--spin {r['spin_s']:g}" + (" (default)" if spin is None else "") + (f", {hogs} CPU hogs" if hogs else "")
+        print(f"  lockstep {controller} {label}: 30 s flown in {r['wall_s']:.2f} s = {r['speed']:.1f}x real time "
               f"(runs: {', '.join(f'{x:.1f}x' for x in results['two_process'][-1]['speeds'])}); "
               f"round trip p50 {r['round_trip_ms']['p50']:.3f} ms, p99 {r['round_trip_ms']['p99']:.3f} ms; "
               f"start-up: autopilot {r['autopilot_startup_s']:.2f} s, sitl start+exit {r['sitl_startup_and_exit_s']:.2f} s")
@@ -301,10 +327,12 @@ def main(argv=None) -> int:
     from rhcflight.autopilot.scenario import ScenarioSpec
     from rhcflight.ground.sweep import run_sweep
 
-    sw = run_sweep(ScenarioSpec(example2()), 50, 1, mismatch=True, progress=False)
+    sc = example2()
+    # rhc-sim --sweep 200 --seed 1's flights (40 s each), as make sweep flies them first
+    sw = run_sweep(ScenarioSpec(dataclasses.replace(sc, duration_s=40.0)), 200, 1, progress=False)
     results["sweep_ticks"] = sw["compute_ms"]
     c = sw["compute_ms"]
-    print(f"\nThe first 50 flights of the mismatched sweep (make sweep flies 200), controller time per tick: p50 "
+    print(f"\nThe 200-flight sweep (rhc-sim --sweep 200 --seed 1, a worker per core), controller time per tick: p50 "
           f"(median of flights) {c['p50_median']:.3f} ms, p99 (worst flight) {c['p99_max']:.2f} ms, max "
           f"{c['max']:.2f} ms (#{c['max_flight']}; in CPU time {c['cpu_max']:.2f} ms, #{c['cpu_max_flight']}; "
           f"{c['cpu_over_3ms']} warm ticks over 3 ms of CPU), "

@@ -46,6 +46,22 @@ def test_compiled_node_linearization_equals_the_numpy_reference(bias):
         kernels.linearize_nodes(Zbar[:N], U, Zr, Ur, 0.1, MVWT)
 
 
+def test_compiled_condensing_and_costates_equal_the_numpy_reference():
+    """The hard ticks' condensing (G, h) and the equality multipliers' backward recursion."""
+    from rhcflight.autopilot import condensed, kernels
+
+    rng = np.random.default_rng(13)
+    N = 30
+    Ad = np.eye(6) + 0.1 * rng.normal(size=(N, 6, 6))
+    Bd, c, e0 = rng.normal(size=(N, 6, 2)), rng.normal(size=(N, 6)), rng.normal(size=6)
+    for a, b in zip(kernels.condense(Ad, Bd, c, e0), condensed.condense(Ad, Bd, c, e0)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    d, qd, phi = rng.normal(size=(N + 1, 6)), rng.uniform(0, 2, 6), rng.normal(size=N)
+    P_T = np.eye(6) + 0.1 * rng.normal(size=(6, 6))
+    for a, b in zip(kernels.costates(Ad, d, qd, P_T, phi), condensed.costates(Ad, d, qd, P_T, phi)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_bad_shapes_are_refused_naming_them():
     with pytest.raises(ValueError, match=r"\(3, 5\)"):
         rk4_linearize(np.zeros((3, 5)), np.zeros((3, 2)), 0.1, MVWT)

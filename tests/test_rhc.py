@@ -113,7 +113,7 @@ def test_hard_solver_finishes_what_osqp_does_not(rate):
     force-rate limit (rows of the condensed QP of their own)."""
     sc = example2()
     st = ControllerSettings(estimator="none", force_rate_limit=rate)
-    ref = RecedingHorizonController(sc.circle, st)
+    ref = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))  # OSQP on every tick
     capped = RecedingHorizonController(sc.circle, st)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), capped.step(0.0, Z)
@@ -126,6 +126,67 @@ def test_hard_solver_finishes_what_osqp_does_not(rate):
         assert b.qp_status == "solved" and not b.qp_failed
         np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
     assert capped.hard_ticks - before == 39
+
+
+@pytest.mark.parametrize("rate", [None, 2.0])
+def test_osqp_resumes_from_the_hard_solvers_multipliers(rate):
+    """After a tick DAQP solved, OSQP holds DAQP's solution and the sparse QP's multipliers
+    mapped from DAQP's (_osqp_duals): the same QP re-solved by OSQP stops at its first check
+    (5 iterations) where it started, to 1e-9 N. Wrong multipliers would move it."""
+    sc = example2()
+    st = ControllerSettings(estimator="none", force_rate_limit=rate)
+    ctl = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))
+    Z = np.array(sc.z0)
+    out = ctl.step(0.0, Z)
+    for k in range(1, 16):
+        Z = 0.8 * out.plan[0] + 0.2 * out.plan[1]
+        hard = k % 5 == 0
+        if hard:
+            ctl.set_solver_limits(max_iter=1)
+        before = ctl.hard_ticks
+        out = ctl.step(0.02 * k, Z)
+        if hard:
+            assert ctl.hard_ticks == before + 1
+            ctl.set_solver_limits(max_iter=4000)
+            ctl._ext.solve()  # the QP of this tick again, from where the hard solver left OSQP
+            assert ctl._ext.info.iter == RhcTuning().check_termination
+            v = ctl._ext.solution.x[ctl._nx:ctl._nx + ctl._nu].reshape(-1, 2)
+            np.testing.assert_allclose(np.clip(v + ctl._Ur, 0.0, ctl.params.f_max), out.plan_forces, atol=1e-9)
+            ctl.set_solver_limits(max_iter=RhcTuning().max_iter)
+
+
+def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
+    """After a tick OSQP does not finish, the next hard_hold ticks skip OSQP (its iteration count
+    stays that of the failed solve) and plan as OSQP would (2e-3 N, OSQP's tolerance); then OSQP
+    solves again."""
+    sc = example2()
+    st = ControllerSettings(estimator="none")
+    held = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=3))
+    ref = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))
+    ref.set_solver_limits(max_iter=100_000)
+    Z = np.array(sc.z0)
+    a, b = ref.step(0.0, Z), held.step(0.0, Z)
+    k = 0
+    while held._hard_hold:  # past the hard stretch of Example 2's cold start (a few ticks)
+        k += 1
+        Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
+        a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
+        assert k < 10
+    held.set_solver_limits(max_iter=1)  # the next tick is hard
+    k += 1
+    Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
+    a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
+    held.set_solver_limits(max_iter=RhcTuning().max_iter)
+    hard, osqp_iters = held.hard_ticks, held._ext.info.iter
+    assert held._hard_hold == 3 and osqp_iters == 1
+    for j in range(1, 10):
+        k += 1
+        Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
+        a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
+        np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
+        if j <= 3:  # held: DAQP, OSQP untouched
+            assert held.hard_ticks == hard + j and held._ext.info.iter == osqp_iters
+    assert held.hard_ticks == hard + 3 and held._ext.info.iter > 1  # OSQP again, and it finished
 
 
 def test_time_budget_overrun_takes_the_fallback_path():
