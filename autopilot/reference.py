@@ -113,6 +113,7 @@ class ReferenceCircle:
     def biased(self) -> bool:
         return any(self.accel_bias)
 
+    @_cached
     def _balance(self) -> tuple[float, float, float]:
         """``(F cos(theta - beta), F sin(theta - beta), Fs - Fp)`` holding the biased circle.
 
@@ -132,7 +133,7 @@ class ReferenceCircle:
         a = math.atan(self.params.m * self.xi / self.params.eta)
         if not self.biased:
             return a
-        fc, fs, _ = self._balance()
+        fc, fs, _ = self._balance
         # the bias turns the thrust direction theta - beta; alpha0 follows it on the same branch
         phi0 = a + math.pi * math.copysign(1.0, self.xi) / 2.0
         return a + math.remainder(math.atan2(fs, fc) - phi0, 2.0 * math.pi)
@@ -147,7 +148,7 @@ class ReferenceCircle:
         """``(F_sr, F_pr)``, N: the constant fan forces that hold the circle."""
         p = self.params
         if self.biased:
-            fc, fs, torque = self._balance()
+            fc, fs, torque = self._balance
             thrust = math.hypot(fc, fs)
         else:
             torque = p.psi * self.xi / p.r_J
@@ -163,9 +164,7 @@ class ReferenceCircle:
         # The estimator asks for a new target every tick: the circle's own fields are checked
         # already, so only the bias is (building through __init__ re-checks them all, ~4 us).
         c = object.__new__(ReferenceCircle)
-        for name, v in (("rho", self.rho), ("xi", self.xi), ("beta0", self.beta0), ("params", self.params),
-                        ("accel_bias", b)):
-            object.__setattr__(c, name, v)
+        c.__dict__.update(rho=self.rho, xi=self.xi, beta0=self.beta0, params=self.params, accel_bias=b)
         return c
 
     def state(self, t) -> np.ndarray:
