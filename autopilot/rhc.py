@@ -92,11 +92,11 @@ class RhcTuning:
         What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
         (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
     hard_hold : int
-        After a tick OSQP did not finish and the hard solver did, the next ``hard_hold`` ticks
-        go to the hard solver at once (per-tick plans; not the ``update_s`` scheme's SQP): hard
-        ticks come in stretches (a far-off start, a floor constraint coming active), and OSQP
-        spent its whole cap on each first (60 iterations: ~0.9 ms of a 1.6 ms tick). OSQP then
-        resumes from the hard solver's multipliers (:meth:`_osqp_duals`).
+        After a QP OSQP did not finish and the hard solver did, the next ``hard_hold`` QPs (one a
+        tick once flying) go to the hard solver at once (per-tick plans; not the ``update_s``
+        scheme's SQP): hard ticks come in stretches (a far-off start, a floor constraint coming
+        active), and OSQP spent its whole cap on each first (60 iterations: ~0.9 ms of a 1.6 ms
+        tick). OSQP then resumes from the hard solver's multipliers (:meth:`_osqp_duals`).
     check_termination : int
         OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
         take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
@@ -622,10 +622,10 @@ class RecedingHorizonController:
         x = np.concatenate([e0, (G.reshape(6 * N, 2 * N) @ v + h.ravel()), v, s])
         # OSQP resumes from this solution's multipliers: from those of its own unfinished solve,
         # the next ticks met its tolerances up to 0.03 N off the optimum, or failed again
-        self._ext.warm_start(x, self._osqp_duals(x, Ad, Bd, self._condensed.multipliers))
+        self._ext.warm_start(x, self._osqp_duals(x, Ad, self._condensed.multipliers))
         return x
 
-    def _osqp_duals(self, x, Ad, Bd, lam) -> np.ndarray:
+    def _osqp_duals(self, x, Ad, lam) -> np.ndarray:
         """OSQP's multipliers ``y`` (its rows' order) of the sparse QP at the solution ``x``, from
         the condensed QP's ``lam`` (DAQP's: the force and slack bounds, the floor rows, the rate
         rows; the same multipliers, elimination leaves them as they are).
