@@ -96,7 +96,9 @@ class RhcTuning:
         tick once flying) go to the hard solver at once (per-tick plans; not the ``update_s``
         scheme's SQP): hard ticks come in stretches (a far-off start, a floor constraint coming
         active), and OSQP spent its whole cap on each first (60 iterations: ~0.9 ms of a 1.6 ms
-        tick). OSQP then resumes from the hard solver's multipliers (:meth:`_osqp_duals`).
+        tick). OSQP then resumes from the hard solver's multipliers (:meth:`_osqp_duals`). Not
+        with a time budget (real time): the budget is OSQP's timer, and a tick that skipped OSQP
+        would not keep it (with a budget every tick tries OSQP first, as before).
     check_termination : int
         OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
         take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
@@ -195,6 +197,8 @@ class RecedingHorizonController:
         self._setup_solver()
         self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
         self._hard_hold = 0  # ticks still to go straight to the hard solver
+        # a time budget is OSQP's (its own timer): a tick may skip OSQP only when there is none
+        self._budgeted = settings.time_budget_s is not None
 
     # ------------------------------------------------------------------ set-up (once)
     def _build_pattern(self) -> None:
@@ -373,6 +377,7 @@ class RecedingHorizonController:
             if not (np.isfinite(time_budget_s) and time_budget_s > 0):
                 raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
             kw["time_limit"] = float(time_budget_s)
+            self._budgeted = True
         if kw:
             self._solver.update_settings(**kw)
 
@@ -563,7 +568,7 @@ class RecedingHorizonController:
         x0[:6] = e0
         self._lap("linearize")
         self._set_bounds(e0, lin, u_fixed)
-        if self._hard_hold > 0 and self.settings.update_s is None:
+        if self._hard_hold > 0 and self.settings.update_s is None and not self._budgeted:
             # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
             # whole iteration cap first, half of such a tick)
             self._hard_hold -= 1

@@ -189,6 +189,20 @@ def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
     assert held.hard_ticks == hard + 3 and held._ext.info.iter > 1  # OSQP again, and it finished
 
 
+def test_with_a_time_budget_every_tick_tries_osqp_first():
+    """The budget is OSQP's timer: after a hard tick, the next one still goes to OSQP (it would
+    skip OSQP, and the budget, without one)."""
+    sc = example2()
+    ctl = RecedingHorizonController(sc.circle, ControllerSettings(estimator="none", time_budget_s=1.0))
+    out = ctl.step(0.0, np.array(sc.z0))
+    ctl.set_solver_limits(max_iter=1)
+    out = ctl.step(0.02, 0.8 * out.plan[0] + 0.2 * out.plan[1])  # hard: DAQP
+    hard = ctl.hard_ticks
+    ctl.set_solver_limits(max_iter=RhcTuning().max_iter)
+    ctl.step(0.04, 0.8 * out.plan[0] + 0.2 * out.plan[1])
+    assert ctl._ext.info.iter > 1 and ctl.hard_ticks == hard  # OSQP ran and finished
+
+
 def test_time_budget_overrun_takes_the_fallback_path():
     st = ControllerSettings(time_budget_s=1e-9)
     ctl = RecedingHorizonController(CIRCLE, st)
