@@ -119,7 +119,6 @@ class CondensedQp:
         self._H_slack = np.eye(N) * float(slack_quadratic)
         self._f_slack = np.full(N, float(slack_weight))
         self._lam = None  # the multipliers of the last solve, DAQP's warm start
-        self.last_iterations = 0  # DAQP's active-set changes in the last solve
 
     def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
         """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
@@ -176,7 +175,6 @@ class CondensedQp:
         if self._lam is not None and len(self._lam) == len(bupper):
             warm["dual_start"] = self._lam  # the last hard tick's active set (its multipliers' signs)
         x, _, exitflag, info = self._daqp.solve(H, f, A, bupper, blower, sense, **warm)
-        self.last_iterations = info["iterations"]
         if exitflag != 1 or not np.all(np.isfinite(x)):
             self._lam = None
             return None

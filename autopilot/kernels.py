@@ -1,9 +1,8 @@
 """The per-tick numerics compiled with numba: the RHC's RK4 step of eq. 17 and its Jacobians, the estimator's step.
 
 :func:`linearize_nodes` is what the RHC calls each tick: the LTV model and its defects along the
-nominal (:func:`rhcflight.autopilot.prediction.linearize_nodes`, compiled). Its RK4 part,
-:func:`rk4_linearize`, computes exactly what :func:`rhcflight.autopilot.prediction.rk4_step`
-computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
+nominal (:func:`rhcflight.autopilot.prediction.linearize_nodes`, compiled). Its RK4 part computes
+exactly what :func:`rhcflight.autopilot.prediction.rk4_step` computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
 loops instead of numpy's whole-array operations, whose per-call overhead dominates at the
 horizon's 30 nodes (N = 30: 180 us in numpy, 17 us compiled; best of 5 x 2000 calls, timeit). The numpy function stays the
 reference: ``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
@@ -27,7 +26,7 @@ from numba import njit
 
 from .vehicle import VehicleParams
 
-__all__ = ["rk4_linearize", "linearize_nodes", "condense", "costates", "kf_step", "kf_fuse"]
+__all__ = ["linearize_nodes", "condense", "costates", "kf_step", "kf_fuse"]
 
 
 @njit(cache=True)
@@ -118,32 +117,6 @@ def _rk4_batch(Z, U, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd):
 
 
 _NO_BIAS = np.zeros(3)
-
-
-def rk4_linearize(Z, U, h: float, p: VehicleParams, bias=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`rhcflight.autopilot.prediction.rk4_step` for a batch of nodes, compiled.
-
-    Parameters
-    ----------
-    Z : array, shape (N, 6)
-    U : array, shape (N, 2)
-    h : float
-        Step, s.
-    bias : array, shape (3,), optional
-
-    Returns
-    -------
-    Z_next : (N, 6), Ad : (N, 6, 6), Bd : (N, 6, 2)
-    """
-    Z = np.ascontiguousarray(Z, dtype=float)
-    U = np.ascontiguousarray(U, dtype=float)
-    if Z.ndim != 2 or Z.shape[1] != 6 or U.shape != (Z.shape[0], 2):
-        raise ValueError(f"rk4_linearize takes Z (N, 6) and U (N, 2), got {Z.shape} and {U.shape}")
-    N = Z.shape[0]
-    Zn, Ad, Bd = np.empty((N, 6)), np.empty((N, 6, 6)), np.empty((N, 6, 2))
-    b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
-    _rk4_batch(Z, U, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, Zn, Ad, Bd)
-    return Zn, Ad, Bd
 
 
 @njit(cache=True)

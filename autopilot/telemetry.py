@@ -32,15 +32,13 @@ commanded circle with the estimated disturbance balanced (its heading offset and
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-# orjson encodes the sample every tick: 8 us where json.dumps took 75 (its 31 plan points are
-# most of it); the same JSON text up to the spelling of exponents
+# orjson encodes the sample every tick: 4 us where json.dumps took 42 (timeit; its 31 plan
+# points are most of it); the same JSON text up to the spelling of exponents
 import orjson
 
 from .reference import ReferenceCircle
-from .vehicle import VehicleParams
+from .vehicle import VehicleParams, polar_to_cartesian
 
 __all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "decode"]
 
@@ -58,8 +56,8 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     # built every tick (issue 15's profile: 83 us, then 107): the two single states converted on
     # floats, everything rounded in one pass per precision, the plan's x, y only
     X = np.asarray(X, dtype=float)
-    X_est = X if Z_est is None else _cartesian(Z_est)
-    six = np.round(np.concatenate([X, np.asarray(Z, dtype=float), Zr, _cartesian(Zr), X_est]), 7).tolist()
+    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
+    six = np.round(np.concatenate([X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est]), 7).tolist()
     dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
     small = np.round(np.concatenate([np.asarray(forces, dtype=float), circle.trim_forces, dist]), 6).tolist()
     plan = []
@@ -87,13 +85,6 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "X_est": six[24:30],
         "disturbance_n": small[4:7],
     }
-
-
-def _cartesian(z) -> np.ndarray:
-    """:func:`~rhcflight.autopilot.vehicle.polar_to_cartesian` of one state, on floats."""
-    r, b, th, rd, bd, thd = (float(v) for v in z)
-    cb, sb = math.cos(b), math.sin(b)
-    return np.array([r * cb, r * sb, th, rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd])
 
 
 def bias_forces(bias, r: float, p: VehicleParams) -> np.ndarray:

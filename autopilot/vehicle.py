@@ -144,7 +144,7 @@ def cartesian_rates(th, xd, yd, thd, fsum, fdiff, p: VehicleParams, cos=np.cos, 
     Returns ``(xdot, ydot, thetadot, xddot, yddot, thetaddot)``. ``fsum = Fs + Fp`` and
     ``fdiff = Fs - Fp``. :func:`cartesian_dynamics` passes arrays; the SITL's plant writes the same
     expressions into its RK4 stages on floats (``sitl.plant.Plant.advance``: its loop runs at 1 kHz,
-    where numpy's per-call cost, and even a call's, dominates; ``tests/test_plant.py`` holds the two
+    where numpy's per-call cost, and even a call's, dominates; ``tests/test_simulator.py`` holds the two
     equal).
 
     Notes
@@ -281,6 +281,10 @@ def _jacobian_template(p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
 def polar_to_cartesian(Z) -> np.ndarray:
     """Convert polar state(s) to Cartesian state(s) (exact)."""
     Z = np.asarray(Z, dtype=float)
+    if Z.shape == (6,):  # one state (the telemetry's, every tick): on floats
+        r, b, th, rd, bd, thd = Z.tolist()
+        cb, sb = math.cos(b), math.sin(b)
+        return np.array([r * cb, r * sb, th, rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd])
     r, b, th, rd, bd, thd = (Z[..., i] for i in range(6))
     cb, sb = np.cos(b), np.sin(b)
     X = np.empty(Z.shape)  # filled column by column: np.stack's generality cost ~6 us a call

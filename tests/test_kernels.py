@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.autopilot.kernels import rk4_linearize
+from rhcflight.autopilot.kernels import linearize_nodes
 from rhcflight.autopilot.prediction import rk4_step
 from rhcflight.autopilot.rhc import RhcTuning
 from rhcflight.autopilot.scenario import ScenarioSpec, example2
@@ -20,7 +20,11 @@ def test_compiled_rk4_step_equals_the_numpy_reference(bias):
                          rng.normal(0, 1, N), rng.normal(0, 1, N), rng.normal(0, 2, N)])
     U = rng.uniform(0.0, 5.0, (N, 2))
     ref = rk4_step(Z, U, 0.1, MVWT, bias)
-    got = rk4_linearize(Z, U, 0.1, MVWT, bias)
+    # the compiled linearization about the nodes themselves (reference = nominal): its defects are
+    # the step's Z_next less the next node, less B (U - Ur)
+    Zbar, Ur = np.vstack([Z, Z[-1]]), np.array([2.0, 2.5])
+    Ad, Bd, c = linearize_nodes(Zbar, U, Zbar, Ur, 0.1, MVWT, bias)
+    got = (c + Zbar[1:] + np.einsum("kij,kj->ki", Bd, U - Ur), Ad, Bd)
     for a, b in zip(got, ref):
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
@@ -63,8 +67,8 @@ def test_compiled_condensing_and_costates_equal_the_numpy_reference():
 
 
 def test_bad_shapes_are_refused_naming_them():
-    with pytest.raises(ValueError, match=r"\(3, 5\)"):
-        rk4_linearize(np.zeros((3, 5)), np.zeros((3, 2)), 0.1, MVWT)
+    with pytest.raises(ValueError, match=r"\(4, 5\)"):
+        linearize_nodes(np.zeros((4, 5)), np.zeros((3, 2)), np.zeros((4, 6)), np.zeros(2), 0.1, MVWT)
 
 
 def test_kernels_setting_is_checked():
