@@ -82,7 +82,10 @@ def test_realtime_flight_keeps_its_deadlines(procs, new_instance):
 
 def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
     vid = str(new_instance())
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "16",
+    # Example 1 takes 12.1 s to come within 0.1 of the circle from its start; the new autopilot
+    # takes over at 3.5-4.1 s (1.3-1.8 s after the kill), so 22 s leaves it 18 s to do so again.
+    # 16 s left it 12 s: final errors 0.09-0.13, a coin toss on every machine.
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "22",
                        "--instance", vid, "--json")
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
     sitl.wait_for("autopilot answered: real time starts", timeout=30)
@@ -99,7 +102,7 @@ def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
     assert "until_s" in fs[0]  # the new autopilot's controls switched them back on
     assert plant["radius_violation_m"] <= 1e-3
     assert track["ticks"] > 400
-    assert track["final_error"] < 0.1  # tracking again
+    assert track["converged_s"] is not None and track["final_error"] < 0.1  # tracking again
 
 
 def test_ground_station_sees_telemetry_and_arms(procs, new_instance):
