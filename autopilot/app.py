@@ -197,6 +197,7 @@ class AutopilotProcess:
         self._answer_msg = link.actuator_msg(self.sim.mav, ans.time_usec, ans.forces, self.tick.f_max, ans.armed,
                                              lockstep=not self.cfg.flight.realtime)
         self.sim.send(self._answer_msg)
+        self.tick.prepare()  # the next tick's QP while the SITL integrates this one
         if self.wall_first is None:
             self.wall_first = wall_now
         self.wall_last = wall_now

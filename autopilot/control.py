@@ -99,6 +99,9 @@ class LqrController:
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on: this law does not need them."""
 
+    def prepare(self, t: float) -> None:
+        """Nothing to build ahead of the tick at ``t`` (the RHC's preparation phase)."""
+
     def step(self, t: float, Z) -> ControlOutput:
         e = tracking_error(Z, self.circle, t)
         return ControlOutput(forces=self._trim + self.K @ e, mode="lqr")

@@ -283,3 +283,6 @@ class OpenLoopForces:
 
     def applied(self, t: float, forces) -> None:
         """Open loop: the forces flown do not change the next ones."""
+
+    def prepare(self, t: float) -> None:
+        """Open loop: nothing to build ahead of a tick."""

@@ -23,6 +23,15 @@ Prediction models (see :mod:`rhcflight.autopilot.prediction`):
 The OSQP problem is built once with a fixed sparsity pattern (every block entry stored, zeros
 too) and only its values and bounds change per tick, warm-started from the shifted plan.
 
+Preparation and feedback (Diehl's real-time iteration): everything of the next tick's QP but its
+initial state depends only on the plan just made, so :meth:`RecedingHorizonController.prepare`
+builds it while the vehicle flies (the nominal shifted, every node linearized about it, node 0
+about the predicted state, the model put into OSQP with its refactorization), and the next
+:meth:`~RecedingHorizonController.step` only sets ``d_0 = e(t)`` and solves. A step that finds
+nothing prepared for its time and reference prepares first, so a flight is the same (to rounding,
+~1e-13 N) whether the caller prepares or not; only the first tick, the ``update_s`` scheme and a state off the predicted
+angle branches go without, with node 0 linearized about the measured state.
+
 OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
 finish are condensed onto the forces and solved exactly by DAQP's active-set method
 (:mod:`rhcflight.autopilot.condensed`), which bounds every tick's time by an iteration count, so
@@ -142,6 +151,21 @@ class RhcTuning:
             raise ValueError(f"hard_solver={self.hard_solver!r} must be 'daqp' or None")
 
 
+@dataclass(frozen=True)
+class _Prepared:
+    """The next tick's QP but its initial state (:meth:`RecedingHorizonController.prepare`)."""
+
+    t: float  # the tick it is for, s
+    circle: ReferenceCircle  # the reference it was built about
+    ref0: np.ndarray  # the reference at node 0, on the predicted branches
+    Zbar0: np.ndarray  # node 0 of the nominal: the predicted state
+    Zr: np.ndarray  # the reference nodes on the plan's branches
+    lin: tuple  # (Ad, Bd, c) of the staged model
+    u_fixed: np.ndarray | None
+    seconds: float  # what preparing took (with a clock)
+    phases: dict  # its linearize / update times (with a clock)
+
+
 class RecedingHorizonController:
     """Receding-horizon tracking of a reference circle; ``step(t, Z) -> ControlOutput``.
 
@@ -153,7 +177,8 @@ class RecedingHorizonController:
     tuning : RhcTuning
     clock : callable, optional
         A clock (s) the caller lends for profiling; the controller never reads one itself. When
-        given, ``phase_s`` holds the last tick's linearize / update / solve times.
+        given, ``phase_s`` holds the last tick's linearize / update / solve times (its
+        preparation's included) and ``prepare``, the time of the preparation it used (0: none).
     """
 
     def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning(),
@@ -180,6 +205,8 @@ class RecedingHorizonController:
         self._plan_slack = 0.0
         self._shift_offset, self._shift = None, None  # _shift_map's last offset and map
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
+        self._prep: _Prepared | None = None  # the next tick's QP, built by prepare()
+        self._phases: dict[str, float] = {}  # where _lap accumulates (the tick's or prepare's)
         self._r_floor = 0.5 * circle.params.r_min
         if tuning.kernels == "compiled":
             from . import kernels  # numba: imported only where it is used
@@ -393,6 +420,7 @@ class RecedingHorizonController:
     def set_reference(self, circle: ReferenceCircle) -> None:
         """Track ``circle`` from the next step on; the stored plan stays the nominal."""
         c = self.circle
+        self._prep = None  # prepared about the old reference
         if circle.same_path(c):
             # Only the phase moved (fleet alignment does this every tick) or the bias (the
             # estimator, every tick): the nominal model and terminal cost stay; the error is taken
@@ -502,9 +530,20 @@ class RecedingHorizonController:
         held = self._held(t)
         if held is not None:
             return held
+        prep = self._prep
+        if prep is None or not self._fits(prep, t, Z, e0):
+            self.prepare(t)  # not prepared (or for another tick): prepared now, as the caller would have
+            prep = self._prep
+        self._prep = None
         if self._clock:
             self._t_phase = self._clock()
-            self.phase_s = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
+            self.phase_s = self._phases = {"linearize": 0.0, "update": 0.0, "solve": 0.0, "prepare": 0.0}
+        if prep is not None and self._fits(prep, t, Z, e0):
+            if self._clock:  # the tick's phases: its preparation's and its own
+                self.phase_s.update(prepare=prep.seconds, linearize=prep.phases["linearize"],
+                                    update=prep.phases["update"])
+            planned = self._finish(Z, e0, prep.Zr, prep.lin, prep.u_fixed)
+            return self._adopt(t, planned, e0)
         Zr0 = (Z - e0) + self._node_offsets
         Zbar, Ubar = self._nominal(t, Z, Zr0)
         u_fixed = self._continuity_force(e0) if self.settings.force_continuity else None
@@ -518,6 +557,10 @@ class RecedingHorizonController:
                 if isinstance(planned, str):
                     break
                 Zbar, Ubar, _ = planned
+        return self._adopt(t, planned, e0)
+
+    def _adopt(self, t: float, planned, e0) -> ControlOutput:
+        """The plan made at ``t`` stored and its first move returned (or the fallback's)."""
         if isinstance(planned, str):
             return self._fallback(t, e0, planned)
         Zbar, Ubar, slack = planned
@@ -526,6 +569,60 @@ class RecedingHorizonController:
         self._u_prev = forces
         return ControlOutput(forces=forces, mode="rhc", qp_status="solved", slack=slack,
                              plan=Zbar, plan_forces=Ubar)
+
+    def prepare(self, t: float) -> None:
+        """Build the QP of the tick at ``t`` but its initial state (the preparation phase).
+
+        Only after a plan made each tick (not between ``update_s`` updates, nor before the
+        first plan); the next :meth:`step` uses it if its time is ``t``, the reference has not
+        changed and the state lies on the predicted angle branches, and else builds its QP
+        itself. The result of a flight does not depend on whether the caller prepares (to
+        rounding, ~1e-13 N: tests/test_rhc.py): a step that finds nothing prepared for it prepares first (it then still goes unprepared only
+        when the state is off the predicted branches).
+
+        Notes
+        -----
+        The nominal is the last plan shifted to ``t``'s nodes, node 0 included: the state the
+        plan predicts for ``t``, ``Zbar_0``, takes the place of the measured one as node 0's
+        linearization point (the real-time iteration's initial-value embedding), and ``d_0 =
+        e(t)`` still holds exactly. The reference nodes are taken on ``Zbar_0``'s angle branches.
+        """
+        self._prep = None
+        if self._plan_Z is None or self.settings.update_s is not None:
+            return
+        if self._clock:
+            c0 = self._t_phase = self._clock()
+            self._phases = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
+        idx, idx1, w = self._shift_map((t - self._plan_t0) / self.h)
+        P = self._plan_Z
+        Zbar = P[idx] + w * (P[idx1] - P[idx])
+        Ubar = self._plan_U[idx[:self.N]]
+        # the predicted error, as _initial_error would take it (without moving its branch memory)
+        e = Zbar[0] - (self._ref0 + t * self._rate_dir)
+        e[1] = wrap_angle_float(float(e[1]))
+        e[2] = wrap_angle_float(float(e[2]))
+        if self.settings.angle_cost == "continuous" and self._e_prev is not None:
+            e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
+        Zr0 = (Zbar[0] - e) + self._node_offsets
+        u_fixed = self._continuity_force(e) if self.settings.force_continuity else None
+        Zr, lin = self._stage(Zr0, Zbar, Ubar, u_fixed)
+        seconds = self._clock() - c0 if self._clock else 0.0
+        self._prep = _Prepared(t, self.circle, Zr0[0].copy(), Zbar[0].copy(), Zr, lin, u_fixed, seconds,
+                               self._phases if self._clock else {})
+
+    def _fits(self, prep: "_Prepared", t: float, Z: np.ndarray, e0: np.ndarray) -> bool:
+        """The prepared QP is this tick's: same time and reference, and the measured state on
+        the predicted angle branches (of the reference and of the plan; else its nodes would be
+        a turn off the state's)."""
+        # the very time (the caller computes it as the step's will be): a prepared QP is the
+        # step's own one only then, so preparing ahead or not flies the same
+        if t != prep.t or prep.circle is not self.circle:
+            return False
+        z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), prep.ref0[1:3].tolist(), prep.Zbar0[1:3].tolist()  # floats
+        for j in (0, 1):
+            if round((z[j] - e[j] - r[j]) * _INV_TWO_PI) or round((z[j] - zb[j]) * _INV_TWO_PI):
+                return False
+        return True
 
     def _continuity_force(self, e0: np.ndarray) -> np.ndarray:
         """The force a new plan must start with (``force_continuity``): the one applied when the
@@ -554,20 +651,35 @@ class RecedingHorizonController:
     def _lap(self, phase: str) -> None:
         if self._clock:
             now = self._clock()
-            self.phase_s[phase] += now - self._t_phase
+            self._phases[phase] += now - self._t_phase
             self._t_phase = now
 
     def _solve_qp(self, Z, e0, Zr0, Zbar, Ubar, u_fixed):
         """One QP about the nominal ``(Zbar, Ubar)``: ``(Zplan, Uplan, slack)`` or OSQP's status."""
+        Zr, lin = self._stage(Zr0, Zbar, Ubar, u_fixed)
+        return self._finish(Z, e0, Zr, lin, u_fixed)
+
+    def _stage(self, Zr0, Zbar, Ubar, u_fixed):
+        """The QP about the nominal ``(Zbar, Ubar)`` but its initial state: the reference nodes
+        ``Zr`` on their branches, the model ``lin``, the warm start, the bounds and OSQP's matrix."""
         ltv = self.settings.model == "ltv"
         Zr, lti_c = self._branches(Zr0, Zbar)
         lin = self._linearize(Zr, Zbar, Ubar) if ltv else (None, None, lti_c)
         x0 = self._x0  # the warm start: the nominal as errors, no slack
         np.subtract(Zbar, Zr, out=x0[:self._nx].reshape(-1, 6))
         np.subtract(Ubar, self._Ur, out=x0[self._nx:self._nx + self._nu].reshape(-1, 2))
-        x0[:6] = e0
         self._lap("linearize")
-        self._set_bounds(e0, lin, u_fixed)
+        self._set_bounds(lin, u_fixed)
+        if lin[0] is not None:  # LTV: the model's values change per tick (LTI: never)
+            self._ext.update_data_mat(P_x=None, P_i=None, A_x=self._A_x(lin[0], lin[1]), A_i=None)
+        self._lap("update")
+        return Zr, lin
+
+    def _finish(self, Z, e0, Zr, lin, u_fixed):
+        """The staged QP (:meth:`_stage`) with ``d_0 = e0``, solved: ``(Zplan, Uplan, slack)``
+        or OSQP's status."""
+        self._l[:6] = self._u[:6] = e0
+        self._x0[:6] = e0
         if self._hard_hold > 0 and self.settings.update_s is None and not self._budgeted:
             # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
             # whole iteration cap first, half of such a tick)
@@ -577,7 +689,7 @@ class RecedingHorizonController:
             if x is not None:
                 self.hard_ticks += 1
                 return self._plan_of(x, Z, Zr, u_fixed)
-        self._update(lin, x0)
+        self._update()
         self._lap("update")
         ext = self._ext
         ext.solve()
@@ -747,12 +859,11 @@ class RecedingHorizonController:
         shift[1:, 1:3] = _TWO_PI * m
         return Zr0 + shift, -(shift[1:] - shift[:-1])
 
-    def _set_bounds(self, e0, lin, u_fixed=None) -> None:
-        """This tick's bounds into ``_l``, ``_u``: the initial error, the defects, the first force
-        (fixed, or the fans' range) and the rate limit."""
+    def _set_bounds(self, lin, u_fixed=None) -> None:
+        """This tick's bounds into ``_l``, ``_u`` but the initial error's: the defects, the first
+        force (fixed, or the fans' range) and the rate limit."""
         N = self.N
         l, u = self._l, self._u
-        l[:6] = u[:6] = e0
         dyn = slice(self._row_dyn, self._row_dyn + 6 * N)
         f0 = slice(self._row_force, self._row_force + 2)
         if u_fixed is not None:
@@ -769,19 +880,16 @@ class RecedingHorizonController:
         c = lin[2]
         l[dyn] = u[dyn] = 0.0 if c is None else c.ravel()
 
-    def _update(self, lin, x0) -> None:
-        """Put this tick's values and bounds (:meth:`_set_bounds`) into OSQP (one update call)
-        and warm-start it (its multipliers are the last solve's, OSQP's or the hard solver's)."""
-        l, u = self._l, self._u
-        Ad, Bd, _ = lin
+    def _update(self) -> None:
+        """Put this tick's bounds into OSQP (its matrix is in since :meth:`_stage`) and warm-start
+        it (its multipliers are the last solve's, OSQP's or the hard solver's)."""
         # OSQP's infinity is 1e30 (the wrapper's clipping, done here into our own buffers)
-        np.maximum(l, -_OSQP_INFTY, out=self._lb)
-        np.minimum(u, _OSQP_INFTY, out=self._ub)
+        np.maximum(self._l, -_OSQP_INFTY, out=self._lb)
+        np.minimum(self._u, _OSQP_INFTY, out=self._ub)
         ext = self._ext
         ext.update_data_vec(q=None, l=self._lb, u=self._ub)
-        if Ad is not None:  # LTV: the model's values change per tick (LTI: never)
-            ext.update_data_mat(P_x=None, P_i=None, A_x=self._A_x(Ad, Bd), A_i=None)
-        ext.warm_start(x0, None)
+        # after the matrix: a matrix update rescales, and the warm start is scaled by the new scaling
+        ext.warm_start(self._x0, None)
 
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:
         """Previous plan shifted while it lasts, then the saturated discrete LQR law."""

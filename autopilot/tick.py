@@ -88,6 +88,9 @@ class Answer:
         The estimator's polar state, the one the controller flew (None without an estimator).
     bias : ndarray or None
         The estimator's disturbance, polar accelerations (None without an estimator).
+    reference : ReferenceCircle or None
+        The target this answer tracked (the controller's reference moves once the next tick is
+        prepared); None: the controller's current one.
     """
 
     time_usec: int
@@ -100,6 +103,7 @@ class Answer:
     compute_s: float = 0.0
     Z_est: np.ndarray | None = None
     bias: np.ndarray | None = None
+    reference: ReferenceCircle | None = None
 
 
 @dataclass(frozen=True)
@@ -267,7 +271,7 @@ class ControllerTick:
             self.say("state back: closed loop")
         est = getattr(self.ctrl, "estimate", None)
         ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
-                     self.ctrl.bias if est is not None else None)
+                     self.ctrl.bias if est is not None else None, self.ctrl.reference)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
@@ -282,6 +286,20 @@ class ControllerTick:
         """The flight's tracking record, the last tick included."""
         self.record()
         return self._rec
+
+    def prepare(self) -> None:
+        """Build the next tick's QP now (the controller's preparation phase: the RHC's model,
+        linearized and factorized, so the next state only needs the solve). The shell calls it
+        once the answer is out; the time it takes counts in the tick's compute time."""
+        if self.last is None or self.last.out is None:
+            return
+        c0 = self._clock()
+        # the next state's time as _fly will take it from its time_usec (a state at another
+        # time, a lost one's successor in real time, is prepared for when it comes)
+        self.ctrl.prepare(usec(self.t + self.settings.tick_s) * 1e-6)
+        if self._pending is not None:
+            p = self._pending
+            self._pending = p[:4] + (p[4] + self._clock() - c0,) + p[5:]
 
     def record(self) -> None:
         """Put the last tick flown into the record. The shell calls it after sending the answer
@@ -349,7 +367,8 @@ class ControllerTick:
     def sample(self, ans: Answer, link: dict | None = None) -> dict:
         """The telemetry sample of an answer (:mod:`rhcflight.autopilot.telemetry`)."""
         st = self.settings
-        return telemetry_sample(ans.t, ans.X, ans.Z, self.ctrl.reference, ans.forces, ans.out, ans.compute_s,
+        ref = ans.reference if ans.reference is not None else self.ctrl.reference
+        return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
                                 ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias)
 
     def status(self) -> dict:

@@ -60,6 +60,9 @@ class _PhaseLog:
     def set_reference(self, circle):
         self.ctl.set_reference(circle)
 
+    def prepare(self, t):
+        self.ctl.prepare(t)
+
     @property
     def reference(self):
         return self.ctl.reference
@@ -72,9 +75,14 @@ def bench_ticks(n_pred: int, model: str, tuning: RhcTuning = RhcTuning()) -> dic
     log = fly(sc, st, controller=ctl)
     s = summarize(log, sc, st, ctl.Q, ctl.R, sc.params)
     ph = ctl.phases[1:]  # the first tick is the cold start (several SQP iterations): reported apart
+    # a tick's compute is its step and the next tick's preparation (harness.fly); the step
+    # alone, state to forces, is the feedback: it used the preparation the tick before made
+    prep = np.array([p.get("prepare", 0.0) for p in ctl.phases])
     return {
         "N": n_pred, "model": model, "ticks": len(log.t),
         "tick": _stats(log.compute_s[1:]),
+        "feedback": _stats(log.compute_s[1:-1] - prep[2:]),
+        "prepare": _stats(prep[2:]),
         "linearize": _stats([p["linearize"] for p in ph]),
         "update": _stats([p["update"] for p in ph]),
         "solve": _stats([p["solve"] for p in ph]),
@@ -260,13 +268,13 @@ def main(argv=None) -> int:
     limit_blas_threads()  # as the processes measured here do
     results = {"ticks": [], "python_control": None}
     print("RHC per-tick compute, Example 2 (30 s at 50 Hz), ms  [command: make bench]")
-    print(f"{'model':>5} {'N':>3} | {'tick p50':>8} {'p99':>6} {'max':>6} | {'lin p50':>7} {'upd p50':>7} {'sol p50':>7} "
-          f"| {'sol p99':>7} | {'cold':>6} | fails")
+    print(f"{'model':>5} {'N':>3} | {'tick p50':>8} {'p99':>6} {'max':>6} | {'fb p50':>6} {'p99':>5} | {'prep p50':>8} "
+          f"{'lin p50':>7} {'upd p50':>7} {'sol p50':>7} | {'sol p99':>7} | {'cold':>6} | fails")
     for model, N in (("ltv", 10), ("ltv", 30), ("ltv", 60), ("lti", 30)):
         r = bench_ticks(N, model)
         results["ticks"].append(r)
         print(f"{model:>5} {N:>3} | {r['tick']['p50']:8.3f} {r['tick']['p99']:6.2f} {r['tick']['max']:6.2f} | "
-              f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
+              f"{r['feedback']['p50']:6.3f} {r['feedback']['p99']:5.2f} | {r['prepare']['p50']:8.3f} {r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
     r = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))

@@ -118,14 +118,19 @@ def fly(
             beta = Zm[1]
             c0, cpu0 = time.perf_counter(), time.thread_time()
             out = ctrl.step(t[k], Zm)
-            compute[k] = time.perf_counter() - c0
-            # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
-            # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
-            compute_cpu[k] = time.thread_time() - cpu0
+            c1, cpu1 = time.perf_counter(), time.thread_time()
+            # what this tick flew, taken before the next one is prepared (preparing moves the target)
             Z[k] = ctrl.estimate if estimating else Zm
             circles.append(ctrl.reference)
             if estimating:
                 bias[k] = ctrl.bias
+            c2, cpu2 = time.perf_counter(), time.thread_time()
+            # the next tick's preparation (the processes run it once the answer is out) counts in this one
+            ctrl.prepare(t[k + 1] if k + 1 < n_ticks else n_ticks * tick)
+            compute[k] = (c1 - c0) + (time.perf_counter() - c2)
+            # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
+            # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
+            compute_cpu[k] = (cpu1 - cpu0) + (time.thread_time() - cpu2)
             raw[k] = out.forces
             qp_failures += int(out.qp_failed)
             applied[k] = sim.step(out.forces, fans_on=True)

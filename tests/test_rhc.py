@@ -369,3 +369,63 @@ def test_a_new_circle_is_planned_for_at_the_next_tick_between_updates():
     assert out.qp_status == "solved"
     assert out.plan[-1, 0] == pytest.approx(1.5, abs=0.3)  # heading for the new radius
     assert ctl.step(0.06, Z).qp_status == "plan held"
+
+
+def _flown(ctrl, prepare: bool, n: int = 120, skip=()):
+    """Forces of ``n`` ticks of Example 2 against a crude plant (the plan's own prediction, nudged
+    by seeded noise); ``prepare``: the next tick prepared after each step, as the processes do;
+    ``skip``: ticks whose state never comes (the next one is a tick later than prepared for)."""
+    rng = np.random.default_rng(3)
+    Z = np.asarray(example2().z0, dtype=float)
+    tick = ctrl.settings.tick_s
+    out = []
+    k = 0
+    while len(out) < n:
+        if k in skip:
+            k += 1
+            continue
+        o = ctrl.step(k * tick, Z)
+        if prepare:
+            ctrl.prepare((k + 1) * tick)
+        out.append(o.forces.copy())
+        Z = o.plan[0] + 0.2 * (o.plan[1] - o.plan[0]) + 1e-3 * rng.standard_normal(6)
+        k += 1
+    return np.array(out)
+
+
+@pytest.mark.parametrize("estimator", ["none", "kf"])
+@pytest.mark.parametrize("skip", [(), (40, 41)])
+def test_preparing_ahead_flies_as_not_preparing(estimator, skip):
+    """The preparation phase moves work off the state-to-forces path, not the result: a step
+    that finds nothing prepared for it prepares first (the estimator's target moves there too).
+    To rounding: OSQP's matrix updates (one more when a prepared state never comes) rescale it."""
+    from rhcflight.autopilot.factory import make_controller
+
+    st = ControllerSettings(estimator=estimator)
+    ahead = _flown(make_controller(example2().circle, st), prepare=True, skip=skip)
+    lazy = _flown(make_controller(example2().circle, st), prepare=False, skip=skip)
+    assert np.abs(ahead - lazy).max() <= 1e-9
+    assert np.ptp(ahead, axis=0).max() > 0.1  # a real flight, not a constant
+
+
+def test_a_prepared_step_only_solves_and_a_late_state_is_prepared_for_anew():
+    clock_t = [0.0]
+
+    def clock():
+        clock_t[0] += 1e-6
+        return clock_t[0]
+
+    st = ControllerSettings()
+    ctl = RecedingHorizonController(example2().circle, st, clock=clock)
+    Z = np.asarray(example2().z0, dtype=float)
+    o = ctl.step(0.0, Z)
+    assert ctl.phase_s["prepare"] == 0.0  # the cold start: nothing to prepare from
+    ctl.prepare(st.tick_s)
+    prepared = ctl._prep
+    assert prepared is not None and prepared.t == st.tick_s
+    o = ctl.step(st.tick_s, o.plan[0] + 0.2 * (o.plan[1] - o.plan[0]))
+    assert ctl._prep is None and ctl.phase_s["prepare"] == prepared.seconds > 0.0
+    ctl.prepare(2 * st.tick_s)
+    stale = ctl._prep
+    ctl.step(3 * st.tick_s, o.plan[1])  # a state lost: this one is a tick later than prepared for
+    assert ctl.phase_s["prepare"] > 0.0 and ctl.phase_s["prepare"] != stale.seconds
