@@ -186,8 +186,12 @@ class DisturbanceKF:
         x, P = self.x.copy(), (self.P.copy() if covariance else None)
         k, e = self._kernels, self.est
         for u, h in forces.segments(self.t, t_to, self.max_step_s):
-            if k is not None and P is not None:
-                x, P = k.kf_step(x, P, u, h, self.p, e.accel_std, e.bias_rate, e.force_rate, self._theta_scale)
+            if k is not None:
+                # compiled: the covariance comes with the state for ~2 us (the float RK4 took ~15),
+                # and is dropped when not asked for
+                x, Pn = k.kf_step(x, self.P if P is None else P, u, h, self.p, e.accel_std, e.bias_rate, e.force_rate,
+                                  self._theta_scale)
+                P = None if P is None else Pn
             else:
                 x, P = self._step(x, P, u, h)
         return x, P

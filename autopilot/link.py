@@ -22,6 +22,7 @@ other process can bind while the SITL runs, and a SITL cannot start while anothe
 from __future__ import annotations
 
 import errno
+import functools
 import math
 import os
 import select
@@ -34,6 +35,8 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing; must be set before pymavlink loads
 
 import numpy as np  # noqa: E402
+# fastcrc: the CRC pymavlink itself uses when it is installed (a dependency: pyproject.toml)
+from fastcrc.crc16 import mcrf4xx  # noqa: E402
 # The development dialect: common plus the standard-modes messages (AVAILABLE_MODES, CURRENT_MODE)
 # that a GCS lists a vehicle's modes from; every common message is the same there.
 from pymavlink.dialects.v20 import development as mavlink  # noqa: E402
@@ -57,8 +60,10 @@ __all__ = [
     "connect",
     "listen",
     "odometry_msg",
+    "odometry_fields",
     "state_from_odometry",
     "actuator_msg",
+    "actuator_fields",
     "forces_from_actuator",
     "heartbeat_msg",
     "sys_status_msg",
@@ -138,19 +143,25 @@ def autopilot_sysid(i: int = 0) -> int:
 
 
 # ---------------------------------------------------------------------------- message mapping
-def odometry_msg(mav: "mavlink.MAVLink", time_usec: int, X) -> "mavlink.MAVLink_odometry_message":
-    """ODOMETRY for the Cartesian state ``X = (x, y, theta, xdot, ydot, thetadot)``.
+_NAN21 = (math.nan,) + (0.0,) * 20  # covariance unknown (MAVLink: first element NaN)
+
+
+def odometry_fields(time_usec: int, X) -> tuple:
+    """ODOMETRY's fields (in ``odometry_encode``'s order) for the Cartesian state ``X = (x, y,
+    theta, xdot, ydot, thetadot)``.
 
     Conversion at the boundary: theta becomes a yaw-only quaternion ``(cos(theta/2), 0, 0,
     sin(theta/2))`` (w, x, y, z); positions and velocities go as float32 in LOCAL_NED.
     """
-    x, y, th, xd, yd, thd = (float(v) for v in X)
+    x, y, th, xd, yd, thd = X.tolist() if isinstance(X, np.ndarray) else (float(v) for v in X)
     q = (math.cos(0.5 * th), 0.0, 0.0, math.sin(0.5 * th))
-    nan21 = [math.nan] + [0.0] * 20  # covariance unknown (MAVLink: first element NaN)
-    return mav.odometry_encode(
-        time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
-        x, y, 0.0, q, xd, yd, 0.0, 0.0, 0.0, thd, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100,
-    )
+    return (time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+            x, y, 0.0, q, xd, yd, 0.0, 0.0, 0.0, thd, _NAN21, _NAN21, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+
+
+def odometry_msg(mav: "mavlink.MAVLink", time_usec: int, X) -> "mavlink.MAVLink_odometry_message":
+    """ODOMETRY for the Cartesian state ``X`` (:func:`odometry_fields`)."""
+    return mav.odometry_encode(*odometry_fields(time_usec, X))
 
 
 def state_from_odometry(msg) -> np.ndarray:
@@ -172,13 +183,19 @@ def state_from_odometry(msg) -> np.ndarray:
     return np.array([msg.x, msg.y, math.atan2(math.sin(th), math.cos(th)), msg.vx, msg.vy, msg.yawspeed])
 
 
-def actuator_msg(mav, time_usec: int, forces, f_max: float, armed: bool, lockstep: bool):
-    """HIL_ACTUATOR_CONTROLS echoing ``time_usec``: ``controls[0] = Fs/Fmax``, ``controls[1] = Fp/Fmax``."""
+def actuator_fields(time_usec: int, forces, f_max: float, armed: bool, lockstep: bool) -> tuple:
+    """HIL_ACTUATOR_CONTROLS's fields (in ``hil_actuator_controls_encode``'s order) echoing
+    ``time_usec``: ``controls[0] = Fs/Fmax``, ``controls[1] = Fp/Fmax``."""
     controls = [0.0] * 16
     controls[FAN_STARBOARD] = float(forces[0]) / f_max  # N -> normalized thrust in [0, 1]
     controls[FAN_PORT] = float(forces[1]) / f_max
     mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-    return mav.hil_actuator_controls_encode(time_usec, controls, mode, LOCKSTEP_FLAG if lockstep else 0)
+    return time_usec, controls, mode, LOCKSTEP_FLAG if lockstep else 0
+
+
+def actuator_msg(mav, time_usec: int, forces, f_max: float, armed: bool, lockstep: bool):
+    """HIL_ACTUATOR_CONTROLS echoing ``time_usec`` (:func:`actuator_fields`)."""
+    return mav.hil_actuator_controls_encode(*actuator_fields(time_usec, forces, f_max, armed, lockstep))
 
 
 def forces_from_actuator(msg, f_max: float) -> tuple[np.ndarray, bool]:
@@ -442,10 +459,47 @@ class Endpoint:
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
+    def pack_fields(self, cls, fields) -> bytes:
+        """The datagram of message class ``cls`` (e.g. ``mavlink.MAVLink_odometry_message``)
+        with ``fields`` in its ``*_encode`` order, framed as :meth:`pack` frames the message
+        (the same bytes: tests/test_link.py) without building it: the state and the controls go
+        this way every tick (pymavlink's object and framing took ~17 us of the ODOMETRY's 20)."""
+        flat = []
+        for i, is_array in _wire_order(cls):
+            if is_array:
+                flat.extend(fields[i])
+            else:
+                flat.append(fields[i])
+        payload = cls.unpacker.pack(*flat)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 drops trailing zero bytes
+            plen -= 1
+        mav = self.mav
+        sg = mav.signing
+        signed = sg.sign_outgoing
+        if signed:
+            sg.timestamp = max(sg.timestamp, signing_now())
+        buf = _HEADER_V2.pack(253, plen, 1 if signed else 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                              cls.id & 0xFFFF, cls.id >> 16) + payload[:plen]
+        crc = mcrf4xx(bytes((cls.crc_extra,)), mcrf4xx(buf[1:], 0xFFFF))  # X.25 with the message's CRC extra
+        buf += struct.pack("<H", crc)
+        if signed:  # MAVLink 2 signing: link id, 48-bit timestamp, SHA-256 of key + packet, first 6 bytes
+            buf += struct.pack("<BQ", sg.link_id, sg.timestamp)[:7]
+            buf += hashlib.sha256(sg.secret_key + buf).digest()[:6]
+            sg.timestamp += 1
+        mav.seq = (mav.seq + 1) % 256  # as pack: each packet of this endpoint the next number
+        return buf
+
     def send(self, msg) -> None:
         if self.peer is None:
             return  # nobody has spoken yet: nothing to answer (as pymavlink's udpin)
         self.send_bytes(self.pack(msg))
+
+    def send_fields(self, cls, fields) -> None:
+        """:meth:`send` of the message :meth:`pack_fields` frames."""
+        if self.peer is None:
+            return
+        self.send_bytes(self.pack_fields(cls, fields))
 
     def send_bytes(self, buf: bytes) -> None:
         """Send an already packed datagram to the peer."""
@@ -510,12 +564,15 @@ class Endpoint:
             if self.peer is not None and addr != self.peer:
                 self.counters.foreign += 1  # not our peer: dropped unread
                 continue
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
-                msgs = []
-            leftover = len(self.mav.buf) > self.mav.buf_index
-            self._reset_parser()
+            msgs = self._decode_one(data)
+            leftover = False
+            if msgs is None:  # not one clean packet: the byte-wise parser reads it, and says why
+                try:
+                    msgs = self.mav.parse_buffer(data) or []
+                except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
+                    msgs = []
+                leftover = len(self.mav.buf) > self.mav.buf_index
+                self._reset_parser()
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
             refused = [m for m in msgs if m.get_type() == "BAD_DATA" and "signature" in str(getattr(m, "reason", ""))]
             if refused:
@@ -526,6 +583,18 @@ class Endpoint:
                 self._log(data)
                 out.extend(good)
         return out
+
+    def _decode_one(self, data: bytes) -> list | None:
+        """A datagram that is exactly one MAVLink 2 packet (every state and every controls),
+        decoded by pymavlink's own ``decode`` (its CRC, signature and payload checks) without
+        its byte-by-byte parser; None for anything else, or a packet that fails a check."""
+        n = len(data)
+        if n < 12 or data[0] != 253 or data[2] & ~1 or n != 12 + data[1] + (13 if data[2] & 1 else 0):
+            return None
+        try:
+            return [self.mav.decode(bytearray(data))]
+        except Exception:  # a failed check: the parser's path counts it (BAD_DATA and its reason)
+            return None
 
     def setup_signing(self, key: bytes, *, link_id: int, allow_unsigned=None) -> None:
         """MAVLink 2 signing: sign every packet sent; accept only correctly signed packets, except
@@ -569,6 +638,16 @@ class Endpoint:
             else:
                 self._tlog.flush()
             self._tlog = None
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
+
+
+@functools.lru_cache(maxsize=None)
+def _wire_order(cls) -> tuple:
+    """``(index in the *_encode order, is an array)`` of each field of ``cls`` in wire order
+    (MAVLink sorts fields by type size; pymavlink's ``ordered_fieldnames``)."""
+    return tuple((cls.fieldnames.index(f), cls.array_lengths[k] > 0) for k, f in enumerate(cls.ordered_fieldnames))
 
 
 def signing_now() -> int:

@@ -32,6 +32,8 @@ commanded circle with the estimated disturbance balanced (its heading offset and
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 # orjson encodes the sample every tick: 4 us where json.dumps took 42 (timeit; its 31 plan
 # points are most of it); the same JSON text up to the spelling of exponents
@@ -53,17 +55,25 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
     Zr = circle.state(t)
-    # built every tick (issue 15's profile: 83 us, then 107): the two single states converted on
-    # floats, everything rounded in one pass per precision, the plan's x, y only
+    # built every tick (issue 15's profile: 83 us, then 107, then 64): every number in one array,
+    # rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own round), the plan's x, y only
     X = np.asarray(X, dtype=float)
     X_est = X if Z_est is None else polar_to_cartesian(Z_est)
-    six = np.round(np.concatenate([X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est]), 7).tolist()
     dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
-    small = np.round(np.concatenate([np.asarray(forces, dtype=float), circle.trim_forces, dist]), 6).tolist()
-    plan = []
+    parts = [X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est, np.asarray(forces, dtype=float),
+             circle.trim_forces, dist]
+    n_plan = 0
     if out is not None and out.plan is not None:
         r, b = out.plan[:, 0], out.plan[:, 1]
-        plan = np.round(np.column_stack((r * np.cos(b), r * np.sin(b))), 5).tolist()
+        n_plan = len(r)
+        xy = np.empty((n_plan, 2))
+        np.multiply(r, np.cos(b), out=xy[:, 0])
+        np.multiply(r, np.sin(b), out=xy[:, 1])
+        parts.append(xy.ravel())
+    scale = _scales(n_plan)
+    v = (np.rint(np.concatenate(parts) * scale) / scale).tolist()
+    six, small = v[0:30], v[30:37]
+    plan = [v[37 + 2 * k:39 + 2 * k] for k in range(n_plan)]
     return {
         "t_s": float(t),
         "X": six[0:6],
@@ -85,6 +95,13 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "X_est": six[24:30],
         "disturbance_n": small[4:7],
     }
+
+
+@functools.lru_cache(maxsize=8)
+def _scales(n_plan: int) -> np.ndarray:
+    """The rounding of each number of a sample: 7 decimals for the 30 state values, 6 for the 7
+    forces, 5 for the plan's points (0.01 mm)."""
+    return np.concatenate([np.full(30, 1e7), np.full(7, 1e6), np.full(2 * n_plan, 1e5)])
 
 
 def bias_forces(bias, r: float, p: VehicleParams) -> np.ndarray:

@@ -55,7 +55,13 @@ class FaultyLink:
         return out
 
     def send(self, msg) -> None:
-        buf = self._ep.pack(msg)  # packed now: the sequence number and signing time are the sender's
+        self._send_packed(self._ep.pack(msg))
+
+    def send_fields(self, cls, fields) -> None:
+        self._send_packed(self._ep.pack_fields(cls, fields))
+
+    def _send_packed(self, buf: bytes) -> None:
+        # packed when sent: the sequence number and signing time are the sender's
         self._schedule(self._out, buf)
         for b in self._due(self._out):
             self._ep.send_bytes(b)

@@ -1,0 +1,110 @@
+"""The sim link's fast paths against pymavlink itself: the framing of ``Endpoint.pack_fields`` and
+the one-packet decode of ``Endpoint.poll`` (real UDP sockets on 127.0.0.1)."""
+
+import time
+
+import numpy as np
+import pytest
+
+from rhcflight.autopilot import link
+from rhcflight.autopilot.link import mavlink
+
+KEY = bytes(range(32))
+ODOMETRY, CONTROLS = mavlink.MAVLink_odometry_message, mavlink.MAVLink_hil_actuator_controls_message
+
+
+def _pair(signed: bool):
+    rx = link.Endpoint(sysid=1, compid=1, bind=(link.HOST, 0))
+    tx = link.Endpoint(sysid=7, compid=191, peer=rx.sock.getsockname(), bind=(link.HOST, 0))
+    if signed:
+        tx.setup_signing(KEY, link_id=1)
+        rx.setup_signing(KEY, link_id=0)
+    return tx, rx
+
+
+def _poll(ep, n: int, timeout: float = 2.0) -> list:
+    out, end = [], time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < end:
+        out += ep.poll(0.05)
+    return out
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_pack_fields_frames_the_bytes_pymavlink_frames(signed):
+    tx, rx = _pair(signed)
+    rng = np.random.default_rng(11)
+    try:
+        for k in range(200):
+            X = rng.uniform(-3.0, 3.0, 6)
+            if k % 7 == 0:
+                X[3:] = 0.0  # trailing zero bytes dropped from the payload
+            forces = rng.uniform(0.0, 4.0, 2) if k % 5 else np.zeros(2)
+            cases = [(ODOMETRY, link.odometry_fields(k * 20_000, X), tx.mav.odometry_encode),
+                     (CONTROLS, link.actuator_fields(k * 20_000, forces, 4.0, k % 2 == 0, k % 3 == 0),
+                      tx.mav.hil_actuator_controls_encode)]
+            for cls, fields, encode in cases:
+                if signed:
+                    tx.mav.signing.timestamp += 10**9  # ahead of the clock: both take this one
+                state = tx.mav.seq, tx.mav.signing.timestamp
+                ref = tx.pack(encode(*fields))
+                tx.mav.seq, tx.mav.signing.timestamp = state
+                assert tx.pack_fields(cls, fields) == ref
+                assert tx.mav.seq == (state[0] + 1) % 256
+        # and any other message the same way
+        hb = (mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+        state = tx.mav.seq, tx.mav.signing.timestamp
+        ref = tx.pack(tx.mav.heartbeat_encode(*hb))
+        tx.mav.seq, tx.mav.signing.timestamp = state
+        assert tx.pack_fields(mavlink.MAVLink_heartbeat_message, hb) == ref
+    finally:
+        tx.close()
+        rx.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_one_packet_datagrams_decode_as_the_parser_does_and_bad_ones_are_still_counted(signed):
+    tx, rx = _pair(signed)
+    try:
+        X = np.array([0.5, -1.5, 0.3, 0.1, -0.2, 0.05])
+        tx.send_fields(ODOMETRY, link.odometry_fields(40_000, X))
+        tx.send(link.actuator_msg(tx.mav, 40_000, (1.0, 2.0), 4.0, True, True))
+        got = _poll(rx, 2)
+        ref = mavlink.MAVLink(None)
+        assert [m.get_type() for m in got] == ["ODOMETRY", "HIL_ACTUATOR_CONTROLS"]
+        assert link.state_from_odometry(got[0]) == pytest.approx(X, abs=1e-6)  # float32 on the wire
+        forces, armed = link.forces_from_actuator(got[1], 4.0)
+        assert armed and forces == pytest.approx([1.0, 2.0], abs=1e-6)
+        assert got[0].get_srcSystem() == 7 and got[0].get_srcComponent() == 191
+        # the same message pymavlink's byte-wise parser makes of the same bytes
+        buf = tx.pack_fields(ODOMETRY, link.odometry_fields(60_000, X))
+        if signed:
+            ref.signing.secret_key = KEY
+        parsed = ref.parse_buffer(buf)[0]
+        tx.send_bytes(buf)
+        fast = _poll(rx, 1)[0]
+        assert repr(fast.to_dict()) == repr(parsed.to_dict())  # repr: the covariances start with NaN
+        # two packets in one datagram: the parser's path, both read
+        two = tx.pack_fields(CONTROLS, link.actuator_fields(80_000, (1.0, 1.0), 4.0, True, True)) \
+            + tx.pack_fields(CONTROLS, link.actuator_fields(100_000, (1.0, 1.0), 4.0, True, True))
+        tx.send_bytes(two)
+        assert [m.time_usec for m in _poll(rx, 2)] == [80_000, 100_000]
+        before = rx.counters.as_dict()
+        bad = bytearray(tx.pack_fields(ODOMETRY, link.odometry_fields(120_000, X)))
+        bad[20] ^= 0xFF  # a payload byte: the CRC fails
+        tx.send_bytes(bytes(bad))
+        assert _poll(rx, 1, timeout=0.3) == []
+        after = rx.counters.as_dict()
+        if signed:  # the signature covers the payload too: pymavlink checks the CRC first
+            assert after["malformed"] + after["unsigned"] == before["malformed"] + before["unsigned"] + 1
+        else:
+            assert after["malformed"] == before["malformed"] + 1
+        if signed:  # a packet signed with another key: refused, counted as unsigned
+            forger = link.Endpoint(sysid=7, compid=191, peer=rx.sock.getsockname(), bind=(link.HOST, 0))
+            forger.setup_signing(bytes(32), link_id=1)
+            forger.send_fields(ODOMETRY, link.odometry_fields(140_000, X))
+            assert _poll(rx, 1, timeout=0.3) == []
+            assert rx.counters.unsigned == after["unsigned"] + 1
+            forger.close()
+    finally:
+        tx.close()
+        rx.close()
