@@ -151,9 +151,10 @@ class RhcTuning:
             raise ValueError(f"hard_solver={self.hard_solver!r} must be 'daqp' or None")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Prepared:
-    """The next tick's QP but its initial state (:meth:`RecedingHorizonController.prepare`)."""
+    """The next tick's QP but its initial state (:meth:`RecedingHorizonController.prepare`);
+    read, never changed (not frozen: a frozen dataclass's ``__init__`` costs 3x, every tick)."""
 
     t: float  # the tick it is for, s
     circle: ReferenceCircle  # the reference it was built about
@@ -443,10 +444,7 @@ class RecedingHorizonController:
         """The previous plan shifted to this tick's nodes (or the reference and trim)."""
         if self._plan_Z is None:
             return self._rollout(Z)
-        idx, idx1, w = self._shift_map((t - self._plan_t0) / self.h)
-        P = self._plan_Z
-        Zbar = P[idx] + w * (P[idx1] - P[idx])
-        Ubar = self._plan_U[idx[:self.N]]  # the force of the old interval each new node starts in
+        Zbar, Ubar = self._shifted(t)
         # keep the plan's angles on the measured branch (a whole turn apart, or none: usually none)
         for j in (1, 2):
             m = round((Z[j] - Zbar[0, j]) * _INV_TWO_PI)
@@ -455,16 +453,29 @@ class RecedingHorizonController:
         Zbar[0] = Z
         return Zbar, Ubar
 
+    def _shifted(self, t: float):
+        """The stored plan at the nodes of a plan starting at ``t``: states interpolated
+        linearly (extrapolated past its end), each node's force the one of the old interval it
+        starts in."""
+        idx, M = self._shift_map((t - self._plan_t0) / self.h)
+        return M @ self._plan_Z, self._plan_U[idx[:self.N]]
+
     def _shift_map(self, offset: float):
-        """Old-plan node indices and weights of the new nodes, ``offset`` old steps on: the same
-        offset every tick once flying (a tick after the last plan), so it is kept. (The offset
-        comes from float times: ticks apart by the same tick differ by ~1e-15 in it, which moves
-        the weights by as little; 1e-12 tells the same shift from another.)"""
+        """Old-plan node indices of the new nodes, ``offset`` old steps on, and the interpolation
+        as a matrix (``Zbar = M @ plan``: one product, where indexing and blending the plan took
+        ~10-18 us a tick). The same offset every tick once flying (a tick after the last plan),
+        so it is kept. (The offset comes from float times: ticks apart by the same tick differ by
+        ~1e-15 in it, which moves the weights by as little; 1e-12 tells the same shift from
+        another.)"""
         if self._shift_offset is None or abs(offset - self._shift_offset) > 1e-12:
-            s = offset + np.arange(self.N + 1)  # new nodes in old-plan step units
+            n = self.N + 1
+            s = offset + np.arange(n)  # new nodes in old-plan step units
             idx = np.clip(np.floor(s + 1e-9).astype(int), 0, self.N - 1)
-            w = (s - idx)[:, None]  # > 1 on the tail: extrapolate the last segment
-            self._shift_offset, self._shift = offset, (idx, idx + 1, w)
+            w = s - idx  # > 1 on the tail: extrapolate the last segment
+            M = np.zeros((n, n))
+            M[np.arange(n), idx] = 1.0 - w
+            M[np.arange(n), idx + 1] += w
+            self._shift_offset, self._shift = offset, (idx, M)
         return self._shift
 
     def _rollout(self, Z: np.ndarray):
@@ -531,14 +542,16 @@ class RecedingHorizonController:
         if held is not None:
             return held
         prep = self._prep
-        if prep is None or not self._fits(prep, t, Z, e0):
+        fits = prep is not None and self._fits(prep, t, Z, e0)
+        if not fits:
             self.prepare(t)  # not prepared (or for another tick): prepared now, as the caller would have
             prep = self._prep
+            fits = prep is not None and self._fits(prep, t, Z, e0)
         self._prep = None
         if self._clock:
             self._t_phase = self._clock()
             self.phase_s = self._phases = {"linearize": 0.0, "update": 0.0, "solve": 0.0, "prepare": 0.0}
-        if prep is not None and self._fits(prep, t, Z, e0):
+        if fits:
             if self._clock:  # the tick's phases: its preparation's and its own
                 self.phase_s.update(prepare=prep.seconds, linearize=prep.phases["linearize"],
                                     update=prep.phases["update"])
@@ -593,10 +606,7 @@ class RecedingHorizonController:
         if self._clock:
             c0 = self._t_phase = self._clock()
             self._phases = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
-        idx, idx1, w = self._shift_map((t - self._plan_t0) / self.h)
-        P = self._plan_Z
-        Zbar = P[idx] + w * (P[idx1] - P[idx])
-        Ubar = self._plan_U[idx[:self.N]]
+        Zbar, Ubar = self._shifted(t)
         # the predicted error, as _initial_error would take it (without moving its branch memory)
         e = Zbar[0] - (self._ref0 + t * self._rate_dir)
         e[1] = wrap_angle_float(float(e[1]))
@@ -695,7 +705,7 @@ class RecedingHorizonController:
         ext.solve()
         self._lap("solve")
         info, x = ext.info, ext.solution.x
-        if info.status_val != _SOLVED or not np.isfinite(x).all():
+        if info.status_val != _SOLVED or not math.isfinite(np.add.reduce(x)):  # a sum: NaN or inf if any is
             hard = self.tuning.hard_solver and info.status_val in _HARD
             x = self._solve_hard(e0, lin) if hard else None
             self._lap("solve")
@@ -711,8 +721,9 @@ class RecedingHorizonController:
         v = x[self._nx: self._nx + self._nu].reshape(self.N, 2)
         Zplan = Zr + d
         Zplan[0] = Z
-        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits.
-        Uplan = np.clip(self._Ur + v, 0.0, self.params.f_max)
+        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits (the ufuncs: np.clip's
+        # wrapper is ~10x their cost on 60 numbers).
+        Uplan = np.minimum(np.maximum(self._Ur + v, 0.0), self.params.f_max)
         if u_fixed is not None:
             Uplan[0] = u_fixed  # exact, not to the solver's tolerance
         return Zplan, Uplan, max(0.0, float(x[self._nx + self._nu:].max()))
@@ -852,8 +863,11 @@ class RecedingHorizonController:
         # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
         # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
         # pass -pi and meet the reference from the near side instead of chasing it round.
-        m = np.rint((Zbar[1:, 1:3] - Zr0[1:, 1:3]) * _INV_TWO_PI)
-        if not m.any():  # the common case: the whole plan on the first node's branch
+        d = Zbar[1:, 1:3] - Zr0[1:, 1:3]
+        if np.abs(d).max() < np.pi:  # the common case: the whole plan on the first node's branch (m = 0)
+            return Zr0, None
+        m = np.rint(d * _INV_TWO_PI)
+        if not m.any():
             return Zr0, None
         shift = np.zeros_like(Zr0)
         shift[1:, 1:3] = _TWO_PI * m
