@@ -99,6 +99,9 @@ class LqrController:
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on: this law does not need them."""
 
+    #: Nothing to build ahead of a tick (the RHC's preparation phase): an estimator retargets it at once.
+    PREPARES = False
+
     def prepare(self, t: float) -> None:
         """Nothing to build ahead of the tick at ``t`` (the RHC's preparation phase)."""
 

@@ -253,11 +253,13 @@ class OffsetFreeController:
     """A controller (LQR or RHC) tracking with the filter's state and disturbance estimates.
 
     Each step: fuse the measurement (if new) at its time ``t - latency_s``, predict to ``t`` with
-    the forces applied, give the controller the estimated state, and remember the force it
-    commands. The target (the circle biased by the disturbance estimate) moves between ticks, in
+    the forces applied, give the controller the biased circle as its reference (the target) and
+    the estimated state, and remember the force it commands. With a controller that prepares its
+    ticks ahead (``PREPARES``: the RHC) the target moves between ticks instead, in
     :meth:`prepare`: the bias fused at one tick is the next tick's, so that the controller can
     build the next tick's QP while the vehicle flies (a step with nothing prepared retargets
-    first, with the same bias: preparing or not, the flight is the same to rounding).
+    first, with the same bias: preparing or not, the flight is the same to rounding). The LQR law
+    has nothing to prepare and takes each bias at once.
 
     Parameters
     ----------
@@ -279,6 +281,7 @@ class OffsetFreeController:
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
+        self._ahead = bool(getattr(inner, "PREPARES", False))  # the target moves in prepare()
         self._prepared: float | None = None  # the tick prepare() readied (retargeted) for
 
     @property
@@ -317,18 +320,18 @@ class OffsetFreeController:
     def prepare(self, t: float) -> None:
         """Ready the tick at ``t``: the target with the bias fused so far, then the controller's
         own preparation (:meth:`RecedingHorizonController.prepare`)."""
+        if not self._ahead:
+            return
         if self.kf.ready:
             self._retarget(self.kf.bias)
         self._prepared = t
-        prep = getattr(self.inner, "prepare", None)
-        if prep is not None:
-            prep(t)
+        self.inner.prepare(t)
 
     def step(self, t: float, Z) -> ControlOutput:
         Z = np.asarray(Z, dtype=float)
         if not (Z.shape == (6,) and np.isfinite(Z).all() and math.isfinite(t)):
             return self.inner.step(t, Z)  # the controller's own fallback for a bad state
-        if self.kf.ready and self._prepared != t:
+        if self._ahead and self.kf.ready and self._prepared != t:
             self._retarget(self.kf.bias)  # what prepare(t) would have done
         self._prepared = None
         lat = self.settings.kf.latency_s
@@ -344,6 +347,8 @@ class OffsetFreeController:
         for j in (1, 2):
             Zhat[j] += _TWO_PI * round((Z[j] - Zhat[j]) / _TWO_PI)
         self.estimate = Zhat
+        if not self._ahead:
+            self._retarget(kf.bias)
         out = self.inner.step(t, Zhat)
         self.forces.add(t, fan_forces(out.forces, self.nominal.params.f_max))
         return out

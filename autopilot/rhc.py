@@ -29,8 +29,9 @@ builds it while the vehicle flies (the nominal shifted, every node linearized ab
 about the predicted state, the model put into OSQP with its refactorization), and the next
 :meth:`~RecedingHorizonController.step` only sets ``d_0 = e(t)`` and solves. A step that finds
 nothing prepared for its time and reference prepares first, so a flight is the same (to rounding,
-~1e-13 N) whether the caller prepares or not; only the first tick, the ``update_s`` scheme and a state off the predicted
-angle branches go without, with node 0 linearized about the measured state.
+~1e-13 N) whether the caller prepares or not; only the first tick, the ``update_s`` scheme and a
+state off the predicted angle branches go without, with node 0 linearized about the measured
+state.
 
 OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
 finish are condensed onto the forces and solved exactly by DAQP's active-set method
@@ -181,6 +182,9 @@ class RecedingHorizonController:
         given, ``phase_s`` holds the last tick's linearize / update / solve times (its
         preparation's included) and ``prepare``, the time of the preparation it used (0: none).
     """
+
+    #: It builds each tick's QP ahead (:meth:`prepare`): an estimator moves its target there.
+    PREPARES = True
 
     def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning(),
                  clock=None):
@@ -590,8 +594,8 @@ class RecedingHorizonController:
         first plan); the next :meth:`step` uses it if its time is ``t``, the reference has not
         changed and the state lies on the predicted angle branches, and else builds its QP
         itself. The result of a flight does not depend on whether the caller prepares (to
-        rounding, ~1e-13 N: tests/test_rhc.py): a step that finds nothing prepared for it prepares first (it then still goes unprepared only
-        when the state is off the predicted branches).
+        rounding, ~1e-13 N: tests/test_rhc.py): a step that finds nothing prepared for it
+        prepares first (and goes unprepared only when the state is off the predicted branches).
 
         Notes
         -----
@@ -628,7 +632,8 @@ class RecedingHorizonController:
         # step's own one only then, so preparing ahead or not flies the same
         if t != prep.t or prep.circle is not self.circle:
             return False
-        z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), prep.ref0[1:3].tolist(), prep.Zbar0[1:3].tolist()  # floats
+        # on floats (numpy scalars' arithmetic is ~5x slower)
+        z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), prep.ref0[1:3].tolist(), prep.Zbar0[1:3].tolist()
         for j in (0, 1):
             if round((z[j] - e[j] - r[j]) * _INV_TWO_PI) or round((z[j] - zb[j]) * _INV_TWO_PI):
                 return False
