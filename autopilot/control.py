@@ -71,6 +71,9 @@ class LqrController:
     one. The command is not clipped here: the fans clip it, as on the real vehicle.
     """
 
+    #: Nothing to build ahead of a tick (the RHC's preparation phase): an estimator retargets it at once.
+    PREPARES = False
+
     def __init__(self, circle: ReferenceCircle, settings: ControllerSettings):
         self.settings = settings
         self.Q, self.R = design_cost(settings, circle)
@@ -98,9 +101,6 @@ class LqrController:
 
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on: this law does not need them."""
-
-    #: Nothing to build ahead of a tick (the RHC's preparation phase): an estimator retargets it at once.
-    PREPARES = False
 
     def prepare(self, t: float) -> None:
         """Nothing to build ahead of the tick at ``t`` (the RHC's preparation phase)."""

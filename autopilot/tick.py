@@ -297,9 +297,9 @@ class ControllerTick:
         # the next state's time as _fly will take it from its time_usec (a state at another
         # time, a lost one's successor in real time, is prepared for when it comes)
         self.ctrl.prepare(usec(self.t + self.settings.tick_s) * 1e-6)
-        if self._pending is not None:
-            p = self._pending
-            self._pending = p[:4] + (p[4] + self._clock() - c0,) + p[5:]
+        if self._pending is not None:  # the record's compute time: the step's and this
+            t, Z, u, ref, compute, failed = self._pending
+            self._pending = (t, Z, u, ref, compute + self._clock() - c0, failed)
 
     def record(self) -> None:
         """Put the last tick flown into the record. The shell calls it after sending the answer

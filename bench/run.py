@@ -274,7 +274,8 @@ def main(argv=None) -> int:
         r = bench_ticks(N, model)
         results["ticks"].append(r)
         print(f"{model:>5} {N:>3} | {r['tick']['p50']:8.3f} {r['tick']['p99']:6.2f} {r['tick']['max']:6.2f} | "
-              f"{r['feedback']['p50']:6.3f} {r['feedback']['p99']:5.2f} | {r['prepare']['p50']:8.3f} {r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
+              f"{r['feedback']['p50']:6.3f} {r['feedback']['p99']:5.2f} | {r['prepare']['p50']:8.3f} "
+              f"{r['linearize']['p50']:7.3f} {r['update']['p50']:7.3f} {r['solve']['p50']:7.3f} | "
               f"{r['solve']['p99']:7.3f} | {r['cold_start_ms']:6.1f} | {r['qp_failures']}")
         sys.stdout.flush()
     r = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))

@@ -83,6 +83,8 @@ def fly(
     sim = Simulator(SitlConfig(ScenarioSpec(scenario, settings, plant, sensor), seed=seed))
     n_sub = int(round(tick / plant.dt_int_s))
     ctrl = controller or make_controller(scenario.circle, settings)
+    # the controllers of this package prepare their next tick (control.py); a caller's own may not
+    prepare = getattr(ctrl, "prepare", None) or (lambda t: None)
 
     t = np.arange(n_ticks) * tick
     Z = np.empty((n_ticks, 6))
@@ -126,7 +128,7 @@ def fly(
                 bias[k] = ctrl.bias
             c2, cpu2 = time.perf_counter(), time.thread_time()
             # the next tick's preparation (the processes run it once the answer is out) counts in this one
-            ctrl.prepare(t[k + 1] if k + 1 < n_ticks else n_ticks * tick)
+            prepare(t[k + 1] if k + 1 < n_ticks else n_ticks * tick)
             compute[k] = (c1 - c0) + (time.perf_counter() - c2)
             # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
             # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
