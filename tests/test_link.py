@@ -37,7 +37,9 @@ def test_pack_fields_frames_the_bytes_pymavlink_frames(signed):
         for k in range(200):
             X = rng.uniform(-3.0, 3.0, 6)
             if k % 7 == 0:
-                X[3:] = 0.0  # trailing zero bytes dropped from the payload
+                X[3:] = 0.0  # zero fields inside the payload
+            # disarmed (mode 0) with zero forces: the controls' payload ends in zero bytes, which
+            # MAVLink 2 drops
             forces = rng.uniform(0.0, 4.0, 2) if k % 5 else np.zeros(2)
             cases = [(ODOMETRY, link.odometry_fields(k * 20_000, X), tx.mav.odometry_encode),
                      (CONTROLS, link.actuator_fields(k * 20_000, forces, 4.0, k % 2 == 0, k % 3 == 0),
