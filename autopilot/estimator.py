@@ -319,7 +319,8 @@ class OffsetFreeController:
 
     def prepare(self, t: float) -> None:
         """Ready the tick at ``t``: the target with the bias fused so far, then the controller's
-        own preparation (:meth:`RecedingHorizonController.prepare`)."""
+        own preparation (:meth:`RecedingHorizonController.prepare`); nothing for a controller
+        that does not prepare (its target moves in :meth:`step`)."""
         if not self._ahead:
             return
         if self.kf.ready:
