@@ -85,8 +85,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-#: The controls' message class (sent as fields: link.Endpoint.pack_fields).
-_ACTUATOR = mavlink.MAVLink_hil_actuator_controls_message
 #: With --gcs-require-signing, what the GCS and API ports obey only when signed.
 _SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET}
 
@@ -190,7 +188,7 @@ class AutopilotProcess:
         phases = self.bus.neighbour_phases() if self.cfg.flight.neighbours else None
         reply = self.tick.receive(states, phases, now=wall_now)
         if reply.resend and self._answer is not None:
-            self.sim.send_fields(_ACTUATOR, self._answer)
+            self.sim.send_fields(link.ACTUATOR_CONTROLS, self._answer)
         ans = reply.answer
         if ans is None:
             return False
@@ -198,7 +196,7 @@ class AutopilotProcess:
             self.deadline_misses += reply.superseded
         self._answer = link.actuator_fields(ans.time_usec, ans.forces, self.tick.f_max, ans.armed,
                                             lockstep=not self.cfg.flight.realtime)
-        self.sim.send_fields(_ACTUATOR, self._answer)
+        self.sim.send_fields(link.ACTUATOR_CONTROLS, self._answer)
         self.tick.prepare()  # the next tick's QP while the SITL integrates this one
         if self.wall_first is None:
             self.wall_first = wall_now
@@ -219,8 +217,8 @@ class AutopilotProcess:
         ans = self.tick.open_loop(n_missed)
         if ans is None:
             return
-        self.sim.send_fields(_ACTUATOR, link.actuator_fields(ans.time_usec, ans.forces, self.tick.f_max, ans.armed,
-                                                             False))
+        self.sim.send_fields(link.ACTUATOR_CONTROLS, link.actuator_fields(ans.time_usec, ans.forces, self.tick.f_max,
+                                                                          ans.armed, False))
         if self.bus is not None:
             self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
         self._events()

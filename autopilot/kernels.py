@@ -2,10 +2,11 @@
 
 :func:`linearize_nodes` is what the RHC calls each tick: the LTV model and its defects along the
 nominal (:func:`rhcflight.autopilot.prediction.linearize_nodes`, compiled). Its RK4 part computes
-exactly what :func:`rhcflight.autopilot.prediction.rk4_step` computes for a batch of nodes (the same stages, the same chain rule), node by node in compiled
-loops instead of numpy's whole-array operations, whose per-call overhead dominates at the
-horizon's 30 nodes (N = 30: 180 us in numpy, 17 us compiled; best of 5 x 2000 calls, timeit). The numpy function stays the
-reference: ``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
+exactly what :func:`rhcflight.autopilot.prediction.rk4_step` computes for a batch of nodes (the
+same stages, the same chain rule), node by node in compiled loops instead of numpy's whole-array
+operations, whose per-call overhead dominates at the horizon's 30 nodes (N = 30: 180 us in numpy,
+17 us compiled; best of 5 x 2000 calls, timeit). The numpy function stays the reference:
+``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
 "numpy")`` flies the reference path (``make bench`` compares both).
 
 :func:`kf_step` and :func:`kf_fuse` are the disturbance estimator's covariance step and Kalman

@@ -59,6 +59,8 @@ __all__ = [
     "LinkCounters",
     "connect",
     "listen",
+    "ODOMETRY",
+    "ACTUATOR_CONTROLS",
     "odometry_msg",
     "odometry_fields",
     "state_from_odometry",
@@ -143,6 +145,10 @@ def autopilot_sysid(i: int = 0) -> int:
 
 
 # ---------------------------------------------------------------------------- message mapping
+#: The state's and the controls' message classes (:func:`odometry_fields`, :func:`actuator_fields`
+#: give their fields; :meth:`Endpoint.send_fields` sends them).
+ODOMETRY = mavlink.MAVLink_odometry_message
+ACTUATOR_CONTROLS = mavlink.MAVLink_hil_actuator_controls_message
 _NAN21 = (math.nan,) + (0.0,) * 20  # covariance unknown (MAVLink: first element NaN)
 
 
@@ -460,7 +466,7 @@ class Endpoint:
         return buf
 
     def pack_fields(self, cls, fields) -> bytes:
-        """The datagram of message class ``cls`` (e.g. ``mavlink.MAVLink_odometry_message``)
+        """The datagram of message class ``cls`` (e.g. :data:`ODOMETRY`)
         with ``fields`` in its ``*_encode`` order, framed as :meth:`pack` frames the message
         (the same bytes: tests/test_link.py) without building it: the state and the controls go
         this way every tick (pymavlink's object and framing took ~17 us of the ODOMETRY's 20)."""

@@ -157,8 +157,7 @@ class _Prepared:
     """The next tick's QP but its initial state (:meth:`RecedingHorizonController.prepare`);
     read, never changed (not frozen: a frozen dataclass's ``__init__`` costs 3x, every tick)."""
 
-    t: float  # the tick it is for, s
-    circle: ReferenceCircle  # the reference it was built about
+    t: float  # the tick it is for, s (set_reference drops it: it is about the current reference)
     ref0: np.ndarray  # the reference at node 0, on the predicted branches
     Zbar0: np.ndarray  # node 0 of the nominal: the predicted state
     Zr: np.ndarray  # the reference nodes on the plan's branches
@@ -498,7 +497,14 @@ class RecedingHorizonController:
         return self._linearize_nodes(Zbar, Ubar, Zr, self._Ur, self.h, self.params, self._bias, self._r_floor)
 
     def _initial_error(self, Z: np.ndarray, t: float) -> np.ndarray:
-        """``e(t)``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch of the last one."""
+        """``e(t)`` of the state ``Z`` (:meth:`_error`), remembered as the last one."""
+        e = self._error(Z, t)
+        self._e_prev = e
+        return e
+
+    def _error(self, Z: np.ndarray, t: float) -> np.ndarray:
+        """The error of ``Z`` at ``t``: wrapped to ``(-pi, pi]``, or (``continuous``) on the branch
+        of the last initial error."""
         # tracking_error(Z, circle, t), without building the reference through circle.state
         e = Z - (self._ref0 + t * self._rate_dir)
         e[1] = wrap_angle_float(float(e[1]))
@@ -506,7 +512,6 @@ class RecedingHorizonController:
         if self.settings.angle_cost == "continuous" and self._e_prev is not None:
             # The unwrapped error of a continuous flight: angles move far less than pi per tick.
             e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
-        self._e_prev = e
         return e
 
     def _held(self, t: float) -> ControlOutput | None:
@@ -611,26 +616,21 @@ class RecedingHorizonController:
             c0 = self._t_phase = self._clock()
             self._phases = {"linearize": 0.0, "update": 0.0, "solve": 0.0}
         Zbar, Ubar = self._shifted(t)
-        # the predicted error, as _initial_error would take it (without moving its branch memory)
-        e = Zbar[0] - (self._ref0 + t * self._rate_dir)
-        e[1] = wrap_angle_float(float(e[1]))
-        e[2] = wrap_angle_float(float(e[2]))
-        if self.settings.angle_cost == "continuous" and self._e_prev is not None:
-            e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
+        e = self._error(Zbar[0], t)  # the predicted state's (the last initial error stays the last)
         Zr0 = (Zbar[0] - e) + self._node_offsets
         u_fixed = self._continuity_force(e) if self.settings.force_continuity else None
         Zr, lin = self._stage(Zr0, Zbar, Ubar, u_fixed)
         seconds = self._clock() - c0 if self._clock else 0.0
-        self._prep = _Prepared(t, self.circle, Zr0[0].copy(), Zbar[0].copy(), Zr, lin, u_fixed, seconds,
+        self._prep = _Prepared(t, Zr0[0].copy(), Zbar[0].copy(), Zr, lin, u_fixed, seconds,
                                self._phases if self._clock else {})
 
     def _fits(self, prep: "_Prepared", t: float, Z: np.ndarray, e0: np.ndarray) -> bool:
-        """The prepared QP is this tick's: same time and reference, and the measured state on
-        the predicted angle branches (of the reference and of the plan; else its nodes would be
-        a turn off the state's)."""
+        """The prepared QP is this tick's: the same time (a new reference drops it), and the
+        measured state on the predicted angle branches (of the reference and of the plan; else
+        its nodes would be a turn off the state's)."""
         # the very time (the caller computes it as the step's will be): a prepared QP is the
         # step's own one only then, so preparing ahead or not flies the same
-        if t != prep.t or prep.circle is not self.circle:
+        if t != prep.t:
             return False
         # on floats (numpy scalars' arithmetic is ~5x slower)
         z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), prep.ref0[1:3].tolist(), prep.Zbar0[1:3].tolist()

@@ -132,8 +132,7 @@ class SitlProcess:
             self._hb_next = now + 1.0
 
     def _send_state(self) -> None:
-        self.ep.send_fields(mavlink.MAVLink_odometry_message, link.odometry_fields(link.usec(self.sim.t),
-                                                                                  self.sim.measurement()))
+        self.ep.send_fields(link.ODOMETRY, link.odometry_fields(link.usec(self.sim.t), self.sim.measurement()))
 
     def _apply(self, msgs, t_usec: int, *, lockstep: bool) -> Controls | None:
         """The controls of a batch to fly for the state ``t_usec`` (each other one counted once)."""

@@ -10,7 +10,7 @@ from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 
 KEY = bytes(range(32))
-ODOMETRY, CONTROLS = mavlink.MAVLink_odometry_message, mavlink.MAVLink_hil_actuator_controls_message
+ODOMETRY, CONTROLS = link.ODOMETRY, link.ACTUATOR_CONTROLS
 
 
 def _pair(signed: bool):
