@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness sweep soak clean
+.PHONY: demo test check bench robustness sweep soak clean kernels
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -13,35 +13,41 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The compiled loops built ahead of time (~20 s once; up to date: ~0.2 s): the processes then
+# start without importing numba (autopilot/kernels.py). Never fails: without it, numba's JIT.
+kernels: $(STAMP)
+	$(BIN)/python -m rhcflight.autopilot.kernel_build
+
 # The whole stack as separate processes (SITL, autopilot, recorder) flying Example 2, recorded.
 INSTANCE ?= 0
-demo: $(STAMP)
+demo: $(STAMP) kernels
 	$(BIN)/rhc-ground demo --scenario example2 --instance $(INSTANCE) --out out/flight.rrd
 	$(BIN)/rhc-ground plot out/flight.rrd --out out/figures
 
-test: $(STAMP)
+test: $(STAMP) kernels
 	$(BIN)/python -m pytest -q
 
 # The in-process tests only (no process started, no sweep): under 2 minutes, for every edit.
-check: $(STAMP)
+check: $(STAMP) kernels
 	$(BIN)/python -m pytest -q -m "not process and not slow"
 
-bench: $(STAMP)
+bench: $(STAMP) kernels
 	$(BIN)/python bench/run.py
 	$(BIN)/python bench/robustness.py
 
 # The robustness table of docs/results.md alone (plant mismatch and sensor cases, RHC and LQR)
-robustness: $(STAMP)
+robustness: $(STAMP) kernels
 	$(BIN)/python bench/robustness.py
 
 # The two 200-flight sweeps of docs/results.md (nominal, then mismatched plants): ~4 minutes each
-sweep: $(STAMP)
+sweep: $(STAMP) kernels
 	$(BIN)/rhc-sim --sweep 200 --seed 1
 	$(BIN)/rhc-sim --sweep 200 --seed 1 --mismatch
 
 # 10 minutes of real-time flight with a new circle every 30 s (not part of the tests)
-soak: $(STAMP)
+soak: $(STAMP) kernels
 	$(BIN)/python bench/soak.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+	rm -f autopilot/__pycache__/kernel_loops_aot_*

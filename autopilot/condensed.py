@@ -30,6 +30,8 @@ programming using recursive LDL' updates", IEEE TAC 67(8), 2022 (DAQP). J. M. Ma
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["condense", "costates", "CondensedQp"]
@@ -112,13 +114,43 @@ class CondensedQp:
 
         self._daqp = daqp
         self.N = N
-        self._qd_rows = np.tile(np.diag(Qd), N)  # Q_d's diagonal down the rows of d_1 .. d_N
+        nv = 2 * N
+        self._qd_rows = np.tile(np.diag(Qd), N)[:, None]  # Q_d's diagonal down the rows of d_1 .. d_N
         self._P_T = np.asarray(P_T, dtype=float)
         self._Rbar = np.kron(np.eye(N), Rd)
-        self._eye = np.eye(N)
-        self._H_slack = np.eye(N) * float(slack_quadratic)
-        self._f_slack = np.full(N, float(slack_weight))
+        # Buffers of the QP handed to DAQP, built once: every hard tick writes only what changes
+        # (the force block of H, f, the radius rows of A and the bounds), where building the
+        # matrices and vectors anew took ~0.2 ms of a ~0.75 ms hard solve (tick 50 of sweep #92).
+        self._H = np.zeros((nv + N, nv + N))
+        self._H[nv:, nv:] = np.eye(N) * float(slack_quadratic)
+        self._f = np.empty(nv + N)
+        self._f[nv:] = float(slack_weight)
+        self._W = np.empty((6 * N, nv))
+        self._A = {}  # by whether the force-rate rows are there: the rows, the bounds and the senses
         self._lam = None  # the multipliers of the last solve, DAQP's warm start
+
+    def _rows(self, rate: bool):
+        """``(A, bupper, blower, sense)`` buffers: the floor rows ``[G_r, I]``, ``[G_r, -I]`` (their
+        ``G_r`` written per solve) and, with ``rate``, the rate rows; their static bounds set."""
+        if rate not in self._A:
+            N, nv = self.N, 2 * self.N
+            eye = np.eye(N)
+            A = np.zeros((2 * N + (nv if rate else 0), nv + N))
+            A[:N, nv:], A[N:2 * N, nv:] = eye, -eye
+            if rate:
+                k = np.arange(2, nv)
+                D = A[2 * N:]
+                D[0, 0] = D[1, 1] = 1.0
+                D[k, k] = 1.0
+                D[k, k - 2] = -1.0
+            m = nv + N + len(A)
+            bupper, blower = np.empty(m), np.empty(m)
+            bupper[nv:nv + N], blower[nv:nv + N] = _INF, 0.0  # s >= 0
+            r = nv + N
+            bupper[r:r + N] = _INF  # lower floor rows
+            blower[r + N:r + 2 * N] = -_INF  # upper floor rows
+            self._A[rate] = A, bupper, blower, np.zeros(m, dtype=np.int32)
+        return self._A[rate]
 
     def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
         """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
@@ -144,38 +176,31 @@ class CondensedQp:
         N = self.N
         nv = 2 * N
         Gm = G.reshape(6 * N, nv)
-        W = Gm * self._qd_rows[:, None]  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
+        W = np.multiply(Gm, self._qd_rows, out=self._W)  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
         W[-6:] = self._P_T @ Gm[-6:]  # P_T on d_N
-        H = np.zeros((nv + N, nv + N))
-        H[:nv, :nv] = Gm.T @ W + self._Rbar
-        H[nv:, nv:] = self._H_slack
-        f = np.concatenate([W.T @ h.ravel(), self._f_slack])
-        Gr = G[:, 0, :, :].reshape(N, nv)  # radius rows
+        H, f = self._H, self._f
+        H[:nv, :nv] = Gm.T @ W
+        H[:nv, :nv] += self._Rbar
+        f[:nv] = W.T @ h.ravel()
+        A, bupper, blower, sense = self._rows(rate is not None)
+        A[:N, :nv] = A[N:2 * N, :nv] = G[:, 0, :, :].reshape(N, nv)  # radius rows
         hr = h[:, 0]
-        eye = self._eye
-        rows = [np.hstack([Gr, eye]), np.hstack([Gr, -eye])]
-        lo = [r_lo - hr, np.full(N, -_INF)]
-        hi = [np.full(N, _INF), r_hi - hr]
+        bupper[:nv], blower[:nv] = v_hi, v_lo
+        r = nv + N
+        np.subtract(r_lo, hr, out=blower[r:r + N])
+        np.subtract(r_hi, hr, out=bupper[r + N:r + 2 * N])
         if rate is not None:
             r_first_lo, r_first_hi, d = rate
-            D = np.zeros((nv, nv + N))
-            D[0, 0] = D[1, 1] = 1.0
-            k = np.arange(2, nv)
-            D[k, k] = 1.0
-            D[k, k - 2] = -1.0
-            rows.append(D)
-            lo.append(np.concatenate([r_first_lo, np.full(nv - 2, -d)]))
-            hi.append(np.concatenate([r_first_hi, np.full(nv - 2, d)]))
-        A = np.vstack(rows)
-        bupper = np.concatenate([v_hi, np.full(N, _INF), *hi])
-        blower = np.concatenate([v_lo, np.zeros(N), *lo])
-        sense = np.zeros(len(bupper), dtype=np.int32)
-        sense[: nv][v_lo == v_hi] = 5  # a fixed force: an equality
+            q = r + 2 * N
+            bupper[q:q + 2], blower[q:q + 2] = r_first_hi, r_first_lo
+            bupper[q + 2:], blower[q + 2:] = d, -d
+        sense[:nv] = 0
+        sense[:nv][v_lo == v_hi] = 5  # a fixed force: an equality
         warm = {}
         if self._lam is not None and len(self._lam) == len(bupper):
             warm["dual_start"] = self._lam  # the last hard tick's active set (its multipliers' signs)
         x, _, exitflag, info = self._daqp.solve(H, f, A, bupper, blower, sense, **warm)
-        if exitflag != 1 or not np.all(np.isfinite(x)):
+        if exitflag != 1 or not math.isfinite(np.add.reduce(x)):  # a sum: NaN or inf if any is
             self._lam = None
             return None
         self._lam = np.array(info["lam"], dtype=float)

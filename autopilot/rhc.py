@@ -109,6 +109,13 @@ class RhcTuning:
         tick). OSQP then resumes from the hard solver's multipliers (:meth:`_osqp_duals`). Not
         with a time budget (real time): the budget is OSQP's timer, and a tick that skipped OSQP
         would not keep it (with a budget every tick tries OSQP first, as before).
+    retry_iter : int
+        OSQP's cap on the tick after a hold (the retry): if OSQP does not finish it within these
+        iterations, the hard solver takes the tick and the next hold is twice as long (up to
+        ``hard_hold_max``). Long hard stretches (sweep #92: 165 hard ticks) made every retry
+        spend the full cap and then DAQP: the sweep's slowest ticks (2.8-3.4 ms of CPU).
+    hard_hold_max : int
+        The longest hold, ticks.
     check_termination : int
         OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
         take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
@@ -138,6 +145,8 @@ class RhcTuning:
     max_iter: int = 60
     hard_solver: str | None = "daqp"
     hard_hold: int = 10
+    retry_iter: int = 30
+    hard_hold_max: int = 80
     check_termination: int = 5
     scaling: int = 1
     cold_iterations: int = 5
@@ -228,6 +237,9 @@ class RecedingHorizonController:
         self._setup_solver()
         self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
         self._hard_hold = 0  # ticks still to go straight to the hard solver
+        self._hold_len = tuning.hard_hold  # the next hold's length (doubled by a retry OSQP did not finish)
+        self._retry = False  # the next OSQP solve is a hold's retry (capped at retry_iter)
+        self._max_iter = tuning.max_iter  # OSQP's cap outside retries (set_solver_limits changes it)
         # a time budget is OSQP's (its own timer): a tick may skip OSQP only when there is none
         self._budgeted = settings.time_budget_s is not None
 
@@ -403,7 +415,7 @@ class RecedingHorizonController:
         if max_iter is not None:
             if int(max_iter) < 1:
                 raise ValueError(f"max_iter={max_iter} must be >= 1")
-            kw["max_iter"] = int(max_iter)
+            kw["max_iter"] = self._max_iter = int(max_iter)
         if time_budget_s is not None:
             if not (np.isfinite(time_budget_s) and time_budget_s > 0):
                 raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
@@ -703,11 +715,17 @@ class RecedingHorizonController:
             self._lap("solve")
             if x is not None:
                 self.hard_ticks += 1
+                self._retry = self._hard_hold == 0
                 return self._plan_of(x, Z, Zr, u_fixed)
         self._update()
         self._lap("update")
         ext = self._ext
+        retry, self._retry = self._retry, False
+        if retry:  # the hold is over: OSQP again, but only a typical tick's iterations
+            self._solver.update_settings(max_iter=min(self._max_iter, self.tuning.retry_iter))
         ext.solve()
+        if retry:
+            self._solver.update_settings(max_iter=self._max_iter)
         self._lap("solve")
         info, x = ext.info, ext.solution.x
         if info.status_val != _SOLVED or not math.isfinite(np.add.reduce(x)):  # a sum: NaN or inf if any is
@@ -717,7 +735,10 @@ class RecedingHorizonController:
             if x is None:
                 return info.status
             self.hard_ticks += 1
-            self._hard_hold = self.tuning.hard_hold
+            # a stretch goes on: hold twice as long; a new one: the first hold
+            tn = self.tuning
+            self._hold_len = min(2 * self._hold_len, tn.hard_hold_max) if retry else tn.hard_hold
+            self._hard_hold = self._hold_len
         return self._plan_of(x, Z, Zr, u_fixed)
 
     def _plan_of(self, x, Z, Zr, u_fixed):

@@ -118,3 +118,42 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
     np.testing.assert_allclose(got.x, ref.x, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(got.P, ref.P, rtol=1e-9, atol=1e-9)
     assert np.any(ref.x[6:] != 0.0)  # the filter did move its disturbance estimate
+
+
+def test_the_built_module_is_the_jit_compiled_source():
+    """The ahead-of-time module the processes load (``make kernels``) computes what numba's JIT
+    makes of the same source, bit for bit, on random inputs for every entry point; and it is the
+    one loaded (a stale or missing build would leave the JIT serving: start-up +0.5 s)."""
+    from rhcflight.autopilot import kernel_loops, kernels
+
+    if not kernels.aot_path().is_file():
+        pytest.skip("no ahead-of-time build of this source (make kernels builds it)")
+    assert kernels.BACKEND == "aot"
+    rng = np.random.default_rng(17)
+    N = 30
+
+    def args(name):
+        Z = np.column_stack([rng.uniform(0.3, 3.0, N + 1), rng.normal(0, 3, (N + 1, 5))])
+        if name == "_linearize_nodes":
+            return (Z, rng.uniform(0, 5, (N, 2)), Z + rng.normal(0, 0.2, Z.shape), rng.uniform(1, 3, 2), 0.1,
+                    *rng.uniform(0.5, 5, 5), rng.normal(0, 0.1, 3), 0.4, np.empty((N, 6)), np.empty((N, 6)),
+                    np.empty((N, 6, 6)), np.empty((N, 6, 2)), np.empty((N, 6)))
+        Ad = np.eye(6) + 0.1 * rng.normal(size=(N, 6, 6))
+        if name == "_condense":
+            return Ad, rng.normal(size=(N, 6, 2)), rng.normal(size=(N, 6)), rng.normal(size=6), np.zeros((N, 6, 2 * N)), np.empty((N, 6))
+        if name == "_costates":
+            return Ad, Z, rng.uniform(0, 2, 6), np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=N), np.empty((N, 6)), np.empty(6)
+        M = rng.normal(0, 1, (11, 11))
+        x, P = np.concatenate([Z[0], rng.normal(0, 0.3, 5)]), M @ M.T + 0.1 * np.eye(11)
+        if name == "_kf_step":
+            return x, P, *rng.uniform(0.1, 5, 12), np.empty(11), np.empty((11, 11))
+        return x, P, rng.normal(0, 0.1, 6), rng.uniform(0.001, 0.01, 6), np.empty(11), np.empty((11, 11))
+
+    for name in kernel_loops.SIGNATURES:
+        a = args(name)
+        b = tuple(v.copy() if isinstance(v, np.ndarray) else v for v in a)
+        getattr(kernel_loops, name)(*a)  # the JIT
+        getattr(kernels._loops, name)(*b)  # the built module
+        outputs = [i for i, v in enumerate(a) if isinstance(v, np.ndarray)]
+        for i in outputs:
+            np.testing.assert_array_equal(b[i], a[i], err_msg=f"{name} argument {i}")

@@ -158,35 +158,54 @@ def test_osqp_resumes_from_the_hard_solvers_multipliers(rate):
 def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
     """After a tick OSQP does not finish, the next hard_hold ticks skip OSQP (its iteration count
     stays that of the failed solve) and plan as OSQP would (2e-3 N, OSQP's tolerance); then OSQP
-    solves again."""
+    solves again, within retry_iter. A retry it does not finish doubles the next hold (up to
+    hard_hold_max); a new stretch starts from hard_hold again."""
     sc = example2()
     st = ControllerSettings(estimator="none")
-    held = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=3))
+    held = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=3, hard_hold_max=8))
     ref = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))
     ref.set_solver_limits(max_iter=100_000)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), held.step(0.0, Z)
     k = 0
-    while held._hard_hold:  # past the hard stretch of Example 2's cold start (a few ticks)
+
+    def tick(cap=None, same=True):
+        nonlocal k, Z, a, b
         k += 1
         Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
+        if cap is not None:  # this tick is hard: OSQP's cap
+            held.set_solver_limits(max_iter=cap)
         a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
-        assert k < 10
-    held.set_solver_limits(max_iter=1)  # the next tick is hard
-    k += 1
-    Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
-    a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
-    held.set_solver_limits(max_iter=RhcTuning().max_iter)
+        held.set_solver_limits(max_iter=RhcTuning().max_iter)
+        if same:
+            np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
+
+    while held._hard_hold or held._retry:  # past the hard stretch of Example 2's cold start (a few ticks)
+        tick(same=False)
+        assert k < 40
+    for _ in range(10):  # the plans of the two meet again (the stretch's DAQP plans were exact)
+        tick(same=False)
+    assert held._hard_hold == 0
+    tick(cap=1)  # a new stretch
     hard, osqp_iters = held.hard_ticks, held._ext.info.iter
     assert held._hard_hold == 3 and osqp_iters == 1
-    for j in range(1, 10):
-        k += 1
-        Z = 0.8 * a.plan[0] + 0.2 * a.plan[1]
-        a, b = ref.step(0.02 * k, Z), held.step(0.02 * k, Z)
-        np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
-        if j <= 3:  # held: DAQP, OSQP untouched
-            assert held.hard_ticks == hard + j and held._ext.info.iter == osqp_iters
-    assert held.hard_ticks == hard + 3 and held._ext.info.iter > 1  # OSQP again, and it finished
+    for j in range(1, 4):  # held: DAQP, OSQP untouched
+        tick()
+        assert held.hard_ticks == hard + j and held._ext.info.iter == osqp_iters
+    tick(cap=1)  # the retry, not finished: the next hold twice as long
+    assert held.hard_ticks == hard + 4 and held._hard_hold == 6
+    for _ in range(6):
+        tick()
+    tick(cap=1)  # again: no longer than hard_hold_max
+    assert held._hard_hold == 8
+    for _ in range(8):
+        tick()
+    hard = held.hard_ticks
+    tick()  # the retry, OSQP's again and finished (a typical tick's iterations)
+    assert held.hard_ticks == hard and 1 < held._ext.info.iter <= RhcTuning().retry_iter
+    assert held._hard_hold == 0 and not held._retry
+    tick(cap=1)  # a new stretch: the first hold again
+    assert held._hard_hold == 3
 
 
 def test_with_a_time_budget_every_tick_tries_osqp_first():

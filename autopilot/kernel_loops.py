@@ -1,0 +1,282 @@
+"""The compiled loops of :mod:`rhcflight.autopilot.kernels`: plain Python over floats, for numba.
+
+The one source of the compiled numerics, built two ways: ahead of time into an extension module
+(:mod:`rhcflight.autopilot.kernel_build`, ``make`` runs it; loaded without importing numba), or,
+when that module is missing or older than this file, by numba's JIT at the first call (its
+on-disk cache: ``__pycache__`` beside this file). Both from the same functions, tested equal
+(``tests/test_kernels.py``). The entry points write into arrays the caller allocates (C order,
+float64: :data:`SIGNATURES`, the types the ahead-of-time build exports); the others are inlined
+helpers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_A1, _A2, _A3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
+#: Each entry point's type, for the ahead-of-time build (what kernels.py passes, nothing else).
+SIGNATURES = {
+    "_linearize_nodes": f"void({_A2},{_A2},{_A2},{_A1},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A2},{_A2},{_A3},{_A3},{_A2})",
+    "_condense": f"void({_A3},{_A3},{_A2},{_A1},{_A3},{_A2})",
+    "_costates": f"void({_A3},{_A2},{_A1},{_A2},{_A1},{_A2},{_A1})",
+    "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 12)},{_A1},{_A2})",
+    "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
+}
+
+
+@njit(cache=True)
+def _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f, A, B):
+    """Eq. 17 at one state into ``f`` and its Jacobians into ``A``, ``B`` (every entry written);
+    the same expressions as :func:`rhcflight.autopilot.vehicle.polar_rates_and_jacobian`."""
+    r, b, th, rd, bd, thd = z[0], z[1], z[2], z[3], z[4], z[5]
+    fsum = u0 + u1
+    c, s = np.cos(th - b), np.sin(th - b)
+    inv_m, inv_r = 1.0 / m, 1.0 / r
+    fc_m, fs_m = fsum * c * inv_m, fsum * s * inv_m
+    f[0], f[1], f[2] = rd, bd, thd
+    f[3] = r * bd * bd - eta * inv_m * rd + fc_m + b3
+    f[4] = -eta * inv_m * bd + (fs_m - 2.0 * rd * bd) / r + b4
+    f[5] = (-psi * thd + (u0 - u1) * rJ) / J + b5
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = 0.0
+        B[i, 0] = 0.0
+        B[i, 1] = 0.0
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 3] = -eta * inv_m
+    A[5, 5] = -psi / J
+    B[5, 0] = rJ / J
+    B[5, 1] = -rJ / J
+    fc_mr = fc_m * inv_r
+    A[3, 0] = bd * bd
+    A[3, 1] = fs_m
+    A[3, 2] = -fs_m
+    A[3, 4] = 2.0 * r * bd
+    B[3, 0] = B[3, 1] = c * inv_m
+    A[4, 0] = (2.0 * rd * bd - fs_m) * inv_r * inv_r
+    A[4, 1] = -fc_mr
+    A[4, 2] = fc_mr
+    A[4, 3] = -2.0 * bd * inv_r
+    A[4, 4] = -eta * inv_m - 2.0 * rd * inv_r
+    B[4, 0] = B[4, 1] = s * inv_m * inv_r
+
+
+@njit(cache=True)
+def _chain(Ai, a, D, E, Dout, Eout):
+    """``Dout = Ai + a Ai @ D``, ``Eout = Bi + a Ai @ E`` (``Eout`` holds ``Bi`` on entry)."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += Ai[i, k] * D[k, j]
+            Dout[i, j] = Ai[i, j] + a * acc
+        for j in range(2):
+            acc = 0.0
+            for k in range(6):
+                acc += Ai[i, k] * E[k, j]
+            Eout[i, j] = Eout[i, j] + a * acc
+
+
+@njit(cache=True)
+def _rk4_batch(Z, U, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd):
+    N = Z.shape[0]
+    f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    A1, A2, A3, A4 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    B1, B2, B3, B4 = np.empty((6, 2)), np.empty((6, 2)), np.empty((6, 2)), np.empty((6, 2))
+    d2, d3, d4 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6))
+    zs = np.empty(6)
+    b3, b4, b5 = bias[0], bias[1], bias[2]
+    for n in range(N):
+        z = Z[n]
+        u0, u1 = U[n, 0], U[n, 1]
+        _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f1, A1, B1)
+        for i in range(6):
+            zs[i] = z[i] + 0.5 * h * f1[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f2, A2, B2)
+        _chain(A2, 0.5 * h, A1, B1, d2, B2)  # B2 becomes e2
+        for i in range(6):
+            zs[i] = z[i] + 0.5 * h * f2[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f3, A3, B3)
+        _chain(A3, 0.5 * h, d2, B2, d3, B3)  # B3 becomes e3
+        for i in range(6):
+            zs[i] = z[i] + h * f3[i]
+        _rates_jac(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f4, A4, B4)
+        _chain(A4, h, d3, B3, d4, B4)  # B4 becomes e4
+        w = h / 6.0
+        for i in range(6):
+            Zn[n, i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
+            for j in range(6):
+                Ad[n, i, j] = (1.0 if i == j else 0.0) + w * (A1[i, j] + 2.0 * d2[i, j] + 2.0 * d3[i, j] + d4[i, j])
+            for j in range(2):
+                Bd[n, i, j] = w * (B1[i, j] + 2.0 * B2[i, j] + 2.0 * B3[i, j] + B4[i, j])
+
+
+
+@njit(cache=True)
+def _linearize_nodes(Zbar, Ubar, Zr, Ur, h, m, eta, psi, J, rJ, bias, r_floor, Zc, Zn, Ad, Bd, c):
+    N = Ubar.shape[0]
+    for n in range(N):
+        for i in range(6):
+            Zc[n, i] = Zbar[n, i]
+        if Zc[n, 0] < r_floor:
+            Zc[n, 0] = r_floor
+    _rk4_batch(Zc, Ubar, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd)
+    for n in range(N):
+        for i in range(6):
+            a = 0.0
+            for j in range(6):
+                a += Ad[n, i, j] * (Zc[n, j] - Zr[n, j])
+            b = 0.0
+            for j in range(2):
+                b += Bd[n, i, j] * (Ubar[n, j] - Ur[j])
+            c[n, i] = Zn[n, i] - Zr[n + 1, i] - a - b
+
+
+@njit(cache=True)
+def _condense(Ad, Bd, c, e0, G, h):
+    N = Ad.shape[0]
+    prev = e0.copy()
+    for k in range(N):
+        for i in range(6):
+            a = 0.0
+            for j in range(6):
+                a += Ad[k, i, j] * prev[j]
+            h[k, i] = a + c[k, i]
+        for i in range(6):
+            prev[i] = h[k, i]
+        for i in range(6):  # G[k] = A_k G[k-1]: its columns of v_k and later are zero
+            for col in range(2 * k):
+                a = 0.0
+                for j in range(6):
+                    a += Ad[k, i, j] * G[k - 1, j, col]
+                G[k, i, col] = a
+            G[k, i, 2 * k] = Bd[k, i, 0]
+            G[k, i, 2 * k + 1] = Bd[k, i, 1]
+
+
+@njit(cache=True)
+def _costates(Ad, d, qd, PT, phi, mu, y0):
+    N = Ad.shape[0]
+    for i in range(6):
+        a = 0.0
+        for j in range(6):
+            a += PT[i, j] * d[N, j]
+        mu[N - 1, i] = -a
+    mu[N - 1, 0] -= phi[N - 1]
+    for jn in range(N - 1, 0, -1):
+        for i in range(6):
+            a = 0.0
+            for r in range(6):
+                a += Ad[jn, r, i] * mu[jn, r]
+            mu[jn - 1, i] = a - qd[i] * d[jn, i]
+        mu[jn - 1, 0] -= phi[jn - 1]
+    for i in range(6):
+        a = 0.0
+        for r in range(6):
+            a += Ad[0, r, i] * mu[0, r]
+        y0[i] = a - qd[i] * d[0, i]
+
+
+@njit(cache=True)
+def _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f, A, B):
+    """The disturbed eq. 17 of the estimator: the floor-frame force turned into polar accelerations
+    at the stage's own ``beta`` and ``r`` (as ``DisturbanceKF._rk4``)."""
+    cb, sb = np.cos(z[1]), np.sin(z[1])
+    _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b0 + fx * cb + fy * sb, b1 + (fy * cb - fx * sb) / z[0], b2, f, A, B)
+
+
+@njit(cache=True)
+def _kf_step(x, P, u0, u1, h, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, xn, Pn):
+    b0, b1, b2, fx, fy = x[6], x[7], x[8], x[9], x[10]
+    f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    A6, As, B6 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2))  # A6: the Jacobian at x
+    zs = np.empty(6)
+    z = x[:6]
+    _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f1, A6, B6)
+    for i in range(6):
+        zs[i] = z[i] + 0.5 * h * f1[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, As, B6)
+    for i in range(6):
+        zs[i] = z[i] + 0.5 * h * f2[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, As, B6)
+    for i in range(6):
+        zs[i] = z[i] + h * f3[i]
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, As, B6)
+    w = h / 6.0
+    for i in range(6):
+        xn[i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
+    for i in range(6, 11):
+        xn[i] = x[i]
+    # the covariance: F = I + hA + (hA)^2 / 2 with A the Jacobian at x (DisturbanceKF._step); the
+    # first stage's (the biases are constants of the rates: they do not enter it)
+    r = max(z[0], 0.1)
+    cb, sb = np.cos(z[1]), np.sin(z[1])
+    A = np.zeros((11, 11))
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = A6[i, j]
+    A[3, 6] = A[4, 7] = A[5, 8] = 1.0
+    ft = fy * cb - fx * sb
+    A[3, 1] += ft
+    A[4, 1] += -(fx * cb + fy * sb) / r
+    A[4, 0] += -ft / (r * r)
+    A[3, 9], A[3, 10], A[4, 9], A[4, 10] = cb, sb, -sb / r, cb / r
+    F = np.empty((11, 11))
+    for i in range(11):
+        for j in range(11):
+            acc = 0.0
+            for k in range(11):
+                acc += A[i, k] * A[k, j]
+            F[i, j] = (1.0 if i == j else 0.0) + h * A[i, j] + 0.5 * h * h * acc
+    FP = F @ P
+    Pn[:, :] = FP @ F.T
+    q = np.array([0.0, 0.0, 0.0, accel_std, accel_std / r, accel_std * th_scale,
+                  bias_rate, bias_rate / r, bias_rate * th_scale, force_rate, force_rate])
+    for i in range(11):
+        Pn[i, i] += q[i] * q[i] * h
+
+
+@njit(cache=True)
+def _kf_fuse(x, P, innov, meas_var, xn, Pn):
+    """Fuse a measurement of the first 6 states: ``K = P H' S^-1``, ``S = P[:6, :6] + R``,
+    through S's Cholesky factor (S is symmetric positive definite)."""
+    S = P[:6, :6].copy()
+    for i in range(6):
+        S[i, i] += meas_var[i]
+    L = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = np.sqrt(acc) if i == j else acc / L[j, j]
+    # Kt = S^-1 P[:6, :] (11 right-hand sides): forward then back substitution
+    Kt = P[:6, :].copy()
+    n = P.shape[0]
+    for c in range(n):
+        for i in range(6):
+            acc = Kt[i, c]
+            for k in range(i):
+                acc -= L[i, k] * Kt[k, c]
+            Kt[i, c] = acc / L[i, i]
+        for i in range(5, -1, -1):
+            acc = Kt[i, c]
+            for k in range(i + 1, 6):
+                acc -= L[k, i] * Kt[k, c]
+            Kt[i, c] = acc / L[i, i]
+    for i in range(n):
+        acc = x[i]
+        for k in range(6):
+            acc += Kt[k, i] * innov[k]
+        xn[i] = acc
+    for i in range(n):
+        for j in range(n):
+            acc = P[i, j]
+            for k in range(6):
+                acc -= Kt[k, i] * P[k, j]
+            Pn[i, j] = acc
+    for i in range(n):  # kept symmetric against round-off
+        for j in range(i):
+            v = 0.5 * (Pn[i, j] + Pn[j, i])
+            Pn[i, j] = Pn[j, i] = v
