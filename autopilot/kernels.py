@@ -69,6 +69,7 @@ _loops, BACKEND = _load_loops()
 
 _NO_BIAS = np.zeros(3)
 
+
 def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r_floor: float = 0.0):
     """:func:`rhcflight.autopilot.prediction.linearize_nodes` compiled: the RK4 Jacobians and the
     defects of every node in one call (the numpy reference is a dozen array operations, ~25 us

@@ -10,7 +10,8 @@
 4. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
    against one cold OSQP solve of ours: both times, their ratio, both objective values.
-5. The controller's time per tick over the 200-flight sweep (``rhc-sim --sweep 200 --seed 1``),
+5. The controller's time per tick over the 200-flight sweep (``rhc-sim --sweep 200 --seed 1 --jobs 1``)
+   in wall-clock and CPU time, beside the machine's own gaps (a loop only reading the clock),
    and above, the numpy reference path's N = 30 tick beside the compiled one.
 6. Two processes over MAVLink: lockstep speed of the RHC (default adaptive spin, and none), of
    the LQR, and of the RHC with two CPU hogs running; a real-time round trip.
@@ -187,6 +188,21 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
 
 
+def bench_clock_gaps(seconds: float = 20.0) -> dict:
+    """The machine's own jitter: a loop doing nothing but read the clock for ``seconds``; every gap
+    between two reads over 1 ms is time the process did not run (the OS's or, on a VM, the
+    host's). A tick cannot be bounded by wall-clock time below this machine's gaps."""
+    gaps = []
+    last = t0 = time.perf_counter()
+    while last - t0 < seconds:
+        now = time.perf_counter()
+        if now - last > 1e-3:
+            gaps.append(now - last)
+        last = now
+    return {"seconds": seconds, "over_1ms": len(gaps), "over_3ms": sum(g > 3e-3 for g in gaps),
+            "max_ms": 1e3 * max(gaps, default=0.0)}
+
+
 @contextlib.contextmanager
 def cpu_hogs(n: int):
     """``n`` busy processes (``python -c "while True: pass"``) for the duration, ended by PID."""
@@ -337,16 +353,22 @@ def main(argv=None) -> int:
     from rhcflight.ground.sweep import run_sweep
 
     sc = example2()
-    # rhc-sim --sweep 200 --seed 1's flights (40 s each), as make sweep flies them first
-    sw = run_sweep(ScenarioSpec(dataclasses.replace(sc, duration_s=40.0)), 200, 1, progress=False)
+    # rhc-sim --sweep 200 --seed 1's flights (40 s each), as make sweep flies them first, but one
+    # worker: a vehicle's autopilot has a core of its own, and a worker per core on this 2-vCPU
+    # machine measures their contention (each worker's slowest ticks 3-9 ms, 1-1.5 ms alone)
+    sw = run_sweep(ScenarioSpec(dataclasses.replace(sc, duration_s=40.0)), 200, 1, jobs=1, progress=False)
     results["sweep_ticks"] = sw["compute_ms"]
     c = sw["compute_ms"]
-    print(f"\nThe 200-flight sweep (rhc-sim --sweep 200 --seed 1, a worker per core), controller time per tick: p50 "
+    print(f"\nThe 200-flight sweep (rhc-sim --sweep 200 --seed 1 --jobs 1), controller time per tick: p50 "
           f"(median of flights) {c['p50_median']:.3f} ms, p99 (worst flight) {c['p99_max']:.2f} ms, max "
-          f"{c['max']:.2f} ms (#{c['max_flight']}; in CPU time {c['cpu_max']:.2f} ms, #{c['cpu_max_flight']}; "
-          f"{c['cpu_over_3ms']} warm ticks over 3 ms of CPU), "
+          f"{c['max']:.2f} ms (#{c['max_flight']}, {c['max_tick_cpu']:.2f} ms of it CPU time); max in CPU time "
+          f"{c['cpu_max']:.2f} ms (#{c['cpu_max_flight']}; "
+          f"warm ticks over 3 ms: {c['over_3ms']} in wall-clock time, {c['cpu_over_3ms']} in CPU time), "
           f"cold first tick up to {c['cold_max']:.2f} ms; "
           f"{sw['qp_failures']} QP fallbacks")
+    g = results["clock_gaps"] = bench_clock_gaps()
+    print(f"  the machine's own gaps (a loop only reading the clock, {g['seconds']:g} s, after the sweep): "
+          f"{g['over_1ms']} over 1 ms, {g['over_3ms']} over 3 ms, max {g['max_ms']:.2f} ms")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

@@ -137,6 +137,12 @@ def fly(
             qp_failures += int(out.qp_failed)
             applied[k] = sim.step(out.forces, fans_on=True)
             X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
+            # This tick's records (its circle: the estimator's biased target, a new object each
+            # tick) frozen too, outside the timed part: kept by the log, they would pile up in the
+            # collector's young generations and be traversed inside a later tick (the 10th gen-0
+            # collection's gen-1 pass, ~tick 1660: 0.6-2.9 ms of a sweep flight's slowest tick),
+            # a cost of this harness's log that the autopilot, keeping no such records, does not pay.
+            gc.freeze()
         wall = time.perf_counter() - wall0
     finally:
         gc.unfreeze()  # within the collector's reach again after the flight: cycles frozen for good would leak

@@ -66,7 +66,10 @@ def _fly_one(job):
     # clock and CPU time (the workers share the cores with each other and the OS)
     c, cpu = np.asarray(log.compute_s) * 1e3, np.asarray(log.compute_cpu_s) * 1e3
     rest = (float(c[1:].max()), float(cpu[1:].max())) if len(c) > 1 else (0.0, 0.0)
-    return index, summary, (float(c[0]), *rest, int(np.count_nonzero(cpu[1:] > SLOW_TICK_MS)))
+    slow = (int(np.count_nonzero(cpu[1:] > SLOW_TICK_MS)), int(np.count_nonzero(c[1:] > SLOW_TICK_MS)))
+    # the CPU time of the slowest tick by the wall clock: far below it, the tick waited for the core
+    wall_max_cpu = float(cpu[1 + np.argmax(c[1:])]) if len(c) > 1 else 0.0
+    return index, summary, (float(c[0]), *rest, *slow, wall_max_cpu)
 
 
 def _why(s: dict) -> str:
@@ -142,8 +145,9 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "compute_ms": {"p50_median": float(np.median([s["compute_ms"]["p50"] for s in results])),
                        "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
                        "max": max(t[1] for t in ticks), "max_flight": int(np.argmax([t[1] for t in ticks])),
+                       "max_tick_cpu": max(ticks, key=lambda t: t[1])[5],
                        "cpu_max": max(t[2] for t in ticks), "cpu_max_flight": int(np.argmax([t[2] for t in ticks])),
-                       "cpu_over_3ms": sum(t[3] for t in ticks),
+                       "cpu_over_3ms": sum(t[3] for t in ticks), "over_3ms": sum(t[4] for t in ticks),
                        "cold_max": max(t[0] for t in ticks)},
         "failures": failures,
     }
@@ -159,9 +163,11 @@ def sweep_report_text(r: dict) -> str:
         f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}",
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
         f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
-        f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}), "
+        f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}; "
+        f"{r['compute_ms']['max_tick_cpu']:.2f} of it CPU time), "
         f"max in CPU time {r['compute_ms']['cpu_max']:.2f} (#{r['compute_ms']['cpu_max_flight']}), "
-        f"{r['compute_ms']['cpu_over_3ms']} warm ticks over {SLOW_TICK_MS:g} ms of CPU; "
+        f"warm ticks over {SLOW_TICK_MS:g} ms: {r['compute_ms']['over_3ms']} (wall clock), "
+        f"{r['compute_ms']['cpu_over_3ms']} (CPU); "
         f"the cold first tick up to {r['compute_ms']['cold_max']:.2f}",
     ]
     if r["failures"]:

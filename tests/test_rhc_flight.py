@@ -84,8 +84,11 @@ def test_small_sweep_is_reproducible():
     a = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
     b = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
     # everything but the wall-clock compute times is reproducible
-    assert set(a["compute_ms"]) == {"p50_median", "p99_max", "max", "max_flight", "cpu_max", "cpu_max_flight",
-                                    "cpu_over_3ms", "cold_max"}
+    c = a["compute_ms"]
+    assert set(c) == {"p50_median", "p99_max", "max", "max_flight", "max_tick_cpu", "cpu_max", "cpu_max_flight",
+                      "cpu_over_3ms", "over_3ms", "cold_max"}
+    # the slowest tick's CPU time is that tick's, within the clocks' resolution of its wall time
+    assert 0.0 < c["max_tick_cpu"] <= min(c["max"], c["cpu_max"]) + 0.05
     a.pop("compute_ms"), b.pop("compute_ms")
     assert a["flights"] == 4 and a == b
     assert 0.0 <= a["passed"] <= a["kept_constraints"] <= 1.0
