@@ -192,15 +192,16 @@ def bench_clock_gaps(seconds: float = 20.0) -> dict:
     """The machine's own jitter: a loop doing nothing but read the clock for ``seconds``; every gap
     between two reads over 1 ms is time the process did not run (the OS's or, on a VM, the
     host's). A tick cannot be bounded by wall-clock time below this machine's gaps."""
-    gaps = []
+    gaps, longest = [], 0.0
     last = t0 = time.perf_counter()
     while last - t0 < seconds:
         now = time.perf_counter()
         if now - last > 1e-3:
             gaps.append(now - last)
+        longest = max(longest, now - last)
         last = now
     return {"seconds": seconds, "over_1ms": len(gaps), "over_3ms": sum(g > 3e-3 for g in gaps),
-            "max_ms": 1e3 * max(gaps, default=0.0)}
+            "max_ms": 1e3 * longest}
 
 
 @contextlib.contextmanager
