@@ -159,6 +159,10 @@ class RhcTuning:
             raise ValueError(f"kernels={self.kernels!r} must be 'compiled' or 'numpy'")
         if self.hard_solver not in ("daqp", None):
             raise ValueError(f"hard_solver={self.hard_solver!r} must be 'daqp' or None")
+        if self.max_iter < 1 or self.retry_iter < 1:
+            raise ValueError(f"max_iter={self.max_iter} and retry_iter={self.retry_iter} must be >= 1")
+        if not 0 <= self.hard_hold <= self.hard_hold_max:
+            raise ValueError(f"hard_hold={self.hard_hold} must be in [0, hard_hold_max={self.hard_hold_max}]")
 
 
 @dataclass(slots=True)

@@ -361,6 +361,17 @@ def test_bad_rhc_schemes_are_refused(kw, message):
         ControllerSettings(**kw)
 
 
+@pytest.mark.parametrize("kw, message", [
+    (dict(retry_iter=0), "max_iter=60 and retry_iter=0 must be >= 1"),
+    (dict(hard_hold=20, hard_hold_max=10), r"hard_hold=20 must be in \[0, hard_hold_max=10\]"),
+    (dict(hard_hold=-1), r"hard_hold=-1 must be in \[0, hard_hold_max=80\]"),
+    (dict(kernels="fortran"), "kernels='fortran' must be 'compiled' or 'numpy'"),
+])
+def test_bad_tunings_are_refused(kw, message):
+    with pytest.raises(ValueError, match=message):
+        RhcTuning(**kw)
+
+
 def test_the_controllers_own_error_is_tracking_error():
     """The RHC computes e(t) without circle.state (per-tick cost); it must be tracking_error's."""
     from rhcflight.autopilot.reference import tracking_error
