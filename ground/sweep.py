@@ -15,6 +15,7 @@ import dataclasses
 import math
 import multiprocessing as mp
 import os
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,20 +57,31 @@ def sweep_plants(n: int, seed: int, base: PlantSettings = PlantSettings()) -> li
     return out
 
 
+class _Ticks(NamedTuple):
+    """One flight's controller time per tick, ms: the first (cold-start) tick apart from the
+    others (warm), in wall-clock and CPU time (the workers share the cores with each other and the OS)."""
+
+    cold: float
+    max: float  # the slowest warm tick by the wall clock
+    max_cpu: float  # that tick's CPU time: far below it, the tick waited for the core
+    cpu_max: float  # the slowest warm tick in CPU time
+    over: int  # warm ticks over SLOW_TICK_MS, wall clock
+    cpu_over: int  # ... in CPU time
+
+
 def _fly_one(job):
     """Worker: one flight (module-level so that it pickles)."""
     from .harness import run_spec
 
     index, spec = job
     summary, log, _ = run_spec(spec)
-    # the controller's time per tick, ms: the first (cold-start) tick apart from the others; wall
-    # clock and CPU time (the workers share the cores with each other and the OS)
     c, cpu = np.asarray(log.compute_s) * 1e3, np.asarray(log.compute_cpu_s) * 1e3
-    rest = (float(c[1:].max()), float(cpu[1:].max())) if len(c) > 1 else (0.0, 0.0)
-    slow = (int(np.count_nonzero(cpu[1:] > SLOW_TICK_MS)), int(np.count_nonzero(c[1:] > SLOW_TICK_MS)))
-    # the CPU time of the slowest tick by the wall clock: far below it, the tick waited for the core
-    wall_max_cpu = float(cpu[1 + np.argmax(c[1:])]) if len(c) > 1 else 0.0
-    return index, summary, (float(c[0]), *rest, *slow, wall_max_cpu)
+    w, wcpu = c[1:], cpu[1:]
+    if not len(w):
+        return index, summary, _Ticks(float(c[0]), 0.0, 0.0, 0.0, 0, 0)
+    k = int(np.argmax(w))
+    return index, summary, _Ticks(float(c[0]), float(w[k]), float(wcpu[k]), float(wcpu.max()),
+                                  int(np.count_nonzero(w > SLOW_TICK_MS)), int(np.count_nonzero(wcpu > SLOW_TICK_MS)))
 
 
 def _why(s: dict) -> str:
@@ -126,6 +138,8 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
     ]
     failures.sort(key=lambda f: (-f["radius_violation_m"], -f["final_error"]))
     conv_t = [s["converged_s"] for s in results if s["converged_s"] is not None]
+    slowest = int(np.argmax([t.max for t in ticks]))
+    cpu_slowest = int(np.argmax([t.cpu_max for t in ticks]))
     return {
         "flights": n,
         "seed": seed,
@@ -144,11 +158,10 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         # wall-clock figures (machine-dependent, unlike everything else here)
         "compute_ms": {"p50_median": float(np.median([s["compute_ms"]["p50"] for s in results])),
                        "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
-                       "max": max(t[1] for t in ticks), "max_flight": int(np.argmax([t[1] for t in ticks])),
-                       "max_tick_cpu": max(ticks, key=lambda t: t[1])[5],
-                       "cpu_max": max(t[2] for t in ticks), "cpu_max_flight": int(np.argmax([t[2] for t in ticks])),
-                       "cpu_over_3ms": sum(t[3] for t in ticks), "over_3ms": sum(t[4] for t in ticks),
-                       "cold_max": max(t[0] for t in ticks)},
+                       "max": ticks[slowest].max, "max_flight": slowest, "max_tick_cpu": ticks[slowest].max_cpu,
+                       "cpu_max": ticks[cpu_slowest].cpu_max, "cpu_max_flight": cpu_slowest,
+                       "cpu_over_3ms": sum(t.cpu_over for t in ticks), "over_3ms": sum(t.over for t in ticks),
+                       "cold_max": max(t.cold for t in ticks)},
         "failures": failures,
     }
 
