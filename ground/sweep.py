@@ -173,7 +173,8 @@ def sweep_report_text(r: dict) -> str:
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
         f"  converged:             {100 * r['converged']:.1f}%",
         f"  both:                  {100 * r['passed']:.1f}%",
-        f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}",
+        (f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}"
+         if r["converged_s_p50"] is not None else "  converged_s p50 / max: none converged"),
         f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
         f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
         f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}; "

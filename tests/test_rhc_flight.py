@@ -95,6 +95,13 @@ def test_small_sweep_is_reproducible():
     assert len(a["failures"]) == round(4 * (1 - a["passed"]))
 
 
+def test_a_sweep_where_no_flight_converges_still_reports():
+    """6 s flights do not converge: the text report says so (it raised on the missing median)."""
+    p = run_script("rhc-sim", "--sweep", "2", "--seed", "3", "--duration", "6", "--jobs", "1")
+    assert p.returncode == 0, p.stderr
+    assert "converged:             0.0%" in p.stdout and "converged_s p50 / max: none converged" in p.stdout
+
+
 def test_trace_has_one_row_per_tick(tmp_path):
     f = tmp_path / "flight.csv"
     p = run_script("rhc-sim", "--scenario", "example2", "--duration", "4", "--trace", str(f), "--json")
