@@ -14,6 +14,13 @@ runs the RHC (or LQR) and answers with ``HIL_ACTUATOR_CONTROLS`` echoing the sta
   accounting (arrival jitter p50/p99, answers later than a period). No new state for 5 ticks: the
   rest of the last plan is flown open-loop, then zero (the vehicle coasts to rest), and it says so.
 
+The ground-station links (GCS and API ports, Zenoh) are served by ``autopilot.service`` on a
+thread of its own, with rate limits and a work budget: this loop only moves the sim link's bytes,
+flies the tick, and between ticks applies the commands that thread has validated and built (a
+reference swap each). When a state arrives late, the tick waits for it (lockstep) or, after
+:data:`~rhcflight.autopilot.params.STALE_TICKS` silent ticks, flies the rest of the last plan
+open-loop (real time); a command arriving meanwhile takes effect at the next tick flown.
+
 It stops on SIGINT/SIGTERM or after ``--duration`` s of simulated time; ``--json`` then prints the
 tracking and controller part of the flight summary as the last line of stdout.
 """
@@ -25,17 +32,20 @@ import gc
 import json
 import signal
 import sys
+import threading
 import time
+from collections import deque
 
 from . import link
-from .commands import CommandHandler
+from .commands import CommandError, CommandHandler, materialize, needs_build, printable
 from .config import AutopilotConfig, autopilot_config
-from .gcs import GcsHandler
+from .gcs import mode_of
 from .link import mavlink
 from .options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
                       limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
 from .summary import QuantileSketch, merge
+from .service import ServiceProcess
 from .telemetry import encode
 from .tick import CRITICAL, ControllerTick, TickMismatch
 
@@ -43,11 +53,9 @@ __all__ = ["main", "build_parser", "AutopilotProcess"]
 
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
-#: Lockstep: the GCS, API and Zenoh links are served at most this often (wall s). Lockstep ticks
-#: come every ~1 ms; serving them (two socket polls, the telemetry due, Zenoh's queue: ~25 us,
-#: 0.4 ms when a burst of GCS telemetry is due) between every two would sit on the state's path
-#: whenever the SITL answers first. Every telemetry period is longer than this.
-SERVICE_S = 0.002
+#: Python's switch interval in the autopilot, s: the most the builder thread can hold the
+#: interpreter when the control loop wants it (a controller build, ~10-40 ms of Python; default 5 ms).
+SWITCH_INTERVAL_S = 0.001
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,7 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gcs-tlog", metavar="FILE", help="write the GCS and API links' traffic to this telemetry log")
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
-                    help="the GCS port obeys only COMMAND_LONGs signed with --signing-key")
+                    help="the GCS and API ports sign their telemetry and obey only commands and parameter changes "
+                         "signed with --gcs-signing-key (default: --signing-key)")
+    ap.add_argument("--gcs-signing-key", metavar="FILE",
+                    help="the ground-station links' 32-byte key (raw or 64 hex characters; MAVProxy's `signing key "
+                         "PASSPHRASE` uses sha256(PASSPHRASE)); implies --gcs-require-signing")
     ap.add_argument("--params", metavar="FILE",
                     help="load MAVLink parameters at start (MAVProxy's 'param save' format; docs/mavlink.md)")
     ap.add_argument("--home", type=floats(3), metavar="LAT,LON,ALT",
@@ -85,10 +97,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-#: With --gcs-require-signing, what the GCS and API ports obey only when signed.
-_SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET}
-
-
 def _sum_counts(*parts: dict) -> dict:
     out: dict = {}
     for d in parts:
@@ -97,75 +105,145 @@ def _sum_counts(*parts: dict) -> dict:
     return out
 
 
+class Builder:
+    """Builds the controllers of settings changes on a thread of its own, so that the control loop
+    only swaps the finished one in (a build is ~10-40 ms of Python: several ticks). The ground
+    service allows :data:`~rhcflight.autopilot.service.REBUILDS_PER_S` of them, so this thread
+    shares the interpreter with the control loop only for those moments."""
+
+    def __init__(self, build):
+        import queue
+
+        self._build = build
+        self._todo: "queue.SimpleQueue" = queue.SimpleQueue()
+        self.done: deque = deque()  # (req_id, change or None, reason)
+        self._thread = threading.Thread(target=self._run, name="controller-builder", daemon=True)
+        self._thread.start()
+
+    def submit(self, req_id: int, change) -> None:
+        self._todo.put((req_id, change))
+
+    def _run(self) -> None:
+        while True:
+            item = self._todo.get()
+            if item is None:
+                return
+            req_id, change = item
+            try:
+                self.done.append((req_id, materialize(change, self._build), None))
+            except CommandError as exc:
+                self.done.append((req_id, None, str(exc)))
+            except Exception as exc:  # never the builder's end
+                self.done.append((req_id, None, f"internal error: {printable(exc)}"))
+
+    def stop(self) -> None:
+        self._todo.put(None)
+        self._thread.join(5.0)
+
+
 class AutopilotProcess:
-    """The shell: the sim and GCS endpoints and the Zenoh bus around the pure parts
-    (:class:`ControllerTick`, :class:`GcsHandler`, :class:`CommandHandler`), and the two loops,
-    which only move bytes and time."""
+    """The shell: the sim endpoint and the ground service's process around the pure parts
+    (:class:`ControllerTick`, :class:`CommandHandler`), and the two loops, which only move bytes
+    and time."""
 
     def __init__(self, cfg: AutopilotConfig):
         self.cfg = cfg
         self.tick = ControllerTick(cfg.flight, clock=time.perf_counter)
-        i, key = cfg.link.instance, cfg.link.signing_key
-        # the sim port hears only this instance's SITL (its fixed port): any other sender is foreign
-        self.sim = link.listen(link.sim_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=cfg.link.tlog,
-                               peer_port=link.sitl_port(i))
-        self.sim.spin_s = cfg.link.spin_s
-        if key is not None:
-            self.sim.setup_signing(key, link_id=0)
-        # the ground station (14550+i) and PX4's API port (14540+i): two clients at once, one handler
-        self._gcs_tlog = open(cfg.link.gcs_tlog, "wb") if cfg.link.gcs_tlog else None  # one log for both ports
-        self.gcs = link.connect(link.gcs_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
-        self.api = link.connect(link.api_port(i), sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
-        if cfg.gcs.require_signing:
-            # telemetry goes out signed; a command or a parameter change is obeyed only when signed
-            for ep, link_id in ((self.gcs, 2), (self.api, 3)):
-                ep.setup_signing(key, link_id=link_id, allow_unsigned=lambda msg_id: msg_id not in _SIGNED_ONLY)
-        self.bus = None
-        vehicle = cfg.zenoh.vehicle if cfg.zenoh is not None else str(i)
-        self.commands = CommandHandler(self.tick, vehicle)
-        self.gcs_handler = GcsHandler(cfg.gcs, self.tick, self.commands, self.gcs.mav)
-        if cfg.zenoh is not None:
-            from .bus import VehicleBus, session_config
-
-            z = cfg.zenoh
-            self.bus = VehicleBus(z.vehicle, session_config(
-                mode=z.mode, listen=list(z.listen) if z.listen is not None else None,
-                connect=list(z.connect) if z.connect is not None else None, config_file=z.config_file))
-            if cfg.flight.neighbours:
-                self.bus.track_neighbours(list(cfg.flight.neighbours))
+        self.sim: link.Endpoint | None = None  # opened by open_sim, after the service is forked
+        self.vehicle = cfg.zenoh.vehicle if cfg.zenoh is not None else str(cfg.link.instance)
+        self.commands = CommandHandler(self.tick, self.vehicle)
+        self.service: ServiceProcess | None = None  # started by start_service (after --params)
+        self.builder: Builder | None = None
+        self.phases: dict | None = {} if cfg.flight.neighbours else None
+        self._hb_next = 0.0
         self.deadline_misses = 0
         self.jitter = QuantileSketch()  # real time: arrival jitter of the states, s
         self.wall_first = self.wall_last = None
         self._answer = None  # the last answer's fields (re-sent to a repeated state)
+        self._seq = 0  # telemetry samples published (the recorder finds its gaps from it)
+        self._events_out: list = []
+        self.watch = link.PeerWatch("states")  # who sends on the SITL's port
 
-    # ------------------------------------------------------------------ events, GCS, Zenoh
+    def open_sim(self) -> None:
+        """The sim link (after the fork, so that the service holds none of its sockets or files;
+        :class:`~.link.PortInUse` when the port is taken)."""
+        i, key = self.cfg.link.instance, self.cfg.link.signing_key
+        # the sim port hears only this instance's SITL (its fixed port): any other sender is foreign
+        self.sim = link.listen(link.sim_port(i), sysid=self.cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID,
+                               tlog=self.cfg.link.tlog, peer_port=link.sitl_port(i))
+        self.sim.spin_s = self.cfg.link.spin_s
+        if key is not None:
+            self.sim.setup_signing(key, link_id=0)
+
+    def start_service(self, timeout: float = 30.0) -> None:
+        """Fork the ground service (GCS and API ports, Zenoh) and wait until it is up; ValueError
+        with the reason when it cannot start (a Zenoh port taken: exit 2)."""
+        self.service = ServiceProcess(self.cfg, self.tick.view, self.vehicle)
+        reason = self.service.wait_ready(timeout)
+        if reason is not None:
+            self.service.stop(1.0)
+            self.service = None
+            raise ValueError(reason)
+        self.builder = Builder(self.commands._build)
+        self._serve(self.service._early)
+
+    # ------------------------------------------------------------------ events, commands
     def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        print(f"rhc-autopilot: {text}", file=sys.stderr, flush=True)
-        for ep in (self.gcs, self.api):
-            ep.send(link.statustext_msg(ep.mav, severity, text))
+        """An event for the operator, said by the ground service (stderr and STATUSTEXT)."""
+        self._events_out.append((severity, text))
+        if self.service is None:
+            print(f"rhc-autopilot: {printable(text, 300)}", file=sys.stderr, flush=True)
+            self._events_out.clear()
 
-    def _events(self) -> None:
-        for severity, text in self.tick.pop_events():
-            self.say(text, severity)
+    def _events(self) -> list:
+        ev = self.tick.pop_events()
+        if self._events_out:
+            ev, self._events_out = self._events_out + ev, []
+        return ev
 
     def link_counts(self) -> dict:
         """The sim link's counters: the endpoint's and the states the admission dropped."""
         return _sum_counts(self.sim.counters.as_dict(), vars(self.tick.drops))
 
-    def _service(self, now: float) -> None:
-        """Telemetry due, GCS commands, Zenoh commands: between ticks, never inside one."""
-        g = self.gcs_handler
-        if g.heartbeat_due(now):
-            self.sim.send(g.heartbeat())
-        periodic = g.periodic(now)
-        for ep in (self.gcs, self.api):  # each client its telemetry, and the replies to its own messages
-            for m in periodic + g.handle(ep.poll(0.0)):
-                ep.send(m)
-        if self.bus is not None:
-            for name, query in self.bus.poll():
-                ok, body = self.commands.handle(name, self.bus.payload(query))
-                (self.bus.accept if ok else self.bus.reject)(query, body)
-        self._events()
+    def _serve(self, msgs) -> None:
+        """The ground service's messages: changes applied now (a settings change once the builder
+        has its controller), the neighbours' phases."""
+        for m in msgs:
+            if m[0] == "change":
+                _, req_id, change = m
+                if needs_build(change):
+                    self.builder.submit(req_id, change)
+                else:
+                    ok, body = self.commands.apply(change)
+                    self.service.result(req_id, ok, body)
+                    self._changed = True
+            elif m[0] == "phases":
+                self.phases = m[1]
+
+    def _between_ticks(self, now: float) -> None:
+        """What the control loop does between two ticks: the changes the ground service validated
+        (a reference swap each), the view and events for it, the sim link's heartbeat."""
+        svc = self.service
+        self._changed = False
+        if svc is not None:
+            svc.flush_due(now)
+            self._serve(svc.incoming())
+            done = self.builder.done
+            while done:
+                req_id, change, reason = done.popleft()
+                if change is None:
+                    svc.result(req_id, False, reason)
+                    continue
+                ok, body = self.commands.apply(change)
+                svc.result(req_id, ok, body)
+                self._changed = True
+            ev = self._events()
+            if self._changed or ev:
+                svc.send_view(self.tick.view, full=False)
+                svc.events(ev)
+        if now >= self._hb_next:
+            self._hb_next = now + 1.0
+            self.sim.send(link.heartbeat_msg(self.sim.mav, self.tick.armed, mode_of(self.tick.view)))
 
     def _other(self, m) -> None:
         """A sim-link message that is not a state: heartbeats and texts are expected, anything
@@ -173,6 +251,29 @@ class AutopilotProcess:
         invalid and dropped."""
         if m.get_type() not in ("HEARTBEAT", "STATUSTEXT"):
             self.sim.counters.invalid += 1
+
+    def _watch(self, msgs):
+        """Every message of the SITL's port to the :class:`~.link.PeerWatch` (a new process there is
+        said within a second); returns ``msgs``."""
+        now = time.monotonic() if msgs else 0.0
+        for m in msgs:
+            if warning := self.watch.see(m, now):
+                self.say(warning, mavlink.MAV_SEVERITY_WARNING)
+        return msgs
+
+    def _publish(self, ans, phase=None) -> None:
+        """The tick's messages to the ground service: the view, the telemetry sample (by simulated
+        time, so lockstep runs publish the same ticks; skipped on the ticks not published: issue
+        15's profile, ~86 us a tick), the events, the fleet phase."""
+        svc = self.service
+        if svc is None:
+            return
+        sample = None
+        z = self.cfg.zenoh
+        if z is not None and (z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
+            self._seq += 1
+            sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
+        svc.tick(self.tick.view, sample, self._events(), phase)
 
     # ------------------------------------------------------------------ the tick's bytes
     def _admit(self, msgs, wall_now: float) -> bool:
@@ -185,8 +286,7 @@ class AutopilotProcess:
                 states.append((m.time_usec, link.state_from_odometry(m)))
             except ValueError:
                 states.append((m.time_usec, None))
-        phases = self.bus.neighbour_phases() if self.cfg.flight.neighbours else None
-        reply = self.tick.receive(states, phases, now=wall_now)
+        reply = self.tick.receive(states, self.phases, now=wall_now)
         if reply.resend and self._answer is not None:
             self.sim.send_fields(link.ACTUATOR_CONTROLS, self._answer)
         ans = reply.answer
@@ -197,20 +297,13 @@ class AutopilotProcess:
         self._answer = link.actuator_fields(ans.time_usec, ans.forces, self.tick.f_max, ans.armed,
                                             lockstep=not self.cfg.flight.realtime)
         self.sim.send_fields(link.ACTUATOR_CONTROLS, self._answer)
+        self._between_ticks(wall_now)  # the changes waiting, so that the next tick is prepared for them
         self.tick.prepare()  # the next tick's QP while the SITL integrates this one
         if self.wall_first is None:
             self.wall_first = wall_now
         self.wall_last = wall_now
-        if self.bus is not None:
-            if phases is not None:
-                self.bus.publish_phase(self.tick.circle.beta0, ans.t)
-            every = self.cfg.zenoh.telemetry_every
-            # by simulated time, so lockstep runs publish the same ticks; the sample and its JSON
-            # are skipped on the ticks not published (issue 15's profile: ~86 us a tick)
-            if every == 1 or round(ans.t / self.cfg.flight.tick_s) % every == 0:
-                self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
+        self._publish(ans, (self.tick.circle.beta0, ans.t) if self.phases is not None else None)
         self.tick.record()  # the tick's bookkeeping, now that the answer is out
-        self._events()
         return True
 
     def _open_loop(self, n_missed: int) -> None:
@@ -219,18 +312,20 @@ class AutopilotProcess:
             return
         self.sim.send_fields(link.ACTUATOR_CONTROLS, link.actuator_fields(ans.time_usec, ans.forces, self.tick.f_max,
                                                                           ans.armed, False))
-        if self.bus is not None:
-            self.bus.publish(encode(self.tick.sample(ans, self.link_counts())))
-        self._events()
+        self._publish(ans)
 
     def summary(self) -> dict:
         head = self.tick.summary(self.deadline_misses)
         if not self.tick.rec.ticks:
             return merge(head, {"wall_s": 0.0})
-        gcs_link = _sum_counts(self.gcs.counters.as_dict(), self.api.counters.as_dict(),
-                               {"invalid": self.gcs_handler.invalid})
-        extra = {"wall_s": self.wall_last - self.wall_first, "link": self.link_counts(),
-                 "commands": dict(self.commands.counts), "gcs_link": gcs_link, "max_rss_mb": peak_rss_mb()}
+        final = self._final or {}
+        ground = dict(final.get("ground_service", {}))
+        ground["telemetry_dropped"] = self.service.telemetry_dropped if self.service is not None else 0
+        commands = {"accepted": self.commands.counts["accepted"],
+                    "rejected": self.commands.counts["rejected"] + final.get("rejected", 0)}
+        extra = {"wall_s": self.wall_last - self.wall_first, "link": self.link_counts(), "peer_changes": self.watch.changes,
+                 "commands": commands, "gcs_link": final.get("gcs_link", {}),
+                 "ground_service": ground, "max_rss_mb": peak_rss_mb()}
         if self.cfg.flight.realtime and self.jitter.count:
             extra["jitter_ms"] = self.jitter.stats_ms()
         return merge(head, extra)
@@ -242,7 +337,6 @@ class AutopilotProcess:
         a SITL silent for ``--link-timeout`` s of wall time is gone: False (the flight ends)."""
         quiet_since = None
         last_state = time.monotonic()
-        served = -SERVICE_S
         while not stop["now"]:
             now = time.monotonic()
             if self.tick.done:
@@ -252,10 +346,8 @@ class AutopilotProcess:
             elif self.tick.t is not None and now - last_state > self.cfg.link.link_timeout_s:
                 self.say(f"no state for {self.cfg.link.link_timeout_s:g} s: the SITL is gone", mavlink.MAV_SEVERITY_CRITICAL)
                 return False
-            if now - served >= SERVICE_S:
-                self._service(now)
-                served = now
-            for m in self.sim.poll(0.05):
+            self._between_ticks(now)
+            for m in self._watch(self.sim.poll(0.05)):
                 if m.get_type() == "ODOMETRY":
                     quiet_since = None
                     last_state = time.monotonic()
@@ -280,7 +372,7 @@ class AutopilotProcess:
         missed = 0
         while not stop["now"] and not self.tick.done:
             states = []
-            for m in self.sim.poll(max(0.0, waited_since + period - time.monotonic())):
+            for m in self._watch(self.sim.poll(max(0.0, waited_since + period - time.monotonic()))):
                 if m.get_type() == "ODOMETRY":
                     states.append(m)
                 else:
@@ -300,25 +392,32 @@ class AutopilotProcess:
                     missed += 1
                     if missed >= STALE_TICKS:
                         self._open_loop(missed)
-            self._service(time.monotonic())
+            self._between_ticks(time.monotonic())
         return True
 
     def load_params(self, path) -> None:
-        """``--params FILE``: each value set as a PARAM_SET would be (ValueError names the line)."""
+        """``--params FILE`` (before the service starts): each value set as a PARAM_SET would be
+        (ValueError names the line)."""
         for n, name, value in read_param_file(path):
             ok, reason = self.commands.set_param(name, value)
             if not ok:
                 raise ValueError(f"--params {path!r} line {n}: {reason}")
-        self._events()
+        self._events_out += self.tick.pop_events()
+
+    _final: dict | None = None
 
     def close(self) -> None:
-        self.sim.close()
-        self.gcs.close()
-        self.api.close()
-        if self._gcs_tlog is not None:
-            self._gcs_tlog.close()
-        if self.bus is not None:
-            self.bus.close()
+        """Stop the ground service (it says what is waiting first) and close the sim link."""
+        if self.service is not None:
+            svc = self.service
+            ev = self._events()
+            if ev:
+                svc.events(ev)
+            self._final = svc.stop()
+        if self.builder is not None:
+            self.builder.stop()
+        if self.sim is not None:
+            self.sim.close()
 
 
 def main(argv=None) -> int:
@@ -329,11 +428,16 @@ def main(argv=None) -> int:
         check_process_options(args)
         from .bus import default_endpoint  # the instance's Zenoh endpoint (the bus contract)
 
+        if args.gcs_signing_key is not None:
+            args.gcs_signing_key_bytes = link.read_signing_key(args.gcs_signing_key)
+            args.gcs_require_signing = True
         cfg = autopilot_config(args, resolve_spec(args), sysid=link.autopilot_sysid(args.instance),
                                default_listen=default_endpoint(args.instance))
         proc = AutopilotProcess(cfg)
         if args.params:
             proc.load_params(args.params)
+        proc.start_service()
+        proc.open_sim()
     except link.PortInUse as exc:
         ap.error(f"{exc.strerror} (instance {args.instance}: sim port {link.sim_port(args.instance)}): another "
                  f"rhc-autopilot of this instance is running")
@@ -349,6 +453,7 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     # Everything built so far (modules, solver, sessions) frozen out of the garbage collector's
     # reach: its full collections would otherwise traverse it inside a tick (45-50 ms measured in
     # a long-lived process; rhcflight.ground.harness does the same before a flight).
@@ -364,8 +469,8 @@ def main(argv=None) -> int:
         print(f"rhc-autopilot: error: {exc}", file=sys.stderr)
         return 2
     finally:
-        summary = proc.summary()
         proc.close()
+        summary = proc.summary()
     if cfg.json:
         print(json.dumps(summary), flush=True)
     return 0 if ok else 3

@@ -2,8 +2,12 @@
 
 Keys per vehicle ``rhc/<id>/...`` (one source of truth, :func:`keys`):
 
-- queryables ``cmd/circle``, ``cmd/arm``, ``cmd/disarm``, ``cmd/controller``, ``status``: each
-  answered with what was accepted (JSON) or ``reply_err`` with the reason (JSON ``{"error": ...}``);
+- queryables ``cmd/circle``, ``cmd/arm``, ``cmd/disarm``, ``cmd/controller``, ``cmd/param``: each
+  answered with what was accepted (JSON) or ``reply_err`` with the reason (JSON ``{"error": ...}``).
+  A command is executed only when it is asked for on its exact key with no selector parameters:
+  a wildcard query (``rhc/**``, ``rhc/*/cmd/*``: what a monitoring tool reads with) reaches these
+  queryables too, and is dropped unanswered and counted, never executed;
+- queryables ``status`` and ``params`` (reads): answered on their own key, also to a wildcard;
 - publisher ``telemetry``: one sample per tick (schema: :mod:`rhcflight.autopilot.telemetry`);
 - liveliness token ``alive``;
 - publisher ``phase``: the reference phase offset ``{"beta0": rad, "t_s": s}`` (fleet alignment:
@@ -26,7 +30,7 @@ from pathlib import Path
 
 import zenoh
 
-from .commands import COMMANDS
+from .commands import COMMANDS, READS
 
 __all__ = ["open_session", "keys", "VehicleKeys", "session_config", "default_endpoint", "default_endpoints", "VehicleBus", "ZENOH_PORT_BASE", "ROUTER_PORT"]
 
@@ -53,6 +57,10 @@ class VehicleKeys:
     @property
     def status(self) -> str:
         return f"rhc/{self.vehicle}/status"
+
+    def read(self, name: str) -> str:
+        """The key of a read (``status``, ``params``)."""
+        return f"rhc/{self.vehicle}/{name}"
 
     @property
     def phase(self) -> str:
@@ -144,29 +152,56 @@ def open_session(cfg: zenoh.Config) -> "zenoh.Session":
         raise ValueError(f"zenoh: cannot open the session: {text.split(' at /')[0]}") from None
 
 
-class VehicleBus:
-    """The autopilot's side: queryables polled by the control loop, telemetry, liveliness.
+#: Queries waiting in Zenoh's ring for the ground service, per key: beyond it the oldest are lost
+#: inside Zenoh (at 100 polls a second: over 100,000 queries a second on one key).
+QUERY_RING = 1024
 
-    Queries are not answered from Zenoh's threads: ``poll`` hands them to the control loop, which
-    validates and applies each at the next tick and answers with ``accept`` or ``reject``.
+
+class VehicleBus:
+    """The autopilot's side: queryables, telemetry, liveliness.
+
+    No Python runs on Zenoh's threads (a callback there, dropped while the interpreter exits,
+    aborts the process): every queryable and subscription delivers into a ring of its own, which
+    the ground service drains with :meth:`poll` (a command only on its exact key with no selector
+    parameters, see the module docstring), rate-limits, validates off the control loop, and
+    answers with :meth:`accept` or :meth:`reject` once the control loop has applied it.
+
+    Parameters
+    ----------
+    vehicle : str
+    cfg : zenoh.Config
+    realtime : bool
+        Real time: telemetry that cannot be sent at once is dropped (a slow or stopped subscriber
+        must never hold the control loop: the recorder counts the gaps); lockstep: it waits, so
+        a lockstep recording has every tick.
     """
 
-    def __init__(self, vehicle: str, cfg: zenoh.Config):
+    def __init__(self, vehicle: str, cfg: zenoh.Config, *, realtime: bool = False):
         self.keys = keys(vehicle)
         self.session = open_session(cfg)
-        self._queryables = {name: self.session.declare_queryable(self.keys.cmd(name)) for name in COMMANDS}
-        self._queryables["status"] = self.session.declare_queryable(self.keys.status)
-        self._pub = self.session.declare_publisher(self.keys.telemetry, congestion_control=zenoh.CongestionControl.BLOCK)
+        self.wildcard = 0  # command queries dropped unexecuted: a wildcard or selector parameters
+        self._queryables = [(n, self.keys.cmd(n), True, self.session.declare_queryable(
+            self.keys.cmd(n), zenoh.handlers.RingChannel(QUERY_RING))) for n in COMMANDS]
+        self._queryables += [(n, self.keys.read(n), False, self.session.declare_queryable(
+            self.keys.read(n), zenoh.handlers.RingChannel(QUERY_RING))) for n in READS]
+        cc = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
+        self._pub = self.session.declare_publisher(self.keys.telemetry, congestion_control=cc)
         self._token = self.session.liveliness().declare_token(self.keys.alive)  # kept: dropped = undeclared
+        self._nb: list = []
 
-    def poll(self) -> list:
-        """``[(name, query), ...]`` received since the last call (never blocks)."""
+    def poll(self, limit: int = 64) -> list:
+        """Up to ``limit`` waiting queries ``[(name, query), ...]`` (never blocks). A command
+        query on a wildcard or with selector parameters is dropped here, counted, never returned."""
         out = []
-        for name, q in self._queryables.items():
-            while True:
+        for name, key, command, q in self._queryables:
+            while len(out) < limit:
                 query = q.try_recv()
                 if query is None:
                     break
+                if command and (str(query.key_expr) != key or str(query.parameters)):
+                    self.wildcard += 1
+                    query.drop()  # a read of many keys, or a selector: never a command
+                    continue
                 out.append((name, query))
         return out
 
@@ -174,15 +209,21 @@ class VehicleBus:
     def payload(query) -> bytes:
         return query.payload.to_bytes() if query.payload is not None else b""
 
-    @staticmethod
-    def accept(query, body: dict) -> None:
+    def accept(self, name: str, query, body: dict) -> None:
+        """Reply to a command or a read on its own key (also when the query was a wildcard)."""
+        key = self.keys.cmd(name) if name in COMMANDS else self.keys.read(name)
         with query:  # leaving the block finalizes the query (the asker stops waiting)
-            query.reply(query.key_expr, json.dumps(body))
+            query.reply(key, json.dumps(body))
 
     @staticmethod
     def reject(query, reason: str) -> None:
         with query:
             query.reply_err(json.dumps({"error": reason}))
+
+    @staticmethod
+    def drop(query) -> None:
+        """Finalize a query without an answer (over a rate limit: the asker times out)."""
+        query.drop()
 
     def publish(self, payload: bytes) -> None:
         self._pub.put(payload)
@@ -192,29 +233,28 @@ class VehicleBus:
         self._phase_pub = self.session.declare_publisher(self.keys.phase)
         self._phases: dict[str, float] = {}
         self._alive: set[str] = set()
-        self._nb_subs = []
         for j in ids:
             kj = keys(j)
-
-            def on_phase(sample, j=j):
-                try:
-                    self._phases[j] = float(json.loads(sample.payload.to_bytes())["beta0"])
-                except (ValueError, KeyError, TypeError):
-                    pass  # a malformed phase is dropped
-
-            def on_alive(sample, j=j):
-                if sample.kind == zenoh.SampleKind.PUT:
-                    self._alive.add(j)
-                else:
-                    self._alive.discard(j)
-                    self._phases.pop(j, None)
-
-            self._nb_subs.append(self.session.declare_subscriber(kj.phase, on_phase))
-            self._nb_subs.append(self.session.liveliness().declare_subscriber(kj.alive, on_alive, history=True))
+            self._nb.append((j, False, self.session.declare_subscriber(kj.phase, zenoh.handlers.RingChannel(8))))
+            self._nb.append((j, True, self.session.liveliness().declare_subscriber(
+                kj.alive, zenoh.handlers.RingChannel(8), history=True)))
 
     def neighbour_phases(self) -> dict[str, float]:
-        """Latest phase of every neighbour that is alive and has spoken."""
-        return {j: b for j, b in list(self._phases.items()) if j in self._alive}
+        """Latest phase of every neighbour that is alive and has spoken (the rings drained now)."""
+        for j, alive, sub in self._nb:
+            while (sample := sub.try_recv()) is not None:
+                if alive:
+                    if sample.kind == zenoh.SampleKind.PUT:
+                        self._alive.add(j)
+                    else:
+                        self._alive.discard(j)
+                        self._phases.pop(j, None)
+                else:
+                    try:
+                        self._phases[j] = float(json.loads(sample.payload.to_bytes())["beta0"])
+                    except (ValueError, KeyError, TypeError):
+                        pass  # a malformed phase is dropped
+        return {j: b for j, b in self._phases.items() if j in self._alive}
 
     def publish_phase(self, beta0: float, t_s: float) -> None:
         self._phase_pub.put(json.dumps({"beta0": beta0, "t_s": t_s}))

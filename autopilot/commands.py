@@ -1,4 +1,5 @@
-"""Ground-station commands: their schemas and validation (pure; the Zenoh shell calls these).
+"""Ground-station commands: their schemas, validation and the change each makes (pure; the Zenoh
+and MAVLink shells call these).
 
 Every command payload is JSON. A command is either accepted (the returned object says what was
 accepted) or rejected with a :class:`CommandError` whose message names the field, the value and
@@ -8,7 +9,17 @@ the rule; a rejected command changes nothing.
   circle keeps the current reference's phase at the time it takes effect (no jump of the
   reference point); with it, ``beta0`` is the phase at ``t = 0`` as in eq. 19.
 - ``cmd/controller``: ``{"controller": "rhc" | "lqr", "model": "ltv" | "lti" (optional)}``.
+- ``cmd/param``: ``{"name": "Q_R", "value": 2.0}``: one parameter of :data:`~.params.PARAMS`, as
+  MAVLink's ``PARAM_SET``.
 - ``cmd/arm``, ``cmd/disarm``: empty payload or ``{}``.
+- reads: ``status`` (the flight now) and ``params`` (every parameter's value and declaration).
+
+A command is handled in steps, so that the control loop never does a command's work:
+:meth:`CommandHandler.prepare` validates it against a :class:`~.tick.FlightView` (in the ground
+service's process) and returns a :class:`Change` of plain values; a settings change is a
+:class:`SettingsRequest`, whose controller :func:`materialize` builds off the control loop (the
+autopilot's builder thread); :meth:`CommandHandler.apply` applies the change between two ticks,
+which only swaps references. :meth:`CommandHandler.handle` does it all at once (tests, ``--params``).
 """
 
 from __future__ import annotations
@@ -16,25 +27,45 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from typing import Literal
+from dataclasses import dataclass
+from typing import Callable, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from .params import PARAMS, param_index
+from .factory import make_controller
+from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
 from .reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
+from .scenario import check_flight
 
-__all__ = ["CommandError", "CommandHandler", "parse_circle", "parse_controller", "parse_empty", "circle_reply",
-           "COMMANDS", "MAX_PAYLOAD"]
+__all__ = ["CommandError", "CommandHandler", "Change", "CircleChange", "ArmChange", "SettingsRequest",
+           "SettingsChange", "NoChange", "Changes", "materialize", "needs_build",
+           "parse_circle", "parse_controller", "parse_empty", "parse_param", "circle_reply", "printable",
+           "COMMANDS", "READS", "MAX_PAYLOAD", "MAX_FLIGHT_STEPS"]
 
-#: The commands, ``rhc/<id>/cmd/<name>`` (and the query ``rhc/<id>/status``).
-COMMANDS = ("circle", "arm", "disarm", "controller")
+#: The commands, ``rhc/<id>/cmd/<name>``.
+COMMANDS = ("circle", "arm", "disarm", "controller", "param")
+#: The reads, ``rhc/<id>/<name>``: answered, never a change.
+READS = ("status", "params")
 
 #: Largest command payload accepted, bytes.
 MAX_PAYLOAD = 4096
+#: A settings change in flight may not give the RHC's plan more steps than this (or than it has):
+#: a tick's work grows with N faster than linearly (hard ticks of N = 100 took 20-300 ms here, N = 30
+#: 1-12 ms), so a longer plan is chosen at the start (``--horizon``, ``--dt-pred``), not in flight.
+MAX_FLIGHT_STEPS = 60
 
 
 class CommandError(ValueError):
     """A rejected command; the message is the reason sent back to the ground station."""
+
+
+def printable(text, limit: int = 200) -> str:
+    """``text`` safe to print and to send as STATUSTEXT: every character outside printable ASCII
+    escaped (``\\x1b``, ``\\n``: a name from the wire must not drive a terminal), cut to ``limit``."""
+    s = str(text)
+    if s.isascii() and s.isprintable():
+        return s[:limit]
+    return "".join(c if (" " <= c <= "~") else c.encode("unicode_escape").decode("ascii") for c in s)[:limit]
 
 
 class _Command(BaseModel):
@@ -52,6 +83,11 @@ class _Controller(_Command):
     model: Literal["ltv", "lti"] | None = None
 
 
+class _Param(_Command):
+    name: str
+    value: float
+
+
 def _load(payload: bytes | None, what: str) -> dict:
     if payload is None or len(payload) == 0:
         raise CommandError(f"{what}: empty payload; expected a JSON object")
@@ -60,7 +96,7 @@ def _load(payload: bytes | None, what: str) -> dict:
     try:
         # NaN and Infinity are not JSON; Python's parser would accept them, so refuse them here
         data = json.loads(payload, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not JSON")))
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise CommandError(f"{what}: malformed JSON: {exc}") from None
     if not isinstance(data, dict):
         raise CommandError(f"{what}: expected a JSON object, got {type(data).__name__}")
@@ -73,32 +109,169 @@ def _validate(model, data: dict, what: str):
     except ValidationError as exc:
         e = exc.errors()[0]
         field = ".".join(str(p) for p in e["loc"]) or "(payload)"
-        raise CommandError(f"{what}: {field}: {e['msg']} (got {e.get('input')!r})") from None
+        raise CommandError(f"{what}: {field}: {e['msg']} (got {printable(repr(e.get('input')), 80)})") from None
+
+
+# ---------------------------------------------------------------------------- the changes
+@dataclass(frozen=True)
+class CircleChange:
+    """A new circle from the next tick on; ``beta0`` None keeps the reference point's phase."""
+
+    rho: float
+    xi: float
+    beta0: float | None = None
+
+    def circle(self, current: ReferenceCircle, t_now: float) -> ReferenceCircle:
+        """The circle this change makes of ``current`` at ``t_now`` (checked: eq. 19's rules)."""
+        try:
+            if self.beta0 is None:
+                beta_now = current.beta0 + current.xi * t_now  # keep the reference point where it is
+                new = ReferenceCircle(self.rho, self.xi, 0.0, current.params).with_phase_at(t_now, beta_now)
+            else:
+                new = ReferenceCircle(self.rho, self.xi, self.beta0, current.params)
+            return check_reference(new)
+        except InfeasibleReference as exc:
+            raise CommandError(f"cmd/circle: {exc}") from None
+
+    def apply(self, tick) -> dict:
+        t_next = tick.t_next
+        new = self.circle(tick.circle, t_next)
+        tick.set_circle(new)
+        tick.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
+        return circle_reply(new, t_next)
+
+
+@dataclass(frozen=True)
+class ArmChange:
+    arm: bool
+
+    def apply(self, tick) -> dict:
+        tick.set_armed(self.arm)
+        return {"armed": tick.armed}
+
+
+@dataclass(frozen=True)
+class SettingsRequest:
+    """Other controller settings, validated, their controller not built yet (:func:`materialize`
+    builds it; only plain values, so that it crosses from the ground service's process)."""
+
+    settings: object
+    circle: ReferenceCircle
+    text: str
+    reply: dict
+
+    def apply(self, tick) -> dict:
+        raise RuntimeError("a settings request must be materialized (its controller built) before it is applied")
+
+
+@dataclass(frozen=True)
+class SettingsChange:
+    """Other controller settings, with the controller already built for them (off the control
+    loop) about ``built_for``; applied, it replaces the flight's controller."""
+
+    settings: object
+    controller: object
+    built_for: ReferenceCircle
+    text: str
+    reply: dict
+
+    def apply(self, tick) -> dict:
+        tick.swap_controller(self.settings, self.controller, self.built_for, self.text)
+        return dict(self.reply)
+
+
+@dataclass(frozen=True)
+class NoChange:
+    """A command that asks for what the flight already has (a mode it is in, a parameter's value):
+    answered as accepted, no controller rebuilt."""
+
+    reply: dict
+
+    def apply(self, tick) -> dict:
+        return dict(self.reply)
+
+
+@dataclass(frozen=True)
+class Changes:
+    """Several changes applied in order, between the same two ticks (a mode that selects a
+    controller and arms); the reply is the last one's."""
+
+    parts: tuple
+
+    def apply(self, tick) -> dict:
+        body: dict = {}
+        for part in self.parts:
+            body = part.apply(tick)
+        return body
+
+
+Change = CircleChange | ArmChange | SettingsRequest | SettingsChange | NoChange | Changes
+
+
+def needs_build(change) -> bool:
+    """The change holds a :class:`SettingsRequest` (a controller to build before it is applied)."""
+    if isinstance(change, Changes):
+        return any(needs_build(c) for c in change.parts)
+    return isinstance(change, SettingsRequest)
+
+
+def materialize(change, build: Callable):
+    """``change`` with every :class:`SettingsRequest` built into a :class:`SettingsChange`
+    (``build(circle, settings)`` -> controller; the expensive part, ~10 ms, off the control loop)."""
+    if isinstance(change, Changes):
+        return Changes(tuple(materialize(c, build) for c in change.parts))
+    if isinstance(change, SettingsRequest):
+        try:
+            ctrl = build(change.circle, change.settings)
+        except Exception as exc:  # a design that fails (a Riccati equation with no solution, ...)
+            raise CommandError(f"the controller cannot be built for these settings: {printable(exc)}") from None
+        return SettingsChange(change.settings, ctrl, change.circle, change.text, change.reply)
+    return change
+
+
+# ---------------------------------------------------------------------------- parsing
+def _check_field(name: str, field: str, value, what: str) -> float:
+    try:
+        return param(name).check(value)
+    except ParamError as exc:
+        raise CommandError(f"{what}: {field}: {exc}") from None
+
+
+def _circle_change(c, what: str) -> CircleChange:
+    for name in ("rho", "xi", "beta0"):
+        v = getattr(c, name)
+        if v is not None and not math.isfinite(v):
+            raise CommandError(f"{what}: {name}={v} is not finite")
+    if c.beta0 is not None:
+        _check_field("CIRC_PHASE", "beta0", c.beta0, what)
+    return CircleChange(float(c.rho), float(c.xi), None if c.beta0 is None else float(c.beta0))
 
 
 def parse_circle(payload: bytes | None, current: ReferenceCircle, t_now: float,
                  margin: float = DEFAULT_TRIM_MARGIN) -> ReferenceCircle:
-    """The circle a ``cmd/circle`` payload asks for, checked for feasibility (eq. 19 rules)."""
-    c = _validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle")
-    for name in ("rho", "xi", "beta0"):
-        v = getattr(c, name)
-        if v is not None and not math.isfinite(v):
-            raise CommandError(f"cmd/circle: {name}={v} is not finite")
-    try:
-        if c.beta0 is None:
-            # keep the reference point where it is: same phase at t_now
-            beta_now = current.beta0 + current.xi * t_now
-            new = ReferenceCircle(c.rho, c.xi, 0.0, current.params).with_phase_at(t_now, beta_now)
-        else:
-            new = ReferenceCircle(c.rho, c.xi, c.beta0, current.params)
-        return check_reference(new, margin)
-    except InfeasibleReference as exc:
-        raise CommandError(f"cmd/circle: {exc}") from None
+    """The circle a ``cmd/circle`` payload asks for, checked for feasibility (eq. 19 rules) and
+    against the circle parameters' ranges."""
+    change = _circle_change(_validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
+    circle = change.circle(current, t_now)
+    _check_field("CIRC_RADIUS", "rho", change.rho, "cmd/circle")  # after the floor rule, which says more
+    _check_field("CIRC_RATE", "xi", change.xi, "cmd/circle")
+    if margin != DEFAULT_TRIM_MARGIN:
+        try:
+            check_reference(circle, margin)
+        except InfeasibleReference as exc:
+            raise CommandError(f"cmd/circle: {exc}") from None
+    return circle
 
 
 def parse_controller(payload: bytes | None) -> tuple[str, str | None]:
     c = _validate(_Controller, _load(payload, "cmd/controller"), "cmd/controller")
     return c.controller, c.model
+
+
+def parse_param(payload: bytes | None) -> tuple[str, float]:
+    """``(name, value)`` of a ``cmd/param`` payload (the value is checked when it is set)."""
+    c = _validate(_Param, _load(payload, "cmd/param"), "cmd/param")
+    return c.name, c.value
 
 
 def parse_empty(payload: bytes | None, what: str) -> None:
@@ -107,7 +280,7 @@ def parse_empty(payload: bytes | None, what: str) -> None:
         return
     data = _load(payload, what)
     if data:
-        raise CommandError(f"{what}: takes no fields, got {sorted(data)}")
+        raise CommandError(f"{what}: takes no fields, got {printable(sorted(data), 80)}")
 
 
 def circle_reply(c: ReferenceCircle, t_effective: float) -> dict:
@@ -116,116 +289,194 @@ def circle_reply(c: ReferenceCircle, t_effective: float) -> dict:
             "trim_forces_n": [fs, fp], "effective_from_s": t_effective}
 
 
+def _replace_path(obj, path: list[str], value):
+    """``obj`` (frozen dataclasses and tuples) with the field at ``path`` set to ``value``."""
+    head, rest = path[0], path[1:]
+    if head.isdigit():
+        items = list(obj)
+        items[int(head)] = _replace_path(items[int(head)], rest, value) if rest else value
+        return tuple(items)
+    new = _replace_path(getattr(obj, head), rest, value) if rest else value
+    return dataclasses.replace(obj, **{head: new})
+
+
 class CommandHandler:
     """The ground-station commands applied to a flight: validated, applied from the next tick on,
-    each answered once (the Zenoh shell replies with what :meth:`handle` returns).
+    each answered once (the shells reply with what :meth:`handle` or :meth:`apply` returns).
 
     Parameters
     ----------
-    tick : ControllerTick
-        The flight the commands change (:mod:`rhcflight.autopilot.tick`).
+    tick : ControllerTick or None
+        The flight the commands change (:mod:`rhcflight.autopilot.tick`): read by
+        :meth:`handle` for its view and changed by :meth:`apply`. :meth:`prepare` reads only the
+        view it is given, so it runs where there is no flight (the ground service's process).
     vehicle : str
         This vehicle's id, reported by ``status``.
+    build : callable, optional
+        ``build(circle, settings)`` -> controller (default: the factory's ``make_controller``).
+    cfg : FlightConfig, optional
+        The flight's configuration (default: the tick's); what a settings change is checked with.
     """
 
-    def __init__(self, tick, vehicle: str):
+    def __init__(self, tick, vehicle: str, build: Callable | None = None, cfg=None):
         self.tick, self.vehicle = tick, vehicle
-        self.counts = {"accepted": 0, "rejected": 0}
+        self.cfg = cfg if cfg is not None else tick.cfg
+        self._build = build if build is not None else make_controller
+        #: consulted before a controller is built (the ground service's rebuild rate): False refuses
+        self.may_build: Callable[[], bool] = lambda: True
+        # each counter is written by one thread only: rejections where commands are prepared (the
+        # ground service), acceptances where they are applied (the control loop)
+        self._accepted = 0
+        self._rejected = 0
+        self._apply_failed = 0
 
-    def handle(self, name: str, payload: bytes | None) -> tuple[bool, dict | str]:
-        """``(True, reply body)`` for an accepted command, ``(False, reason)`` for a rejected one
-        (which changed nothing). ``status`` is a query: answered, not counted."""
-        tick = self.tick
+    @property
+    def counts(self) -> dict:
+        return {"accepted": self._accepted, "rejected": self._rejected + self._apply_failed}
+
+    def reject(self, reason: str) -> tuple[bool, str]:
+        """Count a command refused before it was prepared (a rate limit): ``(False, reason)``."""
+        self._rejected += 1
+        return False, reason
+
+    # ------------------------------------------------------------------ step 1: validate, build
+    def prepare(self, name: str, payload: bytes | None, view) -> "Change":
+        """The change a command asks for, validated against ``view`` (a :class:`~.tick.FlightView`)
+        and built; :class:`CommandError` with the reason (counted as rejected). Changes nothing."""
         try:
-            if name == "circle":
-                t_next = tick.t_next
-                new = parse_circle(payload, tick.circle, t_next)
-                tick.set_circle(new)
-                tick.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
-                body = circle_reply(new, t_next)
-            elif name == "controller":
-                controller, model = parse_controller(payload)
-                tick.set_controller(controller, model)
-                body = {"controller": tick.settings.controller, "model": tick.settings.model}
-            elif name in ("arm", "disarm"):
-                parse_empty(payload, f"cmd/{name}")
-                tick.set_armed(name == "arm")
-                body = {"armed": tick.armed}
-            elif name == "status":
-                return True, {"vehicle": self.vehicle, **tick.status()}
-            else:
-                raise CommandError(f"cmd/{name}: unknown command; the commands are {', '.join(COMMANDS)} and status")
-        except CommandError as exc:
-            self.counts["rejected"] += 1
-            return False, str(exc)
+            return self._prepare(name, payload, view)
+        except CommandError:
+            self._rejected += 1
+            raise
         except Exception as exc:  # a command must never take the autopilot down
-            self.counts["rejected"] += 1
-            return False, f"cmd/{name}: internal error: {exc}"
-        self.counts["accepted"] += 1
-        return True, body
+            self._rejected += 1
+            raise CommandError(f"cmd/{name}: internal error: {printable(exc)}") from None
 
-    def set_param(self, name: str, value: float) -> tuple[bool, str]:
-        """``PARAM_SET``: the same rules as the commands (a circle through ``cmd/circle``'s check,
-        a controller through ``cmd/controller``'s, settings through the frozen settings' own and
-        the flight's feasibility check). ``(True, "")``, or ``(False, reason)`` with nothing changed."""
+    def _prepare(self, name: str, payload, view):
+        if name == "circle":
+            change = _circle_change(_validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
+            circle = change.circle(view.circle, view.t_next)  # the floor and trim rules now, not at apply
+            _check_field("CIRC_RADIUS", "rho", circle.rho, "cmd/circle")
+            _check_field("CIRC_RATE", "xi", circle.xi, "cmd/circle")
+            return change
+        if name == "controller":
+            controller, model = parse_controller(payload)
+            st = dataclasses.replace(view.settings, controller=controller, model=model or view.settings.model)
+            text = f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else "")
+            return self._settings_change(st, view, text, {"controller": st.controller, "model": st.model},
+                                         "cmd/controller")
+        if name in ("arm", "disarm"):
+            parse_empty(payload, f"cmd/{name}")
+            return ArmChange(name == "arm")
+        if name == "param":
+            return self._prepare_param(*parse_param(payload), view)
+        raise CommandError(f"cmd/{printable(name, 40)}: unknown command; the commands are {', '.join(COMMANDS)}"
+                           f" and the reads {', '.join(READS)}")
+
+    def _settings_change(self, st, view, text: str, reply: dict, what: str) -> "SettingsRequest | NoChange":
+        if st == view.settings:
+            return NoChange(reply)  # nothing to rebuild (a repeated mode or value)
+        if st.controller == "rhc" and st.n_pred > max(MAX_FLIGHT_STEPS, view.settings.n_pred):
+            raise CommandError(f"{what}: the plan would have N={st.n_pred} steps (horizon {st.horizon_s:g} s / step "
+                               f"{st.dt_pred_s:g} s): a change in flight keeps N <= {MAX_FLIGHT_STEPS} (more is chosen "
+                               f"at the start: --horizon, --dt-pred)")
+        if not self.may_build():
+            raise CommandError(f"{what}: busy: controller changes are limited to a few a second; try again")
         try:
-            command = self._param_change(name, value)
+            check_flight(dataclasses.replace(self.cfg.spec, settings=st), realtime=self.cfg.realtime,
+                         speed=self.cfg.speed)
         except ValueError as exc:
-            self.counts["rejected"] += 1
-            return False, str(exc)
-        if command is None:  # a controller setting, applied
-            self.counts["accepted"] += 1
-            return True, ""
-        ok, body = self.handle(*command)  # counted there
-        return ok, "" if ok else body
+            raise CommandError(f"{what}: {exc}") from None
+        return SettingsRequest(st, view.circle, text, reply)
 
-    def _param_change(self, name: str, value: float):
-        """The command a PARAM_SET amounts to, ``(name, payload)``, or None once a controller setting
-        has been applied; ValueError with the reason (nothing changed)."""
+    def prepare_param(self, name: str, value: float, view) -> "Change":
+        """The change a parameter write asks for (``PARAM_SET``, ``cmd/param``, ``--params``):
+        the declaration's range first, then the same rules as the commands; :class:`CommandError`
+        with the reason (counted as rejected)."""
+        try:
+            return self._prepare_param(name, value, view)
+        except CommandError:
+            self._rejected += 1
+            raise
+        except Exception as exc:
+            self._rejected += 1
+            raise CommandError(f"{printable(name, 40)}: internal error: {printable(exc)}") from None
+
+    def _prepare_param(self, name: str, value: float, view) -> "Change":
         i = param_index(name)
         if i is None:
-            raise ValueError(f"{name}: no such parameter")
-        if not PARAMS[i].settable:
-            raise ValueError(f"{name}: read only")
-        if not math.isfinite(value):
-            raise ValueError(f"{name}={value}: not finite")
-        tick = self.tick
-        c = tick.circle
-        if name.startswith("CIRC_"):
-            circle = {"rho": c.rho, "xi": c.xi}
-            if name == "CIRC_PHASE":
-                circle["beta0"] = value
-            else:
-                circle["rho" if name == "CIRC_RADIUS" else "xi"] = value
-            return "circle", json.dumps(circle).encode()
-        if name in ("CTRL_TYPE", "RHC_MODEL"):
-            choices = ("rhc", "lqr") if name == "CTRL_TYPE" else ("ltv", "lti")
-            if value not in (0.0, 1.0):
-                raise ValueError(f"{name}={value:g}: must be 0 ({choices[0]}) or 1 ({choices[1]})")
-            key = "controller" if name == "CTRL_TYPE" else "model"
-            return "controller", json.dumps({"controller": tick.settings.controller, key: choices[int(value)]}).encode()
-        st = tick.settings
+            raise CommandError(f"{printable(name, 40)}: no such parameter")
+        p = PARAMS[i]
         try:
-            if name == "RHC_HORIZON":
-                st = dataclasses.replace(st, horizon_s=value)
-            elif name == "RHC_DT_PRED":
-                st = dataclasses.replace(st, dt_pred_s=value)
-            elif name.startswith("Q_"):
-                q = list(st.q_diag)
-                q[i - param_index("Q_R")] = value
-                st = dataclasses.replace(st, q_diag=tuple(q))
-            elif name.startswith("R_F"):
-                r = list(st.r_diag)
-                r[0 if name == "R_FS" else 1] = value
-                st = dataclasses.replace(st, r_diag=tuple(r))
-            elif name == "EST_TYPE":
-                if value not in (0.0, 1.0):
-                    raise ValueError(f"must be 0 (none) or 1 (kf), got {value:g}")
-                st = dataclasses.replace(st, estimator="kf" if value == 1.0 else "none")
-            else:  # KF_*
-                field = {"KF_BIAS_RATE": "bias_rate", "KF_FORCE_RATE": "force_rate", "KF_ACCEL_STD": "accel_std"}[name]
-                st = dataclasses.replace(st, kf=dataclasses.replace(st.kf, **{field: value}))
-            tick.set_settings(st)
-        except ValueError as exc:
-            raise ValueError(f"{name}={value:g}: {exc}") from None
-        return None
+            v = p.check(value)
+        except ParamError as exc:
+            raise CommandError(str(exc)) from None
+        kind, _, field = p.target.partition(".")
+        if kind == "circle":
+            c = view.circle
+            if field == "beta0":
+                change = CircleChange(c.rho, c.xi, v)
+            else:
+                change = CircleChange(v if field == "rho" else c.rho, v if field == "xi" else c.xi)
+            try:
+                change.circle(c, view.t_next)
+            except CommandError as exc:
+                raise CommandError(f"{name}={v:g}: {str(exc).removeprefix('cmd/circle: ')}") from None
+            return change
+        value_set = p.choices[int(v)] if p.choices else v
+        try:
+            st = _replace_path(view.settings, field.split("."), value_set)
+        except ValueError as exc:  # the settings' own rules (a horizon of steps, ...)
+            raise CommandError(f"{name}={v:g}: {exc}") from None
+        if field in ("controller", "model"):
+            text = f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else "")
+        else:
+            text = (f"settings: {name}={v:g}: {st.controller} horizon {st.horizon_s:g} s, step {st.dt_pred_s:g} s, "
+                    f"estimator {st.estimator}")
+        try:
+            return self._settings_change(st, view, text, {"name": name, "value": v}, name)
+        except CommandError as exc:
+            raise CommandError(f"{name}={v:g}: {str(exc).removeprefix(name + ': ')}") from None
+
+    # ------------------------------------------------------------------ step 2: apply
+    def apply(self, change: "Change") -> tuple[bool, dict | str]:
+        """Apply a prepared (and materialized) change to the flight (the control loop, between
+        ticks): ``(True, reply body)``, or ``(False, reason)`` if it failed after all (nothing
+        changed)."""
+        try:
+            body = change.apply(self.tick)
+        except Exception as exc:
+            self._apply_failed += 1
+            return False, f"internal error: {printable(exc)}"
+        self._accepted += 1
+        return True, body
+
+    # ------------------------------------------------------------------ both at once
+    def handle(self, name: str, payload: bytes | None) -> tuple[bool, dict | str]:
+        """``(True, reply body)`` for an accepted command, ``(False, reason)`` for a rejected one
+        (which changed nothing). The reads are answered, not counted."""
+        if name in READS:
+            return True, self.read(name, self.tick.view)
+        try:
+            change = materialize(self.prepare(name, payload, self.tick.view), self._build)
+        except CommandError as exc:
+            return False, str(exc)
+        return self.apply(change)
+
+    def set_param(self, name: str, value: float) -> tuple[bool, str]:
+        """``PARAM_SET`` at once: ``(True, "")``, or ``(False, reason)`` with nothing changed."""
+        try:
+            change = materialize(self.prepare_param(name, value, self.tick.view), self._build)
+        except CommandError as exc:
+            return False, str(exc)
+        ok, body = self.apply(change)
+        return ok, "" if ok else body
+
+    def read(self, name: str, view) -> dict:
+        """A read: ``status`` (the flight now) or ``params`` (values and declarations)."""
+        if name == "status":
+            return {"vehicle": self.vehicle, **view.status()}
+        if name == "params":
+            return {"vehicle": self.vehicle, "values": {n: v for n, v, _ in param_values(view)},
+                    "metadata": param_metadata()}
+        raise CommandError(f"{printable(name, 40)}: not a read; the reads are {', '.join(READS)}")

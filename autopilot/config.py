@@ -142,6 +142,7 @@ class LinkConfig:
     speed: float = 1.0
     link_timeout_s: float = 30.0
     gcs_tlog: str | None = None
+    gcs_signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.link_timeout_s) and 0.1 <= self.link_timeout_s <= 3600.0):
@@ -159,8 +160,8 @@ class AutopilotConfig:
     json: bool = False
 
     def __post_init__(self) -> None:
-        if self.gcs.require_signing and self.link.signing_key is None:
-            raise ValueError("--gcs-require-signing needs --signing-key")
+        if self.gcs.require_signing and self.link.signing_key is None and self.link.gcs_signing_key is None:
+            raise ValueError("--gcs-require-signing needs --gcs-signing-key or --signing-key")
         if self.flight.neighbours and self.zenoh is None:
             raise ValueError("--align-neighbours needs Zenoh (drop --no-zenoh)")
 
@@ -201,5 +202,5 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
                       home=tuple(args.home) if args.home is not None else DEFAULT_HOME),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
                         signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout,
-                        gcs_tlog=args.gcs_tlog),
+                        gcs_tlog=args.gcs_tlog, gcs_signing_key=getattr(args, "gcs_signing_key_bytes", None)),
         zenoh=zenoh, json=args.json)

@@ -1,22 +1,27 @@
 """The ground-station side of the autopilot over MAVLink: commands, parameters, modes, telemetry.
 
 No sockets and no clock: :class:`GcsHandler` takes decoded MAVLink messages and the time, and
-returns the messages to send (built with :mod:`rhcflight.autopilot.link`'s encoders); the process
-shell moves them over UDP, on the GCS port 14550+i and the API port 14540+i alike. Every change a
-message asks for goes through :class:`~rhcflight.autopilot.commands.CommandHandler`, the one
-command layer of the Zenoh commands too. The mapping is documented in ``docs/mavlink.md``.
+returns the messages to send (built with :mod:`rhcflight.autopilot.link`'s encoders); the ground
+service (``autopilot.service``) moves them over UDP, on the GCS port 14550+i and the API port
+14540+i alike, on a thread of its own. It reads the flight only through its
+:class:`~rhcflight.autopilot.tick.FlightView` and changes it only by submitting a prepared change
+(:class:`~rhcflight.autopilot.commands.CommandHandler`, the one command layer of the Zenoh commands
+too), which the control loop applies between two ticks; the reply goes out once it has been.
+The mapping is documented in ``docs/mavlink.md``.
 """
 
 from __future__ import annotations
 
 import math
 
+from typing import Callable
+
 from . import link
-from .commands import CommandHandler
+from .commands import ArmChange, Changes, CommandError, CommandHandler, printable
 from .config import GcsConfig
 from .link import mavlink
 from .params import PARAMS, param_index, param_values
-from .tick import WARNING, ControllerTick
+from .tick import WARNING, FlightView
 
 __all__ = ["GcsHandler", "MODES", "mode_of", "intended_mode", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
 
@@ -28,6 +33,11 @@ POSITION_PERIOD_S = 0.1
 HOME_PERIOD_S = 5.0
 #: CURRENT_MODE period (MAVLink's nominal 0.5 Hz; also sent at every mode change), wall s.
 CURRENT_MODE_PERIOD_S = 2.0
+#: PARAM_REQUEST_LIST is answered one PARAM_VALUE per this many wall s (the whole list in ~40 ms),
+#: and a new list starts at most every PARAM_LIST_EVERY_S (a request meanwhile is merged into the
+#: list under way): a flood of requests is answered with at most ~2 kB/s, not 57 bytes per byte.
+PARAM_PACE_S = 0.002
+PARAM_LIST_EVERY_S = 0.5
 
 _STD = mavlink.MAV_STANDARD_MODE_NON_STANDARD
 #: HEARTBEAT.custom_mode: (number, name, commandable by MAV_CMD_DO_SET_MODE, MAVLink standard mode).
@@ -49,20 +59,19 @@ STREAMS = {
 }
 
 
-def mode_of(tick: ControllerTick) -> int:
+def mode_of(tick: FlightView) -> int:
     """The custom mode now: IDLE disarmed, FAILSAFE open loop, FALLBACK while the QP fails,
     else the controller's circle mode."""
     if not tick.armed:
         return _MODE_NUMBER["IDLE"]
     if tick.stale:
         return _MODE_NUMBER["FAILSAFE"]
-    last = tick.last
-    if last is not None and last.out is not None and last.out.qp_failed:
+    if tick.qp_failed:
         return _MODE_NUMBER["FALLBACK"]
     return intended_mode(tick)
 
 
-def intended_mode(tick: ControllerTick) -> int:
+def intended_mode(tick: FlightView) -> int:
     """The mode last commanded: IDLE disarmed, else the controller's circle mode (CURRENT_MODE's
     ``intended_custom_mode``: it differs from :func:`mode_of` in FALLBACK and FAILSAFE)."""
     if not tick.armed:
@@ -76,20 +85,37 @@ class GcsHandler:
     Parameters
     ----------
     cfg : GcsConfig
-    tick : ControllerTick
-        The flight this handler serves.
+    flight : object with a ``view`` attribute
+        The flight's :class:`~rhcflight.autopilot.tick.FlightView` is read from it (a
+        ControllerTick in-process; the ground service's shared snapshot in the autopilot).
     commands : CommandHandler
         The command layer every change goes through.
     mav : pymavlink MAVLink
         The encoder of the link the messages go out on (its system and component ids).
+    submit : callable, optional
+        ``submit(change, done)``: have the control loop apply ``change`` and then call
+        ``done(ok, body)`` (default: at once, in this thread).
+    say : callable, optional
+        ``say(text, severity)`` for the operator (default: the flight's ``say``).
     """
 
-    def __init__(self, cfg: GcsConfig, tick: ControllerTick, commands: CommandHandler, mav):
-        self.cfg, self.tick, self.commands, self.mav = cfg, tick, commands, mav
+    def __init__(self, cfg: GcsConfig, flight, commands: CommandHandler, mav, *,
+                 submit: Callable | None = None, say: Callable | None = None):
+        self.cfg, self.flight, self.commands, self.mav = cfg, flight, commands, mav
+        self._submit = submit or (lambda change, done: done(*commands.apply(change)))
+        self._say = say or flight.say
         self.invalid = 0  # commands refused as malformed (a NaN arm parameter, ...)
         self.periods = dict(STREAMS)  # message id -> period (s), None: off
         self._next = {mid: 0.0 for mid in STREAMS}
         self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
+        self._list_at: int | None = None  # the next index of a PARAM_REQUEST_LIST under way
+        self._list_started = -1e9
+        self._list_next_s = 0.0
+        self._now = 0.0  # the wall time of the last periodic() call
+
+    @property
+    def view(self) -> FlightView:
+        return self.flight.view
 
     # ------------------------------------------------------------------ incoming
     def for_us(self, m) -> bool:
@@ -97,108 +123,158 @@ class GcsHandler:
         target = getattr(m, "target_system", None)
         return target in (0, self.cfg.sysid)
 
-    def handle(self, msgs) -> list:
-        """The replies to a batch received on a GCS or API port."""
-        out = []
+    def handle(self, msgs, reply: Callable | None = None) -> list:
+        """Handle a batch received on a GCS or API port; every reply is passed to ``reply`` as it
+        is ready (a command's once the control loop has applied it). Without ``reply``, the
+        replies are returned (in-process: a change is applied at once)."""
+        out: list = []
+        send = reply or out.append
         for m in msgs:
             typ = m.get_type()
             if not self.for_us(m):
                 continue
             if typ in ("COMMAND_LONG", "COMMAND_INT"):
-                out += self.command(m)
+                self.command(m, send)
             elif typ == "PARAM_REQUEST_LIST":
-                out += [self._param_value(i) for i in range(len(PARAMS))]
+                if self._list_at is None and self._now - self._list_started >= PARAM_LIST_EVERY_S:
+                    self._list_at, self._list_started, self._list_next_s = 0, self._now, self._now
+                    if reply is None:  # in-process: the whole list at once
+                        out += self._param_list(float("inf"))
             elif typ == "PARAM_REQUEST_READ":
                 i = m.param_index if m.param_index >= 0 else param_index(_param_name(m.param_id))
                 if i is not None and 0 <= i < len(PARAMS):
-                    out.append(self._param_value(i))
+                    send(self._param_value(i))
             elif typ == "PARAM_SET":
-                out += self._param_set(m)
+                self._param_set(m, send)
+        return out
+
+    def _param_list(self, now: float) -> list:
+        """The PARAM_VALUEs of the list under way that are due at ``now`` (one per PARAM_PACE_S)."""
+        out = []
+        while self._list_at is not None and self._list_next_s <= now:
+            out.append(self._param_value(self._list_at))
+            self._list_at += 1
+            self._list_next_s += PARAM_PACE_S
+            if self._list_at >= len(PARAMS):
+                self._list_at = None
         return out
 
     def _param_value(self, i: int):
-        name, value, kind = param_values(self.tick)[i]
+        name, value, kind = param_values(self.view)[i]
         return self.mav.param_value_encode(name.encode(), value, kind, len(PARAMS), i)
 
-    def _param_set(self, m) -> list:
+    def _param_set(self, m, send) -> None:
         name = _param_name(m.param_id)
         i = param_index(name)
         if i is None:
-            self.tick.say(f"PARAM_SET {name}: no such parameter", WARNING)
-            return []
-        ok, reason = self.commands.set_param(name, float(m.param_value))
-        if not ok:
-            self.tick.say(f"param {reason}", WARNING)
-        return [self._param_value(i)]  # the value now: the new one, or the unchanged one when refused
+            self._say(f"PARAM_SET {printable(name, 20)}: no such parameter", WARNING)
+            self.commands.reject("no such parameter")
+            return
+        try:
+            change = self.commands.prepare_param(name, float(m.param_value), self.view)
+        except CommandError as exc:
+            send(self._param_value(i))  # refused: the unchanged value, then the reason
+            self._say(f"param {exc}", WARNING)
+            return
 
-    def command(self, m) -> list:
-        """COMMAND_ACK for one COMMAND_LONG or COMMAND_INT (and the messages it asks for)."""
+        def done(ok, body):
+            send(self._param_value(i))  # the value now: the new one, or the unchanged one when refused
+            if not ok:
+                self._say(f"param {name}: {body}", WARNING)
+
+        self._submit(change, done)
+
+    def command(self, m, send=None) -> list:
+        """COMMAND_ACK for one COMMAND_LONG or COMMAND_INT (and the messages it asks for), passed to
+        ``send`` when ready; without ``send`` returned (in-process)."""
+        out: list = []
+        send = send or out.append
         c = m.command
-        extra = []
+
+        def ack(result, extra=()):
+            send(link.command_ack_msg(self.mav, m, result))
+            for e in extra:
+                send(e)
+
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if m.param1 not in (0.0, 1.0):  # MAVLink: 1 arms, 0 disarms; anything else (NaN) is refused
                 self.invalid += 1
-                result = mavlink.MAV_RESULT_DENIED
+                ack(mavlink.MAV_RESULT_DENIED)
             else:
-                self.tick.set_armed(m.param1 == 1.0)
-                result = mavlink.MAV_RESULT_ACCEPTED
+                self._change(ArmChange(m.param1 == 1.0), ack)
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
-            result = self._set_mode(m)
+            self._set_mode(m, ack)
         elif c == mavlink.MAV_CMD_DO_SET_STANDARD_MODE:
-            result = self._set_standard_mode(m)
+            self._set_standard_mode(m, ack)
         elif c == mavlink.MAV_CMD_DO_ORBIT:
-            result = self._orbit(m)
+            self._orbit(m, ack)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg = self._message(int(m.param1), m.param2) if math.isfinite(m.param1) else None
-            result = mavlink.MAV_RESULT_ACCEPTED if msg else mavlink.MAV_RESULT_DENIED
-            extra = msg or []
+            ack(mavlink.MAV_RESULT_ACCEPTED if msg else mavlink.MAV_RESULT_DENIED, msg or ())
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(m.param1, m.param2)
+            ack(self._set_interval(m.param1, m.param2))
         elif c == mavlink.MAV_CMD_GET_HOME_POSITION:
-            extra, result = self._message(mavlink.MAVLINK_MSG_ID_HOME_POSITION), mavlink.MAV_RESULT_ACCEPTED
+            ack(mavlink.MAV_RESULT_ACCEPTED, self._message(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            extra, result = [self._autopilot_version()], mavlink.MAV_RESULT_ACCEPTED
+            ack(mavlink.MAV_RESULT_ACCEPTED, [self._autopilot_version()])
         else:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
-        return [link.command_ack_msg(self.mav, m, result)] + extra
+            ack(mavlink.MAV_RESULT_UNSUPPORTED)
+        return out
+
+    def _change(self, change, ack, what: str = "") -> None:
+        """Submit a prepared change; ACCEPTED once applied, DENIED (with the reason said) if not."""
+        def done(ok, body):
+            if ok:
+                ack(mavlink.MAV_RESULT_ACCEPTED)
+            else:
+                ack(self._deny(f"{what}{body}"))
+
+        self._submit(change, done)
+
+    def _prepared(self, name: str, payload: bytes, ack, what: str) -> None:
+        try:
+            change = self.commands.prepare(name, payload, self.view)
+        except CommandError as exc:
+            ack(self._deny(f"{what}{exc}"))
+            return
+        self._change(change, ack, what)
 
     def _deny(self, text: str) -> int:
-        self.tick.say(text, WARNING)
+        self._say(text, WARNING)
         return mavlink.MAV_RESULT_DENIED
 
-    def _set_mode(self, m) -> int:
+    def _set_mode(self, m, ack) -> None:
         """MAV_CMD_DO_SET_MODE: param1 the base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set), param2
         the custom mode. IDLE disarms; RHC_CIRCLE / LQR_CIRCLE choose the controller (and arm)."""
         if not (math.isfinite(m.param1) and int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            return self._deny("set mode: only custom modes (base mode with CUSTOM_MODE_ENABLED)")
+            return ack(self._deny("set mode: only custom modes (base mode with CUSTOM_MODE_ENABLED)"))
         n = int(m.param2) if math.isfinite(m.param2) else -1
         mode = next((md for md in MODES if md[0] == n), None)
         if mode is None:
-            return self._deny(f"set mode: no custom mode {m.param2:g}")
-        return self._enter(mode)
+            return ack(self._deny(f"set mode: no custom mode {m.param2:g}"))
+        self._enter(mode, ack)
 
-    def _set_standard_mode(self, m) -> int:
+    def _set_standard_mode(self, m, ack) -> None:
         """MAV_CMD_DO_SET_STANDARD_MODE: param1 a MAV_STANDARD_MODE; only ORBIT (RHC_CIRCLE) is one."""
         n = int(m.param1) if math.isfinite(m.param1) else -1
         mode = next((md for md in MODES if md[3] == n and n != _STD), None)
         if mode is None:
-            return self._deny(f"set standard mode: {m.param1:g} is not one of this vehicle's (ORBIT)")
-        return self._enter(mode)
+            return ack(self._deny(f"set standard mode: {m.param1:g} is not one of this vehicle's (ORBIT)"))
+        self._enter(mode, ack)
 
-    def _enter(self, mode) -> int:
+    def _enter(self, mode, ack) -> None:
         if not mode[2]:
-            return self._deny(f"set mode: {mode[1]} is not commandable")
+            return ack(self._deny(f"set mode: {mode[1]} is not commandable"))
         if mode[1] == "IDLE":
-            self.tick.set_armed(False)
-            return mavlink.MAV_RESULT_ACCEPTED
-        ok, reason = self.commands.handle(
-            "controller", f'{{"controller": "{"rhc" if mode[1] == "RHC_CIRCLE" else "lqr"}"}}'.encode())
-        if not ok:
-            return self._deny(f"set mode: {reason}")
-        self.tick.set_armed(True)
-        return mavlink.MAV_RESULT_ACCEPTED
+            return self._change(ArmChange(False), ack)
+        payload = f'{{"controller": "{"rhc" if mode[1] == "RHC_CIRCLE" else "lqr"}"}}'.encode()
+        try:
+            change = self.commands.prepare("controller", payload, self.view)
+        except CommandError as exc:
+            return ack(self._deny(f"set mode: {exc}"))
+        self._change(Changes((change, ArmChange(True))), ack, "set mode: ")
 
-    def _orbit(self, m) -> int:
+    def _orbit(self, m, ack) -> None:
         """MAV_CMD_DO_ORBIT: param1 radius (m; > 0 clockwise seen from above, which in LOCAL_NED is
         the paper's xi > 0), param2 tangential speed (m/s; NaN keeps the rate), params 5, 6 the
         centre (the floor's origin: 0 or NaN; in COMMAND_INT x, y 0 or INT32_MAX). The same circle
@@ -209,14 +285,13 @@ class GcsHandler:
         else:
             centre = (m.param5, m.param6)
         if any(math.isfinite(v) and v != 0 for v in centre):
-            return self._deny(f"orbit: the centre must be the floor's origin (0 or NaN), got {centre}")
+            return ack(self._deny(f"orbit: the centre must be the floor's origin (0 or NaN), got {centre}"))
         if not (math.isfinite(radius) and radius != 0.0):
-            return self._deny(f"orbit: radius {radius} must be finite and non-zero")
+            return ack(self._deny(f"orbit: radius {radius} must be finite and non-zero"))
         rho = abs(radius)
-        xi = abs(self.tick.circle.xi) if not math.isfinite(speed) else abs(speed) / rho
+        xi = abs(self.view.circle.xi) if not math.isfinite(speed) else abs(speed) / rho
         xi = math.copysign(xi, radius)
-        ok, reason = self.commands.handle("circle", f'{{"rho": {rho!r}, "xi": {xi!r}}}'.encode())
-        return mavlink.MAV_RESULT_ACCEPTED if ok else self._deny(f"orbit: {reason}")
+        self._prepared("circle", f'{{"rho": {rho!r}, "xi": {xi!r}}}'.encode(), ack, "orbit: ")
 
     def _set_interval(self, msg_id, interval_us) -> int:
         if not (math.isfinite(msg_id) and int(msg_id) in STREAMS and math.isfinite(interval_us)):
@@ -237,13 +312,13 @@ class GcsHandler:
         return p is not None and now >= self._next[mavlink.MAVLINK_MSG_ID_HEARTBEAT]
 
     def heartbeat(self):
-        return link.heartbeat_msg(self.mav, self.tick.armed, mode_of(self.tick))
+        v = self.view
+        return link.heartbeat_msg(self.mav, v.armed, mode_of(v))
 
     def _message(self, mid: int, index: float = 0.0) -> list:
         """The message ``mid`` now (a list: empty when it has nothing to say yet); ``index`` is
         MAV_CMD_REQUEST_MESSAGE's param2 (AVAILABLE_MODES: 0 all modes, k the k-th)."""
-        tk, mav, home = self.tick, self.mav, self.cfg.home
-        last = tk.last
+        tk, mav, home = self.view, self.mav, self.cfg.home
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return [self.heartbeat()]
         if mid == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:
@@ -257,30 +332,32 @@ class GcsHandler:
             std = next(md[3] for md in MODES if md[0] == mode)
             return [link.current_mode_msg(mav, std, mode, intended_mode(tk))]
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return [link.sys_status_msg(mav, camera_ok=last is not None and not tk.stale)]
+            return [link.sys_status_msg(mav, camera_ok=tk.X is not None and not tk.stale)]
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [link.extended_sys_state_msg(mav, tk.armed)]
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             return [link.home_position_msg(mav, home)]
         if mid == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             return [link.gps_global_origin_msg(mav, home)]
-        if last is None:
+        if tk.X is None:
             return []
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return link.position_msgs(mav, last.time_usec, last.X)[:1]
+            return link.position_msgs(mav, tk.time_usec, tk.X)[:1]
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return link.position_msgs(mav, last.time_usec, last.X)[1:]
+            return link.position_msgs(mav, tk.time_usec, tk.X)[1:]
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return [link.global_position_msg(mav, last.time_usec, last.X, home)]
+            return [link.global_position_msg(mav, tk.time_usec, tk.X, home)]
         return []
 
     def _autopilot_version(self):
         return link.autopilot_version_msg(self.mav, self.cfg.sysid)
 
     def periodic(self, now: float) -> list:
-        """The telemetry due at wall time ``now`` (s), each message at its own period."""
-        out = []
-        mode = mode_of(self.tick)
+        """The telemetry due at wall time ``now`` (s), each message at its own period, and the
+        PARAM_VALUEs of a list under way that are due."""
+        self._now = now
+        out = self._param_list(now)
+        mode = mode_of(self.view)
         if mode != self._mode:  # MAVLink's standard modes: CURRENT_MODE at every change
             self._mode = mode
             self._next[mavlink.MAVLINK_MSG_ID_CURRENT_MODE] = now

@@ -15,8 +15,12 @@ GCS and an API client at once). docs/mavlink.md lists every message.
 
 Security (docs/reliability.md): no listener shares its port (no ``SO_REUSEADDR``: a taken port is
 an error naming it); the autopilot's sim port hears only the SITL's fixed port on loopback (which no
-other process can bind while the SITL runs, and a SITL cannot start while another holds it); signing timestamps follow MAVLink 2's rule (10 us units since
-2015-01-01 UTC, never behind the clock, strictly increasing), so a restarted peer re-syncs.
+other process can bind while the SITL runs, and a SITL cannot start while another holds it); a
+:class:`PeerWatch` says so when the sender behind a pinned port changes (a restart, or another
+process that took the port in the moment it was free); signing timestamps follow MAVLink 2's rule
+(10 us units since 2015-01-01 UTC, never behind the clock, strictly increasing), so a restarted
+peer re-syncs, and a signed packet is accepted only within :data:`SIGNING_WINDOW_S` of the
+receiver's clock, so an old log replayed is refused; ``.tlog`` files are written 0600.
 """
 
 from __future__ import annotations
@@ -86,6 +90,9 @@ __all__ = [
     "command_ack_msg",
     "usec",
     "read_signing_key",
+    "open_tlog",
+    "PeerWatch",
+    "SIGNING_WINDOW_S",
 ]
 
 HOST = "127.0.0.1"
@@ -93,8 +100,12 @@ SIM_PORT_BASE = 4560
 SITL_PORT_BASE = 4660
 GCS_PORT_BASE = 14550
 API_PORT_BASE = 14540
+API_HIGH_BASE = 14650  # the API ports of instances 10-99 (api_port)
 #: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
 SIGNING_EPOCH_S = 1420070400
+#: A signed packet whose timestamp is further than this from the receiver's clock (either way) is
+#: refused, s: a replayed log is older; hosts' clocks must agree within it (NTP keeps them within ms).
+SIGNING_WINDOW_S = 5.0
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 SITL_COMPID = mavlink.MAV_COMP_ID_USER1
 #: HIL_ACTUATOR_CONTROLS.flags bit: the simulator advances only when these controls arrive.
@@ -131,8 +142,13 @@ class PortInUse(OSError):
 
 
 def api_port(i: int = 0) -> int:
-    """PX4's API port (MAVSDK, MAVROS) of an instance: served as the GCS port is."""
-    return API_PORT_BASE + check_instance(i)
+    """PX4's API port (MAVSDK, MAVROS) of an instance: served as the GCS port is.
+
+    PX4's ``14540 + i`` for the first ten instances; from instance 10 on that would be another
+    instance's GCS port (``14550 + i - 10``: a client there hears two vehicles), so instances 10-99
+    take ``14650 + i`` (14660-14749), past every GCS port (14550-14649)."""
+    i = check_instance(i)
+    return API_PORT_BASE + i if i < 10 else API_HIGH_BASE + i
 
 
 def gcs_port(i: int = 0) -> int:
@@ -354,6 +370,8 @@ class LinkCounters:
     invalid: int = 0
     foreign: int = 0
     unsigned: int = 0
+    stale_signature: int = 0  # of the unsigned: correctly signed, but outside SIGNING_WINDOW_S (a replay)
+    kernel_dropped: int = 0  # datagrams the kernel dropped, the socket's buffer full (SO_RXQ_OVFL: a flood)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)  # (dataclasses.asdict deep-copies: 20 us, and telemetry asks every tick)
@@ -438,7 +456,7 @@ class Endpoint:
         self.counters = LinkCounters()
         # a path (this endpoint's own log) or an open binary file shared with other endpoints
         self._own_tlog = isinstance(tlog, (str, os.PathLike))
-        self._tlog = open(tlog, "wb") if self._own_tlog else tlog
+        self._tlog = open_tlog(tlog) if self._own_tlog else tlog
         self._tlog_flushed = time.time()
 
     #: The .tlog is flushed at least this often (wall s): a killed process loses at most that much.
@@ -528,6 +546,7 @@ class Endpoint:
         m.have_prefix_error = False
 
     _spin: "SpinPolicy | None" = None
+    _stale_seen = False
 
     @property
     def spin_s(self) -> float:
@@ -560,35 +579,68 @@ class Endpoint:
         if not ready:
             return out
         while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
+            got = self.receive_one()
+            if got is None:
                 break
+            out.extend(self.decode(got[0]))
+        return out
+
+    def count_kernel_drops(self) -> None:
+        """Have :meth:`receive_one` count the datagrams the kernel dropped for a full buffer
+        (Linux's SO_RXQ_OVFL: a counter on every datagram read; elsewhere nothing is counted)."""
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            self._ovfl = True
+        except OSError:
+            self._ovfl = False
+
+    _ovfl = False
+
+    def receive_one(self) -> tuple[bytes, tuple] | None:
+        """One datagram from the peer, ``(data, address)``, without waiting; None when there is
+        none. Datagrams from anyone else are counted (``foreign``) and dropped unread. (The ground
+        service reads this way, to rate-limit by sender before it parses.)"""
+        while True:
+            try:
+                if self._ovfl:
+                    data, anc, _, addr = self.sock.recvmsg(65535, _OVFL_SPACE)
+                    for level, kind, value in anc:
+                        if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(value) >= 4:
+                            self.counters.kernel_dropped = int.from_bytes(value[:4], "little")
+                else:
+                    data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return None
             except OSError:  # ICMP port unreachable from an earlier send: nothing to read
                 continue
             self.counters.received += 1
             if self.peer is not None and addr != self.peer:
                 self.counters.foreign += 1  # not our peer: dropped unread
                 continue
-            msgs = self._decode_one(data)
-            leftover = False
-            if msgs is None:  # not one clean packet: the byte-wise parser reads it, and says why
-                try:
-                    msgs = self.mav.parse_buffer(data) or []
-                except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
-                    msgs = []
-                leftover = len(self.mav.buf) > self.mav.buf_index
-                self._reset_parser()
-            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-            refused = [m for m in msgs if m.get_type() == "BAD_DATA" and "signature" in str(getattr(m, "reason", ""))]
-            if refused:
-                self.counters.unsigned += 1  # unsigned, wrongly signed or replayed: not from our peer
-            elif not good or len(good) != len(msgs) or leftover:
-                self.counters.malformed += 1
-            if good:
-                self._log(data)
-                out.extend(good)
-        return out
+            return data, addr
+
+    def decode(self, data: bytes) -> list:
+        """The messages of one datagram; a malformed or refused one is counted and gives none."""
+        self._stale_seen = False
+        msgs = self._decode_one(data)
+        leftover = False
+        if msgs is None:  # not one clean packet: the byte-wise parser reads it, and says why
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # pymavlink raises several types on garbage; all mean "malformed"
+                msgs = []
+            leftover = len(self.mav.buf) > self.mav.buf_index
+            self._reset_parser()
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        refused = [m for m in msgs if m.get_type() == "BAD_DATA" and "signature" in str(getattr(m, "reason", ""))]
+        if refused:
+            self.counters.unsigned += 1  # unsigned, wrongly signed or replayed: not from our peer
+            self.counters.stale_signature += self._stale_seen
+        elif not good or len(good) != len(msgs) or leftover:
+            self.counters.malformed += 1
+        if good:
+            self._log(data)
+        return good
 
     def _decode_one(self, data: bytes) -> list | None:
         """A datagram that is exactly one MAVLink 2 packet (every state and every controls),
@@ -630,8 +682,11 @@ class Endpoint:
         timestamp = tlow + (thigh << 32)
         stream = (msgbuf[-13], src_system, src_component)
         last = sg.stream_timestamps.get(stream)
-        if (last is not None and timestamp <= last) or (last is None and timestamp + 6_000_000 < sg.timestamp):
-            return False  # a replay (or a stream more than a minute old)
+        if last is not None and timestamp <= last:
+            return False  # a replay within the stream
+        if abs(timestamp - signing_now()) > _WINDOW_10US:
+            self._stale_seen = True
+            return False  # an old log replayed (or a clock far off): outside the window
         sg.stream_timestamps[stream] = timestamp
         sg.timestamp = max(sg.timestamp, timestamp)
         return True
@@ -646,6 +701,9 @@ class Endpoint:
             self._tlog = None
 
 
+_WINDOW_10US = int(SIGNING_WINDOW_S * 1e5)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's value; Python's socket module lacks it
+_OVFL_SPACE = socket.CMSG_SPACE(4)
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
 
 
@@ -659,6 +717,58 @@ def _wire_order(cls) -> tuple:
 def signing_now() -> int:
     """MAVLink 2's signing clock now: 10 us units since 2015-01-01 00:00 UTC."""
     return int(max(0.0, time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
+def open_tlog(path):
+    """A ``.tlog`` for writing, readable by its owner only (0600: a signed link's log in another's
+    hands is a replay waiting to happen, and the GCS log holds the parameters)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # an existing file keeps its mode through O_CREAT
+    return os.fdopen(fd, "wb")
+
+
+class PeerWatch:
+    """Who is behind a pinned port: says when the sender changes.
+
+    The sim link pins its peer's address, which any process can bind in the moment the peer's
+    process is gone (a SIGKILL, before a restart). Unsigned, the bytes cannot tell the two apart;
+    what can be told is that a new process is speaking: its system/component ids differ, or it
+    speaks again after :attr:`QUIET_S` of silence with a sequence number that does not follow (a
+    pause, a SIGSTOP, goes on counting). :meth:`see` returns the warning to say (at most one a
+    second), or None.
+    """
+
+    QUIET_S = 0.25
+    EVERY_S = 1.0
+
+    def __init__(self, what: str):
+        self.what = what  # "controls", "states": for the text
+        self._ident: tuple | None = None
+        self._seq: int | None = None
+        self._last: float | None = None
+        self._said = -1e9
+        self.changes = 0
+
+    def see(self, msg, now: float) -> str | None:
+        ident = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = msg.get_seq()
+        text = None
+        if self._ident is None:
+            pass  # the first sender: pinned
+        elif ident != self._ident:
+            text = (f"{self.what} now come from system {ident[0]} component {ident[1]}, not {self._ident[0]} "
+                    f"{self._ident[1]}: another process holds the peer's port")
+        elif self._last is not None and now - self._last >= self.QUIET_S and seq != (self._seq + 1) % 256:
+            text = (f"{self.what} again after {now - self._last:.2f} s of silence from a new process (its sequence "
+                    f"restarted): a restart, or another program that took the peer's port (--signing-key tells)")
+        self._ident, self._seq, self._last = ident, seq, now
+        if text is None:
+            return None
+        self.changes += 1
+        if now - self._said < self.EVERY_S:
+            return None
+        self._said = now
+        return text
 
 
 def connect(peer_port: int, *, sysid: int, compid: int, tlog=None, local_port: int | None = None) -> Endpoint:

@@ -1,28 +1,22 @@
-"""The autopilot's MAVLink parameters: one table, read from and written to the flight through the
-same command layer as the Zenoh commands (:class:`rhcflight.autopilot.commands.CommandHandler`).
+"""The autopilot's parameters: every one declared once, with its type, unit, range and whether it
+can be written (ArduPilot's ``AP_Param`` ``var_info`` with its ``@Range`` is the model).
 
-Pure (no sockets). Names are at most 16 characters (MAVLink's ``param_id``); values travel as
-float32 with the MAVLink type REAL32 or INT32 (ints cast to float: the ``PARAM_ENCODE_C_CAST``
-convention ArduPilot and MAVProxy use). The index of a parameter is its place in :data:`PARAMS`.
+Pure (no sockets). :data:`PARAMS` is the one table that everything about parameters comes from:
 
-======================  =======  ======  =====================================================
-name                    type     unit    meaning
-======================  =======  ======  =====================================================
-``CIRC_RADIUS``         REAL32   m       the reference circle's radius ``rho``
-``CIRC_RATE``           REAL32   rad/s   its angular rate ``xi`` (> 0 counter-clockwise in x-y)
-``CIRC_PHASE``          REAL32   rad     its phase ``beta0`` at t = 0
-``CTRL_TYPE``           INT32            0 RHC, 1 LQR
-``RHC_MODEL``           INT32            0 LTV, 1 LTI
-``RHC_HORIZON``         REAL32   s       horizon T
-``RHC_DT_PRED``         REAL32   s       prediction step
-``Q_R`` ... ``Q_THDOT`` REAL32           the cost's Q diagonal (r, beta, theta, rdot, betadot, thetadot)
-``R_FS``, ``R_FP``      REAL32   1/N^2   the cost's R diagonal
-``EST_TYPE``            INT32            0 none, 1 Kalman filter (offset-free)
-``KF_BIAS_RATE``        REAL32           the filter's bias random walk, (m/s^2)/sqrt(s)
-``KF_FORCE_RATE``       REAL32           its floor-force random walk, (m/s^2)/sqrt(s)
-``KF_ACCEL_STD``        REAL32           its process noise on the rates, (m/s^2)/sqrt(s)
-``FS_STALE_TICKS``      INT32    ticks   real time: ticks without a state before the open-loop failsafe (read only)
-======================  =======  ======  =====================================================
+- MAVLink ``PARAM_*`` (``autopilot.gcs``): the index of a parameter is its place in the table;
+  values travel as float32 with the MAVLink type REAL32 or INT32 (ints cast to float: the
+  ``PARAM_ENCODE_C_CAST`` convention ArduPilot and MAVProxy use);
+- Zenoh's ``cmd/param`` and the read-only ``params`` key, and the ranges of ``cmd/circle``'s
+  fields (``autopilot.commands``);
+- ``--params FILE`` (:func:`read_param_file`, range-checked with the file's line);
+- the table in ``docs/mavlink.md`` (:func:`markdown_table`; ``python -m rhcflight.autopilot.params``
+  prints it, and a test keeps the document equal to it);
+- a ground station's parameter metadata (:func:`param_metadata`, QGroundControl's JSON schema).
+
+Every write goes through :meth:`Param.check` first (a value outside the range is refused with the
+name, the value and the limit, and nothing changes), then through the command layer's own rules
+(the circle's feasibility, the flight's check). The ranges are chosen so that no accepted value
+can make a later command fail: every corner of them is flown in ``tests/faults/test_overload.py``.
 """
 
 from __future__ import annotations
@@ -30,57 +24,135 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
-__all__ = ["Param", "PARAMS", "REAL32", "INT32", "param_index", "param_values", "read_param_file", "STALE_TICKS"]
+__all__ = ["Param", "ParamError", "PARAMS", "REAL32", "INT32", "param", "param_index", "param_values",
+           "read_param_file", "markdown_table", "param_metadata", "STALE_TICKS", "MAX_PHASE_RAD"]
 
 #: MAV_PARAM_TYPE values.
 INT32, REAL32 = 6, 9
 #: Real time: this many ticks without a new state is a stale link (the open-loop failsafe).
 STALE_TICKS = 5
+#: The largest |beta0| a command may give, rad (a thousand turns): far beyond it a float64 phase
+#: loses the precision of the reference point (1e308 wrecked a flight).
+MAX_PHASE_RAD = 2000.0 * math.pi
 
-_Q_NAMES = ("Q_R", "Q_BETA", "Q_THETA", "Q_RDOT", "Q_BETADOT", "Q_THDOT")
+
+class ParamError(ValueError):
+    """A parameter value refused: the message names the parameter, the value and the limit."""
 
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: its name, MAVLink type, unit, and how it reads from a ``ControllerTick``;
-    ``settable`` False for a read-only one."""
+    """One parameter.
+
+    Attributes
+    ----------
+    name : str
+        At most 16 characters (MAVLink's ``param_id``).
+    kind : int
+        :data:`REAL32` or :data:`INT32`.
+    unit : str
+    lo, hi : float
+        The closed range a written value must lie in.
+    meaning : str
+        One line for the docs and the ground station.
+    target : str
+        What it reads and writes: ``circle.<field>``, ``settings.<field>`` (``settings.q_diag.3``
+        an element, ``settings.kf.bias_rate`` a nested field) or ``const`` (read only).
+    choices : tuple of str
+        An INT32 enumeration: the value ``k`` means ``choices[k]``.
+    writable : bool
+    nonzero : bool
+        Zero is refused (a circle's rate).
+    value : float or None
+        The value of a ``const`` parameter.
+    """
 
     name: str
     kind: int
     unit: str
-    get: Callable
-    settable: bool = True
+    lo: float
+    hi: float
+    meaning: str
+    target: str
+    choices: tuple[str, ...] = ()
+    writable: bool = True
+    nonzero: bool = False
+    value: float | None = None
+
+    def check(self, value) -> float:
+        """``value`` as a float if it may be written, else :class:`ParamError` with the reason."""
+        if not self.writable:
+            raise ParamError(f"{self.name}: read only")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamError(f"{self.name}={value!r}: not a number")
+        v = float(value)
+        if not math.isfinite(v):
+            raise ParamError(f"{self.name}={v}: not finite")
+        unit = f" {self.unit}" if self.unit else ""
+        if self.choices:
+            if v not in range(len(self.choices)):
+                options = ", ".join(f"{k} ({c})" for k, c in enumerate(self.choices))
+                raise ParamError(f"{self.name}={v:g}: must be one of {options}")
+            return v
+        if not (self.lo <= v <= self.hi):
+            raise ParamError(f"{self.name}={v:g}{unit}: must lie in [{self.lo:g}, {self.hi:g}]{unit}")
+        if self.nonzero and v == 0.0:
+            raise ParamError(f"{self.name}=0: must not be zero")
+        return v
+
+    def read(self, view) -> float:
+        """The value now, from anything with ``circle`` and ``settings`` (a flight or its view)."""
+        if self.target == "const":
+            return float(self.value)
+        obj = view
+        for part in self.target.split("."):
+            obj = obj[int(part)] if part.isdigit() else getattr(obj, part)
+        return float(self.choices.index(obj)) if self.choices else float(obj)
+
+    @property
+    def range_text(self) -> str:
+        if self.choices:
+            return ", ".join(f"{k} {c.upper()}" for k, c in enumerate(self.choices))
+        if not self.writable:
+            return "read only"
+        return f"[{self.lo:g}, {self.hi:g}]" + (", not 0" if self.nonzero else "")
 
 
-def _q(i):
-    return lambda tk: tk.settings.q_diag[i]
+_Q = (("Q_R", "r", "m"), ("Q_BETA", "beta", "rad"), ("Q_THETA", "theta", "rad"), ("Q_RDOT", "rdot", "m/s"),
+      ("Q_BETADOT", "betadot", "rad/s"), ("Q_THDOT", "thetadot", "rad/s"))
+_RATE = "(m/s^2)/sqrt(s)"
 
-
-def _r(i):
-    return lambda tk: tk.settings.r_diag[i]
-
-
+#: Every parameter, in index order. The Q and R ranges keep the weights within six decades of each
+#: other (OSQP failed to set up with Q_BETA = 3.4e38; Q = 0 left the LQR undetectable and every
+#: later circle unflyable); the filter's rates keep its covariance finite at 50 Hz.
 PARAMS: tuple[Param, ...] = (
-    Param("CIRC_RADIUS", REAL32, "m", lambda tk: tk.circle.rho),
-    Param("CIRC_RATE", REAL32, "rad/s", lambda tk: tk.circle.xi),
-    Param("CIRC_PHASE", REAL32, "rad", lambda tk: tk.circle.beta0),
-    Param("CTRL_TYPE", INT32, "", lambda tk: 0 if tk.settings.controller == "rhc" else 1),
-    Param("RHC_MODEL", INT32, "", lambda tk: 0 if tk.settings.model == "ltv" else 1),
-    Param("RHC_HORIZON", REAL32, "s", lambda tk: tk.settings.horizon_s),
-    Param("RHC_DT_PRED", REAL32, "s", lambda tk: tk.settings.dt_pred_s),
-    *(Param(n, REAL32, "", _q(i)) for i, n in enumerate(_Q_NAMES)),
-    Param("R_FS", REAL32, "1/N^2", _r(0)),
-    Param("R_FP", REAL32, "1/N^2", _r(1)),
-    Param("EST_TYPE", INT32, "", lambda tk: 1 if tk.settings.estimator == "kf" else 0),
-    Param("KF_BIAS_RATE", REAL32, "", lambda tk: tk.settings.kf.bias_rate),
-    Param("KF_FORCE_RATE", REAL32, "", lambda tk: tk.settings.kf.force_rate),
-    Param("KF_ACCEL_STD", REAL32, "", lambda tk: tk.settings.kf.accel_std),
-    Param("FS_STALE_TICKS", INT32, "ticks", lambda tk: STALE_TICKS, settable=False),
+    Param("CIRC_RADIUS", REAL32, "m", 0.8, 3.0, "the circle's radius rho (the phase is kept where the reference is)",
+          "circle.rho"),
+    Param("CIRC_RATE", REAL32, "rad/s", -3.0, 3.0, "its angular rate xi (> 0 counter-clockwise in x-y)", "circle.xi",
+          nonzero=True),
+    Param("CIRC_PHASE", REAL32, "rad", -MAX_PHASE_RAD, MAX_PHASE_RAD, "its phase beta0 at t = 0", "circle.beta0"),
+    Param("CTRL_TYPE", INT32, "", 0, 1, "the controller", "settings.controller", choices=("rhc", "lqr")),
+    Param("RHC_MODEL", INT32, "", 0, 1, "the RHC's prediction model", "settings.model", choices=("ltv", "lti")),
+    Param("RHC_HORIZON", REAL32, "s", 1.0, 10.0, "the RHC's horizon T (a whole number of prediction steps)",
+          "settings.horizon_s"),
+    Param("RHC_DT_PRED", REAL32, "s", 0.02, 1.0, "the RHC's prediction step (at least a tick)", "settings.dt_pred_s"),
+    *(Param(n, REAL32, "", 1e-3, 1e3, f"the cost's Q weight on the {s} error ({u})", f"settings.q_diag.{i}")
+      for i, (n, s, u) in enumerate(_Q)),
+    Param("R_FS", REAL32, "1/N^2", 1e-3, 1e3, "the cost's R weight on the starboard fan's force error",
+          "settings.r_diag.0"),
+    Param("R_FP", REAL32, "1/N^2", 1e-3, 1e3, "the cost's R weight on the port fan's force error", "settings.r_diag.1"),
+    Param("EST_TYPE", INT32, "", 0, 1, "the estimator (kf: offset-free tracking, docs/estimation.md)",
+          "settings.estimator", choices=("none", "kf")),
+    Param("KF_BIAS_RATE", REAL32, _RATE, 1e-4, 1.0, "the filter's bias random walk", "settings.kf.bias_rate"),
+    Param("KF_FORCE_RATE", REAL32, _RATE, 1e-4, 1.0, "the filter's floor-force random walk", "settings.kf.force_rate"),
+    Param("KF_ACCEL_STD", REAL32, _RATE, 1e-4, 1.0, "the filter's process noise on the rates", "settings.kf.accel_std"),
+    Param("FS_STALE_TICKS", INT32, "ticks", STALE_TICKS, STALE_TICKS,
+          "real time: ticks without a state before the open-loop failsafe", "const", writable=False, value=STALE_TICKS),
 )
 _BY_NAME = {p.name: i for i, p in enumerate(PARAMS)}
-assert all(len(p.name) <= 16 for p in PARAMS)  # a table invariant, not input validation
+if any(len(p.name) > 16 for p in PARAMS):  # a table invariant (MAVLink's param_id), checked at import
+    raise RuntimeError("a parameter name is longer than MAVLink's 16 characters")
 
 
 def param_index(name: str) -> int | None:
@@ -88,39 +160,88 @@ def param_index(name: str) -> int | None:
     return _BY_NAME.get(name)
 
 
+def param(name: str) -> Param:
+    """The declaration of ``name`` (KeyError for an unknown one)."""
+    return PARAMS[_BY_NAME[name]]
+
+
+def param_values(view) -> list[tuple[str, float, int]]:
+    """``(name, value, type)`` of every parameter, in index order, read from a flight or its view."""
+    return [(p.name, p.read(view), p.kind) for p in PARAMS]
+
+
 def read_param_file(path) -> list[tuple[int, str, float]]:
     """``(line number, name, value)`` of a parameter file in MAVProxy's ``param save`` format:
     one ``NAME VALUE`` a line (whitespace or a comma between), ``#`` comments, blank lines.
 
-    Raises ValueError naming the file, the line and what is wrong with it (the values themselves
-    are checked when they are set, by the same rules as ``PARAM_SET``).
+    A read-only parameter is skipped when its value is the one this autopilot has (MAVProxy saves
+    every parameter it fetched), refused otherwise.
+
+    Raises ValueError naming the file, the line and what is wrong with it: an unknown name, a value
+    that is not a number or lies outside the parameter's range (the command layer then applies the
+    rules that depend on the flight: the circle's feasibility, the horizon's steps).
     """
     path = Path(path)
     try:
         text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f"--params {str(path)!r}: {exc.strerror}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--params {str(path)!r}: {getattr(exc, 'strerror', None) or exc}") from None
     out = []
     for n, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].replace(",", " ").strip()
         if not line:
             continue
+        where = f"--params {str(path)!r} line {n}"
         parts = line.split()
         if len(parts) != 2:
-            raise ValueError(f"--params {str(path)!r} line {n}: expected 'NAME VALUE', got {line!r}")
+            raise ValueError(f"{where}: expected 'NAME VALUE', got {line[:80]!r}")
         name, raw = parts
-        if param_index(name) is None:
-            raise ValueError(f"--params {str(path)!r} line {n}: unknown parameter {name!r}")
+        i = param_index(name)
+        if i is None:
+            raise ValueError(f"{where}: unknown parameter {name[:32]!r}")
         try:
             value = float(raw)
         except ValueError:
-            raise ValueError(f"--params {str(path)!r} line {n}: {name} value {raw!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ValueError(f"--params {str(path)!r} line {n}: {name} value {raw!r} is not finite")
+            raise ValueError(f"{where}: {name} value {raw[:32]!r} is not a number") from None
+        p = PARAMS[i]
+        if not p.writable:
+            if p.target == "const" and value == p.value:
+                continue  # MAVProxy's `param save` writes the read-only ones too
+            raise ValueError(f"{where}: {name} is read only (its value is {p.value:g})")
+        try:
+            p.check(value)
+        except ParamError as exc:
+            raise ValueError(f"{where}: {exc}") from None
         out.append((n, name, value))
     return out
 
 
-def param_values(tick) -> list[tuple[str, float, int]]:
-    """``(name, value, type)`` of every parameter, in index order, read from a ControllerTick."""
-    return [(p.name, float(p.get(tick)), p.kind) for p in PARAMS]
+def markdown_table() -> str:
+    """The parameter table of ``docs/mavlink.md``, generated from :data:`PARAMS`."""
+    rows = ["| index | name | type | unit | range | meaning |", "|---|---|---|---|---|---|"]
+    for i, p in enumerate(PARAMS):
+        kind = "INT32" if p.kind == INT32 else "REAL32"
+        rows.append(f"| {i} | `{p.name}` | {kind} | {p.unit} | {p.range_text} | {p.meaning} |")
+    return "\n".join(rows)
+
+
+def param_metadata(defaults=None) -> dict:
+    """The parameters as QGroundControl's parameter metadata JSON (``version`` 1, one entry per
+    parameter: name, type, units, min, max, enum values, read-only, description; ``default`` read
+    from ``defaults``, anything with ``circle`` and ``settings``, when given)."""
+    params = []
+    for p in PARAMS:
+        entry = {"name": p.name, "type": "Int32" if p.kind == INT32 else "Float", "shortDesc": p.meaning,
+                 "units": p.unit, "readOnly": not p.writable}
+        if p.choices:
+            entry["values"] = [{"value": k, "description": c.upper()} for k, c in enumerate(p.choices)]
+        else:
+            entry["min"], entry["max"] = p.lo, p.hi
+        if defaults is not None:
+            entry["default"] = p.read(defaults)
+        params.append(entry)
+    return {"version": 1, "parameters": params}
+
+
+if __name__ == "__main__":  # python -m rhcflight.autopilot.params: the docs table
+    print(markdown_table())

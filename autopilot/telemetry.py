@@ -24,6 +24,8 @@ JSON object, units in the names, frames as on the MAVLink link (the paper's x, y
                    without an estimator)
 ``disturbance_n``  the estimated disturbance as the force and torque that cause it:
                    radial N, tangential N, N m (zeros without an estimator)
+``seq``            the sample's number since the autopilot started (1, 2, ...): a gap in it is
+                   samples lost on the way (the recorder counts them); 0 from a test
 =================  ======================================================================
 
 ``Z_ref``, ``X_ref`` and ``trim_n`` are the target the controller tracks: with the estimator, the
@@ -46,12 +48,12 @@ __all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "dec
 
 TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "circle", "compute_ms", "mode",
                     "qp_status", "slack_m", "plan_xy", "armed", "controller", "model", "link", "X_est",
-                    "disturbance_n")
+                    "disturbance_n", "seq")
 
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None, *,
-                     Z_est=None, bias=None) -> dict:
+                     Z_est=None, bias=None, seq: int = 0) -> dict:
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
     Zr = circle.state(t)
@@ -94,6 +96,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "link": dict(link or {}),
         "X_est": six[24:30],
         "disturbance_n": small[4:7],
+        "seq": int(seq),
     }
 
 

@@ -23,23 +23,22 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
 from .admission import StateAdmission, usec
 from .config import FlightConfig
 from .consensus import phase_alignment_rate
-from .control import ControlOutput
+from .control import ControlOutput, LqrController
 from .factory import make_controller
 from .reference import ReferenceCircle
-from .scenario import check_flight
 from .summary import TrackingStats, merge, summary_head
 from .telemetry import telemetry_sample
 from .vehicle import cartesian_to_polar, fan_forces
 
-__all__ = ["ControllerTick", "Answer", "Drops", "TickMismatch", "INFO", "WARNING", "CRITICAL", "TICK_SPACINGS",
-           "MAX_JUMP_S"]
+__all__ = ["ControllerTick", "Answer", "Drops", "FlightView", "TickMismatch", "INFO", "WARNING", "CRITICAL",
+           "TICK_SPACINGS", "MAX_JUMP_S", "FAULT_HOLD_S"]
 
 #: MAV_SEVERITY values (RFC 5424 levels) of the events.
 CRITICAL, WARNING, INFO = 2, 4, 6
@@ -51,6 +50,10 @@ MAX_JUMP_S = 1.0
 #: doubles one spacing: even at 50% loss, all 20 are that wide with probability ~1e-6); in lockstep
 #: the first spacing is the tick.
 TICK_SPACINGS = 20
+#: After an exception in the controller (a solver's, a filter's), the saturated LQR law flies this
+#: long (simulated s) before a new controller is built for the same settings: the fault is not
+#: retried every tick, and the rebuild (a few ms) happens once.
+FAULT_HOLD_S = 1.0
 
 
 class TickMismatch(ValueError):
@@ -117,6 +120,36 @@ class Reply:
     superseded: int = 0  # states of the batch that came in time but were overtaken unanswered
 
 
+class FlightView(NamedTuple):
+    """The flight as the ground service sees it: a snapshot of plain values, never changed once
+    made, so that another process may hold it while the control loop flies on
+    (:attr:`ControllerTick.view`). ``circle`` and ``settings`` are what a command is validated
+    against and the parameters are read from."""
+
+    armed: bool
+    stale: bool
+    circle: ReferenceCircle
+    settings: object
+    t: float | None
+    t_next: float
+    ticks: int
+    realtime: bool
+    faulted: bool
+    time_usec: int | None = None  # the last state flown: its time (us) and Cartesian state
+    X: tuple | None = None
+    mode: str | None = None  # the controller's mode at the last tick (rhc, fallback_lqr, ...)
+    qp_failed: bool = False
+
+    def status(self) -> dict:
+        """The ``status`` read (docs/zenoh.md)."""
+        c, st = self.circle, self.settings
+        return {"armed": self.armed, "controller": st.controller, "model": st.model,
+                "estimator": st.estimator, "horizon_s": st.horizon_s, "dt_pred_s": st.dt_pred_s,
+                "q_diag": list(st.q_diag), "r_diag": list(st.r_diag),
+                "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
+                "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime}
+
+
 class ControllerTick:
     """The flight, one admitted state at a time (see the module docstring).
 
@@ -137,6 +170,9 @@ class ControllerTick:
         self.drops = Drops()
         self.events: list[tuple[int, str]] = []
         self._neighbours_seen: set[str] = set()
+        self.controller_faults = 0  # exceptions the controller raised (each flown by the LQR fallback)
+        self._faulted_until: float | None = None
+        self._safety: LqrController | None = None
         self._new_flight()
 
     # ------------------------------------------------------------------ state of one flight
@@ -179,6 +215,19 @@ class ControllerTick:
             return False
         return self.t >= self.cfg.last_tick_t - 0.5 * self.settings.tick_s
 
+    @property
+    def view(self) -> FlightView:
+        """The flight now, as a snapshot of plain values (the ground service's, in its process)."""
+        last = self.last
+        if last is None:
+            return FlightView(self.armed, self.stale, self.circle, self.settings, None, self.t_next,
+                              self._rec.ticks + (self._pending is not None), self.cfg.realtime,
+                              self._faulted_until is not None)
+        return FlightView(self.armed, self.stale, self.circle, self.settings, last.t, self.t_next,
+                          self._rec.ticks + (self._pending is not None), self.cfg.realtime,
+                          self._faulted_until is not None, last.time_usec, tuple(last.X.tolist()), last.out.mode,
+                          last.out.qp_failed)
+
     # ------------------------------------------------------------------ commands
     def set_armed(self, arm: bool) -> None:
         """Arm or disarm (from the next answer on); says so when it changes."""
@@ -191,24 +240,15 @@ class ControllerTick:
         self.circle = circle
         self.ctrl.set_reference(circle)
 
-    def set_settings(self, st) -> None:
-        """Other controller settings (horizon, weights, estimator, ...) from the next tick on,
-        checked as the command line's are (:func:`rhcflight.autopilot.scenario.check_flight`;
-        ValueError names the value and the limit, and nothing changes)."""
-        spec = dataclasses.replace(self.cfg.spec, settings=st)
-        check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed)
-        ctrl = make_controller(self.circle, st)
+    def swap_controller(self, st, ctrl, built_for: ReferenceCircle, text: str) -> None:
+        """A controller built elsewhere (the ground service's thread) for the settings ``st`` about
+        ``built_for``, flown from the next tick on; told the circle if it moved meanwhile."""
+        if built_for is not self.circle:
+            ctrl.set_reference(self.circle)
         self.ctrl, self.settings = ctrl, st
+        self._faulted_until = None
         self.rec.set_weights(ctrl.Q, ctrl.R)
-        self.say(f"settings: {st.controller} horizon {st.horizon_s:g} s, step {st.dt_pred_s:g} s, estimator {st.estimator}")
-
-    def set_controller(self, controller: str, model: str | None = None) -> None:
-        """Another controller (and RHC model) from the next tick on; the cost's weights follow it."""
-        st = dataclasses.replace(self.settings, controller=controller, model=model or self.settings.model)
-        self.ctrl = make_controller(self.circle, st)
-        self.rec.set_weights(self.ctrl.Q, self.ctrl.R)
-        self.settings = st
-        self.say(f"controller: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else ""))
+        self.say(text)
 
     # ------------------------------------------------------------------ the tick
     def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
@@ -257,29 +297,75 @@ class ControllerTick:
         Z = cartesian_to_polar(X, beta_near=self.beta)
         self.beta = Z[1]
         c0 = self._clock()
-        out = self.ctrl.step(t, Z)
+        out = self._step(t, Z)
         compute = self._clock() - c0
         if self.armed:
             forces = fan_forces(out.forces, self.f_max)
         else:
             forces = np.zeros(2)
-            self.ctrl.applied(t, forces)  # the estimator predicts with what is really flown
+            self._applied(t, forces)  # the estimator predicts with what is really flown
         if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
             self.say(f"fallback: {out.mode} ({out.qp_status})", WARNING)
         if self.stale:
             self.stale = self._zeroed = False
             self.say("state back: closed loop")
-        est = getattr(self.ctrl, "estimate", None)
+        est = getattr(self.ctrl, "estimate", None) if self._faulted_until is None else None
         ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
-                     self.ctrl.bias if est is not None else None, self.ctrl.reference)
+                     self.ctrl.bias if est is not None else None,
+                     self.ctrl.reference if self._faulted_until is None else self.circle)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
         # estimate against the biased target), as in rhc-sim; recorded once the answer is out
         self.record()
         self._pending = (t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
-                         self.ctrl.reference, compute, out.qp_failed)
+                         ans.reference, compute, out.qp_failed)
         return ans
+
+    # ------------------------------------------------------------------ controller faults
+    def _step(self, t: float, Z: np.ndarray) -> ControlOutput:
+        """The controller's step; any exception it raises is a fault: the saturated LQR law flies
+        for :data:`FAULT_HOLD_S`, then a new controller is built for the same settings."""
+        if self._faulted_until is not None:
+            if t < self._faulted_until:
+                return self._safety_step(t, Z)
+            try:
+                self.ctrl = make_controller(self.circle, self.settings)
+            except Exception as exc:
+                return self._fault(t, Z, exc, "rebuild")
+            self._faulted_until = None
+            self.say("controller rebuilt after its fault: closed loop again")
+        try:
+            return self.ctrl.step(t, Z)
+        except Exception as exc:
+            return self._fault(t, Z, exc, "step")
+
+    def _fault(self, t: float, Z: np.ndarray, exc: Exception, where: str) -> ControlOutput:
+        self.controller_faults += 1
+        self._faulted_until = t + FAULT_HOLD_S
+        self.say(f"controller fault ({where}: {type(exc).__name__}: {str(exc)[:60]}): LQR fallback for "
+                 f"{FAULT_HOLD_S:g} s", CRITICAL)
+        return self._safety_step(t, Z)
+
+    def _safety_step(self, t: float, Z: np.ndarray) -> ControlOutput:
+        if self._safety is None or not self._safety.circle.same_path(self.circle):
+            # the Q, R diagonals (not an inverse-optimality gain: no SDP inside a tick)
+            self._safety = LqrController(self.circle, dataclasses.replace(self.settings, controller="lqr", gain=None))
+        else:
+            self._safety.set_reference(self.circle)
+        out = self._safety.step(t, Z)
+        return ControlOutput(forces=out.forces, mode="fallback_lqr", qp_status="controller fault", qp_failed=True)
+
+    def _applied(self, t: float, forces) -> None:
+        if self._faulted_until is not None:
+            return
+        try:
+            self.ctrl.applied(t, forces)
+        except Exception as exc:
+            self.controller_faults += 1
+            self._faulted_until = t + FAULT_HOLD_S
+            self.say(f"controller fault (applied: {type(exc).__name__}): LQR fallback for {FAULT_HOLD_S:g} s",
+                     CRITICAL)
 
     @property
     def rec(self) -> TrackingStats:
@@ -293,10 +379,19 @@ class ControllerTick:
         once the answer is out; the time it takes counts in the tick's compute time."""
         if self.last is None or self.last.out is None:
             return
+        if self._faulted_until is not None:
+            return
         c0 = self._clock()
         # the next state's time as _fly will take it from its time_usec (a state at another
         # time, a lost one's successor in real time, is prepared for when it comes)
-        self.ctrl.prepare(usec(self.t + self.settings.tick_s) * 1e-6)
+        t_next = usec(self.t + self.settings.tick_s) * 1e-6
+        try:
+            self.ctrl.prepare(t_next)
+        except Exception as exc:
+            self.controller_faults += 1
+            self._faulted_until = t_next + FAULT_HOLD_S
+            self.say(f"controller fault (prepare: {type(exc).__name__}: {str(exc)[:60]}): LQR fallback for "
+                     f"{FAULT_HOLD_S:g} s", CRITICAL)
         if self._pending is not None:  # the record's compute time: the step's and this
             t, Z, u, ref, compute, failed = self._pending
             self._pending = (t, Z, u, ref, compute + self._clock() - c0, failed)
@@ -360,30 +455,23 @@ class ControllerTick:
         elif not self._zeroed:
             self._zeroed = True
             self.say("link lost: plan used up, commanding zero", CRITICAL)
-        self.ctrl.applied(t, forces)
+        self._applied(t, forces)
         return Answer(usec(t), forces, self.armed, t, self.last.X, self.last.Z)
 
     # ------------------------------------------------------------------ outputs
-    def sample(self, ans: Answer, link: dict | None = None) -> dict:
+    def sample(self, ans: Answer, link: dict | None = None, seq: int = 0) -> dict:
         """The telemetry sample of an answer (:mod:`rhcflight.autopilot.telemetry`)."""
         st = self.settings
         ref = ans.reference if ans.reference is not None else self.ctrl.reference
         return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
-                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias)
+                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq)
 
     def status(self) -> dict:
-        c = self.circle
-        st = self.settings
-        return {"armed": self.armed, "controller": st.controller, "model": st.model,
-                "estimator": st.estimator, "horizon_s": st.horizon_s, "dt_pred_s": st.dt_pred_s,
-                "q_diag": list(st.q_diag), "r_diag": list(st.r_diag),
-                "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
-                "mode": self.last.out.mode if self.last is not None else None, "ticks": self.rec.ticks,
-                "realtime": self.cfg.realtime}
+        return self.view.status()
 
     def summary(self, deadline_misses: int = 0) -> dict:
         """The tracking and controller part of the flight summary (its head first)."""
         head = summary_head(self.cfg.spec.scenario, self.settings, self.rec.ticks)
         if not self.rec.ticks:
             return head
-        return merge(head, self.rec.fields(deadline_misses))
+        return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.controller_faults})

@@ -31,6 +31,12 @@ from . import console_script, rerun_env
 
 __all__ = ["main", "build_parser"]
 
+#: The recorder's loop: rows sent and written through to the file this often, s (a SIGKILL loses
+#: at most this much of the flight, plus what Zenoh had in flight).
+RECORD_EVERY_S = 0.2
+#: A loop that comes back after more than this many wall s was stopped or starved: a stall.
+STALL_S = 1.0
+
 
 def _vehicle_arg(p):
     p.add_argument("--vehicle", default="0", help="vehicle id (default 0: instance 0)")
@@ -208,9 +214,23 @@ def _record(args) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     print(f"recording {', '.join(vehicles)} to {args.out}", file=sys.stderr, flush=True)
     unseen = set(vehicles)
+    stopped = None
+    last = time.monotonic()
     try:
-        while not stop.wait(0.2):
-            recorder.flush()
+        while not stop.wait(RECORD_EVERY_S):
+            now = time.monotonic()
+            if now - last > STALL_S:  # stopped (SIGSTOP) or starved: said in the recording
+                recorder.note_stall(now - last)
+            last = now
+            if stopped is None:
+                try:
+                    recorder.check_disk()
+                    recorder.flush()
+                    recorder.sync()  # written through: a SIGKILL loses at most RECORD_EVERY_S
+                except OSError as exc:
+                    stopped = str(exc)
+                    recorder.stop(stopped)
+                    print(f"recorder: {stopped}: recording stopped", file=sys.stderr, flush=True)
             if unseen:
                 # a vehicle's liveliness token here means our sessions are connected and our
                 # subscription is declared to it: say so, so that a launcher can start flying then
@@ -226,7 +246,12 @@ def _record(args) -> int:
             viewer.terminate()
             viewer.wait(timeout=10)
     print(json.dumps({"recording": args.out, "rows": recorder.counts, "malformed": bad["n"],
-                      "max_rss_mb": peak_rss_mb()}), flush=True)
+                      "gaps": recorder.gaps, "stalls": recorder.stalls, "stopped": stopped,
+                      "not_recorded": recorder.not_recorded, "max_rss_mb": peak_rss_mb()}), flush=True)
+    if stopped is not None:
+        print(f"recorder: error: {stopped}; {args.out} holds the rows recorded before it "
+              f"({recorder.not_recorded} samples came after)", file=sys.stderr, flush=True)
+        return 1
     return 0
 
 

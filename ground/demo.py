@@ -20,12 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from rhcflight.autopilot import link
 from rhcflight.autopilot.bus import default_endpoint
 from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from . import console_script
-from .launch import Launcher, flight_key
+from .launch import Launcher, flight_key, gcs_key
 from .secure import write_secure_configs
 from .station import CommandRejected, GroundStation, NoReply
 
@@ -54,6 +55,12 @@ def run_demo(args) -> int:
         if args.secure:  # fresh passwords and access control for every Zenoh session
             st = write_secure_configs(keydir, [i])
             ap_zen = ["--zenoh-config", str(st.vehicles[i])]
+            # and the GCS and API ports signed: the autopilot obeys only signed commands there
+            key_file, passphrase = gcs_key(keydir)
+            ap_zen += ["--gcs-signing-key", str(key_file)]
+            _say(f"ground-station ports {link.gcs_port(i)} and {link.api_port(i)} signed: commands are obeyed only "
+                 f"when signed; in MAVProxy `signing key {passphrase}` (the key is sha256 of it, in {key_file}, 0600, "
+                 f"for this flight)")
             rec_zen = ["--zenoh-config", str(st.viewer), "--connect", default_endpoint(i)]
             gs_cfg = str(st.operator)
         ap = launch.start("rhc-autopilot", *common, "--json", *ap_zen, name="autopilot")

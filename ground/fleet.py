@@ -17,6 +17,7 @@ and access control (:mod:`rhcflight.ground.secure`; peers only, not with ``--rou
 from __future__ import annotations
 
 import contextlib
+import sys
 import json
 import math
 import shutil
@@ -33,7 +34,7 @@ from rhcflight.autopilot.reference import ReferenceCircle, check_alignment_gain,
 from rhcflight.autopilot.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
-from .launch import Launcher, flight_key
+from .launch import Launcher, flight_key, gcs_key
 from .secure import write_secure_configs
 from .station import GroundStation
 
@@ -99,6 +100,12 @@ def run_fleet(args) -> int:
     lock = threading.Lock()
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     st = write_secure_configs(tmpdir, range(n)) if args.secure else None
+    gcs_signing = []
+    if args.secure:  # the GCS and API ports signed too: one key for the fleet's ground station
+        key_file, passphrase = gcs_key(tmpdir)
+        gcs_signing = ["--gcs-signing-key", str(key_file)]
+        print(f"rhc-ground fleet: ground-station ports signed: in MAVProxy `signing key {passphrase}` (the key is "
+              f"sha256 of it, in {key_file}, 0600, for this flight)", file=sys.stderr, flush=True)
     with _removed(tmpdir), Launcher() as launch:  # every process ended before the directory goes
         if args.router:
             launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
@@ -113,7 +120,7 @@ def run_fleet(args) -> int:
             scen = _scenario_file(tmpdir, i, c, args.duration)
             launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
                          f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                         f"{args.gain:g}", *zen, *mode, *signing, name=f"autopilot{i}")
+                         f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, name=f"autopilot{i}")
         rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
             x for i in range(n) for x in ("--connect", default_endpoint(i))]
         if st is not None:

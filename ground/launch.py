@@ -19,7 +19,7 @@ from pathlib import Path
 
 from . import console_script, last_json
 
-__all__ = ["flight_key", "write_private", "LaunchError", "Process", "Launcher"]
+__all__ = ["flight_key", "gcs_key", "write_private", "LaunchError", "Process", "Launcher"]
 
 
 class LaunchError(RuntimeError):
@@ -145,6 +145,17 @@ def flight_key(directory) -> Path:
     (0600): ``rhc-ground demo`` and ``fleet`` sign the sim links of the stacks they launch with it."""
     # 64 hex characters: 32 bytes, as --signing-key reads them
     return write_private(Path(directory) / "signing.key", secrets.token_hex(32))
+
+
+def gcs_key(directory) -> tuple[Path, str]:
+    """A fresh ground-station signing key for one flight: ``(the 0600 key file, its passphrase)``.
+    The key is ``sha256(passphrase)``, which is what MAVProxy's ``signing key PASSPHRASE`` signs
+    with, so the operator types the passphrase and the autopilot reads the file."""
+    import hashlib
+
+    passphrase = secrets.token_hex(16)
+    key = hashlib.sha256(passphrase.encode("ascii")).hexdigest()
+    return write_private(Path(directory) / "gcs.key", key), passphrase
 
 
 class Launcher:

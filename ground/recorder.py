@@ -17,12 +17,23 @@ Rerun's 2D view draws +y downward; the floor entities are logged with y negated 
 view looks like the paper's figures (y up). The ``data/`` entities keep the true frame.
 Rows are buffered and sent in columns (``send_columns``): ``rr.log`` per sample would cost more
 than a lockstep tick.
+
+The recorder tells the truth about what it did not record: every sample carries the autopilot's
+``seq``, so a gap (samples dropped on the way, a recorder stopped by SIGSTOP or starved) is
+counted and written as a warning in ``events``; so is a stall of the recorder itself, and an
+autopilot restart (its ``seq`` starts again). Rows are written through to the file at every
+:meth:`FlightRecorder.sync` (the recorder's loop: every 0.2 s), so a SIGKILL loses at most that.
+On a disk with less than :data:`DISK_RESERVE_BYTES` free it stops recording (:class:`DiskFull`)
+and finishes the file it has: compacted elsewhere and moved back when that fits, else the
+streamed file itself, which every reader here reads.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
+import tempfile
 import threading
 from pathlib import Path
 
@@ -34,17 +45,32 @@ from rhcflight.autopilot.vehicle import MVWT, VehicleParams
 
 from . import console_script, rerun_env
 
-__all__ = ["FlightRecorder", "blueprint", "streaming_path", "finish_recording"]
+__all__ = ["FlightRecorder", "DiskFull", "blueprint", "streaming_path", "finish_recording", "DISK_RESERVE_BYTES"]
 
 APP_ID = "rhcflight"
 #: The whole-path strip written at close keeps at most this many points per vehicle (decimated
 #: evenly: a long flight's recorder must not grow with its length).
 PATH_POINTS = 10_000
+#: Free bytes the recorder keeps on its disk: below it, it stops (a lockstep flight streams up to
+#: ~1 MB a second, so a 0.2 s flush is well inside it, and Rerun never meets a full disk mid-write).
+DISK_RESERVE_BYTES = 512 * 1024
+#: How long a write-through may take before it counts as a failed write, s.
+SYNC_TIMEOUT_S = 5.0
+
+
+class DiskFull(OSError):
+    """The recording's disk is (nearly) full, or a write failed: the message names the cause."""
 
 
 def streaming_path(path: Path) -> Path:
     """Where a recording of ``path`` is streamed while it runs (``flight.rrd`` -> ``flight.rrd.part``)."""
     return path.with_name(path.name + ".part")
+
+
+def free_bytes(path: Path) -> int:
+    """Bytes an unprivileged writer may still use on the filesystem of ``path``."""
+    st = os.statvfs(path)
+    return st.f_bavail * st.f_frsize
 
 
 def finish_recording(part: Path, out: Path) -> None:
@@ -65,6 +91,14 @@ def finish_recording(part: Path, out: Path) -> None:
         raise RuntimeError(f"rerun rrd optimize {part} failed: {p.stderr.strip()[-500:]}; {part} is kept")
     os.replace(tmp, out)
     part.unlink()
+
+
+def finish_recording_copy(part: Path, out: Path) -> None:
+    """``rerun rrd optimize`` of ``part`` into ``out``, keeping ``part`` (RuntimeError on failure)."""
+    p = subprocess.run([console_script("rerun"), "rrd", "optimize", str(part), "-o", str(out)],
+                       capture_output=True, text=True, timeout=600, env=rerun_env())
+    if p.returncode != 0:
+        raise RuntimeError(f"rerun rrd optimize {part} failed: {p.stderr.strip()[-500:]}")
 
 
 def blueprint(vehicles: list[str]) -> rrb.Blueprint:
@@ -112,6 +146,14 @@ class FlightRecorder:
         self.counts: dict[str, int] = {v: 0 for v in self.vehicles}
         self._last_mode: dict[str, str] = {}
         self._last_circle: dict[str, dict] = {}
+        self._last_seq: dict[str, int] = {}
+        self._last_t: dict[str, float] = {}
+        #: what was not recorded, per vehicle: gaps in ``seq`` and the samples they lost, restarts
+        self.gaps: dict[str, dict] = {v: {"gaps": 0, "missing_rows": 0, "restarts": 0} for v in self.vehicles}
+        self.stalls: list[dict] = []  # the recorder's own stalls (wall s)
+        self.not_recorded = 0  # samples that came after the recording stopped (a full disk)
+        self.sync_timeouts = 0
+        self.stopped: str | None = None
         self.rec.log("floor/wall", rr.LineStrips2D([_circle(params.r_max)], colors=[80, 80, 80]), static=True)
         self.rec.log("floor/obstacle", rr.LineStrips2D([_circle(params.r_min)], colors=[200, 60, 60]), static=True)
 
@@ -120,6 +162,10 @@ class FlightRecorder:
         with self._lock:
             if vehicle not in self._rows:
                 return
+            if self.stopped is not None:
+                self.not_recorded += 1
+                return
+            self._check_seq(vehicle, sample)
             self._rows[vehicle].append(sample)
             mode, circle = sample["mode"], sample["circle"]
             if self._last_mode.get(vehicle) != mode:
@@ -128,6 +174,54 @@ class FlightRecorder:
             if self._last_circle.get(vehicle) not in (None, circle):
                 self._events.append((sample["t_s"], "INFO", f"{vehicle}: circle rho={circle['rho']:g} xi={circle['xi']:g}"))
             self._last_circle[vehicle] = circle
+
+    def _check_seq(self, vehicle: str, sample: dict) -> None:
+        seq, t = int(sample.get("seq", 0)), float(sample["t_s"])
+        last = self._last_seq.get(vehicle)
+        if seq > 0 and last is not None:
+            g = self.gaps[vehicle]
+            if seq > last + 1:
+                g["gaps"] += 1
+                g["missing_rows"] += seq - last - 1
+                self._events.append((t, "WARN", f"{vehicle}: {seq - last - 1} samples missing between t="
+                                     f"{self._last_t[vehicle]:.2f} and {t:.2f} s (lost on the way, or the "
+                                     f"recorder stalled)"))
+            elif seq <= last:
+                g["restarts"] += 1
+                self._events.append((t, "WARN", f"{vehicle}: the autopilot restarted (telemetry sequence {last} -> "
+                                     f"{seq})"))
+        if seq > 0:
+            self._last_seq[vehicle], self._last_t[vehicle] = seq, t
+
+    def note_stall(self, wall_s: float) -> None:
+        """The recorder itself was stopped or starved for ``wall_s`` (its loop saw the gap)."""
+        with self._lock:
+            self.stalls.append({"wall_s": round(wall_s, 3)})
+            t = max(self._last_t.values(), default=0.0)
+            self._events.append((t, "WARN", f"recorder stalled for {wall_s:.1f} s of wall time"))
+
+    def check_disk(self) -> None:
+        """:class:`DiskFull` when the recording's disk has less than :data:`DISK_RESERVE_BYTES` free."""
+        free = free_bytes(self.part.parent)
+        if free < DISK_RESERVE_BYTES:
+            raise DiskFull(f"disk full: {free // 1024} kB free on {self.part.parent} (the recorder keeps "
+                           f"{DISK_RESERVE_BYTES // 1024} kB)")
+
+    def sync(self) -> None:
+        """Write everything sent so far through to the file (a SIGKILL then loses nothing of it);
+        :class:`DiskFull` when the write fails."""
+        try:
+            self.rec.flush(timeout_sec=SYNC_TIMEOUT_S)
+        except RuntimeError as exc:
+            free = free_bytes(self.part.parent)
+            if free < DISK_RESERVE_BYTES:
+                raise DiskFull(f"disk full: write to {self.part} failed ({exc}; {free // 1024} kB free)") from None
+            self.sync_timeouts += 1  # a slow viewer sink, not the file: the rows go on
+
+    def stop(self, cause: str) -> None:
+        """Record nothing more (samples that still come are counted in :attr:`not_recorded`)."""
+        with self._lock:
+            self.stopped = cause
 
     def flush(self) -> None:
         """Send the buffered rows as columns."""
@@ -186,11 +280,33 @@ class FlightRecorder:
                              rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]))
 
     def close(self) -> None:
-        self.flush()
-        for v, path in self._paths.items():
-            if path:
-                self.rec.log(f"floor/{v}/path", rr.LineStrips2D([np.array(path) * [1.0, -1.0]], colors=[30, 30, 30]),
-                             static=True)
-        self.rec.flush()
-        self.rec.disconnect()
-        finish_recording(self.part, self.path)
+        """Finish the recording into :attr:`path`. After a :class:`DiskFull` the file is finished
+        with what it holds (see the module docstring)."""
+        if self.stopped is None:
+            self.flush()
+            for v, path in self._paths.items():
+                if path:
+                    self.rec.log(f"floor/{v}/path", rr.LineStrips2D([np.array(path) * [1.0, -1.0]],
+                                                                      colors=[30, 30, 30]), static=True)
+            self.rec.flush()
+            self.rec.disconnect()
+            finish_recording(self.part, self.path)
+            return
+        # a full disk: the streamed file is whole up to its last write-through; compact it where
+        # there is room and move it back if that fits, else keep it as it is (readable, no footer).
+        # (A sink that met the full disk may never finish disconnecting: it is not waited for long.)
+        t = threading.Thread(target=self.rec.disconnect, daemon=True)
+        t.start()
+        t.join(SYNC_TIMEOUT_S)
+        with tempfile.TemporaryDirectory(prefix="rhc-rec-") as tmp:
+            compact = Path(tmp) / self.path.name
+            try:
+                finish_recording_copy(self.part, compact)
+                room = free_bytes(self.part.parent) + self.part.stat().st_size
+                if compact.stat().st_size < room:
+                    self.part.unlink()
+                    shutil.move(str(compact), str(self.path))
+                    return
+            except (RuntimeError, OSError):
+                pass
+        os.replace(self.part, self.path)

@@ -7,6 +7,7 @@ import json
 import zenoh
 
 from rhcflight.autopilot.bus import default_endpoints, keys, session_config
+from rhcflight.autopilot.commands import READS
 
 __all__ = ["GroundStation", "CommandRejected", "NoReply"]
 
@@ -29,9 +30,10 @@ class GroundStation:
         self.session = zenoh.open(session_config(mode=mode, connect=connect, config_file=config_file))
 
     def command(self, vehicle: str, name: str, payload: bytes | str | dict = b"", timeout: float = 5.0) -> dict:
-        """Send ``cmd/<name>`` (or ``status``); return the accepted reply, raise on rejection."""
+        """Send ``cmd/<name>`` (or read ``status``, ``params``); return the accepted reply, raise on
+        rejection."""
         k = keys(vehicle)
-        key = k.status if name == "status" else k.cmd(name)
+        key = k.read(name) if name in READS else k.cmd(name)
         if isinstance(payload, dict):
             payload = json.dumps(payload)
         if isinstance(payload, str):

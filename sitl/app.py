@@ -36,7 +36,10 @@ from rhcflight.autopilot.summary import QuantileSketch, merge, realism_fields, s
 from .faults import FaultyLink
 from .simulator import ACTUATOR_TIMEOUT_S, ActuatorFailsafe, Controls, LinkFaults, SitlConfig, Simulator, select_controls
 
-__all__ = ["main", "build_parser", "SitlProcess"]
+__all__ = ["main", "build_parser", "SitlProcess", "WAIT_SAY_S"]
+
+#: A SITL waiting for its autopilot says so this often, wall s.
+WAIT_SAY_S = 5.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,8 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     fi.add_argument("--duplicate", type=finite_float, default=0.0, help="fraction of datagrams sent twice")
     fi.add_argument("--reorder", type=finite_float, default=0.0, help="fraction of datagrams held back")
     ap.add_argument("--resend", type=finite_float, default=0.02, help="lockstep resend period, wall s")
-    ap.add_argument("--link-timeout", type=finite_float, default=60.0,
-                    help="give up after this many wall seconds without controls (default 60)")
+    ap.add_argument("--peer-timeout", "--link-timeout", dest="link_timeout", type=finite_float, default=60.0,
+                    metavar="S", help="give up after S wall seconds without controls, the autopilot gone or never "
+                                      "started, and print the summary (exit 3; default 60); said every 5 s meanwhile")
     ap.add_argument("--json", action="store_true", help="print the plant part of the summary as JSON")
     return ap
 
@@ -71,7 +75,7 @@ class _Say:
 
     def __call__(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         print(f"rhc-sitl: {text}", file=sys.stderr, flush=True)
-        self.ep.send(self.ep.mav.statustext_encode(severity, text[:50].encode()))
+        self.ep.send(link.statustext_msg(self.ep.mav, severity, text))  # cut at 50 bytes, not characters
 
 
 def sitl_config(args) -> SitlConfig:
@@ -121,9 +125,11 @@ class SitlProcess:
         self.command, self.armed = np.zeros(2), False
         self.failsafe = ActuatorFailsafe(ACTUATOR_TIMEOUT_S)
         self.round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
+        self.watch = link.PeerWatch("controls")  # who answers on the autopilot's port
         self.wall0 = None
         self._hb_next = 0.0
         self._last_rx_wall = time.monotonic()
+        self._wait_said = 0.0  # the silence (s) last said "waiting for the autopilot" at
 
     def _heartbeat(self, now: float) -> None:
         if now >= self._hb_next:
@@ -136,6 +142,10 @@ class SitlProcess:
 
     def _apply(self, msgs, t_usec: int, *, lockstep: bool) -> Controls | None:
         """The controls of a batch to fly for the state ``t_usec`` (each other one counted once)."""
+        now = time.monotonic()
+        for m in msgs:  # every message of the peer: a heartbeat also says it is the same process
+            if warning := self.watch.see(m, now):
+                self.say(warning, mavlink.MAV_SEVERITY_WARNING)
         batch = _controls(msgs, self.f_max)
         pick = select_controls(batch, t_usec, lockstep=lockstep)
         c = self.ep.counters
@@ -172,11 +182,17 @@ class SitlProcess:
             if chosen is not None:
                 if lockstep and chosen.time_usec == t_usec:
                     self.round_trips.add(self._last_rx_wall - first_sent)
+                self._wait_said = 0.0
                 return True
-            if time.monotonic() - self._last_rx_wall > self.cfg.link_timeout_s:
+            silent = time.monotonic() - self._last_rx_wall
+            if silent > self.cfg.link_timeout_s:
                 self.say(f"no controls for {self.cfg.link_timeout_s:g} s of wall time: giving up",
                          mavlink.MAV_SEVERITY_CRITICAL)
                 return False
+            if silent >= self._wait_said + WAIT_SAY_S:
+                self._wait_said = silent - silent % WAIT_SAY_S
+                self.say(f"waiting for the autopilot: no controls for {silent:.0f} s (giving up after "
+                         f"--peer-timeout {self.cfg.link_timeout_s:g} s)", mavlink.MAV_SEVERITY_WARNING)
         return False
 
     def run_lockstep(self, stop) -> None:
@@ -226,6 +242,7 @@ class SitlProcess:
             sim.stats.fields(),
             {"wall_s": wall, "link": {**self.ep.counters.as_dict(), **getattr(self.ep, "faults", {})},
              "mode": "realtime" if cfg.realtime else "lockstep", "failsafes": self.failsafe.episodes,
+             "peer_changes": self.watch.changes,
              "round_trip_ms": self.round_trips.stats_ms(), "max_rss_mb": peak_rss_mb()},
             realism_fields(cfg.spec),
         )

@@ -77,7 +77,7 @@ def last_json(text: str) -> dict:
 
 #: Summary fields that depend on wall-clock timing (everything else is deterministic in lockstep):
 #: the link counters include resends and the GCS telemetry, which runs on the wall clock.
-TIMING_FIELDS = {"compute_ms", "wall_s", "deadline_misses", "link", "gcs_link", "jitter_ms", "round_trip_ms",
+TIMING_FIELDS = {"compute_ms", "wall_s", "deadline_misses", "link", "gcs_link", "ground_service", "jitter_ms", "round_trip_ms",
                  "max_rss_mb"}
 
 

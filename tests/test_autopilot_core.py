@@ -234,9 +234,12 @@ def test_gcs_parameters_list_read_and_set_through_the_command_layer():
     assert ok.param_value == 1.5 and tk.circle.rho == 1.5  # from the next tick on, as cmd/circle
     (bad,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CIRC_RADIUS", 9.0, mavlink.MAV_PARAM_TYPE_REAL32))])
     assert bad.param_value == 1.5 and tk.circle.rho == 1.5  # refused: the unchanged value ...
-    assert any("rho=9 m is off the floor" in t for _, t in tk.pop_events())  # ... and the reason
+    assert any("CIRC_RADIUS=9 m: must lie in [0.8, 3] m" in t for _, t in tk.pop_events())  # ... and the reason
     (h,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"RHC_HORIZON", 0.5, mavlink.MAV_PARAM_TYPE_REAL32))])
-    assert h.param_value == 3.0 and any("too short to see the floor" in t for _, t in tk.pop_events())
+    assert h.param_value == 3.0 and any("RHC_HORIZON=0.5 s: must lie in [1, 10] s" in t for _, t in tk.pop_events())
+    # in range, but refused by the settings' own rule: nothing changed, the reason said
+    (h,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"RHC_HORIZON", 3.05, mavlink.MAV_PARAM_TYPE_REAL32))])
+    assert h.param_value == 3.0 and any("whole number of dt_pred_s" in t for _, t in tk.pop_events())
     (q,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"Q_RDOT", 20.0, mavlink.MAV_PARAM_TYPE_REAL32))])
     assert q.param_value == 20.0 and tk.settings.q_diag[3] == 20.0 and tk.rec.Q[3, 3] == 20.0
     (c,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CTRL_TYPE", 1, mavlink.MAV_PARAM_TYPE_INT32))])

@@ -60,7 +60,7 @@ def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, n
         gcs.mav.param_set_send(sysid, 1, b"CIRC_RADIUS", 9.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         v = _wait(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CIRC_RADIUS")
         assert v.param_value == 1.5
-        _wait(gcs, lambda m: m.get_type() == "STATUSTEXT" and "off the floor" in m.text)
+        _wait(gcs, lambda m: m.get_type() == "STATUSTEXT" and "must lie in [0.8, 3] m" in m.text)
         # modes: LQR by DO_SET_MODE, then an orbit from the API client
         gcs.mav.command_long_send(sysid, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
                                   mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 2, 0, 0, 0, 0, 0)

@@ -68,17 +68,21 @@ def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs, new_instance):
             assert time.monotonic() < deadline, "no telemetry"
             time.sleep(0.05)
         payloads = _payloads(random.Random(11), 10_000)
-        rejected = 0
-        for start in range(0, len(payloads), 250):  # 250 queries in flight at once
+        reasons = {"validated": 0, "rate limited": 0}
+        # 600 a second, 60 queries in flight at a time: over the vehicle's 100 a second of validated
+        # queries on one key (the rest are refused as rate limited, with the reason), under its 700 answers
+        for start in range(0, len(payloads), 60):
+            t_batch = time.monotonic()
             handlers = [gs.session.get(f"rhc/{vid}/cmd/circle", payload=p, timeout=10.0)
-                        for p in payloads[start:start + 250]]
+                        for p in payloads[start:start + 60]]
             for h in handlers:
                 replies = list(h)
                 assert len(replies) == 1 and replies[0].err is not None  # every one refused, with a reason
                 reason = json.loads(replies[0].err.payload.to_bytes())["error"]
-                assert reason.startswith("cmd/circle: ")
-                rejected += 1
-        assert rejected == 10_000
+                assert reason.startswith("cmd/circle: ") or reason.startswith("rate limited: "), reason
+                reasons["validated" if reason.startswith("cmd/") else "rate limited"] += 1
+            time.sleep(max(0.0, 0.1 - (time.monotonic() - t_batch)))
+        assert sum(reasons.values()) == 10_000 and reasons["validated"] >= 1500, reasons
         status = gs.command(vid, "status", b"")
         assert status["circle"]["rho"] == 2.0  # still flying the circle it had
         t1 = samples[-1]["t_s"]

@@ -11,7 +11,7 @@ from rhcflight.autopilot.options import resolve_spec
 from rhcflight.autopilot.scenario_schema import parse_scenario_dict
 from rhcflight.ground.sim import build_parser
 
-from ..conftest import run_script
+from ..conftest import last_json, run_script
 
 OPTIONS = ["--scenario", "--controller", "--model", "--rho", "--xi", "--beta0", "--z0", "--duration", "--tick",
            "--horizon", "--dt-pred", "--mass-scale", "--sweep", "--seed", "--jobs", "--bogus"]
@@ -129,11 +129,15 @@ def test_a_tick_mismatch_is_refused_naming_both_ticks(procs, realtime, new_insta
     ap_tick, sitl_tick = ("0.02", "0.04") if realtime else ("0.04", "0.02")
     ap = procs.start("rhc-autopilot", "--instance", i, "--no-zenoh", "--tick", ap_tick, "--json", *mode)
     ap.wait_for("autopilot up")
-    sitl = procs.start("rhc-sitl", "--instance", i, "--tick", sitl_tick, "--duration", "2", "--link-timeout", "3", *mode)
+    sitl = procs.start("rhc-sitl", "--instance", i, "--tick", sitl_tick, "--duration", "2", "--peer-timeout", "6",
+                       "--json", *mode)
     rc, out, err = procs.finish(ap, timeout=60)
     assert rc == 2, err
     assert f"the SITL ticks every {float(sitl_tick):g} s" in err and f"--tick is {float(ap_tick):g} s" in err, err
-    procs.finish(sitl, timeout=60)
+    rc, out, err = procs.finish(sitl, timeout=60)
+    if not realtime:  # left waiting in lockstep, it says so every 5 s, gives up after its --peer-timeout
+        assert rc == 3 and "waiting for the autopilot: no controls for 5 s" in err and "giving up" in err, err
+        assert last_json(out)["ticks"] == 1  # and prints its summary (the one tick it was answered)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -1,0 +1,598 @@
+"""The ground service: the GCS and API ports and the Zenoh bus, served by a process of its own so
+that the control loop never waits on, and is never delayed by, a ground station.
+
+Boundary (sockets, the clock, a process). ``rhc-autopilot`` forks it at start
+(:class:`ServiceProcess`), before any thread exists; a thread would share the control loop's
+interpreter lock, and a flooded one, preempted while it held the lock, stalled the tick for up to
+60 ms in a real-time flight here. The two processes share nothing but a Unix socket pair of
+messages (pickled tuples):
+
+- control loop -> service, each tick: the flight's :class:`~rhcflight.autopilot.tick.FlightView`
+  (its circle and settings only when they changed), the telemetry sample to publish, the events
+  to say, the fleet phase; the outcome of each change; never blocking in real time (a full socket
+  drops that tick's sample and counts it), blocking in lockstep (a lockstep recording has every
+  tick);
+- service -> control loop: the changes it has validated (:meth:`CommandHandler.prepare`, plain
+  values), which the control loop applies between two ticks (a settings change's controller is
+  built first by its builder thread, ``autopilot.app``), and the neighbours' phases.
+
+The budget (docs/reliability.md). The service works in slices of at most :data:`SLICE_S` of
+datagrams and queries (the control loop's messages are always handled first, whole) and, while
+work is still waiting, sleeps :data:`GAP_S` after each: under any flood it takes at most about a
+quarter of a core, and what it cannot read the kernel drops. Requests beyond the rate limits are
+dropped and counted: MAVLink datagrams per sender and in total (:data:`DATAGRAM_LIMITS`, dropped
+unread) and the commands among them (:data:`COMMAND_LIMITS`); Zenoh queries, which carry no sender
+identity, per key and in total (:data:`ZENOH_LIMITS`: over it refused with the reason while
+:data:`ZENOH_REFUSALS_PER_S` allows, then dropped unanswered); the changes the control loop applies
+(:data:`CHANGES_PER_S`) and the controller rebuilds among them (:data:`REBUILDS_PER_S`), refused
+with the reason ("busy"). A PARAM_REQUEST_LIST is answered paced (``gcs.PARAM_PACE_S``), one list
+at a time. The service ends when the control loop's end of the socket closes (its exit, a SIGKILL).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import select
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+from . import link
+from .budget import Limits, PeerLimiter, TokenBucket
+from .commands import READS, CommandError, CommandHandler, printable
+from .gcs import GcsHandler
+from .link import mavlink
+
+__all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
+           "COMMAND_LIMITS", "ZENOH_LIMITS", "ZENOH_REFUSALS_PER_S", "CHANGES_PER_S", "REBUILDS_PER_S",
+           "EVENTS_PER_S"]
+
+#: The longest stretch the service reads datagrams and queries in one go, s.
+SLICE_S = 0.0005
+#: After a slice with work still waiting, the service sleeps this long, s.
+GAP_S = 0.0015
+#: The service's scheduling priority below the control loop's (``nice``): on busy cores the kernel
+#: runs the control loop first, as PX4 runs its controllers above MAVLink.
+SERVICE_NICE = 10
+#: Idle, the service still looks at the telemetry due and Zenoh's queries this often, s.
+WAKE_S = 0.01
+#: Datagrams on the GCS and API ports: per sender address and in total, a second (burst).
+DATAGRAM_LIMITS = Limits(peer_rate=200.0, peer_burst=200.0, total_rate=500.0, total_burst=500.0)
+#: Commands and parameter requests among them (each may change the flight or answer with messages).
+COMMAND_LIMITS = Limits(peer_rate=50.0, peer_burst=100.0, total_rate=100.0, total_burst=200.0)
+#: Zenoh queries carry no sender identity: their limits are per key and over all keys, a second.
+ZENOH_LIMITS = Limits(peer_rate=100.0, peer_burst=250.0, total_rate=200.0, total_burst=250.0)
+#: Queries over that limit are still refused with the reason up to this many a second (burst 500).
+ZENOH_REFUSALS_PER_S = 500.0
+#: Changes the control loop applies, from every link together, a second (burst 40): each costs it
+#: a reference swap, a new circle a re-linearization (~1 ms).
+CHANGES_PER_S = 20.0
+#: Controller rebuilds among them (a settings change, a controller switch), a second (burst 10).
+REBUILDS_PER_S = 4.0
+#: STATUSTEXT / stderr events a second (burst 40); beyond it they are counted, then summed up in one line.
+EVENTS_PER_S = 20.0
+_COMMAND_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT,
+                           mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+                           mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ})
+_SOCKBUF = 4 << 20  # bytes each way between the processes: ~2,000 telemetry samples
+#: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
+BATCH_S = 0.01
+#: ... or every this many ticks.
+BATCH_TICKS = 64
+
+
+@dataclass
+class ServiceCounters:
+    """What the ground service dropped, and why (the summary's ``ground_service``)."""
+
+    datagrams_limited: int = 0  # GCS/API datagrams over the per-peer or total rate, dropped unread
+    commands_limited: int = 0  # MAVLink commands and parameter requests over their rate
+    zenoh_limited: int = 0  # Zenoh queries over their rate (refused with the reason, or dropped unanswered)
+    zenoh_dropped: int = 0  # of those, dropped unanswered (over the refusals' rate too)
+    zenoh_wildcard: int = 0  # command queryables a wildcard or selector query reached: never executed
+    changes_refused: int = 0  # changes refused while the control loop's changes were at their rate
+    rebuilds_refused: int = 0  # settings changes refused while controller rebuilds were at their rate
+    events_suppressed: int = 0  # events over their rate (counted, summed up in one line)
+    telemetry_dropped: int = 0  # samples the control loop could not hand over at once (real time)
+    slices: int = 0  # work slices run
+
+    def as_dict(self) -> dict:
+        return dict(vars(self))
+
+
+# ---------------------------------------------------------------------------- the control loop's side
+class ServiceProcess:
+    """The control loop's handle on the ground service: forks it, talks to it.
+
+    Parameters
+    ----------
+    cfg : AutopilotConfig
+    view : FlightView
+        The flight before its first tick.
+    vehicle : str
+        This vehicle's id (``status``).
+    """
+
+    def __init__(self, cfg, view, vehicle: str):
+        self.cfg = cfg
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        for s in (parent, child):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SOCKBUF)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SOCKBUF)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the service: never returns
+            parent.close()
+            code = 0
+            try:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # the control loop stops it (Ctrl-C reaches both)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                os.nice(SERVICE_NICE)  # below the control loop when the cores are busy (a flood, a hog)
+                GroundService(cfg, child, view, vehicle).run()
+            except BaseException as exc:  # noqa: BLE001 - the service must never outlive a failure silently
+                print(f"rhc-autopilot: ground service failed: {printable(exc)}", file=sys.stderr, flush=True)
+                code = 1
+            finally:
+                sys.stderr.flush()
+                os._exit(code)
+        child.close()
+        self.pid = pid
+        self.sock = parent
+        self.sock.setblocking(False)
+        self.lockstep = not cfg.flight.realtime
+        self._last_circle = self._last_settings = None
+        self._pending: list = []  # messages that could not be sent at once (events, results, views)
+        self._batch: list = []  # lockstep: the ticks' samples, sent together (a wake-up of the service each)
+        self._batch_t = time.monotonic()
+        self.telemetry_dropped = 0
+        self.final: dict | None = None
+        self.alive = True
+        self.send_view(view, full=True)
+
+    # ------------------------------------------------------------------ out
+    def _send(self, msg, *, droppable: bool = False) -> bool:
+        data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+        if not self.alive:
+            return False
+        if self._pending and not self._flush():
+            if droppable:
+                return False
+            self._pending.append(data)
+            return True
+        try:
+            if self.lockstep:
+                self.sock.setblocking(True)  # lockstep: the service's pace is the flight's (every sample kept)
+                try:
+                    self.sock.sendall(data)
+                finally:
+                    self.sock.setblocking(False)
+            else:
+                self.sock.send(data)
+            return True
+        except BlockingIOError:
+            if not droppable:
+                self._pending.append(data)
+            return False
+        except OSError:  # the service is gone: the flight goes on without a ground station
+            self.alive = False
+            return False
+
+    def _flush(self) -> bool:
+        while self._pending:
+            try:
+                self.sock.send(self._pending[0])
+            except BlockingIOError:
+                return False
+            except OSError:
+                self.alive = False
+                self._pending.clear()
+                return False
+            self._pending.pop(0)
+        return True
+
+    def send_view(self, view, *, full: bool = False) -> None:
+        """The flight's view (its circle and settings only when they changed since the last)."""
+        if full or view.circle is not self._last_circle or view.settings is not self._last_settings:
+            self._last_circle, self._last_settings = view.circle, view.settings
+            self._send(("view", view))
+
+    def tick(self, view, telemetry: bytes | None, events, phase=None) -> None:
+        """One tick's messages: the view, the sample to publish, the events, the fleet phase. In
+        lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
+        :data:`BATCH_TICKS` ticks; in real time at once."""
+        if view.circle is not self._last_circle or view.settings is not self._last_settings:
+            self.flush_batch()  # the ticks batched so far belong to the view before
+        self.send_view(view)
+        if events:
+            self.flush_batch()
+            self._send(("events", events))
+        small = view._replace(circle=None, settings=None)
+        if self.lockstep:
+            self._batch.append((small, telemetry, phase))
+            now = time.monotonic()
+            if len(self._batch) >= BATCH_TICKS or now - self._batch_t >= BATCH_S:
+                self.flush_batch(now)
+            return
+        if not self._send(("ticks", [(small, telemetry, phase)]), droppable=True) and telemetry is not None:
+            self.telemetry_dropped += 1
+
+    def flush_due(self, now: float) -> None:
+        """Send the batched ticks if they have waited :data:`BATCH_S` (the loop, between ticks)."""
+        if self._batch and now - self._batch_t >= BATCH_S:
+            self.flush_batch(now)
+
+    def flush_batch(self, now: float | None = None) -> None:
+        """Send the lockstep ticks batched so far."""
+        self._batch_t = now if now is not None else time.monotonic()
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._send(("ticks", batch))
+
+    def events(self, events) -> None:
+        if events:
+            self.flush_batch()
+            self._send(("events", events))
+
+    def result(self, req_id: int, ok: bool, body) -> None:
+        self.flush_batch()
+        self._send(("result", req_id, ok, body))
+
+    # ------------------------------------------------------------------ in
+    def incoming(self) -> list:
+        """The service's messages waiting (never blocks): ``("change", id, change)``,
+        ``("phases", {id: beta0})``, ``("ready", None)``, ``("fatal", reason)``."""
+        out = []
+        while self.alive:
+            try:
+                data = self.sock.recv(1 << 20)
+            except BlockingIOError:
+                break
+            except OSError:
+                self.alive = False
+                break
+            if not data:
+                self.alive = False  # the service exited
+                break
+            msg = pickle.loads(data)
+            if msg[0] == "final":
+                self.final = msg[1]
+            else:
+                out.append(msg)
+        if self._pending:
+            self._flush()
+        return out
+
+    def wait_ready(self, timeout: float) -> str | None:
+        """Wait for the service to be up (its Zenoh session open): None, or the reason it failed."""
+        end = time.monotonic() + timeout
+        early: list = []
+        while time.monotonic() < end:
+            select.select([self.sock], [], [], 0.05)
+            for m in self.incoming():
+                if m[0] == "ready":
+                    self._early = early
+                    return None
+                if m[0] == "fatal":
+                    return m[1]
+                early.append(m)
+            if not self.alive:
+                return "the ground service exited at start"
+        return f"the ground service was not up within {timeout:g} s"
+
+    def stop(self, timeout: float = 5.0) -> dict:
+        """Stop the service after it has said what is waiting; its counters (``final``)."""
+        self.flush_batch()
+        self._send(("stop",))
+        end = time.monotonic() + timeout
+        while self.final is None and self.alive and time.monotonic() < end:
+            select.select([self.sock], [], [], 0.05)
+            self.incoming()
+        self._reap(max(0.5, end - time.monotonic()))
+        self.sock.close()
+        return self.final or {}
+
+    def _reap(self, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                pid, _ = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:
+                return
+            if pid:
+                return
+            time.sleep(0.01)
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+
+
+# ---------------------------------------------------------------------------- the service's process
+class _Shared:
+    """The service's picture of the flight (what its handlers read, what they submit through)."""
+
+    def __init__(self, view):
+        self.view = view
+
+
+class GroundService:
+    """The ground service (runs in its own process: :class:`ServiceProcess`).
+
+    Parameters
+    ----------
+    cfg : AutopilotConfig
+    sock : socket
+        Its end of the socket pair to the control loop.
+    view : FlightView
+        The flight before its first tick.
+    vehicle : str
+    """
+
+    def __init__(self, cfg, sock, view, vehicle: str):
+        self.cfg, self.sock = cfg, sock
+        self.flight = _Shared(view)
+        self.counters = ServiceCounters()
+        self.commands = CommandHandler(None, vehicle, cfg=cfg.flight)
+        self.commands.may_build = self._may_build
+        self._datagrams = PeerLimiter(DATAGRAM_LIMITS)
+        self._mav_commands = PeerLimiter(COMMAND_LIMITS)
+        self._zenoh = PeerLimiter(ZENOH_LIMITS)
+        self._refusals = TokenBucket(ZENOH_REFUSALS_PER_S, 500.0)
+        self._changes = TokenBucket(CHANGES_PER_S, 40.0)
+        self._rebuilds = TokenBucket(REBUILDS_PER_S, 10.0)
+        self._events = TokenBucket(EVENTS_PER_S, 40.0)
+        self._suppressed = 0
+        self._done: dict[int, object] = {}
+        self._next_id = 0
+        self._phases: dict | None = None
+        self._stopping = False
+        self._gcs_tlog = None
+        self.endpoints: list = []
+        self.handlers: list = []
+        self.bus = None
+
+    # ------------------------------------------------------------------ set-up
+    def _open(self) -> None:
+        cfg = self.cfg
+        i, gk = cfg.link.instance, cfg.link.gcs_signing_key or cfg.link.signing_key
+        self._gcs_tlog = link.open_tlog(cfg.link.gcs_tlog) if cfg.link.gcs_tlog else None  # both ports, 0600
+        for port, link_id in ((link.gcs_port(i), 2), (link.api_port(i), 3)):
+            ep = link.connect(port, sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
+            ep.count_kernel_drops()  # what a flood left unread is counted too
+            if cfg.gcs.require_signing:
+                # telemetry goes out signed; a command or a parameter change is obeyed only when signed
+                ep.setup_signing(gk, link_id=link_id, allow_unsigned=lambda msg_id: msg_id not in _SIGNED_ONLY)
+            self.endpoints.append(ep)
+            self.handlers.append(GcsHandler(cfg.gcs, self.flight, self.commands, ep.mav, submit=self.submit,
+                                            say=self.say))
+        if cfg.zenoh is not None:
+            from .bus import VehicleBus, session_config
+
+            z = cfg.zenoh
+            self.bus = VehicleBus(z.vehicle, session_config(
+                mode=z.mode, listen=list(z.listen) if z.listen is not None else None,
+                connect=list(z.connect) if z.connect is not None else None, config_file=z.config_file),
+                realtime=cfg.flight.realtime)
+            if cfg.flight.neighbours:
+                self.bus.track_neighbours(list(cfg.flight.neighbours))
+
+    def _to_control(self, msg) -> None:
+        try:
+            self.sock.sendall(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError:
+            self._stopping = True  # the control loop is gone
+
+    # ------------------------------------------------------------------ events
+    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """An event to the operator: stderr and STATUSTEXT on every ground link (rate-limited)."""
+        if not self._events.take(time.monotonic()):
+            self.counters.events_suppressed += 1
+            self._suppressed += 1
+            return
+        if self._suppressed:
+            n, self._suppressed = self._suppressed, 0
+            self._emit(f"{n} events suppressed (over {EVENTS_PER_S:g} a second)", mavlink.MAV_SEVERITY_WARNING)
+        self._emit(text, severity)
+
+    def _emit(self, text: str, severity: int) -> None:
+        text = printable(text, 300)
+        print(f"rhc-autopilot: {text}", file=sys.stderr, flush=True)
+        for ep in self.endpoints:
+            ep.send(link.statustext_msg(ep.mav, severity, text))
+
+    # ------------------------------------------------------------------ changes
+    def _may_build(self) -> bool:
+        if self._rebuilds.take(time.monotonic()):
+            return True
+        self.counters.rebuilds_refused += 1
+        return False
+
+    def submit(self, change, done) -> None:
+        """A prepared change to the control loop, within :data:`CHANGES_PER_S` ("busy" otherwise);
+        ``done(ok, body)`` once it has been applied."""
+        if not self._changes.take(time.monotonic()):
+            self.counters.changes_refused += 1
+            done(False, f"busy: at most {CHANGES_PER_S:g} changes a second; try again")
+            return
+        self._next_id += 1
+        self._done[self._next_id] = done
+        self._to_control(("change", self._next_id, change))
+
+    # ------------------------------------------------------------------ Zenoh
+    def _admit_query(self, name: str, query, now: float) -> bool:
+        if self._zenoh.allow(name, now):
+            return True
+        self.counters.zenoh_limited += 1
+        if self._refusals.take(now):
+            self.bus.reject(query, f"rate limited: at most {ZENOH_LIMITS.total_rate:g} queries a second; try again")
+        else:
+            self.counters.zenoh_dropped += 1
+            query.drop()  # over the refusals' rate too: unanswered (the asker times out), counted
+        return False
+
+    def _serve_query(self, name: str, query) -> None:
+        bus = self.bus
+        if name in READS:
+            bus.accept(name, query, self.commands.read(name, self.flight.view))
+            return
+        try:
+            change = self.commands.prepare(name, bus.payload(query), self.flight.view)
+        except CommandError as exc:
+            bus.reject(query, str(exc))
+            return
+
+        def done(ok, body):
+            if ok:
+                bus.accept(name, query, body)
+            else:
+                bus.reject(query, f"cmd/{name}: {body}")
+
+        self.submit(change, done)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> None:
+        try:
+            self._open()
+        except Exception as exc:  # a taken Zenoh port, a bad config: the autopilot exits 2 (app.main)
+            self._to_control(("fatal", printable(exc, 400)))
+            return
+        self._to_control(("ready", None))
+        socks = {ep.sock.fileno(): (ep, h) for ep, h in zip(self.endpoints, self.handlers)}
+        fds = [self.sock.fileno(), *socks]
+        backlog = False
+        try:
+            while not self._stopping:
+                if not backlog:
+                    try:
+                        select.select(fds, [], [], WAKE_S)
+                    except (OSError, ValueError):
+                        pass
+                backlog = self._slice(socks, time.monotonic())
+                self.counters.slices += 1
+                if backlog and not self._stopping:
+                    time.sleep(GAP_S)
+        finally:
+            self._close()
+
+    def _close(self) -> None:
+        if self.bus is not None:
+            self.counters.zenoh_wildcard = self.bus.wildcard
+        final = {"ground_service": self.counters.as_dict(),
+                 "gcs_link": _sum_counts(*(ep.counters.as_dict() for ep in self.endpoints),
+                                         {"invalid": sum(h.invalid for h in self.handlers)}),
+                 "rejected": self.commands.counts["rejected"]}
+        self._to_control(("final", final))
+        for ep in self.endpoints:
+            ep.close()
+        if self._gcs_tlog is not None:
+            self._gcs_tlog.close()
+        if self.bus is not None:
+            self.bus.close()
+
+    def _from_control(self) -> None:
+        """Every message the control loop has sent (handled whole, before any datagram)."""
+        sh = self.flight
+        while True:
+            try:
+                data = self.sock.recv(1 << 20, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except OSError:
+                self._stopping = True
+                return
+            if not data:
+                self._stopping = True  # the control loop exited (or was killed): so does the service
+                return
+            msg = pickle.loads(data)
+            kind = msg[0]
+            if kind == "ticks":
+                for v, sample, phase in msg[1]:
+                    sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
+                    if sample is not None and self.bus is not None:
+                        self.bus.publish(sample)
+                    if phase is not None and self.bus is not None:
+                        self.bus.publish_phase(*phase)
+            elif kind == "view":
+                sh.view = msg[1]
+            elif kind == "events":
+                for severity, text in msg[1]:
+                    self.say(text, severity)
+            elif kind == "result":
+                done = self._done.pop(msg[1], None)
+                if done is not None:
+                    done(msg[2], msg[3])
+            elif kind == "stop":
+                self._stopping = True
+
+    def _slice(self, socks, t0: float) -> bool:
+        """One slice of work; True if work is still waiting at its end. The control loop's
+        messages first, whole; then each source of requests (the GCS port, the API port, Zenoh)
+        its own share of :data:`SLICE_S`, so that a flood on one does not starve the others."""
+        self._from_control()
+        for ep, h in socks.values():
+            for m in h.periodic(t0):
+                ep.send(m)
+        if self.bus is not None and self.cfg.flight.neighbours:
+            phases = self.bus.neighbour_phases()
+            if phases != self._phases:
+                self._phases = dict(phases)
+                self._to_control(("phases", self._phases))
+        share = SLICE_S / (len(socks) + (self.bus is not None))
+        waiting = False
+        for ep, h in socks.values():
+            deadline = time.monotonic() + share
+            while True:
+                if time.monotonic() >= deadline:
+                    waiting = True
+                    break
+                got = ep.receive_one()
+                if got is None:
+                    break
+                data, addr = got
+                if not self._datagrams.allow(addr, t0):
+                    self.counters.datagrams_limited += 1
+                    continue
+                msgs = [m for m in ep.decode(data) if m.get_msgId() not in _COMMAND_MSGS
+                        or self._command_allowed(addr, t0)]
+                if msgs:
+                    h.handle(msgs, reply=ep.send)
+        bus = self.bus
+        deadline = time.monotonic() + share
+        while bus is not None:
+            if time.monotonic() >= deadline:
+                waiting = True
+                break
+            queries = bus.poll(16)
+            if not queries:
+                break
+            for name, query in queries:
+                if not self._admit_query(name, query, t0):
+                    continue
+                try:
+                    self._serve_query(name, query)
+                except Exception as exc:  # a query whose asker went away, a reply Zenoh refused
+                    print(f"rhc-autopilot: zenoh query {name}: {printable(exc)}", file=sys.stderr, flush=True)
+        return waiting
+
+    def _command_allowed(self, addr, now: float) -> bool:
+        if self._mav_commands.allow(addr, now):
+            return True
+        self.counters.commands_limited += 1
+        return False
+
+
+#: With --gcs-require-signing, what the GCS and API ports obey only when signed.
+_SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET}
+
+
+def _sum_counts(*parts: dict) -> dict:
+    out: dict = {}
+    for d in parts:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + v
+    return out
