@@ -316,14 +316,15 @@ class AutopilotProcess:
 
     def summary(self) -> dict:
         head = self.tick.summary(self.deadline_misses)
-        if not self.tick.rec.ticks:
-            return merge(head, {"wall_s": 0.0})
         final = self._final or {}
         ground = dict(final.get("ground_service", {}))
         ground["telemetry_dropped"] = self.service.telemetry_dropped if self.service is not None else 0
         commands = {"accepted": self.commands.counts["accepted"],
                     "rejected": self.commands.counts["rejected"] + final.get("rejected", 0)}
-        extra = {"wall_s": self.wall_last - self.wall_first, "link": self.link_counts(), "peer_changes": self.watch.changes,
+        # (also for a flight of no tick: what was refused is the story then)
+        wall = self.wall_last - self.wall_first if self.wall_first is not None else 0.0
+        extra = {"wall_s": wall, "link": self.link_counts() if self.sim is not None else {},
+                 "peer_changes": self.watch.changes,
                  "commands": commands, "gcs_link": final.get("gcs_link", {}),
                  "ground_service": ground, "max_rss_mb": peak_rss_mb()}
         if self.cfg.flight.realtime and self.jitter.count:
@@ -456,8 +457,8 @@ def main(argv=None) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     # Everything built so far (modules, solver, sessions) frozen out of the garbage collector's
     # reach: its full collections would otherwise traverse it inside a tick (45-50 ms measured in
-    # a long-lived process; rhcflight.ground.harness does the same before a flight).
-    gc.collect()
+    # a long-lived process; rhcflight.ground.harness does the same before a flight). No collection
+    # first: it took 31 ms of a restart, for a few hundred kB of start-up garbage kept.
     gc.freeze()
     st = cfg.flight.settings
     proc.say(f"autopilot up: {st.controller}" + (f"/{st.model}" if st.controller == "rhc" else "")

@@ -28,9 +28,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
-from typing import Callable, Literal
-
-from pydantic import BaseModel, ConfigDict, ValidationError
+from typing import Callable
 
 from .factory import make_controller
 from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
@@ -68,26 +66,6 @@ def printable(text, limit: int = 200) -> str:
     return "".join(c if (" " <= c <= "~") else c.encode("unicode_escape").decode("ascii") for c in s)[:limit]
 
 
-class _Command(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
-
-
-class _Circle(_Command):
-    rho: float
-    xi: float
-    beta0: float | None = None
-
-
-class _Controller(_Command):
-    controller: Literal["rhc", "lqr"]
-    model: Literal["ltv", "lti"] | None = None
-
-
-class _Param(_Command):
-    name: str
-    value: float
-
-
 def _load(payload: bytes | None, what: str) -> dict:
     if payload is None or len(payload) == 0:
         raise CommandError(f"{what}: empty payload; expected a JSON object")
@@ -103,9 +81,15 @@ def _load(payload: bytes | None, what: str) -> dict:
     return data
 
 
-def _validate(model, data: dict, what: str):
+def _validate(model: str, data: dict, what: str):
+    # pydantic is imported when the first payload is parsed (in the ground service), not at start:
+    # a restarted autopilot flies ~80 ms sooner
+    from pydantic import ValidationError
+
+    from . import payloads
+
     try:
-        return model.model_validate(data)
+        return getattr(payloads, model).model_validate(data)
     except ValidationError as exc:
         e = exc.errors()[0]
         field = ".".join(str(p) for p in e["loc"]) or "(payload)"
@@ -251,7 +235,7 @@ def parse_circle(payload: bytes | None, current: ReferenceCircle, t_now: float,
                  margin: float = DEFAULT_TRIM_MARGIN) -> ReferenceCircle:
     """The circle a ``cmd/circle`` payload asks for, checked for feasibility (eq. 19 rules) and
     against the circle parameters' ranges."""
-    change = _circle_change(_validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
+    change = _circle_change(_validate("Circle", _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
     circle = change.circle(current, t_now)
     _check_field("CIRC_RADIUS", "rho", change.rho, "cmd/circle")  # after the floor rule, which says more
     _check_field("CIRC_RATE", "xi", change.xi, "cmd/circle")
@@ -264,13 +248,13 @@ def parse_circle(payload: bytes | None, current: ReferenceCircle, t_now: float,
 
 
 def parse_controller(payload: bytes | None) -> tuple[str, str | None]:
-    c = _validate(_Controller, _load(payload, "cmd/controller"), "cmd/controller")
+    c = _validate("Controller", _load(payload, "cmd/controller"), "cmd/controller")
     return c.controller, c.model
 
 
 def parse_param(payload: bytes | None) -> tuple[str, float]:
     """``(name, value)`` of a ``cmd/param`` payload (the value is checked when it is set)."""
-    c = _validate(_Param, _load(payload, "cmd/param"), "cmd/param")
+    c = _validate("Param", _load(payload, "cmd/param"), "cmd/param")
     return c.name, c.value
 
 
@@ -354,7 +338,7 @@ class CommandHandler:
 
     def _prepare(self, name: str, payload, view):
         if name == "circle":
-            change = _circle_change(_validate(_Circle, _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
+            change = _circle_change(_validate("Circle", _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
             circle = change.circle(view.circle, view.t_next)  # the floor and trim rules now, not at apply
             _check_field("CIRC_RADIUS", "rho", circle.rho, "cmd/circle")
             _check_field("CIRC_RATE", "xi", circle.xi, "cmd/circle")

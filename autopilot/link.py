@@ -731,18 +731,23 @@ class PeerWatch:
     """Who is behind a pinned port: says when the sender changes.
 
     The sim link pins its peer's address, which any process can bind in the moment the peer's
-    process is gone (a SIGKILL, before a restart). Unsigned, the bytes cannot tell the two apart;
-    what can be told is that a new process is speaking: its system/component ids differ, or it
-    speaks again after :attr:`QUIET_S` of silence with a sequence number that does not follow (a
-    pause, a SIGSTOP, goes on counting). :meth:`see` returns the warning to say (at most one a
-    second), or None.
+    process is gone (a SIGKILL, before a restart). Unsigned, the bytes cannot prove who sent them;
+    what can be seen is that another process is speaking: other system/component ids, or a
+    sequence number that does not follow the last one. Every packet of an endpoint takes the next
+    number (MAVLink 2), so on a link without injected faults (``strict``) any other step is a new
+    sender; with loss, duplication or reordering on the link a step of up to :attr:`TOLERANCE`
+    either way is the link's, a larger one, or any after :attr:`QUIET_S` of silence, a new sender
+    (a restart, or another program on the port: ``--signing-key`` tells them apart). :meth:`see`
+    returns the warning to say (at most one a second), or None.
     """
 
     QUIET_S = 0.25
     EVERY_S = 1.0
+    TOLERANCE = 32
 
-    def __init__(self, what: str):
+    def __init__(self, what: str, *, strict: bool = False):
         self.what = what  # "controls", "states": for the text
+        self.strict = strict
         self._ident: tuple | None = None
         self._seq: int | None = None
         self._last: float | None = None
@@ -758,9 +763,13 @@ class PeerWatch:
         elif ident != self._ident:
             text = (f"{self.what} now come from system {ident[0]} component {ident[1]}, not {self._ident[0]} "
                     f"{self._ident[1]}: another process holds the peer's port")
-        elif self._last is not None and now - self._last >= self.QUIET_S and seq != (self._seq + 1) % 256:
-            text = (f"{self.what} again after {now - self._last:.2f} s of silence from a new process (its sequence "
-                    f"restarted): a restart, or another program that took the peer's port (--signing-key tells)")
+        else:
+            step = (seq - self._seq) % 256
+            quiet = self._last is not None and now - self._last >= self.QUIET_S
+            if step != 1 and (self.strict or quiet or self.TOLERANCE < step < 256 - self.TOLERANCE):
+                gap = f" after {now - self._last:.2f} s of silence" if quiet else ""
+                text = (f"{self.what}{gap} from a new process (its sequence jumped {self._seq} -> {seq}): a "
+                        f"restart, or another program that took the peer's port (--signing-key tells)")
         self._ident, self._seq, self._last = ident, seq, now
         if text is None:
             return None

@@ -14,7 +14,6 @@ from .config import DEFAULT_SPIN_S
 from .reference import reference_circle
 from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
                        kf_for_sensor)
-from .scenario_schema import parse_scenario_file
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
            "positive_int", "floats"]
@@ -202,6 +201,8 @@ def resolve_spec(args) -> ScenarioSpec:
     if args.scenario in BUILTIN_SCENARIOS:
         spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
     elif args.scenario.endswith(".toml"):
+        from .scenario_schema import parse_scenario_file  # pydantic: only for a scenario file (start-up time)
+
         spec = parse_scenario_file(args.scenario)
         if circle_kw:
             c = spec.scenario.circle

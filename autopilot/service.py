@@ -462,6 +462,8 @@ class GroundService:
             self._to_control(("fatal", printable(exc, 400)))
             return
         self._to_control(("ready", None))
+        from . import payloads  # noqa: F401  (pydantic, once up: neither the control loop nor its start waits for it)
+
         socks = {ep.sock.fileno(): (ep, h) for ep, h in zip(self.endpoints, self.handlers)}
         fds = [self.sock.fileno(), *socks]
         backlog = False

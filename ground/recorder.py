@@ -219,9 +219,24 @@ class FlightRecorder:
             self.sync_timeouts += 1  # a slow viewer sink, not the file: the rows go on
 
     def stop(self, cause: str) -> None:
-        """Record nothing more (samples that still come are counted in :attr:`not_recorded`)."""
+        """Record nothing more: the rows not yet written and every sample that still comes are
+        counted in :attr:`not_recorded`; one last event says why (written into the disk's
+        reserve, with the paths)."""
         with self._lock:
             self.stopped = cause
+            self.not_recorded += sum(len(r) for r in self._rows.values())
+            self._rows = {v: [] for v in self.vehicles}
+            t = max(self._last_t.values(), default=0.0)
+            self._events.append((t, "ERROR", f"recording stopped: {cause}"))
+        self.flush()
+        for v, path in self._paths.items():
+            if path:
+                self.rec.log(f"floor/{v}/path", rr.LineStrips2D([np.array(path) * [1.0, -1.0]], colors=[30, 30, 30]),
+                             static=True)
+        try:
+            self.rec.flush(timeout_sec=SYNC_TIMEOUT_S)
+        except RuntimeError:
+            pass  # the disk is full indeed: the file ends at its last write-through
 
     def flush(self) -> None:
         """Send the buffered rows as columns."""

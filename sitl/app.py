@@ -125,7 +125,8 @@ class SitlProcess:
         self.command, self.armed = np.zeros(2), False
         self.failsafe = ActuatorFailsafe(ACTUATOR_TIMEOUT_S)
         self.round_trips = QuantileSketch()  # wall s from a state's first send to the controls answering it
-        self.watch = link.PeerWatch("controls")  # who answers on the autopilot's port
+        # who answers on the autopilot's port (strict: without injected faults every step is one)
+        self.watch = link.PeerWatch("controls", strict=not cfg.faults.any)
         self.wall0 = None
         self._hb_next = 0.0
         self._last_rx_wall = time.monotonic()

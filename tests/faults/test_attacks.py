@@ -320,3 +320,105 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
         assert seens[0]["telemetry"] > 0  # open Zenoh: anyone on this machine reads ...
         assert seens[0]["obeyed"] > 0  # ... and commands (use --secure or config/zenoh/)
         assert s["commands"]["accepted"] >= 1 + seens[0]["obeyed"]  # (a late reply counts at the vehicle only)
+
+
+def _tlog_packets(path, msg_id: int) -> list[bytes]:
+    """The raw MAVLink 2 packets of one message id in a .tlog (8-byte timestamp, then the packet)."""
+    data = open(path, "rb").read()
+    out, k = [], 0
+    while k + 8 + 12 <= len(data):
+        p = data[k + 8:]
+        if p[0] != 253:
+            break
+        n = 12 + p[1] + (13 if p[2] & 1 else 0)
+        if (p[7] | p[8] << 8 | p[9] << 16) == msg_id:
+            out.append(bytes(p[:n]))
+        k += 8 + n
+    return out
+
+
+def test_a_replayed_signed_log_is_refused(procs, tmp_path, new_instance):
+    """The sim link's signed .tlog is its owner's only (0600); replayed into a new autopilot with
+    the same key more than SIGNING_WINDOW_S later, from the SITL's own port, every state is refused
+    (its timestamps are outside the window of the receiver's clock): not one tick flown."""
+    i = new_instance()
+    key = tmp_path / "k"
+    key.write_text(os.urandom(32).hex())
+    tlog = tmp_path / "sim.tlog"
+    ap = procs.start("rhc-autopilot", *FLIGHT, "--instance", str(i), "--json", "--no-zenoh", "--signing-key", str(key),
+                     "--tlog", str(tlog))
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", *FLIGHT, "--instance", str(i), "--json", "--signing-key", str(key))
+    collect(procs, ap, sitl)
+    assert os.stat(tlog).st_mode & 0o777 == 0o600
+    states = _tlog_packets(tlog, mavlink.MAVLINK_MSG_ID_ODOMETRY)
+    assert len(states) >= 300 and all(p[2] & 1 for p in states)  # every state signed
+    ended = time.monotonic()
+    j = new_instance()
+    ap2 = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", str(j), "--json", "--no-zenoh",
+                      "--signing-key", str(key))
+    ap2.wait_for("autopilot up")
+    time.sleep(max(0.0, link.SIGNING_WINDOW_S + 0.5 - (time.monotonic() - ended)))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((link.HOST, link.sitl_port(j)))  # the SITL's port: the one the autopilot hears (no SITL runs)
+    try:
+        for p in states:
+            s.sendto(p, (link.HOST, link.sim_port(j)))
+            time.sleep(0.001)
+    finally:
+        s.close()
+    time.sleep(0.5)
+    ap2.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(ap2)
+    assert rc == 0, err
+    summary = last_json(out)
+    assert summary["ticks"] == 0  # not one replayed state flown ...
+    # ... each refused as a stale signature (the summary's link counters are there without ticks too)
+    assert summary["link"]["unsigned"] == summary["link"]["stale_signature"] == len(states), summary["link"]
+
+
+def test_a_process_that_takes_the_autopilots_port_is_reported_within_a_second(procs, new_instance):
+    """The moment after a SIGKILL, before the autopilot is restarted, another process binds its
+    sim port and answers the SITL (unsigned: it could fly the vehicle). The SITL says so within a
+    second of the first answer; the real autopilot, restarted, finds the port taken and exits 2
+    saying so."""
+    i = new_instance()
+    common = ("--scenario", "example1", "--realtime", "--instance", str(i))
+    ap = procs.start("rhc-autopilot", *common, "--no-zenoh")
+    ap.wait_for("autopilot up")
+    sitl = procs.start("rhc-sitl", *common, "--duration", "30", "--json")
+    sitl.wait_for("real time starts", timeout=30)
+    time.sleep(1.0)
+    ap.kill()
+    squat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    squat.bind((link.HOST, link.sim_port(i)))  # in the window the SIGKILL left
+    squat.settimeout(0.1)
+    mav = mavlink.MAVLink(None, srcSystem=link.autopilot_sysid(i), srcComponent=link.AUTOPILOT_COMPID)
+    mav.seq = 0  # a new process's own count, as pymavlink's and ours start
+    first = None
+    try:
+        end = time.monotonic() + 8.0
+        while time.monotonic() < end:
+            try:
+                data, addr = squat.recvfrom(65535)
+            except socket.timeout:
+                continue
+            msgs = [m for m in (mav.parse_buffer(data) or []) if m.get_type() == "ODOMETRY"]
+            for m in msgs:
+                squat.sendto(mav.hil_actuator_controls_encode(m.time_usec, [0.4, 0.4] + [0.0] * 14,
+                                                              mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0).pack(mav), addr)
+                mav.seq = (mav.seq + 1) % 256
+                first = first or time.monotonic()
+            if first is not None and any("from a new process" in line or "another process" in line
+                                         for line in sitl.stderr_text.splitlines()):
+                break
+        said = time.monotonic()
+        assert first is not None and said - first <= 1.0, sitl.stderr_text[-1500:]
+        restarted = subprocess.run([str(BIN / "rhc-autopilot"), *common, "--no-zenoh"], capture_output=True,
+                                   text=True, timeout=60)
+        assert restarted.returncode == 2 and f"UDP port {link.sim_port(i)}" in restarted.stderr
+    finally:
+        squat.close()
+    sitl.send_signal(signal.SIGTERM)
+    rc, out, err = procs.finish(sitl)
+    assert last_json(out)["peer_changes"] >= 1
