@@ -214,11 +214,17 @@ class AutopilotProcess:
                 if needs_build(change):
                     self.builder.submit(req_id, change)
                 else:
-                    ok, body = self.commands.apply(change)
-                    self.service.result(req_id, ok, body)
-                    self._changed = True
+                    self._apply(req_id, change)
             elif m[0] == "phases":
                 self.phases = m[1]
+
+    def _apply(self, req_id: int, change) -> None:
+        """Apply a change between two ticks; the service gets the flight as it is now, then the
+        outcome (so that its reply, a PARAM_VALUE, reads the new value)."""
+        ok, body = self.commands.apply(change)
+        self.service.send_view(self.tick.view, full=True)
+        self.service.result(req_id, ok, body)
+        self._changed = True
 
     def _between_ticks(self, now: float) -> None:
         """What the control loop does between two ticks: the changes the ground service validated
@@ -234,9 +240,7 @@ class AutopilotProcess:
                 if change is None:
                     svc.result(req_id, False, reason)
                     continue
-                ok, body = self.commands.apply(change)
-                svc.result(req_id, ok, body)
-                self._changed = True
+                self._apply(req_id, change)
             ev = self._events()
             if self._changed or ev:
                 svc.send_view(self.tick.view, full=False)

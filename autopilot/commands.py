@@ -435,6 +435,15 @@ class CommandHandler:
         self._accepted += 1
         return True, body
 
+    def apply_now(self, change: "Change") -> tuple[bool, dict | str]:
+        """:func:`materialize` then :meth:`apply`, in this thread (in-process: tests, ``--params``)."""
+        try:
+            change = materialize(change, self._build)
+        except CommandError as exc:
+            self._apply_failed += 1
+            return False, str(exc)
+        return self.apply(change)
+
     # ------------------------------------------------------------------ both at once
     def handle(self, name: str, payload: bytes | None) -> tuple[bool, dict | str]:
         """``(True, reply body)`` for an accepted command, ``(False, reason)`` for a rejected one
@@ -442,18 +451,18 @@ class CommandHandler:
         if name in READS:
             return True, self.read(name, self.tick.view)
         try:
-            change = materialize(self.prepare(name, payload, self.tick.view), self._build)
+            change = self.prepare(name, payload, self.tick.view)
         except CommandError as exc:
             return False, str(exc)
-        return self.apply(change)
+        return self.apply_now(change)
 
     def set_param(self, name: str, value: float) -> tuple[bool, str]:
         """``PARAM_SET`` at once: ``(True, "")``, or ``(False, reason)`` with nothing changed."""
         try:
-            change = materialize(self.prepare_param(name, value, self.tick.view), self._build)
+            change = self.prepare_param(name, value, self.tick.view)
         except CommandError as exc:
             return False, str(exc)
-        ok, body = self.apply(change)
+        ok, body = self.apply_now(change)
         return ok, "" if ok else body
 
     def read(self, name: str, view) -> dict:

@@ -102,7 +102,7 @@ class GcsHandler:
     def __init__(self, cfg: GcsConfig, flight, commands: CommandHandler, mav, *,
                  submit: Callable | None = None, say: Callable | None = None):
         self.cfg, self.flight, self.commands, self.mav = cfg, flight, commands, mav
-        self._submit = submit or (lambda change, done: done(*commands.apply(change)))
+        self._submit = submit or (lambda change, done: done(*commands.apply_now(change)))
         self._say = say or flight.say
         self.invalid = 0  # commands refused as malformed (a NaN arm parameter, ...)
         self.periods = dict(STREAMS)  # message id -> period (s), None: off

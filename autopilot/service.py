@@ -197,6 +197,7 @@ class ServiceProcess:
     def send_view(self, view, *, full: bool = False) -> None:
         """The flight's view (its circle and settings only when they changed since the last)."""
         if full or view.circle is not self._last_circle or view.settings is not self._last_settings:
+            self.flush_batch()  # the ticks batched so far come before it
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
 
@@ -204,9 +205,7 @@ class ServiceProcess:
         """One tick's messages: the view, the sample to publish, the events, the fleet phase. In
         lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
         :data:`BATCH_TICKS` ticks; in real time at once."""
-        if view.circle is not self._last_circle or view.settings is not self._last_settings:
-            self.flush_batch()  # the ticks batched so far belong to the view before
-        self.send_view(view)
+        self.send_view(view)  # (a new circle or settings: the batched ticks go first)
         if events:
             self.flush_batch()
             self._send(("events", events))

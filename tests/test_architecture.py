@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
 PURE = ("vehicle", "reference", "synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "factory", "admission", "config", "tick", "params", "scenario",
-        "scenario_schema", "summary", "commands", "telemetry", "clf", "consensus", "oracle")
+        "scenario_schema", "summary", "commands", "payloads", "budget", "telemetry", "clf", "consensus", "oracle")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
 #: What the SITL may not import: the plant never sees the controller.
 CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
