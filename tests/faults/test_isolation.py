@@ -7,6 +7,7 @@ the GCS port, floods from the GCS peer's port and from a Zenoh session during re
 for bit with the same flight left alone.
 """
 
+import json
 import math
 import signal
 import socket
@@ -218,6 +219,11 @@ def _finish_realtime(procs, ap, sitl):
     return last_json(out), last_json(outa)
 
 
+def _report(name: str, **figures) -> None:
+    """The figures docs/reliability.md quotes (``pytest -s`` prints them)."""
+    print(f"\nreliability[{name}]: {json.dumps(figures)}")
+
+
 def _assert_flew_through(plant, track, n_ticks):
     assert track["ticks"] >= 0.99 * n_ticks, track["ticks"]  # >= 99% of the ticks flown
     assert plant["failsafes"] == [], plant["failsafes"]  # the fans never cut
@@ -241,6 +247,10 @@ def test_a_20k_datagram_flood_and_a_zenoh_query_flood_do_not_starve_the_tick(pro
         flood.stop()
     z.stop()
     assert flood.sent > 200_000 and z.sent > 8000  # the floods ran through the flight
+    _report("gcs+zenoh flood", udp_sent=flood.sent, zenoh_sent=z.sent, ticks=track["ticks"], of=800,
+            deadline_misses=track["deadline_misses"], failsafes=len(plant["failsafes"]), r_min=plant["r_min"],
+            compute_ms=track["compute_ms"], bytes_in=flood.sent_bytes, bytes_out=flood.received_bytes,
+            ground=track["ground_service"], kernel_dropped=track["gcs_link"]["kernel_dropped"])
     _assert_flew_through(plant, track, 800)
     g, gl = track["ground_service"], track["gcs_link"]
     # every datagram read and counted, or dropped by the kernel (the service's budget spent) and
@@ -273,6 +283,10 @@ def test_a_param_list_flood_on_a_signed_gcs_link(procs, tmp_path, new_instance):
     finally:
         flood.stop()
     assert flood.sent > 10_000
+    _report("param list flood, signed", sent=flood.sent, ticks=track["ticks"], of=800, r_min=plant["r_min"],
+            failsafes=len(plant["failsafes"]), param_values=flood.received_types.get(mavlink.MAVLINK_MSG_ID_PARAM_VALUE, 0),
+            bytes_in=flood.sent_bytes, bytes_out=flood.received_bytes, unsigned=track["gcs_link"]["unsigned"],
+            accepted=track["commands"]["accepted"])
     _assert_flew_through(plant, track, 800)
     assert plant["r_min"] >= 0.8 - 1e-3
     assert track["commands"]["accepted"] == 0  # no unsigned disarm obeyed
@@ -323,6 +337,8 @@ def test_lockstep_under_refused_floods_and_wildcard_reads_is_the_clean_flight(pr
     finally:
         flood.stop()
     z.stop()
+    _report("lockstep under refused floods", udp_sent=flood.sent, zenoh_sent=z.sent, ok_keys=z.ok_keys,
+            wildcard=track["ground_service"]["zenoh_wildcard"], identical=_flown(track) == _flown(clean[1]))
     assert physical(plant) == physical(clean[0])
     assert _flown(track) == _flown(clean[1])  # bit-identical, the command counters aside
     assert track["commands"]["accepted"] == 0 and track["ground_service"]["zenoh_wildcard"] > 0

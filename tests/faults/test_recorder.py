@@ -2,7 +2,6 @@
 events in the recording; a SIGKILL loses at most half a second of rows; a full disk stops it
 cleanly with a readable file and exit 1 naming the cause."""
 
-import json
 import os
 import signal
 import subprocess
@@ -78,6 +77,7 @@ def test_a_sigkill_loses_at_most_half_a_second_of_rows(procs, tmp_path, new_inst
                         text=True, timeout=120)
     assert rp.returncode == 0, rp.stderr
     t, _ = read_rows(tmp_path / "f.rrd", f"/data/{vid}/X")
+    print(f"\nreliability[recorder sigkill]: t_kill={t_kill} last_row={t[-1]} lost_s={t_kill - t[-1]:.3f}")
     assert t_kill > 4.0 and t[-1] >= t_kill - 0.5, (t[-1], t_kill)  # written through every 0.2 s
     finish_pair(procs, ap, sitl)
 
@@ -104,6 +104,7 @@ def test_a_stopped_recorder_counts_and_says_every_sample_it_missed(procs, tmp_pa
     s = last_json(out)
     assert len(s["stalls"]) == 1 and 7.0 <= s["stalls"][0]["wall_s"] <= 10.0, s["stalls"]
     g = s["gaps"][vid]
+    print(f"\nreliability[recorder sigstop]: stalls={s['stalls']} gaps={g} rows={s['rows'][vid]} published={last_seq}")
     assert s["rows"][vid] + g["missing_rows"] == last_seq, (s, last_seq)  # nothing lost silently
     events = _events(tmp_path / "f.rrd")
     assert any("recorder stalled for" in e for e in events), events
@@ -138,6 +139,8 @@ def test_a_full_disk_stops_the_recorder_with_a_readable_file_and_the_cause(procs
         assert (disk / "f.rrd").is_file() and not (disk / "f.rrd.part").exists()
         t, _ = read_rows(disk / "f.rrd", f"/data/{vid}/X")  # readable: the rows up to the stop
         assert len(t) == s["rows"][vid] > 500 and t[-1] < 60.0
+        print(f"\nreliability[recorder full disk]: rows={len(t)} not_recorded={s['not_recorded']} last_t={t[-1]} "
+              f"stopped={s['stopped']!r}")
         assert len(t) + s["not_recorded"] == 3000  # every tick's sample recorded or counted
         assert any(e.startswith("recording stopped: disk full") for e in _events(disk / "f.rrd"))
         verify = subprocess.run([str(BIN / "rerun"), "rrd", "verify", str(disk / "f.rrd")], capture_output=True,

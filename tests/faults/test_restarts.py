@@ -36,6 +36,8 @@ def test_an_autopilot_killed_every_5_s_has_its_fans_back_within_a_second(procs, 
     episodes = s["failsafes"]
     assert kills >= 11 and len(episodes) == kills, episodes  # every kill noticed (the fans cut), each once
     off = [round(e["until_s"] - e["t_s"], 3) for e in episodes]
+    print(f"\nreliability[restart loop]: kills={kills} fans_off_s={off} r_min={s['r_min']} "
+          f"violation_m={s['radius_violation_m']}")
     assert max(off) <= 1.0, off  # fans back within a second of the failsafe, every time
     assert s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] == 0.0, s  # the floor kept throughout
     # each new autopilot process said (its sequence restarts at 0: unseen only if the last one's was 255)
