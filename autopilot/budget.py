@@ -77,6 +77,10 @@ class PeerLimiter:
         self._peers: OrderedDict = OrderedDict()
         self.refused = 0
 
+    def __len__(self) -> int:
+        """Peers remembered now (at most ``max_peers``)."""
+        return len(self._peers)
+
     def allow(self, peer, now: float) -> bool:
         """One request from ``peer`` at ``now``: True if within both limits (counted in
         :attr:`refused` if not)."""

@@ -110,3 +110,55 @@ def test_one_packet_datagrams_decode_as_the_parser_does_and_bad_ones_are_still_c
     finally:
         tx.close()
         rx.close()
+
+
+def test_no_two_ports_of_any_two_instances_meet():
+    """Sim, SITL, GCS, API and Zenoh ports of instances 0-99 (and the router's): all distinct, so a
+    client on one port never hears two vehicles (14540 + i was instance i - 10's GCS port)."""
+    from rhcflight.autopilot.bus import ROUTER_PORT, ZENOH_PORT_BASE
+
+    ports = [ROUTER_PORT]
+    for i in range(100):
+        ports += [link.sim_port(i), link.sitl_port(i), link.gcs_port(i), link.api_port(i), ZENOH_PORT_BASE + i]
+    assert len(ports) == len(set(ports)) == 501
+    assert [link.api_port(i) for i in (0, 9, 10, 99)] == [14540, 14549, 14660, 14749]  # PX4's for the first ten
+
+
+def _msg(sysid=1, compid=1, seq=0):
+    m = link.mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3)
+    m._header = link.mavlink.MAVLink_header(m.id, seq=seq, srcSystem=sysid, srcComponent=compid)
+    return m
+
+
+def test_a_peer_watch_tells_a_new_process_from_a_lossy_link():
+    strict = link.PeerWatch("controls", strict=True)
+    assert strict.see(_msg(seq=10), 0.0) is None  # the first sender: pinned
+    assert strict.see(_msg(seq=11), 0.02) is None
+    assert "sequence jumped 11 -> 0" in strict.see(_msg(seq=0), 0.04)  # a new process, at once
+    assert strict.see(_msg(seq=1), 0.06) is None
+    assert "component 9" in strict.see(_msg(compid=9, seq=2), 1.2)  # other ids: another process
+    lossy = link.PeerWatch("states")  # loss, duplicates, reordering on the link: tolerated ...
+    for t, seq in ((0.0, 5), (0.02, 9), (0.04, 9), (0.06, 7), (0.08, 10)):
+        assert lossy.see(_msg(seq=seq), t) is None
+    assert "sequence jumped 10 -> 140" in lossy.see(_msg(seq=140), 0.1)  # ... a far jump is not
+    assert lossy.see(_msg(seq=141), 0.12) is None
+    assert lossy.see(_msg(seq=142), 5.0) is None  # a pause that goes on counting (SIGSTOP): the same one
+    assert "after 1.00 s of silence" in lossy.see(_msg(seq=0), 6.0)  # silence, then a restart
+    assert lossy.changes == 2
+
+
+def test_a_signed_packet_outside_the_window_of_the_receivers_clock_is_refused():
+    key = bytes(range(32))
+    rx = link.listen(0, sysid=1, compid=link.AUTOPILOT_COMPID)
+    tx = link.connect(rx.sock.getsockname()[1], sysid=1, compid=link.SITL_COMPID)
+    try:
+        rx.setup_signing(key, link_id=0)
+        tx.setup_signing(key, link_id=1)
+        fresh = tx.pack(link.odometry_msg(tx.mav, 0, [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+        assert [m.get_type() for m in rx.decode(fresh)] == ["ODOMETRY"]
+        tx.mav.signing.timestamp = link.signing_now() + int((link.SIGNING_WINDOW_S + 1) * 1e5)  # ahead of the clock
+        ahead = tx.pack(link.odometry_msg(tx.mav, 20_000, [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+        assert rx.decode(ahead) == [] and rx.counters.stale_signature == 1 and rx.counters.unsigned == 1
+    finally:
+        tx.close()
+        rx.close()

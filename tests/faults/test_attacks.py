@@ -263,6 +263,35 @@ def _zenoh_attack(vid: int, stop: threading.Event, seen: dict, config_file=None,
         gs.close()
 
 
+def _gcs_attack(vid: int, stop: threading.Event, seen: dict):
+    """A stranger that binds the vehicle's GCS port (free until a GCS takes it) and sends unsigned
+    arm and disarm commands, counting the COMMAND_ACKs it gets back."""
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((link.HOST, link.gcs_port(vid)))
+    s.settimeout(0.05)
+    peer = None
+    try:
+        while not stop.is_set():
+            try:
+                data, addr = s.recvfrom(65535)
+                peer = peer or addr
+                for m in mav.parse_buffer(data) or []:
+                    if m.get_type() == "COMMAND_ACK" and m.result == mavlink.MAV_RESULT_ACCEPTED:
+                        seen["acked"] += 1
+            except socket.timeout:
+                pass
+            if peer is not None:
+                sysid = link.autopilot_sysid(vid)
+                for arm in (1.0,):  # arm: harmless to a flying vehicle, and shows who is obeyed
+                    s.sendto(mav.command_long_encode(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, arm,
+                                                     0, 0, 0, 0, 0, 0).pack(mav), peer)
+                    seen["sent"] += 1
+            time.sleep(0.05)
+    finally:
+        s.close()
+
+
 @pytest.mark.parametrize("secure", [False, True], ids=["open", "secure"])
 def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, new_instance, secure):
     """A stranger's Zenoh session on the vehicle's port, while ``rhc-ground demo`` flies. Open (the
@@ -294,6 +323,8 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
         command = "disarm" if secure else "arm"
         attackers = [threading.Thread(target=_zenoh_attack, args=(vid, stop, sn, cfg, command))
                      for sn, cfg in zip(seens, configs)]
+        gcs_seen = {"sent": 0, "acked": 0}
+        attackers.append(threading.Thread(target=_gcs_attack, args=(vid, stop, gcs_seen)))
         for t in attackers:
             t.start()
         out, err = demo.communicate(timeout=300)
@@ -312,13 +343,18 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
     assert rows[f"/data/{vid}/X"] == s["ticks"] == 1500  # one row per tick flown, not one more
     assert max(trace_from_recording(tmp_path / "f.rrd").t) < 30.0  # no forged row (t >= 1000 s)
     assert demo.returncode == 0, err
+    assert gcs_seen["sent"] > 50  # the stranger on the GCS port ran through the flight
     if secure:
         assert s["zenoh"] == "secure" and s["commands"] == {"accepted": 1, "rejected": 1}  # the demo's own
         for sn in seens:
             assert sn["telemetry"] == 0 and sn["obeyed"] == 0 and sn["refused"] > 0
+        # the GCS port signed too: the stranger's unsigned commands refused, never acknowledged
+        assert gcs_seen["acked"] == 0 and s["gcs_link"]["unsigned"] >= gcs_seen["sent"] // 2
+        assert "signing key" in err and "ground-station ports" in err  # the passphrase told to the operator
     else:
         assert seens[0]["telemetry"] > 0  # open Zenoh: anyone on this machine reads ...
         assert seens[0]["obeyed"] > 0  # ... and commands (use --secure or config/zenoh/)
+        assert gcs_seen["acked"] > 0  # ... as does whoever binds the GCS port first
         assert s["commands"]["accepted"] >= 1 + seens[0]["obeyed"]  # (a late reply counts at the vehicle only)
 
 
