@@ -14,10 +14,11 @@ runs the RHC (or LQR) and answers with ``HIL_ACTUATOR_CONTROLS`` echoing the sta
   accounting (arrival jitter p50/p99, answers later than a period). No new state for 5 ticks: the
   rest of the last plan is flown open-loop, then zero (the vehicle coasts to rest), and it says so.
 
-The ground-station links (GCS and API ports, Zenoh) are served by ``autopilot.service`` on a
-thread of its own, with rate limits and a work budget: this loop only moves the sim link's bytes,
-flies the tick, and between ticks applies the commands that thread has validated and built (a
-reference swap each). When a state arrives late, the tick waits for it (lockstep) or, after
+The ground-station links (GCS and API ports, Zenoh) are served by ``autopilot.service`` in a
+process of its own, forked at start, with rate limits and a work budget: this loop only moves the
+sim link's bytes, flies the tick, and between ticks applies the commands that process has
+validated (a reference swap each; a settings change's controller is built first by the builder
+thread). When a state arrives late, the tick waits for it (lockstep) or, after
 :data:`~rhcflight.autopilot.params.STALE_TICKS` silent ticks, flies the rest of the last plan
 open-loop (real time); a command arriving meanwhile takes effect at the next tick flown.
 
@@ -185,7 +186,7 @@ class AutopilotProcess:
             self.service = None
             raise ValueError(reason)
         self.builder = Builder(self.commands._build)
-        self._serve(self.service._early)
+        self._serve(self.service.early)
 
     # ------------------------------------------------------------------ events, commands
     def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:

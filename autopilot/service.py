@@ -103,6 +103,19 @@ class ServiceCounters:
         return dict(vars(self))
 
 
+def _die_with_parent() -> None:
+    """Linux: the kernel kills the service when the control process dies (SIGKILL included), even
+    if the service is busy and has not yet read the socket's end (which it also watches)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # elsewhere: the closed socket alone ends it
+    if os.getppid() == 1:  # the parent died before the call took effect
+        os._exit(0)
+
+
 # ---------------------------------------------------------------------------- the control loop's side
 class ServiceProcess:
     """The control loop's handle on the ground service: forks it, talks to it.
@@ -132,6 +145,7 @@ class ServiceProcess:
                 signal.signal(signal.SIGINT, signal.SIG_IGN)  # the control loop stops it (Ctrl-C reaches both)
                 signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 os.nice(SERVICE_NICE)  # below the control loop when the cores are busy (a flood, a hog)
+                _die_with_parent()
                 GroundService(cfg, child, view, vehicle).run()
             except BaseException as exc:  # noqa: BLE001 - the service must never outlive a failure silently
                 print(f"rhc-autopilot: ground service failed: {printable(exc)}", file=sys.stderr, flush=True)
@@ -150,6 +164,7 @@ class ServiceProcess:
         self._batch_t = time.monotonic()
         self.telemetry_dropped = 0
         self.final: dict | None = None
+        self.early: list = []
         self.alive = True
         self.send_view(view, full=True)
 
@@ -273,7 +288,7 @@ class ServiceProcess:
             select.select([self.sock], [], [], 0.05)
             for m in self.incoming():
                 if m[0] == "ready":
-                    self._early = early
+                    self.early = early  # what came before "ready" (none today), for the control loop
                     return None
                 if m[0] == "fatal":
                     return m[1]

@@ -12,6 +12,9 @@ One class owns the flight's state, so the rules live once:
 - arming (:meth:`ControllerTick.set_armed`, the one switch for the GCS and Zenoh commands);
 - the reference and controller changes commands ask for, from the next tick on;
 - the real-time stale-link failsafe (:meth:`ControllerTick.open_loop`);
+- a controller that raises (a solver's exception): the saturated LQR law flies for
+  :data:`FAULT_HOLD_S`, counted (``controller_faults``) and said, then a new controller;
+- :class:`FlightView`, the snapshot of plain values the ground service reads (another process);
 - fleet alignment of the reference phase (eq. 16) from the neighbours' phases;
 - the tracking part of the summary, in constant memory.
 
@@ -178,6 +181,7 @@ class ControllerTick:
     # ------------------------------------------------------------------ state of one flight
     def _new_flight(self) -> None:
         self.ctrl = make_controller(self.circle, self.settings)
+        self._faulted_until = None  # a new controller: a fault of the flight before is not this one's
         # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
         self._rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
         self._pending: tuple | None = None  # the last tick flown, not yet in the record
@@ -241,8 +245,8 @@ class ControllerTick:
         self.ctrl.set_reference(circle)
 
     def swap_controller(self, st, ctrl, built_for: ReferenceCircle, text: str) -> None:
-        """A controller built elsewhere (the ground service's thread) for the settings ``st`` about
-        ``built_for``, flown from the next tick on; told the circle if it moved meanwhile."""
+        """A controller built elsewhere (the autopilot's builder thread) for the settings ``st``
+        about ``built_for``, flown from the next tick on; told the circle if it moved meanwhile."""
         if built_for is not self.circle:
             ctrl.set_reference(self.circle)
         self.ctrl, self.settings = ctrl, st

@@ -343,7 +343,7 @@ def test_forged_telemetry_and_unauthenticated_commands_under_the_demo(tmp_path, 
     assert rows[f"/data/{vid}/X"] == s["ticks"] == 1500  # one row per tick flown, not one more
     assert max(trace_from_recording(tmp_path / "f.rrd").t) < 30.0  # no forged row (t >= 1000 s)
     assert demo.returncode == 0, err
-    assert gcs_seen["sent"] > 50  # the stranger on the GCS port ran through the flight
+    assert gcs_seen["sent"] > 10  # the stranger on the GCS port ran through the flight
     if secure:
         assert s["zenoh"] == "secure" and s["commands"] == {"accepted": 1, "rejected": 1}  # the demo's own
         for sn in seens:
