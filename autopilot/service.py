@@ -3,8 +3,8 @@ that the control loop never waits on, and is never delayed by, a ground station.
 
 Boundary (sockets, the clock, a process). ``rhc-autopilot`` forks it at start
 (:class:`ServiceProcess`), before any thread exists; a thread would share the control loop's
-interpreter lock, and a flooded one, preempted while it held the lock, stalled the tick for up to
-60 ms in a real-time flight here. The two processes share nothing but a Unix socket pair of
+interpreter lock (under a flood, the tick's p99 was 20-40% higher with the service as a thread,
+docs/reliability.md) and its crashes. The two processes share nothing but a Unix socket pair of
 messages (pickled tuples):
 
 - control loop -> service, each tick: the flight's :class:`~rhcflight.autopilot.tick.FlightView`
@@ -58,7 +58,7 @@ GAP_S = 0.0015
 #: runs the control loop first, as PX4 runs its controllers above MAVLink.
 SERVICE_NICE = 10
 #: Idle, the service still looks at the telemetry due and Zenoh's queries this often, s.
-WAKE_S = 0.01
+WAKE_S = 0.005
 #: Datagrams on the GCS and API ports: per sender address and in total, a second (burst).
 DATAGRAM_LIMITS = Limits(peer_rate=200.0, peer_burst=200.0, total_rate=500.0, total_burst=500.0)
 #: Commands and parameter requests among them (each may change the flight or answer with messages).
