@@ -44,6 +44,16 @@ class ControlOutput:
         Planned fan forces, shape ``(N, 2)`` (RHC).
     qp_failed : bool
         True when the QP did not solve this tick and a fallback was flown.
+    solver : str or None
+        What solved this tick's QP (RHC): ``"osqp"``, ``"daqp"`` (the hard solver), or None (no
+        QP solved: LQR, a held plan, a fallback).
+    iterations : int
+        OSQP's iterations this tick (0: it did not run).
+    hard_tick : bool
+        The hard solver took this tick's QP.
+    hold : str or None
+        The hard-tick policy after this tick (RHC): ``"osqp"``, ``"hold"``, ``"retry"``
+        (:class:`rhcflight.autopilot.hard_ticks.HardState`).
     """
 
     forces: np.ndarray
@@ -53,6 +63,10 @@ class ControlOutput:
     plan: np.ndarray | None = None
     plan_forces: np.ndarray | None = None
     qp_failed: bool = False
+    solver: str | None = None
+    iterations: int = 0
+    hard_tick: bool = False
+    hold: str | None = None
 
 
 def design_cost(settings: ControllerSettings, circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:

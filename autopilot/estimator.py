@@ -105,7 +105,7 @@ class DisturbanceKF:
         self.t: float | None = None  # time of the estimate, s
         # the polar bias's random walk per component: radial as given, tangential over r, angular
         # by m r_J / J (a force error on one fan moves theta that much more than r)
-        self._theta_scale = params.m * params.r_J / params.J
+        self.theta_scale = params.m * params.r_J / params.J  # the heading's bias in the tangential's units
 
     @property
     def ready(self) -> bool:
@@ -128,12 +128,13 @@ class DisturbanceKF:
         Z = np.asarray(Z, dtype=float)
         e, r = self.est, max(Z[0], 0.1)
         self.x = np.concatenate([Z, np.zeros(5)])
-        prior = [e.bias_std0, e.bias_std0 / r, e.bias_std0 * self._theta_scale, e.force_std0, e.force_std0]
+        prior = [e.bias_std0, e.bias_std0 / r, e.bias_std0 * self.theta_scale, e.force_std0, e.force_std0]
         self.P = np.diag(np.concatenate([self._meas_var(Z[0]), np.square(prior)]))
         self.t = t
 
-    def _rk4(self, x, u, h) -> np.ndarray:
-        """One RK4 step of the disturbed eq. 17 on floats (a single state: no numpy per stage)."""
+    def rk4(self, x, u, h) -> np.ndarray:
+        """One RK4 step of the filter's model, the disturbed eq. 17, from the extended state ``x``
+        with forces ``u`` over ``h`` s (on floats: a single state, no numpy per stage)."""
         p = self.p
         r, b, th, rd, bd, thd, b0, b1, b2, fx, fy = (float(v) for v in x)
         fsum, fdiff = float(u[0] + u[1]), float(u[0] - u[1])
@@ -154,8 +155,10 @@ class DisturbanceKF:
         return np.array([zi + c * (a + 2.0 * b_ + 2.0 * d + e) for zi, a, b_, d, e in zip(z, k1, k2, k3, k4)]
                         + [b0, b1, b2, fx, fy])
 
-    def _step(self, x, P, u, h):
-        xn = self._rk4(x, u, h)
+    def step(self, x, P, u, h):
+        """``(x, P)`` one step of ``h`` s on: the state by :meth:`rk4`, the covariance (None: not
+        asked for) through the step's Jacobian (the numpy reference of the compiled ``kf_step``)."""
+        xn = self.rk4(x, u, h)
         if P is None:
             return xn, None
         # the covariance through the step's Jacobian to second order, F = I + hA + (hA)^2 / 2 (one
@@ -174,7 +177,7 @@ class DisturbanceKF:
         hA = h * A
         F = np.eye(11) + hA + 0.5 * hA @ hA
         e = self.est
-        th = self._theta_scale
+        th = self.theta_scale
         q = np.array([0.0, 0.0, 0.0,
                       e.accel_std, e.accel_std / r, e.accel_std * th,
                       e.bias_rate, e.bias_rate / r, e.bias_rate * th, e.force_rate, e.force_rate]) ** 2 * h
@@ -190,10 +193,10 @@ class DisturbanceKF:
                 # compiled: the covariance comes with the state for ~2 us (the float RK4 took ~15),
                 # and is dropped when not asked for
                 x, Pn = k.kf_step(x, self.P if P is None else P, u, h, self.p, e.accel_std, e.bias_rate, e.force_rate,
-                                  self._theta_scale)
+                                  self.theta_scale)
                 P = None if P is None else Pn
             else:
-                x, P = self._step(x, P, u, h)
+                x, P = self.step(x, P, u, h)
         return x, P
 
     def update(self, t: float, Z, forces: "ForceHistory") -> None:

@@ -65,7 +65,7 @@ def _load_loops():
     return kernel_loops, "jit"
 
 
-_loops, BACKEND = _load_loops()
+loops, BACKEND = _load_loops()  # the loaded module: the ahead-of-time build, or kernel_loops under the JIT
 
 _NO_BIAS = np.zeros(3)
 
@@ -84,7 +84,7 @@ def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r
     Zc, Zn = np.empty((N, 6)), np.empty((N, 6))
     Ad, Bd, c = np.empty((N, 6, 6)), np.empty((N, 6, 2)), np.empty((N, 6))
     b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
-    _loops._linearize_nodes(Zbar, Ubar, Zr, Ur, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, float(r_floor), Zc, Zn, Ad, Bd, c)
+    loops._linearize_nodes(Zbar, Ubar, Zr, Ur, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, float(r_floor), Zc, Zn, Ad, Bd, c)
     return Ad, Bd, c
 
 
@@ -94,7 +94,7 @@ def condense(Ad, Bd, c, e0):
     Ad, Bd, c, e0 = (np.ascontiguousarray(a, dtype=float) for a in (Ad, Bd, c, e0))
     N = Ad.shape[0]
     G, h = np.zeros((N, 6, 2 * N)), np.empty((N, 6))
-    _loops._condense(Ad, Bd, c, e0, G, h)
+    loops._condense(Ad, Bd, c, e0, G, h)
     return G.reshape(N, 6, N, 2), h
 
 
@@ -103,7 +103,7 @@ def costates(Ad, d, qd, P_T, phi):
     Ad, d, qd, P_T, phi = (np.ascontiguousarray(a, dtype=float) for a in (Ad, d, qd, P_T, phi))
     N = Ad.shape[0]
     mu, y0 = np.empty((N, 6)), np.empty(6)
-    _loops._costates(Ad, d, qd, P_T, phi, mu, y0)
+    loops._costates(Ad, d, qd, P_T, phi, mu, y0)
     return mu, y0
 
 
@@ -112,7 +112,7 @@ def kf_step(x, P, u, h: float, p: VehicleParams, accel_std: float, bias_rate: fl
     """:meth:`rhcflight.autopilot.estimator.DisturbanceKF._step` with the covariance, compiled:
     ``(x_next, P_next)``."""
     xn, Pn = np.empty(11), np.empty((11, 11))
-    _loops._kf_step(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float), float(u[0]), float(u[1]),
+    loops._kf_step(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float), float(u[0]), float(u[1]),
              float(h), p.m, p.eta, p.psi, p.J, p.r_J, float(accel_std), float(bias_rate), float(force_rate),
              float(theta_scale), xn, Pn)
     return xn, Pn
@@ -122,6 +122,6 @@ def kf_fuse(x, P, innov, meas_var):
     """The Kalman update of :meth:`rhcflight.autopilot.estimator.DisturbanceKF.update`, compiled:
     ``(x, P)`` after fusing ``innov`` (the wrapped innovation of the 6 measured states)."""
     xn, Pn = np.empty(11), np.empty((11, 11))
-    _loops._kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
+    loops._kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
              np.ascontiguousarray(innov, dtype=float), np.ascontiguousarray(meas_var, dtype=float), xn, Pn)
     return xn, Pn

@@ -13,10 +13,12 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
 PURE = ("vehicle", "reference", "synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "factory", "admission", "config", "tick", "params", "scenario",
-        "scenario_schema", "summary", "commands", "payloads", "budget", "telemetry", "clf", "consensus", "oracle")
+        "scenario_schema", "summary", "commands", "payloads", "budget", "telemetry", "clf", "consensus", "oracle",
+        "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
 #: What the SITL may not import: the plant never sees the controller.
-CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "factory", "prediction", "synthesis", "clf",
+CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "rhc_qp", "qp_solvers", "qp_layout", "sqp",
+                                                 "hard_ticks", "plan", "factory", "prediction", "synthesis", "clf",
                                                  "consensus", "oracle", "tick", "gcs", "estimator", "app")}
 #: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
 SITL_PURE = ("plant", "simulator", "sensor")

@@ -50,7 +50,7 @@ def test_the_filter_finds_a_constant_disturbance():
     for k in range(1, 1500):
         u = np.array([4.2, 3.8]) + 0.5 * rng.standard_normal(2)  # a rich input: everything observable
         forces.add((k - 1) * h, u)
-        x = kf._rk4(x, u, h)  # the true system: the filter's own model with the true disturbance
+        x = kf.rk4(x, u, h)  # the true system: the filter's own model with the true disturbance
         kf.update(k * h, x[:6], forces)
     np.testing.assert_allclose(kf.x[6:9], b_true, atol=0.02)
     np.testing.assert_allclose(kf.x[9:11], f_true, atol=0.01)
@@ -60,7 +60,7 @@ def test_the_filter_finds_a_constant_disturbance():
 def test_the_filters_model_is_the_rhcs_rk4_step():
     kf = DisturbanceKF(MVWT, EstimatorSettings())
     x = np.r_[np.array(example2().z0) + 0.1, 0.1, -0.02, 0.5, 0.0, 0.0]
-    np.testing.assert_allclose(kf._rk4(x, np.array([3.0, 4.0]), 0.02)[:6],
+    np.testing.assert_allclose(kf.rk4(x, np.array([3.0, 4.0]), 0.02)[:6],
                                rk4_step(x[:6], np.array([3.0, 4.0]), 0.02, MVWT, x[6:9])[0], atol=1e-14)
 
 

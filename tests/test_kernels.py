@@ -102,8 +102,8 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
         M = rng.normal(0, 1, (11, 11))
         P = M @ M.T + 0.1 * np.eye(11)
         u = rng.uniform(0, 5, 2)
-        xa, Pa = ref._step(x, P, u, 0.02)
-        xb, Pb = kf_step(x, P, u, 0.02, MVWT, est.accel_std, est.bias_rate, est.force_rate, ref._theta_scale)
+        xa, Pa = ref.step(x, P, u, 0.02)
+        xb, Pb = kf_step(x, P, u, 0.02, MVWT, est.accel_std, est.bias_rate, est.force_rate, ref.theta_scale)
         np.testing.assert_allclose(xb, xa, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(Pb, Pa, rtol=1e-9, atol=1e-9)
     z0 = np.array(example2().z0)
@@ -153,7 +153,7 @@ def test_the_built_module_is_the_jit_compiled_source():
         a = args(name)
         b = tuple(v.copy() if isinstance(v, np.ndarray) else v for v in a)
         getattr(kernel_loops, name)(*a)  # the JIT
-        getattr(kernels._loops, name)(*b)  # the built module
+        getattr(kernels.loops, name)(*b)  # the built module
         outputs = [i for i, v in enumerate(a) if isinstance(v, np.ndarray)]
         for i in outputs:
             np.testing.assert_array_equal(b[i], a[i], err_msg=f"{name} argument {i}")

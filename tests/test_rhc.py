@@ -146,12 +146,12 @@ def test_osqp_resumes_from_the_hard_solvers_multipliers(rate):
         before = ctl.hard_ticks
         out = ctl.step(0.02 * k, Z)
         if hard:
-            assert ctl.hard_ticks == before + 1
+            assert ctl.hard_ticks == before + 1 and out.solver == "daqp" and out.hard_tick
             ctl.set_solver_limits(max_iter=4000)
-            ctl._ext.solve()  # the QP of this tick again, from where the hard solver left OSQP
-            assert ctl._ext.info.iter == RhcTuning().check_termination
-            v = ctl._ext.solution.x[ctl._nx:ctl._nx + ctl._nu].reshape(-1, 2)
-            np.testing.assert_allclose(np.clip(v + ctl._Ur, 0.0, ctl.params.f_max), out.plan_forces, atol=1e-9)
+            res = ctl.qp.osqp.solve()  # the QP of this tick again, from where the hard solver left OSQP
+            assert res.ok and res.iterations == RhcTuning().check_termination
+            _, v, _ = ctl.qp.layout.split(res.x)
+            np.testing.assert_allclose(np.clip(v + ctl.qp.Ur, 0.0, ctl.params.f_max), out.plan_forces, atol=1e-9)
             ctl.set_solver_limits(max_iter=RhcTuning().max_iter)
 
 
@@ -180,32 +180,31 @@ def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
         if same:
             np.testing.assert_allclose(b.plan_forces, a.plan_forces, atol=2e-3)
 
-    while held._hard_hold or held._retry:  # past the hard stretch of Example 2's cold start (a few ticks)
+    while b.hold != "osqp":  # past the hard stretch of Example 2's cold start (a few ticks)
         tick(same=False)
         assert k < 40
     for _ in range(10):  # the plans of the two meet again (the stretch's DAQP plans were exact)
         tick(same=False)
-    assert held._hard_hold == 0
-    tick(cap=1)  # a new stretch
-    hard, osqp_iters = held.hard_ticks, held._ext.info.iter
-    assert held._hard_hold == 3 and osqp_iters == 1
+    assert b.hold == "osqp" and b.solver == "osqp"
+    tick(cap=1)  # a new stretch: OSQP's one capped iteration, then DAQP, and a hold of 3
+    assert (b.solver, b.iterations, b.hard_tick, b.hold, held.qp.policy.held) == ("daqp", 1, True, "hold", 3)
     for j in range(1, 4):  # held: DAQP, OSQP untouched
         tick()
-        assert held.hard_ticks == hard + j and held._ext.info.iter == osqp_iters
+        assert (b.solver, b.iterations, b.hard_tick) == ("daqp", 0, True)
+    assert b.hold == "retry"
     tick(cap=1)  # the retry, not finished: the next hold twice as long
-    assert held.hard_ticks == hard + 4 and held._hard_hold == 6
+    assert b.solver == "daqp" and b.iterations == 1 and held.qp.policy.held == 6
     for _ in range(6):
         tick()
     tick(cap=1)  # again: no longer than hard_hold_max
-    assert held._hard_hold == 8
+    assert held.qp.policy.held == 8
     for _ in range(8):
         tick()
-    hard = held.hard_ticks
     tick()  # the retry, OSQP's again and finished (a typical tick's iterations)
-    assert held.hard_ticks == hard and 1 < held._ext.info.iter <= RhcTuning().retry_iter
-    assert held._hard_hold == 0 and not held._retry
+    assert b.solver == "osqp" and not b.hard_tick and 1 < b.iterations <= RhcTuning().retry_iter
+    assert b.hold == "osqp"
     tick(cap=1)  # a new stretch: the first hold again
-    assert held._hard_hold == 3
+    assert held.qp.policy.held == 3
 
 
 def test_with_a_time_budget_every_tick_tries_osqp_first():
@@ -218,8 +217,8 @@ def test_with_a_time_budget_every_tick_tries_osqp_first():
     out = ctl.step(0.02, 0.8 * out.plan[0] + 0.2 * out.plan[1])  # hard: DAQP
     hard = ctl.hard_ticks
     ctl.set_solver_limits(max_iter=RhcTuning().max_iter)
-    ctl.step(0.04, 0.8 * out.plan[0] + 0.2 * out.plan[1])
-    assert ctl._ext.info.iter > 1 and ctl.hard_ticks == hard  # OSQP ran and finished
+    out = ctl.step(0.04, 0.8 * out.plan[0] + 0.2 * out.plan[1])
+    assert out.solver == "osqp" and out.iterations > 1 and ctl.hard_ticks == hard  # OSQP ran and finished
 
 
 def test_time_budget_overrun_takes_the_fallback_path():
@@ -289,22 +288,24 @@ def test_every_node_is_scored_on_the_branch_nearest_the_nominal():
                                   np.zeros((31, 3))])
     Zbar[0] = Zr0[0]
     wrapped = RecedingHorizonController(CIRCLE, ControllerSettings())
-    Zr, _ = wrapped._branches(Zr0, Zbar)
+    Zr, _ = wrapped.qp.branches(Zr0, Zbar)
     assert np.all(np.abs(Zbar[:, 1:3] - Zr[:, 1:3]) <= np.pi + 1e-12)
     assert np.abs(Zbar[:, 1:3] - Zr0[:, 1:3]).max() > 2 * np.pi  # the walk did leave the first branch
     np.testing.assert_allclose((Zr - Zr0) / (2 * np.pi), np.round((Zr - Zr0) / (2 * np.pi)), atol=1e-12)
     cont = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous"))
-    Zc, c = cont._branches(Zr0, Zbar)
+    Zc, c = cont.qp.branches(Zr0, Zbar)
     assert Zc is Zr0 and c is None
 
 
 def test_continuous_angle_error_is_unwrapped_across_ticks():
-    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous"))
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(angle_cost="continuous", estimator="none"))
     Z = CIRCLE.state(0.0)
     Z[1] -= 3.0
-    assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.0)
-    Z[1] -= 0.3  # past -pi: wrapped would be +2.98, the flight's own error is -3.3
-    assert ctl._initial_error(Z, 0.0)[1] == pytest.approx(-3.3)
+    assert ctl.error(Z, 0.0)[1] == pytest.approx(-3.0)
+    ctl.step(0.0, Z)  # flown: the error the next one is unwrapped against
+    Z = CIRCLE.state(0.02)
+    Z[1] -= 3.3  # past -pi: wrapped would be +2.98, the flight's own error is -3.3
+    assert ctl.error(Z, 0.02)[1] == pytest.approx(-3.3)
 
 
 def test_continuous_angle_error_is_tracked_through_held_ticks():
@@ -318,7 +319,10 @@ def test_continuous_angle_error_is_tracked_through_held_ticks():
         Z[2] -= 0.07 * k
         out = ctl.step(t, Z)
         assert (out.qp_status == "plan held") == (0 < k < 50)
-    assert ctl._e_prev[2] == pytest.approx(-3.5)
+    # the next tick's error is unwrapped against that -3.5 (wrapped, it would be +2.78)
+    Z = CIRCLE.state(1.02)
+    Z[2] -= 3.57
+    assert ctl.error(Z, 1.02)[2] == pytest.approx(-3.57)
 
 
 def test_lti_branch_offsets_keep_the_model_periodic():
@@ -327,7 +331,7 @@ def test_lti_branch_offsets_keep_the_model_periodic():
     Zr0 = CIRCLE.state(0.1 * np.arange(31))
     Zbar = Zr0.copy()
     Zbar[12:, 1] -= 2 * np.pi  # the nominal passes -pi at node 12
-    Zr, c = ctl._branches(Zr0, Zbar)
+    Zr, c = ctl.qp.branches(Zr0, Zbar)
     np.testing.assert_allclose(Zr[12:, 1] - Zr0[12:, 1], -2 * np.pi)
     np.testing.assert_allclose(c[11], [0.0, 2 * np.pi, 0.0, 0.0, 0.0, 0.0])
     assert not np.any(np.delete(c, 11, axis=0))
@@ -378,14 +382,13 @@ def test_the_controllers_own_error_is_tracking_error():
 
     rng = np.random.default_rng(7)
     ctl = RecedingHorizonController(CIRCLE, ControllerSettings())
-    for _ in range(500):
+    for _ in range(500):  # (wrapped: no error before it counts)
         t = rng.uniform(-100, 100)
         Z = CIRCLE.state(t) + rng.normal(0, 5, 6)
-        ctl._e_prev = None
-        np.testing.assert_allclose(ctl._initial_error(Z, t), tracking_error(Z, CIRCLE, t), atol=1e-9)
+        np.testing.assert_allclose(ctl.error(Z, t), tracking_error(Z, CIRCLE, t), atol=1e-9)
     ctl.set_reference(CIRCLE.with_phase_at(3.0, 1.0))  # only the phase moved
     Z = CIRCLE.state(3.0)
-    np.testing.assert_allclose(ctl._initial_error(Z, 3.0), tracking_error(Z, ctl.circle, 3.0), atol=1e-12)
+    np.testing.assert_allclose(ctl.error(Z, 3.0), tracking_error(Z, ctl.circle, 3.0), atol=1e-12)
 
 
 def test_a_new_circle_is_planned_for_at_the_next_tick_between_updates():
@@ -451,11 +454,10 @@ def test_a_prepared_step_only_solves_and_a_late_state_is_prepared_for_anew():
     o = ctl.step(0.0, Z)
     assert ctl.phase_s["prepare"] == 0.0  # the cold start: nothing to prepare from
     ctl.prepare(st.tick_s)
-    prepared = ctl._prep
-    assert prepared is not None and prepared.t == st.tick_s
+    assert ctl.prepared_for == st.tick_s
     o = ctl.step(st.tick_s, o.plan[0] + 0.2 * (o.plan[1] - o.plan[0]))
-    assert ctl._prep is None and ctl.phase_s["prepare"] == prepared.seconds > 0.0
+    assert ctl.prepared_for is None and ctl.phase_s["prepare"] > 0.0  # the preparation's time, used
+    used = ctl.phase_s["prepare"]
     ctl.prepare(2 * st.tick_s)
-    stale = ctl._prep
     ctl.step(3 * st.tick_s, o.plan[1])  # a state lost: this one is a tick later than prepared for
-    assert ctl.phase_s["prepare"] > 0.0 and ctl.phase_s["prepare"] != stale.seconds
+    assert ctl.phase_s["prepare"] > 0.0 and ctl.phase_s["prepare"] != used  # prepared anew, for it

@@ -1,0 +1,253 @@
+"""One tick's QP of the RHC, from a nominal to a plan: its model, its bounds, which solver, the plan.
+
+Pure. :class:`RhcQp` holds what the QP is made of for the current circle (the LTI model, the
+discrete LQR gain and its Riccati terminal cost ``P_T``, the trim, the bias, the hard solver) and
+composes :class:`~rhcflight.autopilot.qp_layout.QpLayout` (the rows and bounds),
+:class:`~rhcflight.autopilot.qp_solvers.OsqpBackend` and
+:class:`~rhcflight.autopilot.qp_solvers.HardSolver` (the solvers) and
+:class:`~rhcflight.autopilot.hard_ticks.HardTickPolicy` (which of them takes each QP). A QP is
+staged (:meth:`RhcQp.stage`: the reference on its angle branches, the model linearized along the
+nominal, the warm start, the bounds, OSQP's matrix) and then solved for an initial error
+(:meth:`RhcQp.finish`); the controller's preparation phase stages the next tick's QP ahead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .hard_ticks import HardTickPolicy
+from .plan import NoPlan, Plan
+from .prediction import lti_model, rk4_rollout
+from .qp_layout import QpLayout
+from .qp_solvers import HardSolver, OsqpBackend
+from .reference import ReferenceCircle
+from .synthesis import dlqr
+
+__all__ = ["RhcQp", "Laps", "Solved"]
+
+_TWO_PI = 2.0 * np.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
+
+
+class Laps:
+    """The tick's phase times (linearize, update, solve, prepare), read from a clock the caller
+    lends (no clock: nothing is timed)."""
+
+    def __init__(self, clock=None):
+        self.clock = clock
+        self.phases: dict[str, float] = {}
+        self._t = 0.0
+
+    def start(self, phases: dict) -> None:
+        if self.clock:
+            self.phases, self._t = phases, self.clock()
+
+    def lap(self, phase: str) -> None:
+        if self.clock:
+            now = self.clock()
+            self.phases[phase] += now - self._t
+            self._t = now
+
+
+class Solved:
+    """How the last QP was solved (the tick's :class:`~rhcflight.autopilot.control.ControlOutput`
+    reports it): ``solver`` ("osqp", "daqp", None: not solved), OSQP's ``iterations`` (0: it did
+    not run), ``hard``: the hard solver took it."""
+
+    __slots__ = ("solver", "iterations", "hard")
+
+    def __init__(self):
+        self.solver, self.iterations, self.hard = None, 0, False
+
+
+class RhcQp:
+    """The RHC's QP for ``settings`` (see the module docstring).
+
+    Parameters
+    ----------
+    circle : ReferenceCircle
+    settings : ControllerSettings
+    tuning : RhcTuning
+    Qd, Rd : ndarray
+        The stage weights over a prediction step.
+    kernels : tuple
+        ``(linearize_nodes, condense, costates)``: compiled or the numpy references.
+    laps : Laps
+    """
+
+    def __init__(self, circle: ReferenceCircle, settings, tuning, Qd, Rd, kernels, laps: Laps):
+        self.settings, self.tuning, self.Qd, self.Rd = settings, tuning, Qd, Rd
+        self.params = circle.params
+        self.N, self.h = settings.n_pred, settings.dt_pred_s
+        self.rate = settings.force_rate_limit
+        self._linearize_nodes, self._condense, self._costates = kernels
+        self.laps = laps
+        self.r_floor = 0.5 * circle.params.r_min  # eq. 17 is singular at r = 0 (1/r terms): no closer
+        self.layout = QpLayout(self.N, self.rate is not None)
+        self.set_circle(circle)
+        lay = self.layout
+        q = np.zeros(lay.n)
+        q[lay.nx + lay.nu:] = tuning.slack_weight
+        self.osqp = OsqpBackend(lay, self._P_values(), lay.A_values(self.Ad_lti, self.Bd_lti), q,
+                                max_iter=tuning.max_iter, eps_abs=tuning.eps_abs, eps_rel=tuning.eps_rel,
+                                check_termination=tuning.check_termination, scaling=tuning.scaling,
+                                time_limit=settings.time_budget_s)
+        self.x0 = np.zeros(lay.n)  # the warm start: the nominal as errors, no slack
+        self.policy = HardTickPolicy(tuning.hard_hold, tuning.hard_hold_max, tuning.retry_iter)
+        self.solved = Solved()
+        self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
+        # a time budget is OSQP's (its own timer): a tick may skip OSQP only when there is none
+        self.budgeted = settings.time_budget_s is not None
+
+    # ------------------------------------------------------------------ the circle
+    def set_circle(self, circle: ReferenceCircle) -> None:
+        """A new path: its LTI model, the discrete LQR and ``P_T``, the hard solver, the bounds."""
+        if circle.params != self.params:
+            raise ValueError("a new reference must be for the same vehicle parameters")
+        self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
+        self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
+        tn = self.tuning
+        self.hard = (HardSolver(self.layout, self.Qd, self.Rd, self.P_T, tn.slack_weight, tn.slack_quadratic,
+                                self._condense, self._costates) if tn.hard_solver == "daqp" else None)
+        lay, p = self.layout, self.params
+        lay.l[:] = 0.0  # every row but the circle's is the tick's (set_tick, set_initial)
+        lay.u[:] = 0.0
+        self.set_trim(circle)
+        lay.set_floor(p.r_min + tn.radius_margin - circle.rho, p.r_max - tn.radius_margin - circle.rho)
+        if self.rate is not None:
+            lay.set_rate_steps(self.rate * self.h / self.settings.tick_s)
+
+    def set_trim(self, circle: ReferenceCircle) -> None:
+        """The circle's phase, bias and trim: the trim the forces are taken about, the force
+        bounds in those terms, and the bias the predictions add."""
+        self.circle = circle
+        self.Ur = np.array(circle.trim_forces)
+        self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
+        self.layout.set_trim(self.Ur, self.params.f_max)
+
+    def reload(self) -> None:
+        """OSQP told of a new circle's cost and bounds (and of its LTI model)."""
+        lay = self.layout
+        self.osqp.update_cost(lay.P_osqp(self._P_values()), lay.l, lay.u)
+        if self.settings.model == "lti":
+            self.osqp.update_constraints(lay.A_osqp(lay.A_values(self.Ad_lti, self.Bd_lti)))
+
+    def _P_values(self) -> np.ndarray:
+        return self.layout.P_values(self.Qd, self.Rd, self.P_T, self.tuning.slack_quadratic)
+
+    def trim_rollout(self, Z: np.ndarray):
+        """A cold start's nominal ``(Zbar, Ubar)``: the trim forces held from the measured state.
+
+        Unlike the reference itself, it is a trajectory of eq. 17 that starts where the vehicle
+        is (the LTI plan of a far-off start may cut through r = 0, where eq. 17 is singular).
+        Sequential over the horizon (no Jacobians), but only on the first tick.
+        """
+        Ubar = np.tile(self.Ur, (self.N, 1))
+        return rk4_rollout(Z, Ubar, self.h, self.params, self.r_floor, self.bias), Ubar
+
+    def lqr_law(self, e: np.ndarray) -> np.ndarray:
+        """The saturated discrete LQR force for the error ``e``."""
+        return np.clip(self.Ur + self.K_d @ e, 0.0, self.params.f_max)
+
+    # ------------------------------------------------------------------ a QP
+    def branches(self, Zr0: np.ndarray, Zbar: np.ndarray):
+        """The reference at the nodes on the angle branches of ``settings.angle_cost``.
+
+        Returns ``(Zr, c)``: ``Zr`` with node ``k``'s ``beta`` and ``theta`` moved by ``2 pi m_k``
+        and the LTI model's constant ``c_k = -2 pi (m_{k+1} - m_k)`` (eq. 17 is 2 pi-periodic in
+        the angles, so its linearization about any branch of the circle is the same ``Ad, Bd``).
+        """
+        if self.settings.angle_cost != "wrapped":
+            return Zr0, None
+        # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
+        # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
+        # pass -pi and meet the reference from the near side instead of chasing it round.
+        d = Zbar[1:, 1:3] - Zr0[1:, 1:3]
+        if np.abs(d).max() < np.pi:  # the common case: the whole plan on the first node's branch (m = 0)
+            return Zr0, None
+        m = np.rint(d * _INV_TWO_PI)
+        if not m.any():
+            return Zr0, None
+        shift = np.zeros_like(Zr0)
+        shift[1:, 1:3] = _TWO_PI * m
+        return Zr0 + shift, -(shift[1:] - shift[:-1])
+
+    def stage(self, Zr0, Zbar, Ubar, u_fixed, u_prev):
+        """The QP about the nominal ``(Zbar, Ubar)`` but its initial state: returns the reference
+        nodes ``Zr`` on their branches and the model ``lin`` = ``(Ad, Bd, c)`` (LTV: one per
+        node; LTI: ``(None, None, c)``); the warm start, the bounds and OSQP's matrix are set."""
+        ltv = self.settings.model == "ltv"
+        Zr, lti_c = self.branches(Zr0, Zbar)
+        lin = (self._linearize_nodes(Zbar, Ubar, Zr, self.Ur, self.h, self.params, self.bias, self.r_floor)
+               if ltv else (None, None, lti_c))
+        lay, x0 = self.layout, self.x0
+        np.subtract(Zbar, Zr, out=x0[:lay.nx].reshape(-1, 6))
+        np.subtract(Ubar, self.Ur, out=x0[lay.nx:lay.nx + lay.nu].reshape(-1, 2))
+        self.laps.lap("linearize")
+        lay.set_tick(lin[2], self.Ur, self.params.f_max, u_fixed, self.rate, u_prev)
+        if lin[0] is not None:  # LTV: the model's values change per tick (LTI: never)
+            self.osqp.update_model(lay.A_x(lin[0], lin[1]))
+        self.laps.lap("update")
+        return Zr, lin
+
+    def finish(self, Z, e0, Zr, lin, u_fixed, may_hold: bool) -> Plan | NoPlan:
+        """The staged QP with ``d_0 = e0``, solved (the hard-tick policy says by which solver);
+        ``may_hold``: this QP may skip OSQP (a per-tick plan)."""
+        self.layout.set_initial(e0)
+        self.x0[:6] = e0
+        s, policy = self.solved, self.policy
+        s.solver, s.iterations, s.hard = None, 0, False
+        if policy.route(may_hold and not self.budgeted):
+            # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
+            # whole iteration cap first, half of such a tick)
+            x = self._solve_hard(e0, lin)
+            self.laps.lap("solve")
+            if x is not None:
+                self.hard_ticks += 1
+                policy.held_solved()
+                s.solver, s.hard = "daqp", True
+                return self._plan_of(x, Z, Zr, u_fixed)
+        self.osqp.update_bounds(self.x0)
+        self.laps.lap("update")
+        res = self.osqp.solve(policy.osqp_started(self.osqp.max_iter))
+        self.laps.lap("solve")
+        s.solver, s.iterations = "osqp", res.iterations
+        x = res.x
+        if not res.ok:
+            x = self._solve_hard(e0, lin) if (self.hard is not None and res.hard) else None
+            self.laps.lap("solve")
+            if x is None:
+                s.solver = None
+                return NoPlan(res.status)
+            self.hard_ticks += 1
+            policy.hard_solved_after_osqp()
+            s.solver, s.hard = "daqp", True
+        return self._plan_of(x, Z, Zr, u_fixed)
+
+    def _plan_of(self, x, Z, Zr, u_fixed) -> Plan:
+        """The plan of a QP solution ``x`` (OSQP's layout)."""
+        d, v, slack = self.layout.split(x)
+        Zplan = Zr + d
+        Zplan[0] = Z
+        # Project solver-tolerance excursions (~eps_abs) back onto the fan limits (the ufuncs: np.clip's
+        # wrapper is ~10x their cost on 60 numbers).
+        Uplan = np.minimum(np.maximum(self.Ur + v, 0.0), self.params.f_max)
+        if u_fixed is not None:
+            Uplan[0] = u_fixed  # exact, not to the solver's tolerance
+        return Plan(Zplan, Uplan, max(0.0, float(slack.max())))
+
+    def _solve_hard(self, e0, lin):
+        """The QP just staged, condensed and solved by DAQP: OSQP's ``x`` layout, or None. OSQP
+        resumes from this solution's multipliers: from those of its own unfinished solve, the next
+        ticks met its tolerances up to 0.03 N off the optimum, or failed again."""
+        N = self.N
+        Ad, Bd, c = lin
+        if Ad is None:  # LTI: one model for every node
+            Ad, Bd = np.broadcast_to(self.Ad_lti, (N, 6, 6)), np.broadcast_to(self.Bd_lti, (N, 6, 2))
+        if c is None:
+            c = np.zeros((N, 6))
+        xy = self.hard.solve(e0, Ad, Bd, c, self.rate is not None)
+        if xy is None:
+            return None
+        self.osqp.warm_start(*xy)
+        return xy[0]
