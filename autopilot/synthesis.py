@@ -173,8 +173,22 @@ def synthesize_cost(A, B, K, *, eps: float = 1e-7) -> CostSynthesis:
     the finite-horizon problem with terminal cost ``P_T`` has the constant gain K for every
     horizon T (the Riccati ODE stays at ``P_T``).
     """
-    import cvxpy as cp  # heavy import (~1 s): only when a cost is synthesized
+    A, B, K = _checked_gain(A, B, K)
+    P, R, t = _solve_inverse_optimality(A, B, K, eps)
+    Rv = 0.5 * (R + R.T)
+    Qv, Pv = _polish(A, B, K, Rv, P)
+    margin = min(np.linalg.eigvalsh(M).min() for M in (Qv, Rv, Pv))
+    if margin <= 0.0:
+        raise NotOptimalError(
+            f"K is not optimal for any quadratic cost: the SDP margin {t:.3g} did not "
+            f"survive polishing (smallest eigenvalue {margin:.3g})"
+        )
+    return CostSynthesis(Q=Qv, R=Rv, P_T=Pv, margin=float(margin))
 
+
+def _checked_gain(A, B, K):
+    """``(A, B, K)`` as float matrices that fit and are finite, ``A + B K`` stable (else the
+    reason: every LQR gain is stabilizing)."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
     B = np.atleast_2d(np.asarray(B, dtype=float))
     K = np.atleast_2d(np.asarray(K, dtype=float))
@@ -189,7 +203,14 @@ def synthesize_cost(A, B, K, *, eps: float = 1e-7) -> CostSynthesis:
             "K is not optimal for any quadratic cost: A + B K is not stable "
             f"(closed-loop pole {poles[np.argmax(poles.real)]:.4g}), and every LQR gain is stabilizing"
         )
+    return A, B, K
 
+
+def _solve_inverse_optimality(A, B, K, eps: float):
+    """The SDP of :func:`synthesize_cost`'s Notes: ``(P_T, R, t)``, or :class:`NotOptimalError`."""
+    import cvxpy as cp  # heavy import (~1 s): only when a cost is synthesized
+
+    n, m = B.shape
     P = cp.Variable((n, n), symmetric=True)
     R = cp.Variable((m, m), symmetric=True)
     t = cp.Variable()
@@ -214,12 +235,4 @@ def synthesize_cost(A, B, K, *, eps: float = 1e-7) -> CostSynthesis:
             "B'P_T = -R K and Q = K'RK - A'P_T - P_T A "
             f"(SDP status {prob.status}, best eigenvalue margin {best} <= {eps:g})"
         )
-    Rv = 0.5 * (R.value + R.value.T)
-    Qv, Pv = _polish(A, B, K, Rv, P.value)
-    margin = min(np.linalg.eigvalsh(M).min() for M in (Qv, Rv, Pv))
-    if margin <= 0.0:
-        raise NotOptimalError(
-            f"K is not optimal for any quadratic cost: the SDP margin {float(t.value):.3g} did not "
-            f"survive polishing (smallest eigenvalue {margin:.3g})"
-        )
-    return CostSynthesis(Q=Qv, R=Rv, P_T=Pv, margin=float(margin))
+    return P.value, R.value, float(t.value)

@@ -41,7 +41,7 @@ from .telemetry import telemetry_sample
 from .vehicle import cartesian_to_polar, fan_forces
 
 __all__ = ["ControllerTick", "Answer", "Drops", "FlightView", "TickMismatch", "INFO", "WARNING", "CRITICAL",
-           "TICK_SPACINGS", "MAX_JUMP_S", "FAULT_HOLD_S"]
+           "TICK_SPACINGS", "MAX_JUMP_S", "FAULT_HOLD_S", "FaultGuard"]
 
 #: MAV_SEVERITY values (RFC 5424 levels) of the events.
 CRITICAL, WARNING, INFO = 2, 4, 6
@@ -153,6 +153,71 @@ class FlightView(NamedTuple):
                 "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime}
 
 
+class FaultGuard:
+    """A controller's exceptions (a solver's, a filter's) as faults of the flight, never its end:
+    the tick's forces then come from the saturated LQR law of the commanded circle for
+    :data:`FAULT_HOLD_S`, after which a new controller is built for the same settings. Each fault
+    is counted (the summary's ``controller_faults``) and said (``say``)."""
+
+    def __init__(self, say: Callable):
+        self.say = say
+        self.count = 0
+        self.until: float | None = None  # flying the LQR fallback until then (simulated s)
+        self._safety: LqrController | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.until is not None
+
+    def _fault(self, t: float, exc: Exception, where: str) -> None:
+        self.count += 1
+        self.until = t + FAULT_HOLD_S
+        self.say(f"controller fault ({where}: {type(exc).__name__}: {str(exc)[:60]}): LQR fallback for "
+                 f"{FAULT_HOLD_S:g} s", CRITICAL)
+
+    def step(self, tick: "ControllerTick", t: float, Z: np.ndarray) -> ControlOutput:
+        """``tick.ctrl.step(t, Z)``, or the fallback's forces while a fault holds (the controller
+        rebuilt, ``tick.ctrl`` replaced, once it is over)."""
+        if self.until is not None:
+            if t < self.until:
+                return self._safety_step(tick, t, Z)
+            try:
+                tick.ctrl = make_controller(tick.circle, tick.settings)
+            except Exception as exc:
+                self._fault(t, exc, "rebuild")
+                return self._safety_step(tick, t, Z)
+            self.until = None
+            self.say("controller rebuilt after its fault: closed loop again")
+        try:
+            return tick.ctrl.step(t, Z)
+        except Exception as exc:
+            self._fault(t, exc, "step")
+            return self._safety_step(tick, t, Z)
+
+    def _safety_step(self, tick: "ControllerTick", t: float, Z: np.ndarray) -> ControlOutput:
+        if self._safety is None or not self._safety.circle.same_path(tick.circle):
+            # the Q, R diagonals (not an inverse-optimality gain: no SDP inside a tick)
+            self._safety = LqrController(tick.circle, dataclasses.replace(tick.settings, controller="lqr", gain=None))
+        else:
+            self._safety.set_reference(tick.circle)
+        out = self._safety.step(t, Z)
+        return ControlOutput(forces=out.forces, mode="fallback_lqr", qp_status="controller fault", qp_failed=True)
+
+    def applied(self, ctrl, t: float, forces) -> None:
+        if self.until is None:
+            try:
+                ctrl.applied(t, forces)
+            except Exception as exc:
+                self._fault(t, exc, "applied")
+
+    def prepare(self, ctrl, t: float) -> None:
+        if self.until is None:
+            try:
+                ctrl.prepare(t)
+            except Exception as exc:
+                self._fault(t, exc, "prepare")
+
+
 class ControllerTick:
     """The flight, one admitted state at a time (see the module docstring).
 
@@ -173,15 +238,13 @@ class ControllerTick:
         self.drops = Drops()
         self.events: list[tuple[int, str]] = []
         self._neighbours_seen: set[str] = set()
-        self.controller_faults = 0  # exceptions the controller raised (each flown by the LQR fallback)
-        self._faulted_until: float | None = None
-        self._safety: LqrController | None = None
+        self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
         self._new_flight()
 
     # ------------------------------------------------------------------ state of one flight
     def _new_flight(self) -> None:
         self.ctrl = make_controller(self.circle, self.settings)
-        self._faulted_until = None  # a new controller: a fault of the flight before is not this one's
+        self.faults.until = None  # a new controller: a fault of the flight before is not this one's
         # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
         self._rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
         self._pending: tuple | None = None  # the last tick flown, not yet in the record
@@ -226,10 +289,10 @@ class ControllerTick:
         if last is None:
             return FlightView(self.armed, self.stale, self.circle, self.settings, None, self.t_next,
                               self._rec.ticks + (self._pending is not None), self.cfg.realtime,
-                              self._faulted_until is not None)
+                              self.faults.active)
         return FlightView(self.armed, self.stale, self.circle, self.settings, last.t, self.t_next,
                           self._rec.ticks + (self._pending is not None), self.cfg.realtime,
-                          self._faulted_until is not None, last.time_usec, tuple(last.X.tolist()), last.out.mode,
+                          self.faults.active, last.time_usec, tuple(last.X.tolist()), last.out.mode,
                           last.out.qp_failed)
 
     # ------------------------------------------------------------------ commands
@@ -250,7 +313,7 @@ class ControllerTick:
         if built_for is not self.circle:
             ctrl.set_reference(self.circle)
         self.ctrl, self.settings = ctrl, st
-        self._faulted_until = None
+        self.faults.until = None
         self.rec.set_weights(ctrl.Q, ctrl.R)
         self.say(text)
 
@@ -301,22 +364,22 @@ class ControllerTick:
         Z = cartesian_to_polar(X, beta_near=self.beta)
         self.beta = Z[1]
         c0 = self._clock()
-        out = self._step(t, Z)
+        out = self.faults.step(self, t, Z)
         compute = self._clock() - c0
         if self.armed:
             forces = fan_forces(out.forces, self.f_max)
         else:
             forces = np.zeros(2)
-            self._applied(t, forces)  # the estimator predicts with what is really flown
+            self.faults.applied(self.ctrl, t, forces)  # the estimator predicts with what is really flown
         if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
             self.say(f"fallback: {out.mode} ({out.qp_status})", WARNING)
         if self.stale:
             self.stale = self._zeroed = False
             self.say("state back: closed loop")
-        est = getattr(self.ctrl, "estimate", None) if self._faulted_until is None else None
+        faulted = self.faults.active
+        est = None if faulted else getattr(self.ctrl, "estimate", None)
         ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
-                     self.ctrl.bias if est is not None else None,
-                     self.ctrl.reference if self._faulted_until is None else self.circle)
+                     self.ctrl.bias if est is not None else None, self.circle if faulted else self.ctrl.reference)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
@@ -325,51 +388,6 @@ class ControllerTick:
         self._pending = (t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
                          ans.reference, compute, out.qp_failed)
         return ans
-
-    # ------------------------------------------------------------------ controller faults
-    def _step(self, t: float, Z: np.ndarray) -> ControlOutput:
-        """The controller's step; any exception it raises is a fault: the saturated LQR law flies
-        for :data:`FAULT_HOLD_S`, then a new controller is built for the same settings."""
-        if self._faulted_until is not None:
-            if t < self._faulted_until:
-                return self._safety_step(t, Z)
-            try:
-                self.ctrl = make_controller(self.circle, self.settings)
-            except Exception as exc:
-                return self._fault(t, Z, exc, "rebuild")
-            self._faulted_until = None
-            self.say("controller rebuilt after its fault: closed loop again")
-        try:
-            return self.ctrl.step(t, Z)
-        except Exception as exc:
-            return self._fault(t, Z, exc, "step")
-
-    def _fault(self, t: float, Z: np.ndarray, exc: Exception, where: str) -> ControlOutput:
-        self.controller_faults += 1
-        self._faulted_until = t + FAULT_HOLD_S
-        self.say(f"controller fault ({where}: {type(exc).__name__}: {str(exc)[:60]}): LQR fallback for "
-                 f"{FAULT_HOLD_S:g} s", CRITICAL)
-        return self._safety_step(t, Z)
-
-    def _safety_step(self, t: float, Z: np.ndarray) -> ControlOutput:
-        if self._safety is None or not self._safety.circle.same_path(self.circle):
-            # the Q, R diagonals (not an inverse-optimality gain: no SDP inside a tick)
-            self._safety = LqrController(self.circle, dataclasses.replace(self.settings, controller="lqr", gain=None))
-        else:
-            self._safety.set_reference(self.circle)
-        out = self._safety.step(t, Z)
-        return ControlOutput(forces=out.forces, mode="fallback_lqr", qp_status="controller fault", qp_failed=True)
-
-    def _applied(self, t: float, forces) -> None:
-        if self._faulted_until is not None:
-            return
-        try:
-            self.ctrl.applied(t, forces)
-        except Exception as exc:
-            self.controller_faults += 1
-            self._faulted_until = t + FAULT_HOLD_S
-            self.say(f"controller fault (applied: {type(exc).__name__}): LQR fallback for {FAULT_HOLD_S:g} s",
-                     CRITICAL)
 
     @property
     def rec(self) -> TrackingStats:
@@ -383,19 +401,12 @@ class ControllerTick:
         once the answer is out; the time it takes counts in the tick's compute time."""
         if self.last is None or self.last.out is None:
             return
-        if self._faulted_until is not None:
+        if self.faults.active:
             return
         c0 = self._clock()
         # the next state's time as _fly will take it from its time_usec (a state at another
         # time, a lost one's successor in real time, is prepared for when it comes)
-        t_next = usec(self.t + self.settings.tick_s) * 1e-6
-        try:
-            self.ctrl.prepare(t_next)
-        except Exception as exc:
-            self.controller_faults += 1
-            self._faulted_until = t_next + FAULT_HOLD_S
-            self.say(f"controller fault (prepare: {type(exc).__name__}: {str(exc)[:60]}): LQR fallback for "
-                     f"{FAULT_HOLD_S:g} s", CRITICAL)
+        self.faults.prepare(self.ctrl, usec(self.t + self.settings.tick_s) * 1e-6)
         if self._pending is not None:  # the record's compute time: the step's and this
             t, Z, u, ref, compute, failed = self._pending
             self._pending = (t, Z, u, ref, compute + self._clock() - c0, failed)
@@ -459,7 +470,7 @@ class ControllerTick:
         elif not self._zeroed:
             self._zeroed = True
             self.say("link lost: plan used up, commanding zero", CRITICAL)
-        self._applied(t, forces)
+        self.faults.applied(self.ctrl, t, forces)
         return Answer(usec(t), forces, self.armed, t, self.last.X, self.last.Z)
 
     # ------------------------------------------------------------------ outputs
@@ -478,4 +489,4 @@ class ControllerTick:
         head = summary_head(self.cfg.spec.scenario, self.settings, self.rec.ticks)
         if not self.rec.ticks:
             return head
-        return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.controller_faults})
+        return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.faults.count})

@@ -231,11 +231,8 @@ def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = Tru
     fc_m, fs_m = fsum * c * inv_m, fsum * s * inv_m
     shape = np.broadcast_shapes(Z.shape[:-1], U.shape[:-1])
     f = np.empty(shape + (6,))
-    f[..., 0] = rd
-    f[..., 1] = bd
-    f[..., 2] = thd
-    # rddot = r bd^2 + (-eta rd + F cos(th - b)) / m; bddot = (-eta r bd + F sin(th - b)) / (m r)
-    # - 2 rd bd / r; thddot = (-psi thd + (Fs - Fp) r_J) / J
+    f[..., 0], f[..., 1], f[..., 2] = rd, bd, thd
+    # the accelerations of the Notes, solved for rddot, bddot and thddot
     f[..., 3], f[..., 4], f[..., 5] = polar_accelerations(r, rd, bd, thd, fsum, U[..., 0] - U[..., 1], c, s, p)
     if bias is not None:
         f[..., 3:] += bias

@@ -71,6 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("status", help="which vehicles are alive, their mode, circle and telemetry age")
     s.add_argument("--vehicles", default="0", help="comma-separated ids to look for (default 0)")
     _zenoh_args(s)
+    _add_recording_parsers(sub)
+    _add_launch_parsers(sub)
+    return ap
+
+
+def _add_recording_parsers(sub) -> None:
+    """``record``, ``plot``, ``repair``."""
     r = sub.add_parser("record", help="record telemetry to a Rerun .rrd until SIGINT/SIGTERM")
     r.add_argument("--out", required=True, help="the .rrd file to write")
     r.add_argument("--vehicle", action="append", help="vehicle id (repeatable; default 0)")
@@ -86,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("repair", help="finish a recording whose recorder was killed (FILE.rrd.part -> FILE.rrd)")
     rp.add_argument("part", help="the streamed recording, FILE.rrd.part")
     rp.add_argument("--out", help="the finished recording (default: FILE.rrd)")
+
+
+def _add_launch_parsers(sub) -> None:
+    """``fleet``, ``router``, ``demo``: what launches processes."""
     f = sub.add_parser("fleet", help="N vehicles on concentric circles aligning their phases (eq. 16)")
     f.add_argument("--n", type=int, default=4)
     f.add_argument("--graph", default="ring", choices=("ring", "path", "complete", "star", "random"))
@@ -118,7 +129,6 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--secure", action="store_true",
                    help="Zenoh with fresh passwords and access control (operator, viewer, vehicle roles)")
     d.add_argument("--json", action="store_true", help="print the merged summary as one JSON line")
-    return ap
 
 
 def _station(args, vehicles):
@@ -178,24 +188,57 @@ def _status(args) -> int:
     return 0 if any(r["alive"] for r in rows) else 3
 
 
-def _record(args) -> int:
+def _viewer_sinks(args):
+    """``(viewer process or None, extra sinks)`` for ``--serve-web``: the rerun CLI serves the web
+    viewer bound to loopback, and the recording streams to its gRPC port too."""
+    if not args.serve_web:
+        return None, []
     import rerun as rr
 
+    grpc_port = args.web_port + 1
+    viewer = subprocess.Popen([console_script("rerun"), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                               str(args.web_port), "--port", str(grpc_port)], env=rerun_env())
+    time.sleep(1.0)  # the viewer's server up before the sink connects to it
+    print(f"web viewer: http://127.0.0.1:{args.web_port}", file=sys.stderr)
+    return viewer, [rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy")]
+
+
+def _record_loop(recorder, gs, vehicles, stop: threading.Event) -> str | None:
+    """Every RECORD_EVERY_S until ``stop``: the rows sent and written through, the recorder's own
+    stalls said, the vehicles seen said; the cause when the recording had to stop (a full disk)."""
+    unseen = set(vehicles)
+    stopped = None
+    last = time.monotonic()
+    while not stop.wait(RECORD_EVERY_S):
+        now = time.monotonic()
+        if now - last > STALL_S:  # stopped (SIGSTOP) or starved: said in the recording
+            recorder.note_stall(now - last)
+        last = now
+        if stopped is None:
+            try:
+                recorder.check_disk()
+                recorder.flush()
+                recorder.sync()  # written through: a SIGKILL loses at most RECORD_EVERY_S
+            except OSError as exc:
+                stopped = str(exc)
+                recorder.stop(stopped)
+                print(f"recorder: {stopped}: recording stopped", file=sys.stderr, flush=True)
+        if unseen:
+            # a vehicle's liveliness token here means our sessions are connected and our
+            # subscription is declared to it: say so, so that a launcher can start flying then
+            for v in sorted(unseen & set(gs.alive(timeout=0.2))):
+                unseen.discard(v)
+                print(f"recorder: vehicle {v} seen", file=sys.stderr, flush=True)
+    return stopped
+
+
+def _record(args) -> int:
     from rhcflight.autopilot.telemetry import decode
 
     from .recorder import FlightRecorder
 
     vehicles = args.vehicle or ["0"]
-    sinks = []
-    viewer = None
-    if args.serve_web:
-        # the rerun CLI serves the web viewer bound to loopback; we stream to its gRPC port
-        grpc_port = args.web_port + 1
-        viewer = subprocess.Popen([console_script("rerun"), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
-                                   str(args.web_port), "--port", str(grpc_port)], env=rerun_env())
-        time.sleep(1.0)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{grpc_port}/proxy"))
-        print(f"web viewer: http://127.0.0.1:{args.web_port}", file=sys.stderr)
+    viewer, sinks = _viewer_sinks(args)
     recorder = FlightRecorder(args.out, vehicles, extra_sinks=sinks)
     if args.spawn:
         recorder.rec.spawn(connect=False)
@@ -213,30 +256,8 @@ def _record(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     print(f"recording {', '.join(vehicles)} to {args.out}", file=sys.stderr, flush=True)
-    unseen = set(vehicles)
-    stopped = None
-    last = time.monotonic()
     try:
-        while not stop.wait(RECORD_EVERY_S):
-            now = time.monotonic()
-            if now - last > STALL_S:  # stopped (SIGSTOP) or starved: said in the recording
-                recorder.note_stall(now - last)
-            last = now
-            if stopped is None:
-                try:
-                    recorder.check_disk()
-                    recorder.flush()
-                    recorder.sync()  # written through: a SIGKILL loses at most RECORD_EVERY_S
-                except OSError as exc:
-                    stopped = str(exc)
-                    recorder.stop(stopped)
-                    print(f"recorder: {stopped}: recording stopped", file=sys.stderr, flush=True)
-            if unseen:
-                # a vehicle's liveliness token here means our sessions are connected and our
-                # subscription is declared to it: say so, so that a launcher can start flying then
-                for v in sorted(unseen & set(gs.alive(timeout=0.2))):
-                    unseen.discard(v)
-                    print(f"recorder: vehicle {v} seen", file=sys.stderr, flush=True)
+        stopped = _record_loop(recorder, gs, vehicles, stop)
     finally:
         for s in subs:
             s.undeclare()

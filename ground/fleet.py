@@ -69,65 +69,148 @@ def _removed(directory: Path):
         shutil.rmtree(directory, ignore_errors=True)
 
 
-def run_fleet(args) -> int:
+def _kill_option(args, n: int):
+    """``(vehicle id, t)`` of ``--kill ID@T``, or ``(None, None)``."""
+    if not args.kill:
+        return None, None
+    kid, _, kt = args.kill.partition("@")
+    kill_id, kill_t = int(kid), float(kt)
+    if not (0 <= kill_id < n) or not math.isfinite(kill_t):
+        raise ValueError(f"--kill {args.kill!r} must be ID@T with ID in [0, {n - 1}]")
+    return kill_id, kill_t
+
+
+def _checked_fleet(args):
+    """``(circles, graph, kill)`` of the command line, refused before anything starts."""
     n = args.n
     if not (2 <= n <= 8):
         raise ValueError(f"--n {n} must lie in [2, 8]")
     radii = [float(r) for r in args.radii.split(",")] if args.radii else None
     circles = fleet_layout(n, radii, args.xi)
     A = cs.graph(args.graph, n, seed=args.seed)
-    for i, c in enumerate(circles):  # refuse before starting anything
+    for i, c in enumerate(circles):
         check_alignment_gain(c, args.gain, len(cs.neighbours(A, i)))
-    kill_id, kill_t = None, None
-    if args.kill:
-        kid, _, kt = args.kill.partition("@")
-        kill_id, kill_t = int(kid), float(kt)
-        if not (0 <= kill_id < n) or not math.isfinite(kill_t):
-            raise ValueError(f"--kill {args.kill!r} must be ID@T with ID in [0, {n - 1}]")
+    kill = _kill_option(args, n)
     if args.secure and args.router:
         raise ValueError("--secure runs the fleet as authenticated peers; it does not configure --router")
+    return circles, A, kill
+
+
+def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str]):
+    """The router (``--router``), the autopilots and the recorder; the options the SITLs share."""
+    n = len(circles)
+    # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
+    signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
+    mode = ["--realtime"] if args.realtime else []
+    gcs_signing = []
+    if st is not None:  # the GCS and API ports signed too: one key for the fleet's ground station
+        key_file, passphrase = gcs_key(tmpdir)
+        gcs_signing = ["--gcs-signing-key", str(key_file)]
+        print(f"rhc-ground fleet: ground-station ports signed: in MAVProxy `signing key {passphrase}` (the key is "
+              f"sha256 of it, in {key_file}, 0600, for this flight)", file=sys.stderr, flush=True)
+    if args.router:
+        launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
+    for i, c in enumerate(circles):
+        nb = [str(j) for j in cs.neighbours(A, i)]
+        if args.router:
+            zen = ["--zenoh-mode", "client", "--zenoh-connect", router[0]]
+        else:
+            zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
+            if st is not None:
+                zen += ["--zenoh-config", str(st.vehicles[i])]
+        scen = _scenario_file(tmpdir, i, c, args.duration)
+        launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
+                     f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
+                     f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, name=f"autopilot{i}")
+    rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
+        x for i in range(n) for x in ("--connect", default_endpoint(i))]
+    if st is not None:
+        rec_zen += ["--zenoh-config", str(st.viewer)]
+    recorder = launch.start("rhc-ground", "record", "--out", str(args.out),
+                            *[x for v in range(n) for x in ("--vehicle", str(v))], *rec_zen, name="recorder")
+    recorder.wait_for("recording")
+    return recorder, [*mode, *signing]
+
+
+def _wait_for_the_fleet(launch, gs, recorder, n: int) -> None:
+    """Every autopilot alive on Zenoh, the recorder connected to every vehicle before the first tick."""
+    deadline = time.monotonic() + 60
+    while len(gs.alive()) < n:
+        dead = launch.first_exited()
+        if dead is not None:
+            raise RuntimeError(f"{dead.name} exited with {dead.returncode}: {dead.stderr_text.strip()[-400:]}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"only {gs.alive()} of {n} autopilots came up")
+        time.sleep(0.1)  # polled: the liveliness query itself waits up to 1 s
+    for v in range(n):
+        recorder.wait_for(f"vehicle {v} seen", timeout=60)
+    time.sleep(0.5)  # the neighbours find each other's phases (no event says so)
+
+
+def _fly(procs, n: int, latest: dict, lock, kill, events: list) -> bool:
+    """Until every SITL has landed; ``kill`` = ``(id, t)``: SIGKILL that vehicle's processes at its
+    ``t``. True if it was killed."""
+    kill_id, kill_t = kill
+    killed = False
+    while any(procs[f"sitl{i}"].poll() is None for i in range(n)):
+        with lock:
+            snap = dict(latest)
+        if kill_id is not None and not killed and snap.get(str(kill_id), {}).get("t_s", 0.0) >= kill_t:
+            for name in (f"autopilot{kill_id}", f"sitl{kill_id}"):
+                procs[name].kill()
+            killed = True
+            events.append(f"vehicle {kill_id} killed (SIGKILL) at t={kill_t:g} s")
+        time.sleep(0.01)  # the loop's pace
+    return killed
+
+
+def _results(procs, n: int, skip: int | None, events: list) -> dict:
+    """Each vehicle's merged summary (the killed one's left out); its alignment events."""
+    results = {}
+    for i in range(n):
+        if i == skip:
+            continue
+        sitl, ap = procs[f"sitl{i}"], procs[f"autopilot{i}"]
+        rc_s, _, s_err = sitl.finish(timeout=60)
+        rc_a, _, a_err = ap.finish(timeout=60)
+        if rc_s != 0 or rc_a != 0:
+            raise RuntimeError(f"vehicle {i} failed: {s_err.strip()[-300:]} {a_err.strip()[-300:]}")
+        events += [ln.split("rhc-autopilot: ", 1)[1] for ln in a_err.splitlines() if "neighbour" in ln]
+        results[str(i)] = merge(ap.summary(), {k: sitl.summary()[k] for k in PLANT_FIELDS})
+    return results
+
+
+def _spread_in_time(history: dict, duration: float, gone: str | None, gone_t: float | None) -> list:
+    """Phase spread against simulated time: each vehicle's reference phase at its own time t (in
+    lockstep the vehicles' clocks run at different wall speeds), over the vehicles still flying."""
+    spread_t = []
+    for t in np.arange(0.0, duration, 1.0):
+        phases = []
+        for v, h in history.items():
+            if v == gone and t >= gone_t:
+                continue
+            ts = np.array([x[0] for x in h])
+            if ts[0] <= t <= ts[-1]:
+                phases.append(float(np.interp(t, ts, [x[1] for x in h])))
+        if len(phases) >= 2:
+            spread_t.append((float(t), cs.phase_spread(phases)))
+    return spread_t
+
+
+def run_fleet(args) -> int:
+    circles, A, kill = _checked_fleet(args)
+    n = len(circles)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmpdir = Path(tempfile.mkdtemp(prefix="rhc-fleet-"))  # 0700: the key and passwords stay ours
-    # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
-    signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
-    ids = [str(i) for i in range(n)]
-    mode = ["--realtime"] if args.realtime else []
-    spread_t: list[tuple[float, float]] = []
     events: list[str] = []
     latest: dict[str, dict] = {}
     history: dict[str, list] = {}
     lock = threading.Lock()
     router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
     st = write_secure_configs(tmpdir, range(n)) if args.secure else None
-    gcs_signing = []
-    if args.secure:  # the GCS and API ports signed too: one key for the fleet's ground station
-        key_file, passphrase = gcs_key(tmpdir)
-        gcs_signing = ["--gcs-signing-key", str(key_file)]
-        print(f"rhc-ground fleet: ground-station ports signed: in MAVProxy `signing key {passphrase}` (the key is "
-              f"sha256 of it, in {key_file}, 0600, for this flight)", file=sys.stderr, flush=True)
     with _removed(tmpdir), Launcher() as launch:  # every process ended before the directory goes
-        if args.router:
-            launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
-        for i, c in enumerate(circles):
-            nb = [str(j) for j in cs.neighbours(A, i)]
-            if args.router:
-                zen = ["--zenoh-mode", "client", "--zenoh-connect", router[0]]
-            else:
-                zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
-                if st is not None:
-                    zen += ["--zenoh-config", str(st.vehicles[i])]
-            scen = _scenario_file(tmpdir, i, c, args.duration)
-            launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
-                         f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                         f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, name=f"autopilot{i}")
-        rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
-            x for i in range(n) for x in ("--connect", default_endpoint(i))]
-        if st is not None:
-            rec_zen += ["--zenoh-config", str(st.viewer)]
-        recorder = launch.start("rhc-ground", "record", "--out", str(out), *[x for v in ids for x in ("--vehicle", v)],
-                                *rec_zen, name="recorder")
-        recorder.wait_for("recording")
+        recorder, sitl_opts = _start_stack(launch, args, circles, A, tmpdir, st, router)
         gs = (GroundStation(router, mode="client") if args.router
               else GroundStation([default_endpoint(i) for i in range(n)],
                                  config_file=str(st.operator) if st is not None else None))
@@ -139,69 +222,27 @@ def run_fleet(args) -> int:
                 history.setdefault(vid, []).append((s["t_s"], s["circle"]["beta0"]))
 
         sub = gs.subscribe("*", on_sample)
-        deadline = time.monotonic() + 60
-        while len(gs.alive()) < n:
-            dead = launch.first_exited()
-            if dead is not None:
-                raise RuntimeError(f"{dead.name} exited with {dead.returncode}: {dead.stderr_text.strip()[-400:]}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"only {gs.alive()} of {n} autopilots came up")
-            time.sleep(0.1)
-        for v in ids:  # the recorder connected to every vehicle before the first tick
-            recorder.wait_for(f"vehicle {v} seen", timeout=60)
-        time.sleep(0.5)  # the neighbours find each other's phases
+        _wait_for_the_fleet(launch, gs, recorder, n)
         for i in range(n):
-            scen = tmpdir / f"vehicle{i}.toml"
-            launch.start("rhc-sitl", "--scenario", str(scen), "--instance", str(i), "--json", *mode, *signing,
-                         name=f"sitl{i}")
-        procs = launch.procs
-        killed = False
-        while any(procs[f"sitl{i}"].poll() is None for i in range(n)):
-            with lock:
-                snap = dict(latest)
-            if kill_id is not None and not killed and snap.get(str(kill_id), {}).get("t_s", 0.0) >= kill_t:
-                for name in (f"autopilot{kill_id}", f"sitl{kill_id}"):
-                    procs[name].kill()
-                killed = True
-                events.append(f"vehicle {kill_id} killed (SIGKILL) at t={kill_t:g} s")
-            time.sleep(0.01)
+            launch.start("rhc-sitl", "--scenario", str(tmpdir / f"vehicle{i}.toml"), "--instance", str(i), "--json",
+                         *sitl_opts, name=f"sitl{i}")
+        killed = _fly(launch.procs, n, latest, lock, kill, events)
         sub.undeclare()
         gs.close()
-        results = {}
-        for i in range(n):
-            if killed and i == kill_id:
-                continue
-            sitl, ap = procs[f"sitl{i}"], procs[f"autopilot{i}"]
-            rc_s, _, s_err = sitl.finish(timeout=60)
-            rc_a, _, a_err = ap.finish(timeout=60)
-            if rc_s != 0 or rc_a != 0:
-                raise RuntimeError(f"vehicle {i} failed: {s_err.strip()[-300:]} {a_err.strip()[-300:]}")
-            events += [ln.split("rhc-autopilot: ", 1)[1] for ln in a_err.splitlines() if "neighbour" in ln]
-            results[str(i)] = merge(ap.summary(), {k: sitl.summary()[k] for k in PLANT_FIELDS})
-        time.sleep(0.3)
+        results = _results(launch.procs, n, kill[0] if killed else None, events)
+        time.sleep(0.3)  # the last telemetry samples are in flight to the recorder
         recorder.stop(timeout=120)
         recorded = recorder.summary()["rows"]
-    # Phase spread against simulated time: each vehicle's reference phase at its own time t (in
-    # lockstep the vehicles' clocks run at different wall speeds), over the vehicles still flying.
-    for t in np.arange(0.0, args.duration, 1.0):
-        phases = []
-        for v, h in history.items():
-            if killed and v == str(kill_id) and t >= kill_t:
-                continue
-            ts = np.array([x[0] for x in h])
-            if ts[0] <= t <= ts[-1]:
-                phases.append(float(np.interp(t, ts, [x[1] for x in h])))
-        if len(phases) >= 2:
-            spread_t.append((float(t), cs.phase_spread(phases)))
-    final = {v: s["circle"]["beta0"] for v, s in latest.items() if not (kill_id is not None and v == str(kill_id))}
+    gone = str(kill[0]) if killed else None
+    final = {v: s["circle"]["beta0"] for v, s in latest.items() if not (kill[0] is not None and v == str(kill[0]))}
     summary = {
         "fleet": n, "graph": args.graph, "xi": args.xi, "gain": args.gain, "duration_s": args.duration,
         "zenoh": "router" if args.router else ("secure peers" if st is not None else "peers"),
         "radii": [c.rho for c in circles], "beta0_initial": [c.beta0 for c in circles],
         "beta0_final": final, "phase_spread_final": cs.phase_spread(final.values()),
-        "phase_spread": spread_t, "vehicles": results, "events": events,
-        "kept_constraints": all(r["radius_violation_m"] <= 1e-3 and r["force_violation_n"] <= 1e-6
-                                for r in results.values()),
+        "phase_spread": _spread_in_time(history, args.duration, gone, kill[1]), "vehicles": results,
+        "events": events, "kept_constraints": all(r["radius_violation_m"] <= 1e-3 and r["force_violation_n"] <= 1e-6
+                                                  for r in results.values()),
         "recording": str(out), "recorded_rows": recorded,
     }
     print(json.dumps(summary) if args.json else json.dumps(summary, indent=1))

@@ -47,6 +47,16 @@ class FlightLog:
     bias: np.ndarray | None = None  # (k, 3) the estimator's disturbance (polar accelerations), if any
     Z_meas: np.ndarray | None = None  # (k, 6) the measured polar state (= Z without an estimator)
     compute_cpu_s: np.ndarray | None = None  # (k,) controller time per tick in its thread's CPU time (no preemption), s
+    tick_s: float = 0.0
+
+    @classmethod
+    def empty(cls, n_ticks: int, n_sub: int, estimating: bool, tick_s: float) -> "FlightLog":
+        """A log of ``n_ticks`` ticks of ``n_sub`` integration steps each, to be filled in."""
+        e = np.empty
+        return cls(t=np.arange(n_ticks) * tick_s, Z=e((n_ticks, 6)), X=e((n_ticks, 6)), forces_raw=e((n_ticks, 2)),
+                   forces_applied=e((n_ticks, 2)), compute_s=e(n_ticks), X_steps=e((n_ticks * n_sub + 1, 6)),
+                   circles=[], Z_true=e((n_ticks, 6)), bias=np.zeros((n_ticks, 3)) if estimating else None,
+                   Z_meas=e((n_ticks, 6)), compute_cpu_s=e(n_ticks), tick_s=tick_s)
 
 
 def fly(
@@ -81,76 +91,64 @@ def fly(
     if abs(n_ticks * tick - scenario.duration_s) > 1e-9 * max(1.0, scenario.duration_s):
         raise ValueError(f"duration {scenario.duration_s} s must be a whole number of ticks of {tick} s")
     sim = Simulator(SitlConfig(ScenarioSpec(scenario, settings, plant, sensor), seed=seed))
-    n_sub = int(round(tick / plant.dt_int_s))
     ctrl = controller or make_controller(scenario.circle, settings)
-    # the controllers of this package prepare their next tick (control.py); a caller's own may not
-    prepare = getattr(ctrl, "prepare", None) or (lambda t: None)
-
-    t = np.arange(n_ticks) * tick
-    Z = np.empty((n_ticks, 6))
-    Z_true = np.empty((n_ticks, 6))
-    Z_meas = np.empty((n_ticks, 6))
-    X = np.empty((n_ticks, 6))
-    raw = np.empty((n_ticks, 2))
-    applied = np.empty((n_ticks, 2))
-    compute = np.empty(n_ticks)
-    compute_cpu = np.empty(n_ticks)
-    X_steps = np.empty((n_ticks * n_sub + 1, 6))
-    X_steps[0] = sim.plant.X
-    estimating = hasattr(ctrl, "bias")
-    bias = np.zeros((n_ticks, 3)) if estimating else None
-    qp_failures = 0
-    beta = beta_true = scenario.z0[1]
+    log = FlightLog.empty(n_ticks, int(round(tick / plant.dt_int_s)), hasattr(ctrl, "bias"), tick)
+    log.X_steps[0] = sim.plant.X
     changes = sorted(reference_changes, key=lambda tc: tc[0])
-    circles = []
     # What exists now (modules, solvers, earlier flights' survivors) frozen out of the garbage
     # collector's reach, so that its full collections do not land inside a tick: a sweep worker's
     # took 45-50 ms of one tick's CPU time in a later flight.
     gc.collect()
     gc.freeze()
     try:
-        wall0 = time.perf_counter()
-        for k in range(n_ticks):
-            while changes and changes[0][0] <= t[k] + 1e-9:
-                ctrl.set_reference(changes.pop(0)[1])
-            X[k] = sim.plant.X
-            Z_true[k] = cartesian_to_polar(X[k], beta_near=beta_true)
-            beta_true = Z_true[k, 1]
-            Zm = Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
-            beta = Zm[1]
-            c0, cpu0 = time.perf_counter(), time.thread_time()
-            out = ctrl.step(t[k], Zm)
-            c1, cpu1 = time.perf_counter(), time.thread_time()
-            # what this tick flew, taken before the next one is prepared (preparing moves the target)
-            Z[k] = ctrl.estimate if estimating else Zm
-            circles.append(ctrl.reference)
-            if estimating:
-                bias[k] = ctrl.bias
-            c2, cpu2 = time.perf_counter(), time.thread_time()
-            # the next tick's preparation (the processes run it once the answer is out) counts in this one
-            prepare(t[k + 1] if k + 1 < n_ticks else n_ticks * tick)
-            compute[k] = (c1 - c0) + (time.perf_counter() - c2)
-            # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
-            # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
-            compute_cpu[k] = (cpu1 - cpu0) + (time.thread_time() - cpu2)
-            raw[k] = out.forces
-            qp_failures += int(out.qp_failed)
-            applied[k] = sim.step(out.forces, fans_on=True)
-            X_steps[1 + k * n_sub : 1 + (k + 1) * n_sub] = sim.last_steps
-            # This tick's records (its circle: the estimator's biased target, a new object each
-            # tick) frozen too, outside the timed part: kept by the log, they would pile up in the
-            # collector's young generations and be traversed inside a later tick (the 10th gen-0
-            # collection's gen-1 pass, ~tick 1660: 0.6-2.9 ms of a sweep flight's slowest tick),
-            # a cost of this harness's log that the autopilot, keeping no such records, does not pay.
-            gc.freeze()
-        wall = time.perf_counter() - wall0
+        _fly_ticks(sim, ctrl, log, changes, scenario.z0[1])
     finally:
         gc.unfreeze()  # within the collector's reach again after the flight: cycles frozen for good would leak
-    return FlightLog(
-        t=t, Z=Z, X=X, forces_raw=raw, forces_applied=applied, compute_s=compute, compute_cpu_s=compute_cpu,
-        X_steps=X_steps, circles=circles,
-        qp_failures=qp_failures, wall_s=wall, Z_true=Z_true, bias=bias, Z_meas=Z_meas,
-    )
+    return log
+
+
+def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float) -> None:
+    """The flight's ticks into ``log`` (the plant owning time: zero-order hold per tick)."""
+    n_ticks, t, n_sub = len(log.t), log.t, (len(log.X_steps) - 1) // len(log.t)
+    # the controllers of this package prepare their next tick (control.py); a caller's own may not
+    prepare = getattr(ctrl, "prepare", None) or (lambda t: None)
+    estimating = log.bias is not None
+    beta = beta_true = beta0
+    wall0 = time.perf_counter()
+    for k in range(n_ticks):
+        while changes and changes[0][0] <= t[k] + 1e-9:
+            ctrl.set_reference(changes.pop(0)[1])
+        log.X[k] = sim.plant.X
+        log.Z_true[k] = cartesian_to_polar(log.X[k], beta_near=beta_true)
+        beta_true = log.Z_true[k, 1]
+        Zm = log.Z_meas[k] = cartesian_to_polar(sim.measurement(), beta_near=beta)
+        beta = Zm[1]
+        c0, cpu0 = time.perf_counter(), time.thread_time()
+        out = ctrl.step(t[k], Zm)
+        c1, cpu1 = time.perf_counter(), time.thread_time()
+        # what this tick flew, taken before the next one is prepared (preparing moves the target)
+        log.Z[k] = ctrl.estimate if estimating else Zm
+        log.circles.append(ctrl.reference)
+        if estimating:
+            log.bias[k] = ctrl.bias
+        c2, cpu2 = time.perf_counter(), time.thread_time()
+        # the next tick's preparation (the processes run it once the answer is out) counts in this one
+        prepare(t[k + 1] if k + 1 < n_ticks else n_ticks * log.tick_s)
+        log.compute_s[k] = (c1 - c0) + (time.perf_counter() - c2)
+        # CPU time too: on a loaded machine the wall time of a tick includes the OS's preemptions
+        # (a 2-worker sweep on 2 cores saw 44 ms ticks that take 2.4 ms alone)
+        log.compute_cpu_s[k] = (cpu1 - cpu0) + (time.thread_time() - cpu2)
+        log.forces_raw[k] = out.forces
+        log.qp_failures += int(out.qp_failed)
+        log.forces_applied[k] = sim.step(out.forces, fans_on=True)
+        log.X_steps[1 + k * n_sub: 1 + (k + 1) * n_sub] = sim.last_steps
+        # This tick's records (its circle: the estimator's biased target, a new object each
+        # tick) frozen too, outside the timed part: kept by the log, they would pile up in the
+        # collector's young generations and be traversed inside a later tick (the 10th gen-0
+        # collection's gen-1 pass, ~tick 1660: 0.6-2.9 ms of a sweep flight's slowest tick),
+        # a cost of this harness's log that the autopilot, keeping no such records, does not pay.
+        gc.freeze()
+    log.wall_s = time.perf_counter() - wall0
 
 
 def true_tracking(log: FlightLog, window_s: float = 10.0) -> dict:

@@ -102,6 +102,23 @@ def _plant_text(p: PlantSettings) -> str:
             f"{p.fan_gain[1]:.3f}), force ({p.disturbance_force_n[0]:.3f}, {p.disturbance_force_n[1]:.3f}) N")
 
 
+def _fly_all(jobs_in: list, workers: int, progress: bool) -> tuple[list, list]:
+    """Every flight's ``(summaries, tick figures)``, in the jobs' order, over ``workers`` processes."""
+    n = len(jobs_in)
+    results: list = [None] * n
+    ticks: list = [None] * n
+    # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
+    with mp.get_context("spawn").Pool(workers, initializer=limit_blas_threads) as pool:
+        it = pool.imap_unordered(_fly_one, jobs_in)
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(it, total=n, desc="sweep", unit="flight")
+        for i, summary, t in it:
+            results[i], ticks[i] = summary, t
+    return results, ticks
+
+
 def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
               mismatch: bool = False) -> dict:
     """Fly ``n`` random initial states of ``spec`` (with ``mismatch``, each with its own plant);
@@ -114,18 +131,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
                                 plant=plants[i]))
         for i in range(n)
     ]
-    workers = jobs or os.cpu_count() or 1
-    results: list = [None] * n
-    ticks: list = [None] * n
-    # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
-    with mp.get_context("spawn").Pool(workers, initializer=limit_blas_threads) as pool:
-        it = pool.imap_unordered(_fly_one, jobs_in)
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(it, total=n, desc="sweep", unit="flight")
-        for i, summary, t in it:
-            results[i], ticks[i] = summary, t
+    results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress)
     kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL for s in results]
     conv = [s["converged_s"] is not None for s in results]
     passed = [k and c for k, c in zip(kept, conv)]

@@ -114,3 +114,35 @@ def test_the_pure_modules_do_no_io_and_read_no_clock(module):
     assert not others & IMPURE_IMPORTS, others & IMPURE_IMPORTS
     pure = {f"autopilot.{m}" for m in PURE} | {f"sitl.{m}" for m in SITL_PURE} | {"autopilot", "sitl"}
     assert not ours - pure, ours - pure
+
+
+#: Private names of libraries the tests must set or read (pymavlink's message header, a NamedTuple's API).
+LIBRARY_PRIVATES = {"_replace", "_header", "_asdict", "_fields"}
+
+
+def test_no_test_reads_a_private_attribute():
+    """Tests go through public results (issue 24): ``obj._name`` on anything but ``self``."""
+    found = []
+    for f in sorted((ROOT / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
+                    and node.attr not in LIBRARY_PRIVATES
+                    and not (isinstance(node.value, ast.Name) and node.value.id == "self")):
+                found.append(f"{f.relative_to(ROOT)}:{node.lineno}: {ast.unparse(node)}")
+    assert found == [], found
+
+
+#: The largest class and function, lines (issue 24: rooms a maintainer can find).
+MAX_CLASS_LINES, MAX_FUNCTION_LINES = 300, 60
+
+
+def test_no_class_over_300_lines_and_no_function_over_60():
+    big = []
+    for m, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            n = getattr(node, "end_lineno", 0) - getattr(node, "lineno", 0) + 1
+            if isinstance(node, ast.ClassDef) and n > MAX_CLASS_LINES:
+                big.append(f"{m}.{node.name}: class of {n} lines")
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and n > MAX_FUNCTION_LINES:
+                big.append(f"{m}.{node.name}: function of {n} lines")
+    assert big == [], big

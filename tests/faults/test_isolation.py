@@ -73,7 +73,7 @@ def test_every_parameter_extreme_is_refused_or_flies_and_no_later_command_fails(
                 ok, body = h.handle("circle", payload)
                 assert ok, (p.name, v, body)
             _fly(tk, 1, 4)
-            assert tk.controller_faults == 0, (p.name, v)
+            assert tk.faults.count == 0, (p.name, v)
     assert accepted >= 2 * sum(p.writable for p in PARAMS) - 8  # both ends of (nearly) every range
     tk, h = _flight()
     for name in ("NO_SUCH_PARAM", "\x1b[31mRED\x1b[0m", "Q_R\nFAKE LOG", ""):
@@ -103,7 +103,7 @@ def test_the_corners_of_the_ranges_fly(corner):
     ok, body = h.handle("circle", b'{"rho": 1.5, "xi": -0.6}')
     assert ok, body
     _fly(tk, 10, 31)
-    assert tk.controller_faults == 0
+    assert tk.faults.count == 0
 
 
 class _Exploding:
@@ -136,7 +136,7 @@ def test_a_controller_exception_is_flown_by_the_fallback_counted_and_recovered()
     tk.ctrl = _Exploding(tk.ctrl, after=2)
     outs = _fly(tk, 10, 3)  # forces finite and within the fans' limits throughout
     assert outs[0].out.mode != "fallback_lqr" and outs[1].out.mode == "fallback_lqr" and outs[1].out.qp_failed
-    assert tk.controller_faults == 1 and any("controller fault" in t for _, t in tk.pop_events())
+    assert tk.faults.count == 1 and any("controller fault" in t for _, t in tk.pop_events())
     n_hold = round(FAULT_HOLD_S / 0.02)
     outs = _fly(tk, n_hold + 2, 13)
     assert outs[-1].out.mode == "rhc" and not isinstance(tk.ctrl, _Exploding)  # rebuilt, closed loop again
