@@ -324,6 +324,7 @@ class AutopilotProcess:
         final = self._final or {}
         ground = dict(final.get("ground_service", {}))
         ground["telemetry_dropped"] = self.service.telemetry_dropped if self.service is not None else 0
+        ground["telemetry_published"] = self._seq  # the last sample's seq: a recorder's rows + its gaps
         commands = {"accepted": self.commands.counts["accepted"],
                     "rejected": self.commands.counts["rejected"] + final.get("rejected", 0)}
         # (also for a flight of no tick: what was refused is the story then)

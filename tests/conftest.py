@@ -71,6 +71,21 @@ def procs():
         ps.close()
 
 
+def wait_until(predicate, timeout: float, what: str, every: float = 0.02):
+    """Poll ``predicate()`` every ``every`` s until it returns something true (returned), or fail
+    naming ``what`` after ``timeout`` s: a condition waited for, never a fixed sleep."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout:g} s")
+        time.sleep(every)
+
+
 def last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
 

@@ -11,7 +11,7 @@ from rhcflight.autopilot.telemetry import decode
 from rhcflight.ground.playback import blueprint_entities, entity_rows, trace_from_recording
 from rhcflight.ground.station import CommandRejected, GroundStation
 
-from .conftest import BIN, last_json, run_script
+from .conftest import BIN, last_json, run_script, wait_until
 
 INVALID = [
     (b'{"rho": 0.5, "xi": 0.7}', "rho=0.5 m is off the floor"),
@@ -38,17 +38,17 @@ def test_circle_commands_over_zenoh(procs, new_instance):
 
     sub = gs.subscribe(vid, on_sample)
     try:
-        deadline = time.monotonic() + 20
-        while len(samples) < 20:
-            assert time.monotonic() < deadline, "no telemetry"
-            time.sleep(0.05)
+        wait_until(lambda: len(samples) >= 20, 20, "telemetry")
         assert gs.alive() == [vid]
         ack = gs.command(vid, "circle", {"rho": 1.5, "xi": 0.7})
         assert ack["rho"] == 1.5 and len(ack["trim_forces_n"]) == 2
         te = ack["effective_from_s"]
-        time.sleep(0.5)
-        with lock:
-            seen = list(samples)
+
+        def flown_after():
+            with lock:
+                return samples[-1]["t_s"] > te + 0.1 and list(samples)
+
+        seen = wait_until(flown_after, 10, "samples of the new circle")
         before = [s for s in seen if s["t_s"] < te - 1e-9]
         after = [s for s in seen if s["t_s"] >= te - 1e-9]
         assert before and after
@@ -60,11 +60,11 @@ def test_circle_commands_over_zenoh(procs, new_instance):
             with pytest.raises(CommandRejected) as exc:
                 gs.command(vid, "circle", payload)
             assert reason in str(exc.value), (payload, str(exc.value))
-        t_check = seen[-1]["t_s"]
-        time.sleep(0.3)
+        t_check = samples[-1]["t_s"]
+        wait_until(lambda: samples[-1]["t_s"] > t_check + 0.1, 10, "flying on after the refused commands")
         with lock:
             last = samples[-1]
-        assert last["t_s"] > t_check and last["circle"]["rho"] == 1.5 and last["armed"]
+        assert last["circle"]["rho"] == 1.5 and last["armed"]
         assert last["link"]["received"] > 20 and set(last["link"]) >= {"malformed", "stale", "duplicate"}
         with pytest.raises(CommandRejected, match="controller: Input should be 'rhc' or 'lqr'"):
             gs.command(vid, "controller", {"controller": "pid"})
@@ -95,10 +95,10 @@ def test_telemetry_at_a_lower_rate(procs, new_instance):
         deadline = time.monotonic() + 20
         while vid not in gs.alive():  # our subscription is declared at the vehicle
             assert time.monotonic() < deadline
-        time.sleep(0.3)
+        time.sleep(0.3)  # the condition: our subscription reaches the vehicle's session (no event says so)
         sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "6", "--instance", vid)
         assert procs.finish(sitl)[0] == 0 and procs.finish(ap)[0] == 0
-        time.sleep(0.3)
+        wait_until(lambda: len(times) >= 60, 10, "the last samples")
     finally:
         sub.undeclare()
         gs.close()

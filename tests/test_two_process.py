@@ -89,7 +89,7 @@ def test_autopilot_killed_in_real_time_then_restarted(procs, new_instance):
                        "--instance", vid, "--json")
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", vid)
     sitl.wait_for("autopilot answered: real time starts", timeout=30)
-    time.sleep(2.0)  # fly a little under the first autopilot
+    time.sleep(2.0)  # the condition: fly a little under the first autopilot
     os.kill(ap.pid, signal.SIGKILL)
     ap.wait(timeout=10)
     sitl.wait_for("failsafe: no actuator controls", timeout=10)

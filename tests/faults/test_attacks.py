@@ -18,7 +18,7 @@ import pytest
 from rhcflight.autopilot import link
 from rhcflight.autopilot.link import mavlink
 
-from ..conftest import BIN, collect, finish_pair, last_json, physical
+from ..conftest import BIN, collect, finish_pair, last_json, physical, wait_until
 
 FLIGHT = ("--scenario", "example1", "--duration", "6")
 
@@ -160,7 +160,7 @@ def test_a_3_s_stall_counts_its_missed_deadlines(procs, new_instance):
     # process is late to see the line (CI once counted 49, as if the flight had ended 1 s into the stall)
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14", "--instance", i, "--json")
     sitl.wait_for("real time starts", timeout=30)
-    time.sleep(2.0)
+    time.sleep(2.0)  # the condition: 2 s of flight, then a 3 s stall
     os.kill(ap.pid, signal.SIGSTOP)
     time.sleep(3.0)
     os.kill(ap.pid, signal.SIGCONT)
@@ -176,7 +176,7 @@ def test_killed_autopilot_leaves_a_readable_tlog_and_the_sitl_its_summary(procs,
     ap.wait_for("autopilot up")
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i, "--json",
                        "--link-timeout", "2")
-    time.sleep(4.0)
+    time.sleep(4.0)  # the condition: 4 s of flight in the log, then the kill
     ap.kill()
     rc, out, err = procs.finish(sitl, timeout=60)
     assert rc == 3 and "giving up" in err  # the survivor says so and prints its own summary
@@ -192,7 +192,7 @@ def test_killed_sitl_ends_the_lockstep_autopilots_flight_with_its_summary(procs,
                      "--link-timeout", "2")
     ap.wait_for("autopilot up")
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i)
-    time.sleep(3.0)
+    time.sleep(3.0)  # the condition: 3 s of flight, then the kill
     sitl.kill()
     rc, out, err = procs.finish(ap, timeout=60)
     assert rc == 3 and "no state for 2 s: the SITL is gone" in err
@@ -395,21 +395,27 @@ def test_a_replayed_signed_log_is_refused(procs, tmp_path, new_instance):
                       "--signing-key", str(key))
     ap2.wait_for("autopilot up")
     time.sleep(max(0.0, link.SIGNING_WINDOW_S + 0.5 - (time.monotonic() - ended)))
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((link.HOST, link.sitl_port(j)))  # the SITL's port: the one the autopilot hears (no SITL runs)
+    # the SITL's port: the one the autopilot hears (no SITL runs); a signing endpoint of our own
+    fresh = link.connect(link.sim_port(j), sysid=link.autopilot_sysid(i), compid=link.SITL_COMPID,
+                         local_port=link.sitl_port(j))
+    fresh.setup_signing(bytes.fromhex(key.read_text()), link_id=1)
     try:
         for p in states:
-            s.sendto(p, (link.HOST, link.sim_port(j)))
-            time.sleep(0.001)
+            fresh.send_bytes(p)
+            time.sleep(0.001)  # the replay's pace (a log replayed, not a flood)
+        # then one state signed now: answered (the key is right), and it comes after every replayed one
+        fresh.send(link.odometry_msg(fresh.mav, 0, [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+        answers = wait_until(lambda: [m for m in fresh.poll(0.05) if m.get_type() == "HIL_ACTUATOR_CONTROLS"], 10,
+                             "the answer to the fresh state")
     finally:
-        s.close()
-    time.sleep(0.5)
+        fresh.close()
+    assert answers[0].time_usec == 0
     ap2.send_signal(signal.SIGTERM)
     rc, out, err = procs.finish(ap2)
     assert rc == 0, err
     summary = last_json(out)
-    assert summary["ticks"] == 0  # not one replayed state flown ...
-    # ... each refused as a stale signature (the summary's link counters are there without ticks too)
+    assert summary["ticks"] == 1  # the fresh state only: not one replayed state flown ...
+    # ... each refused as a stale signature
     assert summary["link"]["unsigned"] == summary["link"]["stale_signature"] == len(states), summary["link"]
 
 
@@ -424,7 +430,7 @@ def test_a_process_that_takes_the_autopilots_port_is_reported_within_a_second(pr
     ap.wait_for("autopilot up")
     sitl = procs.start("rhc-sitl", *common, "--duration", "30", "--json")
     sitl.wait_for("real time starts", timeout=30)
-    time.sleep(1.0)
+    time.sleep(1.0)  # the condition: a second of genuine flight, then the kill
     ap.kill()
     squat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     squat.bind((link.HOST, link.sim_port(i)))  # in the window the SIGKILL left

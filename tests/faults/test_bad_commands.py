@@ -13,6 +13,8 @@ from rhcflight.autopilot.reference import reference_circle
 from rhcflight.autopilot.telemetry import decode
 from rhcflight.ground.station import CommandRejected, GroundStation
 
+from ..conftest import wait_until
+
 CURRENT = reference_circle(2.0, 0.7)
 json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(),
                            lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
@@ -63,10 +65,7 @@ def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs, new_instance):
     samples, lock = [], threading.Lock()
     sub = gs.subscribe(vid, lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
     try:
-        deadline = time.monotonic() + 20
-        while not samples:
-            assert time.monotonic() < deadline, "no telemetry"
-            time.sleep(0.05)
+        wait_until(lambda: samples, 20, "telemetry")
         payloads = _payloads(random.Random(11), 10_000)
         reasons = {"validated": 0, "rate limited": 0}
         # 600 a second, 60 queries in flight at a time: over the vehicle's 100 a second of validated
@@ -86,8 +85,8 @@ def test_ten_thousand_bad_commands_to_a_flying_vehicle(procs, new_instance):
         status = gs.command(vid, "status", b"")
         assert status["circle"]["rho"] == 2.0  # still flying the circle it had
         t1 = samples[-1]["t_s"]
-        time.sleep(0.3)
-        assert samples[-1]["t_s"] > t1 and samples[-1]["circle"]["rho"] == 2.0
+        wait_until(lambda: samples[-1]["t_s"] > t1 + 0.1, 10, "flying on")
+        assert samples[-1]["circle"]["rho"] == 2.0
         with pytest.raises(CommandRejected, match="off the floor"):
             gs.command(vid, "circle", {"rho": 0.1, "xi": 0.7})
     finally:

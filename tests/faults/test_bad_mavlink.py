@@ -57,7 +57,7 @@ def test_fuzzed_mavlink_ports_change_nothing(procs, new_instance):
     sim_data = _fuzz_datagrams(rng, N_PER_PORT, i + 1)
     gcs_data = _fuzz_datagrams(rng, N_PER_PORT, 255)
     sitl.wait_for("real time starts", timeout=30)  # flying (the autopilot's start-up is not a fixed time)
-    time.sleep(1.0)
+    time.sleep(1.0)  # the condition: a second of genuine flight before the fuzzing
     inj = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", gcs_port(i)))  # the autopilot sends its telemetry here and reads replies

@@ -25,7 +25,7 @@ from rhcflight.autopilot.scenario import ScenarioSpec, example2
 from rhcflight.autopilot.tick import FAULT_HOLD_S, ControllerTick
 from rhcflight.autopilot.vehicle import polar_to_cartesian
 
-from ..conftest import collect, last_json, physical
+from ..conftest import collect, last_json, physical, wait_until
 from .floods import UdpFlood, ZenohFlood, gcs_packets
 
 TICK_US = 20_000
@@ -186,7 +186,7 @@ def test_param_set_extremes_and_unknown_names_over_mavlink_leave_it_flying(procs
         time.sleep(2.5)  # the events' rate limit full again: the next three are said, not suppressed
         for name in (b"\x1b[31mRED", b"Q_R\nFAKE", b"NO_SUCH"):
             gcs.sendto(mav.param_set_encode(sysid, 1, name, 1.0, mavlink.MAV_PARAM_TYPE_REAL32).pack(mav), addr)
-        time.sleep(1.0)
+        wait_until(lambda: "NO_SUCH: no such parameter" in ap.stderr_text, 10, "the unknown names said")
         assert ap.poll() is None and sitl.poll() is None  # both alive
         ap.send_signal(signal.SIGTERM)
         rc, out, err = procs.finish(ap)
@@ -331,7 +331,7 @@ def test_lockstep_under_refused_floods_and_wildcard_reads_is_the_clean_flight(pr
                                                (f"rhc/{i}/cmd/disarm?now=1", b""), (f"rhc/{i}/cmd/arm?x", b"")])
         z.start()
         flood.start()
-        time.sleep(0.5)
+        wait_until(lambda: flood.sent > 1000 and z.sent > 10, 10, "the floods under way")
         sitl = procs.start("rhc-sitl", *FLIGHT, "--instance", str(i), "--json")
         plant, track = collect(procs, ap, sitl)
     finally:

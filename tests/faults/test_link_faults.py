@@ -2,7 +2,7 @@
 
 import signal
 
-from ..conftest import finish_pair, physical
+from ..conftest import finish_pair, physical, wait_until
 
 
 def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realtime=False):
@@ -40,7 +40,6 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs, new_
     vid = str(new_instance())
     import os
     import threading
-    import time
 
     from rhcflight.autopilot.telemetry import decode
     from rhcflight.ground.station import GroundStation
@@ -51,20 +50,14 @@ def test_sitl_killed_in_real_time_autopilot_flies_the_plan_then_zero(procs, new_
     samples, lock = [], threading.Lock()
     sub = gs.subscribe(vid, lambda _v, p: (lock.acquire(), samples.append(decode(p)), lock.release()))
     try:
-        deadline = time.monotonic() + 20
-        while len(samples) < 100:
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
+        wait_until(lambda: len(samples) >= 100, 20, "100 samples")
         os.kill(sitl.pid, signal.SIGKILL)
         sitl.wait(timeout=10)
         ap.wait_for("link lost: plan used up, commanding zero", timeout=20)  # 5 ticks, the 3 s plan, then zero
-        deadline = time.monotonic() + 5
-        while True:  # the zero-force sample is published right after the event
-            with lock:
-                tail = list(samples[-40:])
-            if tail[-1]["forces_n"] == [0.0, 0.0] or time.monotonic() > deadline:
-                break
-            time.sleep(0.05)
+        # the zero-force sample is published right after the event
+        wait_until(lambda: samples[-1]["forces_n"] == [0.0, 0.0], 5, "the zero-force sample")
+        with lock:
+            tail = list(samples[-40:])
         assert tail[-1]["mode"] == "open_loop" and tail[-1]["forces_n"] == [0.0, 0.0]
         assert any(s["mode"] == "open_loop" and s["forces_n"] != [0.0, 0.0] for s in samples)  # the plan first
     finally:
@@ -92,7 +85,7 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance)
                        "--json")
     first = procs.start("rhc-ground", "record", "--out", str(tmp_path / "a.rrd"), "--vehicle", vid)
     first.wait_for(f"vehicle {vid} seen", timeout=30)  # its subscription is at the vehicle
-    time.sleep(2.0)  # ~100 samples, flushed every 0.2 s
+    time.sleep(2.0)  # the condition: ~100 samples recorded, flushed every 0.2 s
     os.kill(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
     # what the killed recorder had flushed (every 0.2 s) is in its streamed file; repair finishes it
@@ -103,7 +96,7 @@ def test_recorder_killed_and_restarted_mid_flight(procs, tmp_path, new_instance)
     assert entity_rows(tmp_path / "a.rrd")[f"/data/{vid}/X"] > 50  # ~2 s at 50 Hz, less the last flush
     second = procs.start("rhc-ground", "record", "--out", str(tmp_path / "b.rrd"), "--vehicle", vid)
     second.wait_for(f"vehicle {vid} seen", timeout=30)
-    time.sleep(2.0)
+    time.sleep(2.0)  # the condition: a recording of ~2 s
     second.send_signal(signal.SIGTERM)
     rc, out, err = procs.finish(second)
     assert rc == 0, err

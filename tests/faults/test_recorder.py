@@ -14,7 +14,7 @@ from rhcflight.autopilot.telemetry import decode
 from rhcflight.ground.playback import read_rows
 from rhcflight.ground.station import GroundStation
 
-from ..conftest import BIN, finish_pair, last_json
+from ..conftest import BIN, finish_pair, last_json, wait_until
 
 
 def _events(path) -> list[str]:
@@ -66,7 +66,7 @@ def test_a_sigkill_loses_at_most_half_a_second_of_rows(procs, tmp_path, new_inst
     w = _Watch(vid)
     try:
         ap, rec, sitl = _realtime_stack(procs, tmp_path, vid, 12)
-        time.sleep(5.0)
+        time.sleep(5.0)  # the condition: 5 s recorded, then the kill
         with w.lock:
             t_kill = w.t  # the newest sample out when the recorder dies
         os.kill(rec.pid, signal.SIGKILL)
@@ -89,14 +89,14 @@ def test_a_stopped_recorder_counts_and_says_every_sample_it_missed(procs, tmp_pa
     w = _Watch(vid)
     try:
         ap, rec, sitl = _realtime_stack(procs, tmp_path, vid, 16)
-        time.sleep(3.0)
+        time.sleep(3.0)  # the condition: 3 s recorded, then a stop of 8 s
         os.kill(rec.pid, signal.SIGSTOP)
         time.sleep(8.0)
         os.kill(rec.pid, signal.SIGCONT)
         plant, track = finish_pair(procs, ap, sitl)
-        time.sleep(0.5)
-        with w.lock:
-            last_seq = w.seq
+        published = track["ground_service"]["telemetry_published"]
+        wait_until(lambda: w.seq == published, 10, "every sample at the test's own subscriber")
+        last_seq = w.seq
     finally:
         w.close()
     rc, out, err = procs.finish(rec) if rec.poll() is not None else rec.stop()

@@ -39,7 +39,7 @@ def test_unsigned_and_forged_packets_change_nothing(procs, tmp_path, new_instanc
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "12", "--instance", str(i),
                        "--json", "--signing-key", key)
     sitl.wait_for("real time starts", timeout=30)  # flying (the autopilot's start-up is not a fixed time)
-    time.sleep(1.0)
+    time.sleep(1.0)  # the condition: a second of genuine flight before the forgeries
     X = [2.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # a plausible state far from the vehicle's
     plain = link.connect(link.sim_port(i), sysid=i + 1, compid=link.SITL_COMPID)
     forger = link.connect(link.sim_port(i), sysid=i + 1, compid=link.SITL_COMPID)

@@ -1,13 +1,14 @@
 """Zenoh user/password authentication and access control with the ready config in config/zenoh/."""
 
 import threading
-import time
 from pathlib import Path
 
 import pytest
 
 from rhcflight.autopilot.bus import default_endpoint
 from rhcflight.ground.station import GroundStation, NoReply
+
+from ..conftest import wait_until
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "zenoh"
 
@@ -33,12 +34,8 @@ def test_only_the_operator_commands_while_viewers_read_telemetry(procs, new_inst
     subs = [gs.subscribe(str(i), counter(n)) for n, gs in (("operator", operator), ("viewer", viewer),
                                                              ("anonymous", anonymous))]
     try:
-        deadline = time.monotonic() + 20
-        while seen["operator"] < 20:
-            assert time.monotonic() < deadline, "no telemetry for the operator"
-            time.sleep(0.05)
-        time.sleep(0.5)
-        assert seen["viewer"] > 10  # telemetry stays readable
+        wait_until(lambda: seen["operator"] >= 20, 20, "telemetry for the operator")
+        wait_until(lambda: seen["viewer"] > 10, 10, "telemetry for the viewer")  # telemetry stays readable
         assert seen["anonymous"] == 0  # an unauthenticated session is not let in at all
         with pytest.raises(NoReply):
             viewer.command(str(i), "circle", {"rho": 1.5, "xi": 0.7}, timeout=2.0)
