@@ -1,18 +1,18 @@
-"""The controller interface shared by LQR and the RHC, the LQR tracking law, and the factory.
+"""The controller contract shared by LQR and the RHC (:class:`Controller`, its modes :class:`Mode`),
+the LQR tracking law, and the cost design.
 
 Every controller (this LQR law, :class:`rhcflight.autopilot.rhc.RecedingHorizonController`, either
 wrapped in :class:`rhcflight.autopilot.estimator.OffsetFreeController`; built by
-:func:`rhcflight.autopilot.factory.make_controller`) has the same shape (as do-mpc's ``make_step``): ``step(t, Z) -> ControlOutput``
-with the polar state ``Z`` measured at time ``t``, ``set_reference(circle)`` to change the
-circle from the next step on, ``reference`` (the circle tracked, against which the summary takes
-the error), ``applied(t, forces)`` (the forces really flown from ``t``, when they differ from the
-command: disarmed) and the cost weights ``Q``, ``R``. Controllers are pure: they never read the clock; the caller times
-them.
+:func:`rhcflight.autopilot.factory.make_controller`; the oracle's open-loop forces) has the shape
+:class:`Controller` states (as do-mpc's ``make_step``). Controllers are pure: they never read the
+clock; the caller times them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -20,7 +20,51 @@ from .reference import ReferenceCircle, linearize_polar, tracking_error
 from .scenario import ControllerSettings
 from .synthesis import lqr, synthesize_cost
 
-__all__ = ["ControlOutput", "LqrController", "design_cost"]
+__all__ = ["Controller", "ControlOutput", "Mode", "LqrController", "design_cost"]
+
+
+class Mode(str, Enum):
+    """What flew a tick: ``ControlOutput.mode`` and the telemetry's ``mode`` (a ``str``, so the
+    JSON and every comparison with the text stay as they were)."""
+
+    RHC = "rhc"  # a plan solved (or held between updates)
+    LQR = "lqr"  # the LQR law
+    FALLBACK_PLAN = "fallback_plan"  # no plan this tick: the previous one shifted
+    FALLBACK_LQR = "fallback_lqr"  # no plan left: the saturated discrete LQR (or a controller fault's)
+    OPEN_LOOP = "open_loop"  # no state (a stale link) or the oracle's forces: a plan flown without feedback
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The contract of a controller (the autopilot's tick, rhc-sim's harness and the estimator
+    drive every controller through it).
+
+    ``step(t, Z)`` plans from the polar state ``Z`` measured at time ``t`` and returns the tick's
+    :class:`ControlOutput`; ``prepare(t)`` builds what it can of the tick at ``t`` once the answer
+    is out (a controller with nothing to build ahead does nothing: ``PREPARES`` says which);
+    ``set_reference(circle)`` changes the circle from the next step on; ``reference`` is the
+    circle tracked (the summary's error is taken against it); ``applied(t, forces)`` tells it
+    the forces really flown from ``t`` when they differ from its command (disarmed); ``Q``, ``R``
+    are its cost weights (the summary's cost).
+    """
+
+    PREPARES: bool
+    Q: np.ndarray
+    R: np.ndarray
+
+    @property
+    def reference(self): ...
+
+    def step(self, t: float, Z) -> "ControlOutput": ...
+
+    def prepare(self, t: float) -> None: ...
+
+    def set_reference(self, circle) -> None: ...
+
+    def applied(self, t: float, forces) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -32,8 +76,9 @@ class ControlOutput:
     forces : ndarray, shape (2,)
         Commanded fan forces ``(Fs, Fp)``, N, before the fans clip them (may lie outside
         ``[0, f_max]`` for LQR; the RHC keeps them inside).
-    mode : str
-        ``"lqr"``, ``"rhc"``, ``"fallback_plan"`` (previous plan shifted) or ``"fallback_lqr"``.
+    mode : Mode
+        What flew it (a ``str``: ``"lqr"``, ``"rhc"``, ``"fallback_plan"``, ``"fallback_lqr"``,
+        ``"open_loop"``).
     qp_status : str or None
         The solver's status (RHC), ``None`` for LQR.
     slack : float
@@ -57,7 +102,7 @@ class ControlOutput:
     """
 
     forces: np.ndarray
-    mode: str
+    mode: Mode
     qp_status: str | None = None
     slack: float = 0.0
     plan: np.ndarray | None = None
@@ -121,4 +166,4 @@ class LqrController:
 
     def step(self, t: float, Z) -> ControlOutput:
         e = tracking_error(Z, self.circle, t)
-        return ControlOutput(forces=self._trim + self.K @ e, mode="lqr")
+        return ControlOutput(forces=self._trim + self.K @ e, mode=Mode.LQR)

@@ -284,7 +284,7 @@ class OffsetFreeController:
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
-        self._ahead = bool(getattr(inner, "PREPARES", False))  # the target moves in prepare()
+        self._ahead = self.PREPARES = inner.PREPARES  # the target moves in prepare() (the Controller contract)
         self._prepared: float | None = None  # the tick prepare() readied (retargeted) for
 
     @property

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .control import ControlOutput
+from .control import ControlOutput, Mode
 from .prediction import rk4_rollout
 from .reference import ReferenceCircle
 from .vehicle import VehicleParams
@@ -276,13 +276,15 @@ class OpenLoopForces:
 
     def step(self, t: float, Z):
         k = min(int(math.floor(t / self.h + 1e-9)), len(self.forces) - 1)
-        return ControlOutput(forces=self.forces[k].copy(), mode="open_loop")
+        return ControlOutput(forces=self.forces[k].copy(), mode=Mode.OPEN_LOOP)
 
     def set_reference(self, circle) -> None:
         raise ValueError("an open-loop flight of precomputed forces cannot change its reference")
 
     def applied(self, t: float, forces) -> None:
         """Open loop: the forces flown do not change the next ones."""
+
+    PREPARES = False
 
     def prepare(self, t: float) -> None:
         """Open loop: nothing to build ahead of a tick."""

@@ -55,7 +55,7 @@ import numpy as np
 
 from . import sqp
 from .condensed import condense, costates
-from .control import ControlOutput, design_cost
+from .control import ControlOutput, Mode, design_cost
 from .hard_ticks import HardState
 from .plan import NoPlan, Plan, StoredPlan
 from .prediction import linearize_nodes
@@ -421,7 +421,7 @@ class RecedingHorizonController:
             return None
         forces = plan.U[k].copy()
         self._u_prev = forces
-        return ControlOutput(forces=forces, mode="rhc", qp_status="plan held", slack=plan.slack,
+        return ControlOutput(forces=forces, mode=Mode.RHC, qp_status="plan held", slack=plan.slack,
                              plan=plan.Z, plan_forces=plan.U, hold=self.qp.policy.state.value)
 
     def _adopt(self, t: float, planned: Plan | NoPlan, e0) -> ControlOutput:
@@ -433,7 +433,7 @@ class RecedingHorizonController:
         forces = Ubar[0].copy()
         self._u_prev = forces
         s = self.qp.solved
-        return ControlOutput(forces=forces, mode="rhc", qp_status="solved", slack=slack, plan=Zbar, plan_forces=Ubar,
+        return ControlOutput(forces=forces, mode=Mode.RHC, qp_status="solved", slack=slack, plan=Zbar, plan_forces=Ubar,
                              solver=s.solver, iterations=s.iterations, hard_tick=s.hard,
                              hold=self.qp.policy.state.value)
 
@@ -483,11 +483,11 @@ class RecedingHorizonController:
         if k is not None:
             forces = plan.U[k].copy()
             self._u_prev = forces
-            return ControlOutput(forces=forces, mode="fallback_plan", qp_status=status, plan=plan.Z,
+            return ControlOutput(forces=forces, mode=Mode.FALLBACK_PLAN, qp_status=status, plan=plan.Z,
                                  plan_forces=plan.U, qp_failed=True, hold=hold)
         if e0 is None:  # no usable state and no plan left: command the trim, clipped
             forces = np.clip(self.qp.Ur, 0.0, p.f_max)
         else:
             forces = self.qp.lqr_law(e0)
         self._u_prev = forces
-        return ControlOutput(forces=forces, mode="fallback_lqr", qp_status=status, qp_failed=True, hold=hold)
+        return ControlOutput(forces=forces, mode=Mode.FALLBACK_LQR, qp_status=status, qp_failed=True, hold=hold)

@@ -86,7 +86,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "trim_n": small[2:4],
         "circle": {"rho": circle.rho, "xi": circle.xi, "beta0": circle.beta0},
         "compute_ms": round(compute_s * 1e3, 4),
-        "mode": out.mode if out is not None else "open_loop",
+        "mode": str(out.mode) if out is not None else "open_loop",  # control.Mode (a str)
         "qp_status": out.qp_status if out is not None else None,
         "slack_m": float(out.slack) if out is not None else 0.0,
         "plan_xy": plan,

@@ -33,7 +33,7 @@ import numpy as np
 from .admission import StateAdmission, usec
 from .config import FlightConfig
 from .consensus import phase_alignment_rate
-from .control import ControlOutput, LqrController
+from .control import ControlOutput, LqrController, Mode
 from .factory import make_controller
 from .reference import ReferenceCircle
 from .summary import TrackingStats, merge, summary_head
@@ -201,7 +201,7 @@ class FaultGuard:
         else:
             self._safety.set_reference(tick.circle)
         out = self._safety.step(t, Z)
-        return ControlOutput(forces=out.forces, mode="fallback_lqr", qp_status="controller fault", qp_failed=True)
+        return ControlOutput(forces=out.forces, mode=Mode.FALLBACK_LQR, qp_status="controller fault", qp_failed=True)
 
     def applied(self, ctrl, t: float, forces) -> None:
         if self.until is None:

@@ -110,8 +110,7 @@ def fly(
 def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float) -> None:
     """The flight's ticks into ``log`` (the plant owning time: zero-order hold per tick)."""
     n_ticks, t, n_sub = len(log.t), log.t, (len(log.X_steps) - 1) // len(log.t)
-    # the controllers of this package prepare their next tick (control.py); a caller's own may not
-    prepare = getattr(ctrl, "prepare", None) or (lambda t: None)
+    prepare = ctrl.prepare  # the Controller contract (control.py): a no-op where nothing is built ahead
     estimating = log.bias is not None
     beta = beta_true = beta0
     wall0 = time.perf_counter()

@@ -461,3 +461,22 @@ def test_a_prepared_step_only_solves_and_a_late_state_is_prepared_for_anew():
     ctl.prepare(2 * st.tick_s)
     ctl.step(3 * st.tick_s, o.plan[1])  # a state lost: this one is a tick later than prepared for
     assert ctl.phase_s["prepare"] > 0.0 and ctl.phase_s["prepare"] != used  # prepared anew, for it
+
+
+def test_every_controller_keeps_the_contract():
+    """The LQR law, the RHC, either under the estimator, and the oracle's open loop: the Controller
+    protocol (control.py), and a mode of the Mode enum that still compares as its text."""
+    from rhcflight.autopilot.control import Controller, LqrController, Mode
+    from rhcflight.autopilot.factory import make_controller
+    from rhcflight.autopilot.oracle import OpenLoopForces
+
+    ctrls = [make_controller(CIRCLE, ControllerSettings(controller=c, estimator=e))
+             for c in ("lqr", "rhc") for e in ("none", "kf")]
+    ctrls.append(OpenLoopForces(np.ones((3, 2)), 0.1, np.eye(6), np.eye(2), CIRCLE))
+    for c in ctrls:
+        assert isinstance(c, Controller), type(c)
+        out = c.step(0.0, np.asarray(example1().z0))
+        assert isinstance(out.mode, Mode) and out.mode in ("lqr", "rhc", "open_loop")
+        c.prepare(0.02)
+    assert [c.PREPARES for c in ctrls] == [False, False, True, True, False]
+    assert LqrController.PREPARES is False and Mode.FALLBACK_LQR == "fallback_lqr" and f"{Mode.RHC}" == "rhc"
