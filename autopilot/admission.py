@@ -21,15 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+from rhcflight.common.timebase import usec
+
 __all__ = ["Verdict", "StateAdmission", "RESTART_JUMP_S", "usec"]
 
 #: A state at time 0 after this much flight (s) is a restarted SITL, not a stale packet.
 RESTART_JUMP_S = 1.0
-
-
-def usec(t_s: float) -> int:
-    """Simulated time in s -> MAVLink ``time_usec`` (integer microseconds, exact on the tick grid)."""
-    return int(round(t_s * 1e6))
 
 
 @dataclass(frozen=True)

@@ -37,15 +37,15 @@ import threading
 import time
 from collections import deque
 
-from . import link
+from rhcflight.common import link
 from .commands import CommandError, CommandHandler, materialize, needs_build, printable
 from .config import AutopilotConfig, autopilot_config
 from .gcs import mode_of
-from .link import mavlink
-from .options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
+from rhcflight.common.link import mavlink
+from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
                       limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
-from .summary import QuantileSketch, merge
+from rhcflight.common.summary import QuantileSketch, merge
 from .service import ServiceProcess
 from .telemetry import encode
 from .tick import CRITICAL, ControllerTick, TickMismatch

@@ -77,7 +77,7 @@ def keys(vehicle: str) -> VehicleKeys:
 
 def default_endpoint(instance: int) -> str:
     """The autopilot's default Zenoh endpoint for an instance (raises ValueError outside [0, 99])."""
-    from .link import check_instance  # the instance rule lives with the ports it offsets
+    from rhcflight.common.link import check_instance  # the instance rule lives with the ports it offsets
 
     return f"tcp/127.0.0.1:{ZENOH_PORT_BASE + check_instance(instance)}"
 

@@ -32,8 +32,8 @@ from typing import Callable
 
 from .factory import make_controller
 from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
-from .reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
-from .scenario import check_flight
+from rhcflight.common.reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
+from rhcflight.common.scenario import check_flight
 
 __all__ = ["CommandError", "CommandHandler", "Change", "CircleChange", "ArmChange", "SettingsRequest",
            "SettingsChange", "NoChange", "Changes", "materialize", "needs_build",

@@ -12,8 +12,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from .reference import check_alignment_gain
-from .scenario import ControllerSettings, ScenarioSpec
+from rhcflight.common.defaults import DEFAULT_HOME, DEFAULT_SPIN_S
+from rhcflight.common.reference import check_alignment_gain
+from rhcflight.common.scenario import ControllerSettings, ScenarioSpec
 
 __all__ = ["DEFAULT_HOME", "FlightConfig", "GcsConfig", "ZenohConfig", "LinkConfig", "AutopilotConfig", "autopilot_config"]
 
@@ -72,11 +73,6 @@ class FlightConfig:
         return (round(self.spec.scenario.duration_s / tick) - 1) * tick
 
 
-#: The MVWT lab at Caltech (Pasadena, CA): the default home, WGS-84 degrees and m above MSL
-#: (``link.CALTECH_HOME`` is this one).
-DEFAULT_HOME = (34.13765, -118.12530, 237.0)
-
-
 @dataclass(frozen=True)
 class GcsConfig:
     """The ground-station ports: the system id, whether commands must be signed, and the home
@@ -122,12 +118,6 @@ def telemetry_every(hz: float | None, tick_s: float) -> int:
     if not (math.isfinite(hz) and 0.0 < hz <= rate + 1e-9):
         raise ValueError(f"--telemetry-hz {hz:g} must lie in (0, {rate:g}] Hz (the tick rate)")
     return max(1, round(rate / hz))
-
-
-#: ``--spin``'s default window, s: on, as it pays on idle cores (lockstep Example 2 22 -> 24x) and,
-#: adaptive (``link.SpinPolicy``), costs nothing on busy ones (two CPU hogs: 13.6x against 13.5x
-#: without, mean of 4 interleaved runs; docs/results.md).
-DEFAULT_SPIN_S = 0.005
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .reference import ReferenceCircle, linearize_polar, tracking_error
-from .scenario import ControllerSettings
+from rhcflight.common.reference import ReferenceCircle, linearize_polar, tracking_error
+from rhcflight.common.scenario import ControllerSettings
 from .synthesis import lqr, synthesize_cost
 
 __all__ = ["Controller", "ControlOutput", "Mode", "LqrController", "design_cost"]

@@ -53,9 +53,9 @@ from collections import deque
 import numpy as np
 
 from .control import ControlOutput
-from .reference import ReferenceCircle, InfeasibleReference
-from .scenario import ControllerSettings, EstimatorSettings
-from .vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
+from rhcflight.common.reference import ReferenceCircle, InfeasibleReference
+from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
+from rhcflight.common.vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
 
 __all__ = ["DisturbanceKF", "ForceHistory", "OffsetFreeController"]
 

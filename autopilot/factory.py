@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from .control import LqrController
 from .estimator import OffsetFreeController
-from .reference import ReferenceCircle
+from rhcflight.common.reference import ReferenceCircle
 from .rhc import RecedingHorizonController, RhcTuning
-from .scenario import ControllerSettings
+from rhcflight.common.scenario import ControllerSettings
 
 __all__ = ["make_controller"]
 

@@ -1,7 +1,7 @@
 """The ground-station side of the autopilot over MAVLink: commands, parameters, modes, telemetry.
 
 No sockets and no clock: :class:`GcsHandler` takes decoded MAVLink messages and the time, and
-returns the messages to send (built with :mod:`rhcflight.autopilot.link`'s encoders); the ground
+returns the messages to send (built with :mod:`rhcflight.common.link`'s encoders); the ground
 service (``autopilot.service``) moves them over UDP, on the GCS port 14550+i and the API port
 14540+i alike, on a thread of its own. It reads the flight only through its
 :class:`~rhcflight.autopilot.tick.FlightView` and changes it only by submitting a prepared change
@@ -16,10 +16,10 @@ import math
 
 from typing import Callable
 
-from . import link
+from rhcflight.common import link
 from .commands import ArmChange, Changes, CommandError, CommandHandler, printable
 from .config import GcsConfig
-from .link import mavlink
+from rhcflight.common.link import mavlink
 from .params import PARAMS, param_index, param_values
 from .tick import WARNING, FlightView
 
@@ -161,7 +161,7 @@ class GcsHandler:
 
     def _param_value(self, i: int):
         name, value, kind = param_values(self.view)[i]
-        return self.mav.param_value_encode(name.encode(), value, kind, len(PARAMS), i)
+        return link.param_value_msg(self.mav, name, value, kind, len(PARAMS), i)
 
     def _param_set(self, m, send) -> None:
         name = _param_name(m.param_id)

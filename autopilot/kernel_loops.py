@@ -28,7 +28,7 @@ SIGNATURES = {
 @njit(cache=True)
 def _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f, A, B):
     """Eq. 17 at one state into ``f`` and its Jacobians into ``A``, ``B`` (every entry written);
-    the same expressions as :func:`rhcflight.autopilot.vehicle.polar_rates_and_jacobian`."""
+    the same expressions as :func:`rhcflight.common.vehicle.polar_rates_and_jacobian`."""
     r, b, th, rd, bd, thd = z[0], z[1], z[2], z[3], z[4], z[5]
     fsum = u0 + u1
     c, s = np.cos(th - b), np.sin(th - b)

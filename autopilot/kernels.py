@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .vehicle import VehicleParams
+from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["linearize_nodes", "condense", "costates", "kf_step", "kf_fuse", "BACKEND", "aot_path"]
 

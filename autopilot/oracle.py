@@ -43,8 +43,8 @@ import numpy as np
 
 from .control import ControlOutput, Mode
 from .prediction import rk4_rollout
-from .reference import ReferenceCircle
-from .vehicle import VehicleParams
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["OracleProblem", "OracleSolution", "solve_window", "OpenLoopForces", "polar_rates_casadi"]
 
@@ -140,7 +140,7 @@ def _branches(problem: OracleProblem, Z: np.ndarray, Zr: np.ndarray) -> np.ndarr
 
 def polar_rates_casadi(z, u, p: VehicleParams):
     """Eq. 17 on CasADi symbols (or numbers), written as
-    :func:`rhcflight.autopilot.vehicle.polar_rates_and_jacobian` writes it (tested equal)."""
+    :func:`rhcflight.common.vehicle.polar_rates_and_jacobian` writes it (tested equal)."""
     import casadi as ca
 
     r, b, th, rd, bd, thd = (z[i] for i in range(6))

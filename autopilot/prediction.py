@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .reference import ReferenceCircle
-from .vehicle import VehicleParams, polar_rates_and_jacobian
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.vehicle import VehicleParams, polar_rates_and_jacobian
 
 __all__ = ["rk4_step", "rk4_rollout", "lti_model", "linearize_nodes"]
 

@@ -59,10 +59,10 @@ from .control import ControlOutput, Mode, design_cost
 from .hard_ticks import HardState
 from .plan import NoPlan, Plan, StoredPlan
 from .prediction import linearize_nodes
-from .reference import ReferenceCircle
+from rhcflight.common.reference import ReferenceCircle
 from .rhc_qp import Laps, RhcQp
-from .scenario import ControllerSettings
-from .vehicle import wrap_angle_float
+from rhcflight.common.scenario import ControllerSettings
+from rhcflight.common.vehicle import wrap_angle_float
 
 __all__ = ["RhcTuning", "RecedingHorizonController", "HardState"]
 

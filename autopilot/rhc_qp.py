@@ -20,7 +20,7 @@ from .plan import NoPlan, Plan
 from .prediction import lti_model, rk4_rollout
 from .qp_layout import QpLayout
 from .qp_solvers import HardSolver, OsqpBackend
-from .reference import ReferenceCircle
+from rhcflight.common.reference import ReferenceCircle
 from .synthesis import dlqr
 
 __all__ = ["RhcQp", "Laps", "Solved"]

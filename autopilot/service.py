@@ -40,11 +40,11 @@ import sys
 import time
 from dataclasses import dataclass
 
-from . import link
+from rhcflight.common import link
 from .budget import Limits, PeerLimiter, TokenBucket
 from .commands import READS, CommandError, CommandHandler, printable
 from .gcs import GcsHandler
-from .link import mavlink
+from rhcflight.common.link import mavlink
 
 __all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
            "COMMAND_LIMITS", "ZENOH_LIMITS", "ZENOH_REFUSALS_PER_S", "CHANGES_PER_S", "REBUILDS_PER_S",

@@ -25,7 +25,7 @@ import numpy as np
 
 from .plan import NoPlan, Plan
 from .prediction import rk4_rollout
-from .vehicle import VehicleParams, wrap_angle
+from rhcflight.common.vehicle import VehicleParams, wrap_angle
 
 __all__ = ["PlanProblem", "converge", "plan_cost", "floor_excess", "lqr_rollout_forces"]
 

@@ -41,8 +41,8 @@ import numpy as np
 # points are most of it); the same JSON text up to the spelling of exponents
 import orjson
 
-from .reference import ReferenceCircle
-from .vehicle import VehicleParams, polar_to_cartesian
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.vehicle import VehicleParams, polar_to_cartesian
 
 __all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "decode"]
 

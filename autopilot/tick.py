@@ -35,10 +35,10 @@ from .config import FlightConfig
 from .consensus import phase_alignment_rate
 from .control import ControlOutput, LqrController, Mode
 from .factory import make_controller
-from .reference import ReferenceCircle
-from .summary import TrackingStats, merge, summary_head
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.summary import TrackingStats, merge, summary_head
 from .telemetry import telemetry_sample
-from .vehicle import cartesian_to_polar, fan_forces
+from rhcflight.common.vehicle import cartesian_to_polar, fan_forces
 
 __all__ = ["ControllerTick", "Answer", "Drops", "FlightView", "TickMismatch", "INFO", "WARNING", "CRITICAL",
            "TICK_SPACINGS", "MAX_JUMP_S", "FAULT_HOLD_S", "FaultGuard"]

@@ -35,7 +35,7 @@ FLIGHTS = [("rhc", "kf"), ("rhc", "none"), ("lqr", "kf"), ("lqr", "none")]
 def _fly(job):
     from rhcflight.ground.harness import run_spec, true_tracking
     from rhcflight.ground.sim import build_parser
-    from rhcflight.autopilot.options import resolve_spec
+    from rhcflight.common.options import resolve_spec
 
     label, opts, controller, estimator = job
     argv = ["--scenario", "example2", "--duration", "40", "--controller", controller, "--estimator", estimator, *opts]

@@ -30,17 +30,17 @@ import warnings
 
 import numpy as np
 
-from rhcflight.autopilot.config import DEFAULT_SPIN_S
-from rhcflight.autopilot.options import limit_blas_threads
+from rhcflight.common.transport import DEFAULT_SPIN_S
+from rhcflight.common.options import limit_blas_threads
 from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
-from rhcflight.autopilot.scenario import ControllerSettings, example1, example2
-from rhcflight.autopilot.summary import QuantileSketch, plant_fields
+from rhcflight.common.scenario import ControllerSettings, example1, example2
+from rhcflight.common.summary import QuantileSketch, plant_fields
 from rhcflight.ground.launch import Launcher
 from rhcflight.ground.harness import fly, summarize
 
 
 def _stats(seconds) -> dict:
-    """p50 / p99 / max in ms: the summary's own rule (:class:`rhcflight.autopilot.summary.QuantileSketch`)."""
+    """p50 / p99 / max in ms: the summary's own rule (:class:`rhcflight.common.summary.QuantileSketch`)."""
     q = QuantileSketch()
     q.add(seconds)
     return {**q.stats_ms(), "mean": float(np.mean(seconds)) * 1e3}
@@ -98,7 +98,7 @@ def bench_estimator(n_pred: int = 30) -> dict:
     """The N = 30 tick with the offset-free estimator (the default controller) against the bare
     RHC, Example 2 with mass x1.2: p50s and the estimator's share of the tick."""
     from rhcflight.autopilot.factory import make_controller
-    from rhcflight.autopilot.scenario import PlantSettings
+    from rhcflight.common.scenario import PlantSettings
 
     sc = example2()
     plant = PlantSettings(mass_scale=1.2)
@@ -256,7 +256,7 @@ RESULT_FLIGHTS = (
 
 def bench_cost_ratios(starts: int = 2) -> list[dict]:
     """Each results-table flight's summary and its cost over the oracle's for its scenario."""
-    from rhcflight.autopilot.options import add_flight_options, resolve_spec
+    from rhcflight.common.options import add_flight_options, resolve_spec
     from rhcflight.ground.optimum import optimum_flight
     from rhcflight.ground.harness import run_spec
 
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
     results["memory"] = mem
     for name in ("autopilot", "sitl", "recorder"):
         print(f"  {name:<9} {mem[0][name]:7.1f} -> {mem[1][name]:7.1f}  (+{mem[1][name] - mem[0][name]:.1f} MB)")
-    from rhcflight.autopilot.scenario import ScenarioSpec
+    from rhcflight.common.scenario import ScenarioSpec
     from rhcflight.ground.sweep import run_sweep
 
     sc = example2()

@@ -25,7 +25,7 @@ import threading
 import time
 
 from rhcflight.autopilot.bus import ROUTER_PORT
-from rhcflight.autopilot.options import finite_float, peak_rss_mb
+from rhcflight.common.options import finite_float, peak_rss_mb
 
 from . import console_script, rerun_env
 

@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from rhcflight.autopilot import link
+from rhcflight.common import link
 from rhcflight.autopilot.bus import default_endpoint
-from rhcflight.autopilot.summary import PLANT_FIELDS, merge
+from rhcflight.common.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from . import console_script

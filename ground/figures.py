@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rhcflight.autopilot.reference import ReferenceCircle
-from rhcflight.autopilot.vehicle import VehicleParams, polar_to_cartesian
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.vehicle import VehicleParams, polar_to_cartesian
 
 __all__ = ["FlightTrace", "state_figure", "floor_figure", "estimation_figure", "write_figures"]
 

@@ -30,8 +30,8 @@ import numpy as np
 
 from rhcflight.autopilot import consensus as cs
 from rhcflight.autopilot.bus import ROUTER_PORT, default_endpoint
-from rhcflight.autopilot.reference import ReferenceCircle, check_alignment_gain, check_reference
-from rhcflight.autopilot.summary import PLANT_FIELDS, merge
+from rhcflight.common.reference import ReferenceCircle, check_alignment_gain, check_reference
+from rhcflight.common.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
 from .launch import Launcher, flight_key, gcs_key

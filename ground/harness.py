@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.autopilot.reference import ReferenceCircle
-from rhcflight.autopilot.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, SensorSettings
-from rhcflight.autopilot.summary import (merge, plant_fields, realism_fields, summary_head, tracking_errors,
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, SensorSettings
+from rhcflight.common.summary import (merge, plant_fields, realism_fields, summary_head, tracking_errors,
                                         tracking_fields)
-from rhcflight.autopilot.vehicle import VehicleParams, cartesian_to_polar
+from rhcflight.common.vehicle import VehicleParams, cartesian_to_polar
 
 from rhcflight.sitl.simulator import SitlConfig, Simulator
 

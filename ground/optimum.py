@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rhcflight.autopilot.options import add_flight_options, finite_float, positive_int, resolve_spec
-from rhcflight.autopilot.scenario import ScenarioSpec
+from rhcflight.common.options import add_flight_options, finite_float, positive_int, resolve_spec
+from rhcflight.common.scenario import ScenarioSpec
 
 from .harness import run_spec
 from .sim import plot_flight, print_summary, write_trace

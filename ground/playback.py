@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rhcflight.autopilot.vehicle import MVWT
+from rhcflight.common.vehicle import MVWT
 
 from .figures import FlightTrace
 

@@ -41,7 +41,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rhcflight.autopilot.vehicle import MVWT, VehicleParams
+from rhcflight.common.vehicle import MVWT, VehicleParams
 
 from . import console_script, rerun_env
 

@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.autopilot.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
-from rhcflight.autopilot.scenario import PAPER_RHC
+from rhcflight.common.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
+from rhcflight.common.scenario import PAPER_RHC
 
 from .harness import run_spec
 
@@ -83,7 +83,7 @@ def write_trace(log, path: Path) -> Path:
     """One CSV row per tick of ``log`` (:data:`TRACE_COLUMNS`), for pandas and spreadsheets."""
     import numpy as np
 
-    from rhcflight.autopilot.summary import tracking_errors
+    from rhcflight.common.summary import tracking_errors
 
     err = np.linalg.norm(tracking_errors(log.Z, log.circles, log.t)[0], axis=1)  # the summary's |e|
     rows = np.column_stack([log.t, log.X[:, 0], log.X[:, 1], log.X[:, 2], log.Z[:, 0], log.Z[:, 1],

@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rhcflight.autopilot.options import limit_blas_threads
-from rhcflight.autopilot.scenario import PlantSettings, Scenario, ScenarioSpec
+from rhcflight.common.options import limit_blas_threads
+from rhcflight.common.scenario import PlantSettings, Scenario, ScenarioSpec
 
 __all__ = ["sweep_states", "sweep_plants", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 

@@ -26,12 +26,12 @@ import time
 
 import numpy as np
 
-from rhcflight.autopilot import link
-from rhcflight.autopilot.config import DEFAULT_SPIN_S
-from rhcflight.autopilot.link import mavlink
-from rhcflight.autopilot.options import (add_flight_options, add_process_options, check_process_options, finite_float,
+from rhcflight.common import link
+from rhcflight.common.transport import DEFAULT_SPIN_S
+from rhcflight.common.link import mavlink
+from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float,
                                peak_rss_mb, resolve_spec)
-from rhcflight.autopilot.summary import QuantileSketch, merge, realism_fields, summary_head
+from rhcflight.common.summary import QuantileSketch, merge, realism_fields, summary_head
 
 from .faults import FaultyLink
 from .simulator import ACTUATOR_TIMEOUT_S, ActuatorFailsafe, Controls, LinkFaults, SitlConfig, Simulator, select_controls
@@ -134,8 +134,7 @@ class SitlProcess:
 
     def _heartbeat(self, now: float) -> None:
         if now >= self._hb_next:
-            self.ep.send(self.ep.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                      mavlink.MAV_STATE_ACTIVE))
+            self.ep.send(link.sitl_heartbeat_msg(self.ep.mav))
             self._hb_next = now + 1.0
 
     def _send_state(self) -> None:

@@ -1,6 +1,6 @@
 """Seeded fault injection on the SITL's side of the sim link, both ways (boundary: reads the
 wall clock to hold datagrams back). The SITL's loops see a :class:`FaultyLink` exactly as an
-:class:`~rhcflight.autopilot.link.Endpoint` (``send``, ``poll``, ``mav``, ``counters``).
+:class:`~rhcflight.common.link.Endpoint` (``send``, ``poll``, ``mav``, ``counters``).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from rhcflight.autopilot import link
+from rhcflight.common import link
 
 from .simulator import LinkFaults
 

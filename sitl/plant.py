@@ -9,13 +9,13 @@ import math
 
 import numpy as np
 
-from rhcflight.autopilot.vehicle import MVWT, VehicleParams, fan_forces, polar_to_cartesian
+from rhcflight.common.vehicle import MVWT, VehicleParams, fan_forces, polar_to_cartesian
 
 __all__ = ["Plant", "FanActuators", "apply_actuators"]
 
 
 def apply_actuators(command, p: VehicleParams) -> np.ndarray:
-    """Forces the fans of ``p`` really produce for a command (:func:`rhcflight.autopilot.vehicle.fan_forces`)."""
+    """Forces the fans of ``p`` really produce for a command (:func:`rhcflight.common.vehicle.fan_forces`)."""
     return fan_forces(command, p.f_max)
 
 

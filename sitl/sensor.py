@@ -2,7 +2,7 @@
 
 Pure (no I/O, no clock; seeded). :class:`rhcflight.sitl.simulator.Simulator` feeds it the true state
 at every integration step and asks it, each tick, for the newest measurement that has arrived.
-With the default :class:`~rhcflight.autopilot.scenario.SensorSettings` it hands out the true
+With the default :class:`~rhcflight.common.scenario.SensorSettings` it hands out the true
 state itself.
 """
 
@@ -12,7 +12,7 @@ from collections import deque
 
 import numpy as np
 
-from rhcflight.autopilot.scenario import SensorSettings
+from rhcflight.common.scenario import SensorSettings
 
 __all__ = ["Sensor"]
 

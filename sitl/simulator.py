@@ -11,9 +11,9 @@ from typing import Sequence
 
 import numpy as np
 
-from rhcflight.autopilot.scenario import PlantSettings, ScenarioSpec
-from rhcflight.autopilot.summary import PlantStats
-from rhcflight.autopilot.vehicle import VehicleParams
+from rhcflight.common.scenario import PlantSettings, ScenarioSpec
+from rhcflight.common.summary import PlantStats
+from rhcflight.common.vehicle import VehicleParams
 
 from .plant import FanActuators, Plant
 from .sensor import Sensor

@@ -58,7 +58,7 @@ _INSTANCES = iter(range(1, 100))
 @pytest.fixture
 def new_instance():
     """``new_instance()`` -> a vehicle instance no other test of this run has used (1..99); its
-    ports come from :mod:`rhcflight.autopilot.link` (``sim_port``, ``gcs_port``)."""
+    ports come from :mod:`rhcflight.common.link` (``sim_port``, ``gcs_port``)."""
     return lambda: next(_INSTANCES)
 
 

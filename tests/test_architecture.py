@@ -10,16 +10,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("autopilot", "sitl", "ground")
+PACKAGES = ("common", "autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
-PURE = ("vehicle", "reference", "synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "factory", "admission", "config", "tick", "params", "scenario",
-        "scenario_schema", "summary", "commands", "payloads", "budget", "telemetry", "clf", "consensus", "oracle",
-        "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp")
+PURE = ("synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "factory",
+        "admission", "config", "tick", "params", "commands", "payloads", "budget", "telemetry", "clf", "consensus",
+        "oracle", "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp")
+#: The shared package's pure modules (its boundary: contract, transport, link, options).
+COMMON_PURE = ("vehicle", "reference", "scenario", "scenario_schema", "summary", "timebase", "defaults")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
-#: What the SITL may not import: the plant never sees the controller.
-CONTROLLER_MODULES = {f"autopilot.{m}" for m in ("control", "rhc", "rhc_qp", "qp_solvers", "qp_layout", "sqp",
-                                                 "hard_ticks", "plan", "factory", "prediction", "synthesis", "clf",
-                                                 "consensus", "oracle", "tick", "gcs", "estimator", "app")}
 #: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
 SITL_PURE = ("plant", "simulator", "sensor")
 
@@ -99,20 +97,27 @@ def test_the_import_graph_has_no_cycle():
 
 
 def test_imports_go_one_way():
+    """common <- autopilot, common <- sitl, both <- ground: the shared package imports nothing of
+    the others, the SITL nothing of the autopilot (the plant never sees the controller), the
+    autopilot nothing of the SITL or the ground station."""
     for m, (ours, _) in _graph().items():
+        roots = {o.split(".")[0] for o in ours}
+        if m.startswith("common"):
+            assert roots <= {"common"}, (m, ours)
         if m.startswith("autopilot"):
-            assert not {o for o in ours if o.split(".")[0] in ("sitl", "ground")}, (m, ours)
+            assert roots <= {"common", "autopilot"}, (m, ours)
         if m.startswith("sitl"):
-            assert not {o for o in ours if o.startswith("ground")}, (m, ours)
-            assert not ours & CONTROLLER_MODULES, (m, ours & CONTROLLER_MODULES)
+            assert roots <= {"common", "sitl"}, (m, ours)
 
 
-@pytest.mark.parametrize("module", [f"autopilot.{m}" for m in PURE] + [f"sitl.{m}" for m in SITL_PURE])
+@pytest.mark.parametrize("module", [f"autopilot.{m}" for m in PURE] + [f"sitl.{m}" for m in SITL_PURE]
+                         + [f"common.{m}" for m in COMMON_PURE])
 def test_the_pure_modules_do_no_io_and_read_no_clock(module):
     graph = _graph()
     ours, others = graph[module]
     assert not others & IMPURE_IMPORTS, others & IMPURE_IMPORTS
-    pure = {f"autopilot.{m}" for m in PURE} | {f"sitl.{m}" for m in SITL_PURE} | {"autopilot", "sitl"}
+    pure = ({f"autopilot.{m}" for m in PURE} | {f"sitl.{m}" for m in SITL_PURE} | {f"common.{m}" for m in COMMON_PURE}
+            | {"autopilot", "sitl", "common"})
     assert not ours - pure, ours - pure
 
 

@@ -11,15 +11,15 @@ import math
 import numpy as np
 import pytest
 
-from rhcflight.autopilot import link
+from rhcflight.common import link
 from rhcflight.autopilot.commands import CommandHandler
 from rhcflight.autopilot.config import FlightConfig, GcsConfig
 from rhcflight.autopilot.gcs import GcsHandler
-from rhcflight.autopilot.link import mavlink
-from rhcflight.autopilot.scenario import ControllerSettings, Scenario, ScenarioSpec, example2
+from rhcflight.common.link import mavlink
+from rhcflight.common.scenario import ControllerSettings, Scenario, ScenarioSpec, example2
 from rhcflight.autopilot import tick as tick_mod
 from rhcflight.autopilot.tick import ControllerTick, TickMismatch
-from rhcflight.autopilot.vehicle import polar_to_cartesian
+from rhcflight.common.vehicle import polar_to_cartesian
 from rhcflight.ground.harness import run_spec
 from rhcflight.sitl.simulator import SitlConfig, Simulator
 
@@ -377,7 +377,7 @@ def test_spin_policy_spins_only_while_it_pays():
     """The busy-wait window: shrinks when the peer does not answer within it (real time), stops at
     once when the spin was preempted (busy cores: the spin would take the peer's), probes again
     after PROBE_EVERY polls, and grows back while answers come within it."""
-    from rhcflight.autopilot.link import SpinPolicy
+    from rhcflight.common.link import SpinPolicy
 
     sp = SpinPolicy(0.004)
     assert sp.window() == 0.004

@@ -4,7 +4,7 @@ import pytest
 
 from rhcflight.autopilot.budget import Limits, PeerLimiter, TokenBucket
 from rhcflight.autopilot.gcs import PARAM_LIST_EVERY_S, PARAM_PACE_S
-from rhcflight.autopilot.link import mavlink
+from rhcflight.common.link import mavlink
 from rhcflight.autopilot.params import PARAMS
 
 from .test_autopilot_core import _X0, _from_gcs, _gcs

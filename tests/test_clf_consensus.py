@@ -6,7 +6,7 @@ from scipy.integrate import solve_ivp
 
 from rhcflight.autopilot import consensus as cs
 from rhcflight.autopilot.clf import SontagController
-from rhcflight.autopilot.reference import linearize_polar, reference_circle
+from rhcflight.common.reference import linearize_polar, reference_circle
 from rhcflight.autopilot.synthesis import lqr
 
 

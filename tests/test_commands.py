@@ -5,7 +5,7 @@ import json
 import pytest
 
 from rhcflight.autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
-from rhcflight.autopilot.reference import reference_circle
+from rhcflight.common.reference import reference_circle
 
 CURRENT = reference_circle(2.0, 0.7, 0.0)
 

@@ -9,10 +9,10 @@ import pytest
 
 from rhcflight.autopilot.estimator import DisturbanceKF, ForceHistory, total_bias
 from rhcflight.autopilot.prediction import rk4_step
-from rhcflight.autopilot.reference import ReferenceCircle
-from rhcflight.autopilot.scenario import (ControllerSettings, EstimatorSettings, PlantSettings, Scenario, ScenarioSpec,
+from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.scenario import (ControllerSettings, EstimatorSettings, PlantSettings, Scenario, ScenarioSpec,
                                           SensorSettings, example2, kf_for_sensor)
-from rhcflight.autopilot.vehicle import MVWT, polar_dynamics
+from rhcflight.common.vehicle import MVWT, polar_dynamics
 from rhcflight.ground.harness import run_spec, true_tracking
 from rhcflight.sitl.simulator import SitlConfig, Simulator
 

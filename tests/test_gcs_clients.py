@@ -7,7 +7,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from rhcflight.autopilot.link import api_port, autopilot_sysid, gcs_port
+from rhcflight.common.link import api_port, autopilot_sysid, gcs_port
 from rhcflight.autopilot.params import PARAMS
 
 from .conftest import BIN, last_json

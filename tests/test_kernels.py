@@ -7,8 +7,8 @@ from rhcflight.autopilot.factory import make_controller
 from rhcflight.autopilot.kernels import linearize_nodes
 from rhcflight.autopilot.prediction import rk4_step
 from rhcflight.autopilot.rhc import RhcTuning
-from rhcflight.autopilot.scenario import ScenarioSpec, example2
-from rhcflight.autopilot.vehicle import MVWT
+from rhcflight.common.scenario import ScenarioSpec, example2
+from rhcflight.common.vehicle import MVWT
 from rhcflight.ground.harness import run_spec
 
 
@@ -91,7 +91,7 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
     filter run on both paths, agree to 1e-9."""
     from rhcflight.autopilot.estimator import DisturbanceKF, ForceHistory
     from rhcflight.autopilot.kernels import kf_step
-    from rhcflight.autopilot.scenario import EstimatorSettings
+    from rhcflight.common.scenario import EstimatorSettings
 
     rng = np.random.default_rng(5)
     est = EstimatorSettings()

@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from rhcflight.autopilot import link
-from rhcflight.autopilot.link import mavlink
+from rhcflight.common import link
+from rhcflight.common.link import mavlink
 
 KEY = bytes(range(32))
 ODOMETRY, CONTROLS = link.ODOMETRY, link.ACTUATOR_CONTROLS

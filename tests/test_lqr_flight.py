@@ -1,6 +1,6 @@
 """LQR closed loop against the true (Cartesian) plant: the paper's Examples 1 and 2 via rhc-sim."""
 
-from rhcflight.autopilot.summary import SUMMARY_FIELDS
+from rhcflight.common.summary import SUMMARY_FIELDS
 
 from .conftest import run_script
 

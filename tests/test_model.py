@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rhcflight.autopilot.reference import linearize_polar, reference_circle, tracking_error
-from rhcflight.autopilot.vehicle import (
+from rhcflight.common.reference import linearize_polar, reference_circle, tracking_error
+from rhcflight.common.vehicle import (
     MVWT,
     cartesian_dynamics,
     cartesian_to_polar,
@@ -144,7 +144,7 @@ def test_params_are_the_papers():
 
 
 def test_bad_params_are_rejected():
-    from rhcflight.autopilot.vehicle import VehicleParams
+    from rhcflight.common.vehicle import VehicleParams
 
     with pytest.raises(ValueError, match="m=-1"):
         VehicleParams(m=-1.0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rhcflight.autopilot.oracle import OpenLoopForces, OracleProblem
-from rhcflight.autopilot.scenario import example2
+from rhcflight.common.scenario import example2
 
 from .conftest import run_script, summary_of
 
@@ -44,7 +44,7 @@ def test_open_loop_forces_hold_each_step():
 def test_the_oracles_eq17_is_the_controllers():
     """The NLP's dynamics (CasADi) and the RHC's (numpy) are one equation: equal at random points."""
     from rhcflight.autopilot.oracle import polar_rates_casadi
-    from rhcflight.autopilot.vehicle import MVWT, polar_dynamics
+    from rhcflight.common.vehicle import MVWT, polar_dynamics
 
     rng = np.random.default_rng(5)
     for _ in range(200):

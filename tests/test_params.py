@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from rhcflight.autopilot.params import PARAMS, ParamError, markdown_table, param, param_metadata, read_param_file
-from rhcflight.autopilot.scenario import ScenarioSpec, example2
+from rhcflight.common.scenario import ScenarioSpec, example2
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "mavlink.md"
 

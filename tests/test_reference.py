@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from rhcflight.autopilot.reference import InfeasibleReference, check_reference, reference_circle
+from rhcflight.common.reference import InfeasibleReference, check_reference, reference_circle
 
 
 def test_feasible_circle_passes_unchanged():

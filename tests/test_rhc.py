@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rhcflight.autopilot.reference import linearize_polar, reference_circle
+from rhcflight.common.reference import linearize_polar, reference_circle
 from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
-from rhcflight.autopilot.scenario import PAPER_RHC, ControllerSettings, ScenarioSpec, example1, example2
+from rhcflight.common.scenario import PAPER_RHC, ControllerSettings, ScenarioSpec, example1, example2
 from rhcflight.autopilot.synthesis import lqr
 from rhcflight.ground.harness import fly, run_spec
 
@@ -268,7 +268,7 @@ def test_clockwise_mirror_of_example2_costs_the_same(scheme):
     """The mirror image (xi < 0, beta mirrored) is the same flight: same cost, same convergence."""
     import math
 
-    from rhcflight.autopilot.scenario import Scenario
+    from rhcflight.common.scenario import Scenario
 
     st = ControllerSettings(**scheme)
     a, _, _ = run_spec(ScenarioSpec(example2(), settings=st))
@@ -378,7 +378,7 @@ def test_bad_tunings_are_refused(kw, message):
 
 def test_the_controllers_own_error_is_tracking_error():
     """The RHC computes e(t) without circle.state (per-tick cost); it must be tracking_error's."""
-    from rhcflight.autopilot.reference import tracking_error
+    from rhcflight.common.reference import tracking_error
 
     rng = np.random.default_rng(7)
     ctl = RecedingHorizonController(CIRCLE, ControllerSettings())

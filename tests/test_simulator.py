@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from rhcflight.autopilot.scenario import ScenarioSpec, example2
+from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.ground.harness import fly
-from rhcflight.autopilot.scenario import ControllerSettings
+from rhcflight.common.scenario import ControllerSettings
 from rhcflight.sitl.simulator import Controls, LinkFaults, SitlConfig, Simulator, select_controls
 
 F = np.array([1.0, 2.0])
@@ -34,7 +34,7 @@ def test_the_simulator_flies_as_the_harness_does():
         np.testing.assert_array_equal(sim.plant.X, log.X[k])
         sim.step(log.forces_raw[k], fans_on=True)
     assert sim.done and sim.k == 1500
-    from rhcflight.autopilot.summary import plant_fields
+    from rhcflight.common.summary import plant_fields
 
     assert sim.stats.fields() == plant_fields(log.X_steps, log.forces_applied, sc.params)
 
@@ -73,7 +73,7 @@ def test_the_actuator_failsafe_trips_once_after_its_timeout_and_ends_with_contro
 def test_the_plant_integrates_the_cartesian_model_with_its_external_force_and_torque():
     """Plant.advance writes cartesian_rates into its RK4 stages on floats: it must stay the RK4 of
     cartesian_dynamics (the one statement of the equations), the push and the torque included."""
-    from rhcflight.autopilot.vehicle import MVWT, cartesian_dynamics
+    from rhcflight.common.vehicle import MVWT, cartesian_dynamics
     from rhcflight.sitl.plant import Plant
 
     rng = np.random.default_rng(7)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from rhcflight.autopilot.scenario import ControllerSettings, example2
-from rhcflight.autopilot.summary import PlantStats, QuantileSketch, TrackingStats, plant_fields, tracking_errors, tracking_fields
+from rhcflight.common.scenario import ControllerSettings, example2
+from rhcflight.common.summary import PlantStats, QuantileSketch, TrackingStats, plant_fields, tracking_errors, tracking_fields
 from rhcflight.ground.harness import fly
 
 
@@ -79,7 +79,7 @@ def test_a_process_reports_its_own_peak_memory_not_its_parents():
     import numpy as np
 
     big = np.ones(50_000_000)  # 400 MB touched in this (parent) process
-    p = subprocess.run([sys.executable, "-c", "from rhcflight.autopilot.options import peak_rss_mb; print(peak_rss_mb())"],
+    p = subprocess.run([sys.executable, "-c", "from rhcflight.common.options import peak_rss_mb; print(peak_rss_mb())"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert 5.0 < float(p.stdout) < 200.0 and big.sum() == 50_000_000

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from rhcflight.autopilot.reference import linearize_polar, reference_circle
-from rhcflight.autopilot.scenario import PAPER_Q, PAPER_R
+from rhcflight.common.reference import linearize_polar, reference_circle
+from rhcflight.common.scenario import PAPER_Q, PAPER_R
 from rhcflight.autopilot.synthesis import NotOptimalError, dlqr, lqr, synthesize_cost, zoh
 
 K_PAPER = np.array([

@@ -8,7 +8,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from rhcflight.autopilot.link import autopilot_sysid, gcs_port
+from rhcflight.common.link import autopilot_sysid, gcs_port
 
 from .conftest import BIN, collect, finish_pair, last_json, physical
 

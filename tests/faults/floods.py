@@ -9,8 +9,8 @@ import socket
 import threading
 import time
 
-from rhcflight.autopilot import link
-from rhcflight.autopilot.link import mavlink
+from rhcflight.common import link
+from rhcflight.common.link import mavlink
 
 
 def gcs_packets(sysid: int, *, kinds=("mixed",), seed: int = 3) -> list[bytes]:

@@ -15,8 +15,8 @@ import time
 
 import pytest
 
-from rhcflight.autopilot import link
-from rhcflight.autopilot.link import mavlink
+from rhcflight.common import link
+from rhcflight.common.link import mavlink
 
 from ..conftest import BIN, collect, finish_pair, last_json, physical, wait_until
 
@@ -221,9 +221,9 @@ def _forged_telemetry() -> dict:
     """A well-formed telemetry sample (the autopilot's own), the vehicle drawn 9 m out: with a
     time no flight reaches, one such row in a recording is the attack succeeding."""
     from rhcflight.autopilot.config import FlightConfig
-    from rhcflight.autopilot.scenario import ScenarioSpec, example1
+    from rhcflight.common.scenario import ScenarioSpec, example1
     from rhcflight.autopilot.tick import ControllerTick
-    from rhcflight.autopilot.vehicle import polar_to_cartesian
+    from rhcflight.common.vehicle import polar_to_cartesian
 
     tk = ControllerTick(FlightConfig.of(ScenarioSpec(example1())), clock=lambda: 0.0)
     ans = tk.receive([(0, polar_to_cartesian([9.0, 0.0, 0.0, 0.0, 0.0, 0.0]))]).answer

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from rhcflight.autopilot.commands import CommandError, parse_circle, parse_controller, parse_empty
-from rhcflight.autopilot.reference import reference_circle
+from rhcflight.common.reference import reference_circle
 from rhcflight.autopilot.telemetry import decode
 from rhcflight.ground.station import CommandRejected, GroundStation
 

@@ -9,7 +9,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from rhcflight.autopilot.link import gcs_port, sim_port
+from rhcflight.common.link import gcs_port, sim_port
 from ..conftest import finish_pair, last_json  # noqa: E402
 
 N_PER_PORT = 10_000

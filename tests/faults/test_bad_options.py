@@ -7,8 +7,8 @@ import random
 
 import pytest
 
-from rhcflight.autopilot.options import resolve_spec
-from rhcflight.autopilot.scenario_schema import parse_scenario_dict
+from rhcflight.common.options import resolve_spec
+from rhcflight.common.scenario_schema import parse_scenario_dict
 from rhcflight.ground.sim import build_parser
 
 from ..conftest import last_json, run_script

@@ -16,14 +16,14 @@ import time
 import numpy as np
 import pytest
 
-from rhcflight.autopilot import link
+from rhcflight.common import link
 from rhcflight.autopilot.commands import CommandHandler
 from rhcflight.autopilot.config import FlightConfig
-from rhcflight.autopilot.link import mavlink
+from rhcflight.common.link import mavlink
 from rhcflight.autopilot.params import PARAMS
-from rhcflight.autopilot.scenario import ScenarioSpec, example2
+from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.autopilot.tick import FAULT_HOLD_S, ControllerTick
-from rhcflight.autopilot.vehicle import polar_to_cartesian
+from rhcflight.common.vehicle import polar_to_cartesian
 
 from ..conftest import collect, last_json, physical, wait_until
 from .floods import UdpFlood, ZenohFlood, gcs_packets

@@ -6,7 +6,7 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from rhcflight.autopilot import link  # noqa: E402
+from rhcflight.common import link  # noqa: E402
 
 from ..conftest import finish_pair, physical  # noqa: E402
 

@@ -5,7 +5,7 @@ Example (every section and key optional except what a flight needs; unknown keys
     name = "wide-circle"
     duration_s = 40.0
 
-    [vehicle]          # overrides of the nominal vehicle (autopilot.vehicle.VehicleParams)
+    [vehicle]          # overrides of the nominal vehicle (common.vehicle.VehicleParams)
     m = 5.0
 
     [circle]           # the reference, eq. 19
@@ -16,7 +16,7 @@ Example (every section and key optional except what a flight needs; unknown keys
     [initial]          # either a preset of the paper or an explicit polar state
     preset = "example2"          # or: z0 = [1.0, -2.356, 2.232, 0.0, 0.0, 0.0]
 
-    [controller]       # autopilot.scenario.ControllerSettings
+    [controller]       # common.scenario.ControllerSettings
     controller = "rhc"
     model = "ltv"
     tick_s = 0.02
@@ -29,14 +29,14 @@ Example (every section and key optional except what a flight needs; unknown keys
 
     estimator = "kf"             # or "none"
 
-    [plant]            # autopilot.scenario.PlantSettings (the true vehicle)
+    [plant]            # common.scenario.PlantSettings (the true vehicle)
     mass_scale = 1.0
     inertia_scale = 1.0
     fan_gain = [1.0, 1.0]        # starboard, port
     disturbance_force_n = [0.0, 0.0]
     disturbance_torque_nm = 0.0
 
-    [sensor]           # autopilot.scenario.SensorSettings (what the autopilot measures)
+    [sensor]           # common.scenario.SensorSettings (what the autopilot measures)
     pos_noise_m = 0.01
     angle_noise_rad = 0.02
     vel_noise = 0.02
@@ -128,7 +128,7 @@ class _Controller(_Section):
     angle_cost: Literal["wrapped", "continuous"] | None = None
     update_s: float | None = None
     force_continuity: bool | None = None
-    paper: bool | None = None  # the preset of autopilot.scenario.PAPER_RHC; explicit keys win
+    paper: bool | None = None  # the preset of common.scenario.PAPER_RHC; explicit keys win
     estimator: Literal["kf", "none"] | None = None
 
 

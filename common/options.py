@@ -10,7 +10,7 @@ import argparse
 import dataclasses
 import math
 
-from .config import DEFAULT_SPIN_S
+from .defaults import DEFAULT_SPIN_S
 from .reference import reference_circle
 from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
                        kf_for_sensor)
@@ -178,7 +178,7 @@ def peak_rss_mb() -> float:
 
 def check_process_options(args) -> None:
     """Raises ValueError naming the value and the limit."""
-    from .link import check_instance  # the instance rule lives with the ports it offsets
+    from .contract import check_instance  # the instance rule lives with the ports it offsets
 
     check_instance(args.instance)
     if not (0.01 <= args.speed <= 1000.0):
@@ -187,7 +187,7 @@ def check_process_options(args) -> None:
         raise ValueError(f"--spin {args.spin} s must lie in [0, 0.1] s")
     args.signing_key_bytes = None
     if args.signing_key is not None:
-        from .link import read_signing_key
+        from .contract import read_signing_key
 
         args.signing_key_bytes = read_signing_key(args.signing_key)
 

@@ -193,7 +193,7 @@ def polar_jacobian(Z, U, p: VehicleParams = MVWT) -> tuple[np.ndarray, np.ndarra
     """Analytic Jacobians ``(df/dZ, df/dU)`` of :func:`polar_dynamics`.
 
     Returns arrays of shape ``(..., 6, 6)`` and ``(..., 6, 2)``. At a point of the reference
-    circle this is the ``(A, B)`` of eq. 20 (see :func:`rhcflight.autopilot.reference.linearize_polar`).
+    circle this is the ``(A, B)`` of eq. 20 (see :func:`rhcflight.common.reference.linearize_polar`).
     """
     _, A, B = polar_rates_and_jacobian(Z, U, p)
     return A, B
@@ -206,7 +206,7 @@ def polar_rates_and_jacobian(Z, U, p: VehicleParams = MVWT, jacobian: bool = Tru
     (``None`` when ``jacobian`` is False). The one place eq. 17 is written; the MPC evaluates it
     for every node of the horizon four times a tick, so it avoids temporaries where it can.
     ``bias`` (3 accelerations, or None) is added to ``(rddot, betaddot, thetaddot)``: a constant
-    disturbance the estimator found (:class:`rhcflight.autopilot.reference.ReferenceCircle`'s
+    disturbance the estimator found (:class:`rhcflight.common.reference.ReferenceCircle`'s
     ``accel_bias``); being constant, it leaves the Jacobians as they are.
 
     Notes
