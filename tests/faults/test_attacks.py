@@ -174,7 +174,7 @@ def test_killed_autopilot_leaves_a_readable_tlog_and_the_sitl_its_summary(procs,
     tlog = tmp_path / "ap.tlog"
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", i, "--no-zenoh", "--tlog", str(tlog))
     ap.wait_for("autopilot up")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i, "--json",
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "86400", "--instance", i, "--json",
                        "--link-timeout", "2")
     time.sleep(4.0)  # the condition: 4 s of flight in the log, then the kill
     ap.kill()
@@ -191,7 +191,7 @@ def test_killed_sitl_ends_the_lockstep_autopilots_flight_with_its_summary(procs,
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", i, "--no-zenoh", "--json",
                      "--link-timeout", "2")
     ap.wait_for("autopilot up")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "600", "--instance", i)
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "86400", "--instance", i)
     time.sleep(3.0)  # the condition: 3 s of flight, then the kill
     sitl.kill()
     rc, out, err = procs.finish(ap, timeout=60)

@@ -171,9 +171,10 @@ def test_param_set_extremes_and_unknown_names_over_mavlink_leave_it_flying(procs
     sysid = link.autopilot_sysid(i)
     gcs = _gcs_socket(i)
     try:
+        # lockstep flies 600 s in well under the 10 s of datagrams below: a day outlasts the test
         ap = procs.start("rhc-autopilot", "--scenario", "example2", "--instance", str(i), "--json", "--no-zenoh",
-                         "--duration", "600")
-        sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", str(i), "--duration", "600")
+                         "--duration", "86400")
+        sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", str(i), "--duration", "86400")
         addr = _autopilot_addr(gcs)
         mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         sent = 0
