@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness sweep soak clean kernels
+.PHONY: demo test check bench robustness sweep soak clean kernels docs
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -23,6 +23,10 @@ INSTANCE ?= 0
 demo: $(STAMP) kernels
 	$(BIN)/rhc-ground demo --scenario example2 --instance $(INSTANCE) --out out/flight.rrd
 	$(BIN)/rhc-ground plot out/flight.rrd --out out/figures
+
+# The generated tables of docs/mavlink.md (parameters) and docs/settings.md (every knob).
+docs: $(STAMP)
+	$(BIN)/python -m rhcflight.ground.doc_tables
 
 test: $(STAMP) kernels
 	$(BIN)/python -m pytest -q

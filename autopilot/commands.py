@@ -407,7 +407,7 @@ class CommandHandler:
             except CommandError as exc:
                 raise CommandError(f"{name}={v:g}: {str(exc).removeprefix('cmd/circle: ')}") from None
             return change
-        value_set = p.choices[int(v)] if p.choices else v
+        value_set = p.setting(v)
         try:
             st = _replace_path(view.settings, field.split("."), value_set)
         except ValueError as exc:  # the settings' own rules (a horizon of steps, ...)

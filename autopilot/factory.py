@@ -6,17 +6,17 @@ from __future__ import annotations
 from .control import LqrController
 from .estimator import OffsetFreeController
 from rhcflight.common.reference import ReferenceCircle
-from .rhc import RecedingHorizonController, RhcTuning
+from .rhc import RecedingHorizonController
 from rhcflight.common.scenario import ControllerSettings
 
 __all__ = ["make_controller"]
 
 
-def make_controller(circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning()):
+def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
     """An :class:`~rhcflight.autopilot.control.LqrController` or a
-    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController` (with ``tuning``), from
+    :class:`~rhcflight.autopilot.rhc.RecedingHorizonController` (with ``settings.tuning``), from
     ``settings.controller``, wrapped in an :class:`~rhcflight.autopilot.estimator.OffsetFreeController`
     when ``settings.estimator == "kf"``."""
     inner = (LqrController(circle, settings) if settings.controller == "lqr"
-             else RecedingHorizonController(circle, settings, tuning))
+             else RecedingHorizonController(circle, settings))
     return OffsetFreeController(inner, circle, settings) if settings.estimator == "kf" else inner

@@ -1,5 +1,6 @@
-"""The autopilot's parameters: every one declared once, with its type, unit, range and whether it
-can be written (ArduPilot's ``AP_Param`` ``var_info`` with its ``@Range`` is the model).
+"""The autopilot's parameters: the knobs with a parameter name (:mod:`rhcflight.common.knobs`,
+declared on their settings' fields) and the read-only constants, with type, unit and range in
+flight (ArduPilot's ``AP_Param`` ``var_info`` with its ``@Range`` is the model).
 
 Pure (no sockets). :data:`PARAMS` is the one table that everything about parameters comes from:
 
@@ -16,7 +17,7 @@ Pure (no sockets). :data:`PARAMS` is the one table that everything about paramet
 Every write goes through :meth:`Param.check` first (a value outside the range is refused with the
 name, the value and the limit, and nothing changes), then through the command layer's own rules
 (the circle's feasibility, the flight's check). The ranges are chosen so that no accepted value
-can make a later command fail: every corner of them is flown in ``tests/faults/test_overload.py``.
+can make a later command fail: every corner of them is flown in ``tests/faults/test_isolation.py``.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from rhcflight.common.reference import MAX_PHASE_RAD
+from rhcflight.common.settings import SECTIONS
+
 __all__ = ["Param", "ParamError", "PARAMS", "REAL32", "INT32", "param", "param_index", "param_values",
            "read_param_file", "markdown_table", "param_metadata", "STALE_TICKS", "MAX_PHASE_RAD"]
 
@@ -32,9 +36,6 @@ __all__ = ["Param", "ParamError", "PARAMS", "REAL32", "INT32", "param", "param_i
 INT32, REAL32 = 6, 9
 #: Real time: this many ticks without a new state is a stale link (the open-loop failsafe).
 STALE_TICKS = 5
-#: The largest |beta0| a command may give, rad (a thousand turns): far beyond it a float64 phase
-#: loses the precision of the reference point (1e308 wrecked a flight).
-MAX_PHASE_RAD = 2000.0 * math.pi
 
 
 class ParamError(ValueError):
@@ -99,7 +100,15 @@ class Param:
             raise ParamError(f"{self.name}={v:g}{unit}: must lie in [{self.lo:g}, {self.hi:g}]{unit}")
         if self.nonzero and v == 0.0:
             raise ParamError(f"{self.name}=0: must not be zero")
+        if self.kind == INT32 and v != int(v):
+            raise ParamError(f"{self.name}={v:g}: must be a whole number")
         return v
+
+    def setting(self, value: float):
+        """The checked wire value as the setting holds it: a choice's name, an int, or a float."""
+        if self.choices:
+            return self.choices[int(value)]
+        return int(value) if self.kind == INT32 else value
 
     def read(self, view) -> float:
         """The value now, from anything with ``circle`` and ``settings`` (a flight or its view)."""
@@ -119,34 +128,30 @@ class Param:
         return f"[{self.lo:g}, {self.hi:g}]" + (", not 0" if self.nonzero else "")
 
 
-_Q = (("Q_R", "r", "m"), ("Q_BETA", "beta", "rad"), ("Q_THETA", "theta", "rad"), ("Q_RDOT", "rdot", "m/s"),
-      ("Q_BETADOT", "betadot", "rad/s"), ("Q_THDOT", "thetadot", "rad/s"))
-_RATE = "(m/s^2)/sqrt(s)"
+def _declared() -> tuple[Param, ...]:
+    """A parameter for every knob with a ``param`` name (one per element of a vector), in the
+    order of :data:`~rhcflight.common.settings.SECTIONS` and their fields."""
+    out = []
+    for sec in SECTIONS:
+        if sec.view is None:
+            continue
+        for field, spec, _ in sec.knobs():
+            lo, hi = (spec.flight_range if spec.params else (0.0, 0.0))
+            kind = INT32 if spec.choices or spec.kind is int else REAL32
+            for k, name in enumerate(spec.params):
+                target, meaning = f"{sec.view}.{field}", spec.meaning
+                if len(spec.params) > 1:
+                    target, meaning = f"{target}.{k}", f"{meaning}: {spec.elements[k]}"
+                out.append(Param(name, kind, spec.unit, lo, hi, meaning, target, choices=spec.choices,
+                                 nonzero=spec.nonzero))
+    return tuple(out)
 
-#: Every parameter, in index order. The Q and R ranges keep the weights within six decades of each
-#: other (OSQP failed to set up with Q_BETA = 3.4e38; Q = 0 left the LQR undetectable and every
-#: later circle unflyable); the filter's rates keep its covariance finite at 50 Hz.
-PARAMS: tuple[Param, ...] = (
-    Param("CIRC_RADIUS", REAL32, "m", 0.8, 3.0, "the circle's radius rho (the phase is kept where the reference is)",
-          "circle.rho"),
-    Param("CIRC_RATE", REAL32, "rad/s", -3.0, 3.0, "its angular rate xi (> 0 counter-clockwise in x-y)", "circle.xi",
-          nonzero=True),
-    Param("CIRC_PHASE", REAL32, "rad", -MAX_PHASE_RAD, MAX_PHASE_RAD, "its phase beta0 at t = 0", "circle.beta0"),
-    Param("CTRL_TYPE", INT32, "", 0, 1, "the controller", "settings.controller", choices=("rhc", "lqr")),
-    Param("RHC_MODEL", INT32, "", 0, 1, "the RHC's prediction model", "settings.model", choices=("ltv", "lti")),
-    Param("RHC_HORIZON", REAL32, "s", 1.0, 10.0, "the RHC's horizon T (a whole number of prediction steps)",
-          "settings.horizon_s"),
-    Param("RHC_DT_PRED", REAL32, "s", 0.02, 1.0, "the RHC's prediction step (at least a tick)", "settings.dt_pred_s"),
-    *(Param(n, REAL32, "", 1e-3, 1e3, f"the cost's Q weight on the {s} error ({u})", f"settings.q_diag.{i}")
-      for i, (n, s, u) in enumerate(_Q)),
-    Param("R_FS", REAL32, "1/N^2", 1e-3, 1e3, "the cost's R weight on the starboard fan's force error",
-          "settings.r_diag.0"),
-    Param("R_FP", REAL32, "1/N^2", 1e-3, 1e3, "the cost's R weight on the port fan's force error", "settings.r_diag.1"),
-    Param("EST_TYPE", INT32, "", 0, 1, "the estimator (kf: offset-free tracking, docs/estimation.md)",
-          "settings.estimator", choices=("none", "kf")),
-    Param("KF_BIAS_RATE", REAL32, _RATE, 1e-4, 1.0, "the filter's bias random walk", "settings.kf.bias_rate"),
-    Param("KF_FORCE_RATE", REAL32, _RATE, 1e-4, 1.0, "the filter's floor-force random walk", "settings.kf.force_rate"),
-    Param("KF_ACCEL_STD", REAL32, _RATE, 1e-4, 1.0, "the filter's process noise on the rates", "settings.kf.accel_std"),
+
+#: Every parameter, in index order: the knobs' (:mod:`rhcflight.common.settings`) and the
+#: constants'. Their ranges in flight keep the weights within six decades of each other (OSQP
+#: failed to set up with Q_BETA = 3.4e38; Q = 0 left the LQR undetectable and every later circle
+#: unflyable) and the filter's rates its covariance finite at 50 Hz.
+PARAMS: tuple[Param, ...] = _declared() + (
     Param("FS_STALE_TICKS", INT32, "ticks", STALE_TICKS, STALE_TICKS,
           "real time: ticks without a state before the open-loop failsafe", "const", writable=False, value=STALE_TICKS),
 )

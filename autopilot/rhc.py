@@ -61,104 +61,13 @@ from .plan import NoPlan, Plan, StoredPlan
 from .prediction import linearize_nodes
 from rhcflight.common.reference import ReferenceCircle
 from .rhc_qp import Laps, RhcQp
-from rhcflight.common.scenario import ControllerSettings
+from rhcflight.common.settings import ControllerSettings
 from rhcflight.common.vehicle import wrap_angle_float
 
-__all__ = ["RhcTuning", "RecedingHorizonController", "HardState"]
+__all__ = ["RecedingHorizonController", "HardState"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
-
-
-@dataclass(frozen=True)
-class RhcTuning:
-    """Numerical knobs of the RHC (defaults chosen on Examples 1 and 2 and the sweep).
-
-    Attributes
-    ----------
-    slack_weight : float
-        L1 penalty per metre of predicted floor violation per node. Exact (the soft constraint
-        holds whenever a feasible plan exists) once it exceeds the constraint's multiplier
-        (~6 measured on the sweep's hard ticks). Much larger weights are not safer: they
-        slow OSQP's convergence (1e3 left 89 iteration-cap fallbacks in the 200-flight sweep).
-    slack_quadratic : float
-        Small quadratic term on the slack, keeps the QP strictly convex.
-    radius_margin : float
-        Tightening of the floor constraint, m: the plan is checked only at its nodes, the
-        plant between them.
-    eps_abs, eps_rel : OSQP tolerances.
-    max_iter : int
-        OSQP's iteration cap. A typical tick takes 5-15 iterations; the few that need hundreds
-        (30-90 ms at 4000) are handed to ``hard_solver`` instead, which bounds the tick's time
-        deterministically (an iteration count, not a clock). Not lower: Example 2 has ticks that
-        take 35-55 (30 or 45 sent them to DAQP, ~0.7 ms each: its p99 tick went 0.42 -> 1.3-1.5
-        ms, the LTI model's p50 0.36 -> 1.1-1.4 ms).
-    hard_solver : {"daqp", None}
-        What solves a QP OSQP did not finish: DAQP's dual active-set method on the condensed QP
-        (:mod:`rhcflight.autopilot.condensed`), or None (the tick falls back to the previous plan).
-    hard_hold : int
-        After a QP OSQP did not finish and the hard solver did, the next ``hard_hold`` QPs (one a
-        tick once flying) go to the hard solver at once (per-tick plans; not the ``update_s``
-        scheme's SQP): hard ticks come in stretches (a far-off start, a floor constraint coming
-        active), and OSQP spent its whole cap on each first (60 iterations: ~0.9 ms of a 1.6 ms
-        tick). OSQP then resumes from the hard solver's multipliers (:meth:`_osqp_duals`). Not
-        with a time budget (real time): the budget is OSQP's timer, and a tick that skipped OSQP
-        would not keep it (with a budget every tick tries OSQP first, as before). The policy is
-        :mod:`rhcflight.autopilot.hard_ticks`.
-    retry_iter : int
-        OSQP's cap on the tick after a hold (the retry): if OSQP does not finish it within these
-        iterations, the hard solver takes the tick and the next hold is twice as long (up to
-        ``hard_hold_max``). Long hard stretches (sweep #92: 165 hard ticks) made every retry
-        spend the full cap and then DAQP: the sweep's slowest ticks (2.8-3.4 ms of CPU).
-    hard_hold_max : int
-        The longest hold, ticks.
-    check_termination : int
-        OSQP checks its termination criteria every this many iterations. 5: Example 2's ticks
-        take 8.1 iterations on average where 10 took 11.3 (a check costs less than the
-        iterations it saves; tick p50 0.343 -> 0.313 ms, interleaved runs of ``make bench``'s
-        N = 30 flight).
-    scaling : int
-        OSQP's Ruiz equilibration passes, redone at every matrix update (each tick of the LTV
-        model): 0 turns scaling off.
-    cold_iterations : int
-        SQP iterations on the first tick (no previous plan to linearize along).
-    update_iterations : int
-        SQP iterations per new plan when plans are made only every ``update_s`` (the ticks in
-        between have the time; one real-time iteration per second would not converge).
-        A cap: the iterations stop once the plan moves by at most ``sqp_tol``.
-    sqp_tol : float
-        SQP convergence: largest change of any planned force between iterations, N.
-    kernels : {"compiled", "numpy"}
-        The per-tick linearization compiled (:mod:`rhcflight.autopilot.kernels`) or the numpy
-        reference (:func:`rhcflight.autopilot.prediction.linearize_nodes`); they agree to rounding.
-    """
-
-    slack_weight: float = 1e2
-    slack_quadratic: float = 1.0
-    radius_margin: float = 0.005
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    max_iter: int = 60
-    hard_solver: str | None = "daqp"
-    hard_hold: int = 10
-    retry_iter: int = 30
-    hard_hold_max: int = 80
-    check_termination: int = 5
-    scaling: int = 1
-    cold_iterations: int = 5
-    update_iterations: int = 30
-    sqp_tol: float = 1e-3
-    kernels: str = "compiled"
-
-    def __post_init__(self):
-        if self.kernels not in ("compiled", "numpy"):
-            raise ValueError(f"kernels={self.kernels!r} must be 'compiled' or 'numpy'")
-        if self.hard_solver not in ("daqp", None):
-            raise ValueError(f"hard_solver={self.hard_solver!r} must be 'daqp' or None")
-        if self.max_iter < 1 or self.retry_iter < 1:
-            raise ValueError(f"max_iter={self.max_iter} and retry_iter={self.retry_iter} must be >= 1")
-        if not 0 <= self.hard_hold <= self.hard_hold_max:
-            raise ValueError(f"hard_hold={self.hard_hold} must be in [0, hard_hold_max={self.hard_hold_max}]")
 
 
 @dataclass(slots=True)
@@ -202,8 +111,8 @@ class RecedingHorizonController:
     ----------
     circle : ReferenceCircle
     settings : ControllerSettings
-        Horizon, prediction step, model, weights (or a gain K), rate limit, time budget.
-    tuning : RhcTuning
+        Horizon, prediction step, model, weights (or a gain K), rate limit, time budget; its
+        ``tuning`` (:class:`~rhcflight.common.settings.RhcTuning`) the numerics.
     clock : callable, optional
         A clock (s) the caller lends for profiling; the controller never reads one itself. When
         given, ``phase_s`` holds the last tick's linearize / update / solve times (its
@@ -213,11 +122,11 @@ class RecedingHorizonController:
     #: It builds each tick's QP ahead (:meth:`prepare`): an estimator moves its target there.
     PREPARES = True
 
-    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, tuning: RhcTuning = RhcTuning(),
-                 clock=None):
+    def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, clock=None):
         if settings.controller != "rhc":
             raise ValueError(f"settings.controller={settings.controller!r}; the RHC needs 'rhc'")
-        self.settings, self.tuning = settings, tuning
+        self.settings, self.tuning = settings, settings.tuning
+        tuning = settings.tuning
         self.laps = Laps(clock)
         self.phase_s: dict[str, float] = {}
         self.params = circle.params

@@ -32,7 +32,8 @@ import numpy as np
 
 from rhcflight.common.transport import DEFAULT_SPIN_S
 from rhcflight.common.options import limit_blas_threads
-from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
+from rhcflight.autopilot.rhc import RecedingHorizonController
+from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import ControllerSettings, example1, example2
 from rhcflight.common.summary import QuantileSketch, plant_fields
 from rhcflight.ground.launch import Launcher
@@ -71,8 +72,8 @@ class _PhaseLog:
 
 def bench_ticks(n_pred: int, model: str, tuning: RhcTuning = RhcTuning()) -> dict:
     sc = example2()
-    st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1)
-    ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, tuning, clock=time.perf_counter))
+    st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1, tuning=tuning)
+    ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, clock=time.perf_counter))
     log = fly(sc, st, controller=ctl)
     s = summarize(log, sc, st, ctl.Q, ctl.R, sc.params)
     ph = ctl.phases[1:]  # the first tick is the cold start (several SQP iterations): reported apart
@@ -123,9 +124,9 @@ def bench_python_control(n_pred: int = 30) -> dict:
 
     sc = example1()
     c = sc.circle
-    st = ControllerSettings(model="lti", horizon_s=0.1 * n_pred, dt_pred_s=0.1)
     tight = RhcTuning(eps_abs=1e-8, eps_rel=1e-8, max_iter=100_000)
-    ctl = RecedingHorizonController(c, st, tight)
+    st = ControllerSettings(model="lti", horizon_s=0.1 * n_pred, dt_pred_s=0.1, tuning=tight)
+    ctl = RecedingHorizonController(c, st)
     e0 = np.array(sc.z0) - c.state(0.0)
     Ur, p = np.array(c.trim_forces), c.params
     # ours: one cold solve of the LTI problem

@@ -3,9 +3,9 @@
 - :data:`DEFAULT_HOME`: the floor's origin in WGS-84, the MVWT lab at Caltech (Pasadena, CA):
   latitude and longitude in degrees, altitude in m above MSL (``--home``; the contract's
   HOME_POSITION, GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT);
-- :data:`DEFAULT_SPIN_S`: ``--spin``'s window, s: on, as it pays on idle cores (lockstep Example 2
-  22 -> 24x) and, adaptive (``transport.SpinPolicy``), costs nothing on busy ones (two CPU hogs:
-  13.6x against 13.5x without, mean of 4 interleaved runs; docs/results.md).
+- :data:`DEFAULT_SPIN_S`: ``--spin``'s window, s: on, as it pays on idle cores and, adaptive
+  (``transport.SpinPolicy``), costs nothing on busy ones (measured: docs/results.md, "The
+  defaults, measured").
 """
 
 from __future__ import annotations

@@ -12,11 +12,11 @@ import math
 
 from .defaults import DEFAULT_SPIN_S
 from .reference import reference_circle
-from .scenario import (BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight,
-                       kf_for_sensor)
+from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight, kf_for_sensor
+from .settings import SECTIONS
 
-__all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb", "resolve_spec", "finite_float",
-           "positive_int", "floats"]
+__all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb",
+           "resolve_spec", "given_knobs", "finite_float", "whole_int", "positive_int", "floats"]
 
 
 def floats(n: int):
@@ -44,6 +44,13 @@ def finite_float(text: str) -> float:
     return v
 
 
+def whole_int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+
+
 def positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -54,24 +61,26 @@ def positive_int(text: str) -> int:
     return v
 
 
-#: Which processes use which flight option. A process refuses an option it does not use,
-#: naming the one that takes it (``rhc-sitl --controller lqr`` would otherwise be ignored).
-#: Scenario files are not split: each process reads its own sections of the same file.
-_CONTROL = ("rhc-sim", "rhc-autopilot", "rhc-optimum")
-_PLANT = ("rhc-sim", "rhc-sitl", "rhc-optimum")
-_BOTH = ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum")
-FLIGHT_OPTIONS = {
-    # the scenario and the circle: the SITL needs them too (the examples' z0 follows the circle)
-    "--scenario": _BOTH, "--rho": _BOTH, "--xi": _BOTH, "--beta0": _BOTH, "--z0": _BOTH,
-    "--duration": _BOTH, "--tick": _BOTH,
-    "--controller": _CONTROL, "--model": _CONTROL, "--horizon": _CONTROL, "--dt-pred": _CONTROL,
-    "--angle-cost": _CONTROL, "--update": _CONTROL, "--force-continuity": _CONTROL, "--paper": _CONTROL,
-    "--mass-scale": _PLANT, "--inertia-scale": _PLANT, "--fan-gain": _PLANT, "--disturbance-force": _PLANT,
-    "--disturbance-torque": _PLANT, "--meas-rate": _PLANT,
-    # the sensor's noise and latency: the SITL simulates them, the autopilot's filter assumes them
-    "--pos-noise": _BOTH, "--angle-noise": _BOTH, "--vel-noise": _BOTH, "--latency": _BOTH,
-    "--estimator": _CONTROL,
-}
+#: Which processes take a knob's flag (:attr:`~rhcflight.common.knobs.Knob.cli_for`, else its
+#: section's). A process refuses a flag it does not use, naming the one that takes it
+#: (``rhc-sitl --controller lqr`` would otherwise be ignored). Scenario files are not split: each
+#: process reads its own sections of the same file.
+_PROCESSES = {"control": ("rhc-sim", "rhc-autopilot", "rhc-optimum"), "plant": ("rhc-sim", "rhc-sitl", "rhc-optimum"),
+              "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum")}
+
+
+def _knob_flags():
+    """``(flag, section, field, knob, default)`` of every knob with a flag."""
+    return [(spec.cli, sec, name, spec, default) for sec in SECTIONS for name, spec, default in sec.knobs()
+            if spec.cli is not None]
+
+
+#: The flags of the scenario itself (not settings), then every knob's: flag -> the processes taking it.
+FLIGHT_OPTIONS = {"--scenario": _PROCESSES["both"], "--z0": _PROCESSES["both"], "--duration": _PROCESSES["both"],
+                  "--paper": _PROCESSES["control"],
+                  **{flag: _PROCESSES[sec.where_of(spec)] for flag, sec, _, spec, _ in _knob_flags()}}
+if len(FLIGHT_OPTIONS) != 4 + len(_knob_flags()):  # a declaration invariant, checked at import
+    raise RuntimeError("two knobs declare the same command-line flag")
 
 
 class _NotHere(argparse.Action):
@@ -82,52 +91,66 @@ class _NotHere(argparse.Action):
         parser.error(f"{option_string} is an option of {' and '.join(takers)}, not of {parser.prog}")
 
 
+def _dest(section, name: str) -> str:
+    return f"knob_{section.name}_{name}"
+
+
+def _knob_argument(name: str, spec, default) -> dict:
+    """argparse keywords of a knob: its type (a range is the settings' to check, with their
+    message), its help with unit and default."""
+    unit = f", {spec.unit}" if spec.unit else ""
+    shown = "unset" if default is None else (",".join(f"{v:g}" for v in default) if isinstance(default, tuple)
+                                             else str(default).lower() if isinstance(default, bool) else f"{default:g}"
+                                             if isinstance(default, float) else str(default))
+    kw = {"help": f"{spec.meaning}{unit} (default {shown})", "default": None}
+    if spec.choices:
+        kw["choices"] = spec.choices
+    elif spec.kind is bool:
+        kw["action"] = "store_true"
+    elif isinstance(spec.size, int):
+        kw["type"] = floats(spec.size)
+        kw["metavar"] = ",".join(e.upper() for e in spec.elements) if spec.elements else name.upper()
+    else:
+        kw["type"], kw["metavar"] = (whole_int if spec.kind is int else finite_float), _metavar(spec)
+    return kw
+
+
+def _metavar(spec) -> str:
+    """The value's placeholder in ``--help``: its unit when it is a plain one (``--tick S``)."""
+    if spec.kind is int:
+        return "K"
+    unit = spec.unit.replace(" ", "").replace("/", "_").upper()
+    return unit if unit and unit.replace("_", "").isalnum() else "X"
+
+
 def add_flight_options(ap: argparse.ArgumentParser) -> None:
-    """The flight options of ``ap.prog`` (rhc-sim, rhc-sitl, rhc-autopilot, rhc-optimum).
+    """The flight options of ``ap.prog`` (rhc-sim, rhc-sitl, rhc-autopilot, rhc-optimum): the
+    scenario's, and one flag per knob that declares one (:data:`~rhcflight.common.settings.SECTIONS`),
+    grouped by section.
 
     Every process knows every flight option, so that one it does not use is refused by name
     (:data:`FLIGHT_OPTIONS`) instead of being silently ignored.
     """
-    def add(flag, **kw):
+    def add(group, flag, dest=None, **kw):
+        if dest is not None:
+            kw["dest"] = dest
         if ap.prog in FLIGHT_OPTIONS[flag]:
-            ap.add_argument(flag, **kw)
+            group.add_argument(flag, **kw)
         else:
             nargs = 0 if kw.get("action") == "store_true" else None
-            ap.add_argument(flag, action=_NotHere, nargs=nargs, default=None, help=argparse.SUPPRESS)
+            group.add_argument(flag, action=_NotHere, nargs=nargs, default=None, help=argparse.SUPPRESS,
+                               **({"dest": dest} if dest else {}))
 
-    add("--scenario", default="example2", help=f"{' | '.join(BUILTIN_SCENARIOS)} | FILE.toml (default example2)")
-    add("--controller", choices=("rhc", "lqr"), help="default rhc")
-    add("--model", choices=("ltv", "lti"), help="RHC prediction model (default ltv)")
-    add("--rho", type=finite_float, help="circle radius, m (default 2.0)")
-    add("--xi", type=finite_float, help="circle angular rate, rad/s (default 0.7)")
-    add("--beta0", type=finite_float, help="circle phase at t = 0, rad (default 0)")
-    add("--z0", type=floats(6), help="initial polar state r,beta,theta,rdot,betadot,thetadot")
-    add("--duration", type=finite_float, help="flight length, s (default 30)")
-    add("--tick", type=finite_float, help="control period, s (default 0.02)")
-    add("--horizon", type=finite_float, help="RHC horizon T, s (default 3)")
-    add("--dt-pred", type=finite_float, help="RHC prediction step, s (default 0.1)")
-    add("--mass-scale", type=finite_float, help="true plant mass / nominal (default 1)")
-    add("--inertia-scale", type=finite_float, help="true inertia / nominal (default 1)")
-    add("--fan-gain", type=floats(2), metavar="GS,GP",
-        help="true force / command of the starboard and port fans (default 1,1)")
-    add("--disturbance-force", type=floats(2), metavar="FX,FY", help="constant force on the body, N, floor frame")
-    add("--disturbance-torque", type=finite_float, metavar="NM", help="constant torque on the body, N m")
-    add("--pos-noise", type=finite_float, metavar="M", help="sensor: std of the x, y noise, m (default 0)")
-    add("--angle-noise", type=finite_float, metavar="RAD", help="sensor: std of the heading noise, rad (default 0)")
-    add("--vel-noise", type=finite_float, metavar="M_S",
-        help="sensor: std of the noise on xdot, ydot (m/s) and thetadot (rad/s) (default 0)")
-    add("--meas-rate", type=finite_float, metavar="HZ", help="sensor: measurements per s (default: one per tick)")
-    add("--latency", type=finite_float, metavar="S", help="sensor: age of each measurement when it arrives, s")
-    add("--estimator", choices=("kf", "none"),
-        help="kf (default): Kalman filter + offset-free tracking; none: fly the measured state")
-    add("--angle-cost", choices=("wrapped", "continuous"),
-        help="RHC: score each plan node's angle error wrapped (default) or unwrapped as the paper")
-    add("--update", type=finite_float, metavar="S",
-        help="RHC: re-plan every S s, flying the plan's forces in between (default: every tick)")
-    add("--force-continuity", action="store_true", default=None,
-        help="RHC: each new plan starts with the force applied at the update")
-    add("--paper", action="store_true",
+    add(ap, "--scenario", default="example2", help=f"{' | '.join(BUILTIN_SCENARIOS)} | FILE.toml (default example2)")
+    add(ap, "--z0", type=floats(6), help="initial polar state r,beta,theta,rdot,betadot,thetadot")
+    add(ap, "--duration", type=finite_float, help="flight length, s (default 30)")
+    add(ap, "--paper", action="store_true",
         help="RHC: the paper's scheme = --angle-cost continuous --update 1.0 --force-continuity")
+    groups = {}
+    for flag, sec, name, spec, default in _knob_flags():
+        if sec.name not in groups:
+            groups[sec.name] = ap.add_argument_group(f"[{sec.name}]: {sec.title}")
+        add(groups[sec.name], flag, dest=_dest(sec, name), **_knob_argument(name, spec, default))
 
 
 def add_process_options(ap: argparse.ArgumentParser) -> None:
@@ -192,12 +215,24 @@ def check_process_options(args) -> None:
         args.signing_key_bytes = read_signing_key(args.signing_key)
 
 
+def given_knobs(args) -> dict[str, dict]:
+    """``{section name: {field: value}}`` of the knob flags given (``None``: not given, or not this
+    process's)."""
+    out: dict[str, dict] = {}
+    for _, sec, name, _, _ in _knob_flags():
+        value = getattr(args, _dest(sec, name), None)
+        if value is not None:
+            out.setdefault(sec.name, {})[name] = value
+    return out
+
+
 def resolve_spec(args) -> ScenarioSpec:
     """The scenario (built-in or file) with every explicitly given option applied on top.
 
     Raises ValueError (naming the value and the rule) for anything the settings reject.
     """
-    circle_kw = {k: getattr(args, k) for k in ("rho", "xi", "beta0") if getattr(args, k) is not None}
+    given = given_knobs(args)
+    circle_kw = given.pop("circle", {})
     if args.scenario in BUILTIN_SCENARIOS:
         spec = ScenarioSpec(builtin_scenario(args.scenario, **circle_kw))
     elif args.scenario.endswith(".toml"):
@@ -216,25 +251,11 @@ def resolve_spec(args) -> ScenarioSpec:
         sc = Scenario(sc.name, sc.circle, args.z0 if args.z0 is not None else sc.z0,
                       args.duration if args.duration is not None else sc.duration_s)
     st = spec.settings
-    overrides = dict(PAPER_RHC) if getattr(args, "paper", False) else {}
-    overrides.update({k: v for k, v in (
-        ("controller", args.controller), ("model", args.model), ("tick_s", args.tick),
-        ("horizon_s", args.horizon), ("dt_pred_s", args.dt_pred), ("angle_cost", args.angle_cost),
-        ("update_s", args.update), ("force_continuity", args.force_continuity),
-        ("estimator", getattr(args, "estimator", None))) if v is not None})
-    if overrides:
-        st = dataclasses.replace(st, **overrides)
-    plant = dataclasses.replace(spec.plant, **_given(args, (
-        ("mass_scale", "mass_scale"), ("inertia_scale", "inertia_scale"), ("fan_gain", "fan_gain"),
-        ("disturbance_force", "disturbance_force_n"), ("disturbance_torque", "disturbance_torque_nm"))))
-    sensor = dataclasses.replace(spec.sensor, **_given(args, (
-        ("pos_noise", "pos_noise_m"), ("angle_noise", "angle_noise_rad"), ("vel_noise", "vel_noise"),
-        ("meas_rate", "meas_rate_hz"), ("latency", "latency_s"))))
+    controller = {**(PAPER_RHC if getattr(args, "paper", False) else {}), **given.get("controller", {})}
+    st = dataclasses.replace(st, kf=dataclasses.replace(st.kf, **given.get("filter", {})),
+                             tuning=dataclasses.replace(st.tuning, **given.get("tuning", {})), **controller)
+    plant = dataclasses.replace(spec.plant, **given.get("plant", {}))
+    sensor = dataclasses.replace(spec.sensor, **given.get("sensor", {}))
     st = dataclasses.replace(st, kf=kf_for_sensor(st.kf, sensor))
     return check_flight(ScenarioSpec(sc, st, plant, sensor), realtime=bool(getattr(args, "realtime", False)),
                         speed=getattr(args, "speed", 1.0))
-
-
-def _given(args, names) -> dict:
-    """``{field: value}`` for the options given (``None``: not given, or not this process's)."""
-    return {f: getattr(args, a) for a, f in names if getattr(args, a, None) is not None}

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .knobs import knob
 from .vehicle import MVWT, VehicleParams, polar_jacobian, wrap_angle, wrap_angle_float
 
 __all__ = [
@@ -23,11 +24,15 @@ __all__ = [
     "linearize_polar",
     "tracking_error",
     "DEFAULT_TRIM_MARGIN",
+    "MAX_PHASE_RAD",
 ]
 
 #: Default margin kept between the trim forces and the fan limits, as a fraction of ``f_max``:
 #: the controller needs authority on both sides of the trim to correct errors.
 DEFAULT_TRIM_MARGIN = 0.1
+#: The largest |beta0| a command may give, rad (a thousand turns): far beyond it a float64 phase
+#: loses the precision of the reference point (1e308 wrecked a flight).
+MAX_PHASE_RAD = 2000.0 * math.pi
 
 
 class _cached:
@@ -88,9 +93,12 @@ class ReferenceCircle:
     also balance eq. 17 (the total thrust must be positive either way).
     """
 
-    rho: float
-    xi: float
-    beta0: float = 0.0
+    rho: float = knob(2.0, "the circle's radius (a new one keeps the phase where the reference is)", unit="m",
+                      positive=True, cli="--rho", param="CIRC_RADIUS", flight=(0.8, 3.0))
+    xi: float = knob(0.7, "its angular rate (> 0 counter-clockwise in x-y)", unit="rad/s", nonzero=True, cli="--xi",
+                     param="CIRC_RATE", flight=(-3.0, 3.0))
+    beta0: float = knob(0.0, "its phase at t = 0", unit="rad", cli="--beta0", param="CIRC_PHASE",
+                        flight=(-MAX_PHASE_RAD, MAX_PHASE_RAD))
     params: VehicleParams = field(default=MVWT, repr=False)
     accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
 

@@ -1,6 +1,8 @@
 """The scenario TOML schema (pydantic), and its translation into the frozen settings.
 
-Example (every section and key optional except what a flight needs; unknown keys are errors)::
+Every key of the settings' sections is generated from its knob (:mod:`rhcflight.common.knobs`;
+``docs/settings.md`` lists them all). Example (every section and key optional; unknown keys are
+errors)::
 
     name = "wide-circle"
     duration_s = 40.0
@@ -16,7 +18,7 @@ Example (every section and key optional except what a flight needs; unknown keys
     [initial]          # either a preset of the paper or an explicit polar state
     preset = "example2"          # or: z0 = [1.0, -2.356, 2.232, 0.0, 0.0, 0.0]
 
-    [controller]       # common.scenario.ControllerSettings
+    [controller]       # common.settings.ControllerSettings
     controller = "rhc"
     model = "ltv"
     tick_s = 0.02
@@ -29,14 +31,21 @@ Example (every section and key optional except what a flight needs; unknown keys
 
     estimator = "kf"             # or "none"
 
-    [plant]            # common.scenario.PlantSettings (the true vehicle)
+    [filter]           # common.settings.EstimatorSettings (the Kalman filter)
+    bias_rate = 0.02
+
+    [tuning]           # common.settings.RhcTuning (the RHC's numerics)
+    max_iter = 60
+    hard_solver = "daqp"         # or "none"
+
+    [plant]            # common.settings.PlantSettings (the true vehicle)
     mass_scale = 1.0
     inertia_scale = 1.0
     fan_gain = [1.0, 1.0]        # starboard, port
     disturbance_force_n = [0.0, 0.0]
     disturbance_torque_nm = 0.0
 
-    [sensor]           # common.scenario.SensorSettings (what the autopilot measures)
+    [sensor]           # common.settings.SensorSettings (what the autopilot measures)
     pos_noise_m = 0.01
     angle_noise_rad = 0.02
     vel_noise = 0.02
@@ -50,21 +59,14 @@ import dataclasses
 import math
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from .reference import reference_circle
-from .scenario import (
-    PAPER_RHC,
-    ControllerSettings,
-    PlantSettings,
-    Scenario,
-    ScenarioSpec,
-    SensorSettings,
-    builtin_scenario,
-    kf_for_sensor,
-)
+from .scenario import Scenario, ScenarioSpec, builtin_scenario
+from .settings import (PAPER_RHC, SECTIONS, ControllerSettings, EstimatorSettings, PlantSettings, RhcTuning,
+                       SensorSettings, kf_for_sensor)
 from .vehicle import MVWT, VehicleParams
 
 __all__ = ["parse_scenario_file", "parse_scenario_dict"]
@@ -86,21 +88,33 @@ class _Section(BaseModel):
         return v
 
 
-class _Vehicle(_Section):
-    m: float | None = None
-    J: float | None = None
-    eta: float | None = None
-    psi: float | None = None
-    r_J: float | None = None
-    f_max: float | None = None
-    r_min: float | None = None
-    r_max: float | None = None
+def _annotation(spec):
+    """The pydantic type of a knob's value in a file (its range is the settings' to check)."""
+    if spec.choices:
+        return Literal[spec.choices]
+    if isinstance(spec.size, tuple):
+        return list[list[float]]
+    if spec.size is not None:
+        return Annotated[list[float], Field(min_length=spec.size, max_length=spec.size)]
+    return spec.kind
 
 
-class _Circle(_Section):
-    rho: float = 2.0
-    xi: float = 0.7
-    beta0: float = 0.0
+def _section_model(section, **extra):
+    """The model of a settings section's table: every knob with ``scenario=True`` optional (absent:
+    the default), plus ``extra`` fields."""
+    fields = {name: (_annotation(spec) | None, None) for name, spec, _ in section.knobs() if spec.scenario}
+    return create_model(f"_{section.name.title()}", __base__=_Section, **fields, **extra)
+
+
+_BY_NAME = {sec.name: sec for sec in SECTIONS}
+_Vehicle = _section_model(_BY_NAME["vehicle"])
+_Circle = _section_model(_BY_NAME["circle"])
+# paper: the preset of common.settings.PAPER_RHC; explicit keys win
+_Controller = _section_model(_BY_NAME["controller"], paper=(bool | None, None))
+_Filter = _section_model(_BY_NAME["filter"])
+_Tuning = _section_model(_BY_NAME["tuning"])
+_Plant = _section_model(_BY_NAME["plant"])
+_Sensor = _section_model(_BY_NAME["sensor"])
 
 
 class _Initial(_Section):
@@ -114,42 +128,6 @@ class _Initial(_Section):
         return self
 
 
-class _Controller(_Section):
-    controller: Literal["rhc", "lqr"] | None = None
-    model: Literal["ltv", "lti"] | None = None
-    tick_s: float | None = None
-    horizon_s: float | None = None
-    dt_pred_s: float | None = None
-    q_diag: list[float] | None = Field(default=None, min_length=6, max_length=6)
-    r_diag: list[float] | None = Field(default=None, min_length=2, max_length=2)
-    gain: list[list[float]] | None = None
-    force_rate_limit: float | None = None
-    time_budget_s: float | None = None
-    angle_cost: Literal["wrapped", "continuous"] | None = None
-    update_s: float | None = None
-    force_continuity: bool | None = None
-    paper: bool | None = None  # the preset of common.scenario.PAPER_RHC; explicit keys win
-    estimator: Literal["kf", "none"] | None = None
-
-
-class _Plant(_Section):
-    mass_scale: float | None = None
-    inertia_scale: float | None = None
-    friction_scale: float | None = None
-    dt_int_s: float | None = None
-    fan_gain: list[float] | None = Field(default=None, min_length=2, max_length=2)
-    disturbance_force_n: list[float] | None = Field(default=None, min_length=2, max_length=2)
-    disturbance_torque_nm: float | None = None
-
-
-class _Sensor(_Section):
-    pos_noise_m: float | None = None
-    angle_noise_rad: float | None = None
-    vel_noise: float | None = None
-    meas_rate_hz: float | None = None
-    latency_s: float | None = None
-
-
 class _ScenarioFile(_Section):
     name: str | None = None
     duration_s: float = 30.0
@@ -157,12 +135,18 @@ class _ScenarioFile(_Section):
     circle: _Circle = _Circle()
     initial: _Initial = _Initial(preset="example2")
     controller: _Controller = _Controller()
+    filter: _Filter = _Filter()
+    tuning: _Tuning = _Tuning()
     plant: _Plant = _Plant()
     sensor: _Sensor = _Sensor()
 
 
 def _set(section: BaseModel) -> dict:
-    return {k: v for k, v in section.model_dump().items() if v is not None}
+    """The keys given, lists as tuples (the settings' vectors and matrices are tuples)."""
+    def frozen(v):
+        return tuple(frozen(x) for x in v) if isinstance(v, list) else v
+
+    return {k: frozen(v) for k, v in section.model_dump().items() if v is not None}
 
 
 def parse_scenario_dict(data: dict, name: str = "scenario") -> ScenarioSpec:
@@ -178,28 +162,21 @@ def parse_scenario_dict(data: dict, name: str = "scenario") -> ScenarioSpec:
     try:
         v = _set(f.vehicle)
         params = VehicleParams(**{**MVWT.__dict__, **v}) if v else MVWT
-        c = f.circle
+        c = {**{k: d for k, _, d in _BY_NAME["circle"].knobs()}, **_set(f.circle)}
         if f.initial.preset is not None:
-            base = builtin_scenario(f.initial.preset, params=params, rho=c.rho, xi=c.xi, beta0=c.beta0)
-            z0 = base.z0
+            z0 = builtin_scenario(f.initial.preset, params=params, **c).z0
         else:
             z0 = tuple(f.initial.z0)
-        circle = reference_circle(c.rho, c.xi, c.beta0, params)
+        circle = reference_circle(c["rho"], c["xi"], c["beta0"], params)
         kw = _set(f.controller)
         if kw.pop("paper", False):
             kw = {**PAPER_RHC, **kw}
-        for key in ("q_diag", "r_diag"):
-            if key in kw:
-                kw[key] = tuple(kw[key])
-        if "gain" in kw:
-            kw["gain"] = tuple(tuple(row) for row in kw["gain"])
-        plant = {k: tuple(v) if isinstance(v, list) else v for k, v in _set(f.plant).items()}
         sensor = SensorSettings(**_set(f.sensor))
-        settings = ControllerSettings(**kw)
+        settings = ControllerSettings(**kw, kf=EstimatorSettings(**_set(f.filter)), tuning=RhcTuning(**_set(f.tuning)))
         return ScenarioSpec(
             scenario=Scenario(f.name or name, circle, z0, f.duration_s),
             settings=dataclasses.replace(settings, kf=kf_for_sensor(settings.kf, sensor)),
-            plant=PlantSettings(**plant),
+            plant=PlantSettings(**_set(f.plant)),
             sensor=sensor,
         )
     except ValueError as exc:  # the frozen settings' own checks (they name value and limit)

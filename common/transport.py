@@ -78,14 +78,14 @@ class LinkCounters:
 class SpinPolicy:
     """How long an endpoint busy-waits for its peer before it sleeps in ``select``: adaptive.
 
-    Waking a sleeping process costs ~0.1-0.3 ms on this 2-core VM, a lockstep tick ~1 ms, so
-    spinning pays while the peer answers within the window and has a core of its own. It costs
-    when neither holds: a window that expires unanswered (real time, where the next state is a
-    period away) is halved, and a spin that was preempted (a gap of more than ``PREEMPTED_S``
-    between two looks at the socket: the cores are busy, and the spin takes a core from the peer;
-    a fixed 5 ms spin flew lockstep Example 2 at 3.5-6.1x real time under two CPU hogs, this one at
-    9.5-10.4x, no spin at 9.1-11.9x) stops spinning at once. A window that paid grows back by a
-    quarter. After a stop it probes again every ``PROBE_EVERY`` polls with an eighth of the maximum.
+    Spinning pays while the peer answers within the window and has a core of its own (waking a
+    sleeping process costs more than a lockstep tick's wait). It costs when neither holds: a
+    window that expires unanswered (real time, where the next state is a period away) is halved,
+    and a spin that was preempted (a gap of more than ``PREEMPTED_S`` between two looks at the
+    socket: the cores are busy, and the spin takes a core from the peer) stops spinning at once.
+    A window that paid grows back by a quarter. After a stop it probes again every
+    ``PROBE_EVERY`` polls with an eighth of the maximum. Measured: ``docs/results.md`` ("The
+    defaults, measured").
 
     Parameters
     ----------

@@ -28,6 +28,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .knobs import knob
+
 __all__ = [
     "VehicleParams",
     "MVWT",
@@ -67,14 +69,14 @@ class VehicleParams:
         Radius of the central obstacle and of the outer wall, m (eq. 18).
     """
 
-    m: float = 5.0
-    J: float = 0.05
-    eta: float = 4.5
-    psi: float = 0.084
-    r_J: float = 0.123
-    f_max: float = 5.0
-    r_min: float = 0.8
-    r_max: float = 3.0
+    m: float = knob(5.0, "the mass", unit="kg", positive=True)
+    J: float = knob(0.05, "the moment of inertia about the vertical axis", unit="kg m^2", positive=True)
+    eta: float = knob(4.5, "the translational viscous friction", unit="kg/s", positive=True)
+    psi: float = knob(0.084, "the rotational viscous friction", unit="kg m^2/s", positive=True)
+    r_J: float = knob(0.123, "the moment arm of the fan forces", unit="m", positive=True)
+    f_max: float = knob(5.0, "the largest force one fan produces", unit="N", positive=True)
+    r_min: float = knob(0.8, "the radius of the central obstacle (eq. 18)", unit="m", positive=True)
+    r_max: float = knob(3.0, "the radius of the outer wall (eq. 18)", unit="m", positive=True)
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -17,7 +17,6 @@ at every integration step) as the last line of stdout.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import gc
 import json
 import signal
@@ -47,8 +46,6 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flight_options(ap)
     add_process_options(ap)
-    ap.add_argument("--friction-scale", type=finite_float, help="true frictions / nominal (default 1)")
-    ap.add_argument("--dt-int", type=finite_float, help="integration step, s (default 0.001)")
     ap.add_argument("--fan-lag", type=finite_float, default=0.0, help="fan time constant, s (default 0)")
     ap.add_argument("--disturbance", type=finite_float, default=0.0,
                     help="std of a random external force on the body, N, new every tick (default 0)")
@@ -80,11 +77,9 @@ class _Say:
 
 def sitl_config(args) -> SitlConfig:
     """The typed, checked configuration from the command line (ValueError names the option)."""
-    spec = resolve_spec(args)
-    plant = SitlConfig.plant_settings(spec, friction_scale=args.friction_scale,
-                                      dt_int_s=args.dt_int)
+    spec = resolve_spec(args)  # the plant's knobs (--friction-scale, --dt-int, ...) with the rest
     return SitlConfig(
-        spec=dataclasses.replace(spec, plant=plant), fan_lag_s=args.fan_lag, disturbance_n=args.disturbance,
+        spec=spec, fan_lag_s=args.fan_lag, disturbance_n=args.disturbance,
         seed=args.seed, resend_s=args.resend, link_timeout_s=args.link_timeout, realtime=args.realtime,
         speed=args.speed, faults=LinkFaults(loss=args.loss, delay=args.delay, jitter=args.jitter,
                                             duplicate=args.duplicate, reorder=args.reorder))

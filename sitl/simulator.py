@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from rhcflight.common.scenario import PlantSettings, ScenarioSpec
+from rhcflight.common.scenario import ScenarioSpec
 from rhcflight.common.summary import PlantStats
 from rhcflight.common.vehicle import VehicleParams
 
@@ -104,11 +104,6 @@ class SitlConfig:
     @property
     def true_params(self) -> VehicleParams:
         return self.spec.plant.true_params(self.spec.scenario.params)
-
-    @staticmethod
-    def plant_settings(spec: ScenarioSpec, **overrides) -> PlantSettings:
-        """The spec's plant with the given fields (not None) replaced."""
-        return PlantSettings(**{**spec.plant.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
 
 
 class Simulator:

@@ -100,6 +100,17 @@ def physical(summary: dict) -> dict:
     return {k: v for k, v in summary.items() if k not in TIMING_FIELDS}
 
 
+def start_pair(procs, instance, *common, ap=(), sitl=()):
+    """An autopilot and its SITL of one instance flying the same ``common`` options: the autopilot
+    first, up before the SITL starts; in real time, returned once the SITL's clock runs."""
+    a = procs.start("rhc-autopilot", *common, "--instance", str(instance), *ap)
+    a.wait_for("autopilot up", timeout=60)
+    s = procs.start("rhc-sitl", *common, "--instance", str(instance), *sitl)
+    if "--realtime" in common:
+        s.wait_for("real time starts", timeout=60)
+    return a, s
+
+
 def collect(procs, ap, sitl) -> tuple[dict, dict]:
     """Both processes end by themselves (``--duration``), both exit 0: their summaries."""
     rc_s, out_s, err_s = procs.finish(sitl)

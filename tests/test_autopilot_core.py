@@ -64,26 +64,18 @@ def test_the_lockstep_tick_flies_the_in_process_flight_exactly():
         assert got[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), k  # same flight, summed in chunks
 
 
-def test_repeats_are_answered_again_and_older_states_are_stale():
-    tk = _tick()
-    X = _X0()
-    first = tk.receive([(0, X)])
-    assert first.answer is not None and first.index == 0
-    again = tk.receive([(0, X)])
-    assert again.answer is None and again.resend
-    assert tk.receive([(TICK_US, X)]).answer.time_usec == TICK_US
-    assert tk.receive([(0, X)]).answer is None  # older: dropped
-    assert vars(tk.drops) == {"invalid": 0, "stale": 1, "duplicate": 1}
-    assert tk.rec.ticks == 2
-
-
-def test_a_batch_flies_its_newest_state_and_counts_every_other_once():
+def test_the_tick_flies_what_the_admission_rule_admits_and_counts_the_rest():
+    """The rule itself is tests/test_admission.py's; here the tick's use of it: the state flown, a
+    repeat answered again, every other state in its counter, once."""
     tk = _tick(realtime=True)  # real time: one poll may bring several states
     X = _X0()
-    tk.receive([(0, X)])
+    assert tk.receive([(0, X)]).answer.time_usec == 0
+    again = tk.receive([(0, X)])
+    assert again.answer is None and again.resend
     r = tk.receive([(0, X), (2 * TICK_US, X), (TICK_US, X), (3 * TICK_US, None)])
     assert r.index == 1 and r.answer.time_usec == 2 * TICK_US and not r.resend  # the repeat is not re-answered
-    assert vars(tk.drops) == {"invalid": 1, "stale": 1, "duplicate": 1}
+    assert vars(tk.drops) == {"invalid": 1, "stale": 1, "duplicate": 2}
+    assert tk.rec.ticks == 2
 
 
 def test_an_invalid_state_never_displaces_a_valid_one():

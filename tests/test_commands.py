@@ -76,11 +76,10 @@ def test_the_ground_stations_default_endpoint_is_the_instances_or_none():
         default_endpoints(["120"])
 
 
-def test_a_named_vehicle_without_an_endpoint_exits_2():
+def test_a_named_vehicle_with_an_endpoint_is_tried_and_said_missing():
+    """(Without an endpoint: exit 2, tests/faults/test_bad_options.py's table.)"""
     from .conftest import run_script
 
-    p = run_script("rhc-ground", "circle", "--rho", "1.5", "--xi", "0.7", "--vehicle", "alpha", timeout=60)
-    assert p.returncode == 2 and "vehicle id 'alpha' is not an instance number" in p.stderr, p.stderr
     p = run_script("rhc-ground", "arm", "--vehicle", "alpha", "--connect", "tcp/127.0.0.1:7499", "--timeout", "0.5",
                    timeout=60)
     assert p.returncode == 3 and "no vehicle 'alpha' answered" in p.stderr, p.stderr  # explicit: tried, no one there

@@ -34,10 +34,3 @@ def test_two_vehicles_align_through_a_router(tmp_path):
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s["zenoh"] == "router" and s["kept_constraints"]
     assert s["phase_spread_final"] < 0.05
-
-
-def test_infeasible_alignment_gain_is_refused(tmp_path):
-    p = run_script("rhc-ground", "fleet", "--n", "3", "--radii", "1.2,1.8,2.8", "--gain", "0.5",
-                   "--duration", "5", "--out", str(tmp_path / "f.rrd"), timeout=120)
-    assert p.returncode == 2
-    assert "alignment gain 0.5: with 2 neighbours the reference of radius 1.2 m may turn at 1.4 rad/s" in p.stderr

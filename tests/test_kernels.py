@@ -1,12 +1,13 @@
 """The compiled linearization against its numpy reference, and the RHC flown on both paths."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from rhcflight.autopilot.factory import make_controller
 from rhcflight.autopilot.kernels import linearize_nodes
 from rhcflight.autopilot.prediction import rk4_step
-from rhcflight.autopilot.rhc import RhcTuning
+from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.common.vehicle import MVWT
 from rhcflight.ground.harness import run_spec
@@ -79,8 +80,8 @@ def test_kernels_setting_is_checked():
 def test_example2_flies_the_same_on_the_compiled_and_the_reference_path():
     spec = ScenarioSpec(example2())
     fast, _, _ = run_spec(spec)
-    ref, _, _ = run_spec(spec, controller=make_controller(spec.scenario.circle, spec.settings,
-                                                          RhcTuning(kernels="numpy")))
+    numpy_path = dataclasses.replace(spec.settings, tuning=RhcTuning(kernels="numpy"))
+    ref, _, _ = run_spec(dataclasses.replace(spec, settings=numpy_path))
     assert fast["converged_s"] == ref["converged_s"]
     assert fast["cost"] == pytest.approx(ref["cost"], rel=1e-9)
     assert fast["r_min"] == pytest.approx(ref["r_min"], abs=1e-9)

@@ -2,8 +2,6 @@
 
 from rhcflight.common.summary import SUMMARY_FIELDS
 
-from .conftest import run_script
-
 
 def test_example1_lqr_tracks_inside_the_floor(sim):
     s = sim("--controller", "lqr", "--scenario", "example1")
@@ -41,14 +39,3 @@ def test_options_change_the_flight(sim):
     assert s["ticks"] == 200
     # the flight starts at r = 1.6 m and stays near the 1.5 m circle (default: 3 m, circle 2 m)
     assert 1.3 < s["r_min"] < 1.6 and s["r_max"] < 1.8
-
-
-def test_bad_options_exit_2_with_the_reason():
-    p = run_script("rhc-sim", "--controller", "lqr", "--rho", "nan")
-    assert p.returncode == 2 and "'nan' is not finite" in p.stderr
-    p = run_script("rhc-sim", "--controller", "lqr", "--z0", "1,2,3")
-    assert p.returncode == 2 and "has 3 numbers; 6 are needed" in p.stderr
-    p = run_script("rhc-sim", "--controller", "lqr", "--xi", "0")
-    assert p.returncode == 2 and "xi=0 rad/s" in p.stderr
-    p = run_script("rhc-sim", "--controller", "lqr", "--scenario", "example9")
-    assert p.returncode == 2 and "example9" in p.stderr

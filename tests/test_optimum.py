@@ -23,9 +23,7 @@ def test_oracle_reaches_the_known_optimum_of_example2(sim):
     assert rhc["cost"] / s["cost"] <= 1.05
 
 
-def test_bad_windows_exit_2():
-    p = run_script("rhc-optimum", "--scenario", "example2", "--window", "10", "--json")
-    assert p.returncode == 2 and "--window 10.0 s must be at least the flight's duration 30.0 s" in p.stderr
+def test_a_window_of_no_whole_number_of_steps_is_refused():
     sc = example2()
     with pytest.raises(ValueError, match="whole number"):
         OracleProblem(sc.circle, sc.z0, sc.params, 1.05, 0.1, np.eye(6), np.eye(2))

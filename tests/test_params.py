@@ -2,21 +2,16 @@
 the ``--params`` reader."""
 
 import math
-from pathlib import Path
 
 import pytest
 
-from rhcflight.autopilot.params import PARAMS, ParamError, markdown_table, param, param_metadata, read_param_file
+from rhcflight.autopilot.params import PARAMS, ParamError, param, param_metadata, read_param_file
 from rhcflight.common.scenario import ScenarioSpec, example2
+from rhcflight.ground.doc_tables import stale
 
-DOCS = Path(__file__).resolve().parent.parent / "docs" / "mavlink.md"
-
-
-def test_the_docs_table_is_the_generated_one():
-    text = DOCS.read_text()
-    begin = text.index("-->\n", text.index("<!-- parameters:")) + 4
-    end = text.index("<!-- end of parameters -->")
-    assert text[begin:end].strip() == markdown_table()
+def test_the_docs_tables_are_the_generated_ones():
+    """docs/mavlink.md's parameter table and docs/settings.md's from their declarations (make docs)."""
+    assert stale() == []
 
 
 @pytest.mark.parametrize("p", PARAMS, ids=[p.name for p in PARAMS])

@@ -7,7 +7,8 @@ import pytest
 import scipy.signal
 
 from rhcflight.common.reference import linearize_polar, reference_circle
-from rhcflight.autopilot.rhc import RecedingHorizonController, RhcTuning
+from rhcflight.autopilot.rhc import RecedingHorizonController
+from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import PAPER_RHC, ControllerSettings, ScenarioSpec, example1, example2
 from rhcflight.autopilot.synthesis import lqr
 from rhcflight.ground.harness import fly, run_spec
@@ -23,7 +24,7 @@ def _direction(seed):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_lti_first_move_equals_discrete_lqr(seed):
-    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti"), TIGHT)
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti", tuning=TIGHT))
     t = 0.7
     e = 0.05 * _direction(seed)
     out = ctl.step(t, CIRCLE.state(t) + e)
@@ -34,8 +35,8 @@ def test_lti_first_move_equals_discrete_lqr(seed):
 
 
 def test_ltv_on_the_reference_is_lti():
-    a = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv"), TIGHT)
-    b = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti"), TIGHT)
+    a = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv", tuning=TIGHT))
+    b = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti", tuning=TIGHT))
     np.testing.assert_allclose(a.step(0.3, CIRCLE.state(0.3)).forces, b.step(0.3, CIRCLE.state(0.3)).forces, atol=1e-9)
 
 
@@ -44,7 +45,7 @@ def test_ltv_first_move_differs_from_lqr_at_second_order(seed):
     d = _direction(seed)
     diffs = []
     for mag in (1e-2, 1e-3):
-        ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv"), TIGHT)
+        ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv", tuning=TIGHT))
         out = ctl.step(0.4, CIRCLE.state(0.4) + mag * d)
         diffs.append(np.abs(out.forces - np.array(CIRCLE.trim_forces) - ctl.K_d @ (mag * d)).max())
     # quadratic: 10x less error -> ~100x less difference (linear would give 10x)
@@ -92,7 +93,7 @@ def test_forced_solver_failure_takes_the_fallback_path():
     """Iteration cap of 1 after a good start, no hard solver: previous plan shifted while it
     lasts, then LQR."""
     st = ControllerSettings()
-    ctl = RecedingHorizonController(CIRCLE, st, RhcTuning(hard_solver=None, max_iter=4000))
+    ctl = RecedingHorizonController(CIRCLE, dataclasses.replace(st, tuning=RhcTuning(hard_solver="none", max_iter=4000)))
     Z = np.array(example1().z0)
     first = ctl.step(0.0, Z)
     assert first.mode == "rhc"
@@ -113,7 +114,7 @@ def test_hard_solver_finishes_what_osqp_does_not(rate):
     force-rate limit (rows of the condensed QP of their own)."""
     sc = example2()
     st = ControllerSettings(estimator="none", force_rate_limit=rate)
-    ref = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))  # OSQP on every tick
+    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))  # OSQP on every tick
     capped = RecedingHorizonController(sc.circle, st)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), capped.step(0.0, Z)
@@ -135,7 +136,7 @@ def test_osqp_resumes_from_the_hard_solvers_multipliers(rate):
     (5 iterations) where it started, to 1e-9 N. Wrong multipliers would move it."""
     sc = example2()
     st = ControllerSettings(estimator="none", force_rate_limit=rate)
-    ctl = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))
+    ctl = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))
     Z = np.array(sc.z0)
     out = ctl.step(0.0, Z)
     for k in range(1, 16):
@@ -162,8 +163,8 @@ def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
     hard_hold_max); a new stretch starts from hard_hold again."""
     sc = example2()
     st = ControllerSettings(estimator="none")
-    held = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=3, hard_hold_max=8))
-    ref = RecedingHorizonController(sc.circle, st, RhcTuning(hard_hold=0))
+    held = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=3, hard_hold_max=8)))
+    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))
     ref.set_solver_limits(max_iter=100_000)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), held.step(0.0, Z)
@@ -366,9 +367,10 @@ def test_bad_rhc_schemes_are_refused(kw, message):
 
 
 @pytest.mark.parametrize("kw, message", [
-    (dict(retry_iter=0), "max_iter=60 and retry_iter=0 must be >= 1"),
+    (dict(retry_iter=0), r"retry_iter=0 must lie in \[1, 1e\+06\]"),
     (dict(hard_hold=20, hard_hold_max=10), r"hard_hold=20 must be in \[0, hard_hold_max=10\]"),
-    (dict(hard_hold=-1), r"hard_hold=-1 must be in \[0, hard_hold_max=80\]"),
+    (dict(hard_hold=-1), r"hard_hold=-1 ticks must lie in \[0, 100000\] ticks"),
+    (dict(max_iter=2.5), "max_iter=2.5 must be a whole number"),
     (dict(kernels="fortran"), "kernels='fortran' must be 'compiled' or 'numpy'"),
 ])
 def test_bad_tunings_are_refused(kw, message):

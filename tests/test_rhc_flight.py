@@ -55,30 +55,6 @@ def test_scenario_file_flies(tmp_path, sim):
     assert (s2["controller"], s2["ticks"]) == ("rhc", 100)
 
 
-def test_bad_scenario_files_exit_2_naming_the_problem(tmp_path):
-    cases = {
-        "unknown.toml": ('[circle]\nrho = 2.0\nspeed = 3\n', "circle.speed: Extra inputs are not permitted"),
-        "type.toml": ('[circle]\nrho = "2.0"\n', "circle.rho: Input should be a valid number"),
-        "both.toml": ('[initial]\npreset = "example1"\nz0 = [1, 0, 0, 0, 0, 0]\n', "exactly one of 'preset' and 'z0'"),
-        "short.toml": ('[initial]\nz0 = [1, 0, 0]\n', "initial.z0: List should have at least 6 items"),
-        "floor.toml": ('[circle]\nrho = -2.0\n', "rho=-2.0 m must be > 0"),
-        # the preset's start follows the circle: refused as the circle, not as a start at r = -0.5 m
-        "obstacle.toml": ('[circle]\nrho = 0.5\n[initial]\npreset = "example2"\n', "rho=0.5 m is off the floor"),
-        "tick.toml": ('[controller]\ntick_s = 5.0\n', "tick_s=5.0 s must lie in [0.001, 1] s"),
-        "syntax.toml": ('[circle\n', "is not valid TOML"),
-        "nan.toml": ('[circle]\nxi = nan\n', "is not finite"),
-    }
-    for name, (text, message) in cases.items():
-        f = tmp_path / name
-        f.write_text(text)
-        p = run_script("rhc-sim", "--scenario", str(f), "--json")
-        assert p.returncode == 2, (name, p.stderr)
-        assert message in p.stderr, (name, p.stderr)
-        assert p.stdout == ""
-    p = run_script("rhc-sim", "--scenario", str(tmp_path / "missing.toml"))
-    assert p.returncode == 2 and "No such file" in p.stderr
-
-
 def test_small_sweep_is_reproducible():
     args = ("rhc-sim", "--sweep", "4", "--seed", "3", "--duration", "6", "--jobs", "2", "--json")
     a = json.loads(run_script(*args).stdout.strip().splitlines()[-1])
@@ -137,6 +113,3 @@ def test_paper_scheme_from_the_command_line_and_a_file(tmp_path):
     toml.write_text('[controller]\npaper = true\n')
     s_file = summary_of(run_script("rhc-sim", "--scenario", str(toml), "--json"))
     assert s_file["cost"] == s["cost"]
-    toml.write_text('duration_s = 8.0\n[controller]\nforce_continuity = true\n')
-    p = run_script("rhc-sim", "--scenario", str(toml), "--json")
-    assert p.returncode == 2 and "force_continuity needs update_s" in p.stderr

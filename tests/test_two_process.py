@@ -149,18 +149,6 @@ def test_ground_station_sees_telemetry_and_arms(procs, new_instance):
         gcs.close()
 
 
-def test_bad_process_options_exit_2():
-    for name, args, message in (
-        ("rhc-sitl", ["--instance", "200"], "instance=200 must be a whole number in [0, 99]"),
-        ("rhc-sitl", ["--loss", "1.5"], "--loss 1.5 must lie in [0, 1)"),
-        ("rhc-autopilot", ["--speed", "0"], "--speed 0.0 must lie in [0.01, 1000]"),
-        ("rhc-autopilot", ["--xi", "0"], "xi=0 rad/s"),
-    ):
-        p = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=60)
-        assert p.returncode == 2, (name, p.stderr)
-        assert message in p.stderr, (name, p.stderr)
-
-
 def test_sitl_restart_starts_a_new_flight_without_restarting_the_autopilot(procs, new_instance):
     vid = str(new_instance())
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", vid, "--json")

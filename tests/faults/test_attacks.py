@@ -18,16 +18,13 @@ import pytest
 from rhcflight.common import link
 from rhcflight.common.link import mavlink
 
-from ..conftest import BIN, collect, finish_pair, last_json, physical, wait_until
+from ..conftest import BIN, collect, finish_pair, last_json, physical, start_pair, wait_until
 
 FLIGHT = ("--scenario", "example1", "--duration", "6")
 
 
 def _pair(procs, i, *ap_extra, sitl_extra=()):
-    ap = procs.start("rhc-autopilot", *FLIGHT, "--instance", str(i), "--json", "--no-zenoh", *ap_extra)
-    ap.wait_for("autopilot up")
-    sitl = procs.start("rhc-sitl", *FLIGHT, "--instance", str(i), "--json", *sitl_extra)
-    return ap, sitl
+    return start_pair(procs, i, *FLIGHT, "--json", ap=("--no-zenoh", *ap_extra), sitl=sitl_extra)
 
 
 def _attack_while_flying(i, packets, stop: threading.Event, period=0.002):

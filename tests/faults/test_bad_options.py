@@ -1,9 +1,11 @@
 """10,000 generated command lines and 10,000 generated scenario files: a flight spec or a clear
-error (exit code 2 on the command line, ValueError naming the key for files), never a crash."""
+error (exit code 2 on the command line, ValueError naming the key for files), never a crash; and
+every refused command line of every program, one table (:data:`EXIT_2`)."""
 
 import contextlib
 import io
 import random
+from typing import NamedTuple
 
 import pytest
 
@@ -102,23 +104,95 @@ def test_usage_errors_exit_2_naming_the_option_and_the_value(argv, message):
 
 
 
-@pytest.mark.parametrize("script, argv, message", [
+class File(NamedTuple):
+    """A file the command line names, written under the test's tmp_path first."""
+
+    name: str
+    content: str | bytes | None  # None: the file does not exist
+
+
+#: Every way a command line is refused at start: exit 2, the option or key and the value and the
+#: limit named, nothing on stdout, no traceback. One table for every program.
+EXIT_2 = [
+    # an option of another process, refused by name
     ("rhc-sitl", ["--controller", "lqr"], "--controller is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
     ("rhc-sitl", ["--horizon", "6"], "--horizon is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
     ("rhc-sitl", ["--paper"], "--paper is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    ("rhc-sitl", ["--slack-weight", "50"], "--slack-weight is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
     ("rhc-autopilot", ["--mass-scale", "1.2"], "--mass-scale is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
     ("rhc-autopilot", ["--meas-rate", "60"], "--meas-rate is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
+    ("rhc-autopilot", ["--dt-int", "0.002"], "--dt-int is an option of rhc-sim and rhc-sitl, not of rhc-autopilot"),
     ("rhc-sitl", ["--estimator", "none"], "--estimator is an option of rhc-sim and rhc-autopilot, not of rhc-sitl"),
+    # a value outside its knob's range, or not a value
     ("rhc-sim", ["--fan-gain", "2,1"], "fan_gain=2 must lie in [0.5, 1.5]"),
     ("rhc-sim", ["--latency", "2"], "latency_s=2 s must lie in [0, 1] s"),
+    ("rhc-sim", ["--osqp-max-iter", "0"], "max_iter=0 must lie in [1, 1e+06]"),
+    ("rhc-sim", ["--controller", "lqr", "--rho", "nan"], "argument --rho: 'nan' is not finite"),
+    ("rhc-sim", ["--controller", "lqr", "--z0", "1,2,3"], "has 3 numbers; 6 are needed"),
+    ("rhc-sim", ["--controller", "lqr", "--xi", "0"], "xi=0 rad/s"),
+    ("rhc-sim", ["--controller", "lqr", "--scenario", "example9"], "example9"),
     ("rhc-sim", ["--mismatch"], "--mismatch is a sweep option: give --sweep N too"),
+    # the process's own options
+    ("rhc-sitl", ["--instance", "200"], "instance=200 must be a whole number in [0, 99]"),
+    ("rhc-sitl", ["--loss", "1.5"], "--loss 1.5 must lie in [0, 1)"),
+    ("rhc-autopilot", ["--speed", "0"], "--speed 0.0 must lie in [0.01, 1000]"),
+    ("rhc-autopilot", ["--xi", "0"], "xi=0 rad/s"),
     ("rhc-autopilot", ["--telemetry-hz", "100"], "--telemetry-hz 100 must lie in (0, 50] Hz (the tick rate)"),
     ("rhc-autopilot", ["--telemetry-hz", "5", "--no-zenoh"], "--telemetry-hz sets the Zenoh telemetry rate"),
-])
-def test_an_option_of_the_other_process_is_refused_by_name(script, argv, message):
-    p = run_script(script, *argv, timeout=60)
+    ("rhc-optimum", ["--scenario", "example2", "--window", "10", "--json"],
+     "--window 10.0 s must be at least the flight's duration 30.0 s"),
+    ("rhc-ground", ["circle", "--rho", "1.5", "--xi", "0.7", "--vehicle", "alpha"],
+     "vehicle id 'alpha' is not an instance number"),
+    ("rhc-ground", ["fleet", "--n", "3", "--radii", "1.2,1.8,2.8", "--gain", "0.5", "--duration", "5", "--out",
+                    File("f.rrd", None)],
+     "alignment gain 0.5: with 2 neighbours the reference of radius 1.2 m may turn at 1.4 rad/s"),
+    # signing keys
+    ("rhc-sitl", ["--signing-key", File("short", b"x" * 10)], "must hold 32 bytes or 64 hex characters, it holds 10 bytes"),
+    ("rhc-autopilot", ["--signing-key", File("none", None)], "No such file"),
+    # infeasible flights (the one check of every entry point: common.scenario.check_flight)
+    ("rhc-sim", ["--controller", "lqr", "--rho", "3.0", "--xi", "1.0"], "trim force F_sr=10.43 N"),
+    ("rhc-sitl", ["--duration", "1e6"], "exceeds the limit of 604800 s"),
+    ("rhc-autopilot", ["--realtime", "--horizon", "50"], "needs ~10.3 ms a tick, over half a wall-clock tick"),
+    # scenario files
+    ("rhc-sim", ["--scenario", File("unknown.toml", '[circle]\nrho = 2.0\nspeed = 3\n')],
+     "circle.speed: Extra inputs are not permitted"),
+    ("rhc-sim", ["--scenario", File("type.toml", '[circle]\nrho = "2.0"\n')], "circle.rho: Input should be a valid number"),
+    ("rhc-sim", ["--scenario", File("both.toml", '[initial]\npreset = "example1"\nz0 = [1, 0, 0, 0, 0, 0]\n')],
+     "exactly one of 'preset' and 'z0'"),
+    ("rhc-sim", ["--scenario", File("short.toml", '[initial]\nz0 = [1, 0, 0]\n')],
+     "initial.z0: List should have at least 6 items"),
+    ("rhc-sim", ["--scenario", File("floor.toml", '[circle]\nrho = -2.0\n')], "rho=-2.0 m must be > 0"),
+    # the preset's start follows the circle: refused as the circle, not as a start at r = -0.5 m
+    ("rhc-sim", ["--scenario", File("obstacle.toml", '[circle]\nrho = 0.5\n[initial]\npreset = "example2"\n')],
+     "rho=0.5 m is off the floor"),
+    ("rhc-sim", ["--scenario", File("tick.toml", '[controller]\ntick_s = 5.0\n')], "tick_s=5 s must lie in [0.001, 1] s"),
+    ("rhc-sim", ["--scenario", File("tuning.toml", '[tuning]\nhard_solver = "osqp"\n')],
+     "tuning.hard_solver: Input should be 'daqp' or 'none'"),
+    ("rhc-sim", ["--scenario", File("syntax.toml", '[circle\n')], "is not valid TOML"),
+    ("rhc-sim", ["--scenario", File("nan.toml", '[circle]\nxi = nan\n')], "is not finite"),
+    ("rhc-sim", ["--scenario", File("continuity.toml", 'duration_s = 8.0\n[controller]\nforce_continuity = true\n')],
+     "force_continuity needs update_s"),
+    ("rhc-sim", ["--scenario", File("missing.toml", None)], "No such file"),
+]
+
+
+@pytest.mark.parametrize("script, argv, message", EXIT_2,
+                         ids=[f"{s}-{'-'.join(str(a.name if isinstance(a, File) else a) for a in v)[:40]}"
+                              for s, v, _ in EXIT_2])
+def test_a_refused_command_line_exits_2_naming_it(script, argv, message, tmp_path):
+    args = []
+    for a in argv:
+        if isinstance(a, File):
+            f = tmp_path / a.name
+            if isinstance(a.content, bytes):
+                f.write_bytes(a.content)
+            elif a.content is not None:
+                f.write_text(a.content)
+            a = str(f)
+        args.append(a)
+    p = run_script(script, *args, timeout=60)
     assert p.returncode == 2 and message in p.stderr, p.stderr
-    assert p.stdout == ""
+    assert "Traceback" not in p.stderr and p.stdout == ""
 
 
 @pytest.mark.parametrize("realtime", [False, True])
@@ -155,16 +229,6 @@ def test_every_feasibility_rule_names_the_option_the_value_and_the_limit(argv, m
     with pytest.raises(ValueError) as exc:
         resolve_spec(build_parser().parse_args(argv))
     assert message in str(exc.value), str(exc.value)
-
-
-@pytest.mark.parametrize("script, argv, message", [
-    ("rhc-sim", ["--controller", "lqr", "--rho", "3.0", "--xi", "1.0"], "trim force F_sr=10.43 N"),
-    ("rhc-sitl", ["--duration", "1e6"], "exceeds the limit of 604800 s"),
-    ("rhc-autopilot", ["--realtime", "--horizon", "50"], "needs ~10.3 ms a tick, over half a wall-clock tick"),
-])
-def test_infeasible_flights_exit_2_without_a_traceback(script, argv, message):
-    p = run_script(script, *argv, timeout=60)
-    assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
 
 
 def test_a_zenoh_port_in_use_exits_2(procs, new_instance):

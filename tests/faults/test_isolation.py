@@ -25,7 +25,7 @@ from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.autopilot.tick import FAULT_HOLD_S, ControllerTick
 from rhcflight.common.vehicle import polar_to_cartesian
 
-from ..conftest import collect, last_json, physical, wait_until
+from ..conftest import collect, last_json, physical, start_pair, wait_until
 from .floods import UdpFlood, ZenohFlood, gcs_packets
 
 TICK_US = 20_000
@@ -201,14 +201,9 @@ def test_param_set_extremes_and_unknown_names_over_mavlink_leave_it_flying(procs
 
 
 def _realtime_pair(procs, i, *ap_extra, duration=16):
-    common = ["--scenario", "example2", "--realtime", "--instance", str(i)]
-    ap = procs.start("rhc-autopilot", *common, "--json", *ap_extra)
-    ap.wait_for("autopilot up", timeout=60)
-    sitl = procs.start("rhc-sitl", *common, "--duration", str(duration), "--json",
-                       *(["--signing-key", ap_extra[ap_extra.index("--signing-key") + 1]]
-                         if "--signing-key" in ap_extra else []))
-    sitl.wait_for("real time starts", timeout=60)
-    return ap, sitl
+    key = ["--signing-key", ap_extra[ap_extra.index("--signing-key") + 1]] if "--signing-key" in ap_extra else []
+    return start_pair(procs, i, "--scenario", "example2", "--realtime", "--json", ap=ap_extra,
+                      sitl=("--duration", str(duration), *key))
 
 
 def _finish_realtime(procs, ap, sitl):

@@ -2,15 +2,13 @@
 
 import signal
 
-from ..conftest import finish_pair, physical, wait_until
+from ..conftest import finish_pair, physical, start_pair, wait_until
 
 
 def _pair(procs, instance, *sitl_extra, scenario="example1", duration="8", realtime=False):
     mode = ["--realtime"] if realtime else []
-    ap = procs.start("rhc-autopilot", "--scenario", scenario, "--instance", str(instance), "--json", "--no-zenoh",
-                     *mode)
-    sitl = procs.start("rhc-sitl", "--scenario", scenario, "--instance", str(instance), "--duration", duration,
-                       "--json", *mode, *sitl_extra)
+    ap, sitl = start_pair(procs, instance, "--scenario", scenario, "--json", *mode, ap=("--no-zenoh",),
+                          sitl=("--duration", duration, *sitl_extra))
     return finish_pair(procs, ap, sitl)
 
 

@@ -147,4 +147,4 @@ def test_a_full_disk_stops_the_recorder_with_a_readable_file_and_the_cause(procs
                                 text=True, timeout=120, env={"CI": "1", "PATH": "/usr/bin:/bin"})
         assert verify.returncode == 0, verify.stderr  # compacted elsewhere and moved back: a whole file
     finally:
-        subprocess.run(["umount", str(disk)], check=False)
+        subprocess.run(["umount", "-l", str(disk)], check=False)  # lazy: detached even if a child holds a file

@@ -79,16 +79,3 @@ def test_gcs_commands_must_be_signed_when_required(procs, tmp_path, new_instance
         assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
     finally:
         gcs.close()
-
-
-def test_bad_signing_keys_exit_2(tmp_path):
-    import subprocess
-
-    from ..conftest import BIN
-
-    short = _key(tmp_path, "short", raw=b"x" * 10)
-    p = subprocess.run([str(BIN / "rhc-sitl"), "--signing-key", short], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2 and "must hold 32 bytes or 64 hex characters, it holds 10 bytes" in p.stderr
-    p = subprocess.run([str(BIN / "rhc-autopilot"), "--signing-key", str(tmp_path / "none")], capture_output=True,
-                       text=True, timeout=60)
-    assert p.returncode == 2 and "No such file" in p.stderr
