@@ -105,8 +105,9 @@ class RhcQp:
         if circle.params != self.params:
             raise ValueError("a new reference must be for the same vehicle parameters")
         self.Ad_lti, self.Bd_lti = lti_model(circle, self.h)
-        self.K_d, self.P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
         tn = self.tuning
+        self.K_d, P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
+        self.P_T = P_T * tn.terminal_scale
         self.hard = (HardSolver(self.layout, self.Qd, self.Rd, self.P_T, tn.slack_weight, tn.slack_quadratic,
                                 self._condense, self._costates) if tn.hard_solver == "daqp" else None)
         lay, p = self.layout, self.params

@@ -82,6 +82,9 @@ class RhcTuning:
     radius_margin: float = knob(0.005, "tightening of the floor constraint (the plan is checked at its nodes only)",
                                 unit="m", range=(0.0, 0.5), cli="--radius-margin", param="RHC_R_MARGIN",
                                 flight=(0.0, 0.1))
+    terminal_scale: float = knob(1.0, "the terminal cost P_T (the DARE solution, the CLF) scaled by this",
+                                 range=(0.1, 100.0), cli="--terminal-scale", param="RHC_TERM_SCALE",
+                                 flight=(1.0, 100.0))
     eps_abs: float = knob(1e-4, "OSQP's absolute tolerance", positive=True, cli="--osqp-eps-abs")
     eps_rel: float = knob(1e-4, "OSQP's relative tolerance", positive=True, cli="--osqp-eps-rel")
     max_iter: int = knob(60, "OSQP's iteration cap (a tick it does not finish goes to the hard solver)",

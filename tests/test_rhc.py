@@ -34,6 +34,19 @@ def test_lti_first_move_equals_discrete_lqr(seed):
     assert np.linalg.norm(move - ctl.K_d @ e) <= 1e-6 * np.linalg.norm(ctl.K_d @ e)
 
 
+def test_a_scaled_terminal_cost_moves_off_the_lqr_move_and_still_converges():
+    """The terminal_scale knob (RhcTuning, --terminal-scale, RHC_TERM_SCALE) reaches the QP: the
+    first move of the LTI model is the LQR move only with the DARE terminal cost itself."""
+    e = 0.05 * _direction(0)
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti",
+                                                               tuning=dataclasses.replace(TIGHT, terminal_scale=10.0)))
+    move = ctl.step(0.7, CIRCLE.state(0.7) + e).forces - np.array(CIRCLE.trim_forces)
+    lqr_move = ctl.K_d @ e
+    assert np.linalg.norm(move - lqr_move) > 1e-3 * np.linalg.norm(lqr_move)
+    s, _, _ = run_spec(ScenarioSpec(example2(), ControllerSettings(tuning=RhcTuning(terminal_scale=10.0))))
+    assert s["converged_s"] is not None and s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] == 0.0
+
+
 def test_ltv_on_the_reference_is_lti():
     a = RecedingHorizonController(CIRCLE, ControllerSettings(model="ltv", tuning=TIGHT))
     b = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti", tuning=TIGHT))
