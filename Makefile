@@ -37,11 +37,11 @@ check: $(STAMP) kernels
 
 bench: $(STAMP) kernels
 	$(BIN)/python bench/run.py
-	$(BIN)/python bench/robustness.py
+	$(BIN)/python bench/robustness.py --optimum
 
 # The robustness table of docs/results.md alone (plant mismatch and sensor cases, RHC and LQR)
 robustness: $(STAMP) kernels
-	$(BIN)/python bench/robustness.py
+	$(BIN)/python bench/robustness.py --optimum
 
 # The two 200-flight sweeps of docs/results.md (nominal, then mismatched plants): ~4 minutes each
 sweep: $(STAMP) kernels

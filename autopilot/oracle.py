@@ -42,13 +42,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import ControlOutput, Mode
-from .prediction import rk4_rollout
 from rhcflight.common.reference import ReferenceCircle
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["OracleProblem", "OracleSolution", "solve_window", "OpenLoopForces", "polar_rates_casadi"]
+__all__ = ["OracleProblem", "OracleSolution", "solve_window", "turn_starts", "OpenLoopForces", "polar_rates_casadi",
+           "BEST_TOL"]
 
 _TWO_PI = 2.0 * math.pi
+#: Two starts reached the same optimum when their objectives differ by less than this, relative.
+BEST_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,12 @@ class OracleProblem:
         Tightening of the floor at the nodes, m.
     terminal : tuple of tuples, optional
         A terminal weight ``P`` (6 x 6): ``+ e_n' P e_n`` (for a receding-horizon check).
+    fan_gain : tuple of 2 floats
+        The true force over the commanded, starboard and port (the plant's ``fan_gain``).
+    force : tuple of 2 floats
+        A constant external force on the body, floor frame, N (``disturbance_force_n``).
+    torque : float
+        A constant external torque, N m (``disturbance_torque_nm``).
     """
 
     circle: ReferenceCircle
@@ -86,6 +94,9 @@ class OracleProblem:
     angle_cost: str = "wrapped"
     floor_margin: float = 0.0
     terminal: tuple | None = None
+    fan_gain: tuple = (1.0, 1.0)
+    force: tuple = (0.0, 0.0)
+    torque: float = 0.0
 
     def __post_init__(self) -> None:
         n = self.window_s / self.h
@@ -121,6 +132,11 @@ class OracleSolution:
         Index of the start that gave it.
     objectives : list of float or None
         Each start's objective (None where IPOPT did not succeed).
+    converged : int
+        Starts from which IPOPT succeeded.
+    reached_best : int
+        Starts whose objective came within :data:`BEST_TOL` (relative) of the best: one alone
+        says the best basin is hard to find, and another start may find a better one.
     """
 
     forces: np.ndarray
@@ -128,6 +144,8 @@ class OracleSolution:
     objective: float
     best_start: int
     objectives: list
+    converged: int = 0
+    reached_best: int = 0
 
 
 def _branches(problem: OracleProblem, Z: np.ndarray, Zr: np.ndarray) -> np.ndarray:
@@ -138,17 +156,23 @@ def _branches(problem: OracleProblem, Z: np.ndarray, Zr: np.ndarray) -> np.ndarr
     return np.round((Z[:-1, 1:3] - Zr[:-1, 1:3]) / _TWO_PI)
 
 
-def polar_rates_casadi(z, u, p: VehicleParams):
+def polar_rates_casadi(z, u, p: VehicleParams, fan_gain=(1.0, 1.0), force=(0.0, 0.0), torque: float = 0.0):
     """Eq. 17 on CasADi symbols (or numbers), written as
-    :func:`rhcflight.common.vehicle.polar_rates_and_jacobian` writes it (tested equal)."""
+    :func:`rhcflight.common.vehicle.polar_rates_and_jacobian` writes it (tested equal), with the
+    true plant's fan gains, a floor-frame force ``(F_x, F_y)`` (N) and a torque (N m) as the SITL
+    applies them (:class:`rhcflight.sitl.plant.Plant`; tested equal)."""
     import casadi as ca
 
     r, b, th, rd, bd, thd = (z[i] for i in range(6))
-    F = u[0] + u[1]
+    us, up = fan_gain[0] * u[0], fan_gain[1] * u[1]
+    F = us + up
+    # the floor-frame force's radial and tangential parts (per unit mass)
+    fr = (force[0] * ca.cos(b) + force[1] * ca.sin(b)) / p.m
+    ft = (-force[0] * ca.sin(b) + force[1] * ca.cos(b)) / p.m
     return ca.vertcat(rd, bd, thd,
-                      r * bd ** 2 + (-p.eta * rd + F * ca.cos(th - b)) / p.m,
-                      (-p.eta * r * bd + F * ca.sin(th - b)) / (p.m * r) - 2.0 * rd * bd / r,
-                      (-p.psi * thd + (u[0] - u[1]) * p.r_J) / p.J)
+                      r * bd ** 2 + (-p.eta * rd + F * ca.cos(th - b)) / p.m + fr,
+                      (-p.eta * r * bd + F * ca.sin(th - b)) / (p.m * r) - 2.0 * rd * bd / r + ft / r,
+                      (-p.psi * thd + (us - up) * p.r_J + torque) / p.J)
 
 
 def _reference_casadi(c: ReferenceCircle, t, m):
@@ -159,8 +183,9 @@ def _reference_casadi(c: ReferenceCircle, t, m):
                       0.0, c.xi, c.xi)
 
 
-def _build(problem: OracleProblem):
-    """The NLP as a CasADi ``nlpsol`` with the branch integers ``m`` as parameters."""
+def _build(problem: OracleProblem, with_solver: bool = True):
+    """The NLP as a CasADi ``nlpsol`` with the branch integers ``m`` as parameters, its bounds,
+    and the plant's RK4 step ``plant(z, u)`` (``(None, None, plant)`` without the solver)."""
     import casadi as ca
 
     p, n, h = problem.params, problem.n, problem.h
@@ -171,7 +196,7 @@ def _build(problem: OracleProblem):
     z, u, t, m = ca.SX.sym("z", 6), ca.SX.sym("u", 2), ca.SX.sym("t"), ca.SX.sym("m", 2)
 
     def f(z, u):
-        return polar_rates_casadi(z, u, p)
+        return polar_rates_casadi(z, u, p, problem.fan_gain, problem.force, problem.torque)
 
     def running(z, u, t):
         e, v = z - _reference_casadi(c, t, m), u - Ur
@@ -183,6 +208,9 @@ def _build(problem: OracleProblem):
     k4, q4 = f(z + h * k3, u), running(z + h * k3, u, t + h)
     step = ca.Function("step", [z, u, t, m], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
                                                h / 6 * (q1 + 2 * q2 + 2 * q3 + q4)])
+    plant = ca.Function("plant", [z, u], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    if not with_solver:
+        return None, None, plant
     steps = step.map(n, "serial")
 
     Zv, Uv = ca.SX.sym("Z", 6, n + 1), ca.SX.sym("U", 2, n)
@@ -210,15 +238,62 @@ def _build(problem: OracleProblem):
         "lbg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_min + problem.floor_margin)]),
         "ubg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_max - problem.floor_margin)]),
     }
-    return solver, bounds
+    return solver, bounds, plant
 
 
-def _solve_from(problem: OracleProblem, solver, bounds, U0: np.ndarray, max_rounds: int = 6):
-    """IPOPT from the forces ``U0``; branches re-chosen until they stay put. ``(U, Z, J)`` or None."""
+def _rollout(problem: OracleProblem, plant, U: np.ndarray) -> np.ndarray:
+    """The states at the nodes of the forces ``U`` flown on the problem's plant (``r`` kept
+    above a tenth of the obstacle's radius, as the NLP's bounds keep it)."""
+    Z = np.empty((problem.n + 1, 6))
+    Z[0] = problem.z0
+    r_low = 0.1 * problem.params.r_min
+    for k in range(problem.n):
+        Z[k + 1] = np.asarray(plant(Z[k], U[k])).ravel()
+        Z[k + 1, 0] = max(Z[k + 1, 0], r_low)
+    return Z
+
+
+def turn_starts(problem: OracleProblem, turns=(-1, 0, 1), settle_s: float = 5.0) -> list[tuple]:
+    """Starts that wind each way: state trajectories ``Z_k = Z_r(t_k) + (1 - t_k / settle_s)^+ e_0``
+    with the initial error ``e_0`` taken ``2 pi a`` off its wrapped value in ``beta`` and ``2 pi
+    b`` in ``theta``, one per ``(a, b)`` in ``turns x turns`` (9 by default), the forces the trim:
+    ``(Z, U)`` pairs, which IPOPT starts from as they are (multiple shooting: the defects close as
+    it iterates).
+
+    A local method from the RHC's own flight finds the RHC's way round; these go round the obstacle
+    either way and turn the heading either way (issue 25: the optimum of a start pointing at the
+    obstacle was reached only from a start turning the other way). State guesses, not closed
+    loops: the saturated LQR flown from far-off starts leaves the floor (Example 2's does), and a
+    start through the wall is one IPOPT fails from."""
+    Zr = problem.reference()
+    z0 = np.asarray(problem.z0, dtype=float)
+    e0 = z0 - Zr[0]
+    e0[1:3] -= _TWO_PI * np.round(e0[1:3] / _TWO_PI)  # wrapped
+    t = problem.h * np.arange(problem.n + 1)
+    fade = np.clip(1.0 - t / settle_s, 0.0, None)[:, None]
+    U = np.tile(problem.circle.trim_forces, (problem.n, 1))
+    starts = []
+    for a in turns:
+        for b in turns:
+            e = e0 + _TWO_PI * np.array([0.0, a, b, 0.0, 0.0, 0.0])
+            Z = Zr + fade * e
+            Z[:, 3:] = np.gradient(Z[:, :3], problem.h, axis=0)  # the rates the guess moves with
+            Z[0] = z0
+            starts.append((Z, U.copy()))
+    return starts
+
+
+def _solve_from(problem: OracleProblem, solver, bounds, plant, U0: np.ndarray, max_rounds: int = 6):
+    """IPOPT from the forces ``U0`` (their rollout the states) or from a ``(Z, U)`` pair; branches
+    re-chosen until they stay put. ``(U, Z, J)`` or None."""
     n, p = problem.n, problem.params
     Zr = problem.reference()
-    U = np.clip(np.asarray(U0, dtype=float), 0.0, p.f_max)
-    Z = rk4_rollout(np.asarray(problem.z0, dtype=float), U, problem.h, p, 0.1 * p.r_min)
+    if isinstance(U0, tuple):
+        Z, U = (np.array(v, dtype=float) for v in U0)
+        U = np.clip(U, 0.0, p.f_max)
+    else:
+        U = np.clip(np.asarray(U0, dtype=float), 0.0, p.f_max)
+        Z = _rollout(problem, plant, U)
     m = _branches(problem, Z, Zr)
     best = None
     for _ in range(max_rounds):
@@ -238,22 +313,25 @@ def _solve_from(problem: OracleProblem, solver, bounds, U0: np.ndarray, max_roun
 
 
 def solve_window(problem: OracleProblem, starts: list[np.ndarray]) -> OracleSolution:
-    """Solve the window's NLP from each start (forces, shape ``(n, 2)``); keep the best.
+    """Solve the window's NLP from each start (forces, shape ``(n, 2)``, or a ``(Z, U)`` pair of
+    states ``(n + 1, 6)`` and forces: :func:`turn_starts`); keep the best.
 
     Raises
     ------
     RuntimeError
         When no start gives a solution (IPOPT failed from every one).
     """
-    solver, bounds = _build(problem)
-    results = [_solve_from(problem, solver, bounds, U0) for U0 in starts]
+    solver, bounds, plant = _build(problem)
+    results = [_solve_from(problem, solver, bounds, plant, U0) for U0 in starts]
     objectives = [None if r is None else r[2] for r in results]
     ok = [i for i, r in enumerate(results) if r is not None]
     if not ok:
         raise RuntimeError(f"IPOPT found no solution from any of the {len(starts)} starts")
     i = min(ok, key=lambda j: results[j][2])
     U, Z, J = results[i]
-    return OracleSolution(forces=U, states=Z, objective=J, best_start=i, objectives=objectives)
+    reached = sum(1 for j in ok if results[j][2] <= J + BEST_TOL * max(1.0, abs(J)))
+    return OracleSolution(forces=U, states=Z, objective=J, best_start=i, objectives=objectives,
+                          converged=len(ok), reached_best=reached)
 
 
 class OpenLoopForces:

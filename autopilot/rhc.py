@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import sqp
+from . import scout, sqp
 from .condensed import condense, costates
 from .control import ControlOutput, Mode, design_cost
 from .hard_ticks import HardState
@@ -100,6 +100,19 @@ class _Prepared:
         return True
 
 
+def _kernel_functions(kind: str, h: float, params) -> tuple:
+    """``(linearize_nodes, condense, costates)``: compiled (loaded, or compiled, and called once
+    here, ~0.3 s, so that the first tick does not pay it) or the numpy reference."""
+    if kind != "compiled":
+        return linearize_nodes, condense, costates
+    from . import kernels  # numba: imported only where it is used
+
+    kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), h, params)
+    kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
+    kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.ones(6), np.eye(6), np.zeros(1))
+    return kernels.linearize_nodes, kernels.condense, kernels.costates
+
+
 class RecedingHorizonController:
     """Receding-horizon tracking of a reference circle; ``step(t, Z) -> ControlOutput``.
 
@@ -139,16 +152,10 @@ class RecedingHorizonController:
         self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update
         self._prep: _Prepared | None = None  # the next tick's QP, built by prepare()
-        if tuning.kernels == "compiled":
-            from . import kernels  # numba: imported only where it is used
-
-            fns = (kernels.linearize_nodes, kernels.condense, kernels.costates)
-            # its first call loads (or compiles) the kernel, ~0.3 s: paid here, not by the first tick
-            kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), self.h, self.params)
-            kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
-            kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.ones(6), np.eye(6), np.zeros(1))
-        else:
-            fns = (linearize_nodes, condense, costates)
+        self._scout = True  # the next plan commits to a way round: compare candidates (scout.py)
+        self.scouted: dict | None = None  # what the last scouting saw
+        self._scouted_at = -math.inf  # when it last scouted or checked the way round
+        fns = _kernel_functions(tuning.kernels, self.h, self.params)
         self._set_path(circle)
         self.qp = RhcQp(circle, settings, tuning, self.Qd, self.Rd, fns, self.laps)
         self._ref0 = circle.state(0.0)
@@ -174,12 +181,9 @@ class RecedingHorizonController:
         return self.qp.P_T
 
     @property
-    def Ad_lti(self) -> np.ndarray:
-        return self.qp.Ad_lti
-
-    @property
-    def Bd_lti(self) -> np.ndarray:
-        return self.qp.Bd_lti
+    def lti(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(Ad, Bd)``: the circle's discretized linearization (eq. 20)."""
+        return self.qp.Ad_lti, self.qp.Bd_lti
 
     @property
     def hard_ticks(self) -> int:
@@ -188,13 +192,7 @@ class RecedingHorizonController:
 
     def set_solver_limits(self, *, max_iter: int | None = None, time_budget_s: float | None = None) -> None:
         """Change OSQP's iteration cap or time budget (s) from the next solve on."""
-        if max_iter is not None and int(max_iter) < 1:
-            raise ValueError(f"max_iter={max_iter} must be >= 1")
-        if time_budget_s is not None:
-            if not (np.isfinite(time_budget_s) and time_budget_s > 0):
-                raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
-            self.qp.budgeted = True
-        self.qp.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
+        self.qp.set_solver_limits(max_iter=max_iter, time_budget_s=time_budget_s)
 
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on: the plans do not need them."""
@@ -224,6 +222,7 @@ class RecedingHorizonController:
         qp.set_circle(circle)
         self._ref0 = circle.state(0.0)
         self._replan = True  # a new circle takes effect at the next tick, even between updates
+        self._scout = True
         qp.reload()
 
     # ------------------------------------------------------------------ nominals
@@ -284,7 +283,7 @@ class RecedingHorizonController:
             self.phase_s = {"linearize": 0.0, "update": 0.0, "solve": 0.0, "prepare": 0.0}
             laps.start(self.phase_s)
         may_hold = self.settings.update_s is None
-        if fits:
+        if fits and not self._scouting():
             if laps.clock:  # the tick's phases: its preparation's and its own
                 self.phase_s.update(prepare=prep.seconds, linearize=prep.phases["linearize"],
                                     update=prep.phases["update"])
@@ -296,6 +295,10 @@ class RecedingHorizonController:
         ltv = self.settings.model == "ltv"
         if ltv and not may_hold:
             planned = sqp.converge(self._problem(), Z, e0, Zr0, Ubar, u_fixed, self.plan.U, laps.lap)
+        elif self._scouting():
+            self._scout, self._scouted_at, tn = False, t, self.tuning
+            planned, self.scouted = scout.scout(self._problem(), self.qp.K_d, Z, e0, Zr0, u_fixed,
+                                                None if self.plan.empty else Ubar, tn.cold_iterations)
         else:
             iterations = self.tuning.cold_iterations if (ltv and self.plan.empty) else 1
             for _ in range(iterations):  # one real-time iteration per tick once warm
@@ -304,6 +307,17 @@ class RecedingHorizonController:
                     break
                 Zbar, Ubar = planned.Z, planned.U
         return self._adopt(t, planned, e0)
+
+    def _scouting(self) -> bool:
+        """This tick compares candidate plans (:mod:`rhcflight.autopilot.scout`)."""
+        return self._scout and self.tuning.scout == "on" and self.settings.model == "ltv"
+
+    def _check_way_round(self, t: float, planned: Plan, e0) -> None:
+        """Every ``scout_period_s``: a plan far above the CLF's prediction scouts next tick."""
+        tn = self.tuning
+        if tn.scout == "on" and t - self._scouted_at >= tn.scout_period_s - 1e-9:
+            self._scouted_at, Zr = t, (planned.Z[0] - e0) + self._node_offsets
+            self._scout = scout.far_from_the_clf(planned, Zr, self.Qd, self.Rd, self.qp.P_T, self.qp.Ur, tn.scout_ratio)
 
     def _solve_qp(self, Z, e0, Zr0, Zbar, Ubar, u_fixed) -> Plan | NoPlan:
         """One QP about the nominal ``(Zbar, Ubar)``."""
@@ -339,6 +353,7 @@ class RecedingHorizonController:
             return self._fallback(t, e0, planned.status)
         Zbar, Ubar, slack = planned
         self.plan.store(t, planned)
+        self._check_way_round(t, planned, e0)
         forces = Ubar[0].copy()
         self._u_prev = forces
         s = self.qp.solved
@@ -356,12 +371,8 @@ class RecedingHorizonController:
         rounding, ~1e-13 N: tests/test_rhc.py): a step that finds nothing prepared for it
         prepares first (and goes unprepared only when the state is off the predicted branches).
 
-        Notes
-        -----
-        The nominal is the last plan shifted to ``t``'s nodes, node 0 included: the state the
-        plan predicts for ``t``, ``Zbar_0``, takes the place of the measured one as node 0's
-        linearization point (the real-time iteration's initial-value embedding), and ``d_0 =
-        e(t)`` still holds exactly. The reference nodes are taken on ``Zbar_0``'s angle branches.
+        The nominal is the last plan shifted to ``t``'s nodes, its predicted state ``Zbar_0`` node
+        0's linearization point (the initial-value embedding; ``d_0 = e(t)`` still holds exactly).
         """
         self._prep = None
         if self.plan.empty or self.settings.update_s is not None:
@@ -387,6 +398,7 @@ class RecedingHorizonController:
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:
         """Previous plan shifted while it lasts, then the saturated discrete LQR law."""
         p, plan = self.params, self.plan
+        self._scout = True  # the next plan starts afresh
         hold = self.qp.policy.state.value
         k = plan.interval(t)
         if k is not None:

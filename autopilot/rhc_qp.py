@@ -118,6 +118,16 @@ class RhcQp:
         if self.rate is not None:
             lay.set_rate_steps(self.rate * self.h / self.settings.tick_s)
 
+    def set_solver_limits(self, *, max_iter: int | None = None, time_budget_s: float | None = None) -> None:
+        """Change OSQP's iteration cap or time budget (s) from the next solve on."""
+        if max_iter is not None and int(max_iter) < 1:
+            raise ValueError(f"max_iter={max_iter} must be >= 1")
+        if time_budget_s is not None:
+            if not (np.isfinite(time_budget_s) and time_budget_s > 0):
+                raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
+            self.budgeted = True
+        self.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
+
     def set_trim(self, circle: ReferenceCircle) -> None:
         """The circle's phase, bias and trim: the trim the forces are taken about, the force
         bounds in those terms, and the bias the predictions add."""

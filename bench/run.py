@@ -136,7 +136,7 @@ def bench_python_control(n_pred: int = 30) -> dict:
     X_ours = out.plan - (np.array(sc.z0) - e0 + np.outer(0.1 * np.arange(n_pred + 1), [0, c.xi, c.xi, 0, 0, 0]))
     U_ours = out.plan_forces - Ur
     # python-control on the same discrete-time problem (hard floor: our slack is 0 here)
-    sys_d = control.ss(ctl.Ad_lti, ctl.Bd_lti, np.eye(6), np.zeros((6, 2)), 0.1)
+    sys_d = control.ss(*ctl.lti, np.eye(6), np.zeros((6, 2)), 0.1)
     timepts = np.arange(n_pred + 1) * 0.1
     cost = opt.quadratic_cost(sys_d, ctl.Qd, ctl.Rd)
     term = opt.quadratic_cost(sys_d, ctl.P_T, None)

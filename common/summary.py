@@ -38,6 +38,7 @@ SUMMARY_FIELDS = (
     "r_min", "r_max", "radius_violation_m",
     "force_min_n", "force_max_n", "force_violation_n",
     "raw_saturation_s", "converged_s", "final_error", "cost",
+    "target_converged_s", "target_final_error", "target_cost",
     "compute_ms", "qp_failures", "deadline_misses", "wall_s",
 )
 #: Fields that only the plant (SITL) can know: it sees the true state at every integration step.

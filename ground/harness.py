@@ -41,6 +41,7 @@ class FlightLog:
     compute_s: np.ndarray  # (k,) controller time per tick, s (wall clock)
     X_steps: np.ndarray  # (n, 6) true Cartesian state at every integration step, initial included
     circles: list = field(repr=False, default_factory=list)  # the circle tracked at each tick (the target)
+    commanded: list = field(repr=False, default_factory=list)  # the circle commanded at each tick
     qp_failures: int = 0
     wall_s: float = 0.0
     Z_true: np.ndarray | None = None  # (k, 6) true polar state at each tick
@@ -101,13 +102,13 @@ def fly(
     gc.collect()
     gc.freeze()
     try:
-        _fly_ticks(sim, ctrl, log, changes, scenario.z0[1])
+        _fly_ticks(sim, ctrl, log, changes, scenario.z0[1], scenario.circle)
     finally:
         gc.unfreeze()  # within the collector's reach again after the flight: cycles frozen for good would leak
     return log
 
 
-def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float) -> None:
+def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded: ReferenceCircle) -> None:
     """The flight's ticks into ``log`` (the plant owning time: zero-order hold per tick)."""
     n_ticks, t, n_sub = len(log.t), log.t, (len(log.X_steps) - 1) // len(log.t)
     prepare = ctrl.prepare  # the Controller contract (control.py): a no-op where nothing is built ahead
@@ -116,7 +117,9 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float) -> None:
     wall0 = time.perf_counter()
     for k in range(n_ticks):
         while changes and changes[0][0] <= t[k] + 1e-9:
-            ctrl.set_reference(changes.pop(0)[1])
+            commanded = changes.pop(0)[1]
+            ctrl.set_reference(commanded)
+        log.commanded.append(commanded)
         log.X[k] = sim.plant.X
         log.Z_true[k] = cartesian_to_polar(log.X[k], beta_near=beta_true)
         beta_true = log.Z_true[k, 1]
@@ -159,9 +162,20 @@ def true_tracking(log: FlightLog, window_s: float = 10.0) -> dict:
     return {"final_error": float(err[-1]), "rms_error_last_10s": float(np.sqrt(np.mean(err[last] ** 2)))}
 
 
+#: The figures scored on the true state against the commanded circle, and the names the same
+#: figures of what the controller flew (its estimate against its target) take beside them.
+SCORED = {"cost": "target_cost", "converged_s": "target_converged_s", "final_error": "target_final_error"}
+
+
 def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, Q, R,
               true_params: VehicleParams | None = None) -> dict:
-    """The flight summary (design notes, section 3) of a one-process flight."""
+    """The flight summary (design notes, section 3) of a one-process flight.
+
+    ``cost``, ``converged_s`` and ``final_error`` score the TRUE state against the COMMANDED
+    circle (what a user asked for, and what the oracle's clairvoyant optimum scores); where the
+    controller flew something else (an estimate, a measurement with noise or latency, a target the
+    estimator moved), the same figures of what it flew follow as ``target_cost``,
+    ``target_converged_s`` and ``target_final_error``."""
     p = true_params or scenario.params
     head = summary_head(scenario, settings, len(log.t))
     track = tracking_fields(
@@ -170,7 +184,14 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
         # No real-time deadline in one process: count the ticks that would have missed one.
         deadline_misses=int(np.count_nonzero(log.compute_s > settings.tick_s)),
     )
-    return merge(head, plant_fields(log.X_steps, log.forces_applied, p), track, {"wall_s": log.wall_s})
+    scored = track
+    if log.Z_true is not None and log.commanded:
+        true = tracking_fields(log.t, log.Z_true, log.forces_raw, log.commanded, Q, R, settings.tick_s, log.compute_s)
+        flew_truth = np.array_equal(log.Z, log.Z_true) and all(a is b for a, b in zip(log.circles, log.commanded))
+        scored = {**track, **{k: true[k] for k in SCORED}}
+        if not flew_truth:
+            scored.update({SCORED[k]: track[k] for k in SCORED})
+    return merge(head, plant_fields(log.X_steps, log.forces_applied, p), scored, {"wall_s": log.wall_s})
 
 
 def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):

@@ -23,6 +23,7 @@ from rhcflight.common.options import add_flight_options, limit_blas_threads, pos
 from rhcflight.common.scenario import PAPER_RHC
 
 from .harness import run_spec
+from .sweep import DRAWS
 
 __all__ = ["main", "build_parser", "print_summary", "plot_flight", "write_trace", "TRACE_COLUMNS"]
 
@@ -46,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mismatch", action="store_true",
                     help="sweep: each flight draws its own plant (mass, inertia, fan gains, a constant force)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
+    ap.add_argument("--draw", choices=DRAWS, default="starts",
+                    help="sweep: starts (random starts, zero velocity, the scenario's circle; default) or wide (a "
+                         "random circle each, xi of either sign, a start anywhere with any heading and velocity; "
+                         "rhc-optimum --sweep's draw)")
     return ap
 
 
@@ -112,7 +117,7 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     if args.sweep is not None:
         report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
-                           progress=not args.json, mismatch=args.mismatch)
+                           progress=not args.json, mismatch=args.mismatch, draw=args.draw)
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)

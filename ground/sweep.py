@@ -5,8 +5,12 @@ velocities zero (numpy's seeded generator: the same seed flies the same states).
 ``--mismatch`` each flight also draws its own plant (:func:`sweep_plants`): mass x[0.8, 1.2],
 inertia x[0.7, 1.3], each fan's gain in [0.9, 1.1], and a constant floor-frame force of magnitude
 uniform in [0, 0.3] N in a uniform direction. A flight *passes* when it keeps every constraint
-(``radius_violation_m <= 1e-3``, ``force_violation_n <= 1e-6``) and converges (``converged_s`` not
-null) within the run.
+(``radius_violation_m <= 1e-3``, ``force_violation_n <= 1e-6``) and converges within the run: to
+its target (``target_converged_s`` not null where the controller flew an estimate against a
+target the estimator moved; else ``converged_s``). Under mismatch the commanded circle's heading
+is the nominal vehicle's, not the one the true vehicle needs on it, so the true state can settle
+a constant angle off it (mass x1.2: |e| 0.089 at 30 s): ``converged_true`` counts the flights that
+also converge against the commanded circle itself.
 """
 
 from __future__ import annotations
@@ -20,9 +24,12 @@ from typing import NamedTuple
 import numpy as np
 
 from rhcflight.common.options import limit_blas_threads
+from rhcflight.common.reference import (DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference,
+                                        reference_circle)
 from rhcflight.common.scenario import PlantSettings, Scenario, ScenarioSpec
+from rhcflight.common.vehicle import MVWT
 
-__all__ = ["sweep_states", "sweep_plants", "run_sweep", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
+__all__ = ["sweep_states", "sweep_plants", "wide_flights", "sweep_specs", "xi_limit", "run_sweep", "DRAWS", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 
 #: Constraint tolerances a flight must meet to count as "kept every constraint".
 RADIUS_TOL = 1e-3
@@ -40,6 +47,63 @@ def sweep_states(n: int, seed: int) -> np.ndarray:
     Z[:, 1] = rng.uniform(-math.pi, math.pi, n)
     Z[:, 2] = rng.uniform(-math.pi, math.pi, n)
     return Z
+
+
+#: The wide draw's circles: radius within the floor by this much, |xi| from this up to the trim margin.
+WIDE_RHO_MARGIN_M, WIDE_XI_MIN = 0.4, 0.2
+#: The wide draw's starts: at least this far from each wall, the speed up to this, the spin up to this.
+WIDE_WALL_M, WIDE_SPEED, WIDE_SPIN = 0.1, 0.5, 1.0
+
+
+def xi_limit(rho: float, params, margin: float = DEFAULT_TRIM_MARGIN) -> float:
+    """The largest ``|xi|`` (rad/s) of a circle of radius ``rho`` whose trim keeps ``margin``
+    (bisection on :func:`~rhcflight.common.reference.check_reference`; the trim grows with ``|xi|``)."""
+    lo, hi = 1e-3, 10.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        try:
+            check_reference(reference_circle(rho, mid, 0.0, params), margin)
+            lo = mid
+        except InfeasibleReference:
+            hi = mid
+    return lo
+
+
+def _coasts_on_the_floor(r: float, rdot: float, tangential: float, p) -> bool:
+    """The straight coast (fans off) from radius ``r`` with radial and tangential speeds (m/s)
+    stays within the floor: radii along ``r e_r + s (rdot e_r + tangential e_t) / |v|`` for
+    ``s`` up to ``|v| m / eta`` (friction alone stops it there)."""
+    s = np.linspace(0.0, p.m / p.eta, 41)[:, None]  # in units of |v|: the coast's length over |v|
+    x, y = r + s * rdot, s * tangential
+    radii = np.hypot(x, y)
+    return bool(radii.min() >= p.r_min and radii.max() <= p.r_max)
+
+
+def wide_flights(n: int, seed: int, params=MVWT) -> list[tuple[ReferenceCircle, tuple]]:
+    """``n`` random ``(circle, z0)`` of the wide draw, reproducible from ``seed``: the circle's
+    ``rho`` uniform in the floor less :data:`WIDE_RHO_MARGIN_M`, ``|xi|`` uniform from
+    :data:`WIDE_XI_MIN` to the trim margin's limit with either sign, its phase uniform; the start
+    anywhere on the floor (:data:`WIDE_WALL_M` from each wall), any heading, a velocity of up to
+    :data:`WIDE_SPEED` m/s in any direction and a spin of up to :data:`WIDE_SPIN` rad/s, drawn again
+    unless the vehicle coasting with its fans off (friction alone: a straight line of length
+    ``|v| m / eta``) stays on the floor, so that every start has a flight that keeps the floor (a
+    start at the wall moving into it has none: the optimum is infeasible and no controller can
+    be scored against it)."""
+    rng = np.random.default_rng([seed, 2])
+    p = params
+    out = []
+    while len(out) < n:
+        rho = rng.uniform(p.r_min + WIDE_RHO_MARGIN_M, p.r_max - WIDE_RHO_MARGIN_M)
+        xi = rng.choice([-1.0, 1.0]) * rng.uniform(WIDE_XI_MIN, xi_limit(rho, p))
+        circle = reference_circle(float(rho), float(xi), float(rng.uniform(-math.pi, math.pi)), p)
+        r = float(rng.uniform(p.r_min + WIDE_WALL_M, p.r_max - WIDE_WALL_M))
+        beta, theta = (float(v) for v in rng.uniform(-math.pi, math.pi, 2))
+        speed, direction = float(rng.uniform(0.0, WIDE_SPEED)), float(rng.uniform(-math.pi, math.pi))
+        rdot, tangential = speed * math.cos(direction), speed * math.sin(direction)
+        if not _coasts_on_the_floor(r, rdot, tangential, p):
+            continue  # drawn again (the stream stays seeded: the same seed, the same flights)
+        out.append((circle, (r, beta, theta, rdot, tangential / r, float(rng.uniform(-WIDE_SPIN, WIDE_SPIN)))))
+    return out
 
 
 def sweep_plants(n: int, seed: int, base: PlantSettings = PlantSettings()) -> list[PlantSettings]:
@@ -84,13 +148,18 @@ def _fly_one(job):
                                   int(np.count_nonzero(w > SLOW_TICK_MS)), int(np.count_nonzero(wcpu > SLOW_TICK_MS)))
 
 
+def _converged_s(s: dict) -> float | None:
+    """When the flight converged to what it tracked (module docstring)."""
+    return s["target_converged_s"] if "target_converged_s" in s else s["converged_s"]
+
+
 def _why(s: dict) -> str:
     reasons = []
     if s["radius_violation_m"] > RADIUS_TOL:
         reasons.append(f"left the floor by {s['radius_violation_m']:.3f} m (r in [{s['r_min']:.2f}, {s['r_max']:.2f}] m)")
     if s["force_violation_n"] > FORCE_TOL:
         reasons.append(f"force outside the fan limits by {s['force_violation_n']:.2g} N")
-    if s["converged_s"] is None:
+    if _converged_s(s) is None:
         reasons.append(f"not converged in {s['duration_s']:g} s (final |e| = {s['final_error']:.3f})")
     if s["qp_failures"]:
         reasons.append(f"{s['qp_failures']} QP fallbacks")
@@ -119,31 +188,51 @@ def _fly_all(jobs_in: list, workers: int, progress: bool) -> tuple[list, list]:
     return results, ticks
 
 
-def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
-              mismatch: bool = False) -> dict:
-    """Fly ``n`` random initial states of ``spec`` (with ``mismatch``, each with its own plant);
-    return the report (a JSON-able dict)."""
-    Z0 = sweep_states(n, seed)
-    plants = sweep_plants(n, seed, spec.plant) if mismatch else [spec.plant] * n
+DRAWS = ("starts", "wide")
+
+
+def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mismatch: bool = False) -> list:
+    """The sweep's ``n`` flights of ``spec``: ``draw="starts"`` its circle from :func:`sweep_states`,
+    ``"wide"`` a circle and start each from :func:`wide_flights`; with ``mismatch``, each its own
+    plant (:func:`sweep_plants`)."""
+    if draw not in DRAWS:
+        raise ValueError(f"draw={draw!r} must be one of {DRAWS}")
     sc = spec.scenario
-    jobs_in = [
-        (i, dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", sc.circle, tuple(Z0[i]), sc.duration_s),
-                                plant=plants[i]))
-        for i in range(n)
-    ]
+    if draw == "wide":
+        flights = wide_flights(n, seed, sc.params)
+    else:
+        flights = [(sc.circle, tuple(float(v) for v in z)) for z in sweep_states(n, seed)]
+    plants = sweep_plants(n, seed, spec.plant) if mismatch else [spec.plant] * n
+    return [dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", c, z0, sc.duration_s), plant=plants[i])
+            for i, (c, z0) in enumerate(flights)]
+
+
+def circle_text(c: ReferenceCircle) -> str:
+    return f"rho {c.rho:.3f} m, xi {c.xi:+.3f} rad/s, beta0 {c.beta0:+.3f}"
+
+
+def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
+              mismatch: bool = False, draw: str = "starts") -> dict:
+    """Fly ``n`` random flights of ``spec`` (:func:`sweep_specs`); return the report (a JSON-able dict)."""
+    specs = sweep_specs(spec, n, seed, draw, mismatch)
+    Z0 = [s.scenario.z0 for s in specs]
+    plants = [s.plant for s in specs]
+    sc = spec.scenario
+    jobs_in = list(enumerate(specs))
     results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress)
     kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL for s in results]
-    conv = [s["converged_s"] is not None for s in results]
+    conv = [_converged_s(s) is not None for s in results]
     passed = [k and c for k, c in zip(kept, conv)]
     failures = [
         {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s),
+         **({"circle": circle_text(specs[i].scenario.circle)} if draw == "wide" else {}),
          **({"plant": _plant_text(plants[i])} if mismatch else {}),
          "radius_violation_m": s["radius_violation_m"], "final_error": s["final_error"],
          "converged_s": s["converged_s"]}
         for i, s in enumerate(results) if not passed[i]
     ]
     failures.sort(key=lambda f: (-f["radius_violation_m"], -f["final_error"]))
-    conv_t = [s["converged_s"] for s in results if s["converged_s"] is not None]
+    conv_t = [_converged_s(s) for s in results if _converged_s(s) is not None]
     slowest = int(np.argmax([t.max for t in ticks]))
     cpu_slowest = int(np.argmax([t.cpu_max for t in ticks]))
     return {
@@ -153,9 +242,11 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "model": spec.settings.model,
         "estimator": spec.settings.estimator,
         "mismatch": mismatch,
+        "draw": draw,
         "duration_s": sc.duration_s,
         "kept_constraints": sum(kept) / n,
         "converged": sum(conv) / n,
+        "converged_true": sum(s["converged_s"] is not None for s in results) / n,
         "passed": sum(passed) / n,
         "converged_s_p50": float(np.median(conv_t)) if conv_t else None,
         "converged_s_max": float(np.max(conv_t)) if conv_t else None,
@@ -177,7 +268,8 @@ def sweep_report_text(r: dict) -> str:
         f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, estimator "
         f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}, {r['duration_s']:g} s each)",
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
-        f"  converged:             {100 * r['converged']:.1f}%",
+        f"  converged:             {100 * r['converged']:.1f}% (against the commanded circle itself: "
+        f"{100 * r['converged_true']:.1f}%)",
         f"  both:                  {100 * r['passed']:.1f}%",
         (f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}"
          if r["converged_s_p50"] is not None else "  converged_s p50 / max: none converged"),
@@ -193,6 +285,7 @@ def sweep_report_text(r: dict) -> str:
     if r["failures"]:
         lines.append("  the others:")
         for f in r["failures"][:20]:
-            lines.append(f"    #{f['index']} z0={f['z0']}" + (f" [{f['plant']}]" if "plant" in f else "")
+            lines.append(f"    #{f['index']} z0={f['z0']}" + (f" [{f['circle']}]" if "circle" in f else "")
+                         + (f" [{f['plant']}]" if "plant" in f else "")
                          + f": {f['why']}")
     return "\n".join(lines)

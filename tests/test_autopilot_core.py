@@ -60,8 +60,10 @@ def test_the_lockstep_tick_flies_the_in_process_flight_exactly():
         sim.step(ans.forces, fans_on=ans.armed)
     assert tk.done
     got = {**tk.summary(), **sim.stats.fields()}
+    # the autopilot scores what it flew (its estimate against its target): rhc-sim's target_* figures
+    flew = {k: ref.get(f"target_{k}", ref[k]) for k in ("cost", "converged_s", "final_error")}
     for k in ("cost", "converged_s", "final_error", "r_min", "radius_violation_m", "force_max_n", "qp_failures"):
-        assert got[k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), k  # same flight, summed in chunks
+        assert got[k] == pytest.approx(flew.get(k, ref[k]), rel=1e-12, abs=1e-12), k  # same flight, summed in chunks
 
 
 def test_the_tick_flies_what_the_admission_rule_admits_and_counts_the_rest():

@@ -126,8 +126,9 @@ def test_hard_solver_finishes_what_osqp_does_not(rate):
     an uncapped OSQP gives (to OSQP's tolerance), flagged as no failure; with and without the
     force-rate limit (rows of the condensed QP of their own)."""
     sc = example2()
-    st = ControllerSettings(estimator="none", force_rate_limit=rate)
-    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))  # OSQP on every tick
+    # no scouting: its first tick's candidates would go to different solvers in the two
+    st = ControllerSettings(estimator="none", force_rate_limit=rate, tuning=RhcTuning(scout="off"))
+    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0, scout="off")))
     capped = RecedingHorizonController(sc.circle, st)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), capped.step(0.0, Z)
@@ -463,7 +464,7 @@ def test_a_prepared_step_only_solves_and_a_late_state_is_prepared_for_anew():
         clock_t[0] += 1e-6
         return clock_t[0]
 
-    st = ControllerSettings()
+    st = ControllerSettings(tuning=RhcTuning(scout="off"))  # the clock counts calls: one path through the tick
     ctl = RecedingHorizonController(example2().circle, st, clock=clock)
     Z = np.asarray(example2().z0, dtype=float)
     o = ctl.step(0.0, Z)
