@@ -315,7 +315,7 @@ class RecedingHorizonController:
     def _check_way_round(self, t: float, planned: Plan, e0) -> None:
         """Every ``scout_period_s``: a plan far above the CLF's prediction scouts next tick."""
         tn = self.tuning
-        if tn.scout == "on" and t - self._scouted_at >= tn.scout_period_s - 1e-9:
+        if tn.scout == "on" and tn.scout_ratio is not None and t - self._scouted_at >= tn.scout_period_s - 1e-9:
             self._scouted_at, Zr = t, (planned.Z[0] - e0) + self._node_offsets
             self._scout = scout.far_from_the_clf(planned, Zr, self.Qd, self.Rd, self.qp.P_T, self.qp.Ur, tn.scout_ratio)
 

@@ -14,20 +14,24 @@ costly way). So where a plan commits, the controller scouts:
    (:func:`~rhcflight.autopilot.sqp.plan_cost`: the summary's wrapped stage cost, the terminal
    CLF ``P_T`` and the floor's slack penalty) plus :data:`WALL_WEIGHT` per metre through the
    wall (:func:`scout_cost`);
-3. :data:`REFINED` of them refined by the RHC's QP (``cold_iterations`` real-time iterations
-   each, about its own nominal) and scored again on their rollouts: the first candidate (what
-   the RHC would fly without scouting) and the best-scoring others; the best plan is the tick's.
-   (A raw score says little of what the QP makes of a start that runs into the wall: from one
-   start the trim held scored 9808 raw, a plan of 44.5 refined.) A tail flown past the horizon
+3. every candidate refined by :data:`FIRST_ROUND` real-time iterations of the RHC's QP about its
+   own nominal and scored again on its rollout, then the best :data:`REFINED` of them to
+   ``cold_iterations`` in all; the best plan is the tick's. (A raw score says little of what the
+   QP makes of a start that runs into the wall: from one start the trim held scored 9808 raw, a
+   plan of 44.5 refined; refining only the best raw candidates left one flight at 1.31x.) A tail flown past the horizon
    by the LQR law and scored too (5-20 s) chose no better on the sweep's worst flights and made
    one worse (60.4 -> 66.6): the terminal CLF is the horizon's end here too.
 
-Up to 11 candidates, 3 refined: a scouting tick costs about three cold ticks (the rollouts are
-batched, one RK4 pass for all candidates). The RHC scouts at a cold plan (the first tick, a new
-circle, the first plan after a fallback) and when a warm plan's objective exceeds
-``scout_ratio`` times what the terminal cost predicts for its initial error (``e_0' P_T e_0``,
-the LQR's cost-to-go: far above it the plan is fighting its way round, not converging), at most
-once every ``scout_period_s``.
+Up to 11 candidates, each given :data:`FIRST_ROUND` QP iterations, :data:`REFINED` of them the
+rest: ~25 QPs, many of them hard (DAQP); Example 2's cold tick takes 38-66 ms scouting against 7-14
+ms without (``make bench``; the rollouts are batched, one RK4 pass for all candidates). The RHC scouts at a cold plan (the first tick, a new
+circle, the first plan after a fallback) and, with ``scout_ratio`` set (off by default), when a
+warm plan's objective exceeds ``scout_ratio`` times what the terminal cost predicts for its
+initial error (``e_0' P_T e_0``, the LQR's cost-to-go: far above it the plan is fighting its way
+round, not converging), at most once every ``scout_period_s``. Off by default because a scouting
+tick takes 10-100 ms of CPU where a warm tick takes under 3 (the 200-flight sweep with it: 16 warm
+ticks over 3 ms of CPU, up to 100 ms) and, on the 40 flights of ``rhc-optimum --sweep 40 --seed
+7``, it changed no flight's cost.
 """
 
 from __future__ import annotations

@@ -307,6 +307,16 @@ def main(argv=None) -> int:
           f"(linearize {ref['linearize']['p50']:.3f}), p99 {ref['tick']['p99']:.2f}, max {ref['tick']['max']:.2f} ms; "
           f"compiled / reference p50 {new['tick']['p50'] / ref['tick']['p50']:.2f}; cost {new['cost']:.6f} vs "
           f"{ref['cost']:.6f}, converged {new['converged_s']} vs {ref['converged_s']} s")
+    # scouting (issue 25) against none, the same run, alternated (A B A B): its price is the cold
+    # tick and the ticks it scouts; the warm p50 should not move
+    pairs = [(bench_ticks(30, "ltv", RhcTuning(scout=m)), m) for m in ("off", "on", "off", "on")]
+    p50 = {m: [r["tick"]["p50"] for r, mm in pairs if mm == m] for m in ("off", "on")}
+    cold = {m: [r["cold_start_ms"] for r, mm in pairs if mm == m] for m in ("off", "on")}
+    results["scouting"] = {"p50_ms": p50, "cold_ms": cold, "tick_max_ms": {m: [r["tick"]["max"] for r, mm in pairs
+                                                                              if mm == m] for m in ("off", "on")}}
+    print(f"\nScouting (ltv, N = 30, Example 2; off, on, off, on): warm tick p50 {p50['off'][0]:.3f}, "
+          f"{p50['on'][0]:.3f}, {p50['off'][1]:.3f}, {p50['on'][1]:.3f} ms (on / off {np.mean(p50['on']) / np.mean(p50['off']):.3f}); "
+          f"cold tick {cold['off'][0]:.1f}, {cold['on'][0]:.1f}, {cold['off'][1]:.1f}, {cold['on'][1]:.1f} ms")
     r = bench_estimator()
     results["estimator"] = r
     print(f"\nWith the estimator (default; Example 2, mass x1.2, N = {r['N']}): tick p50 {r['with_kf']['p50']:.3f} ms, "

@@ -108,8 +108,9 @@ class RhcTuning:
     scout: str = knob("on", "compare candidate plans that wind each way where a plan commits (the first, a new "
                       "circle's, after a fallback; autopilot/scout.py) and keep the best", choices=("on", "off"),
                       cli="--scout")
-    scout_ratio: float = knob(1.5, "a warm plan whose objective exceeds this times e0' P_T e0 (the LQR's "
-                              "cost-to-go) sends the next tick scouting", range=(1.0, 1e6), cli="--scout-ratio")
+    scout_ratio: float | None = knob(None, "a warm plan whose objective exceeds this times e0' P_T e0 (the LQR's "
+                                     "cost-to-go) sends the next tick scouting (off by default: a warm scouting "
+                                     "tick takes 10-100 ms of CPU)", range=(1.0, 1e6), cli="--scout-ratio")
     scout_period_s: float = knob(1.0, "the warm check's period (and the least time between scoutings)", unit="s",
                                  positive=True, cli="--scout-period")
     kernels: str = knob("compiled", "the per-tick linearization compiled or the numpy reference (equal to "

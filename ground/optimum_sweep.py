@@ -131,12 +131,17 @@ def plot_ratios(r: dict, path) -> str:
 
     matplotlib.use("Agg")  # files only
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for key, label in (("rhc_ratio", "RHC"), ("lqr_ratio", "LQR")):
         a = np.sort([f[key] for f in r["per_flight"] if f[key] is not None])
         ax.step(a, np.arange(1, a.size + 1) / a.size, where="post", label=label)
     ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))  # 1.03, not 1.03e0
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    top = max(2.0, max((f[k] or 1.0) for f in r["per_flight"] for k in ("rhc_ratio", "lqr_ratio")))
+    ax.set_xticks([t for t in (1.0, 1.03, 1.1, 1.3, 2.0, 3.0, 5.0, 10.0) if t <= 1.05 * top])
     ax.set_xlabel("flight cost / whole-window optimum")
     ax.set_ylabel("fraction of flights")
     ax.set_title(f"{r['flights']} random flights (seed {r['seed']}, draw {r['draw']})")
