@@ -33,6 +33,10 @@ nothing prepared for its time and reference prepares first, so a flight is the s
 state off the predicted angle branches go without, with node 0 linearized about the measured
 state.
 
+Where a plan commits to a way round (the first tick, a new circle, the first plan after a
+fallback) the LTV controller scouts (:mod:`rhcflight.autopilot.scout`): candidate plans that
+turn the heading and go round the obstacle each way, each refined by this QP, the best kept.
+
 OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
 finish are condensed onto the forces and solved exactly by DAQP's active-set method
 (:mod:`rhcflight.autopilot.condensed`), which bounds every tick's time by an iteration count, so
@@ -309,8 +313,9 @@ class RecedingHorizonController:
         return self._adopt(t, planned, e0)
 
     def _scouting(self) -> bool:
-        """This tick compares candidate plans (:mod:`rhcflight.autopilot.scout`)."""
-        return self._scout and self.tuning.scout == "on" and self.settings.model == "ltv"
+        """This tick compares candidate plans (scout.py); not with a time budget (real time)."""
+        st = self.settings
+        return self._scout and self.tuning.scout == "on" and st.model == "ltv" and st.time_budget_s is None
 
     def _check_way_round(self, t: float, planned: Plan, e0) -> None:
         """Every ``scout_period_s``: a plan far above the CLF's prediction scouts next tick."""

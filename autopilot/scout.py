@@ -22,6 +22,9 @@ costly way). So where a plan commits, the controller scouts:
    by the LQR law and scored too (5-20 s) chose no better on the sweep's worst flights and made
    one worse (60.4 -> 66.6): the terminal CLF is the horizon's end here too.
 
+Not with a time budget (the real-time autopilot's default): there a scouting tick would overrun
+the deadline, and the controller plans as it did before scouting existed.
+
 Up to 11 candidates, each given :data:`FIRST_ROUND` QP iterations, :data:`REFINED` of them the
 rest: ~25 QPs, many of them hard (DAQP); Example 2's cold tick takes 38-66 ms scouting against 7-14
 ms without (``make bench``; the rollouts are batched, one RK4 pass for all candidates). The RHC scouts at a cold plan (the first tick, a new

@@ -181,6 +181,7 @@ def test_a_mismatched_vehicle_with_a_camera_flies_as_in_rhc_sim(procs, sim, new_
     assert t["estimator"] == ref["estimator"] == "kf"
     for key in ("r_min", "radius_violation_m"):
         assert abs(p[key] - ref[key]) <= 1e-4, key
-    assert abs(t["cost"] - ref["cost"]) <= 1e-4
-    assert abs(t["final_error"] - ref["final_error"]) <= 1e-4
-    assert abs(t["converged_s"] - ref["converged_s"]) <= ref["tick_s"] + 1e-9
+    # the autopilot scores what it flew (its estimate against its target): rhc-sim's target_* figures
+    assert abs(t["cost"] - ref["target_cost"]) <= 1e-4
+    assert abs(t["final_error"] - ref["target_final_error"]) <= 1e-4
+    assert abs(t["converged_s"] - ref["target_converged_s"]) <= ref["tick_s"] + 1e-9
