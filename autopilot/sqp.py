@@ -85,7 +85,7 @@ def plan_cost(pb: PlanProblem, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) 
         d[..., 1:3] = wrap_angle(d[..., 1:3])
     v = Us - pb.Ur
     s = floor_excess(pb, Zs[..., 1:, 0])
-    return (np.einsum("...ki,i,...ki->...", d[..., :-1, :], np.diag(pb.Qd), d[..., :-1, :])
+    return (np.einsum("...ki,ij,...kj->...", d[..., :-1, :], pb.Qd, d[..., :-1, :])
             + np.einsum("...ki,ij,...kj->...", v, pb.Rd, v)
             + np.einsum("...i,ij,...j->...", d[..., -1, :], pb.P_T, d[..., -1, :])
             + (pb.slack_weight * s + pb.slack_quadratic * s * s).sum(axis=-1))

@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
 from rhcflight.autopilot import scout
 from rhcflight.autopilot.factory import make_controller
@@ -89,3 +90,21 @@ def test_the_summary_scores_the_true_state_against_the_commanded_circle():
     nominal, _, _ = run_spec(dataclasses.replace(spec, settings=ControllerSettings(estimator="none"),
                                                  plant=PlantSettings()))
     assert "target_cost" not in nominal  # it flew the truth against the commanded circle
+
+
+def test_the_plan_cost_weighs_a_full_q_as_the_qp_does():
+    """A cost from a gain K (inverse optimality) has off-diagonal Q: the plans' score (the SQP's
+    line search, the scouting) counts them as the QP's objective does."""
+    from rhcflight.autopilot.sqp import PlanProblem, plan_cost
+
+    rng = np.random.default_rng(4)
+    M = rng.normal(size=(6, 6))
+    Qd, Rd, P = M @ M.T, np.eye(2), np.eye(6)
+    pb = PlanProblem(3, 0.1, MVWT, 0.08, None, Qd, Rd, P, np.array([1.0, 1.0]), 100.0, 1.0, 0.0, True, 1, 1e-3,
+                     None, None)
+    Z = np.column_stack([np.full(4, 2.0), rng.uniform(-1, 1, (4, 5))])
+    U = rng.uniform(0.5, 1.5, (3, 2))
+    Zr = np.zeros((4, 6)); Zr[:, 0] = 2.0
+    d = Z - Zr
+    expected = sum(d[k] @ Qd @ d[k] for k in range(3)) + sum((U[k] - 1.0) @ (U[k] - 1.0) for k in range(3)) + d[3] @ d[3]
+    assert float(plan_cost(pb, Z, U, Zr)) == pytest.approx(expected, rel=1e-12)
