@@ -58,7 +58,7 @@ def condense(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, e0: np.ndarray) -> t
     return G, h
 
 
-def costates(Ad: np.ndarray, d: np.ndarray, qd: np.ndarray, P_T: np.ndarray, phi: np.ndarray):
+def costates(Ad: np.ndarray, d: np.ndarray, Qd: np.ndarray, P_T: np.ndarray, phi: np.ndarray):
     """The multipliers of the sparse QP's equality rows at a solution, backwards from ``d_N``.
 
     Parameters
@@ -67,8 +67,8 @@ def costates(Ad: np.ndarray, d: np.ndarray, qd: np.ndarray, P_T: np.ndarray, phi
         The prediction model's state matrices.
     d : (N + 1, 6)
         The solution's errors ``d_0 .. d_N``.
-    qd : (6,)
-        ``Q_d``'s diagonal.
+    Qd : (6, 6)
+        The stage weight.
     P_T : (6, 6)
     phi : (N,)
         The floor rows' multipliers (lower plus upper) acting on ``d_1[0] .. d_N[0]``.
@@ -92,10 +92,10 @@ def costates(Ad: np.ndarray, d: np.ndarray, qd: np.ndarray, P_T: np.ndarray, phi
     m[0] -= phi[N - 1]
     mu[N - 1] = m
     for j in range(N - 1, 0, -1):
-        m = Ad[j].T @ mu[j] - qd * d[j]
+        m = Ad[j].T @ mu[j] - Qd @ d[j]
         m[0] -= phi[j - 1]
         mu[j - 1] = m
-    return mu, Ad[0].T @ mu[0] - qd * d[0]
+    return mu, Ad[0].T @ mu[0] - Qd @ d[0]
 
 
 class CondensedQp:
@@ -104,7 +104,7 @@ class CondensedQp:
     Parameters
     ----------
     Qd, Rd, P_T : arrays
-        The sparse QP's weights (``Qd`` diagonal).
+        The sparse QP's weights (``Qd`` whole: a cost from a gain K has off-diagonal entries).
     slack_weight, slack_quadratic : float
         ``w`` and ``epsilon`` of the slack's penalty.
     """
@@ -115,6 +115,8 @@ class CondensedQp:
         self._daqp = daqp
         self.N = N
         nv = 2 * N
+        Qd = np.asarray(Qd, dtype=float)
+        self._Qd = None if np.all(Qd == np.diag(np.diag(Qd))) else Qd  # None: diagonal (the multiply below)
         self._qd_rows = np.tile(np.diag(Qd), N)[:, None]  # Q_d's diagonal down the rows of d_1 .. d_N
         self._P_T = np.asarray(P_T, dtype=float)
         self._Rbar = np.kron(np.eye(N), Rd)
@@ -176,7 +178,11 @@ class CondensedQp:
         N = self.N
         nv = 2 * N
         Gm = G.reshape(6 * N, nv)
-        W = np.multiply(Gm, self._qd_rows, out=self._W)  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
+        if self._Qd is None:
+            W = np.multiply(Gm, self._qd_rows, out=self._W)  # Pbar G, Q_d diagonal on d_1 .. d_{N-1}
+        else:  # Q_d whole on each node's six rows
+            W = self._W
+            np.matmul(self._Qd, G.reshape(N, 6, nv), out=W.reshape(N, 6, nv))
         W[-6:] = self._P_T @ Gm[-6:]  # P_T on d_N
         H, f = self._H, self._f
         H[:nv, :nv] = Gm.T @ W

@@ -24,13 +24,16 @@ start (an extended Kalman filter, 11 states).
 Offset-free tracking follows Pannocchia & Rawlings (2003) and Maeder, Borrelli & Morari (2009):
 the disturbances (5) do not outnumber the measured outputs (6), and the augmented pair is
 observable (``C = I``; the ``b`` columns are independent, and ``f`` differs from ``b`` as ``beta``
-turns). The target is the circle balancing the current disturbance
-(:meth:`ReferenceCircle.with_bias` of ``b + T f``): its trim forces and heading offset solve the
-disturbed eq. 17, so it is an equilibrium of the disturbed model. At a closed-loop steady state
+turns). The target is a circle balancing the current disturbance ``b + T f``: its trim forces and
+heading offset solve the disturbed eq. 17, so it is an equilibrium of the disturbed model. By
+default (``kf.target = "cost"``) it is the one of least stage cost against the commanded circle
+and its trim (:mod:`rhcflight.autopilot.target`: a radius and a phase off the commanded ones,
+:meth:`ReferenceCircle.offset`), the steady state the clairvoyant optimum settles on; with
+``"track"`` it is the commanded radius and phase (:meth:`ReferenceCircle.with_bias`). At a closed-loop steady state
 with the filter converged, the innovations vanish, the disturbed model reproduces the true
 motion, and the controller, which predicts with the bias (RHC) or feeds the bias's trim forward
-(LQR), has zero error against its target: ``r`` and ``beta`` track the commanded circle, and
-``theta`` settles at the heading the true vehicle needs. (A push on the floor calls for a target
+(LQR), has zero error against its target (with ``track``: ``r`` and ``beta`` on the commanded
+circle, ``theta`` at the heading the true vehicle needs there). (A push on the floor calls for a target
 that moves once a lap; the quasi-static one here leaves a small periodic error:
 docs/estimation.md.)
 
@@ -53,6 +56,7 @@ from collections import deque
 import numpy as np
 
 from .control import ControlOutput
+from .target import cost_optimal_target
 from rhcflight.common.reference import ReferenceCircle, InfeasibleReference
 from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
 from rhcflight.common.vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
@@ -283,6 +287,13 @@ class OffsetFreeController:
         self.forces = ForceHistory(keep=int(math.ceil(settings.kf.latency_s / settings.tick_s)) + 16)
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
+        # the target calculation (autopilot/target.py): the stage weights' factors, the floor it
+        # keeps to, and the last target's offset (where the next one's search starts)
+        self._cost_target = settings.kf.target == "cost"
+        self._Q3, self._R2 = np.asarray(self.Q)[:3, :3].tolist(), np.asarray(self.R).tolist()
+        p, margin = circle.params, settings.tuning.radius_margin
+        self._r_bounds = (p.r_min + margin, p.r_max - margin)
+        self._offset = (0.0, 0.0)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
         self._ahead = self.PREPARES = inner.PREPARES  # the target moves in prepare() (the Controller contract)
         self._prepared: float | None = None  # the tick prepare() readied (retargeted) for
@@ -298,22 +309,36 @@ class OffsetFreeController:
 
     def set_reference(self, circle: ReferenceCircle) -> None:
         self.nominal = circle
-        self.inner.set_reference(self._target(self._bias))
+        self._offset = (0.0, 0.0)
+        self.inner.set_reference(self._target(self._bias)[0])
 
-    def _target(self, bias) -> ReferenceCircle:
-        return self.nominal.with_bias(bias) if bias.any() else self.nominal
+    def _target(self, bias) -> tuple[ReferenceCircle, tuple[float, float]]:
+        """The target for the whole disturbance ``bias`` and its offset ``(dr, dbeta)`` from the
+        commanded circle (``target = "track"``: no offset). The offset is chosen for the polar
+        bias ``b`` alone: a push on the floor turns once a lap in the polar frame and has no
+        steady state to choose (a target chosen for ``b + T f`` followed it round the lap, 0.125
+        off it at 40 s for the push (0.3, -0.2) N; this one balances it quasi-statically, 0.027)."""
+        if not bias.any():
+            return self.nominal, (0.0, 0.0)
+        if not self._cost_target:
+            return self.nominal.with_bias(bias), (0.0, 0.0)
+        lo, hi = self._r_bounds
+        off = cost_optimal_target(self.nominal, self.kf.x[6:9], self._Q3, self._R2, start=self._offset, r_lo=lo, r_hi=hi,
+                                  max_dr=self.settings.kf.target_max_dr)
+        return self.nominal.offset(*off, bias), off
 
-    def _retarget(self, bias: np.ndarray) -> None:
-        """The biased circle as the reference, if its trim stays within the fans' limits (a bias
+    def _retarget(self) -> None:
+        """The filter's target as the reference, if its trim stays within the fans' limits (a bias
         the fans cannot balance is not a target: the last feasible one stays)."""
+        bias = self.kf.bias
         try:
-            target = self._target(bias)
+            target, off = self._target(bias)
             fs, fp = target.trim_forces
         except InfeasibleReference:
             return
         f_max = self.nominal.params.f_max
         if 0.0 <= fs <= f_max and 0.0 <= fp <= f_max:
-            self._bias = bias
+            self._bias, self._offset = bias, off
             self.inner.set_reference(target)
 
     def applied(self, t: float, forces) -> None:
@@ -327,7 +352,7 @@ class OffsetFreeController:
         if not self._ahead:
             return
         if self.kf.ready:
-            self._retarget(self.kf.bias)
+            self._retarget()
         self._prepared = t
         self.inner.prepare(t)
 
@@ -336,7 +361,7 @@ class OffsetFreeController:
         if not (Z.shape == (6,) and np.isfinite(Z).all() and math.isfinite(t)):
             return self.inner.step(t, Z)  # the controller's own fallback for a bad state
         if self._ahead and self.kf.ready and self._prepared != t:
-            self._retarget(self.kf.bias)  # what prepare(t) would have done
+            self._retarget()  # what prepare(t) would have done
         self._prepared = None
         lat = self.settings.kf.latency_s
         kf = self.kf
@@ -352,7 +377,7 @@ class OffsetFreeController:
             Zhat[j] += _TWO_PI * round((Z[j] - Zhat[j]) / _TWO_PI)
         self.estimate = Zhat
         if not self._ahead:
-            self._retarget(kf.bias)
+            self._retarget()
         out = self.inner.step(t, Zhat)
         self.forces.add(t, fan_forces(out.forces, self.nominal.params.f_max))
         return out

@@ -19,7 +19,7 @@ _A1, _A2, _A3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 SIGNATURES = {
     "_linearize_nodes": f"void({_A2},{_A2},{_A2},{_A1},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A2},{_A2},{_A3},{_A3},{_A2})",
     "_condense": f"void({_A3},{_A3},{_A2},{_A1},{_A3},{_A2})",
-    "_costates": f"void({_A3},{_A2},{_A1},{_A2},{_A1},{_A2},{_A1})",
+    "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A1},{_A2},{_A1})",
     "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 12)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
 }
@@ -156,7 +156,7 @@ def _condense(Ad, Bd, c, e0, G, h):
 
 
 @njit(cache=True)
-def _costates(Ad, d, qd, PT, phi, mu, y0):
+def _costates(Ad, d, Qd, PT, phi, mu, y0):
     N = Ad.shape[0]
     for i in range(6):
         a = 0.0
@@ -169,13 +169,17 @@ def _costates(Ad, d, qd, PT, phi, mu, y0):
             a = 0.0
             for r in range(6):
                 a += Ad[jn, r, i] * mu[jn, r]
-            mu[jn - 1, i] = a - qd[i] * d[jn, i]
+            for j in range(6):
+                a -= Qd[i, j] * d[jn, j]
+            mu[jn - 1, i] = a
         mu[jn - 1, 0] -= phi[jn - 1]
     for i in range(6):
         a = 0.0
         for r in range(6):
             a += Ad[0, r, i] * mu[0, r]
-        y0[i] = a - qd[i] * d[0, i]
+        for j in range(6):
+            a -= Qd[i, j] * d[0, j]
+        y0[i] = a
 
 
 @njit(cache=True)

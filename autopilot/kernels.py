@@ -98,12 +98,12 @@ def condense(Ad, Bd, c, e0):
     return G.reshape(N, 6, N, 2), h
 
 
-def costates(Ad, d, qd, P_T, phi):
+def costates(Ad, d, Qd, P_T, phi):
     """:func:`rhcflight.autopilot.condensed.costates` compiled: ``(mu, y0)``."""
-    Ad, d, qd, P_T, phi = (np.ascontiguousarray(a, dtype=float) for a in (Ad, d, qd, P_T, phi))
+    Ad, d, Qd, P_T, phi = (np.ascontiguousarray(a, dtype=float) for a in (Ad, d, Qd, P_T, phi))
     N = Ad.shape[0]
     mu, y0 = np.empty((N, 6)), np.empty(6)
-    loops._costates(Ad, d, qd, P_T, phi, mu, y0)
+    loops._costates(Ad, d, Qd, P_T, phi, mu, y0)
     return mu, y0
 
 

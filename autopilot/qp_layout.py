@@ -29,6 +29,9 @@ class QpLayout:
         Prediction steps.
     rate : bool
         A force-rate limit: its 2 N rows are part of the QP.
+    full_q : bool
+        The stage weight ``Q_d`` has off-diagonal entries (a cost from a gain K): its blocks in
+        ``P`` are its whole upper triangle (else its diagonal only, 6 entries a node).
 
     Attributes
     ----------
@@ -43,8 +46,8 @@ class QpLayout:
         the rate) and per circle (the trim, the floor).
     """
 
-    def __init__(self, N: int, rate: bool):
-        self.N, self.rate = N, rate
+    def __init__(self, N: int, rate: bool, full_q: bool = False):
+        self.N, self.rate, self.full_q = N, rate, full_q
         self.nx, self.nu, self.ns = 6 * (N + 1), 2 * N, N
         self.n = self.nx + self.nu + self.ns
         self._cost_pattern()
@@ -54,16 +57,18 @@ class QpLayout:
 
     # ------------------------------------------------------------------ patterns (once)
     def _cost_pattern(self) -> None:
-        """Qd blocks, the dense upper triangle of P_T (stored even where zero), Rd, the slack's."""
+        """Qd blocks (diagonal, or with ``full_q`` the upper triangle), the dense upper triangle of
+        P_T (stored even where zero), Rd, the slack's."""
         N, nx, nu = self.N, self.nx, self.nu
         iv = nx + 2 * np.arange(N)  # first column of v_k
         is_ = nx + nu + np.arange(N)  # column of s_{k+1}
-        pr, pc = [], []
-        for k in range(N):
-            pr += list(6 * k + np.arange(6))
-            pc += list(6 * k + np.arange(6))
         iu, ju = np.triu_indices(6)
         self._PT_iu, self._PT_ju = iu, ju
+        self._Q_iu, self._Q_ju = (iu, ju) if self.full_q else (np.arange(6), np.arange(6))
+        pr, pc = [], []
+        for k in range(N):
+            pr += list(6 * k + self._Q_iu)
+            pc += list(6 * k + self._Q_ju)
         pr += list(6 * N + iu)
         pc += list(6 * N + ju)
         for k in range(N):
@@ -148,7 +153,7 @@ class QpLayout:
     def P_values(self, Qd, Rd, P_T, slack_quadratic: float) -> np.ndarray:
         """The cost matrix's values in block (COO) order."""
         N = self.N
-        return np.concatenate([np.tile(np.diag(Qd), N), P_T[self._PT_iu, self._PT_ju],
+        return np.concatenate([np.tile(Qd[self._Q_iu, self._Q_ju], N), P_T[self._PT_iu, self._PT_ju],
                                np.tile([Rd[0, 0], Rd[0, 1], Rd[1, 1]], N), np.full(N, slack_quadratic)])
 
     def P_osqp(self, values) -> np.ndarray:

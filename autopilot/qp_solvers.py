@@ -141,7 +141,7 @@ class HardSolver:
     def __init__(self, layout: QpLayout, Qd, Rd, P_T, slack_weight: float, slack_quadratic: float, condense,
                  costates):
         self.layout = layout
-        self._qd = np.ascontiguousarray(np.diag(Qd))
+        self._Qd = np.ascontiguousarray(Qd, dtype=float)
         self.P_T = P_T
         # built here, not at the first hard tick (daqp's import alone took 57 ms of a sweep's tick)
         self._qp = CondensedQp(Qd, Rd, P_T, slack_weight, slack_quadratic, layout.N)
@@ -189,6 +189,6 @@ class HardSolver:
         if rate:
             y[lay.row_rate:lay.row_rate + nv] = lam[nv + 3 * N:]
         # the floor rows act on d_{k+1}[0]
-        mu, y[:6] = self._costates(Ad, x[:lay.nx].reshape(N + 1, 6), self._qd, self.P_T, lo + hi)
+        mu, y[:6] = self._costates(Ad, x[:lay.nx].reshape(N + 1, 6), self._Qd, self.P_T, lo + hi)
         y[lay.row_dyn:lay.row_dyn + 6 * N] = mu.ravel()
         return y

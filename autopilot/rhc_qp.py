@@ -83,7 +83,8 @@ class RhcQp:
         self._linearize_nodes, self._condense, self._costates = kernels
         self.laps = laps
         self.r_floor = 0.5 * circle.params.r_min  # eq. 17 is singular at r = 0 (1/r terms): no closer
-        self.layout = QpLayout(self.N, self.rate is not None)
+        Qd = np.asarray(Qd, dtype=float)
+        self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))))
         self.set_circle(circle)
         lay = self.layout
         q = np.zeros(lay.n)
@@ -113,8 +114,8 @@ class RhcQp:
         lay, p = self.layout, self.params
         lay.l[:] = 0.0  # every row but the circle's is the tick's (set_tick, set_initial)
         lay.u[:] = 0.0
+        self._floor_rho = None
         self.set_trim(circle)
-        lay.set_floor(p.r_min + tn.radius_margin - circle.rho, p.r_max - tn.radius_margin - circle.rho)
         if self.rate is not None:
             lay.set_rate_steps(self.rate * self.h / self.settings.tick_s)
 
@@ -135,6 +136,12 @@ class RhcQp:
         self.Ur = np.array(circle.trim_forces)
         self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
         self.layout.set_trim(self.Ur, self.params.f_max)
+        if circle.rho != self._floor_rho:
+            # the floor as radius-error bounds about this circle's radius (a steady-state target
+            # may sit off the commanded radius on the same path: autopilot/target.py)
+            p, m = self.params, self.tuning.radius_margin
+            self.layout.set_floor(p.r_min + m - circle.rho, p.r_max - m - circle.rho)
+            self._floor_rho = circle.rho
 
     def reload(self) -> None:
         """OSQP told of a new circle's cost and bounds (and of its LTI model)."""

@@ -101,6 +101,9 @@ class ReferenceCircle:
                         flight=(-MAX_PHASE_RAD, MAX_PHASE_RAD))
     params: VehicleParams = field(default=MVWT, repr=False)
     accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: The radius whose linearization and gains this circle shares (:meth:`same_path`; None: its
+    #: own): a steady-state target off the commanded radius (:meth:`offset`) keeps the command's.
+    path_rho: float | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("rho", "xi", "beta0"):
@@ -172,7 +175,17 @@ class ReferenceCircle:
         # The estimator asks for a new target every tick: the circle's own fields are checked
         # already, so only the bias is (building through __init__ re-checks them all, ~4 us).
         c = object.__new__(ReferenceCircle)
-        c.__dict__.update(rho=self.rho, xi=self.xi, beta0=self.beta0, params=self.params, accel_bias=b)
+        c.__dict__.update(rho=self.rho, xi=self.xi, beta0=self.beta0, params=self.params, accel_bias=b,
+                          path_rho=self.path_rho)
+        return c
+
+    def offset(self, dr: float, dbeta: float, accel_bias) -> "ReferenceCircle":
+        """The circle ``dr`` wider and ``dbeta`` ahead in phase, balancing ``accel_bias``, on this
+        one's path (:meth:`same_path` holds: the commanded circle's linearization and gains stay):
+        a steady-state target (:mod:`rhcflight.autopilot.target`)."""
+        c = self.with_bias(accel_bias)
+        c.__dict__.update(rho=self.rho + float(dr), beta0=self.beta0 + float(dbeta),
+                          path_rho=self.path_rho if self.path_rho is not None else self.rho)
         return c
 
     def state(self, t) -> np.ndarray:
@@ -194,12 +207,14 @@ class ReferenceCircle:
         linearization and gains; only the error is taken against another point (fleet alignment
         moves the phase every tick) and, with a new bias, about another trim (the estimator
         moves it every tick)."""
-        return self.rho == other.rho and self.xi == other.xi and (self.params is other.params
+        mine = self.rho if self.path_rho is None else self.path_rho
+        theirs = other.rho if other.path_rho is None else other.path_rho
+        return mine == theirs and self.xi == other.xi and (self.params is other.params
                                                                   or self.params == other.params)
 
     def with_phase_at(self, t: float, beta: float) -> "ReferenceCircle":
         """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""
-        return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params, self.accel_bias)
+        return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params, self.accel_bias, self.path_rho)
 
 
 def reference_circle(

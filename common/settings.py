@@ -60,8 +60,13 @@ class EstimatorSettings:
     accel_std: float = knob(0.02, "the process noise on the rates (eq. 17's error beyond a constant bias)",
                             unit=_RATE, positive=True, cli="--kf-accel-std", param="KF_ACCEL_STD", flight=(1e-4, 1.0))
     bias_std0: float = knob(1.0, "the prior std of each bias", unit="m/s^2", positive=True)
-    force_std0: float = knob(0.2, "the prior std of the floor-frame force per unit mass", unit="m/s^2",
+    force_std0: float = knob(0.02, "the prior std of the floor-frame force per unit mass", unit="m/s^2",
                              positive=True)
+    target: str = knob("cost", "the circle the filter's controller settles on under the estimated disturbance: "
+                       "the steady state of least stage cost (cost) or the commanded radius and phase (track)",
+                       choices=("cost", "track"), cli="--kf-target", param="KF_TARGET")
+    target_max_dr: float = knob(0.3, "the farthest the cost's target radius may be from the commanded one", unit="m",
+                                range=(0.0, 1.0), cli="--kf-target-max-dr", param="KF_TARGET_DR", flight=(0.0, 1.0))
     latency_s: float = knob(0.0, "the measurements' known age (the sensor's latency_s)", unit="s", range=(0.0, 1.0),
                             scenario=False)
 

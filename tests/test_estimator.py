@@ -39,7 +39,9 @@ def test_the_filter_finds_a_constant_disturbance():
     """Known answer: the biased model flown open loop, measured exactly; the filter's disturbance
     converges to the one the data were made with (polar bias and floor-frame force apart)."""
     p = MVWT
-    kf = DisturbanceKF(p, EstimatorSettings())
+    # a wide prior on the push (the default's 0.02 m/s^2 reads an early error as b first:
+    # docs/estimation.md): this is the model's identifiability, not the prior's
+    kf = DisturbanceKF(p, EstimatorSettings(force_std0=0.2))
     b_true, f_true = np.array([0.15, -0.01, 0.8]), np.array([0.04, -0.03])
     Z = np.array(example2().z0, dtype=float)
     h = 0.02
@@ -97,9 +99,9 @@ def test_the_sensor_is_late_slow_noisy_and_seeded():
 ], ids=["mass0.8", "mass1.2", "inertia1.3", "fans", "force"])
 def test_offset_free_tracking_of_each_mismatch(plant):
     s, log, _ = run_spec(_spec(plant=plant))
-    # offset-free: to the target (the commanded circle with the heading the true vehicle needs on
-    # it); against the commanded circle itself the heading stays a constant angle off (mass x1.2:
-    # |e| 0.09, the summary's final_error)
+    # offset-free: to the target (a circle the disturbed vehicle can hold, chosen by the cost or
+    # the commanded one with the heading the true vehicle needs on it); against the commanded
+    # circle itself the state stays off (mass x1.2: |e| 0.15 with the cost's target, 0.09 with track)
     assert s["target_final_error"] < 0.05 and s["target_converged_s"] is not None and s["target_converged_s"] <= 25.0
     assert s["radius_violation_m"] <= 1e-3 and s["force_violation_n"] <= 1e-6 and s["qp_failures"] == 0
     assert s["true_tracking"]["final_error"] < 0.05

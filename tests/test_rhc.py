@@ -34,6 +34,30 @@ def test_lti_first_move_equals_discrete_lqr(seed):
     assert np.linalg.norm(move - ctl.K_d @ e) <= 1e-6 * np.linalg.norm(ctl.K_d @ e)
 
 
+def _gain_settings(**kw):
+    """Settings with a cost from 1.3x the LQR gain (inverse optimality): its Q has off-diagonal
+    entries (20 against a diagonal of 31)."""
+    A, B = linearize_polar(CIRCLE)
+    K, _ = lqr(A, B, np.diag([1.0, 1.0, 1.0, 10.0, 10.0, 1.0]), np.eye(2))
+    return ControllerSettings(model="lti", tuning=TIGHT, gain=tuple(map(tuple, 1.3 * K)), estimator="none", **kw)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+def test_a_cost_from_a_gain_reaches_the_qp_whole(solver):
+    """The QP weighs the whole stage matrix Q_d (both solvers): with off-diagonal Q the first
+    move of the LTI model is the discrete LQR move of that Q (the Riccati terminal cost), which it
+    was not when only Q's diagonal reached the QP (0.037 against 0.043 N)."""
+    ctl = RecedingHorizonController(CIRCLE, _gain_settings())
+    assert np.abs(ctl.Q - np.diag(np.diag(ctl.Q))).max() > 1.0  # the case this is about
+    t, e = 0.7, 0.02 * _direction(1)
+    if solver == "daqp":
+        ctl.qp.policy.held = 1  # a hard stretch's hold: this QP goes to the hard solver (the condensed QP)
+    out = ctl.step(t, CIRCLE.state(t) + e)
+    assert out.mode == "rhc" and out.solver == solver
+    move = out.forces - np.array(CIRCLE.trim_forces)
+    assert np.linalg.norm(move - ctl.K_d @ e) <= 1e-6 * np.linalg.norm(ctl.K_d @ e)
+
+
 def test_a_scaled_terminal_cost_moves_off_the_lqr_move_and_still_converges():
     """The terminal_scale knob (RhcTuning, --terminal-scale, RHC_TERM_SCALE) reaches the QP: the
     first move of the LTI model is the LQR move only with the DARE terminal cost itself."""

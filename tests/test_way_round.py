@@ -12,7 +12,7 @@ from rhcflight.autopilot import scout
 from rhcflight.autopilot.factory import make_controller
 from rhcflight.common.reference import check_reference, reference_circle
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, example2
-from rhcflight.common.settings import RhcTuning
+from rhcflight.common.settings import EstimatorSettings, RhcTuning
 from rhcflight.common.vehicle import MVWT
 from rhcflight.ground.harness import run_spec
 from rhcflight.ground.sweep import sweep_specs, wide_flights, xi_limit
@@ -82,7 +82,10 @@ def test_the_wide_draw_is_seeded_flyable_and_covers_both_directions():
 
 
 def test_the_summary_scores_the_true_state_against_the_commanded_circle():
-    spec = ScenarioSpec(example2(), ControllerSettings(), plant=PlantSettings(mass_scale=1.2))
+    # the commanded radius held (track): the true state then stays the heading's 0.09 rad off the
+    # commanded circle (the cost's own target moves the radius too: tests/test_target.py)
+    spec = ScenarioSpec(example2(), ControllerSettings(kf=EstimatorSettings(target="track")),
+                        plant=PlantSettings(mass_scale=1.2))
     s, log, _ = run_spec(spec)
     # what the controller flew (its estimate against the target it moved) beside it
     assert s["target_cost"] < s["cost"] and s["target_converged_s"] < s["converged_s"]
