@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .factory import make_controller
+from rhcflight.common.fences import check_circle_against_fences
 from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
 from rhcflight.common.reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
 from rhcflight.common.scenario import check_flight
@@ -105,9 +106,12 @@ class CircleChange:
     xi: float
     beta0: float | None = None
 
-    def circle(self, current: ReferenceCircle, t_now: float) -> ReferenceCircle:
-        """The circle this change makes of ``current`` at ``t_now`` (checked: eq. 19's rules)."""
+    def circle(self, current: ReferenceCircle, t_now: float, settings=None) -> ReferenceCircle:
+        """The circle this change makes of ``current`` at ``t_now`` (checked: eq. 19's rules and,
+        given the flight's ``settings``, its fences: common/fences.py, the rule at start)."""
         try:
+            if settings is not None:
+                check_circle_against_fences(self.rho, settings.keepouts, settings.inclusion)
             if self.beta0 is None:
                 beta_now = current.beta0 + current.xi * t_now  # keep the reference point where it is
                 new = ReferenceCircle(self.rho, self.xi, 0.0, current.params).with_phase_at(t_now, beta_now)
@@ -339,7 +343,7 @@ class CommandHandler:
     def _prepare(self, name: str, payload, view):
         if name == "circle":
             change = _circle_change(_validate("Circle", _load(payload, "cmd/circle"), "cmd/circle"), "cmd/circle")
-            circle = change.circle(view.circle, view.t_next)  # the floor and trim rules now, not at apply
+            circle = change.circle(view.circle, view.t_next, view.settings)  # the floor, trim and fence rules now
             _check_field("CIRC_RADIUS", "rho", circle.rho, "cmd/circle")
             _check_field("CIRC_RATE", "xi", circle.xi, "cmd/circle")
             return change
@@ -403,7 +407,7 @@ class CommandHandler:
             else:
                 change = CircleChange(v if field == "rho" else c.rho, v if field == "xi" else c.xi)
             try:
-                change.circle(c, view.t_next)
+                change.circle(c, view.t_next, view.settings)
             except CommandError as exc:
                 raise CommandError(f"{name}={v:g}: {str(exc).removeprefix('cmd/circle: ')}") from None
             return change

@@ -70,8 +70,9 @@ def costates(Ad: np.ndarray, d: np.ndarray, Qd: np.ndarray, P_T: np.ndarray, phi
     Qd : (6, 6)
         The stage weight.
     P_T : (6, 6)
-    phi : (N,)
-        The floor rows' multipliers (lower plus upper) acting on ``d_1[0] .. d_N[0]``.
+    phi : (N, 6)
+        The inequality rows' multipliers acting on ``d_1 .. d_N`` (the floor's, lower plus upper,
+        on ``d_k[0]``; a fence's times its gradient on ``d_k[0], d_k[1]``).
 
     Returns
     -------
@@ -83,17 +84,17 @@ def costates(Ad: np.ndarray, d: np.ndarray, Qd: np.ndarray, P_T: np.ndarray, phi
     Notes
     -----
     Stationarity of the sparse QP in the states (its linear term is zero there):
-    ``mu_{N-1} = -(P_T d_N + phi_N e_1)``, ``mu_{j-1} = A_j' mu_j - Q_d d_j - phi_j e_1``,
+    ``mu_{N-1} = -(P_T d_N + phi_N)``, ``mu_{j-1} = A_j' mu_j - Q_d d_j - phi_j``,
     ``y0 = A_0' mu_0 - Q_d d_0``. ``rhcflight.autopilot.kernels.costates`` is the compiled twin.
     """
     N = Ad.shape[0]
     mu = np.empty((N, 6))
     m = -(P_T @ d[N])
-    m[0] -= phi[N - 1]
+    m -= phi[N - 1]
     mu[N - 1] = m
     for j in range(N - 1, 0, -1):
         m = Ad[j].T @ mu[j] - Qd @ d[j]
-        m[0] -= phi[j - 1]
+        m -= phi[j - 1]
         mu[j - 1] = m
     return mu, Ad[0].T @ mu[0] - Qd @ d[0]
 
@@ -131,14 +132,19 @@ class CondensedQp:
         self._A = {}  # by whether the force-rate rows are there: the rows, the bounds and the senses
         self._lam = None  # the multipliers of the last solve, DAQP's warm start
 
-    def _rows(self, rate: bool):
+    def _rows(self, rate: bool, n_fence: int = 0):
         """``(A, bupper, blower, sense)`` buffers: the floor rows ``[G_r, I]``, ``[G_r, -I]`` (their
-        ``G_r`` written per solve) and, with ``rate``, the rate rows; their static bounds set."""
-        if rate not in self._A:
+        ``G_r`` written per solve), with ``rate`` the rate rows, and ``n_fence`` fences' rows
+        ``[grad . G, I]`` (written per solve); their static bounds set."""
+        key = (rate, n_fence)
+        if key not in self._A:
             N, nv = self.N, 2 * self.N
             eye = np.eye(N)
-            A = np.zeros((2 * N + (nv if rate else 0), nv + N))
+            nr = 2 * N + (nv if rate else 0)
+            A = np.zeros((nr + n_fence * N, nv + N))
             A[:N, nv:], A[N:2 * N, nv:] = eye, -eye
+            for j in range(n_fence):
+                A[nr + j * N:nr + (j + 1) * N, nv:] = eye
             if rate:
                 k = np.arange(2, nv)
                 D = A[2 * N:]
@@ -151,10 +157,11 @@ class CondensedQp:
             r = nv + N
             bupper[r:r + N] = _INF  # lower floor rows
             blower[r + N:r + 2 * N] = -_INF  # upper floor rows
-            self._A[rate] = A, bupper, blower, np.zeros(m, dtype=np.int32)
-        return self._A[rate]
+            bupper[nv + N + nr:] = _INF  # the fences' rows: lower bounds only
+            self._A[key] = A, bupper, blower, np.zeros(m, dtype=np.int32)
+        return self._A[key]
 
-    def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None):
+    def solve(self, G, h, v_lo, v_hi, r_lo, r_hi, rate=None, fences=None):
         """Minimize over ``v`` (``2N``) and ``s`` (``N``); ``None`` when DAQP does not solve.
 
         Parameters
@@ -166,6 +173,8 @@ class CondensedQp:
             The floor on ``d_k[0]`` (the radius minus ``rho``), softened by ``s_k``.
         rate : tuple (lo, hi, d) or None
             ``lo <= v_0 <= hi`` and ``|v_{k+1} - v_k| <= d`` (the force-rate limit).
+        fences : tuple (grad, lo) or None
+            The fences' rows (:meth:`rhcflight.autopilot.qp_layout.QpLayout.set_fences`).
 
         Notes
         -----
@@ -188,8 +197,10 @@ class CondensedQp:
         H[:nv, :nv] = Gm.T @ W
         H[:nv, :nv] += self._Rbar
         f[:nv] = W.T @ h.ravel()
-        A, bupper, blower, sense = self._rows(rate is not None)
+        A, bupper, blower, sense = self._rows(rate is not None, 0 if fences is None else len(fences[0]))
         A[:N, :nv] = A[N:2 * N, :nv] = G[:, 0, :, :].reshape(N, nv)  # radius rows
+        if fences is not None and len(fences[0]):
+            self._fence_rows(A, blower, G, h, *fences)
         hr = h[:, 0]
         bupper[:nv], blower[:nv] = v_hi, v_lo
         r = nv + N
@@ -199,9 +210,8 @@ class CondensedQp:
             r_first_lo, r_first_hi, d = rate
             q = r + 2 * N
             bupper[q:q + 2], blower[q:q + 2] = r_first_hi, r_first_lo
-            bupper[q + 2:], blower[q + 2:] = d, -d
-        sense[:nv] = 0
-        sense[:nv][v_lo == v_hi] = 5  # a fixed force: an equality
+            bupper[q + 2:q + nv], blower[q + 2:q + nv] = d, -d  # (the fences' rows follow)
+        sense[:nv] = np.where(v_lo == v_hi, 5, 0)  # a fixed force: an equality
         warm = {}
         if self._lam is not None and len(self._lam) == len(bupper):
             warm["dual_start"] = self._lam  # the last hard tick's active set (its multipliers' signs)
@@ -212,9 +222,19 @@ class CondensedQp:
         self._lam = np.array(info["lam"], dtype=float)
         return x[:nv], x[nv:]
 
+    def _fence_rows(self, A, blower, G, h, grad, lo) -> None:
+        """The fences' rows of ``A`` and their lower bounds: ``d_{k+1}[0:2] = G_k v + h_k`` put in
+        ``grad . d + s >= lo``."""
+        N, nv = self.N, 2 * self.N
+        n_fence = len(grad)
+        q = len(A) - n_fence * N
+        Gr, Gb = G[:, 0, :, :].reshape(N, nv), G[:, 1, :, :].reshape(N, nv)
+        A[q:, :nv] = (grad[..., 0:1] * Gr + grad[..., 1:2] * Gb).reshape(n_fence * N, nv)
+        np.maximum((lo - grad[..., 0] * h[:, 0] - grad[..., 1] * h[:, 1]).ravel(), -_INF, out=blower[nv + N + q:])
+
     @property
     def multipliers(self) -> np.ndarray | None:
         """The last solve's multipliers: the bounds on ``v`` (2N) and ``s`` (N), then the floor's
-        lower rows (N), upper rows (N) and the rate rows (2N, when given); < 0 where a lower
-        bound is active."""
+        lower rows (N), upper rows (N), the rate rows (2N, when given) and the fences' (F N, when
+        given); < 0 where a lower bound is active."""
         return self._lam

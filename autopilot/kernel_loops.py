@@ -19,7 +19,7 @@ _A1, _A2, _A3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 SIGNATURES = {
     "_linearize_nodes": f"void({_A2},{_A2},{_A2},{_A1},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A2},{_A2},{_A3},{_A3},{_A2})",
     "_condense": f"void({_A3},{_A3},{_A2},{_A1},{_A3},{_A2})",
-    "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A1},{_A2},{_A1})",
+    "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A2},{_A2},{_A1})",
     "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 12)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
 }
@@ -162,8 +162,7 @@ def _costates(Ad, d, Qd, PT, phi, mu, y0):
         a = 0.0
         for j in range(6):
             a += PT[i, j] * d[N, j]
-        mu[N - 1, i] = -a
-    mu[N - 1, 0] -= phi[N - 1]
+        mu[N - 1, i] = -a - phi[N - 1, i]
     for jn in range(N - 1, 0, -1):
         for i in range(6):
             a = 0.0
@@ -171,8 +170,7 @@ def _costates(Ad, d, Qd, PT, phi, mu, y0):
                 a += Ad[jn, r, i] * mu[jn, r]
             for j in range(6):
                 a -= Qd[i, j] * d[jn, j]
-            mu[jn - 1, i] = a
-        mu[jn - 1, 0] -= phi[jn - 1]
+            mu[jn - 1, i] = a - phi[jn - 1, i]
     for i in range(6):
         a = 0.0
         for r in range(6):

@@ -82,6 +82,10 @@ class OracleProblem:
         A constant external force on the body, floor frame, N (``disturbance_force_n``).
     torque : float
         A constant external torque, N m (``disturbance_torque_nm``).
+    keepouts : tuple of (x, y, radius)
+        Keep-out discs (floor frame, m), kept at the nodes as the floor is (common/fences.py).
+    inclusion : (x, y, radius) or None
+        The inclusion circle, kept at the nodes.
     """
 
     circle: ReferenceCircle
@@ -97,6 +101,8 @@ class OracleProblem:
     fan_gain: tuple = (1.0, 1.0)
     force: tuple = (0.0, 0.0)
     torque: float = 0.0
+    keepouts: tuple = ()
+    inclusion: tuple | None = None
 
     def __post_init__(self) -> None:
         n = self.window_s / self.h
@@ -218,6 +224,8 @@ def _build(problem: OracleProblem, with_solver: bool = True):
     tk = ca.DM(h * np.arange(n)).T
     Znext, q = steps(Zv[:, :n], Uv, tk, M)
     g = ca.vertcat(ca.vec(Zv[:, 1:] - Znext), ca.vec(Zv[0, 1:]))
+    g_fence, fence_lo, fence_hi = _fence_constraints(problem, Zv, n)
+    g = ca.vertcat(g, *g_fence)
     J = ca.sum2(q)
     if problem.terminal is not None:
         e_n = Zv[:, n] - _reference_casadi(c, h * n, M[:, n - 1])
@@ -235,10 +243,29 @@ def _build(problem: OracleProblem, with_solver: bool = True):
     bounds = {
         "lbx": np.concatenate([lbx.ravel(order="F"), lbu.ravel(order="F")]),
         "ubx": np.concatenate([ubx.ravel(order="F"), ubu.ravel(order="F")]),
-        "lbg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_min + problem.floor_margin)]),
-        "ubg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_max - problem.floor_margin)]),
+        "lbg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_min + problem.floor_margin), *fence_lo]),
+        "ubg": np.concatenate([np.zeros(6 * n), np.full(n, p.r_max - problem.floor_margin), *fence_hi]),
     }
     return solver, bounds, plant
+
+
+def _fence_constraints(problem: OracleProblem, Zv, n: int):
+    """The fences at nodes 1..n: ``(g, lo, hi)`` lists, the squared distance to each centre at
+    least ``(R + margin)^2`` (at most ``(R - margin)^2`` for the inclusion circle)."""
+    import casadi as ca
+
+    xs, ys = Zv[0, 1:] * ca.cos(Zv[1, 1:]), Zv[0, 1:] * ca.sin(Zv[1, 1:])
+    g, lo, hi = [], [], []
+    for cx, cy, rad in problem.keepouts:
+        g.append(ca.vec((xs - cx) ** 2 + (ys - cy) ** 2))
+        lo.append(np.full(n, (rad + problem.floor_margin) ** 2))
+        hi.append(np.full(n, np.inf))
+    if problem.inclusion is not None:
+        cx, cy, rad = problem.inclusion
+        g.append(ca.vec((xs - cx) ** 2 + (ys - cy) ** 2))
+        lo.append(np.zeros(n))
+        hi.append(np.full(n, max(rad - problem.floor_margin, 0.0) ** 2))
+    return g, lo, hi
 
 
 def _rollout(problem: OracleProblem, plant, U: np.ndarray) -> np.ndarray:

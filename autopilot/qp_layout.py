@@ -4,8 +4,10 @@ Pure (numpy, scipy.sparse; no solver). The variables are ``x = (d_0 .. d_N, v_0 
 s_1 .. s_N)``: the polar error at each node, the force error of each interval and the floor slack
 of each node after the first. The constraint rows, in order: the initial state ``d_0 = e(t)`` (6),
 the dynamics ``d_{k+1} - A_k d_k - B_k v_k = c_k`` (6 N), the fans ``-U_r <= v_k <= f_max - U_r``
-(2 N), the floor from below and above (N each, softened by ``s``), ``s >= 0`` (N), and with a rate
-limit the first move and the moves between intervals (2 N).
+(2 N), the floor from below and above (N each, softened by ``s``), ``s >= 0`` (N), with a rate
+limit the first move and the moves between intervals (2 N), and with fences (keep-outs, an
+inclusion circle) one row per fence and node, ``a d_k[0] + b d_k[1] + s_k >= lo`` (F N: the
+fence's clearance linearized about the plan, softened by the node's floor slack).
 
 OSQP keeps the sparsity pattern of ``P`` and ``A`` for the problem's life (its ``update`` takes
 values only), so every block entry is stored, zeros too; :class:`QpLayout` keeps the map from
@@ -32,6 +34,8 @@ class QpLayout:
     full_q : bool
         The stage weight ``Q_d`` has off-diagonal entries (a cost from a gain K): its blocks in
         ``P`` are its whole upper triangle (else its diagonal only, 6 entries a node).
+    n_fence : int
+        Fences (keep-outs and the inclusion circle): ``n_fence`` rows per node.
 
     Attributes
     ----------
@@ -39,15 +43,15 @@ class QpLayout:
         Variables and constraint rows.
     nx, nu, ns : int
         How many of the variables are states, forces, slacks.
-    row_dyn, row_force, row_rlo, row_rhi, row_slack, row_rate : int
+    row_dyn, row_force, row_rlo, row_rhi, row_slack, row_rate, row_fence : int
         The first row of each block of constraints.
     l, u : ndarray
         The bounds, changed in place per tick (the initial state, the defects, the first force,
         the rate) and per circle (the trim, the floor).
     """
 
-    def __init__(self, N: int, rate: bool, full_q: bool = False):
-        self.N, self.rate, self.full_q = N, rate, full_q
+    def __init__(self, N: int, rate: bool, full_q: bool = False, n_fence: int = 0):
+        self.N, self.rate, self.full_q, self.n_fence = N, rate, full_q, n_fence
         self.nx, self.nu, self.ns = 6 * (N + 1), 2 * N, N
         self.n = self.nx + self.nu + self.ns
         self._cost_pattern()
@@ -118,19 +122,34 @@ class QpLayout:
                     cols += [iv[k] + j, iv[k + 1] + j]
                     static += [-1.0, 1.0]
             r += 2 * N
+        self.row_fence = r
+        # fence j at node k+1: its slack's +1 here; d_{k+1}[0], d_{k+1}[1] with the dynamic entries
+        rows += list(r + np.arange(self.n_fence * N))
+        cols += list(np.tile(is_, self.n_fence))
+        static += [1.0] * (self.n_fence * N)
+        r += self.n_fence * N
         self.m = r
-        # the dynamic entries: -A_k on d_k, -B_k on v_k, every entry stored
+        self._dynamic_pattern(rows, cols, iv)
+        self.fence_grad = np.zeros((self.n_fence, N, 2))
+        self._A_static = np.array(static)
+        self._A_rows, self._A_cols = np.array(rows), np.array(cols)
+        self._A_perm = self._csc_perm(self._A_rows, self._A_cols, (self.m, self.n))
+        self._A_buf = self.A_values(np.zeros((6, 6)), np.zeros((6, 2)))
+        self._A_out = np.empty_like(self._A_buf)
+
+    def _dynamic_pattern(self, rows: list, cols: list, iv) -> None:
+        """The entries whose values change: -A_k on d_k, -B_k on v_k (every entry stored), then the
+        fences' gradients on ``(r, beta)`` of d_{k+1} (fence, node, 2)."""
+        N = self.N
         kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(6), indexing="ij")
         rows += list((self.row_dyn + 6 * kk + ii).ravel())
         cols += list((6 * kk + jj).ravel())
         kk, ii, jj = np.meshgrid(np.arange(N), np.arange(6), np.arange(2), indexing="ij")
         rows += list((self.row_dyn + 6 * kk + ii).ravel())
         cols += list((iv[kk] + jj).ravel())
-        self._A_static = np.array(static)
-        self._A_rows, self._A_cols = np.array(rows), np.array(cols)
-        self._A_perm = self._csc_perm(self._A_rows, self._A_cols, (self.m, self.n))
-        self._A_buf = self.A_values(np.zeros((6, 6)), np.zeros((6, 2)))
-        self._A_out = np.empty_like(self._A_buf)
+        jj, kk, ii = np.meshgrid(np.arange(self.n_fence), np.arange(N), np.arange(2), indexing="ij")
+        rows += list((self.row_fence + jj * N + kk).ravel())
+        cols += list((6 * (kk + 1) + ii).ravel())
 
     @staticmethod
     def _csc_perm(rows, cols, shape) -> np.ndarray:
@@ -167,7 +186,7 @@ class QpLayout:
         """The constraint matrix's values in block (COO) order for the model ``(Ad, Bd)`` (one
         pair for every node, or ``(N, 6, 6)``, ``(N, 6, 2)``)."""
         return np.concatenate([self._A_static, -np.broadcast_to(Ad, (self.N, 6, 6)).ravel(),
-                               -np.broadcast_to(Bd, (self.N, 6, 2)).ravel()])
+                               -np.broadcast_to(Bd, (self.N, 6, 2)).ravel(), self.fence_grad.ravel()])
 
     def A_osqp(self, values) -> np.ndarray:
         """:meth:`A_values` in OSQP's (CSC) order."""
@@ -183,7 +202,8 @@ class QpLayout:
         k = len(self._A_static)
         N = self.N
         np.negative(Ad, out=v[k:k + 36 * N].reshape(N, 6, 6))
-        np.negative(Bd, out=v[k + 36 * N:].reshape(N, 6, 2))
+        np.negative(Bd, out=v[k + 36 * N:k + 48 * N].reshape(N, 6, 2))
+        v[k + 48 * N:] = self.fence_grad.ravel()
         return np.take(v, self._A_perm, out=self._A_out)
 
     # ------------------------------------------------------------------ bounds
@@ -230,6 +250,14 @@ class QpLayout:
                 dv = u_prev - Ur
                 l[r:r + 2], u[r:r + 2] = dv - rate, dv + rate
         l[dyn] = u[dyn] = 0.0 if c is None else c.ravel()
+
+    def set_fences(self, grad, lo) -> None:
+        """The fences' rows this tick: gradients ``grad`` (F, N, 2) on ``(d_k[0], d_k[1])`` of
+        nodes 1..N and lower bounds ``lo`` (F, N)."""
+        self.fence_grad[:] = grad
+        rows = slice(self.row_fence, self.row_fence + self.n_fence * self.N)
+        self.l[rows] = lo.ravel()
+        self.u[rows] = np.inf
 
     def set_initial(self, e0) -> None:
         """``d_0 = e0``."""

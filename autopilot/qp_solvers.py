@@ -159,7 +159,11 @@ class HardSolver:
         if rate:
             r = lay.row_rate
             rate_rows = (l[r:r + 2], u[r:r + 2], u[r + 2])
-        vs = self._qp.solve(G, h, l[f], u[f], l[lay.row_rlo], u[lay.row_rhi], rate_rows)
+        fences = None
+        if lay.n_fence:
+            rows = slice(lay.row_fence, lay.row_fence + lay.n_fence * N)
+            fences = (lay.fence_grad, l[rows].reshape(lay.n_fence, N))
+        vs = self._qp.solve(G, h, l[f], u[f], l[lay.row_rlo], u[lay.row_rhi], rate_rows, fences)
         if vs is None:
             return None
         v, s = vs
@@ -186,9 +190,17 @@ class HardSolver:
         lo, hi = lam[nv + N:nv + 2 * N], lam[nv + 2 * N:nv + 3 * N]
         y[lay.row_rlo:lay.row_rlo + N] = lo
         y[lay.row_rhi:lay.row_rhi + N] = hi
+        q = nv + 3 * N
         if rate:
-            y[lay.row_rate:lay.row_rate + nv] = lam[nv + 3 * N:]
-        # the floor rows act on d_{k+1}[0]
-        mu, y[:6] = self._costates(Ad, x[:lay.nx].reshape(N + 1, 6), self._Qd, self.P_T, lo + hi)
+            y[lay.row_rate:lay.row_rate + nv] = lam[q:q + nv]
+            q += nv
+        # the floor rows act on d_{k+1}[0], a fence's on d_{k+1}[0], d_{k+1}[1] through its gradient
+        phi = np.zeros((N, 6))
+        phi[:, 0] = lo + hi
+        if lay.n_fence:
+            lf = lam[q:q + lay.n_fence * N]
+            y[lay.row_fence:lay.row_fence + lay.n_fence * N] = lf
+            phi[:, :2] += np.einsum("jk,jki->ki", lf.reshape(lay.n_fence, N), lay.fence_grad)
+        mu, y[:6] = self._costates(Ad, x[:lay.nx].reshape(N + 1, 6), self._Qd, self.P_T, phi)
         y[lay.row_dyn:lay.row_dyn + 6 * N] = mu.ravel()
         return y

@@ -113,7 +113,7 @@ def _kernel_functions(kind: str, h: float, params) -> tuple:
 
     kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), h, params)
     kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
-    kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.ones(6), np.eye(6), np.zeros(1))
+    kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.eye(6), np.eye(6), np.zeros((1, 6)))
     return kernels.linearize_nodes, kernels.condense, kernels.costates
 
 
@@ -334,7 +334,7 @@ class RecedingHorizonController:
         return sqp.PlanProblem(self.N, self.h, self.params, qp.r_floor, qp.bias, self.Qd, self.Rd, qp.P_T, qp.Ur,
                                tn.slack_weight, tn.slack_quadratic, tn.radius_margin,
                                self.settings.angle_cost == "wrapped", tn.update_iterations, tn.sqp_tol,
-                               self._solve_qp, qp.lqr_law)
+                               self._solve_qp, qp.lqr_law, self.settings.keepouts, self.settings.inclusion)
 
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""

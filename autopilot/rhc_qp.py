@@ -27,6 +27,10 @@ __all__ = ["RhcQp", "Laps", "Solved"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
+#: A fence's rows are in the QP at the nodes where the nominal plan passes within this of it, m
+#: (a tick's plan moves a few centimetres off the last; the cold plan's scouting and the SQP's
+#: line search count every fence on the rollouts: sqp.floor_excess).
+FENCE_ACTIVE_M = 0.5
 
 
 class Laps:
@@ -84,9 +88,20 @@ class RhcQp:
         self.laps = laps
         self.r_floor = 0.5 * circle.params.r_min  # eq. 17 is singular at r = 0 (1/r terms): no closer
         Qd = np.asarray(Qd, dtype=float)
-        self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))))
+        # the fences (common/fences.py): each keep-out's and the inclusion circle's (x, y, R, sign),
+        # sign +1 to stay out of the disc, -1 to stay in
+        self.fences = np.array([(x, y, r, 1.0) for x, y, r in settings.keepouts]
+                               + ([(*settings.inclusion, -1.0)] if settings.inclusion is not None else []),
+                               dtype=float).reshape(-1, 4)
+        self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))),
+                               n_fence=len(self.fences))
         self.set_circle(circle)
         lay = self.layout
+        if lay.n_fence:
+            # the fences' gradients along the reference before OSQP's set-up: its scaling (Ruiz, at
+            # set-up) of rows whose values were still zero left 35-40% of the QPs unfinished
+            Zr = circle.state(self.h * np.arange(self.N + 1))
+            lay.set_fences(*self._fence_rows(Zr, Zr))
         q = np.zeros(lay.n)
         q[lay.nx + lay.nu:] = tuning.slack_weight
         self.osqp = OsqpBackend(lay, self._P_values(), lay.A_values(self.Ad_lti, self.Bd_lti), q,
@@ -203,10 +218,48 @@ class RhcQp:
         np.subtract(Ubar, self.Ur, out=x0[lay.nx:lay.nx + lay.nu].reshape(-1, 2))
         self.laps.lap("linearize")
         lay.set_tick(lin[2], self.Ur, self.params.f_max, u_fixed, self.rate, u_prev)
-        if lin[0] is not None:  # LTV: the model's values change per tick (LTI: never)
+        if lay.n_fence:
+            lay.set_fences(*self._fence_rows(Zbar, Zr))
+        if lin[0] is not None:  # LTV: the model's values change per tick (LTI: never, but for the fences')
             self.osqp.update_model(lay.A_x(lin[0], lin[1]))
+        elif lay.n_fence:
+            self.osqp.update_model(lay.A_x(self.Ad_lti, self.Bd_lti))
         self.laps.lap("update")
         return Zr, lin
+
+    def _fence_rows(self, Zbar, Zr):
+        """The fences' rows about the nominal: ``(grad, lo)`` of ``grad . (d_k[0], d_k[1]) + s_k >=
+        lo`` for nodes 1..N (:meth:`QpLayout.set_fences`).
+
+        Notes
+        -----
+        The clearance ``g = sign (|p - c| - R)`` of the node's position ``p = r (cos beta, sin
+        beta)`` linearized about the nominal's ``(r, beta)``: ``g(Zbar) + grad g . (d - dbar) >=
+        margin - s`` with ``dbar = Zbar - Zr``, ``grad g = sign n . (dp/dr, dp/dbeta)``, ``n`` the
+        unit vector from the centre. The disc is convex, so in the plane the linearization is a
+        half-plane tangent to the grown disc: a plan that keeps it keeps the disc to first order
+        in ``beta`` (the SQP's next iteration relinearizes).
+        """
+        Zb = Zbar[1:]
+        r, beta = np.maximum(Zb[:, 0], self.r_floor), Zb[:, 1]
+        cb, sb = np.cos(beta), np.sin(beta)
+        F = self.fences
+        vx = (r * cb)[None, :] - F[:, 0:1]
+        vy = (r * sb)[None, :] - F[:, 1:2]
+        D = np.maximum(np.hypot(vx, vy), 1e-9)
+        sign = F[:, 3:4]
+        nx, ny = sign * vx / D, sign * vy / D
+        grad = np.empty((len(F), self.N, 2))
+        grad[..., 0] = nx * cb + ny * sb
+        grad[..., 1] = r * (ny * cb - nx * sb)
+        g = sign * (D - F[:, 2:3])
+        dbar = Zb[:, :2] - Zr[1:, :2]
+        lo = self.tuning.radius_margin - g + grad[..., 0] * dbar[:, 0] + grad[..., 1] * dbar[:, 1]
+        # a fence the nominal passes far from is not a row this tick (OSQP treats an unbounded row
+        # as free): its rows kept inactive took OSQP twice the iterations, 107 of 1500 QPs over
+        # its cap, with two discs off Example 2's path
+        lo[g > FENCE_ACTIVE_M] = -np.inf
+        return grad, lo
 
     def finish(self, Z, e0, Zr, lin, u_fixed, may_hold: bool) -> Plan | NoPlan:
         """The staged QP with ``d_0 = e0``, solved (the hard-tick policy says by which solver);

@@ -82,8 +82,8 @@ def candidate_forces(pb: PlanProblem, K: np.ndarray, Z: np.ndarray, Zr0: np.ndar
 
 def scout_cost(pb: PlanProblem, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
     """Plans ``(Zs, Us)`` (batched) scored by the RHC's objective on their rollouts plus
-    :data:`WALL_WEIGHT` per metre of floor violation per node."""
-    return plan_cost(pb, Zs, Us, Zr0) + WALL_WEIGHT * floor_excess(pb, Zs[..., 1:, 0]).sum(axis=-1)
+    :data:`WALL_WEIGHT` per metre of floor (or fence) violation per node."""
+    return plan_cost(pb, Zs, Us, Zr0) + WALL_WEIGHT * floor_excess(pb, Zs[..., 1:, :]).sum(axis=-1)
 
 
 def _iterate(pb: PlanProblem, Z, e0, Zr0, u_fixed, Zbar, Ubar, iterations: int):

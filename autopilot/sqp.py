@@ -25,6 +25,7 @@ import numpy as np
 
 from .plan import NoPlan, Plan
 from .prediction import rk4_rollout
+from rhcflight.common.fences import fence_excess
 from rhcflight.common.vehicle import VehicleParams, wrap_angle
 
 __all__ = ["PlanProblem", "converge", "plan_cost", "floor_excess", "lqr_rollout_forces"]
@@ -67,15 +68,22 @@ class PlanProblem:
     tol: float
     solve_qp: Callable
     lqr_law: Callable
+    keepouts: tuple = ()  # the fences (common/fences.py), kept as the floor is
+    inclusion: tuple | None = None
 
     def rollout(self, Z, U):
         return rk4_rollout(Z, U, self.h, self.params, self.r_floor, self.bias)
 
 
-def floor_excess(pb: PlanProblem, r: np.ndarray) -> np.ndarray:
-    """How far predicted radii ``r`` lie outside the tightened floor, m (the QP's slack)."""
+def floor_excess(pb: PlanProblem, Z: np.ndarray) -> np.ndarray:
+    """How far predicted states ``Z (..., 6)`` lie outside the tightened floor or inside a fence
+    grown by the same margin, m (the QP's slack)."""
     p, margin = pb.params, pb.radius_margin
-    return np.maximum(0.0, np.maximum(p.r_min + margin - r, r - p.r_max + margin))
+    r = Z[..., 0]
+    ex = np.maximum(0.0, np.maximum(p.r_min + margin - r, r - p.r_max + margin))
+    if pb.keepouts or pb.inclusion is not None:
+        ex = np.maximum(ex, fence_excess(r, Z[..., 1], pb.keepouts, pb.inclusion, margin))
+    return ex
 
 
 def plan_cost(pb: PlanProblem, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) -> np.ndarray:
@@ -84,7 +92,7 @@ def plan_cost(pb: PlanProblem, Zs: np.ndarray, Us: np.ndarray, Zr0: np.ndarray) 
     if pb.wrapped:
         d[..., 1:3] = wrap_angle(d[..., 1:3])
     v = Us - pb.Ur
-    s = floor_excess(pb, Zs[..., 1:, 0])
+    s = floor_excess(pb, Zs[..., 1:, :])
     return (np.einsum("...ki,ij,...kj->...", d[..., :-1, :], pb.Qd, d[..., :-1, :])
             + np.einsum("...ki,ij,...kj->...", v, pb.Rd, v)
             + np.einsum("...i,ij,...j->...", d[..., -1, :], pb.P_T, d[..., -1, :])
@@ -119,7 +127,7 @@ def converge(pb: PlanProblem, Z, e0, Zr0, Ubar, u_fixed, previous_U, lap=None) -
             return planned
         if best is None or planned.J < best.J:
             best = planned
-    return Plan(best.Z, best.U, float(floor_excess(pb, best.Z[1:, 0]).max()))
+    return Plan(best.Z, best.U, float(floor_excess(pb, best.Z[1:]).max()))
 
 
 def _descend(pb: PlanProblem, Z, e0, Zr0, Ubar, u_fixed, lap) -> _Descent | NoPlan:

@@ -53,10 +53,13 @@ TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "ci
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None, *,
-                     Z_est=None, bias=None, seq: int = 0) -> dict:
+                     Z_est=None, bias=None, seq: int = 0, commanded: ReferenceCircle | None = None) -> dict:
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
-    ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one)."""
+    ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one). ``circle`` is
+    the reference the controller tracked (``Z_ref``, ``X_ref``, ``trim_n``: the estimator's target),
+    ``commanded`` the circle commanded (the sample's ``circle``; default ``circle``)."""
     Zr = circle.state(t)
+    cmd = circle if commanded is None else commanded
     # built every tick (issue 15's profile: 83 us, then 107, then 64): every number in one array,
     # rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own round), the plan's x, y only
     X = np.asarray(X, dtype=float)
@@ -84,7 +87,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "X_ref": six[18:24],
         "forces_n": small[0:2],
         "trim_n": small[2:4],
-        "circle": {"rho": circle.rho, "xi": circle.xi, "beta0": circle.beta0},
+        "circle": {"rho": cmd.rho, "xi": cmd.xi, "beta0": cmd.beta0},
         "compute_ms": round(compute_s * 1e3, 4),
         "mode": str(out.mode) if out is not None else "open_loop",  # control.Mode (a str)
         "qp_status": out.qp_status if out is not None else None,

@@ -97,6 +97,8 @@ class Answer:
     reference : ReferenceCircle or None
         The target this answer tracked (the controller's reference moves once the next tick is
         prepared); None: the controller's current one.
+    commanded : ReferenceCircle or None
+        The circle commanded at this answer's tick (None: the flight's current one).
     """
 
     time_usec: int
@@ -110,6 +112,7 @@ class Answer:
     Z_est: np.ndarray | None = None
     bias: np.ndarray | None = None
     reference: ReferenceCircle | None = None
+    commanded: ReferenceCircle | None = None
 
 
 @dataclass(frozen=True)
@@ -379,7 +382,8 @@ class ControllerTick:
         faulted = self.faults.active
         est = None if faulted else getattr(self.ctrl, "estimate", None)
         ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
-                     self.ctrl.bias if est is not None else None, self.circle if faulted else self.ctrl.reference)
+                     self.ctrl.bias if est is not None else None, self.circle if faulted else self.ctrl.reference,
+                     self.circle)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
@@ -479,7 +483,8 @@ class ControllerTick:
         st = self.settings
         ref = ans.reference if ans.reference is not None else self.ctrl.reference
         return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
-                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq)
+                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq,
+                                commanded=ans.commanded if ans.commanded is not None else self.circle)
 
     def status(self) -> dict:
         return self.view.status()

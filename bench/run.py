@@ -70,9 +70,13 @@ class _PhaseLog:
         return self.ctl.reference
 
 
-def bench_ticks(n_pred: int, model: str, tuning: RhcTuning = RhcTuning()) -> dict:
+#: Three keep-outs for the fences' block: one on Example 2's path (issue 26's), two off it.
+KEEPOUTS = ((-2.3445, -0.4835, 0.3), (1.2, 2.2, 0.3), (2.6, -0.5, 0.2))
+
+
+def bench_ticks(n_pred: int, model: str, tuning: RhcTuning = RhcTuning(), keepouts=()) -> dict:
     sc = example2()
-    st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1, tuning=tuning)
+    st = ControllerSettings(model=model, horizon_s=0.1 * n_pred, dt_pred_s=0.1, tuning=tuning, keepouts=keepouts)
     ctl = _PhaseLog(RecedingHorizonController(sc.circle, st, clock=time.perf_counter))
     log = fly(sc, st, controller=ctl)
     s = summarize(log, sc, st, ctl.Q, ctl.R, sc.params)
@@ -317,6 +321,13 @@ def main(argv=None) -> int:
     print(f"\nScouting (ltv, N = 30, Example 2; off, on, off, on): warm tick p50 {p50['off'][0]:.3f}, "
           f"{p50['on'][0]:.3f}, {p50['off'][1]:.3f}, {p50['on'][1]:.3f} ms (on / off {np.mean(p50['on']) / np.mean(p50['off']):.3f}); "
           f"cold tick {cold['off'][0]:.1f}, {cold['on'][0]:.1f}, {cold['off'][1]:.1f}, {cold['on'][1]:.1f} ms")
+    # keep-outs (issue 26): 3 discs (F N more rows, the A values every tick) against none, A B A B
+    pairs = [(bench_ticks(30, "ltv", keepouts=k), n) for k, n in (((), 0), (KEEPOUTS, 3), ((), 0), (KEEPOUTS, 3))]
+    kp = {n: [r["tick"]["p50"] for r, nn in pairs if nn == n] for n in (0, 3)}
+    results["keepouts"] = {"p50_ms": kp, "cost": {n: [r["cost"] for r, nn in pairs if nn == n][0] for n in (0, 3)}}
+    print(f"\nKeep-outs (ltv, N = 30, Example 2; none, 3, none, 3): tick p50 {kp[0][0]:.3f}, {kp[3][0]:.3f}, "
+          f"{kp[0][1]:.3f}, {kp[3][1]:.3f} ms (3 / none {np.mean(kp[3]) / np.mean(kp[0]):.3f}); cost "
+          f"{results['keepouts']['cost'][0]:.2f} / {results['keepouts']['cost'][3]:.2f}")
     r = bench_estimator()
     results["estimator"] = r
     print(f"\nWith the estimator (default; Example 2, mass x1.2, N = {r['N']}): tick p50 {r['with_kf']['p50']:.3f} ms, "

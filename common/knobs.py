@@ -100,15 +100,18 @@ class Knob:
         return v
 
     def _matrix(self, name: str, value):
-        rows, cols = self.size
+        rows, cols = self.size  # rows None: a list of any length of rows of cols numbers
         try:
-            shape_ok = len(value) == rows and all(len(row) == cols for row in value)
+            rows_ok = (len(value) == rows) if rows is not None else not isinstance(value, (str, bytes))
+            shape_ok = rows_ok and all(not isinstance(row, (str, bytes)) and len(row) == cols for row in value)
             cells = [float(v) for row in value for v in row] if shape_ok else []
         except (TypeError, ValueError):
             shape_ok, cells = False, []
         if not shape_ok or not all(math.isfinite(v) for v in cells):
-            raise ValueError(f"{name} must be a finite {rows} x {cols} matrix, got {value!r:.80}")
-        return tuple(tuple(cells[r * cols:(r + 1) * cols]) for r in range(rows))
+            what = f"a finite {rows} x {cols} matrix" if rows is not None else (
+                f"a list of finite ({', '.join(self.elements) or cols})")
+            raise ValueError(f"{name} must be {what}, got {value!r:.80}")
+        return tuple(tuple(cells[r * cols:(r + 1) * cols]) for r in range(len(cells) // cols if cols else 0))
 
     # ------------------------------------------------------------------ descriptions
     @property
@@ -149,7 +152,9 @@ class Knob:
         if self.nonzero:
             parts.append("not 0")
         if isinstance(self.size, tuple):
-            parts.insert(0, f"{self.size[0]} x {self.size[1]}")
+            rows, cols = self.size
+            parts.insert(0, f"{rows} x {cols}" if rows is not None else
+                         f"a list of ({', '.join(self.elements)})" if self.elements else f"rows of {cols}")
         elif self.size is not None:
             parts.insert(0, f"{self.size} values" + (f" ({', '.join(self.elements)})" if self.elements else ""))
         return ", ".join(parts) or "any"
@@ -183,7 +188,8 @@ def knob(default, meaning: str, *, kind: type | None = None, unit: str = "", ran
     choices : tuple of str
         An enumeration; as a parameter (INT32) the value ``k`` means ``choices[k]``.
     size : int or (rows, cols), optional
-        A vector of this many numbers, or a matrix.
+        A vector of this many numbers, or a matrix (``rows`` None: a list of any length of rows,
+        a repeatable flag on the command line).
     optional : bool, optional
         ``None`` allowed (default: when the default is None).
     cli : str, optional

@@ -110,6 +110,10 @@ def _knob_argument(name: str, spec, default) -> dict:
     elif isinstance(spec.size, int):
         kw["type"] = floats(spec.size)
         kw["metavar"] = ",".join(e.upper() for e in spec.elements) if spec.elements else name.upper()
+    elif isinstance(spec.size, tuple) and spec.size[0] is None:  # a list of rows: the flag once per row
+        kw["type"], kw["action"] = floats(spec.size[1]), "append"
+        kw["metavar"] = ",".join(e.upper() for e in spec.elements) if spec.elements else name.upper()
+        kw["help"] += " (repeat the flag for each)"
     else:
         kw["type"], kw["metavar"] = (whole_int if spec.kind is int else finite_float), _metavar(spec)
     return kw

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from .fences import check_circle_against_fences, check_start_outside
 from .reference import ReferenceCircle, check_reference, reference_circle
 from .settings import (PAPER_Q, PAPER_R, PAPER_RHC, ControllerSettings, EstimatorSettings, PlantSettings,
                        SensorSettings, kf_for_sensor)
@@ -159,6 +160,9 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
     if not (p.r_min <= r0 <= p.r_max):
         raise ValueError(f"--z0 radius r={r0:g} m is off the floor: it must lie in [r_min={p.r_min:g}, "
                          f"r_max={p.r_max:g}] m")
+    # the fences: the circle clear of them, the vehicle not inside one (common/fences.py)
+    check_circle_against_fences(sc.circle.rho, st.keepouts, st.inclusion)
+    check_start_outside(r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]), st.keepouts, st.inclusion)
     tick = st.tick_s
     n = sc.duration_s / tick
     if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:

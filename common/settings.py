@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fences import check_fences
 from .knobs import Section, check_knobs, knob
 from .reference import ReferenceCircle
 from .vehicle import VehicleParams
@@ -172,11 +173,18 @@ class ControllerSettings:
                                   cli="--force-continuity")
     estimator: str = knob("kf", "kf: a Kalman filter and offset-free tracking; none: the measured state",
                           choices=("none", "kf"), cli="--estimator", param="EST_TYPE")
+    keepouts: tuple[tuple[float, float, float], ...] = knob(
+        (), "keep-out discs on the floor the RHC plans around (floor frame)", kind=float, unit="m", size=(None, 3),
+        elements=("x", "y", "radius"), cli="--keepout", cli_for="both")
+    inclusion: tuple[float, float, float] | None = knob(
+        None, "an inclusion circle the RHC stays inside (floor frame)", unit="m", size=3,
+        elements=("x", "y", "radius"), cli="--inclusion", cli_for="both")
     kf: EstimatorSettings = EstimatorSettings()
     tuning: RhcTuning = RhcTuning()
 
     def __post_init__(self) -> None:
         check_knobs(self)
+        check_fences(self.keepouts, self.inclusion)
         tick, horizon, dtp = self.tick_s, self.horizon_s, self.dt_pred_s
         if dtp > horizon:
             raise ValueError(f"dt_pred_s={dtp} s must not exceed horizon_s={horizon} s")

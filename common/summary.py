@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 
+from .fences import clearances
+
 from .reference import ReferenceCircle, tracking_error
 from .vehicle import VehicleParams, fan_forces
 
@@ -36,13 +38,14 @@ __all__ = [
 SUMMARY_FIELDS = (
     "scenario", "controller", "model", "estimator", "duration_s", "tick_s", "ticks",
     "r_min", "r_max", "radius_violation_m",
-    "force_min_n", "force_max_n", "force_violation_n",
+    "force_min_n", "force_max_n", "force_violation_n", "fence_clearance_m", "fence_violation_m",
     "raw_saturation_s", "converged_s", "final_error", "cost",
     "target_converged_s", "target_final_error", "target_cost",
     "compute_ms", "qp_failures", "deadline_misses", "wall_s",
 )
 #: Fields that only the plant (SITL) can know: it sees the true state at every integration step.
-PLANT_FIELDS = ("r_min", "r_max", "radius_violation_m", "force_min_n", "force_max_n", "force_violation_n")
+PLANT_FIELDS = ("r_min", "r_max", "radius_violation_m", "force_min_n", "force_max_n", "force_violation_n",
+                "fence_clearance_m", "fence_violation_m")
 #: Fields the controller (autopilot) computes from what it sees at the ticks.
 TRACKING_FIELDS = ("raw_saturation_s", "converged_s", "final_error", "cost", "compute_ms", "qp_failures", "deadline_misses")
 
@@ -110,8 +113,11 @@ class PlantStats:
     (any number of rows at a time); :meth:`fields` gives :data:`PLANT_FIELDS`.
     """
 
-    def __init__(self, p: VehicleParams):
+    def __init__(self, p: VehicleParams, keepouts=(), inclusion=None):
         self.p = p
+        self.keepouts, self.inclusion = tuple(keepouts), inclusion
+        # the least clearance to each keep-out, then to the inclusion circle's edge (common/fences.py)
+        self.clear = np.full(len(self.keepouts) + (inclusion is not None), math.inf)
         self.r_min, self.r_max, self.viol_r = math.inf, -math.inf, 0.0
         self.f_min, self.f_max, self.viol_f = math.inf, -math.inf, 0.0
         self.n_forces = 0
@@ -123,6 +129,9 @@ class PlantStats:
         r = np.hypot(X[:, 0], X[:, 1])
         self.r_min, self.r_max = min(self.r_min, float(r.min())), max(self.r_max, float(r.max()))
         self.viol_r = max(self.viol_r, float(np.maximum(self.p.r_min - r, r - self.p.r_max).max()))
+        if len(self.clear):
+            c = clearances(X[:, 0], X[:, 1], self.keepouts, self.inclusion).min(axis=0)
+            np.minimum(self.clear, c, out=self.clear)
 
     def add_forces(self, forces_applied) -> None:
         F = np.asarray(forces_applied, dtype=float).reshape(-1, 2)
@@ -141,6 +150,8 @@ class PlantStats:
             "force_min_n": self.f_min if some else 0.0,
             "force_max_n": self.f_max if some else 0.0,
             "force_violation_n": max(0.0, self.viol_f) if some else 0.0,
+            "fence_clearance_m": [float(c) for c in self.clear],
+            "fence_violation_m": max(0.0, -float(self.clear.min())) if len(self.clear) else 0.0,
         }
 
 
@@ -251,7 +262,7 @@ class TrackingStats:
         }
 
 
-def plant_fields(X_steps, forces_applied, p: VehicleParams) -> dict:
+def plant_fields(X_steps, forces_applied, p: VehicleParams, keepouts=(), inclusion=None) -> dict:
     """Plant fields of a whole flight at once (:class:`PlantStats` fed in one chunk).
 
     Parameters
@@ -261,7 +272,7 @@ def plant_fields(X_steps, forces_applied, p: VehicleParams) -> dict:
     forces_applied : array, shape (k, 2)
         Fan forces really applied, one row per tick.
     """
-    stats = PlantStats(p)
+    stats = PlantStats(p, keepouts, inclusion)
     stats.add_states(X_steps)
     stats.add_forces(forces_applied)
     return stats.fields()

@@ -191,7 +191,7 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
         scored = {**track, **{k: true[k] for k in SCORED}}
         if not flew_truth:
             scored.update({SCORED[k]: track[k] for k in SCORED})
-    return merge(head, plant_fields(log.X_steps, log.forces_applied, p), scored, {"wall_s": log.wall_s})
+    return merge(head, plant_fields(log.X_steps, log.forces_applied, p, settings.keepouts, settings.inclusion), scored, {"wall_s": log.wall_s})
 
 
 def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):

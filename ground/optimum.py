@@ -137,7 +137,8 @@ def optimum_flight(spec: ScenarioSpec, *, window_s: float | None = None, n_start
     true_params = spec.plant.true_params(sc.params)
     pl = spec.plant  # the true plant, every option of it: the oracle is clairvoyant
     problem = OracleProblem(sc.circle, sc.z0, true_params, window_s, h, Q, R, fan_gain=pl.fan_gain,
-                            force=pl.disturbance_force_n, torque=pl.disturbance_torque_nm)
+                            force=pl.disturbance_force_n, torque=pl.disturbance_torque_nm,
+                            keepouts=st.keepouts, inclusion=st.inclusion)
     sol = solve_window(problem, _start_forces(spec, problem, n_starts, seed))
     controller = OpenLoopForces(sol.forces, h, Q, R, spec.scenario.circle)
     summary, log, _ = run_spec(spec, controller=controller)

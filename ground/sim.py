@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mismatch", action="store_true",
                     help="sweep: each flight draws its own plant (mass, inertia, fan gains, a constant force)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
+    ap.add_argument("--fences", type=positive_int, metavar="K",
+                    help="sweep: 1 to K random keep-outs per flight that leave its circle feasible (beside --keepout's)")
     ap.add_argument("--draw", choices=DRAWS, default="starts",
                     help="sweep: starts (random starts, zero velocity, the scenario's circle; default) or wide (a "
                          "random circle each, xi of either sign, a start anywhere with any heading and velocity; "
@@ -106,6 +108,8 @@ def main(argv=None) -> int:
         spec = resolve_spec(args)
         if args.mismatch and args.sweep is None:
             raise ValueError("--mismatch is a sweep option: give --sweep N too")
+        if args.fences is not None and args.sweep is None:
+            raise ValueError("--fences is a sweep option: give --sweep N too (one flight: --keepout X,Y,R)")
         if args.sweep is not None:
             from .sweep import run_sweep, sweep_report_text
 
@@ -117,7 +121,7 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     if args.sweep is not None:
         report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
-                           progress=not args.json, mismatch=args.mismatch, draw=args.draw)
+                           progress=not args.json, mismatch=args.mismatch, draw=args.draw, fences=args.fences or 0)
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)

@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from rhcflight.common.fences import check_circle_against_fences, clearances
 from rhcflight.common.options import limit_blas_threads
 from rhcflight.common.reference import (DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference,
                                         reference_circle)
@@ -159,6 +160,8 @@ def _why(s: dict) -> str:
         reasons.append(f"left the floor by {s['radius_violation_m']:.3f} m (r in [{s['r_min']:.2f}, {s['r_max']:.2f}] m)")
     if s["force_violation_n"] > FORCE_TOL:
         reasons.append(f"force outside the fan limits by {s['force_violation_n']:.2g} N")
+    if s["fence_violation_m"] > RADIUS_TOL:
+        reasons.append(f"entered a keep-out by {s['fence_violation_m']:.3f} m")
     if _converged_s(s) is None:
         reasons.append(f"not converged in {s['duration_s']:g} s (final |e| = {s['final_error']:.3f})")
     if s["qp_failures"]:
@@ -191,10 +194,41 @@ def _fly_all(jobs_in: list, workers: int, progress: bool) -> tuple[list, list]:
 DRAWS = ("starts", "wide")
 
 
-def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mismatch: bool = False) -> list:
+def sweep_fences(flights: list, max_fences: int, seed: int, params=MVWT) -> list[tuple]:
+    """1 to ``max_fences`` random keep-outs per flight ``(circle, z0)`` that leave it feasible.
+
+    Each disc: a centre uniform on the floor (radius uniform in ``[r_min, r_max]``, any angle), a
+    radius uniform in [0.1, 0.4] m, kept when the circle clears it by the feasibility rule
+    (:func:`rhcflight.common.fences.check_circle_against_fences`) and the start by 0.1 m (a start
+    touching a keep-out would fail the flight before its first plan); drawn again otherwise (at
+    most 1000 draws a flight). A stream of its own (``[seed, 3]``): the starts and plants are those
+    of the sweep without fences.
+    """
+    rng = np.random.default_rng([seed, 3])
+    out = []
+    for circle, z0 in flights:
+        want, discs = int(rng.integers(1, max_fences + 1)), []
+        x0, y0 = z0[0] * math.cos(z0[1]), z0[0] * math.sin(z0[1])
+        for _ in range(1000):
+            if len(discs) == want:
+                break
+            rc, a, rad = rng.uniform(params.r_min, params.r_max), rng.uniform(-math.pi, math.pi), rng.uniform(0.1, 0.4)
+            disc = (float(rc * math.cos(a)), float(rc * math.sin(a)), float(rad))
+            try:
+                check_circle_against_fences(circle.rho, (disc,), None)
+            except ValueError:
+                continue
+            if clearances(x0, y0, (disc,))[0] >= 0.1:
+                discs.append(disc)
+        out.append(tuple(discs))
+    return out
+
+
+def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mismatch: bool = False,
+                fences: int = 0) -> list:
     """The sweep's ``n`` flights of ``spec``: ``draw="starts"`` its circle from :func:`sweep_states`,
     ``"wide"`` a circle and start each from :func:`wide_flights`; with ``mismatch``, each its own
-    plant (:func:`sweep_plants`)."""
+    plant (:func:`sweep_plants`); with ``fences``, 1 to ``fences`` keep-outs each (:func:`sweep_fences`)."""
     if draw not in DRAWS:
         raise ValueError(f"draw={draw!r} must be one of {DRAWS}")
     sc = spec.scenario
@@ -203,7 +237,11 @@ def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mis
     else:
         flights = [(sc.circle, tuple(float(v) for v in z)) for z in sweep_states(n, seed)]
     plants = sweep_plants(n, seed, spec.plant) if mismatch else [spec.plant] * n
-    return [dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", c, z0, sc.duration_s), plant=plants[i])
+    st = spec.settings
+    settings = ([dataclasses.replace(st, keepouts=st.keepouts + f) for f in sweep_fences(flights, fences, seed, sc.params)]
+                if fences else [st] * n)
+    return [dataclasses.replace(spec, scenario=Scenario(f"{sc.name}-sweep{i}", c, z0, sc.duration_s), plant=plants[i],
+                                settings=settings[i])
             for i, (c, z0) in enumerate(flights)]
 
 
@@ -212,21 +250,23 @@ def circle_text(c: ReferenceCircle) -> str:
 
 
 def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
-              mismatch: bool = False, draw: str = "starts") -> dict:
+              mismatch: bool = False, draw: str = "starts", fences: int = 0) -> dict:
     """Fly ``n`` random flights of ``spec`` (:func:`sweep_specs`); return the report (a JSON-able dict)."""
-    specs = sweep_specs(spec, n, seed, draw, mismatch)
+    specs = sweep_specs(spec, n, seed, draw, mismatch, fences)
     Z0 = [s.scenario.z0 for s in specs]
     plants = [s.plant for s in specs]
     sc = spec.scenario
     jobs_in = list(enumerate(specs))
     results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress)
-    kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL for s in results]
+    kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL
+            and s["fence_violation_m"] <= RADIUS_TOL for s in results]
     conv = [_converged_s(s) is not None for s in results]
     passed = [k and c for k, c in zip(kept, conv)]
     failures = [
         {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s),
          **({"circle": circle_text(specs[i].scenario.circle)} if draw == "wide" else {}),
          **({"plant": _plant_text(plants[i])} if mismatch else {}),
+         **({"keepouts": [[round(v, 3) for v in k] for k in specs[i].settings.keepouts]} if fences else {}),
          "radius_violation_m": s["radius_violation_m"], "final_error": s["final_error"],
          "converged_s": s["converged_s"]}
         for i, s in enumerate(results) if not passed[i]
@@ -243,6 +283,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "estimator": spec.settings.estimator,
         "mismatch": mismatch,
         "draw": draw,
+        "fences": fences,
         "duration_s": sc.duration_s,
         "kept_constraints": sum(kept) / n,
         "converged": sum(conv) / n,
@@ -251,6 +292,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "converged_s_p50": float(np.median(conv_t)) if conv_t else None,
         "converged_s_max": float(np.max(conv_t)) if conv_t else None,
         "worst_radius_violation_m": max(s["radius_violation_m"] for s in results),
+        "worst_fence_violation_m": max(s["fence_violation_m"] for s in results),
         "qp_failures": sum(s["qp_failures"] for s in results),
         # wall-clock figures (machine-dependent, unlike everything else here)
         "compute_ms": {"p50_median": float(np.median([s["compute_ms"]["p50"] for s in results])),
@@ -266,14 +308,17 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
 def sweep_report_text(r: dict) -> str:
     lines = [
         f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, estimator "
-        f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}, {r['duration_s']:g} s each)",
+        f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}"
+        + (f", 1-{r['fences']} keep-outs each" if r.get("fences") else "")
+        + f", {r['duration_s']:g} s each)",
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",
         f"  converged:             {100 * r['converged']:.1f}% (against the commanded circle itself: "
         f"{100 * r['converged_true']:.1f}%)",
         f"  both:                  {100 * r['passed']:.1f}%",
         (f"  converged_s p50 / max: {r['converged_s_p50']:.2f} / {r['converged_s_max']:.2f}"
          if r["converged_s_p50"] is not None else "  converged_s p50 / max: none converged"),
-        f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; QP fallbacks: {r['qp_failures']}",
+        f"  worst radius violation: {r['worst_radius_violation_m']:.4f} m; worst keep-out violation: "
+        f"{r.get('worst_fence_violation_m', 0.0):.4f} m; QP fallbacks: {r['qp_failures']}",
         f"  controller time per tick, ms: p50 (median of flights) {r['compute_ms']['p50_median']:.3f}, p99 (worst "
         f"flight) {r['compute_ms']['p99_max']:.2f}, max {r['compute_ms']['max']:.2f} (#{r['compute_ms']['max_flight']}; "
         f"{r['compute_ms']['max_tick_cpu']:.2f} of it CPU time), "
@@ -287,5 +332,6 @@ def sweep_report_text(r: dict) -> str:
         for f in r["failures"][:20]:
             lines.append(f"    #{f['index']} z0={f['z0']}" + (f" [{f['circle']}]" if "circle" in f else "")
                          + (f" [{f['plant']}]" if "plant" in f else "")
+                         + (f" [keep-outs {f['keepouts']}]" if "keepouts" in f else "")
                          + f": {f['why']}")
     return "\n".join(lines)

@@ -128,7 +128,8 @@ class Simulator:
         self.sensor.observe(0.0, self.plant.X, ())
         self._force = np.asarray(ps.disturbance_force_n, dtype=float)
         self._torque = ps.disturbance_torque_nm
-        self.stats = PlantStats(p)
+        st = cfg.spec.settings
+        self.stats = PlantStats(p, st.keepouts, st.inclusion)  # the fences are obstacles: contact recorded
         self.stats.add_states(self.plant.X)
         self._unrecorded = None  # (forces, states) of a tick stepped with record=False
         self.last_steps: np.ndarray | None = None  # the true states at the last tick's integration steps

@@ -61,7 +61,7 @@ def test_compiled_condensing_and_costates_equal_the_numpy_reference():
     Bd, c, e0 = rng.normal(size=(N, 6, 2)), rng.normal(size=(N, 6)), rng.normal(size=6)
     for a, b in zip(kernels.condense(Ad, Bd, c, e0), condensed.condense(Ad, Bd, c, e0)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
-    d, phi = rng.normal(size=(N + 1, 6)), rng.normal(size=N)
+    d, phi = rng.normal(size=(N + 1, 6)), rng.normal(size=(N, 6))
     M = rng.normal(size=(6, 6))
     P_T = np.eye(6) + 0.1 * rng.normal(size=(6, 6))
     for Qd in (np.diag(rng.uniform(0, 2, 6)), M @ M.T):  # diagonal, and whole (a cost from a gain K)
@@ -145,7 +145,7 @@ def test_the_built_module_is_the_jit_compiled_source():
         if name == "_condense":
             return Ad, rng.normal(size=(N, 6, 2)), rng.normal(size=(N, 6)), rng.normal(size=6), np.zeros((N, 6, 2 * N)), np.empty((N, 6))
         if name == "_costates":
-            return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=N), np.empty((N, 6)), np.empty(6)
+            return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=(N, 6)), np.empty((N, 6)), np.empty(6)
         M = rng.normal(0, 1, (11, 11))
         x, P = np.concatenate([Z[0], rng.normal(0, 0.3, 5)]), M @ M.T + 0.1 * np.eye(11)
         if name == "_kf_step":

@@ -1,0 +1,135 @@
+"""Keep-out discs and the inclusion circle: the rule at every entry point, the RHC planning around
+them (both solvers), the SITL's record of the clearance, and the sweep's draw."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rhcflight.autopilot.commands import CommandError, CommandHandler
+from rhcflight.autopilot.config import FlightConfig
+from rhcflight.autopilot.rhc import RecedingHorizonController
+from rhcflight.autopilot.tick import ControllerTick
+from rhcflight.common.fences import (FENCE_MARGIN_M, check_circle_against_fences, check_start_outside, clearances,
+                                     fence_excess)
+from rhcflight.common.reference import InfeasibleReference
+from rhcflight.common.scenario import ControllerSettings, ScenarioSpec, check_flight, example2
+from rhcflight.common.scenario_schema import parse_scenario_dict
+from rhcflight.common.settings import RhcTuning
+from rhcflight.ground.harness import run_spec
+from rhcflight.ground.sweep import sweep_specs
+
+#: A disc of 0.3 m centred where Example 2's RHC flies at t = 3 s (without fences): issue 26's case.
+ON_THE_PATH = (-2.3445, -0.4835, 0.3)
+
+
+def test_clearance_and_excess_known_answers():
+    c = clearances(np.array([0.0, 1.0]), np.array([2.0, 0.0]), [(0.0, 0.0, 1.0)], (0.0, 0.0, 3.0))
+    np.testing.assert_allclose(c, [[1.0, 1.0], [0.0, 2.0]])
+    # polar points: r = 2 on the x axis is 0.5 inside a disc of 1 at (2.5, 0), with a 0.1 margin 0.6
+    assert fence_excess(2.0, 0.0, [(2.5, 0.0, 1.0)], None, 0.1) == pytest.approx(0.6)
+    assert fence_excess(2.0, np.pi, [(2.5, 0.0, 1.0)], None, 0.1) == 0.0
+
+
+@pytest.mark.parametrize("rho,keepouts,inclusion,reason", [
+    (2.0, [(0.0, 2.1, 0.3)], None, "the circle runs 0.2 m into it (keepout 0: x=0, y=2.1, radius=0.3 m)"),
+    (2.0, [(0.0, 2.32, 0.3)], None, "passes 0.02 m from its edge (keepout 0"),
+    (2.0, [], (0.0, 0.0, 2.0), "the circle reaches 2 m from the centre of the inclusion circle"),
+    (2.0, [], (0.5, 0.0, 2.52), "reaches 2.5 m"),
+])
+def test_a_circle_that_crosses_a_fence_is_refused_with_its_reason(rho, keepouts, inclusion, reason):
+    with pytest.raises(InfeasibleReference) as exc:
+        check_circle_against_fences(rho, keepouts, inclusion)
+    assert reason in str(exc.value) and f"{FENCE_MARGIN_M:g} m" in str(exc.value)
+
+
+def test_the_rules_at_start_settings_and_scenario_file():
+    with pytest.raises(ValueError, match=r"keepout 0 \(0.0, 0.0, -1.0\): radius=-1 m must be > 0"):
+        ControllerSettings(keepouts=((0.0, 0.0, -1.0),))
+    with pytest.raises(ValueError, match="at most 8"):
+        ControllerSettings(keepouts=tuple((3.0, float(i), 0.1) for i in range(9)))
+    with pytest.raises(ValueError, match=r"keepouts must be a list of finite \(x, y, radius\)"):
+        ControllerSettings(keepouts=((0.0, 1.0),))
+    sc = example2()  # starts at r = 1, beta = -3 pi / 4: (-0.707, -0.707)
+    with pytest.raises(ValueError, match=r"the vehicle at \(-0.707, -0.707\) m is inside keepout 0"):
+        check_flight(ScenarioSpec(sc, ControllerSettings(keepouts=((-0.7, -0.7, 0.2),))))
+    with pytest.raises(ValueError, match="outside the inclusion circle"):
+        check_start_outside(2.0, 0.0, (), (0.0, 0.0, 1.5))
+    spec = parse_scenario_dict({"initial": {"preset": "example2"},
+                                "controller": {"keepouts": [list(ON_THE_PATH)], "inclusion": [0.0, 0.0, 2.9]}})
+    assert spec.settings.keepouts == (ON_THE_PATH,) and spec.settings.inclusion == (0.0, 0.0, 2.9)
+
+
+def test_a_circle_command_across_a_keepout_is_refused_and_the_flight_keeps_its_circle():
+    spec = ScenarioSpec(example2(), ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,)))
+    tk = ControllerTick(FlightConfig.of(spec), clock=lambda: 0.0)
+    h = CommandHandler(tk, "1")
+    with pytest.raises(CommandError, match=r"cmd/circle: rho=2.4 m: the circle runs .* into it \(keepout 0"):
+        h.prepare("circle", b'{"rho": 2.4, "xi": 0.7}', tk.view)
+    with pytest.raises(CommandError, match=r"CIRC_RADIUS=2.4: rho=2.4 m: the circle runs"):
+        h.prepare_param("CIRC_RADIUS", 2.4, tk.view)
+    assert tk.circle.rho == 2.0
+    h.prepare("circle", b'{"rho": 1.5, "xi": 0.7}', tk.view)  # clear of it: accepted
+
+
+def test_example2_plans_around_a_keepout_on_its_path():
+    """Issue 26: Example 2 with a keep-out of 0.3 m where today's RHC flies at t = 3 s."""
+    free, free_log, _ = run_spec(ScenarioSpec(example2(), ControllerSettings(estimator="none")))
+    assert clearances(free_log.X_steps[:, 0], free_log.X_steps[:, 1], [ON_THE_PATH]).min() < -0.25  # on its path
+    s, log, _ = run_spec(ScenarioSpec(example2(), ControllerSettings(keepouts=(ON_THE_PATH,))))
+    assert s["fence_clearance_m"][0] >= -1e-3 and s["fence_violation_m"] <= 1e-3  # the SITL's record, every step
+    assert s["radius_violation_m"] <= 1e-3 and s["qp_failures"] == 0
+    assert s["converged_s"] is not None and s["converged_s"] <= 25.0
+    # the LQR does not know the fences (docs/fences.md): it flies as without them
+    lqr, _, _ = run_spec(ScenarioSpec(example2(), ControllerSettings(controller="lqr", keepouts=(ON_THE_PATH,))))
+    assert lqr["radius_violation_m"] > 0.3
+
+
+@pytest.mark.parametrize("rate", [None, 0.05], ids=["no-rate-limit", "rate-limit"])
+def test_the_hard_solver_keeps_the_fences_as_osqp_does(rate):
+    """A QP given to the condensed solver (DAQP) has the fences' rows too (after the rate rows,
+    when there are: their bounds are apart): the same first move as a tight OSQP solve, where a
+    plan without them would cut through the disc."""
+    sc = example2()
+    st = ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,), force_rate_limit=rate,
+                            tuning=RhcTuning(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000))
+    t = 1.0
+    # a state near the disc, from the flight that ignores it
+    _, log, _ = run_spec(ScenarioSpec(dataclasses.replace(sc, duration_s=t), dataclasses.replace(st, keepouts=())))
+    Z = log.Z[-1]
+    moves = []
+    for hard in (False, True):
+        ctl = RecedingHorizonController(sc.circle, st)
+        ctl.step(t - 0.02, log.Z[-2])  # a warm plan to start from
+        if hard:
+            ctl.qp.policy.held = 1  # a hard stretch's hold: this QP goes to the condensed solver
+        out = ctl.step(t, Z)
+        assert out.solver == ("daqp" if hard else "osqp")
+        moves.append(out.forces)
+        planned = np.asarray(out.plan)
+        assert clearances(planned[:, 0] * np.cos(planned[:, 1]), planned[:, 0] * np.sin(planned[:, 1]),
+                          [ON_THE_PATH]).min() > -0.02
+    np.testing.assert_allclose(moves[0], moves[1], atol=2e-3)
+
+
+def test_the_sweep_draws_feasible_keepouts_reproducibly():
+    base = ScenarioSpec(example2())
+    a, b = sweep_specs(base, 30, 3, fences=3), sweep_specs(base, 30, 3, fences=3)
+    assert [s.settings.keepouts for s in a] == [s.settings.keepouts for s in b]
+    assert [s.scenario.z0 for s in a] == [s.scenario.z0 for s in sweep_specs(base, 30, 3)]  # the starts stay
+    for s in a:
+        assert 1 <= len(s.settings.keepouts) <= 3
+        check_flight(s)  # every one feasible by the rule of the entry points
+
+
+def test_the_keepout_flag_repeats_and_a_bad_one_exits_naming_it(capsys):
+    from rhcflight.common.options import resolve_spec
+    from rhcflight.ground.sim import build_parser, main
+
+    spec = resolve_spec(build_parser().parse_args([f"--keepout={ON_THE_PATH[0]},{ON_THE_PATH[1]},0.3",
+                                                    "--keepout=1.2,2.2,0.3", "--inclusion=0,0,2.9"]))
+    assert spec.settings.keepouts == (ON_THE_PATH, (1.2, 2.2, 0.3)) and spec.settings.inclusion == (0.0, 0.0, 2.9)
+    with pytest.raises(SystemExit) as exc:
+        main(["--keepout=0,2.1,0.3"])
+    assert exc.value.code == 2
+    assert "rho=2 m: the circle runs 0.2 m into it (keepout 0: x=0, y=2.1, radius=0.3 m)" in capsys.readouterr().err
