@@ -42,7 +42,7 @@ __all__ = ["CommandError", "CommandHandler", "Change", "CircleChange", "ArmChang
            "COMMANDS", "READS", "MAX_PAYLOAD", "MAX_FLIGHT_STEPS"]
 
 #: The commands, ``rhc/<id>/cmd/<name>``.
-COMMANDS = ("circle", "arm", "disarm", "controller", "param")
+COMMANDS = ("circle", "arm", "disarm", "controller", "param", "fence")
 #: The reads, ``rhc/<id>/<name>``: answered, never a change.
 READS = ("status", "params")
 
@@ -358,8 +358,24 @@ class CommandHandler:
             return ArmChange(name == "arm")
         if name == "param":
             return self._prepare_param(*parse_param(payload), view)
+        if name == "fence":
+            f = _validate("Fence", _load(payload, "cmd/fence"), "cmd/fence")
+            return self.fence_change(tuple(tuple(k) for k in f.keepouts),
+                                     None if f.inclusion is None else tuple(f.inclusion), view, "cmd/fence")
         raise CommandError(f"cmd/{printable(name, 40)}: unknown command; the commands are {', '.join(COMMANDS)}"
                            f" and the reads {', '.join(READS)}")
+
+    def fence_change(self, keepouts: tuple, inclusion, view, what: str) -> "SettingsRequest | NoChange":
+        """The flight's fences replaced (``cmd/fence``, a MAVLink fence upload or clear): the one
+        rule of common/fences.py against the circle flown and where the vehicle is now; the
+        controller rebuilt for them (its plan starts cold: the filter too)."""
+        try:
+            st = dataclasses.replace(view.settings, keepouts=keepouts, inclusion=inclusion)
+        except ValueError as exc:  # the fences' own rules (a radius, how many)
+            raise CommandError(f"{what}: {exc}") from None
+        reply = {"keepouts": [list(k) for k in st.keepouts], "inclusion": None if inclusion is None else list(inclusion)}
+        text = f"fences: {len(st.keepouts)} keep-outs" + (", an inclusion circle" if inclusion is not None else "")
+        return self._settings_change(st, view, text, reply, what)
 
     def _settings_change(self, st, view, text: str, reply: dict, what: str) -> "SettingsRequest | NoChange":
         if st == view.settings:
@@ -370,9 +386,13 @@ class CommandHandler:
                                f"at the start: --horizon, --dt-pred)")
         if not self.may_build():
             raise CommandError(f"{what}: busy: controller changes are limited to a few a second; try again")
+        # in flight: against the circle flown now and where the vehicle is (before the first
+        # state: the start's circle and z0)
+        spec = self.cfg.spec
+        spec = dataclasses.replace(spec, settings=st, scenario=dataclasses.replace(spec.scenario, circle=view.circle))
         try:
-            check_flight(dataclasses.replace(self.cfg.spec, settings=st), realtime=self.cfg.realtime,
-                         speed=self.cfg.speed)
+            check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed,
+                         position=None if view.X is None else (view.X[0], view.X[1]))
         except ValueError as exc:
             raise CommandError(f"{what}: {exc}") from None
         return SettingsRequest(st, view.circle, text, reply)

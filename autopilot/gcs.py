@@ -19,6 +19,7 @@ from typing import Callable
 from rhcflight.common import link
 from .commands import ArmChange, Changes, CommandError, CommandHandler, printable
 from .config import GcsConfig
+from .missions import MissionProtocol, geofence_state, submit_fences
 from rhcflight.common.link import mavlink
 from .params import PARAMS, param_index, param_values
 from .tick import WARNING, FlightView
@@ -112,6 +113,7 @@ class GcsHandler:
         self._list_started = -1e9
         self._list_next_s = 0.0
         self._now = 0.0  # the wall time of the last periodic() call
+        self.missions = MissionProtocol(mav, cfg.home, self._fence_change, lambda: self.view.settings)  # fences
 
     @property
     def view(self) -> FlightView:
@@ -146,7 +148,13 @@ class GcsHandler:
                     send(self._param_value(i))
             elif typ == "PARAM_SET":
                 self._param_set(m, send)
+            elif typ.startswith("MISSION_"):
+                self.missions.handle(m, send)
         return out
+
+    def _fence_change(self, keepouts, inclusion, done) -> None:
+        submit_fences(self.commands, self.view, self._submit, lambda text: self._say(text, WARNING),
+                      keepouts, inclusion, done)
 
     def _param_list(self, now: float) -> list:
         """The PARAM_VALUEs of the list under way that are due at ``now`` (one per PARAM_PACE_S)."""
@@ -332,7 +340,9 @@ class GcsHandler:
             std = next(md[3] for md in MODES if md[0] == mode)
             return [link.current_mode_msg(mav, std, mode, intended_mode(tk))]
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return [link.sys_status_msg(mav, camera_ok=tk.X is not None and not tk.stale)]
+            fenced, breached = geofence_state(tk.settings, tk.X)
+            return [link.sys_status_msg(mav, camera_ok=tk.X is not None and not tk.stale, fences=fenced,
+                                        fence_breached=breached)]
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [link.extended_sys_state_msg(mav, tk.armed)]
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:

@@ -22,6 +22,7 @@ SIGNATURES = {
     "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A2},{_A2},{_A1})",
     "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 12)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
+    "_fence_rows": f"void({_A2},{_A2},{_A2},f8,f8,f8,f8,{_A3},{_A2})",
 }
 
 
@@ -282,3 +283,29 @@ def _kf_fuse(x, P, innov, meas_var, xn, Pn):
         for j in range(i):
             v = 0.5 * (Pn[i, j] + Pn[j, i])
             Pn[i, j] = Pn[j, i] = v
+
+
+@njit(cache=True)
+def _fence_rows(Zbar, Zr, F, r_floor, h, margin, active, grad, lo):
+    """The fences' QP rows about the nominal into ``grad`` (F, N, 2) and ``lo`` (F, N): the same
+    expressions as :func:`rhcflight.autopilot.rhc_qp.fence_rows` (its notes)."""
+    N = Zbar.shape[0] - 1
+    for k in range(N):
+        r = max(Zbar[k + 1, 0], r_floor)
+        cb, sb = np.cos(Zbar[k + 1, 1]), np.sin(Zbar[k + 1, 1])
+        rb = r * Zbar[k + 1, 4]
+        chord2 = (Zbar[k + 1, 3] * Zbar[k + 1, 3] + rb * rb) * (h * h)
+        d0, d1 = Zbar[k + 1, 0] - Zr[k + 1, 0], Zbar[k + 1, 1] - Zr[k + 1, 1]
+        for j in range(F.shape[0]):
+            cx, cy, rad, sign = F[j, 0], F[j, 1], F[j, 2], F[j, 3]
+            pc = cx * cb + cy * sb
+            D = np.sqrt(max(r * r - 2.0 * r * pc + (cx * cx + cy * cy), 1e-18))
+            kk = sign / D
+            g0, g1 = kk * (r - pc), (kk * r) * (cx * sb - cy * cb)
+            grad[j, k, 0], grad[j, k, 1] = g0, g1
+            g = sign * (D - rad)
+            if g > active:
+                lo[j, k] = -np.inf
+            else:
+                sag = chord2 * (1.0 / (8.0 * rad)) if sign > 0 else 0.0
+                lo[j, k] = (margin - g) + sag + g0 * d0 + g1 * d1

@@ -35,7 +35,7 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "kf_step", "kf_fuse", "BACKEND", "aot_path"]
+__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "BACKEND", "aot_path"]
 
 #: The source of the compiled loops (its hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
@@ -105,6 +105,16 @@ def costates(Ad, d, Qd, P_T, phi):
     mu, y0 = np.empty((N, 6)), np.empty(6)
     loops._costates(Ad, d, Qd, P_T, phi, mu, y0)
     return mu, y0
+
+
+def fence_rows(Zbar, Zr, fences, r_floor: float, h: float, margin: float, active: float):
+    """:func:`rhcflight.autopilot.rhc_qp.fence_rows` compiled: ``(grad, lo)`` (the numpy
+    reference is ~25 small array operations, 35 us a tick with three fences)."""
+    Zbar, Zr, fences = (np.ascontiguousarray(a, dtype=float) for a in (Zbar, Zr, fences))
+    n, N = fences.shape[0], Zbar.shape[0] - 1
+    grad, lo = np.empty((n, N, 2)), np.empty((n, N))
+    loops._fence_rows(Zbar, Zr, fences, float(r_floor), float(h), float(margin), float(active), grad, lo)
+    return grad, lo
 
 
 def kf_step(x, P, u, h: float, p: VehicleParams, accel_std: float, bias_rate: float, force_rate: float,

@@ -6,11 +6,11 @@ autopilot does not pay for pydantic before it flies.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["Circle", "Controller", "Param"]
+__all__ = ["Circle", "Controller", "Param", "Fence"]
 
 
 class _Command(BaseModel):
@@ -26,6 +26,14 @@ class Circle(_Command):
 class Controller(_Command):
     controller: Literal["rhc", "lqr"]
     model: Literal["ltv", "lti"] | None = None
+
+
+class Fence(_Command):
+    """The flight's whole fence set, replacing the last (docs/fences.md): keep-out discs and an
+    optional inclusion circle, each ``[x, y, radius]`` in the floor frame, m."""
+
+    keepouts: list[Annotated[list[float], Field(min_length=3, max_length=3)]] = []
+    inclusion: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
 
 
 class Param(_Command):

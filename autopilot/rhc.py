@@ -64,7 +64,7 @@ from .hard_ticks import HardState
 from .plan import NoPlan, Plan, StoredPlan
 from .prediction import linearize_nodes
 from rhcflight.common.reference import ReferenceCircle
-from .rhc_qp import Laps, RhcQp
+from .rhc_qp import Laps, RhcQp, fence_rows
 from rhcflight.common.settings import ControllerSettings
 from rhcflight.common.vehicle import wrap_angle_float
 
@@ -105,16 +105,17 @@ class _Prepared:
 
 
 def _kernel_functions(kind: str, h: float, params) -> tuple:
-    """``(linearize_nodes, condense, costates)``: compiled (loaded, or compiled, and called once
-    here, ~0.3 s, so that the first tick does not pay it) or the numpy reference."""
+    """``(linearize_nodes, condense, costates, fence_rows)``: compiled (loaded, or compiled, and
+    called once here, ~0.3 s, so that the first tick does not pay it) or the numpy reference."""
     if kind != "compiled":
-        return linearize_nodes, condense, costates
+        return linearize_nodes, condense, costates, fence_rows
     from . import kernels  # numba: imported only where it is used
 
     kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), h, params)
     kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
     kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.eye(6), np.eye(6), np.zeros((1, 6)))
-    return kernels.linearize_nodes, kernels.condense, kernels.costates
+    kernels.fence_rows(np.ones((2, 6)), np.ones((2, 6)), np.ones((1, 4)), 0.1, h, 0.0, 1.0)
+    return kernels.linearize_nodes, kernels.condense, kernels.costates, kernels.fence_rows
 
 
 class RecedingHorizonController:

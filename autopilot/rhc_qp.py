@@ -23,14 +23,14 @@ from .qp_solvers import HardSolver, OsqpBackend
 from rhcflight.common.reference import ReferenceCircle
 from .synthesis import dlqr
 
-__all__ = ["RhcQp", "Laps", "Solved"]
+__all__ = ["RhcQp", "Laps", "Solved", "fence_rows"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
 #: A fence's rows are in the QP at the nodes where the nominal plan passes within this of it, m
 #: (a tick's plan moves a few centimetres off the last; the cold plan's scouting and the SQP's
 #: line search count every fence on the rollouts: sqp.floor_excess).
-FENCE_ACTIVE_M = 0.5
+FENCE_ACTIVE_M = 0.3
 
 
 class Laps:
@@ -64,6 +64,44 @@ class Solved:
         self.solver, self.iterations, self.hard = None, 0, False
 
 
+def fence_rows(Zbar, Zr, fences, r_floor: float, h: float, margin: float, active: float):
+    """The fences' rows about the nominal: ``(grad, lo)`` of ``grad . (d_k[0], d_k[1]) + s_k >=
+    lo`` for nodes 1..N (:meth:`QpLayout.set_fences`), ``fences`` rows ``(x, y, R, sign)``.
+
+    Notes
+    -----
+    The clearance ``g = sign (|p - c| - R)`` of the node's position ``p = r (cos beta, sin
+    beta)`` linearized about the nominal's ``(r, beta)``: ``g(Zbar) + grad g . (d - dbar) >=
+    margin - s`` with ``dbar = Zbar - Zr``, ``grad g = sign n . (dp/dr, dp/dbeta)``, ``n`` the
+    unit vector from the centre. The disc is convex, so in the plane the linearization is a
+    half-plane tangent to the grown disc: a plan that keeps it keeps the disc to first order
+    in ``beta`` (the next tick relinearizes). The plan is kept at its nodes: between two, the
+    path (about a chord of ``|v| h``) cuts into a keep-out of radius ``R`` by up to ``(|v| h)^2 /
+    (8 R)``, its sagitta, so a keep-out's margin grows by it (4.8 mm into a 0.3 m disc at 1 m/s
+    without); a chord stays inside the inclusion circle. A fence the nominal passes farther
+    than ``active`` from is not a row this tick (``lo = -inf``: OSQP treats an unbounded row as
+    free): its rows kept inactive took OSQP twice the iterations, 107 of 1500 QPs over its cap,
+    with two discs off Example 2's path. ``rhcflight.autopilot.kernels.fence_rows`` is the
+    compiled twin.
+    """
+    Zb = Zbar[1:]
+    r, beta = np.maximum(Zb[:, 0], r_floor), Zb[:, 1]
+    cb, sb = np.cos(beta), np.sin(beta)
+    cx, cy, rad, sign = (fences[:, j:j + 1] for j in range(4))
+    pc = cx * cb + cy * sb  # the centre along the node's radial direction, (F, N)
+    D = np.sqrt(np.maximum(r * r - 2.0 * r * pc + (cx * cx + cy * cy), 1e-18))  # |p - c|
+    k = sign / D
+    grad = np.empty((len(fences), len(Zb), 2))
+    np.multiply(k, r - pc, out=grad[..., 0])
+    np.multiply(k * r, cx * sb - cy * cb, out=grad[..., 1])
+    g = sign * (D - rad)
+    chord2 = (Zb[:, 3] ** 2 + (r * Zb[:, 4]) ** 2) * (h * h)
+    sag = np.where(sign > 0, chord2 * (1.0 / (8.0 * rad)), 0.0)
+    lo = (margin - g) + sag + grad[..., 0] * (Zb[:, 0] - Zr[1:, 0]) + grad[..., 1] * (Zb[:, 1] - Zr[1:, 1])
+    lo[g > active] = -np.inf
+    return grad, lo
+
+
 class RhcQp:
     """The RHC's QP for ``settings`` (see the module docstring).
 
@@ -75,7 +113,7 @@ class RhcQp:
     Qd, Rd : ndarray
         The stage weights over a prediction step.
     kernels : tuple
-        ``(linearize_nodes, condense, costates)``: compiled or the numpy references.
+        ``(linearize_nodes, condense, costates, fence_rows)``: compiled or the numpy references.
     laps : Laps
     """
 
@@ -84,7 +122,7 @@ class RhcQp:
         self.params = circle.params
         self.N, self.h = settings.n_pred, settings.dt_pred_s
         self.rate = settings.force_rate_limit
-        self._linearize_nodes, self._condense, self._costates = kernels
+        self._linearize_nodes, self._condense, self._costates, self._fence_fn = kernels
         self.laps = laps
         self.r_floor = 0.5 * circle.params.r_min  # eq. 17 is singular at r = 0 (1/r terms): no closer
         Qd = np.asarray(Qd, dtype=float)
@@ -95,6 +133,7 @@ class RhcQp:
                                dtype=float).reshape(-1, 4)
         self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))),
                                n_fence=len(self.fences))
+
         self.set_circle(circle)
         lay = self.layout
         if lay.n_fence:
@@ -228,38 +267,9 @@ class RhcQp:
         return Zr, lin
 
     def _fence_rows(self, Zbar, Zr):
-        """The fences' rows about the nominal: ``(grad, lo)`` of ``grad . (d_k[0], d_k[1]) + s_k >=
-        lo`` for nodes 1..N (:meth:`QpLayout.set_fences`).
+        """The fences' rows about the nominal (:func:`fence_rows`, compiled or the reference)."""
+        return self._fence_fn(Zbar, Zr, self.fences, self.r_floor, self.h, self.tuning.radius_margin, FENCE_ACTIVE_M)
 
-        Notes
-        -----
-        The clearance ``g = sign (|p - c| - R)`` of the node's position ``p = r (cos beta, sin
-        beta)`` linearized about the nominal's ``(r, beta)``: ``g(Zbar) + grad g . (d - dbar) >=
-        margin - s`` with ``dbar = Zbar - Zr``, ``grad g = sign n . (dp/dr, dp/dbeta)``, ``n`` the
-        unit vector from the centre. The disc is convex, so in the plane the linearization is a
-        half-plane tangent to the grown disc: a plan that keeps it keeps the disc to first order
-        in ``beta`` (the SQP's next iteration relinearizes).
-        """
-        Zb = Zbar[1:]
-        r, beta = np.maximum(Zb[:, 0], self.r_floor), Zb[:, 1]
-        cb, sb = np.cos(beta), np.sin(beta)
-        F = self.fences
-        vx = (r * cb)[None, :] - F[:, 0:1]
-        vy = (r * sb)[None, :] - F[:, 1:2]
-        D = np.maximum(np.hypot(vx, vy), 1e-9)
-        sign = F[:, 3:4]
-        nx, ny = sign * vx / D, sign * vy / D
-        grad = np.empty((len(F), self.N, 2))
-        grad[..., 0] = nx * cb + ny * sb
-        grad[..., 1] = r * (ny * cb - nx * sb)
-        g = sign * (D - F[:, 2:3])
-        dbar = Zb[:, :2] - Zr[1:, :2]
-        lo = self.tuning.radius_margin - g + grad[..., 0] * dbar[:, 0] + grad[..., 1] * dbar[:, 1]
-        # a fence the nominal passes far from is not a row this tick (OSQP treats an unbounded row
-        # as free): its rows kept inactive took OSQP twice the iterations, 107 of 1500 QPs over
-        # its cap, with two discs off Example 2's path
-        lo[g > FENCE_ACTIVE_M] = -np.inf
-        return grad, lo
 
     def finish(self, Z, e0, Zr, lin, u_fixed, may_hold: bool) -> Plan | NoPlan:
         """The staged QP with ``d_0 = e0``, solved (the hard-tick policy says by which solver);

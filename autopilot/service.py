@@ -76,7 +76,12 @@ REBUILDS_PER_S = 4.0
 EVENTS_PER_S = 20.0
 _COMMAND_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT,
                            mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
-                           mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ})
+                           mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                           # the mission protocol (autopilot/missions.py): each message costs a reply
+                           mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                           mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+                           mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+                           mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL})
 _SOCKBUF = 4 << 20  # bytes each way between the processes: ~2,000 telemetry samples
 #: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
 BATCH_S = 0.01
@@ -603,7 +608,9 @@ class GroundService:
 
 
 #: With --gcs-require-signing, what the GCS and API ports obey only when signed.
-_SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET}
+_SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET,
+                mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL}
 
 
 def _sum_counts(*parts: dict) -> dict:

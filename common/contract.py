@@ -187,13 +187,18 @@ def heartbeat_msg(mav, armed: bool, custom_mode: int = 0):
     return mav.heartbeat_encode(MAV_TYPE, MAV_AUTOPILOT, base, custom_mode, state)
 
 
-def sys_status_msg(mav, camera_ok: bool = True):
+def sys_status_msg(mav, camera_ok: bool = True, fences: bool = False, fence_breached: bool = False):
     """SYS_STATUS: the fans (motor outputs) and the camera (vision position) present and enabled;
-    the camera healthy while states arrive. No battery (UINT16_MAX voltage, -1 current and
-    remaining: "not sent"), no fence, no GPS."""
-    present = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-    health = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | (
-        mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION if camera_ok else 0)
+    the camera healthy while states arrive; the geofence (docs/fences.md) present and enabled when
+    the flight has keep-outs or an inclusion circle, and healthy unless the vehicle is inside one
+    (healthy with no fence too: MAVProxy says "fence breach" when the bit is clear). No battery
+    (UINT16_MAX voltage, -1 current and remaining: "not sent"), no GPS."""
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+    present = (mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+               | (fence if fences else 0))
+    health = (mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+              | (mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION if camera_ok else 0)
+              | (0 if fence_breached else fence))
     return mav.sys_status_encode(present, present, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
 
 

@@ -135,7 +135,8 @@ def realtime_compute_estimate_ms(settings: ControllerSettings) -> float:
     return 0.3 + 0.02 * settings.n_pred
 
 
-def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float = 1.0) -> "ScenarioSpec":
+def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float = 1.0,
+                 position: tuple[float, float] | None = None) -> "ScenarioSpec":
     """The one feasibility check of every entry point (command line, scenario file; the Zenoh
     commands check their circle by the same :func:`check_reference`). Raises ValueError naming the
     option, the value and the limit; returns ``spec`` unchanged.
@@ -144,6 +145,8 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
 
     - the circle on the floor with its trim forces within the margin (:func:`check_reference`);
     - the start ``z0`` on the floor, ``r`` in ``[r_min, r_max]``;
+    - the circle clear of the fences and the vehicle (at ``z0``, or at ``position`` in flight)
+      outside them (:mod:`rhcflight.common.fences`);
     - the duration a whole number (>= 1) of ticks, at most :data:`MAX_DURATION_S`;
     - the tick a whole number of the plant's integration steps;
     - RHC: the horizon at least :data:`MIN_HORIZON_S` = 1 s, about the MVWT's velocity time
@@ -160,9 +163,11 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
     if not (p.r_min <= r0 <= p.r_max):
         raise ValueError(f"--z0 radius r={r0:g} m is off the floor: it must lie in [r_min={p.r_min:g}, "
                          f"r_max={p.r_max:g}] m")
-    # the fences: the circle clear of them, the vehicle not inside one (common/fences.py)
+    # the fences: the circle clear of them, the vehicle (at the start, or ``position`` in flight:
+    # x, y m) not inside one (common/fences.py)
     check_circle_against_fences(sc.circle.rho, st.keepouts, st.inclusion)
-    check_start_outside(r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]), st.keepouts, st.inclusion)
+    x, y = position if position is not None else (r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]))
+    check_start_outside(x, y, st.keepouts, st.inclusion)
     tick = st.tick_s
     n = sc.duration_s / tick
     if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:

@@ -133,3 +133,126 @@ def test_the_keepout_flag_repeats_and_a_bad_one_exits_naming_it(capsys):
         main(["--keepout=0,2.1,0.3"])
     assert exc.value.code == 2
     assert "rho=2 m: the circle runs 0.2 m into it (keepout 0: x=0, y=2.1, radius=0.3 m)" in capsys.readouterr().err
+
+
+def test_sys_status_reports_the_geofence_honestly():
+    """The geofence bits of SYS_STATUS: healthy with no fence (MAVProxy said "fence breach" at
+    connect when the bit was clear), present and enabled with one, unhealthy inside it."""
+    from rhcflight.autopilot.gcs import GcsHandler
+    from rhcflight.autopilot.config import GcsConfig
+    from rhcflight.common import link
+    from rhcflight.common.link import mavlink
+    from rhcflight.common.vehicle import polar_to_cartesian
+
+    bit = mavlink.MAV_SYS_STATUS_GEOFENCE
+
+    def status(keepouts, Z):
+        st = ControllerSettings(estimator="none", keepouts=keepouts)
+        tk = ControllerTick(FlightConfig.of(ScenarioSpec(example2(), st)), clock=lambda: 0.0)
+        if Z is not None:
+            tk.receive([(0, tuple(polar_to_cartesian(np.array(Z))))])
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
+        g = GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mav)
+        m = next(m for m in g.periodic(0.0) if m.get_type() == "SYS_STATUS")
+        return (m.onboard_control_sensors_present & bit, m.onboard_control_sensors_enabled & bit,
+                m.onboard_control_sensors_health & bit)
+
+    z0 = example2().z0
+    assert status((), z0) == (0, 0, bit)
+    assert status((ON_THE_PATH,), z0) == (bit, bit, bit)
+    # the vehicle inside the disc (a state the flight did not start in: a disc is refused there)
+    inside = (2.39, float(np.arctan2(-0.4835, -2.3445)), 0.0, 0.0, 0.0, 0.0)
+    assert status((ON_THE_PATH,), inside) == (bit, bit, 0)
+
+
+def test_cmd_fence_replaces_the_fences_by_the_same_rule():
+    """cmd/fence (Zenoh; a MAVLink fence upload goes through the same call): refused with the
+    reason against the circle flown and the vehicle's place now, or a rebuild with the new set."""
+    from rhcflight.autopilot.commands import SettingsRequest
+
+    spec = ScenarioSpec(example2(), ControllerSettings(estimator="none"))
+    tk = ControllerTick(FlightConfig.of(spec), clock=lambda: 0.0)
+    h = CommandHandler(tk, "1")
+    ok = h.prepare("fence", b'{"keepouts": [[-2.3445, -0.4835, 0.3]]}', tk.view)
+    assert isinstance(ok, SettingsRequest) and ok.settings.keepouts == (ON_THE_PATH,)
+    assert ok.reply == {"keepouts": [list(ON_THE_PATH)], "inclusion": None}
+    for payload, reason in [
+        (b'{"keepouts": [[0, 2.1, 0.3]]}', "cmd/fence: rho=2 m: the circle runs 0.2 m into it (keepout 0"),
+        (b'{"keepouts": [[-0.7, -0.7, 0.2]]}', "cmd/fence: the vehicle at (-0.707, -0.707) m is inside keepout 0"),
+        (b'{"keepouts": [[0, 0, -1]]}', "cmd/fence: keepout 0 (0.0, 0.0, -1.0): radius=-1 m must be > 0"),
+        (b'{"keepouts": [[0, 0]]}', "cmd/fence: keepouts.0: List should have at least 3 items"),
+        (b'{"inclusion": [0, 0, 1.9]}', "cmd/fence: rho=2 m: the circle reaches 2 m from the centre"),
+        (b'{"fences": []}', "cmd/fence: fences: Extra inputs are not permitted"),
+    ]:
+        with pytest.raises(CommandError) as exc:
+            h.prepare("fence", payload, tk.view)
+        assert reason in str(exc.value), str(exc.value)
+    assert tk.settings.keepouts == ()  # nothing changed by a refusal
+
+
+def _fence_gcs(keepouts=()):
+    from rhcflight.autopilot.config import GcsConfig
+    from rhcflight.autopilot.gcs import GcsHandler
+    from rhcflight.common import link
+    from rhcflight.common.link import mavlink
+
+    st = ControllerSettings(estimator="none", keepouts=keepouts)
+    tk = ControllerTick(FlightConfig.of(ScenarioSpec(example2(), st)), clock=lambda: 0.0)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def send(m):  # a message as the autopilot receives it: from the GCS's system and component
+        m.pack(gcs)
+        m._header = mavlink.MAVLink_header(m.id, srcSystem=255, srcComponent=190)
+        return m
+
+    return tk, GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mav), gcs, send, mavlink
+
+
+def test_a_fence_upload_over_mavlinks_mission_protocol_replaces_the_fences():
+    """MISSION_COUNT, MISSION_REQUEST_INT for each, MISSION_ITEM_INT, MISSION_ACK: a keep-out in
+    LOCAL_NED and one in the global frame through home; then the download (global), a refusal, a
+    clear."""
+    from rhcflight.common import link
+
+    tk, g, gcs, send, mavlink = _fence_gcs()
+    F = mavlink.MAV_MISSION_TYPE_FENCE
+    (req,) = g.handle([send(gcs.mission_count_encode(1, 1, 2, F))])
+    assert req.get_type() == "MISSION_REQUEST_INT" and req.seq == 0 and req.mission_type == F
+    local = gcs.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, 5004, 0, 1, 0.3, 0, 0, 0,
+                                        int(ON_THE_PATH[0] * 1e4), int(ON_THE_PATH[1] * 1e4), 0.0, F)
+    (req,) = g.handle([send(local)])
+    assert req.seq == 1
+    lat, lon = link.local_to_global(link.CALTECH_HOME, 1.2, 2.2)
+    glob = gcs.mission_item_int_encode(1, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 5004, 0, 1, 0.3, 0, 0, 0,
+                                       int(round(lat * 1e7)), int(round(lon * 1e7)), 0.0, F)
+    (ack,) = g.handle([send(glob)])
+    assert ack.get_type() == "MISSION_ACK" and ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == F
+    (k0, k1) = tk.settings.keepouts
+    assert k0 == pytest.approx(ON_THE_PATH, abs=1e-4) and k1 == pytest.approx((1.2, 2.2, 0.3), abs=0.02)
+    # the download: what the flight holds, in LOCAL_NED
+    (count,) = g.handle([send(gcs.mission_request_list_encode(1, 1, F))])
+    assert count.count == 2
+    (item,) = g.handle([send(gcs.mission_request_int_encode(1, 1, 0, F))])
+    assert (item.command, item.frame, item.param1) == (5004, mavlink.MAV_FRAME_GLOBAL, pytest.approx(0.3))
+    assert (item.x, item.y) == tuple(round(v * 1e7) for v in link.local_to_global(link.CALTECH_HOME, *k0[:2]))
+    # a keep-out across the circle: refused with the reason, the fences unchanged
+    g.handle([send(gcs.mission_count_encode(1, 1, 1, F))])
+    (ack,) = g.handle([send(gcs.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, 5004, 0, 1, 0.3,
+                                                        0, 0, 0, 0, 21000, 0.0, F))])
+    assert ack.type == mavlink.MAV_MISSION_DENIED and len(tk.settings.keepouts) == 2
+    # a polygon vertex: unsupported; a bad radius: INVALID_PARAM1
+    for cmd, radius, result in [(5002, 0.3, mavlink.MAV_MISSION_UNSUPPORTED),
+                                (5004, -1.0, mavlink.MAV_MISSION_INVALID_PARAM1)]:
+        g.handle([send(gcs.mission_count_encode(1, 1, 1, F))])
+        (ack,) = g.handle([send(gcs.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, cmd, 0, 1, radius,
+                                                            0, 0, 0, 0, 0, 0.0, F))])
+        assert ack.type == result
+    # clear
+    (ack,) = g.handle([send(gcs.mission_clear_all_encode(1, 1, F))])
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and tk.settings.keepouts == ()
+    # the mission type (circles) is not built: said, not silent
+    (count,) = g.handle([send(gcs.mission_request_list_encode(1, 1, mavlink.MAV_MISSION_TYPE_MISSION))])
+    assert count.count == 0
+    (ack,) = g.handle([send(gcs.mission_count_encode(1, 1, 3, mavlink.MAV_MISSION_TYPE_MISSION))])
+    assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED

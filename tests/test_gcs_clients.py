@@ -212,3 +212,48 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     rc, out, err = procs.finish(ap)
     assert rc == 0, err
     assert last_json(out)["controller"] == "lqr"
+
+
+def test_mavproxy_loads_and_lists_a_fence_the_rhc_then_keeps(procs, tmp_path, new_instance):
+    """MAVProxy's `fence load FILE` (a QGC WPL 110 file with a 0.3 m exclusion circle where
+    Example 2's RHC flies at t = 7 s, in latitude and longitude from the vehicle's home) uploads
+    it over the mission protocol; `fence list` shows it back; the flight keeps it (the SITL's
+    clearance) and reports the geofence present in SYS_STATUS ("fence present", no "fence
+    breach")."""
+    from rhcflight.common import link
+
+    vid = new_instance()
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh")
+    # the SITL told of the same disc (its obstacles are its start's: docs/fences.md) to record the clearance
+    disc = (1.5896, -1.8557, 0.3)
+    lat, lon = link.local_to_global(link.CALTECH_HOME, disc[0], disc[1])
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
+                       "--instance", str(vid), "--json", f"--keepout={disc[0]},{disc[1]},{disc[2]}")
+    wpl = tmp_path / "fence.txt"
+    wpl.write_text("QGC WPL 110\n"
+                   f"0\t0\t0\t5004\t0.3\t0\t0\t0\t{lat:.9f}\t{lon:.9f}\t0\t1\n")
+    mp = MavProxy(gcs_port(vid), tmp_path)
+    try:
+        mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
+        mp.send("module load fence")
+        mp.send(f"fence load {wpl}")
+        mp.expect("Sent all 1 fence items")
+        mp.expect("fences: 1 keep-outs")  # the autopilot's STATUSTEXT: the change applied
+        mp.expect("fence present")
+        mp.send("fence list")
+        ln = mp.expect("p1=0.3")
+        cmd, frame, got_lat, got_lon = ln.split()[:4]
+        assert (cmd, frame) == ("5004", "0"), ln  # back in MAV_FRAME_GLOBAL
+        assert abs(float(got_lat) - lat) < 1e-6 and abs(float(got_lon) - lon) < 1e-6, ln
+    finally:
+        text = mp.close()
+    assert "fence breach" not in text.lower()
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    s = last_json(out)
+    # uploaded within the first seconds, before the vehicle reaches the disc (~7 s): kept
+    assert s["fence_violation_m"] <= 1e-3 and s["fence_clearance_m"][0] >= -1e-3, s["fence_clearance_m"]
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err

@@ -137,3 +137,43 @@ def test_demo_flies_records_and_plots(tmp_path, new_instance):
     assert p.returncode == 0, p.stderr
     for name in ("flight_state.png", "flight_floor.png"):
         assert (tmp_path / "figs" / name).stat().st_size > 20_000
+
+
+def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, new_instance):
+    """Issue 26: a keep-out given at t = 10 s over Zenoh (cmd/fence), centred where Example 2's
+    RHC flies at t = 12 s: acknowledged, planned around (the SITL, told of the disc as an
+    obstacle from the start, records the clearance), the circle still reached; one across the
+    circle refused with the reason."""
+    vid = str(new_instance())
+    disc = [-1.3765, 1.6883, 0.1]
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", vid, "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "25", "--instance", vid,
+                       "--json", "--keepout=" + ",".join(map(str, disc)))
+    gs = GroundStation(vehicles=[vid])
+    samples, lock = [], threading.Lock()
+
+    def on_sample(_v, payload):
+        with lock:
+            samples.append(decode(payload))
+
+    sub = gs.subscribe(vid, on_sample)
+    try:
+        wait_until(lambda: samples and samples[-1]["t_s"] >= 10.0, 30, "t = 10 s")
+        with pytest.raises(CommandRejected, match=r"cmd/fence: rho=2 m: the circle runs .* into it"):
+            gs.command(vid, "fence", {"keepouts": [[0.0, 2.0, 0.3]]})
+        ack = gs.command(vid, "fence", {"keepouts": [disc]})
+        assert ack["keepouts"] == [disc] and ack["inclusion"] is None
+        assert gs.command(vid, "status")["t_s"] < 11.5  # before the vehicle got there
+    finally:
+        sub.undeclare()
+        gs.close()
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    s = last_json(out)
+    assert s["fence_violation_m"] <= 1e-3 and s["fence_clearance_m"][0] >= -1e-3, s["fence_clearance_m"]
+    assert s["radius_violation_m"] <= 1e-3
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    a = last_json(out)
+    assert a["converged_s"] is not None and a["converged_s"] <= 25.0

@@ -144,6 +144,9 @@ def test_the_built_module_is_the_jit_compiled_source():
         Ad = np.eye(6) + 0.1 * rng.normal(size=(N, 6, 6))
         if name == "_condense":
             return Ad, rng.normal(size=(N, 6, 2)), rng.normal(size=(N, 6)), rng.normal(size=6), np.zeros((N, 6, 2 * N)), np.empty((N, 6))
+        if name == "_fence_rows":
+            return (Z, Z + 0.1, np.array([[0.5, 0.5, 0.3, 1.0], [0.0, 0.0, 2.9, -1.0]]), 0.4, 0.1, 0.005, 0.3,
+                    np.empty((2, N, 2)), np.empty((2, N)))
         if name == "_costates":
             return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=(N, 6)), np.empty((N, 6)), np.empty(6)
         M = rng.normal(0, 1, (11, 11))
@@ -160,3 +163,19 @@ def test_the_built_module_is_the_jit_compiled_source():
         outputs = [i for i, v in enumerate(a) if isinstance(v, np.ndarray)]
         for i in outputs:
             np.testing.assert_array_equal(b[i], a[i], err_msg=f"{name} argument {i}")
+
+
+def test_compiled_fence_rows_equal_the_numpy_reference():
+    """The fences' QP rows (keep-outs and an inclusion circle, near and far, moving nodes)."""
+    from rhcflight.autopilot import kernels
+    from rhcflight.autopilot.rhc_qp import fence_rows
+
+    rng = np.random.default_rng(21)
+    N = 30
+    Zbar = np.column_stack([rng.uniform(0.8, 3.0, N + 1), rng.uniform(-np.pi, np.pi, N + 1), rng.normal(0, 1, (N + 1, 4))])
+    Zr = Zbar + rng.normal(0, 0.1, Zbar.shape)
+    F = np.array([[-2.3, -0.5, 0.3, 1.0], [1.2, 2.2, 0.2, 1.0], [0.0, 0.1, 2.9, -1.0]])
+    for a, b in zip(kernels.fence_rows(Zbar, Zr, F, 0.4, 0.1, 0.005, 0.3), fence_rows(Zbar, Zr, F, 0.4, 0.1, 0.005, 0.3)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    lo = fence_rows(Zbar, Zr, F, 0.4, 0.1, 0.005, 0.3)[1]
+    assert np.isinf(lo).any() and np.isfinite(lo).any()  # both kinds of row in the case
