@@ -228,7 +228,7 @@ def test_mavproxy_loads_and_lists_a_fence_the_rhc_then_keeps(procs, tmp_path, ne
     # the SITL told of the same disc (its obstacles are its start's: docs/fences.md) to record the clearance
     disc = (1.5896, -1.8557, 0.3)
     lat, lon = link.local_to_global(link.CALTECH_HOME, disc[0], disc[1])
-    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20",
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "12",
                        "--instance", str(vid), "--json", f"--keepout={disc[0]},{disc[1]},{disc[2]}")
     wpl = tmp_path / "fence.txt"
     wpl.write_text("QGC WPL 110\n"

@@ -147,7 +147,7 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
     vid = str(new_instance())
     disc = [-1.3765, 1.6883, 0.1]
     ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", vid, "--json")
-    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "25", "--instance", vid,
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20", "--instance", vid,
                        "--json", "--keepout=" + ",".join(map(str, disc)))
     gs = GroundStation(vehicles=[vid])
     samples, lock = [], threading.Lock()
@@ -176,4 +176,4 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
     rc, out, err = procs.finish(ap)
     assert rc == 0, err
     a = last_json(out)
-    assert a["converged_s"] is not None and a["converged_s"] <= 25.0
+    assert a["converged_s"] is not None and a["converged_s"] <= 20.0
