@@ -386,13 +386,14 @@ class CommandHandler:
                                f"at the start: --horizon, --dt-pred)")
         if not self.may_build():
             raise CommandError(f"{what}: busy: controller changes are limited to a few a second; try again")
-        # in flight: against the circle flown now and where the vehicle is (before the first
-        # state: the start's circle and z0)
+        # in flight: against the circle flown now and, for new fences, where the vehicle is now
+        # (before the first state: the start's z0); other changes leave the fences as checked
         spec = self.cfg.spec
         spec = dataclasses.replace(spec, settings=st, scenario=dataclasses.replace(spec.scenario, circle=view.circle))
+        new_fences = (st.keepouts, st.inclusion) != (view.settings.keepouts, view.settings.inclusion)
+        where = (None if view.X is None else (view.X[0], view.X[1])) if new_fences else False
         try:
-            check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed,
-                         position=None if view.X is None else (view.X[0], view.X[1]))
+            check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed, position=where)
         except ValueError as exc:
             raise CommandError(f"{what}: {exc}") from None
         return SettingsRequest(st, view.circle, text, reply)

@@ -136,7 +136,7 @@ def realtime_compute_estimate_ms(settings: ControllerSettings) -> float:
 
 
 def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float = 1.0,
-                 position: tuple[float, float] | None = None) -> "ScenarioSpec":
+                 position: tuple[float, float] | None | bool = None) -> "ScenarioSpec":
     """The one feasibility check of every entry point (command line, scenario file; the Zenoh
     commands check their circle by the same :func:`check_reference`). Raises ValueError naming the
     option, the value and the limit; returns ``spec`` unchanged.
@@ -145,8 +145,8 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
 
     - the circle on the floor with its trim forces within the margin (:func:`check_reference`);
     - the start ``z0`` on the floor, ``r`` in ``[r_min, r_max]``;
-    - the circle clear of the fences and the vehicle (at ``z0``, or at ``position`` in flight)
-      outside them (:mod:`rhcflight.common.fences`);
+    - the circle clear of the fences and the vehicle (at ``z0``, or at ``position`` in flight;
+      ``False``: not checked, the fences unchanged) outside them (:mod:`rhcflight.common.fences`);
     - the duration a whole number (>= 1) of ticks, at most :data:`MAX_DURATION_S`;
     - the tick a whole number of the plant's integration steps;
     - RHC: the horizon at least :data:`MIN_HORIZON_S` = 1 s, about the MVWT's velocity time
@@ -166,8 +166,9 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
     # the fences: the circle clear of them, the vehicle (at the start, or ``position`` in flight:
     # x, y m) not inside one (common/fences.py)
     check_circle_against_fences(sc.circle.rho, st.keepouts, st.inclusion)
-    x, y = position if position is not None else (r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]))
-    check_start_outside(x, y, st.keepouts, st.inclusion)
+    if position is not False:  # False: a change in flight that leaves the fences as they are
+        x, y = position if position is not None else (r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]))
+        check_start_outside(x, y, st.keepouts, st.inclusion)
     tick = st.tick_s
     n = sc.duration_s / tick
     if abs(n - round(n)) > 1e-6 * max(1.0, n) or round(n) < 1:

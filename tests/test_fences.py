@@ -256,3 +256,19 @@ def test_a_fence_upload_over_mavlinks_mission_protocol_replaces_the_fences():
     assert count.count == 0
     (ack,) = g.handle([send(gcs.mission_count_encode(1, 1, 3, mavlink.MAV_MISSION_TYPE_MISSION))])
     assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED
+
+
+def test_a_later_change_is_not_refused_for_a_fence_over_the_start():
+    """A fence given in flight over the start point (the vehicle has left it) does not make a
+    later settings change fail the start's rule."""
+    from rhcflight.autopilot.commands import SettingsRequest
+
+    spec = ScenarioSpec(example2(), ControllerSettings(estimator="none"))
+    tk = ControllerTick(FlightConfig.of(spec), clock=lambda: 0.0)
+    h = CommandHandler(tk, "1")
+    tk.receive([(0, (-2.0, 0.0, 0.0, 0.0, 0.0, 0.0))])  # the vehicle now at (-2, 0): clear of the start
+    change = h.prepare("fence", b'{"keepouts": [[-0.7071, -0.7071, 0.15]]}', tk.view)  # over z0's point
+    assert isinstance(change, SettingsRequest)
+    h.apply_now(change)
+    assert tk.settings.keepouts == ((-0.7071, -0.7071, 0.15),)
+    assert isinstance(h.prepare_param("Q_R", 2.0, tk.view), SettingsRequest)  # not "inside keepout 0"
