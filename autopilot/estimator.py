@@ -28,14 +28,14 @@ turns). The target is a circle balancing the current disturbance ``b + T f``: it
 heading offset solve the disturbed eq. 17, so it is an equilibrium of the disturbed model. By
 default (``kf.target = "cost"``) it is the one of least stage cost against the commanded circle
 and its trim (:mod:`rhcflight.autopilot.target`: a radius and a phase off the commanded ones,
-:meth:`ReferenceCircle.offset`), the steady state the clairvoyant optimum settles on; with
-``"track"`` it is the commanded radius and phase (:meth:`ReferenceCircle.with_bias`). At a closed-loop steady state
-with the filter converged, the innovations vanish, the disturbed model reproduces the true
-motion, and the controller, which predicts with the bias (RHC) or feeds the bias's trim forward
-(LQR), has zero error against its target (with ``track``: ``r`` and ``beta`` on the commanded
-circle, ``theta`` at the heading the true vehicle needs there). (A push on the floor calls for a target
-that moves once a lap; the quasi-static one here leaves a small periodic error:
-docs/estimation.md.)
+:meth:`ReferenceCircle.offset`; its radius inside the floor and clear of the fences), the steady
+state the clairvoyant optimum settles on; with ``"track"`` it is the commanded radius and phase
+(:meth:`ReferenceCircle.with_bias`). At a closed-loop steady state with the filter converged, the
+innovations vanish, the disturbed model reproduces the true motion, and the controller, which
+predicts with the bias (RHC) or feeds the bias's trim forward (LQR), has zero error against its
+target (with ``track``: ``r`` and ``beta`` on the commanded circle, ``theta`` at the heading the
+true vehicle needs there). (A push on the floor calls for a target that moves once a lap; the
+quasi-static one here leaves a small periodic error: docs/estimation.md.)
 
 Measurements may be ``latency_s`` old (known): each is fused at its own time, and the state the
 controller gets is predicted from there to the tick with the forces applied since. A tick with
@@ -57,6 +57,7 @@ import numpy as np
 
 from .control import ControlOutput
 from .target import cost_optimal_target
+from rhcflight.common.fences import FENCE_MARGIN_M
 from rhcflight.common.reference import ReferenceCircle, InfeasibleReference
 from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
 from rhcflight.common.vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
@@ -287,12 +288,11 @@ class OffsetFreeController:
         self.forces = ForceHistory(keep=int(math.ceil(settings.kf.latency_s / settings.tick_s)) + 16)
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
-        # the target calculation (autopilot/target.py): the stage weights' factors, the floor it
+        # the target calculation (autopilot/target.py): the stage weights as floats, the radii it
         # keeps to, and the last target's offset (where the next one's search starts)
         self._cost_target = settings.kf.target == "cost"
         self._Q3, self._R2 = np.asarray(self.Q)[:3, :3].tolist(), np.asarray(self.R).tolist()
-        p, margin = circle.params, settings.tuning.radius_margin
-        self._r_bounds = (p.r_min + margin, p.r_max - margin)
+        self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
         self._ahead = self.PREPARES = inner.PREPARES  # the target moves in prepare() (the Controller contract)
@@ -307,8 +307,27 @@ class OffsetFreeController:
     def bias(self) -> np.ndarray:
         return self._bias.copy()
 
+    def _radius_bounds(self, circle: ReferenceCircle) -> tuple[float, float]:
+        """The radii a target circle may have: the floor less the radius margin, and on the
+        commanded circle's side of every fence by the fences' margin (common/fences.py): a
+        target across a keep-out would be a circle the plans could never settle on."""
+        st, p = self.settings, circle.params
+        m = st.tuning.radius_margin
+        lo, hi = p.r_min + m, p.r_max - m
+        for cx, cy, rad in st.keepouts:
+            c = math.hypot(cx, cy)
+            if circle.rho < c:
+                hi = min(hi, c - rad - FENCE_MARGIN_M)
+            else:
+                lo = max(lo, c + rad + FENCE_MARGIN_M)
+        if st.inclusion is not None:
+            cx, cy, rad = st.inclusion
+            hi = min(hi, rad - math.hypot(cx, cy) - FENCE_MARGIN_M)
+        return lo, max(lo, hi)
+
     def set_reference(self, circle: ReferenceCircle) -> None:
         self.nominal = circle
+        self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
         self.inner.set_reference(self._target(self._bias)[0])
 

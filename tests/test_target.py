@@ -60,3 +60,12 @@ def test_a_heavier_vehicle_settles_on_the_cost_s_compromise():
     assert cost["target_final_error"] < 0.01 and cost["target_converged_s"] is not None
     assert cost["final_error"] > 0.1 > track["final_error"]
     assert cost["radius_violation_m"] == 0.0
+
+
+def test_the_target_radius_stays_on_the_commanded_side_of_a_keepout():
+    """A keep-out 0.08 m outside the commanded circle: a lighter vehicle's compromise (0.13 m
+    wider) would cross it; the target stops the fences' margin short of it and the flight keeps it."""
+    keep = ((0.0, 2.38, 0.3),)  # its edge 0.08 m outside rho = 2
+    s, log, ctl = run_spec(ScenarioSpec(example2(), ControllerSettings(keepouts=keep), PlantSettings(mass_scale=0.8)))
+    assert max(c.rho for c in log.circles) <= 2.38 - 0.3 - 0.05 + 1e-12
+    assert s["fence_violation_m"] <= 1e-3 and s["radius_violation_m"] <= 1e-3
