@@ -57,7 +57,7 @@ import numpy as np
 
 from .control import ControlOutput
 from .target import cost_optimal_target
-from rhcflight.common.fences import FENCE_MARGIN_M
+from rhcflight.common.fences import feasible_radii
 from rhcflight.common.reference import ReferenceCircle, InfeasibleReference
 from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
 from rhcflight.common.vehicle import VehicleParams, fan_forces, polar_accelerations, polar_rates_and_jacobian
@@ -308,22 +308,12 @@ class OffsetFreeController:
         return self._bias.copy()
 
     def _radius_bounds(self, circle: ReferenceCircle) -> tuple[float, float]:
-        """The radii a target circle may have: the floor less the radius margin, and on the
-        commanded circle's side of every fence by the fences' margin (common/fences.py): a
-        target across a keep-out would be a circle the plans could never settle on."""
+        """The radii a target circle may have: the floor less the radius margin, on the commanded
+        circle's side of every fence (common/fences.py): a target across a keep-out would be a
+        circle the plans could never settle on."""
         st, p = self.settings, circle.params
         m = st.tuning.radius_margin
-        lo, hi = p.r_min + m, p.r_max - m
-        for cx, cy, rad in st.keepouts:
-            c = math.hypot(cx, cy)
-            if circle.rho < c:
-                hi = min(hi, c - rad - FENCE_MARGIN_M)
-            else:
-                lo = max(lo, c + rad + FENCE_MARGIN_M)
-        if st.inclusion is not None:
-            cx, cy, rad = st.inclusion
-            hi = min(hi, rad - math.hypot(cx, cy) - FENCE_MARGIN_M)
-        return lo, max(lo, hi)
+        return feasible_radii(circle.rho, st.keepouts, st.inclusion, p.r_min + m, p.r_max - m)
 
     def set_reference(self, circle: ReferenceCircle) -> None:
         self.nominal = circle

@@ -137,8 +137,9 @@ class RhcQp:
         self.set_circle(circle)
         lay = self.layout
         if lay.n_fence:
-            # the fences' gradients along the reference before OSQP's set-up: its scaling (Ruiz, at
-            # set-up) of rows whose values were still zero left 35-40% of the QPs unfinished
+            # the fences' rows along the reference before OSQP's set-up, so that its scaling (at
+            # set-up) sees values like the ticks' rather than zeros (measured: the same iterations
+            # either way, the flights equal to 1e-9)
             Zr = circle.state(self.h * np.arange(self.N + 1))
             lay.set_fences(*self._fence_rows(Zr, Zr))
         q = np.zeros(lay.n)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 __all__ = ["MAX_FENCES", "FENCE_MARGIN_M", "check_fences", "check_circle_against_fences", "check_start_outside",
-           "clearances", "fence_excess"]
+           "clearances", "fence_excess", "feasible_radii"]
 
 #: Keep-outs a flight may carry (each adds a row per plan node to the QP).
 MAX_FENCES = 8
@@ -87,6 +87,23 @@ def check_circle_against_fences(rho: float, keepouts, inclusion, margin: float =
             raise InfeasibleReference(
                 f"rho={rho:g} m: the circle reaches {rho + math.hypot(cx, cy):.3g} m from the centre of the inclusion "
                 f"circle (x={cx:g}, y={cy:g}, radius={r:g} m); it must stay {margin:g} m inside it")
+
+
+def feasible_radii(rho: float, keepouts, inclusion, lo: float, hi: float,
+                   margin: float = FENCE_MARGIN_M) -> tuple[float, float]:
+    """The radii in ``[lo, hi]`` a circle about the origin may have on the side of every keep-out
+    that the circle of radius ``rho`` is on, and inside the inclusion circle: the rule of
+    :func:`check_circle_against_fences` as an interval (empty: ``lo``, ``lo``)."""
+    for cx, cy, r in keepouts:
+        c = math.hypot(cx, cy)
+        if rho < c:
+            hi = min(hi, c - r - margin)
+        else:
+            lo = max(lo, c + r + margin)
+    if inclusion is not None:
+        cx, cy, r = inclusion
+        hi = min(hi, r - math.hypot(cx, cy) - margin)
+    return lo, max(lo, hi)
 
 
 def check_start_outside(x: float, y: float, keepouts, inclusion) -> None:

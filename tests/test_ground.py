@@ -9,7 +9,7 @@ import pytest
 
 from rhcflight.autopilot.telemetry import decode
 from rhcflight.ground.playback import blueprint_entities, entity_rows, trace_from_recording
-from rhcflight.ground.station import CommandRejected, GroundStation
+from rhcflight.ground.station import CommandRejected, GroundStation, NoReply
 
 from .conftest import BIN, last_json, run_script, wait_until
 
@@ -150,22 +150,21 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
     sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "20", "--instance", vid,
                        "--json", "--keepout=" + ",".join(map(str, disc)))
     gs = GroundStation(vehicles=[vid])
-    samples, lock = [], threading.Lock()
 
-    def on_sample(_v, payload):
-        with lock:
-            samples.append(decode(payload))
+    def flown_s() -> float:  # the flight's time now (0 while the autopilot is not answering yet)
+        try:
+            return gs.command(vid, "status", timeout=1.0)["t_s"] or 0.0
+        except NoReply:
+            return 0.0
 
-    sub = gs.subscribe(vid, on_sample)
     try:
-        wait_until(lambda: samples and samples[-1]["t_s"] >= 10.0, 30, "t = 10 s")
+        wait_until(lambda: flown_s() >= 10.0, 30, "t = 10 s", every=0.1)
         with pytest.raises(CommandRejected, match=r"cmd/fence: rho=2 m: the circle runs .* into it"):
             gs.command(vid, "fence", {"keepouts": [[0.0, 2.0, 0.3]]})
         ack = gs.command(vid, "fence", {"keepouts": [disc]})
         assert ack["keepouts"] == [disc] and ack["inclusion"] is None
         assert gs.command(vid, "status")["t_s"] < 11.5  # before the vehicle got there
     finally:
-        sub.undeclare()
         gs.close()
     rc, out, err = procs.finish(sitl)
     assert rc == 0, err
