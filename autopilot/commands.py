@@ -12,6 +12,10 @@ the rule; a rejected command changes nothing.
 - ``cmd/param``: ``{"name": "Q_R", "value": 2.0}``: one parameter of :data:`~.params.PARAMS`, as
   MAVLink's ``PARAM_SET``.
 - ``cmd/arm``, ``cmd/disarm``: empty payload or ``{}``.
+- ``cmd/fence``: the flight's keep-outs and inclusion circle (docs/fences.md).
+- ``cmd/mission``: ``{"legs": [{"rho": m, "xi": rad/s, "turns": n | "time_s": s}, ...], "start":
+  true}`` a mission of circles (common/mission.py), or ``{"start": true, "item": k}`` /
+  ``{"pause": true}`` the mission held started again or left.
 - reads: ``status`` (the flight now) and ``params`` (every parameter's value and declaration).
 
 A command is handled in steps, so that the control loop never does a command's work:
@@ -32,17 +36,19 @@ from typing import Callable
 
 from .factory import make_controller
 from rhcflight.common.fences import check_circle_against_fences
+from rhcflight.common.mission import DO_CHANGE_SPEED, Leg, Mission, MissionItemError, leg_items, legs_of
 from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
 from rhcflight.common.reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
 from rhcflight.common.scenario import check_flight
 
-__all__ = ["CommandError", "CommandHandler", "Change", "CircleChange", "ArmChange", "SettingsRequest",
+__all__ = ["CommandError", "CommandHandler", "Change", "CircleChange", "ArmChange", "MissionChange",
+           "MissionControl", "SettingsRequest",
            "SettingsChange", "NoChange", "Changes", "materialize", "needs_build",
            "parse_circle", "parse_controller", "parse_empty", "parse_param", "circle_reply", "printable",
            "COMMANDS", "READS", "MAX_PAYLOAD", "MAX_FLIGHT_STEPS"]
 
 #: The commands, ``rhc/<id>/cmd/<name>``.
-COMMANDS = ("circle", "arm", "disarm", "controller", "param", "fence")
+COMMANDS = ("circle", "arm", "disarm", "controller", "param", "fence", "mission")
 #: The reads, ``rhc/<id>/<name>``: answered, never a change.
 READS = ("status", "params")
 
@@ -124,9 +130,49 @@ class CircleChange:
     def apply(self, tick) -> dict:
         t_next = tick.t_next
         new = self.circle(tick.circle, t_next)
+        tick.missions.pause("a circle commanded")  # the operator's circle replaces the mission's leg
         tick.set_circle(new)
         tick.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
         return circle_reply(new, t_next)
+
+
+@dataclass(frozen=True)
+class MissionChange:
+    """A new mission (None: cleared) held from the next tick on, flown at once with ``start``."""
+
+    mission: Mission | None
+    start: bool = False
+
+    def apply(self, tick) -> dict:
+        tick.missions.set(self.mission, self.start)
+        return mission_reply(self.mission)
+
+
+@dataclass(frozen=True)
+class MissionControl:
+    """The mission held: ``start`` it (from the leg at or after item ``item``; None: the leg it is
+    on), ``pause`` it, or make ``item`` the current one (``set_current``: flown now if the mission
+    is, else at its next start)."""
+
+    action: str
+    item: int | None = None
+
+    def apply(self, tick) -> dict:
+        if self.action == "start":
+            tick.missions.start(self.item)
+        elif self.action == "pause":
+            tick.missions.pause("paused")
+        else:
+            tick.missions.set_current(self.item)
+        view = tick.view.mission
+        return {"state": view.state, "item": view.current} if view is not None else {"state": None}
+
+
+def mission_reply(mission: Mission | None) -> dict:
+    if mission is None:
+        return {"legs": []}
+    return {"legs": [{"item": g.item, "rho": g.rho, "xi": g.xi, "turns": g.turns, "time_s": g.time_s}
+                     for g in mission.legs], "items": len(mission.items)}
 
 
 @dataclass(frozen=True)
@@ -193,7 +239,8 @@ class Changes:
         return body
 
 
-Change = CircleChange | ArmChange | SettingsRequest | SettingsChange | NoChange | Changes
+Change = (CircleChange | ArmChange | MissionChange | MissionControl | SettingsRequest | SettingsChange | NoChange
+          | Changes)
 
 
 def needs_build(change) -> bool:
@@ -362,6 +409,8 @@ class CommandHandler:
             f = _validate("Fence", _load(payload, "cmd/fence"), "cmd/fence")
             return self.fence_change(tuple(tuple(k) for k in f.keepouts),
                                      None if f.inclusion is None else tuple(f.inclusion), view, "cmd/fence")
+        if name == "mission":
+            return self._prepare_mission(_validate("Mission", _load(payload, "cmd/mission"), "cmd/mission"), view)
         raise CommandError(f"cmd/{printable(name, 40)}: unknown command; the commands are {', '.join(COMMANDS)}"
                            f" and the reads {', '.join(READS)}")
 
@@ -376,6 +425,67 @@ class CommandHandler:
         reply = {"keepouts": [list(k) for k in st.keepouts], "inclusion": None if inclusion is None else list(inclusion)}
         text = f"fences: {len(st.keepouts)} keep-outs" + (", an inclusion circle" if inclusion is not None else "")
         return self._settings_change(st, view, text, reply, what)
+
+    # ------------------------------------------------------------------ missions
+    def mission_change(self, items, view, start: bool = False) -> MissionChange:
+        """A mission of MAVLink ``items`` (:class:`~rhcflight.common.mission.MissionItem`; a
+        MAVLink upload) checked whole: each item's own rules, then each leg's circle by the rules
+        of ``cmd/circle`` (the floor, the trim, the fences, the parameters' ranges).
+        :class:`~rhcflight.common.mission.MissionItemError` (with the MAV_MISSION_RESULT to answer)
+        names the item; nothing changes. No items: the mission cleared."""
+        try:
+            if not items:
+                return MissionChange(None)
+            legs = legs_of(items, view.circle.xi)
+            for leg in legs:
+                self.check_leg(leg, view.circle, view.t_next, view.settings)
+            return MissionChange(Mission(tuple(items), legs), start)
+        except MissionItemError:
+            self._rejected += 1
+            raise
+
+    def check_leg(self, leg: Leg, circle, t_next: float, settings) -> None:
+        """A leg's circle by ``cmd/circle``'s rules; :class:`MissionItemError` naming its item."""
+        try:
+            new = CircleChange(leg.rho, leg.xi).circle(circle, t_next, settings)
+            _check_field("CIRC_RADIUS", "rho", new.rho, "cmd/circle")
+            _check_field("CIRC_RATE", "xi", new.xi, "cmd/circle")
+        except CommandError as exc:
+            raise MissionItemError("INVALID_PARAM3", str(exc).removeprefix("cmd/circle: "), leg.item) from None
+
+    def _prepare_mission(self, m, view):
+        if m.legs is None:
+            if m.pause:
+                return MissionControl("pause")
+            if view.mission is None:
+                raise CommandError("cmd/mission: no mission to start: give its legs")
+            if m.item is not None and not any(g.item >= m.item for g in view.mission.legs):
+                raise CommandError(f"cmd/mission: item={m.item}: no leg at or after it (the last leg is item "
+                                   f"{view.mission.legs[-1].item})")
+            return MissionControl("start", m.item)
+        if m.pause or m.item is not None:
+            raise CommandError("cmd/mission: legs replace the mission: give them without pause or item")
+        legs, xi = [], view.circle.xi
+        for k, g in enumerate(m.legs):
+            for name in ("rho", "xi", "turns", "time_s"):
+                v = getattr(g, name)
+                if v is not None and not math.isfinite(v):
+                    raise CommandError(f"cmd/mission: legs.{k}.{name}={v} is not finite")
+            if g.turns is not None and g.time_s is not None:
+                raise CommandError(f"cmd/mission: legs.{k}: turns or time_s, not both")
+            xi = g.xi if g.xi is not None else xi
+            if xi == 0.0:
+                raise CommandError(f"cmd/mission: legs.{k}.xi=0: a leg's rate must be non-zero")
+            legs.append(Leg(0, g.rho, xi, g.turns, g.time_s))
+        items = leg_items(legs)
+        try:
+            return self.mission_change(items, view, start=m.start)
+        except MissionItemError as exc:
+            self._rejected -= 1  # counted once, by prepare()
+            # named by the leg the payload gave (the items are its MAVLink form, for downloads)
+            loiters = [it.seq for it in items if it.command != DO_CHANGE_SPEED]
+            where = f"legs.{loiters.index(exc.item)}: " if exc.item in loiters else ""
+            raise CommandError(f"cmd/mission: {where}{exc.reason}") from None
 
     def _settings_change(self, st, view, text: str, reply: dict, what: str) -> "SettingsRequest | NoChange":
         if st == view.settings:
@@ -394,6 +504,12 @@ class CommandHandler:
         where = (None if view.X is None else (view.X[0], view.X[1])) if new_fences else False
         try:
             check_flight(spec, realtime=self.cfg.realtime, speed=self.cfg.speed, position=where)
+            if new_fences and view.mission is not None:  # the mission's legs are circles to fly too
+                for leg in view.mission.legs:
+                    try:
+                        check_circle_against_fences(leg.rho, st.keepouts, st.inclusion)
+                    except ValueError as exc:
+                        raise ValueError(f"mission item {leg.item}: {exc}") from None
         except ValueError as exc:
             raise CommandError(f"{what}: {exc}") from None
         return SettingsRequest(st, view.circle, text, reply)

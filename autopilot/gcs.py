@@ -17,9 +17,10 @@ import math
 from typing import Callable
 
 from rhcflight.common import link
-from .commands import ArmChange, Changes, CommandError, CommandHandler, printable
+from .commands import ArmChange, Changes, CommandError, CommandHandler, MissionControl, printable
 from .config import GcsConfig
-from .missions import MissionProtocol, geofence_state, submit_fences
+from .missions import MissionProtocol, geofence_state
+from rhcflight.common.mission import ACTIVE, COMPLETE
 from rhcflight.common.link import mavlink
 from .params import PARAMS, param_index, param_values
 from .tick import WARNING, FlightView
@@ -45,8 +46,12 @@ _STD = mavlink.MAV_STANDARD_MODE_NON_STANDARD
 #: RHC_CIRCLE is the vehicle's standard ORBIT (MAV_CMD_DO_SET_STANDARD_MODE); a standard mode names
 #: one custom mode at most, so the LQR circle is non-standard.
 MODES = ((0, "IDLE", True, _STD), (1, "RHC_CIRCLE", True, mavlink.MAV_STANDARD_MODE_ORBIT),
-         (2, "LQR_CIRCLE", True, _STD), (3, "FALLBACK", False, _STD), (4, "FAILSAFE", False, _STD))
+         (2, "LQR_CIRCLE", True, _STD), (3, "FALLBACK", False, _STD), (4, "FAILSAFE", False, _STD),
+         (5, "MISSION", True, mavlink.MAV_STANDARD_MODE_MISSION))
 _MODE_NUMBER = {md[1]: md[0] for md in MODES}
+#: PX4's main and sub mode of its mission (px4_custom_mode.h: AUTO 4, AUTO_MISSION 4): MAVSDK's
+#: ``start_mission`` sends them to an autopilot it does not know, taken as MISSION.
+_PX4_AUTO_MISSION = (4, 4.0)
 _INT32_MAX = 2**31 - 1
 #: The messages a GCS may ask for (MAV_CMD_REQUEST_MESSAGE) or set the rate of
 #: (MAV_CMD_SET_MESSAGE_INTERVAL): id -> default period, wall s.
@@ -57,7 +62,9 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: POSITION_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: HOME_PERIOD_S, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: HOME_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: CURRENT_MODE_PERIOD_S,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: HEARTBEAT_PERIOD_S,
 }
+
 
 
 def mode_of(tick: FlightView) -> int:
@@ -77,6 +84,8 @@ def intended_mode(tick: FlightView) -> int:
     ``intended_custom_mode``: it differs from :func:`mode_of` in FALLBACK and FAILSAFE)."""
     if not tick.armed:
         return _MODE_NUMBER["IDLE"]
+    if tick.mission is not None and tick.mission.state in (ACTIVE, COMPLETE):
+        return _MODE_NUMBER["MISSION"]  # flown by the controller chosen (RHC or LQR)
     return _MODE_NUMBER["RHC_CIRCLE" if tick.settings.controller == "rhc" else "LQR_CIRCLE"]
 
 
@@ -109,11 +118,12 @@ class GcsHandler:
         self.periods = dict(STREAMS)  # message id -> period (s), None: off
         self._next = {mid: 0.0 for mid in STREAMS}
         self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
-        self._list_at: int | None = None  # the next index of a PARAM_REQUEST_LIST under way
-        self._list_started = -1e9
-        self._list_next_s = 0.0
+        # a PARAM_REQUEST_LIST under way: its next index (None: none), when it started, its next send
+        self._list_at, self._list_started, self._list_next_s = None, -1e9, 0.0
         self._now = 0.0  # the wall time of the last periodic() call
-        self.missions = MissionProtocol(mav, cfg.home, self._fence_change, lambda: self.view.settings)  # fences
+        # the mission protocol, both types (fences, circles), and the mission's progress reports
+        self.missions = MissionProtocol(mav, cfg.home, commands, lambda: self.view, self._submit,
+                                        lambda text: self._say(text, WARNING))
 
     @property
     def view(self) -> FlightView:
@@ -126,9 +136,8 @@ class GcsHandler:
         return target in (0, self.cfg.sysid)
 
     def handle(self, msgs, reply: Callable | None = None) -> list:
-        """Handle a batch received on a GCS or API port; every reply is passed to ``reply`` as it
-        is ready (a command's once the control loop has applied it). Without ``reply``, the
-        replies are returned (in-process: a change is applied at once)."""
+        """A batch received on a GCS or API port; each reply to ``reply`` when ready (a command's once
+        the control loop applied it); without ``reply`` returned (in-process: applied at once)."""
         out: list = []
         send = reply or out.append
         for m in msgs:
@@ -148,13 +157,20 @@ class GcsHandler:
                     send(self._param_value(i))
             elif typ == "PARAM_SET":
                 self._param_set(m, send)
+            elif typ == "MISSION_SET_CURRENT":  # the message form of MAV_CMD_DO_SET_MISSION_CURRENT
+                self._mission_control("set_current", m.seq, lambda r: send(*self._message(
+                    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)) if r == mavlink.MAV_RESULT_ACCEPTED else None)
             elif typ.startswith("MISSION_"):
                 self.missions.handle(m, send)
         return out
 
-    def _fence_change(self, keepouts, inclusion, done) -> None:
-        submit_fences(self.commands, self.view, self._submit, lambda text: self._say(text, WARNING),
-                      keepouts, inclusion, done)
+    def _mission_control(self, action: str, item, ack, extra=()) -> None:
+        """MISSION_START, DO_SET_MISSION_CURRENT, the MISSION mode; DENIED with the reason."""
+        why = self.missions.check_control(action, item)
+        if why is not None:
+            return ack(self._deny(why))
+        self._change(Changes((MissionControl(action, None if item is None else int(item)), *extra)), ack,
+                     f"mission {action}: ")
 
     def _param_list(self, now: float) -> list:
         """The PARAM_VALUEs of the list under way that are due at ``now`` (one per PARAM_PACE_S)."""
@@ -216,6 +232,10 @@ class GcsHandler:
             self._set_standard_mode(m, ack)
         elif c == mavlink.MAV_CMD_DO_ORBIT:
             self._orbit(m, ack)
+        elif c == mavlink.MAV_CMD_MISSION_START:  # param1 the first item (0: the mission's first)
+            self._mission_control("start", m.param1 if math.isfinite(m.param1) else 0.0, ack, (ArmChange(True),))
+        elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+            self._mission_control("set_current", m.param1, ack)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg = self._message(int(m.param1), m.param2) if math.isfinite(m.param1) else None
             ack(mavlink.MAV_RESULT_ACCEPTED if msg else mavlink.MAV_RESULT_DENIED, msg or ())
@@ -252,11 +272,13 @@ class GcsHandler:
         return mavlink.MAV_RESULT_DENIED
 
     def _set_mode(self, m, ack) -> None:
-        """MAV_CMD_DO_SET_MODE: param1 the base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set), param2
-        the custom mode. IDLE disarms; RHC_CIRCLE / LQR_CIRCLE choose the controller (and arm)."""
+        """MAV_CMD_DO_SET_MODE: param1 the base mode (CUSTOM_MODE_ENABLED set), param2 the custom
+        mode (:data:`MODES`; PX4's AUTO / MISSION, param2 4 and param3 4, as MISSION)."""
         if not (math.isfinite(m.param1) and int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             return ack(self._deny("set mode: only custom modes (base mode with CUSTOM_MODE_ENABLED)"))
         n = int(m.param2) if math.isfinite(m.param2) else -1
+        if (n, m.param3) == _PX4_AUTO_MISSION:
+            n = _MODE_NUMBER["MISSION"]
         mode = next((md for md in MODES if md[0] == n), None)
         if mode is None:
             return ack(self._deny(f"set mode: no custom mode {m.param2:g}"))
@@ -275,42 +297,29 @@ class GcsHandler:
             return ack(self._deny(f"set mode: {mode[1]} is not commandable"))
         if mode[1] == "IDLE":
             return self._change(ArmChange(False), ack)
+        if mode[1] == "MISSION":  # the mission held, from the leg it is on, by the controller flying
+            return self._mission_control("start", None, ack, (ArmChange(True),))
         payload = f'{{"controller": "{"rhc" if mode[1] == "RHC_CIRCLE" else "lqr"}"}}'.encode()
         try:
             change = self.commands.prepare("controller", payload, self.view)
         except CommandError as exc:
             return ack(self._deny(f"set mode: {exc}"))
-        self._change(Changes((change, ArmChange(True))), ack, "set mode: ")
+        # a circle mode leaves a mission flying (its leg's circle flown on)
+        self._change(Changes((MissionControl("pause"), change, ArmChange(True))), ack, "set mode: ")
 
     def _orbit(self, m, ack) -> None:
-        """MAV_CMD_DO_ORBIT: param1 radius (m; > 0 clockwise seen from above, which in LOCAL_NED is
-        the paper's xi > 0), param2 tangential speed (m/s; NaN keeps the rate), params 5, 6 the
-        centre (the floor's origin: 0 or NaN; in COMMAND_INT x, y 0 or INT32_MAX). The same circle
-        command and check as Zenoh's."""
-        radius, speed = m.param1, m.param2
-        if m.get_type() == "COMMAND_INT":  # x, y are int32; INT32_MAX means "unset"
-            centre = tuple(math.nan if v == _INT32_MAX else v for v in (m.x, m.y))
-        else:
-            centre = (m.param5, m.param6)
-        if any(math.isfinite(v) and v != 0 for v in centre):
-            return ack(self._deny(f"orbit: the centre must be the floor's origin (0 or NaN), got {centre}"))
-        if not (math.isfinite(radius) and radius != 0.0):
-            return ack(self._deny(f"orbit: radius {radius} must be finite and non-zero"))
-        rho = abs(radius)
-        xi = abs(self.view.circle.xi) if not math.isfinite(speed) else abs(speed) / rho
-        xi = math.copysign(xi, radius)
-        self._prepared("circle", f'{{"rho": {rho!r}, "xi": {xi!r}}}'.encode(), ack, "orbit: ")
+        """MAV_CMD_DO_ORBIT: the same circle command and check as Zenoh's (:func:`orbit_circle`)."""
+        try:
+            payload = orbit_circle(m, self.view.circle.xi)
+        except ValueError as exc:
+            return ack(self._deny(f"orbit: {exc}"))
+        self._prepared("circle", payload, ack, "orbit: ")
 
-    def _set_interval(self, msg_id, interval_us) -> int:
+    def _set_interval(self, msg_id, interval_us) -> int:  # MAV_CMD_SET_MESSAGE_INTERVAL
         if not (math.isfinite(msg_id) and int(msg_id) in STREAMS and math.isfinite(interval_us)):
             return self._deny(f"message interval: message {msg_id:g} is not one this vehicle streams")
         mid = int(msg_id)
-        if interval_us < 0:
-            self.periods[mid] = None  # -1: off
-        elif interval_us == 0:
-            self.periods[mid] = STREAMS[mid]  # 0: the default rate
-        else:
-            self.periods[mid] = max(0.01, interval_us * 1e-6)  # at most 100 Hz
+        self.periods[mid] = _period(interval_us, STREAMS[mid])
         self._next[mid] = 0.0
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -330,11 +339,7 @@ class GcsHandler:
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return [self.heartbeat()]
         if mid == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:
-            k = int(index) if math.isfinite(index) else -1
-            if not 0 <= k <= len(MODES):
-                return []
-            return [link.available_modes_msg(mav, len(MODES), i + 1, md[3], md[0], md[2], md[1])
-                    for i, md in enumerate(MODES) if k in (0, i + 1)]
+            return available_modes(mav, index)
         if mid == mavlink.MAVLINK_MSG_ID_CURRENT_MODE:
             mode = mode_of(tk)
             std = next(md[3] for md in MODES if md[0] == mode)
@@ -343,6 +348,8 @@ class GcsHandler:
             fenced, breached = geofence_state(tk.settings, tk.X)
             return [link.sys_status_msg(mav, camera_ok=tk.X is not None and not tk.stale, fences=fenced,
                                         fence_breached=breached)]
+        if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return [self.missions.current_msg(mode_of(tk) == _MODE_NUMBER["MISSION"])]
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [link.extended_sys_state_msg(mav, tk.armed)]
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -366,7 +373,10 @@ class GcsHandler:
         """The telemetry due at wall time ``now`` (s), each message at its own period, and the
         PARAM_VALUEs of a list under way that are due."""
         self._now = now
-        out = self._param_list(now)
+        reached, due = self.missions.progress()  # MISSION_ITEM_REACHED now, and MISSION_CURRENT with it
+        if due:
+            self._next[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now
+        out = self._param_list(now) + reached
         mode = mode_of(self.view)
         if mode != self._mode:  # MAVLink's standard modes: CURRENT_MODE at every change
             self._mode = mode
@@ -379,6 +389,42 @@ class GcsHandler:
                     self._next[mid] = now + period
                 out += msgs
         return out
+
+
+def _period(interval_us: float, default_s: float) -> float | None:
+    """MAV_CMD_SET_MESSAGE_INTERVAL's interval as a period, s: -1 off (None), 0 the default rate,
+    else at most 100 Hz."""
+    if interval_us < 0:
+        return None
+    return default_s if interval_us == 0 else max(0.01, interval_us * 1e-6)
+
+
+def available_modes(mav, index: float) -> list:
+    """AVAILABLE_MODES: MAV_CMD_REQUEST_MESSAGE's param2 ``index`` 0 all modes, k the k-th."""
+    k = int(index) if math.isfinite(index) else -1
+    if not 0 <= k <= len(MODES):
+        return []
+    return [link.available_modes_msg(mav, len(MODES), i + 1, md[3], md[0], md[2], md[1])
+            for i, md in enumerate(MODES) if k in (0, i + 1)]
+
+
+def orbit_circle(m, xi_now: float) -> bytes:
+    """The ``cmd/circle`` payload of a MAV_CMD_DO_ORBIT: param1 radius (m; > 0 clockwise seen from
+    above, which in LOCAL_NED is the paper's xi > 0), param2 tangential speed (m/s; NaN keeps the
+    rate ``xi_now``), params 5, 6 the centre (the floor's origin: 0 or NaN; in COMMAND_INT x, y 0
+    or INT32_MAX). ValueError with the reason."""
+    radius, speed = m.param1, m.param2
+    if m.get_type() == "COMMAND_INT":  # x, y are int32; INT32_MAX means "unset"
+        centre = tuple(math.nan if v == _INT32_MAX else v for v in (m.x, m.y))
+    else:
+        centre = (m.param5, m.param6)
+    if any(math.isfinite(v) and v != 0 for v in centre):
+        raise ValueError(f"the centre must be the floor's origin (0 or NaN), got {centre}")
+    if not (math.isfinite(radius) and radius != 0.0):
+        raise ValueError(f"radius {radius} must be finite and non-zero")
+    rho = abs(radius)
+    xi = abs(xi_now) if not math.isfinite(speed) else abs(speed) / rho
+    return f'{{"rho": {rho!r}, "xi": {math.copysign(xi, radius)!r}}}'.encode()
 
 
 def _param_name(raw) -> str:

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["Circle", "Controller", "Param", "Fence"]
+__all__ = ["Circle", "Controller", "Param", "Fence", "MissionLeg", "Mission"]
 
 
 class _Command(BaseModel):
@@ -41,3 +41,24 @@ class Param(_Command):
     value: float
 
 
+
+class MissionLeg(_Command):
+    """One circle of a ``cmd/mission``: radius ``rho`` (m), rate ``xi`` (rad/s, signed; default
+    the leg before's, the first's the circle flown), flown ``turns`` or ``time_s`` once reached
+    (neither: for good, the last leg only)."""
+
+    rho: float
+    xi: float | None = None
+    turns: float | None = None
+    time_s: float | None = None
+
+
+class Mission(_Command):
+    """``cmd/mission`` (docs/zenoh.md): ``legs`` replace the mission (``[]`` clears it) and, with
+    ``start`` (default), fly it from its first leg; without ``legs``, ``start`` flies the mission
+    held from ``item`` (default: the leg it was on) and ``pause`` leaves it for the circle flown."""
+
+    legs: Annotated[list[MissionLeg], Field(max_length=32)] | None = None
+    start: bool = True
+    item: Annotated[int, Field(ge=0)] | None = None
+    pause: bool = False

@@ -35,7 +35,9 @@ from .config import FlightConfig
 from .consensus import phase_alignment_rate
 from .control import ControlOutput, LqrController, Mode
 from .factory import make_controller
+from rhcflight.common.mission import MissionView
 from rhcflight.common.reference import ReferenceCircle
+from .mission_keeper import MissionKeeper
 from rhcflight.common.summary import TrackingStats, merge, summary_head
 from .telemetry import telemetry_sample
 from rhcflight.common.vehicle import cartesian_to_polar, fan_forces
@@ -145,6 +147,7 @@ class FlightView(NamedTuple):
     X: tuple | None = None
     mode: str | None = None  # the controller's mode at the last tick (rhc, fallback_lqr, ...)
     qp_failed: bool = False
+    mission: MissionView | None = None  # the mission held (common/mission.py), None: none
 
     def status(self) -> dict:
         """The ``status`` read (docs/zenoh.md)."""
@@ -153,7 +156,10 @@ class FlightView(NamedTuple):
                 "estimator": st.estimator, "horizon_s": st.horizon_s, "dt_pred_s": st.dt_pred_s,
                 "q_diag": list(st.q_diag), "r_diag": list(st.r_diag),
                 "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
-                "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime}
+                "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime,
+                "mission": None if self.mission is None else {
+                    "state": self.mission.state, "item": self.mission.current, "items": len(self.mission.items),
+                    "reached": list(self.mission.reached)}}
 
 
 class FaultGuard:
@@ -242,6 +248,7 @@ class ControllerTick:
         self.events: list[tuple[int, str]] = []
         self._neighbours_seen: set[str] = set()
         self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
+        self.missions = MissionKeeper(self)  # the mission held and its legs' record
         self._new_flight()
 
     # ------------------------------------------------------------------ state of one flight
@@ -260,6 +267,7 @@ class ControllerTick:
         self._n_spacings = 0  # state spacings seen, and the smallest (usec)
         self._min_spacing: int | None = None
         self._last_wall: float | None = None
+        self.missions.restart()  # a restarted SITL: the mission held, from its start
 
     def say(self, text: str, severity: int = INFO) -> None:
         self.events.append((severity, text))
@@ -289,14 +297,15 @@ class ControllerTick:
     def view(self) -> FlightView:
         """The flight now, as a snapshot of plain values (the ground service's, in its process)."""
         last = self.last
+        mission = self.missions.snapshot()
         if last is None:
             return FlightView(self.armed, self.stale, self.circle, self.settings, None, self.t_next,
                               self._rec.ticks + (self._pending is not None), self.cfg.realtime,
-                              self.faults.active)
+                              self.faults.active, mission=mission)
         return FlightView(self.armed, self.stale, self.circle, self.settings, last.t, self.t_next,
                           self._rec.ticks + (self._pending is not None), self.cfg.realtime,
                           self.faults.active, last.time_usec, tuple(last.X.tolist()), last.out.mode,
-                          last.out.qp_failed)
+                          last.out.qp_failed, mission)
 
     # ------------------------------------------------------------------ commands
     def set_armed(self, arm: bool) -> None:
@@ -422,6 +431,7 @@ class ControllerTick:
         if self._pending is not None:
             p, self._pending = self._pending, None
             self._rec.add_tick(*p)
+            self.missions.on_tick(*p[:5])
 
     def _check_tick(self, spacing_usec: int) -> None:
         """Refuse a SITL whose states are not spaced by this autopilot's tick.
@@ -494,4 +504,6 @@ class ControllerTick:
         head = summary_head(self.cfg.spec.scenario, self.settings, self.rec.ticks)
         if not self.rec.ticks:
             return head
-        return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.faults.count})
+        legs = self.missions.legs_summary()
+        return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.faults.count},
+                     {"legs": legs} if legs else {})

@@ -239,10 +239,12 @@ def global_position_msg(mav, time_usec: int, X, home):
 
 
 def autopilot_version_msg(mav, sysid: int):
-    """AUTOPILOT_VERSION: MAVLink 2, the C-cast parameter encoding, COMMAND_INT (what it really
-    does: no missions, no FTP, no offboard setpoints)."""
+    """AUTOPILOT_VERSION: MAVLink 2, the C-cast parameter encoding, COMMAND_INT, the mission
+    protocol with MISSION_ITEM_INT for missions and fences (what it really does: no rally points,
+    no FTP, no offboard setpoints). MAVSDK refuses a mission transfer without MISSION_INT."""
     caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
     return mav.autopilot_version_encode(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid, [0] * 18)
 
 

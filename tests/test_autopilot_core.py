@@ -196,7 +196,7 @@ def test_gcs_telemetry_at_its_rates():
     tk, g, mav = _gcs()
     first = [m.get_type() for m in g.periodic(0.0)]
     assert first == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
-                     "CURRENT_MODE"]
+                     "CURRENT_MODE", "MISSION_CURRENT"]
     tk.receive([(0, _X0())])
     assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"]
     assert g.periodic(0.1) == []
@@ -292,7 +292,7 @@ def test_gcs_standard_modes_list_report_and_switch():
     assert [(m.mode_index, m.number_modes, m.custom_mode, m.mode_name) for m in modes] == [
         (i + 1, len(MODES), md[0], md[1]) for i, md in enumerate(MODES)]
     selectable = {m.mode_name for m in modes if not m.properties & mavlink.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE}
-    assert selectable == {"IDLE", "RHC_CIRCLE", "LQR_CIRCLE"}
+    assert selectable == {"IDLE", "RHC_CIRCLE", "LQR_CIRCLE", "MISSION"}
     assert [m.standard_mode for m in modes if m.mode_name == "RHC_CIRCLE"] == [mavlink.MAV_STANDARD_MODE_ORBIT]
     ack, one = cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES, 3)
     assert one.mode_name == "LQR_CIRCLE"

@@ -251,11 +251,11 @@ def test_a_fence_upload_over_mavlinks_mission_protocol_replaces_the_fences():
     # clear
     (ack,) = g.handle([send(gcs.mission_clear_all_encode(1, 1, F))])
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED and tk.settings.keepouts == ()
-    # the mission type (circles) is not built: said, not silent
+    # rally points: said, not silent; no mission held: a list of none
+    (ack,) = g.handle([send(gcs.mission_count_encode(1, 1, 1, mavlink.MAV_MISSION_TYPE_RALLY))])
+    assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED
     (count,) = g.handle([send(gcs.mission_request_list_encode(1, 1, mavlink.MAV_MISSION_TYPE_MISSION))])
     assert count.count == 0
-    (ack,) = g.handle([send(gcs.mission_count_encode(1, 1, 3, mavlink.MAV_MISSION_TYPE_MISSION))])
-    assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED
 
 
 def test_a_later_change_is_not_refused_for_a_fence_over_the_start():

@@ -257,3 +257,73 @@ def test_mavproxy_loads_and_lists_a_fence_the_rhc_then_keeps(procs, tmp_path, ne
     ap.send_signal(15)
     rc, out, err = procs.finish(ap)
     assert rc == 0, err
+
+
+def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_starts_and_fences_it(
+        procs, tmp_path, new_instance):
+    """Issue 26 against the outside references: MAVProxy's `wp load` of a QGC WPL 110 file (home,
+    three circles, a speed) is held, an infeasible file refused at upload with the reason;
+    MAVSDK (on the API port) uploads a geofence and reads it back, downloads the mission MAVProxy
+    loaded, starts it (`start_mission`) and sees its progress to the end; each circle is reached in
+    order (the autopilot's STATUSTEXT in MAVProxy, the summary's legs) and the fence kept."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from rhcflight.common import link
+
+    vid = new_instance()
+    home = link.CALTECH_HOME
+    disc = (0.0, -1.2, 0.15)  # inside every circle of the mission
+    lat, lon = link.local_to_global(home, disc[0], disc[1])
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60",
+                       "--instance", str(vid), "--json", f"--keepout={disc[0]},{disc[1]},{disc[2]}")
+
+    def wpl(rows):
+        return "QGC WPL 110\n" + "".join(
+            f"{k}\t{int(k == 0)}\t{frame}\t{cmd}\t{p1}\t{p2}\t{p3}\t0\t{home[0]:.7f}\t{home[1]:.7f}\t0\t1\n"
+            for k, (frame, cmd, p1, p2, p3) in enumerate(rows))
+
+    bad, good = tmp_path / "bad.txt", tmp_path / "mission.txt"
+    bad.write_text(wpl([(0, 16, 0, 0, 0), (3, 19, 1, 0, 2.9)]))
+    good.write_text(wpl([(0, 16, 0, 0, 0), (3, 19, 1, 0, 2.0), (2, 178, 0, 1.26, -1), (3, 19, 1, 0, 1.8),
+                         (3, 17, 0, 0, 2.1)]))
+    mp = MavProxy(gcs_port(vid), tmp_path)
+    try:
+        mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
+        mp.send("module load wp")
+        mp.send(f"wp load {bad}")
+        ln = mp.expect("mission upload: mission item 1:")
+        assert "trim force" in ln, ln
+        mp.send(f"wp load {good}")
+        mp.expect("mission: 3 legs held")
+        client = subprocess.run(
+            [sys.executable, str(Path(__file__).with_name("mavsdk_client.py")), str(api_port(vid)),
+             f"geofence:{round(lat * 1e7)},{round(lon * 1e7)},{disc[2]}", "download", "start"],
+            capture_output=True, text=True, timeout=120)
+        steps = {s["step"]: s for s in map(json.loads, (ln for ln in client.stdout.splitlines() if ln.startswith("{")))}
+        assert steps["connect"]["ok"], client.stdout + client.stderr
+        assert steps["geofence"]["result"].endswith("SUCCESS"), steps["geofence"]
+        assert [(i[2], i[6], i[7]) for i in steps["geofence"]["back"]] == [(5004, round(lat * 1e7), round(lon * 1e7))]
+        assert [i[2] for i in steps["download"]["items"]] == [16, 19, 178, 19, 17], steps["download"]
+        assert [i[5] for i in steps["download"]["items"]] == pytest.approx([0, 2.0, -1, 1.8, 2.1])
+        assert steps["start"]["result"].endswith("SUCCESS"), steps["start"]
+        assert steps["start"]["progress"][-1] == [5, 5], steps["start"]
+        mp.expect("mission: item 4 reached", timeout=5)
+    finally:
+        text = mp.close()
+    assert text.index("mission: item 1 reached") < text.index("mission: item 3 reached") < text.index(
+        "mission: item 4 reached")
+    sitl.send_signal(15)  # the mission flown: both end on SIGTERM with their summaries
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    s = last_json(out)
+    assert s["fence_violation_m"] <= 1e-3 and s["fence_clearance_m"][0] > 0.3, s["fence_clearance_m"]
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    legs = last_json(out)["legs"]
+    assert [(g["item"], g["rho"]) for g in legs] == [(1, 2.0), (3, 1.8), (4, 2.1)]
+    assert all(g["reached_s"] is not None for g in legs) and legs[1]["xi"] == pytest.approx(0.7)
