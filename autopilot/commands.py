@@ -36,7 +36,8 @@ from typing import Callable
 
 from .factory import make_controller
 from rhcflight.common.fences import check_circle_against_fences
-from rhcflight.common.mission import DO_CHANGE_SPEED, Leg, Mission, MissionItemError, leg_items, legs_of
+from rhcflight.common.mission import (DO_CHANGE_SPEED, Leg, Mission, MissionItemError, leg_items, legs_from_data,
+                                     legs_of)
 from .params import PARAMS, ParamError, param, param_index, param_metadata, param_values
 from rhcflight.common.reference import DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference
 from rhcflight.common.scenario import check_flight
@@ -119,8 +120,7 @@ class CircleChange:
             if settings is not None:
                 check_circle_against_fences(self.rho, settings.keepouts, settings.inclusion)
             if self.beta0 is None:
-                beta_now = current.beta0 + current.xi * t_now  # keep the reference point where it is
-                new = ReferenceCircle(self.rho, self.xi, 0.0, current.params).with_phase_at(t_now, beta_now)
+                new = current.retarget(self.rho, self.xi, t_now)  # keep the reference point where it is
             else:
                 new = ReferenceCircle(self.rho, self.xi, self.beta0, current.params)
             return check_reference(new)
@@ -465,18 +465,12 @@ class CommandHandler:
             return MissionControl("start", m.item)
         if m.pause or m.item is not None:
             raise CommandError("cmd/mission: legs replace the mission: give them without pause or item")
-        legs, xi = [], view.circle.xi
-        for k, g in enumerate(m.legs):
-            for name in ("rho", "xi", "turns", "time_s"):
-                v = getattr(g, name)
-                if v is not None and not math.isfinite(v):
-                    raise CommandError(f"cmd/mission: legs.{k}.{name}={v} is not finite")
-            if g.turns is not None and g.time_s is not None:
-                raise CommandError(f"cmd/mission: legs.{k}: turns or time_s, not both")
-            xi = g.xi if g.xi is not None else xi
-            if xi == 0.0:
-                raise CommandError(f"cmd/mission: legs.{k}.xi=0: a leg's rate must be non-zero")
-            legs.append(Leg(0, g.rho, xi, g.turns, g.time_s))
+        try:
+            legs = legs_from_data([g.model_dump() for g in m.legs], view.circle.xi) if m.legs else ()
+        except ValueError as exc:
+            raise CommandError(f"cmd/mission: {exc}") from None
+        if not legs:
+            return MissionChange(None)
         items = leg_items(legs)
         try:
             return self.mission_change(items, view, start=m.start)
@@ -484,8 +478,8 @@ class CommandHandler:
             self._rejected -= 1  # counted once, by prepare()
             # named by the leg the payload gave (the items are its MAVLink form, for downloads)
             loiters = [it.seq for it in items if it.command != DO_CHANGE_SPEED]
-            where = f"legs.{loiters.index(exc.item)}: " if exc.item in loiters else ""
-            raise CommandError(f"cmd/mission: {where}{exc.reason}") from None
+            k = loiters.index(exc.item) if exc.item in loiters else None
+            raise CommandError(f"cmd/mission: {'' if k is None else f'legs.{k}: '}{exc.reason}") from None
 
     def _settings_change(self, st, view, text: str, reply: dict, what: str) -> "SettingsRequest | NoChange":
         if st == view.settings:

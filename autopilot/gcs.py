@@ -63,6 +63,7 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: HOME_PERIOD_S, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: HOME_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: CURRENT_MODE_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: HEARTBEAT_PERIOD_S,
+    mavlink.MAVLINK_MSG_ID_FENCE_STATUS: HEARTBEAT_PERIOD_S,
 }
 
 
@@ -118,8 +119,7 @@ class GcsHandler:
         self.periods = dict(STREAMS)  # message id -> period (s), None: off
         self._next = {mid: 0.0 for mid in STREAMS}
         self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
-        # a PARAM_REQUEST_LIST under way: its next index (None: none), when it started, its next send
-        self._list_at, self._list_started, self._list_next_s = None, -1e9, 0.0
+        self.params = ParamProtocol(mav, commands, lambda: self.view, self._submit, lambda t: self._say(t, WARNING))
         self._now = 0.0  # the wall time of the last periodic() call
         # the mission protocol, both types (fences, circles), and the mission's progress reports
         self.missions = MissionProtocol(mav, cfg.home, commands, lambda: self.view, self._submit,
@@ -146,17 +146,8 @@ class GcsHandler:
                 continue
             if typ in ("COMMAND_LONG", "COMMAND_INT"):
                 self.command(m, send)
-            elif typ == "PARAM_REQUEST_LIST":
-                if self._list_at is None and self._now - self._list_started >= PARAM_LIST_EVERY_S:
-                    self._list_at, self._list_started, self._list_next_s = 0, self._now, self._now
-                    if reply is None:  # in-process: the whole list at once
-                        out += self._param_list(float("inf"))
-            elif typ == "PARAM_REQUEST_READ":
-                i = m.param_index if m.param_index >= 0 else param_index(_param_name(m.param_id))
-                if i is not None and 0 <= i < len(PARAMS):
-                    send(self._param_value(i))
-            elif typ == "PARAM_SET":
-                self._param_set(m, send)
+            elif typ.startswith("PARAM_"):
+                out += self.params.handle(m, send, self._now, whole_list=reply is None)
             elif typ == "MISSION_SET_CURRENT":  # the message form of MAV_CMD_DO_SET_MISSION_CURRENT
                 self._mission_control("set_current", m.seq, lambda r: send(*self._message(
                     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)) if r == mavlink.MAV_RESULT_ACCEPTED else None)
@@ -171,42 +162,6 @@ class GcsHandler:
             return ack(self._deny(why))
         self._change(Changes((MissionControl(action, None if item is None else int(item)), *extra)), ack,
                      f"mission {action}: ")
-
-    def _param_list(self, now: float) -> list:
-        """The PARAM_VALUEs of the list under way that are due at ``now`` (one per PARAM_PACE_S)."""
-        out = []
-        while self._list_at is not None and self._list_next_s <= now:
-            out.append(self._param_value(self._list_at))
-            self._list_at += 1
-            self._list_next_s += PARAM_PACE_S
-            if self._list_at >= len(PARAMS):
-                self._list_at = None
-        return out
-
-    def _param_value(self, i: int):
-        name, value, kind = param_values(self.view)[i]
-        return link.param_value_msg(self.mav, name, value, kind, len(PARAMS), i)
-
-    def _param_set(self, m, send) -> None:
-        name = _param_name(m.param_id)
-        i = param_index(name)
-        if i is None:
-            self._say(f"PARAM_SET {printable(name, 20)}: no such parameter", WARNING)
-            self.commands.reject("no such parameter")
-            return
-        try:
-            change = self.commands.prepare_param(name, float(m.param_value), self.view)
-        except CommandError as exc:
-            send(self._param_value(i))  # refused: the unchanged value, then the reason
-            self._say(f"param {exc}", WARNING)
-            return
-
-        def done(ok, body):
-            send(self._param_value(i))  # the value now: the new one, or the unchanged one when refused
-            if not ok:
-                self._say(f"param {name}: {body}", WARNING)
-
-        self._submit(change, done)
 
     def command(self, m, send=None) -> list:
         """COMMAND_ACK for one COMMAND_LONG or COMMAND_INT (and the messages it asks for), passed to
@@ -350,6 +305,8 @@ class GcsHandler:
                                         fence_breached=breached)]
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
             return [self.missions.current_msg(mode_of(tk) == _MODE_NUMBER["MISSION"])]
+        if mid == mavlink.MAVLINK_MSG_ID_FENCE_STATUS:
+            return self.missions.fence_status_msg()
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return [link.extended_sys_state_msg(mav, tk.armed)]
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -376,7 +333,7 @@ class GcsHandler:
         reached, due = self.missions.progress()  # MISSION_ITEM_REACHED now, and MISSION_CURRENT with it
         if due:
             self._next[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now
-        out = self._param_list(now) + reached
+        out = self.params.due(now) + reached
         mode = mode_of(self.view)
         if mode != self._mode:  # MAVLink's standard modes: CURRENT_MODE at every change
             self._mode = mode
@@ -425,6 +382,71 @@ def orbit_circle(m, xi_now: float) -> bytes:
     rho = abs(radius)
     xi = abs(xi_now) if not math.isfinite(speed) else abs(speed) / rho
     return f'{{"rho": {rho!r}, "xi": {math.copysign(xi, radius)!r}}}'.encode()
+
+
+class ParamProtocol:
+    """MAVLink's parameter protocol on one port: PARAM_REQUEST_LIST (paced: one PARAM_VALUE per
+    :data:`PARAM_PACE_S`, a new list at most every :data:`PARAM_LIST_EVERY_S`), PARAM_REQUEST_READ
+    and PARAM_SET (the command layer's ``prepare_param``: the unchanged value and the reason when
+    refused, the new value once applied)."""
+
+    def __init__(self, mav, commands: CommandHandler, view: Callable, submit: Callable, warn: Callable):
+        self.mav, self.commands, self._view, self._submit, self._warn = mav, commands, view, submit, warn
+        # a PARAM_REQUEST_LIST under way: its next index (None: none), when it started, its next send
+        self._list_at, self._list_started, self._list_next_s = None, -1e9, 0.0
+
+    def handle(self, m, send, now: float, whole_list: bool = False) -> list:
+        """A PARAM_* message at wall time ``now``; ``whole_list`` (in-process): a list answered at
+        once and returned."""
+        typ = m.get_type()
+        if typ == "PARAM_REQUEST_LIST":
+            if self._list_at is None and now - self._list_started >= PARAM_LIST_EVERY_S:
+                self._list_at, self._list_started, self._list_next_s = 0, now, now
+                if whole_list:
+                    return self.due(float("inf"))
+        elif typ == "PARAM_REQUEST_READ":
+            i = m.param_index if m.param_index >= 0 else param_index(_param_name(m.param_id))
+            if i is not None and 0 <= i < len(PARAMS):
+                send(self.value(i))
+        elif typ == "PARAM_SET":
+            self._set(m, send)
+        return []
+
+    def due(self, now: float) -> list:
+        """The PARAM_VALUEs of the list under way that are due at ``now`` (one per PARAM_PACE_S)."""
+        out = []
+        while self._list_at is not None and self._list_next_s <= now:
+            out.append(self.value(self._list_at))
+            self._list_at += 1
+            self._list_next_s += PARAM_PACE_S
+            if self._list_at >= len(PARAMS):
+                self._list_at = None
+        return out
+
+    def value(self, i: int):
+        name, value, kind = param_values(self._view())[i]
+        return link.param_value_msg(self.mav, name, value, kind, len(PARAMS), i)
+
+    def _set(self, m, send) -> None:
+        name = _param_name(m.param_id)
+        i = param_index(name)
+        if i is None:
+            self._warn(f"PARAM_SET {printable(name, 20)}: no such parameter")
+            self.commands.reject("no such parameter")
+            return
+        try:
+            change = self.commands.prepare_param(name, float(m.param_value), self._view())
+        except CommandError as exc:
+            send(self.value(i))  # refused: the unchanged value, then the reason
+            self._warn(f"param {exc}")
+            return
+
+        def done(ok, body):
+            send(self.value(i))  # the value now: the new one, or the unchanged one when refused
+            if not ok:
+                self._warn(f"param {name}: {body}")
+
+        self._submit(change, done)
 
 
 def _param_name(raw) -> str:

@@ -206,6 +206,8 @@ class MissionProtocol:
         self._reached_sent = 0  # MISSION_ITEM_REACHED sent of the mission held
         self._mission_seen = None  # its items, to know a new one
         self._current_sent = None  # its (current item, state) last seen
+        # FENCE_STATUS: inside a fence now, how many entries, the last one's time (the flight's ms)
+        self._breached, self._breaches, self._breach_ms = False, 0, 0
 
     def handle(self, m, send) -> None:
         """A MISSION_* message from the ground station; replies through ``send``."""
@@ -336,10 +338,30 @@ class MissionProtocol:
         return self.mav.mission_current_encode(ms.current, len(ms.items), _MISSION_STATE[ms.state],
                                                1 if in_mission else 2)
 
+    def fence_status_msg(self) -> list:
+        """FENCE_STATUS when the flight has fences: breached (the vehicle inside a keep-out or out
+        of the inclusion circle, as SYS_STATUS), the entries counted and the last one's time
+        (the flight's ms), ``FENCE_MITIGATE_NONE`` (the RHC plans around fences; inside one it
+        does nothing else)."""
+        v = self._view()
+        fenced, _ = geofence_state(v.settings, v.X)
+        if not fenced:
+            return []
+        return [self.mav.fence_status_encode(int(self._breached), min(self._breaches, 65535),
+                                             mavlink.FENCE_BREACH_BOUNDARY if self._breached else mavlink.FENCE_BREACH_NONE,
+                                             self._breach_ms & 0xFFFFFFFF, mavlink.FENCE_MITIGATE_NONE)]
+
     def progress(self) -> tuple[list, bool]:
         """``(MISSION_ITEM_REACHED for each item reached since the last call, MISSION_CURRENT due
-        at once)``: due when the mission is new, its leg or state changed, or an item was reached."""
-        ms = self._view().mission
+        at once)``: due when the mission is new, its leg or state changed, or an item was reached.
+        Each call also watches the fences (an entry counted for FENCE_STATUS)."""
+        v = self._view()
+        _, breached = geofence_state(v.settings, v.X)
+        if breached and not self._breached:
+            self._breaches += 1
+            self._breach_ms = int((v.time_usec or 0) // 1000)
+        self._breached = breached
+        ms = v.mission
         items = ms.items if ms is not None else None
         due = False
         if items is not self._mission_seen and items != self._mission_seen:

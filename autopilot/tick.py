@@ -35,7 +35,7 @@ from .config import FlightConfig
 from .consensus import phase_alignment_rate
 from .control import ControlOutput, LqrController, Mode
 from .factory import make_controller
-from rhcflight.common.mission import MissionView
+from rhcflight.common.mission import MissionView, mission_from_legs
 from rhcflight.common.reference import ReferenceCircle
 from .mission_keeper import MissionKeeper
 from rhcflight.common.summary import TrackingStats, merge, summary_head
@@ -250,6 +250,8 @@ class ControllerTick:
         self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
         self.missions = MissionKeeper(self)  # the mission held and its legs' record
         self._new_flight()
+        if cfg.spec.scenario.mission:  # --mission: flown from the start
+            self.missions.set(mission_from_legs(cfg.spec.scenario.mission, self.circle.xi), start=True)
 
     # ------------------------------------------------------------------ state of one flight
     def _new_flight(self) -> None:
@@ -375,6 +377,9 @@ class ControllerTick:
             self._align(t, phases)
         Z = cartesian_to_polar(X, beta_near=self.beta)
         self.beta = Z[1]
+        # the tick before in the record, if the shell has not put it there (in-process loops): a
+        # mission's next leg it decides is flown from this tick, as in the processes
+        self.record()
         c0 = self._clock()
         out = self.faults.step(self, t, Z)
         compute = self._clock() - c0
@@ -397,7 +402,6 @@ class ControllerTick:
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
         # estimate against the biased target), as in rhc-sim; recorded once the answer is out
-        self.record()
         self._pending = (t, Z if est is None else est, out.forces if self.armed else (0.0, 0.0),
                          ans.reference, compute, out.qp_failed)
         return ans

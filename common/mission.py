@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 from .summary import CONVERGED_TOL, TrackingStats
 
-__all__ = ["MissionItem", "Leg", "Mission", "MissionView", "MissionItemError", "MissionRun", "legs_of", "leg_items",
+__all__ = ["MissionItem", "Leg", "Mission", "MissionView", "legs_from_data", "mission_from_legs", "MissionItemError", "MissionRun", "legs_of", "leg_items",
            "NAV_WAYPOINT", "LOITER_UNLIM", "LOITER_TURNS", "LOITER_TIME", "DO_CHANGE_SPEED", "MAX_ITEMS",
            "REACH_DWELL_S", "CENTRE_TOL_M", "IDLE", "ACTIVE", "PAUSED", "COMPLETE"]
 
@@ -201,6 +201,49 @@ def leg_items(legs) -> tuple[MissionItem, ...]:
         else:
             items.append(MissionItem(len(items), LOITER_UNLIM, 0.0, 0.0, radius))
     return tuple(items)
+
+
+_LEG_KEYS = ("rho", "xi", "turns", "time_s")
+
+
+def legs_from_data(data, xi_now: float) -> tuple[Leg, ...]:
+    """Legs given as data (``cmd/mission``'s ``legs``, a scenario file's ``mission``, ``--mission``):
+    a list of ``{"rho": m, "xi": rad/s (default: the leg before's, the first's ``xi_now``),
+    "turns": n | "time_s": s (neither: for good, the last leg)}``. ValueError naming
+    ``legs.K.FIELD``, the value and the rule; the circles are checked by :func:`mission_from_legs`'s
+    callers (the command layer, ``check_flight``)."""
+    if not isinstance(data, (list, tuple)) or not data:
+        raise ValueError(f"legs: expected a non-empty list of legs, got {data!r:.60}")
+    if len(data) > MAX_ITEMS // 2:
+        raise ValueError(f"legs: {len(data)} legs: at most {MAX_ITEMS // 2}")
+    legs, xi = [], xi_now
+    for k, g in enumerate(data):
+        if not isinstance(g, dict):
+            raise ValueError(f"legs.{k}: expected a table {{rho, xi, turns | time_s}}, got {g!r:.40}")
+        extra = sorted(set(g) - set(_LEG_KEYS))
+        if extra:
+            raise ValueError(f"legs.{k}: unknown keys {extra} (the keys are {', '.join(_LEG_KEYS)})")
+        if "rho" not in g:
+            raise ValueError(f"legs.{k}: rho is required")
+        for name in _LEG_KEYS:
+            v = g.get(name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+                raise ValueError(f"legs.{k}.{name}={v!r}: must be a finite number")
+        if g.get("turns") is not None and g.get("time_s") is not None:
+            raise ValueError(f"legs.{k}: turns or time_s, not both")
+        xi = float(g["xi"]) if g.get("xi") is not None else xi
+        if xi == 0.0:
+            raise ValueError(f"legs.{k}.xi=0: a leg's rate must be non-zero")
+        legs.append(Leg(0, float(g["rho"]), xi, *(None if g.get(n) is None else float(g[n]) for n in ("turns", "time_s"))))
+    return tuple(legs)
+
+
+def mission_from_legs(legs, xi_now: float) -> Mission:
+    """The mission of legs given as legs: their MAVLink items (:func:`leg_items`, what a download
+    gives) and the legs those items fly (:func:`legs_of`, numbered by item).
+    :class:`MissionItemError` for a leg's own rules (turns, time), naming its item."""
+    items = leg_items(legs)
+    return Mission(items, legs_of(items, xi_now))
 
 
 class MissionView(NamedTuple):

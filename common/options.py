@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 from .defaults import DEFAULT_SPIN_S
+from .mission import legs_from_data
 from .reference import reference_circle
 from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, builtin_scenario, check_flight, kf_for_sensor
 from .settings import SECTIONS
@@ -66,7 +67,20 @@ def positive_int(text: str) -> int:
 #: (``rhc-sitl --controller lqr`` would otherwise be ignored). Scenario files are not split: each
 #: process reads its own sections of the same file.
 _PROCESSES = {"control": ("rhc-sim", "rhc-autopilot", "rhc-optimum"), "plant": ("rhc-sim", "rhc-sitl", "rhc-optimum"),
-              "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum")}
+              "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum"), "mission": ("rhc-sim", "rhc-autopilot")}
+
+
+def _mission_json(text: str) -> list:
+    """``--mission``'s JSON legs (their rules: common.mission.legs_from_data, in resolve_spec)."""
+    import json
+
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
+    if not isinstance(data, list):
+        raise argparse.ArgumentTypeError(f"expected a JSON list of legs, got {type(data).__name__}")
+    return data
 
 
 def _knob_flags():
@@ -77,9 +91,9 @@ def _knob_flags():
 
 #: The flags of the scenario itself (not settings), then every knob's: flag -> the processes taking it.
 FLIGHT_OPTIONS = {"--scenario": _PROCESSES["both"], "--z0": _PROCESSES["both"], "--duration": _PROCESSES["both"],
-                  "--paper": _PROCESSES["control"],
+                  "--paper": _PROCESSES["control"], "--mission": _PROCESSES["mission"],
                   **{flag: _PROCESSES[sec.where_of(spec)] for flag, sec, _, spec, _ in _knob_flags()}}
-if len(FLIGHT_OPTIONS) != 4 + len(_knob_flags()):  # a declaration invariant, checked at import
+if len(FLIGHT_OPTIONS) != 5 + len(_knob_flags()):  # a declaration invariant, checked at import
     raise RuntimeError("two knobs declare the same command-line flag")
 
 
@@ -150,6 +164,9 @@ def add_flight_options(ap: argparse.ArgumentParser) -> None:
     add(ap, "--duration", type=finite_float, help="flight length, s (default 30)")
     add(ap, "--paper", action="store_true",
         help="RHC: the paper's scheme = --angle-cost continuous --update 1.0 --force-continuity")
+    add(ap, "--mission", type=_mission_json, metavar="JSON",
+        help='a mission of circles flown from the start (docs/missions.md): legs as JSON, '
+             '\'[{"rho": 2, "turns": 1}, {"rho": 1.8, "xi": -0.6, "time_s": 10}]\'')
     groups = {}
     for flag, sec, name, spec, default in _knob_flags():
         if sec.name not in groups:
@@ -252,8 +269,13 @@ def resolve_spec(args) -> ScenarioSpec:
         raise ValueError(f"--scenario {args.scenario!r}: unknown; use {sorted(BUILTIN_SCENARIOS)} or a .toml file")
     sc = spec.scenario
     if args.z0 is not None or args.duration is not None:
-        sc = Scenario(sc.name, sc.circle, args.z0 if args.z0 is not None else sc.z0,
-                      args.duration if args.duration is not None else sc.duration_s)
+        sc = dataclasses.replace(sc, z0=args.z0 if args.z0 is not None else sc.z0,
+                                 duration_s=args.duration if args.duration is not None else sc.duration_s)
+    if getattr(args, "mission", None) is not None:
+        try:
+            sc = dataclasses.replace(sc, mission=legs_from_data(args.mission, sc.circle.xi))
+        except ValueError as exc:
+            raise ValueError(f"--mission {exc}") from None
     st = spec.settings
     controller = {**(PAPER_RHC if getattr(args, "paper", False) else {}), **given.get("controller", {})}
     st = dataclasses.replace(st, kf=dataclasses.replace(st.kf, **given.get("filter", {})),

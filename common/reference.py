@@ -216,6 +216,12 @@ class ReferenceCircle:
         """The same circle (rho, xi) shifted so that its polar angle at time ``t`` is ``beta``."""
         return ReferenceCircle(self.rho, self.xi, beta - self.xi * t, self.params, self.accel_bias, self.path_rho)
 
+    def retarget(self, rho: float, xi: float, t: float) -> "ReferenceCircle":
+        """The circle ``(rho, xi)`` whose reference point at ``t`` has this one's phase (a circle
+        command without ``beta0``, a mission's next leg: no jump of the reference point). Not
+        checked: :func:`check_reference` is the caller's."""
+        return ReferenceCircle(rho, xi, 0.0, self.params).with_phase_at(t, self.beta0 + self.xi * t)
+
 
 def reference_circle(
     rho: float, xi: float, beta0: float = 0.0, params: VehicleParams = MVWT

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from .fences import check_circle_against_fences, check_start_outside
+from .mission import mission_from_legs
 from .reference import ReferenceCircle, check_reference, reference_circle
 from .settings import (PAPER_Q, PAPER_R, PAPER_RHC, ControllerSettings, EstimatorSettings, PlantSettings,
                        SensorSettings, kf_for_sensor)
@@ -62,12 +63,16 @@ class Scenario:
         Initial polar state ``(r, beta, theta, rdot, betadot, thetadot)`` of the true plant.
     duration_s : float
         Flight length, s.
+    mission : tuple of Leg
+        A mission of circles flown from the start (common/mission.py; ``--mission``, a scenario
+        file's ``mission``): its first leg replaces ``circle`` at t = 0. Empty: ``circle`` alone.
     """
 
     name: str
     circle: ReferenceCircle
     z0: tuple[float, float, float, float, float, float]
     duration_s: float = 30.0
+    mission: tuple = ()
 
     def __post_init__(self) -> None:
         z0 = tuple(_finite(f"z0[{i}]", v) for i, v in enumerate(self.z0))
@@ -135,6 +140,19 @@ def realtime_compute_estimate_ms(settings: ControllerSettings) -> float:
     return 0.3 + 0.02 * settings.n_pred
 
 
+def _check_mission(sc: Scenario, st: ControllerSettings) -> None:
+    """Each leg of the scenario's mission by the circle's rules (the floor, the trim, the fences)."""
+    if not sc.mission:
+        return
+    mission = mission_from_legs(sc.mission, sc.circle.xi)
+    for k, leg in enumerate(mission.legs):
+        try:
+            check_reference(ReferenceCircle(leg.rho, leg.xi, 0.0, sc.params))
+            check_circle_against_fences(leg.rho, st.keepouts, st.inclusion)
+        except ValueError as exc:
+            raise ValueError(f"--mission legs.{k}: {exc}") from None
+
+
 def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float = 1.0,
                  position: tuple[float, float] | None | bool = None) -> "ScenarioSpec":
     """The one feasibility check of every entry point (command line, scenario file; the Zenoh
@@ -145,8 +163,9 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
 
     - the circle on the floor with its trim forces within the margin (:func:`check_reference`);
     - the start ``z0`` on the floor, ``r`` in ``[r_min, r_max]``;
-    - the circle clear of the fences and the vehicle (at ``z0``, or at ``position`` in flight;
-      ``False``: not checked, the fences unchanged) outside them (:mod:`rhcflight.common.fences`);
+    - a mission's legs (:attr:`Scenario.mission`) each by the circle's rules; the circle clear of
+      the fences and the vehicle (at ``z0``, or at ``position`` in flight; ``False``: not checked,
+      the fences unchanged) outside them (:mod:`rhcflight.common.fences`);
     - the duration a whole number (>= 1) of ticks, at most :data:`MAX_DURATION_S`;
     - the tick a whole number of the plant's integration steps;
     - RHC: the horizon at least :data:`MIN_HORIZON_S` = 1 s, about the MVWT's velocity time
@@ -163,9 +182,9 @@ def check_flight(spec: "ScenarioSpec", *, realtime: bool = False, speed: float =
     if not (p.r_min <= r0 <= p.r_max):
         raise ValueError(f"--z0 radius r={r0:g} m is off the floor: it must lie in [r_min={p.r_min:g}, "
                          f"r_max={p.r_max:g}] m")
-    # the fences: the circle clear of them, the vehicle (at the start, or ``position`` in flight:
-    # x, y m) not inside one (common/fences.py)
+    # the fences: the circle clear of them, the vehicle (at the start, or in flight) outside them
     check_circle_against_fences(sc.circle.rho, st.keepouts, st.inclusion)
+    _check_mission(sc, st)
     if position is not False:  # False: a change in flight that leaves the fences as they are
         x, y = position if position is not None else (r0 * math.cos(sc.z0[1]), r0 * math.sin(sc.z0[1]))
         check_start_outside(x, y, st.keepouts, st.inclusion)

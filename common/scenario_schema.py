@@ -6,6 +6,11 @@ errors)::
 
     name = "wide-circle"
     duration_s = 40.0
+    mission = [        # optional (top level: before the first table): circles flown one after another
+        {rho = 2.0, turns = 1},                  # docs/missions.md
+        {rho = 1.8, xi = -0.6, time_s = 10.0},
+        {rho = 2.1},                             # neither turns nor time_s: for good
+    ]
 
     [vehicle]          # overrides of the nominal vehicle (common.vehicle.VehicleParams)
     m = 5.0
@@ -63,6 +68,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
+from .mission import legs_from_data
 from .reference import reference_circle
 from .scenario import Scenario, ScenarioSpec, builtin_scenario
 from .settings import (PAPER_RHC, SECTIONS, ControllerSettings, EstimatorSettings, PlantSettings, RhcTuning,
@@ -139,6 +145,8 @@ class _ScenarioFile(_Section):
     tuning: _Tuning = _Tuning()
     plant: _Plant = _Plant()
     sensor: _Sensor = _Sensor()
+    # a mission of circles from the start: [{rho, xi, turns | time_s}, ...] (common.mission.legs_from_data)
+    mission: list[dict] | None = None
 
 
 def _set(section: BaseModel) -> dict:
@@ -173,8 +181,9 @@ def parse_scenario_dict(data: dict, name: str = "scenario") -> ScenarioSpec:
             kw = {**PAPER_RHC, **kw}
         sensor = SensorSettings(**_set(f.sensor))
         settings = ControllerSettings(**kw, kf=EstimatorSettings(**_set(f.filter)), tuning=RhcTuning(**_set(f.tuning)))
+        mission = legs_from_data(f.mission, circle.xi) if f.mission is not None else ()
         return ScenarioSpec(
-            scenario=Scenario(f.name or name, circle, z0, f.duration_s),
+            scenario=Scenario(f.name or name, circle, z0, f.duration_s, mission),
             settings=dataclasses.replace(settings, kf=kf_for_sensor(settings.kf, sensor)),
             plant=PlantSettings(**_set(f.plant)),
             sensor=sensor,

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.common.reference import ReferenceCircle
+from rhcflight.common.mission import ACTIVE, MissionRun, mission_from_legs
+from rhcflight.common.reference import ReferenceCircle, tracking_error
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, SensorSettings
 from rhcflight.common.summary import (merge, plant_fields, realism_fields, summary_head, tracking_errors,
                                         tracking_fields)
@@ -49,6 +50,7 @@ class FlightLog:
     Z_meas: np.ndarray | None = None  # (k, 6) the measured polar state (= Z without an estimator)
     compute_cpu_s: np.ndarray | None = None  # (k,) controller time per tick in its thread's CPU time (no preemption), s
     tick_s: float = 0.0
+    legs: list | None = None  # a mission's legs (common/mission.py: MissionRun.legs_summary), if one was flown
 
     @classmethod
     def empty(cls, n_ticks: int, n_sub: int, estimating: bool, tick_s: float) -> "FlightLog":
@@ -96,19 +98,27 @@ def fly(
     log = FlightLog.empty(n_ticks, int(round(tick / plant.dt_int_s)), hasattr(ctrl, "bias"), tick)
     log.X_steps[0] = sim.plant.X
     changes = sorted(reference_changes, key=lambda tc: tc[0])
+    run = None
+    if scenario.mission:  # its first leg from t = 0, the next ones as the legs end (MissionRun.update)
+        run = MissionRun(mission_from_legs(scenario.mission, scenario.circle.xi), ctrl.Q, ctrl.R, tick,
+                         scenario.params.f_max)
+        leg = run.start(0.0)
+        changes.insert(0, (0.0, scenario.circle.retarget(leg.rho, leg.xi, 0.0)))
     # What exists now (modules, solvers, earlier flights' survivors) frozen out of the garbage
     # collector's reach, so that its full collections do not land inside a tick: a sweep worker's
     # took 45-50 ms of one tick's CPU time in a later flight.
     gc.collect()
     gc.freeze()
     try:
-        _fly_ticks(sim, ctrl, log, changes, scenario.z0[1], scenario.circle)
+        _fly_ticks(sim, ctrl, log, changes, scenario.z0[1], scenario.circle, run)
     finally:
         gc.unfreeze()  # within the collector's reach again after the flight: cycles frozen for good would leak
+    log.legs = run.legs_summary() if run is not None else None
     return log
 
 
-def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded: ReferenceCircle) -> None:
+def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded: ReferenceCircle,
+               run: MissionRun | None = None) -> None:
     """The flight's ticks into ``log`` (the plant owning time: zero-order hold per tick)."""
     n_ticks, t, n_sub = len(log.t), log.t, (len(log.X_steps) - 1) // len(log.t)
     prepare = ctrl.prepare  # the Controller contract (control.py): a no-op where nothing is built ahead
@@ -142,6 +152,10 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded
         log.compute_cpu_s[k] = (cpu1 - cpu0) + (time.thread_time() - cpu2)
         log.forces_raw[k] = out.forces
         log.qp_failures += int(out.qp_failed)
+        if run is not None and run.state == ACTIVE:  # the mission's leg: ended, the next one's circle
+            nxt = _mission_tick(run, t[k], log.Z[k], out.forces, log.circles[-1], log.compute_s[k])
+            if nxt is not None and k + 1 < n_ticks:
+                changes.insert(0, (t[k + 1], commanded.retarget(nxt.rho, nxt.xi, t[k + 1])))
         log.forces_applied[k] = sim.step(out.forces, fans_on=True)
         log.X_steps[1 + k * n_sub: 1 + (k + 1) * n_sub] = sim.last_steps
         # This tick's records (its circle: the estimator's biased target, a new object each
@@ -151,6 +165,13 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded
         # a cost of this harness's log that the autopilot, keeping no such records, does not pay.
         gc.freeze()
     log.wall_s = time.perf_counter() - wall0
+
+
+def _mission_tick(run: MissionRun, t: float, Z, forces, circle: ReferenceCircle, compute_s: float):
+    """A tick in the mission's leg record; the next leg when this one ends (as the autopilot's
+    :class:`~rhcflight.autopilot.mission_keeper.MissionKeeper`)."""
+    run.record_tick(t, Z, forces, circle, compute_s)
+    return run.update(t, float(np.linalg.norm(tracking_error(Z, circle, t))))
 
 
 def true_tracking(log: FlightLog, window_s: float = 10.0) -> dict:
@@ -191,7 +212,8 @@ def summarize(log: FlightLog, scenario: Scenario, settings: ControllerSettings, 
         scored = {**track, **{k: true[k] for k in SCORED}}
         if not flew_truth:
             scored.update({SCORED[k]: track[k] for k in SCORED})
-    return merge(head, plant_fields(log.X_steps, log.forces_applied, p, settings.keepouts, settings.inclusion), scored, {"wall_s": log.wall_s})
+    return merge(head, plant_fields(log.X_steps, log.forces_applied, p, settings.keepouts, settings.inclusion), scored,
+                 {"wall_s": log.wall_s}, {"legs": log.legs} if log.legs is not None else {})
 
 
 def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):

@@ -137,7 +137,8 @@ def test_the_keepout_flag_repeats_and_a_bad_one_exits_naming_it(capsys):
 
 def test_sys_status_reports_the_geofence_honestly():
     """The geofence bits of SYS_STATUS: healthy with no fence (MAVProxy said "fence breach" at
-    connect when the bit was clear), present and enabled with one, unhealthy inside it."""
+    connect when the bit was clear), present and enabled with one, unhealthy inside it; and
+    FENCE_STATUS with fences: breached inside one, the entry counted."""
     from rhcflight.autopilot.gcs import GcsHandler
     from rhcflight.autopilot.config import GcsConfig
     from rhcflight.common import link
@@ -153,16 +154,18 @@ def test_sys_status_reports_the_geofence_honestly():
             tk.receive([(0, tuple(polar_to_cartesian(np.array(Z))))])
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
         g = GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mav)
-        m = next(m for m in g.periodic(0.0) if m.get_type() == "SYS_STATUS")
+        out = g.periodic(0.0)
+        m = next(m for m in out if m.get_type() == "SYS_STATUS")
+        fs = [(f.breach_status, f.breach_count, f.breach_type) for f in out if f.get_type() == "FENCE_STATUS"]
         return (m.onboard_control_sensors_present & bit, m.onboard_control_sensors_enabled & bit,
-                m.onboard_control_sensors_health & bit)
+                m.onboard_control_sensors_health & bit), fs
 
     z0 = example2().z0
-    assert status((), z0) == (0, 0, bit)
-    assert status((ON_THE_PATH,), z0) == (bit, bit, bit)
+    assert status((), z0) == ((0, 0, bit), [])  # no fence: no FENCE_STATUS
+    assert status((ON_THE_PATH,), z0) == ((bit, bit, bit), [(0, 0, mavlink.FENCE_BREACH_NONE)])
     # the vehicle inside the disc (a state the flight did not start in: a disc is refused there)
     inside = (2.39, float(np.arctan2(-0.4835, -2.3445)), 0.0, 0.0, 0.0, 0.0)
-    assert status((ON_THE_PATH,), inside) == (bit, bit, 0)
+    assert status((ON_THE_PATH,), inside) == ((bit, bit, 0), [(1, 1, mavlink.FENCE_BREACH_BOUNDARY)])
 
 
 def test_cmd_fence_replaces_the_fences_by_the_same_rule():

@@ -211,3 +211,50 @@ def test_the_mission_mode_flies_the_mission_and_a_circle_mode_leaves_it():
     assert tk.view.mission.state == mission.PAUSED and tk.circle.rho == 1.7  # the leg's circle flown on
     cur = gcs.send(gcs.mav.mission_set_current_encode(1, 1, 1))
     assert [(m.seq, m.mission_state) for m in cur] == [(1, mavlink.MISSION_STATE_PAUSED)]
+
+
+MISSION = [{"rho": 2.0, "time_s": 1.0}, {"rho": 1.8, "xi": -0.6, "time_s": 2.0}, {"rho": 2.1, "xi": 0.6}]
+
+
+def test_a_mission_from_the_start_flies_the_same_in_rhc_sim_and_in_the_autopilots_tick():
+    """``--mission`` (a scenario's mission): rhc-sim's one-process flight and the autopilot's tick
+    against the SITL's plant fly the same legs, to the tick."""
+    from rhcflight.common.mission import legs_from_data
+    from rhcflight.ground.harness import run_spec
+
+    sc = example2()
+    spec = ScenarioSpec(Scenario(sc.name, sc.circle, sc.z0, 46.0, legs_from_data(MISSION, sc.circle.xi)),
+                        ControllerSettings(estimator="none"))
+    ref, _, _ = run_spec(spec)
+    tk = ControllerTick(FlightConfig.of(spec, duration_given=True), clock=lambda: 0.0)
+    sim = Simulator(SitlConfig(spec))
+    while not sim.done:
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+    legs = tk.summary()["legs"]
+    assert [g["item"] for g in ref["legs"]] == [1, 3, 5] and [g["reached_s"] is not None for g in legs] == [True] * 3
+    for a, b in zip(ref["legs"], legs):
+        for k in ("started_s", "reached_s", "ended_s", "converged_s"):
+            assert a[k] == pytest.approx(b[k], abs=1e-9), k
+        assert a["cost"] == pytest.approx(b["cost"], rel=1e-9)
+
+
+def test_the_mission_option_and_the_scenario_files_key_are_checked_by_the_circles_rules(tmp_path, capsys):
+    from rhcflight.common.scenario import check_flight
+    from rhcflight.common.scenario_schema import parse_scenario_dict
+    from rhcflight.ground import sim
+
+    spec = parse_scenario_dict({"mission": MISSION})
+    assert [g.rho for g in spec.scenario.mission] == [2.0, 1.8, 2.1]
+    for mission, why in [([{"rho": 2.0, "time_s": 1}, {"rho": 2.9}], "--mission legs.1: trim force"),
+                         ([{"rho": 2.0, "turns": 1, "time_s": 2}], "legs.0: turns or time_s, not both"),
+                         ([{"rho": 2.0, "speed": 1}], "legs.0: unknown keys ['speed']")]:
+        with pytest.raises(ValueError, match=why.replace("[", r"\[").replace("]", r"\]")):
+            check_flight(parse_scenario_dict({"mission": mission}))
+    with pytest.raises(SystemExit):
+        sim.main(["--mission", "[{rho: 2}]"])
+    assert "--mission: not JSON" in capsys.readouterr().err
+    from rhcflight.sitl import app as sitl_app
+    with pytest.raises(SystemExit):
+        sitl_app.main(["--mission", "[]"])
+    assert "--mission is an option of rhc-sim and rhc-autopilot, not of rhc-sitl" in capsys.readouterr().err
