@@ -53,11 +53,13 @@ TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "ci
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None, *,
-                     Z_est=None, bias=None, seq: int = 0, commanded: ReferenceCircle | None = None) -> dict:
+                     Z_est=None, bias=None, seq: int = 0, commanded: ReferenceCircle | None = None,
+                     fences: tuple = ((), None)) -> dict:
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one). ``circle`` is
     the reference the controller tracked (``Z_ref``, ``X_ref``, ``trim_n``: the estimator's target),
-    ``commanded`` the circle commanded (the sample's ``circle``; default ``circle``)."""
+    ``commanded`` the circle commanded (the sample's ``circle``; default ``circle``); ``fences``
+    the flight's ``(keepouts, inclusion)`` (floor frame, m: the recorder draws them)."""
     Zr = circle.state(t)
     cmd = circle if commanded is None else commanded
     # built every tick (issue 15's profile: 83 us, then 107, then 64): every number in one array,
@@ -100,6 +102,7 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "X_est": six[24:30],
         "disturbance_n": small[4:7],
         "seq": int(seq),
+        "fences": {"keepouts": fences[0], "inclusion": fences[1]},
     }
 
 

@@ -498,7 +498,8 @@ class ControllerTick:
         ref = ans.reference if ans.reference is not None else self.ctrl.reference
         return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
                                 ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq,
-                                commanded=ans.commanded if ans.commanded is not None else self.circle)
+                                commanded=ans.commanded if ans.commanded is not None else self.circle,
+                                fences=(st.keepouts, st.inclusion))
 
     def status(self) -> dict:
         return self.view.status()

@@ -33,14 +33,20 @@ class FlightTrace:
     F_ref: np.ndarray  # (k, 2) trim forces, N
     params: VehicleParams
     title: str
+    #: the flight's fences and when each set began: ``[(t_s, {"keepouts": [[x, y, r], ...],
+    #: "inclusion": [x, y, r] | None}), ...]`` (floor frame, m)
+    fences: tuple = ()
 
     @classmethod
-    def from_arrays(cls, t, X, forces, circles: list[ReferenceCircle], title: str) -> "FlightTrace":
+    def from_arrays(cls, t, X, forces, circles: list[ReferenceCircle], title: str, keepouts=(),
+                    inclusion=None) -> "FlightTrace":
         t = np.asarray(t, dtype=float)
         Zr = np.array([c.state(tk) for c, tk in zip(circles, t)])
         F_ref = np.array([c.trim_forces for c in circles])
+        fences = ((0.0, {"keepouts": [list(k) for k in keepouts], "inclusion": inclusion}),) if (
+            keepouts or inclusion is not None) else ()
         return cls(t, np.asarray(X, float), np.asarray(forces, float), polar_to_cartesian(Zr), F_ref,
-                   circles[0].params, title)
+                   circles[0].params, title, fences)
 
 
 def _plt():
@@ -105,8 +111,23 @@ def _draw_vehicle(ax, x, y, th, fs, fp, p: VehicleParams, face: str, label: str)
     ax.annotate(label, (x, y), textcoords="offset points", xytext=(6, 6), fontsize=8)
 
 
+def _draw_fences(ax, fences, ang) -> None:
+    """Every keep-out the flight had (filled; the later sets labelled with their start time) and
+    its inclusion circles (dashed)."""
+    for j, (t0, f) in enumerate(fences):
+        when = "" if t0 <= 0.0 else f" (from {t0:g} s)"
+        for i, (x, y, r) in enumerate(f.get("keepouts") or ()):
+            ax.fill(x + r * np.cos(ang), y + r * np.sin(ang), color="tab:orange", alpha=0.35, ec="tab:orange",
+                    lw=1.0, label=f"keep-outs{when}" if i == 0 else None)
+        inc = f.get("inclusion")
+        if inc:
+            ax.plot(inc[0] + inc[2] * np.cos(ang), inc[1] + inc[2] * np.sin(ang), "--", color="tab:green", lw=1.0,
+                    label=f"inclusion{when}")
+
+
 def floor_figure(tr: FlightTrace, path, snapshots=(0.0, 5.0, 20.0)) -> Path:
-    """The floor (wall r_max, obstacle r_min), the path, and snapshots of vehicle and reference."""
+    """The floor (wall r_max, obstacle r_min), the fences, the path, and snapshots of vehicle and
+    reference."""
     plt = _plt()
     p = tr.params
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
@@ -114,6 +135,7 @@ def floor_figure(tr: FlightTrace, path, snapshots=(0.0, 5.0, 20.0)) -> Path:
     ax.plot(p.r_max * np.cos(ang), p.r_max * np.sin(ang), "k-", lw=1.5, label=f"wall r = {p.r_max:g} m")
     ax.fill(p.r_min * np.cos(ang), p.r_min * np.sin(ang), color="0.85", ec="k", lw=1.0,
             label=f"obstacle r = {p.r_min:g} m")
+    _draw_fences(ax, tr.fences, ang)
     ax.plot(tr.X_ref[:, 0], tr.X_ref[:, 1], "--", color="tab:blue", lw=0.8, label="reference")
     ax.plot(tr.X[:, 0], tr.X[:, 1], "k-", lw=1.0, label="vehicle path")
     for ts in snapshots:

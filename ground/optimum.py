@@ -167,7 +167,8 @@ def main(argv=None) -> int:
         print(f"rhc-optimum: {exc}", file=sys.stderr)
         return 1
     if args.plot:
-        plot_flight(log, Path(args.plot), f"{spec.scenario.name}_optimum", f"{spec.scenario.name}: optimum")
+        plot_flight(log, Path(args.plot), f"{spec.scenario.name}_optimum", f"{spec.scenario.name}: optimum",
+                    spec.settings)
     if args.trace:
         print(f"wrote {write_trace(log, Path(args.trace))}", file=sys.stderr)
     print_summary(summary, as_json=args.json)

@@ -11,7 +11,7 @@ from rhcflight.common.vehicle import MVWT
 
 from .figures import FlightTrace
 
-__all__ = ["read_rows", "entity_rows", "blueprint_entities", "trace_from_recording", "vehicles_in"]
+__all__ = ["read_rows", "read_fences", "entity_rows", "blueprint_entities", "trace_from_recording", "vehicles_in"]
 
 
 def _chunks(path):
@@ -77,4 +77,21 @@ def trace_from_recording(path, vehicle: str | None = None) -> FlightTrace:
     _, Xr = read_rows(path, f"/data/{v}/X_ref")
     _, F = read_rows(path, f"/data/{v}/forces_n")
     _, T = read_rows(path, f"/data/{v}/trim_n")
-    return FlightTrace(t, X, F, Xr, T, MVWT, f"{Path(path).stem}: vehicle {v}")
+    return FlightTrace(t, X, F, Xr, T, MVWT, f"{Path(path).stem}: vehicle {v}", read_fences(path, v))
+
+
+def read_fences(path, vehicle: str) -> tuple:
+    """The fence sets of a vehicle's flight, ``((t_s, fences), ...)`` by time: the recorder's
+    ``data/<id>/fences`` rows (the telemetry's ``fences``), the sets with none left out."""
+    import json
+
+    rows = []
+    for ch in _chunks(path):
+        if ch.entity_path != f"/data/{vehicle}/fences":
+            continue
+        rb = ch.to_record_batch()
+        names = rb.schema.names
+        t = rb.column(names.index("sim_time")).to_numpy().astype("int64") * 1e-9
+        rows += [(float(tk), json.loads(v[0])) for tk, v in zip(t, rb.column(names.index("fences_json")).to_pylist())]
+    rows.sort(key=lambda r: r[0])
+    return tuple((t, f) for t, f in rows if f.get("keepouts") or f.get("inclusion"))

@@ -2,7 +2,8 @@
 
 Layout, per vehicle ``<id>`` (every telemetry sample is one row of each per-tick entity):
 
-- ``floor/wall``, ``floor/obstacle`` (static circles r_max, r_min); ``floor/<id>/vehicle`` and
+- ``floor/wall``, ``floor/obstacle`` (static circles r_max, r_min); ``floor/<id>/keepouts``,
+  ``floor/<id>/inclusion`` (the flight's fences, logged when they change); ``floor/<id>/vehicle`` and
   ``floor/<id>/reference`` (pose: point and heading arrow), ``floor/<id>/plan`` (predicted
   path), ``floor/<id>/path`` (the whole path, written when the recording closes, decimated to at
   most :data:`PATH_POINTS` points);
@@ -10,7 +11,8 @@ Layout, per vehicle ``<id>`` (every telemetry sample is one row of each per-tick
   ``series/<id>/disturbance`` (the estimator's: radial N, tangential N, N m);
 - ``data/<id>/X`` (measured), ``data/<id>/X_est`` (estimated), ``data/<id>/X_ref``,
   ``data/<id>/forces_n``, ``data/<id>/trim_n``, ``data/<id>/disturbance_n`` (the raw numbers, from
-  which ``rhc-ground plot`` redraws the paper's figures);
+  which ``rhc-ground plot`` redraws the paper's figures), ``data/<id>/fences`` (``fences_json``:
+  the telemetry's ``fences`` as JSON, at each change);
 - ``events`` (text log: commands, mode changes).
 
 Rerun's 2D view draws +y downward; the floor entities are logged with y negated so that the
@@ -30,6 +32,7 @@ streamed file itself, which every reader here reads.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -146,6 +149,8 @@ class FlightRecorder:
         self.counts: dict[str, int] = {v: 0 for v in self.vehicles}
         self._last_mode: dict[str, str] = {}
         self._last_circle: dict[str, dict] = {}
+        self._last_fences: dict[str, dict] = {}
+        self._fence_rows: list[tuple[str, float, dict]] = []  # (vehicle, t, fences) at each change
         self._last_seq: dict[str, int] = {}
         self._last_t: dict[str, float] = {}
         #: what was not recorded, per vehicle: gaps in ``seq`` and the samples they lost, restarts
@@ -174,6 +179,10 @@ class FlightRecorder:
             if self._last_circle.get(vehicle) not in (None, circle):
                 self._events.append((sample["t_s"], "INFO", f"{vehicle}: circle rho={circle['rho']:g} xi={circle['xi']:g}"))
             self._last_circle[vehicle] = circle
+            fences = sample.get("fences")
+            if fences is not None and self._last_fences.get(vehicle) != fences:
+                self._fence_rows.append((vehicle, sample["t_s"], fences))
+                self._last_fences[vehicle] = fences
 
     def _check_seq(self, vehicle: str, sample: dict) -> None:
         seq, t = int(sample.get("seq", 0)), float(sample["t_s"])
@@ -244,7 +253,10 @@ class FlightRecorder:
             batches = {v: rows for v, rows in self._rows.items() if rows}
             self._rows = {v: [] for v in self.vehicles}
             events, self._events = self._events, []
+            fence_rows, self._fence_rows = self._fence_rows, []
         rec = self.rec
+        for v, t, fences in fence_rows:
+            self._log_fences(v, t, fences)
         for v, rows in batches.items():
             n = len(rows)
             t = np.array([s["t_s"] for s in rows])
@@ -293,6 +305,17 @@ class FlightRecorder:
             t = np.array([e[0] for e in events])
             rec.send_columns("events", [rr.TimeColumn("sim_time", duration=t)],
                              rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]))
+
+    def _log_fences(self, v: str, t: float, fences: dict) -> None:
+        """The fences from ``t`` on: drawn on the floor (y up, as the floor view), and as data."""
+        self.rec.set_time("sim_time", duration=t)
+        flip = np.array([1.0, -1.0])
+        keep = [_circle(r, 96) * flip + [x, -y] for x, y, r in fences.get("keepouts") or ()]
+        self.rec.log(f"floor/{v}/keepouts", rr.LineStrips2D(keep, colors=[230, 120, 20]))
+        inc = fences.get("inclusion")
+        self.rec.log(f"floor/{v}/inclusion", rr.LineStrips2D(
+            [_circle(inc[2], 192) * flip + [inc[0], -inc[1]]] if inc else [], colors=[40, 160, 60]))
+        self.rec.log(f"data/{v}/fences", rr.AnyValues(fences_json=json.dumps(fences)))
 
     def close(self) -> None:
         """Finish the recording into :attr:`path`. After a :class:`DiskFull` the file is finished

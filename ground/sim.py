@@ -65,11 +65,13 @@ def print_summary(summary: dict, *, as_json: bool) -> None:
             print(f"{k:>20}: {v}")
 
 
-def plot_flight(log, out: Path, stem: str, title: str) -> None:
-    """The paper's figures of a one-process flight (state and floor views) into ``out``."""
+def plot_flight(log, out: Path, stem: str, title: str, settings=None) -> None:
+    """The paper's figures of a one-process flight (state and floor views, with the ``settings``'
+    fences) into ``out``."""
     from .figures import FlightTrace, write_figures
 
-    trace = FlightTrace.from_arrays(log.t, log.X, log.forces_applied, log.circles, title)
+    fences = {} if settings is None else {"keepouts": settings.keepouts, "inclusion": settings.inclusion}
+    trace = FlightTrace.from_arrays(log.t, log.X, log.forces_applied, log.circles, title, **fences)
     for path in write_figures(trace, out, stem):
         print(f"wrote {path}", file=sys.stderr)
     if log.bias is not None:  # the estimator against the truth, which only one process knows
@@ -135,7 +137,7 @@ def main(argv=None) -> int:
             PAPER_RHC["angle_cost"], PAPER_RHC["update_s"], PAPER_RHC["force_continuity"])
         label = st.controller + (f"_{st.model}" if rhc else "") + ("_paper" if paper else "")
         title = f"{spec.scenario.name}: {st.controller}" + (f" ({st.model}{', paper' if paper else ''})" if rhc else "")
-        plot_flight(log, Path(args.plot), f"{spec.scenario.name}_{label}", title)
+        plot_flight(log, Path(args.plot), f"{spec.scenario.name}_{label}", title, spec.settings)
     print_summary(summary, as_json=args.json)
     return 0
 

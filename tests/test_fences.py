@@ -275,3 +275,40 @@ def test_a_later_change_is_not_refused_for_a_fence_over_the_start():
     h.apply_now(change)
     assert tk.settings.keepouts == ((-0.7071, -0.7071, 0.15),)
     assert isinstance(h.prepare_param("Q_R", 2.0, tk.view), SettingsRequest)  # not "inside keepout 0"
+
+
+def test_the_recording_and_the_floor_figure_show_the_fences(tmp_path):
+    """The telemetry carries the fences; the recorder logs each set when it changes (drawn on the
+    floor, kept as data), read back for `rhc-ground plot`'s floor figure."""
+    import json as _json
+
+    from rhcflight.common import link
+    from rhcflight.ground.figures import floor_figure
+    from rhcflight.ground.playback import entity_rows, read_fences, trace_from_recording
+    from rhcflight.ground.recorder import FlightRecorder
+    from rhcflight.sitl.simulator import SitlConfig, Simulator
+
+    spec = ScenarioSpec(example2(), ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,)))
+    tk = ControllerTick(FlightConfig.of(spec), clock=lambda: 0.0)
+    h = CommandHandler(tk, "1")
+    sim = Simulator(SitlConfig(spec))
+    out = tmp_path / "fenced.rrd"
+    rec = FlightRecorder(str(out), ["1"])
+    for k in range(60):
+        if k == 40:
+            ok, _ = h.handle("fence", _json.dumps({"keepouts": [list(ON_THE_PATH), [1.2, 2.2, 0.3]],
+                                                   "inclusion": [0.0, 0.0, 2.9]}).encode())
+            assert ok
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+        rec.add("1", _json.loads(_json.dumps(tk.sample(ans, seq=k + 1))))  # as it comes over Zenoh
+    rec.flush()
+    rec.close()
+    fences = read_fences(out, "1")
+    assert [t for t, _ in fences] == pytest.approx([0.0, 0.8])
+    assert fences[0][1] == {"keepouts": [list(ON_THE_PATH)], "inclusion": None}
+    assert fences[1][1]["keepouts"][1] == [1.2, 2.2, 0.3] and fences[1][1]["inclusion"] == [0.0, 0.0, 2.9]
+    assert entity_rows(out)["/floor/1/keepouts"] == 2
+    tr = trace_from_recording(out)
+    assert tr.fences == fences
+    assert floor_figure(tr, tmp_path / "floor.png").stat().st_size > 20_000
