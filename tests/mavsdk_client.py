@@ -5,8 +5,9 @@ autopilot's API port and does the steps it is given, printing one JSON line per 
     python tests/mavsdk_client.py PORT STEP [STEP ...]
 
 Steps: ``geofence:LAT_E7,LON_E7,R`` uploads one exclusion circle and downloads the geofence back;
-``download`` the mission; ``start`` the mission, then its progress until every item is done
-(at most 60 s).
+``download`` the mission; ``upload:LAT_E7,LON_E7,R1,R2,...`` a mission of LOITER_TIME 1 s circles
+of those radii at that centre (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT); ``start`` the mission, then
+its progress until every item is done (at most 60 s).
 """
 
 import json
@@ -37,6 +38,11 @@ def main(port: int, steps: list[str]) -> None:
                 fence = [MissionItem(0, 0, 5004, 0, 1, float(r), 0.0, 0.0, 0.0, int(lat), int(lon), 0.0, 1)]
                 result = MissionRawResult(mission.upload_geofence(fence)).name
                 out = {"result": result, "back": _items(mission.download_geofence())}
+            elif name == "upload":
+                lat, lon, *radii = arg.split(",")
+                items = [MissionItem(k, 6, 19, int(k == 0), 1, 1.0, 0.0, float(r), 0.0, int(lat), int(lon), 0.0, 0)
+                         for k, r in enumerate(radii)]
+                out = {"result": MissionRawResult(mission.upload_mission(items)).name}
             elif name == "download":
                 out = {"items": _items(mission.download_mission())}
             elif name == "start":

@@ -259,13 +259,15 @@ def test_mavproxy_loads_and_lists_a_fence_the_rhc_then_keeps(procs, tmp_path, ne
     assert rc == 0, err
 
 
-def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_starts_and_fences_it(
+def test_missions_loaded_with_mavproxy_and_with_mavsdk_are_flown_in_order_and_the_fence_kept(
         procs, tmp_path, new_instance):
-    """Issue 26 against the outside references: MAVProxy's `wp load` of a QGC WPL 110 file (home,
-    three circles, a speed) is held, an infeasible file refused at upload with the reason;
-    MAVSDK (on the API port) uploads a geofence and reads it back, downloads the mission MAVProxy
-    loaded, starts it (`start_mission`) and sees its progress to the end; each circle is reached in
-    order (the autopilot's STATUSTEXT in MAVProxy, the summary's legs) and the fence kept."""
+    """Issue 26 against the outside references. MAVProxy: `wp load` of a QGC WPL 110 file (home, a
+    speed, three circles) is held and flown by `mode MISSION`, an infeasible file refused at upload
+    with the reason. MAVSDK (the API port): a geofence uploaded and read back, the mission MAVProxy
+    loaded downloaded, then a mission of three circles uploaded with `mission_raw` and started
+    (`start_mission`) and followed to its end (`mission_progress`). Every circle reached in order
+    (MISSION_ITEM_REACHED: MAVSDK's progress; the autopilot's STATUSTEXT in MAVProxy; the
+    summary's legs) and the fence kept."""
     import json
     import sys
     from pathlib import Path
@@ -274,11 +276,11 @@ def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_start
 
     vid = new_instance()
     home = link.CALTECH_HOME
-    disc = (0.0, -1.2, 0.15)  # inside every circle of the mission
+    disc = (0.0, -1.2, 0.15)  # inside every circle flown
     lat, lon = link.local_to_global(home, disc[0], disc[1])
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
                      "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "60",
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "80",
                        "--instance", str(vid), "--json", f"--keepout={disc[0]},{disc[1]},{disc[2]}")
 
     def wpl(rows):
@@ -288,8 +290,9 @@ def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_start
 
     bad, good = tmp_path / "bad.txt", tmp_path / "mission.txt"
     bad.write_text(wpl([(0, 16, 0, 0, 0), (3, 19, 1, 0, 2.9)]))
-    good.write_text(wpl([(0, 16, 0, 0, 0), (3, 19, 1, 0, 2.0), (2, 178, 0, 1.26, -1), (3, 19, 1, 0, 1.8),
-                         (3, 17, 0, 0, 2.1)]))
+    # from the start at r = 3 m: 2.8 m, 2.6 m, 2.4 m at 1.4 m/s, a second each once reached
+    good.write_text(wpl([(0, 16, 0, 0, 0), (2, 178, 0, 1.4, -1), (3, 19, 1, 0, 2.8), (3, 19, 1, 0, 2.6),
+                         (3, 19, 1, 0, 2.4)]))
     mp = MavProxy(gcs_port(vid), tmp_path)
     try:
         mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
@@ -299,24 +302,29 @@ def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_start
         assert "trim force" in ln, ln
         mp.send(f"wp load {good}")
         mp.expect("mission: 3 legs held")
+        mp.send("mode MISSION")
+        mp.expect("DO_SET_MODE: ACCEPTED")
+        mp.expect("mission complete", timeout=40)
         client = subprocess.run(
             [sys.executable, str(Path(__file__).with_name("mavsdk_client.py")), str(api_port(vid)),
-             f"geofence:{round(lat * 1e7)},{round(lon * 1e7)},{disc[2]}", "download", "start"],
+             f"geofence:{round(lat * 1e7)},{round(lon * 1e7)},{disc[2]}", "download",
+             f"upload:{round(home[0] * 1e7)},{round(home[1] * 1e7)},2.2,2.0,1.8", "start"],
             capture_output=True, text=True, timeout=120)
         steps = {s["step"]: s for s in map(json.loads, (ln for ln in client.stdout.splitlines() if ln.startswith("{")))}
         assert steps["connect"]["ok"], client.stdout + client.stderr
-        assert steps["geofence"]["result"].endswith("SUCCESS"), steps["geofence"]
+        assert steps["geofence"]["result"] == "SUCCESS", steps["geofence"]
         assert [(i[2], i[6], i[7]) for i in steps["geofence"]["back"]] == [(5004, round(lat * 1e7), round(lon * 1e7))]
-        assert [i[2] for i in steps["download"]["items"]] == [16, 19, 178, 19, 17], steps["download"]
-        assert [i[5] for i in steps["download"]["items"]] == pytest.approx([0, 2.0, -1, 1.8, 2.1])
-        assert steps["start"]["result"].endswith("SUCCESS"), steps["start"]
-        assert steps["start"]["progress"][-1] == [5, 5], steps["start"]
-        mp.expect("mission: item 4 reached", timeout=5)
+        assert [i[2] for i in steps["download"]["items"]] == [16, 178, 19, 19, 19], steps["download"]
+        assert [i[5] for i in steps["download"]["items"]] == pytest.approx([0, -1, 2.8, 2.6, 2.4])
+        assert steps["upload"]["result"] == "SUCCESS", steps["upload"]
+        assert steps["start"]["result"] == "SUCCESS", steps["start"]
+        assert steps["start"]["progress"][-1] == [3, 3], steps["start"]
+        mp.expect("mission complete", timeout=5)
     finally:
         text = mp.close()
-    assert text.index("mission: item 1 reached") < text.index("mission: item 3 reached") < text.index(
-        "mission: item 4 reached")
-    sitl.send_signal(15)  # the mission flown: both end on SIGTERM with their summaries
+    reached = [int(ln.rsplit("item ", 1)[1].split()[0]) for ln in text.splitlines() if "reached" in ln and "mission: item" in ln]
+    assert reached == [2, 3, 4, 0, 1, 2], reached  # MAVProxy's mission, then MAVSDK's
+    sitl.send_signal(15)  # both missions flown: both end on SIGTERM with their summaries
     rc, out, err = procs.finish(sitl)
     assert rc == 0, err
     s = last_json(out)
@@ -325,5 +333,6 @@ def test_a_mission_loaded_with_mavproxy_is_flown_in_order_and_mavsdk_reads_start
     rc, out, err = procs.finish(ap)
     assert rc == 0, err
     legs = last_json(out)["legs"]
-    assert [(g["item"], g["rho"]) for g in legs] == [(1, 2.0), (3, 1.8), (4, 2.1)]
-    assert all(g["reached_s"] is not None for g in legs) and legs[1]["xi"] == pytest.approx(0.7)
+    assert [(g["item"], g["rho"]) for g in legs] == [(2, 2.8), (3, 2.6), (4, 2.4), (0, 2.2), (1, 2.0), (2, 1.8)]
+    assert all(g["reached_s"] is not None for g in legs) and legs[0]["xi"] == pytest.approx(0.5)
+    assert legs[3]["xi"] == pytest.approx(1.4 / 2.4)  # MAVSDK's mission: the rate of the circle flown
