@@ -37,7 +37,8 @@ import numpy as np
 from rhcflight.common import link
 from rhcflight.common.fences import MAX_FENCES, clearances
 from rhcflight.common.link import mavlink
-from rhcflight.common.mission import ACTIVE, COMPLETE, DO_CHANGE_SPEED, IDLE, MAX_ITEMS, PAUSED, MissionItem, MissionItemError
+from rhcflight.common.mission import (ACTIVE, COMPLETE, DO_CHANGE_SPEED, IDLE, MAX_ITEMS, PAUSED, MissionItem,
+                                     MissionItemError)
 
 __all__ = ["MissionProtocol", "FenceItem", "geofence_state", "submit_fences", "submit_mission", "item_to_mission"]
 
@@ -347,8 +348,8 @@ class MissionProtocol:
         fenced, _ = geofence_state(v.settings, v.X)
         if not fenced:
             return []
-        return [self.mav.fence_status_encode(int(self._breached), min(self._breaches, 65535),
-                                             mavlink.FENCE_BREACH_BOUNDARY if self._breached else mavlink.FENCE_BREACH_NONE,
+        kind = mavlink.FENCE_BREACH_BOUNDARY if self._breached else mavlink.FENCE_BREACH_NONE
+        return [self.mav.fence_status_encode(int(self._breached), min(self._breaches, 65535), kind,
                                              self._breach_ms & 0xFFFFFFFF, mavlink.FENCE_MITIGATE_NONE)]
 
     def progress(self) -> tuple[list, bool]:

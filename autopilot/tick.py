@@ -250,6 +250,7 @@ class ControllerTick:
         self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
         self.missions = MissionKeeper(self)  # the mission held and its legs' record
         self._new_flight()
+        self._warn_unfenced()
         if cfg.spec.scenario.mission:  # --mission: flown from the start
             self.missions.set(mission_from_legs(cfg.spec.scenario.mission, self.circle.xi), start=True)
 
@@ -270,6 +271,16 @@ class ControllerTick:
         self._min_spacing: int | None = None
         self._last_wall: float | None = None
         self.missions.restart()  # a restarted SITL: the mission held, from its start
+
+    @property
+    def _fenced(self) -> bool:
+        return bool(self.settings.keepouts) or self.settings.inclusion is not None
+
+    def _warn_unfenced(self) -> None:
+        """The LQR law flies as if there were no fences (docs/fences.md): said when it is chosen."""
+        if self._fenced and self.settings.controller == "lqr":
+            self.say("lqr: the fences are not kept (the LQR law does not know them; the RHC plans around them)",
+                     WARNING)
 
     def say(self, text: str, severity: int = INFO) -> None:
         self.events.append((severity, text))
@@ -330,6 +341,7 @@ class ControllerTick:
         self.faults.until = None
         self.rec.set_weights(ctrl.Q, ctrl.R)
         self.say(text)
+        self._warn_unfenced()
 
     # ------------------------------------------------------------------ the tick
     def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
@@ -389,7 +401,9 @@ class ControllerTick:
             forces = np.zeros(2)
             self.faults.applied(self.ctrl, t, forces)  # the estimator predicts with what is really flown
         if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
-            self.say(f"fallback: {out.mode} ({out.qp_status})", WARNING)
+            lqr = self._fenced and out.mode == Mode.FALLBACK_LQR
+            unfenced = " (the LQR law does not keep the fences)" if lqr else ""
+            self.say(f"fallback: {out.mode} ({out.qp_status}){unfenced}", WARNING)
         if self.stale:
             self.stale = self._zeroed = False
             self.say("state back: closed loop")

@@ -33,9 +33,9 @@ from typing import NamedTuple
 
 from .summary import CONVERGED_TOL, TrackingStats
 
-__all__ = ["MissionItem", "Leg", "Mission", "MissionView", "legs_from_data", "mission_from_legs", "MissionItemError", "MissionRun", "legs_of", "leg_items",
-           "NAV_WAYPOINT", "LOITER_UNLIM", "LOITER_TURNS", "LOITER_TIME", "DO_CHANGE_SPEED", "MAX_ITEMS",
-           "REACH_DWELL_S", "CENTRE_TOL_M", "IDLE", "ACTIVE", "PAUSED", "COMPLETE"]
+__all__ = ["MissionItem", "Leg", "Mission", "MissionView", "MissionItemError", "MissionRun", "legs_of", "leg_items",
+           "legs_from_data", "mission_from_legs", "NAV_WAYPOINT", "LOITER_UNLIM", "LOITER_TURNS", "LOITER_TIME",
+           "DO_CHANGE_SPEED", "MAX_ITEMS", "REACH_DWELL_S", "CENTRE_TOL_M", "IDLE", "ACTIVE", "PAUSED", "COMPLETE"]
 
 #: MAVLink's MAV_CMD values of the items a mission may hold (tested equal to pymavlink's).
 NAV_WAYPOINT, LOITER_UNLIM, LOITER_TURNS, LOITER_TIME, DO_CHANGE_SPEED = 16, 17, 18, 19, 178
@@ -179,8 +179,9 @@ def legs_of(items, xi_now: float) -> tuple[Leg, ...]:
 def _check_centre(it: MissionItem) -> None:
     for v, name, result in ((it.x, "x", "INVALID_PARAM5_X"), (it.y, "y", "INVALID_PARAM6_Y")):
         if not (math.isfinite(v) and abs(v) <= CENTRE_TOL_M):
-            raise MissionItemError(result, f"the centre is {v:g} m {'north' if name == 'x' else 'east'} of the "
-                                   f"floor's origin: this vehicle circles the origin (within {CENTRE_TOL_M:g} m)", it.seq)
+            where = "north" if name == "x" else "east"
+            raise MissionItemError(result, f"the centre is {v:g} m {where} of the floor's origin: this vehicle "
+                                   f"circles the origin (within {CENTRE_TOL_M:g} m)", it.seq)
 
 
 def leg_items(legs) -> tuple[MissionItem, ...]:
@@ -234,7 +235,8 @@ def legs_from_data(data, xi_now: float) -> tuple[Leg, ...]:
         xi = float(g["xi"]) if g.get("xi") is not None else xi
         if xi == 0.0:
             raise ValueError(f"legs.{k}.xi=0: a leg's rate must be non-zero")
-        legs.append(Leg(0, float(g["rho"]), xi, *(None if g.get(n) is None else float(g[n]) for n in ("turns", "time_s"))))
+        turns, time_s = (None if g.get(n) is None else float(g[n]) for n in ("turns", "time_s"))
+        legs.append(Leg(0, float(g["rho"]), xi, turns, time_s))
     return tuple(legs)
 
 

@@ -312,3 +312,18 @@ def test_the_recording_and_the_floor_figure_show_the_fences(tmp_path):
     tr = trace_from_recording(out)
     assert tr.fences == fences
     assert floor_figure(tr, tmp_path / "floor.png").stat().st_size > 20_000
+
+
+def test_the_lqr_law_says_it_does_not_keep_the_fences():
+    """The LQR law does not know the fences: said (a WARNING) when a fenced flight starts with it
+    or switches to it; not said without fences or with the RHC."""
+    said = lambda tk: [t for sev, t in tk.pop_events() if "fences are not kept" in t and sev == 4]  # noqa: E731
+    fenced = ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,))
+    assert said(ControllerTick(FlightConfig.of(ScenarioSpec(example2(), dataclasses.replace(fenced, controller="lqr"))),
+                               clock=lambda: 0.0))
+    assert not said(ControllerTick(FlightConfig.of(ScenarioSpec(example2(), ControllerSettings(controller="lqr"))),
+                                   clock=lambda: 0.0))
+    tk = ControllerTick(FlightConfig.of(ScenarioSpec(example2(), fenced)), clock=lambda: 0.0)
+    assert not said(tk)
+    ok, _ = CommandHandler(tk, "1").handle("controller", b'{"controller": "lqr"}')
+    assert ok and said(tk)
