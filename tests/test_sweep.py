@@ -14,9 +14,9 @@ import pytest
 from .conftest import run_script
 
 
-@pytest.mark.slow  # ~1 minute on 2 cores
+@pytest.mark.slow  # ~25 s on 2 cores (make sweep: 200 flights, docs/results.md)
 def test_sweep_of_mismatched_random_starts_keeps_constraints_and_converges():
-    n = 50
+    n = 30
     p = run_script("rhc-sim", "--sweep", str(n), "--seed", "1", "--mismatch", "--json", timeout=600)
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout.strip().splitlines()[-1])

@@ -56,13 +56,13 @@ def _fly(tk, n: int, k0: int = 0):
 
 def test_every_parameter_extreme_is_refused_or_flies_and_no_later_command_fails():
     accepted = 0
+    tk, h = _flight()
+    _fly(tk, 2)
     for p in PARAMS:
         for v in _extremes(p):
-            tk, h = _flight()
-            _fly(tk, 2)
             before = tk.view
             ok, reason = h.set_param(p.name, v)
-            if not ok:  # refused: a reason naming the parameter, and nothing changed
+            if not ok:  # refused: a reason naming the parameter, and nothing changed (the flight goes on)
                 assert p.name in reason and tk.view.settings == before.settings and tk.view.circle is before.circle
                 continue
             accepted += 1
@@ -74,6 +74,8 @@ def test_every_parameter_extreme_is_refused_or_flies_and_no_later_command_fails(
                 assert ok, (p.name, v, body)
             _fly(tk, 1, 4)
             assert tk.faults.count == 0, (p.name, v)
+            tk, h = _flight()  # the next value on a fresh flight
+            _fly(tk, 2)
     assert accepted >= 2 * sum(p.writable for p in PARAMS) - 8  # both ends of (nearly) every range
     tk, h = _flight()
     for name in ("NO_SUCH_PARAM", "\x1b[31mRED\x1b[0m", "Q_R\nFAKE LOG", ""):

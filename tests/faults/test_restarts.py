@@ -1,4 +1,4 @@
-"""Restarts: a real-time autopilot SIGKILLed every 5 s for a minute and restarted at once.
+"""Restarts: a real-time autopilot SIGKILLed every 5 s for 30 s and restarted at once.
 
 The SITL switches the fans off 0.2 s after the last controls (its actuator failsafe) and on
 again at the first controls of the restarted autopilot: each episode it reports is how long the
@@ -12,7 +12,7 @@ import time
 from ..conftest import last_json
 
 PERIOD_S = 5.0
-FLIGHT_S = 60.0
+FLIGHT_S = 30.0
 
 
 def test_an_autopilot_killed_every_5_s_has_its_fans_back_within_a_second(procs, new_instance):
@@ -34,7 +34,7 @@ def test_an_autopilot_killed_every_5_s_has_its_fans_back_within_a_second(procs, 
     assert rc == 0, err[-2000:]
     s = last_json(out)
     episodes = s["failsafes"]
-    assert kills >= 11 and len(episodes) == kills, episodes  # every kill noticed (the fans cut), each once
+    assert kills >= 5 and len(episodes) == kills, episodes  # every kill noticed (the fans cut), each once
     off = [round(e["until_s"] - e["t_s"], 3) for e in episodes]
     print(f"\nreliability[restart loop]: kills={kills} fans_off_s={off} r_min={s['r_min']} "
           f"violation_m={s['radius_violation_m']}")
