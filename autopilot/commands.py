@@ -161,7 +161,7 @@ class MissionControl:
         if self.action == "start":
             tick.missions.start(self.item)
         elif self.action == "pause":
-            tick.missions.pause("paused")
+            tick.missions.pause("commanded")
         else:
             tick.missions.set_current(self.item)
         view = tick.view.mission

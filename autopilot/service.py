@@ -81,7 +81,7 @@ _COMMAND_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_
                            mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
                            mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
                            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
-                           mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL})
+                           mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT})
 _SOCKBUF = 4 << 20  # bytes each way between the processes: ~2,000 telemetry samples
 #: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
 BATCH_S = 0.01
@@ -610,7 +610,8 @@ class GroundService:
 #: With --gcs-require-signing, what the GCS and API ports obey only when signed.
 _SIGNED_ONLY = {mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT, mavlink.MAVLINK_MSG_ID_PARAM_SET,
                 mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
-                mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL}
+                mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+                mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT}
 
 
 def _sum_counts(*parts: dict) -> dict:

@@ -181,7 +181,7 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     mp = MavProxy(gcs_port(vid), tmp_path)
     try:
         mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
-        mp.expect("modes: IDLE, RHC_CIRCLE, LQR_CIRCLE, FALLBACK, FAILSAFE")
+        mp.expect("modes: IDLE, RHC_CIRCLE, LQR_CIRCLE, FALLBACK, FAILSAFE, MISSION")
         mp.send("param fetch")
         mp.expect(f"Received {len(PARAMS)} parameters")
         mp.send("param set CIRC_RADIUS 1.5")
