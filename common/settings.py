@@ -238,15 +238,32 @@ class PlantSettings:
                                                     cli="--disturbance-force")
     disturbance_torque_nm: float = knob(0.0, "a constant external torque about the vertical axis", unit="N m",
                                         range=(-1.0, 1.0), cli="--disturbance-torque")
+    # damage in flight (issue 27): the controller is not told; the summary's plant part says
+    fan_fault: tuple[float, float, float] | None = knob(
+        None, "from time t each fan's gain steps to these (a weakened fan: damage in flight)", size=3,
+        elements=("t_s", "starboard", "port"), cli="--fan-fault")
+    fan_stuck: tuple[float, float, float] | None = knob(
+        None, "from time t one fan (side 0 starboard, 1 port) gives this force whatever it is told (N)",
+        size=3, elements=("t_s", "side", "force_n"), cli="--fan-stuck")
 
     def __post_init__(self) -> None:
         check_knobs(self)
+        if self.fan_fault is not None:
+            t, gs, gp = self.fan_fault
+            if not t >= 0.0 or not (0.0 <= gs <= 1.5 and 0.0 <= gp <= 1.5):
+                raise ValueError(f"--fan-fault {t:g},{gs:g},{gp:g}: the time must be >= 0 s and each gain in [0, 1.5]")
+        if self.fan_stuck is not None:
+            t, side, f = self.fan_stuck
+            if not t >= 0.0 or side not in (0.0, 1.0) or not 0.0 <= f <= 10.0:
+                raise ValueError(f"--fan-stuck {t:g},{side:g},{f:g}: the time must be >= 0 s, the side 0 (starboard) "
+                                 f"or 1 (port), the force in [0, 10] N")
 
     @property
     def mismatched(self) -> bool:
         """Anything the controller's model does not know of."""
         return (self.mass_scale, self.inertia_scale, self.friction_scale, self.fan_gain, self.disturbance_force_n,
-                self.disturbance_torque_nm) != (1.0, 1.0, 1.0, (1.0, 1.0), (0.0, 0.0), 0.0)
+                self.disturbance_torque_nm, self.fan_fault, self.fan_stuck) != (1.0, 1.0, 1.0, (1.0, 1.0), (0.0, 0.0),
+                                                                                0.0, None, None)
 
     def true_params(self, nominal: VehicleParams) -> VehicleParams:
         return nominal.scaled(mass=self.mass_scale, inertia=self.inertia_scale, friction=self.friction_scale)
@@ -267,9 +284,14 @@ class SensorSettings:
                                       range=(1.0, 1000.0), cli="--meas-rate", cli_for="plant")
     latency_s: float = knob(0.0, "the age of each measurement when it arrives", unit="s", range=(0.0, 1.0),
                             cli="--latency")
+    dropout_s: tuple[float, float] | None = knob(
+        None, "a camera dropout: no measurement is taken from t0 to t1 (each tick brings the last one again)",
+        unit="s", size=2, elements=("t0", "t1"), cli="--sensor-dropout", cli_for="plant")
 
     def __post_init__(self) -> None:
         check_knobs(self)
+        if self.dropout_s is not None and not 0.0 <= self.dropout_s[0] < self.dropout_s[1]:
+            raise ValueError(f"--sensor-dropout {self.dropout_s[0]:g},{self.dropout_s[1]:g}: it must be 0 <= t0 < t1 s")
 
     @property
     def ideal(self) -> bool:

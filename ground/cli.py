@@ -25,7 +25,7 @@ import threading
 import time
 
 from rhcflight.autopilot.bus import ROUTER_PORT
-from rhcflight.common.options import finite_float, peak_rss_mb
+from rhcflight.common.options import floats, finite_float, peak_rss_mb
 
 from . import console_script, rerun_env
 
@@ -65,7 +65,16 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("controller", help="switch controller / prediction model")
     k.add_argument("controller", choices=("rhc", "lqr"))
     k.add_argument("--model", choices=("ltv", "lti"))
-    for p in (c, k):
+    fe = sub.add_parser("fence", help="replace the vehicle's fences (docs/fences.md; none given: cleared)")
+    fe.add_argument("--keepout", action="append", default=[], type=floats(3), metavar="X,Y,R",
+                    help="a keep-out disc, floor frame m (repeat; --keepout=X,Y,R for a negative X)")
+    fe.add_argument("--inclusion", type=floats(3), metavar="X,Y,R", help="the inclusion circle")
+    mi = sub.add_parser("mission", help="a mission of circles (docs/missions.md), or start / pause the one held")
+    mi.add_argument("legs", nargs="?", help='legs as JSON: \'[{"rho": 2, "turns": 1}, {"rho": 1.8, "time_s": 10}]\'')
+    mi.add_argument("--hold", action="store_true", help="hold the legs, do not start them")
+    mi.add_argument("--start", type=int, metavar="ITEM", help="fly the mission held from this item")
+    mi.add_argument("--pause", action="store_true", help="leave the mission for the circle flown")
+    for p in (c, k, fe, mi):
         _vehicle_arg(p)
         _zenoh_args(p)
     s = sub.add_parser("status", help="which vehicles are alive, their mode, circle and telemetry age")
@@ -135,6 +144,21 @@ def _station(args, vehicles):
     from .station import GroundStation
 
     return GroundStation(args.connect, vehicles=vehicles, mode=args.zenoh_mode, config_file=args.zenoh_config)
+
+
+def _mission_payload(args) -> dict:
+    """``cmd/mission``'s payload (docs/zenoh.md) from ``rhc-ground mission``'s arguments."""
+    if args.legs is not None:
+        if args.pause or args.start is not None:
+            raise ValueError("mission: legs replace the mission: give them without --pause or --start")
+        try:
+            legs = json.loads(args.legs)
+        except ValueError as exc:
+            raise ValueError(f"mission: the legs are not JSON: {exc}") from None
+        return {"legs": legs, "start": not args.hold}
+    if args.pause:
+        return {"pause": True}
+    return {"start": True} if args.start is None else {"start": True, "item": args.start}
 
 
 def _send(args, name: str, payload) -> int:
@@ -333,7 +357,7 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        if args.cmd in ("circle", "arm", "disarm", "controller", "status"):
+        if args.cmd in ("circle", "arm", "disarm", "controller", "status", "fence", "mission"):
             from rhcflight.autopilot.bus import keys
 
             for v in ([args.vehicle] if args.cmd != "status" else args.vehicles.split(",")):
@@ -353,6 +377,11 @@ def main(argv=None) -> int:
             if args.model:
                 payload["model"] = args.model
             return _send(args, "controller", payload)
+        if args.cmd == "fence":
+            return _send(args, "fence", {"keepouts": [list(k) for k in args.keepout],
+                                         "inclusion": list(args.inclusion) if args.inclusion else None})
+        if args.cmd == "mission":
+            return _send(args, "mission", _mission_payload(args))
         if args.cmd == "status":
             return _status(args)
         if args.cmd == "record":

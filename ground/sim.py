@@ -7,6 +7,7 @@ Examples::
     rhc-sim --scenario my.toml --model lti --plot out/ # a scenario file, the paper's LTI model
     rhc-sim --sweep 200 --seed 1                       # random initial states, all cores
     rhc-sim --sweep 200 --seed 1 --mismatch            # ... each with its own mismatched plant
+    rhc-sim --sweep 100 --seed 5 --faults              # ... each with a fan fault in flight (issue 27)
     rhc-sim --mass-scale 1.2 --pos-noise 0.01 --latency 0.03   # a real vehicle and its camera
 """
 
@@ -46,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "rhc-sitl's --seed (default 0)")
     ap.add_argument("--mismatch", action="store_true",
                     help="sweep: each flight draws its own plant (mass, inertia, fan gains, a constant force)")
+    ap.add_argument("--faults", action="store_true",
+                    help="sweep: each flight draws a fan fault (one fan's gain to [0.5, 1] at a time in [5, 25] s)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
     ap.add_argument("--fences", type=positive_int, metavar="K",
                     help="sweep: 1 to K random keep-outs per flight that leave its circle feasible (beside --keepout's)")
@@ -110,6 +113,8 @@ def main(argv=None) -> int:
         spec = resolve_spec(args)
         if args.mismatch and args.sweep is None:
             raise ValueError("--mismatch is a sweep option: give --sweep N too")
+        if args.faults and args.sweep is None:
+            raise ValueError("--faults is a sweep option: give --sweep N too (one flight: --fan-fault T,GS,GP)")
         if args.fences is not None and args.sweep is None:
             raise ValueError("--fences is a sweep option: give --sweep N too (one flight: --keepout X,Y,R)")
         if args.sweep is not None:
@@ -123,7 +128,8 @@ def main(argv=None) -> int:
         ap.error(str(exc))
     if args.sweep is not None:
         report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
-                           progress=not args.json, mismatch=args.mismatch, draw=args.draw, fences=args.fences or 0)
+                           progress=not args.json, mismatch=args.mismatch, draw=args.draw, fences=args.fences or 0,
+                           faults=args.faults)
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)

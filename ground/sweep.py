@@ -11,6 +11,12 @@ target the estimator moved; else ``converged_s``). Under mismatch the commanded 
 is the nominal vehicle's, not the one the true vehicle needs on it, so the true state can settle
 a constant angle off it (mass x1.2: |e| 0.089 at 30 s): ``converged_true`` counts the flights that
 also converge against the commanded circle itself.
+
+With ``--faults`` (issue 27) each flight also draws a fan fault (:func:`sweep_faults`): one fan,
+either side, its gain stepping to a value uniform in [0.5, 1.0] at a time uniform in
+[5, 25] s. Such a flight passes when it keeps every constraint and ends within
+:data:`FAULT_END_TOL` of what it tracks (the issue's rule: a weakened fan may leave no circle
+to converge on by the end, only one to fly near).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from rhcflight.common.reference import (DEFAULT_TRIM_MARGIN, InfeasibleReference
 from rhcflight.common.scenario import PlantSettings, Scenario, ScenarioSpec
 from rhcflight.common.vehicle import MVWT
 
-__all__ = ["sweep_states", "sweep_plants", "wide_flights", "sweep_specs", "xi_limit", "run_sweep", "DRAWS", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
+__all__ = ["sweep_states", "sweep_plants", "sweep_faults", "wide_flights", "sweep_specs", "xi_limit", "run_sweep", "DRAWS", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 
 #: Constraint tolerances a flight must meet to count as "kept every constraint".
 RADIUS_TOL = 1e-3
@@ -107,6 +113,23 @@ def wide_flights(n: int, seed: int, params=MVWT) -> list[tuple[ReferenceCircle, 
     return out
 
 
+#: ``--faults``: a flight passes ending within this of what it tracks (|e|, the summary's norm).
+FAULT_END_TOL = 0.05
+
+
+def sweep_faults(n: int, seed: int, plants: list[PlantSettings]) -> list[PlantSettings]:
+    """``plants`` each with a fan fault (module docstring), reproducible from ``seed`` (a stream
+    of its own: the starts and the mismatched plants are those of the sweep without ``--faults``)."""
+    rng = np.random.default_rng([seed, 3])
+    out = []
+    for p in plants:
+        t, side, gain = float(rng.uniform(5.0, 25.0)), int(rng.integers(2)), float(rng.uniform(0.5, 1.0))
+        gains = [p.fan_gain[0], p.fan_gain[1]]
+        gains[side] = gain
+        out.append(dataclasses.replace(p, fan_fault=(round(t, 2), *gains)))
+    return out
+
+
 def sweep_plants(n: int, seed: int, base: PlantSettings = PlantSettings()) -> list[PlantSettings]:
     """``n`` mismatched plants (module docstring), reproducible from ``seed`` (a stream of its own,
     so the initial states are those of the sweep without ``--mismatch``)."""
@@ -154,7 +177,12 @@ def _converged_s(s: dict) -> float | None:
     return s["target_converged_s"] if "target_converged_s" in s else s["converged_s"]
 
 
-def _why(s: dict) -> str:
+def _end_error(s: dict) -> float:
+    """The final |e| of what the flight tracked (its target, where the estimator moved it)."""
+    return s["target_final_error"] if "target_final_error" in s else s["final_error"]
+
+
+def _why(s: dict, faults: bool = False) -> str:
     reasons = []
     if s["radius_violation_m"] > RADIUS_TOL:
         reasons.append(f"left the floor by {s['radius_violation_m']:.3f} m (r in [{s['r_min']:.2f}, {s['r_max']:.2f}] m)")
@@ -162,7 +190,9 @@ def _why(s: dict) -> str:
         reasons.append(f"force outside the fan limits by {s['force_violation_n']:.2g} N")
     if s["fence_violation_m"] > RADIUS_TOL:
         reasons.append(f"entered a keep-out by {s['fence_violation_m']:.3f} m")
-    if _converged_s(s) is None:
+    if faults and _end_error(s) >= FAULT_END_TOL:
+        reasons.append(f"ended {_end_error(s):.3f} from what it tracked (over {FAULT_END_TOL:g})")
+    elif not faults and _converged_s(s) is None:
         reasons.append(f"not converged in {s['duration_s']:g} s (final |e| = {s['final_error']:.3f})")
     if s["qp_failures"]:
         reasons.append(f"{s['qp_failures']} QP fallbacks")
@@ -170,8 +200,10 @@ def _why(s: dict) -> str:
 
 
 def _plant_text(p: PlantSettings) -> str:
+    f = p.fan_fault
+    fault = "" if f is None else f", fan gains ({f[1]:.3f}, {f[2]:.3f}) from {f[0]:g} s"
     return (f"mass x{p.mass_scale:.3f}, inertia x{p.inertia_scale:.3f}, fan gains ({p.fan_gain[0]:.3f}, "
-            f"{p.fan_gain[1]:.3f}), force ({p.disturbance_force_n[0]:.3f}, {p.disturbance_force_n[1]:.3f}) N")
+            f"{p.fan_gain[1]:.3f}), force ({p.disturbance_force_n[0]:.3f}, {p.disturbance_force_n[1]:.3f}) N{fault}")
 
 
 def _fly_all(jobs_in: list, workers: int, progress: bool) -> tuple[list, list]:
@@ -225,7 +257,7 @@ def sweep_fences(flights: list, max_fences: int, seed: int, params=MVWT) -> list
 
 
 def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mismatch: bool = False,
-                fences: int = 0) -> list:
+                fences: int = 0, faults: bool = False) -> list:
     """The sweep's ``n`` flights of ``spec``: ``draw="starts"`` its circle from :func:`sweep_states`,
     ``"wide"`` a circle and start each from :func:`wide_flights`; with ``mismatch``, each its own
     plant (:func:`sweep_plants`); with ``fences``, 1 to ``fences`` keep-outs each (:func:`sweep_fences`)."""
@@ -237,6 +269,8 @@ def sweep_specs(spec: ScenarioSpec, n: int, seed: int, draw: str = "starts", mis
     else:
         flights = [(sc.circle, tuple(float(v) for v in z)) for z in sweep_states(n, seed)]
     plants = sweep_plants(n, seed, spec.plant) if mismatch else [spec.plant] * n
+    if faults:
+        plants = sweep_faults(n, seed, plants)
     st = spec.settings
     settings = ([dataclasses.replace(st, keepouts=st.keepouts + f) for f in sweep_fences(flights, fences, seed, sc.params)]
                 if fences else [st] * n)
@@ -250,9 +284,9 @@ def circle_text(c: ReferenceCircle) -> str:
 
 
 def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
-              mismatch: bool = False, draw: str = "starts", fences: int = 0) -> dict:
+              mismatch: bool = False, draw: str = "starts", fences: int = 0, faults: bool = False) -> dict:
     """Fly ``n`` random flights of ``spec`` (:func:`sweep_specs`); return the report (a JSON-able dict)."""
-    specs = sweep_specs(spec, n, seed, draw, mismatch, fences)
+    specs = sweep_specs(spec, n, seed, draw, mismatch, fences, faults)
     Z0 = [s.scenario.z0 for s in specs]
     plants = [s.plant for s in specs]
     sc = spec.scenario
@@ -260,12 +294,13 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
     results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress)
     kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL
             and s["fence_violation_m"] <= RADIUS_TOL for s in results]
-    conv = [_converged_s(s) is not None for s in results]
+    conv = ([_end_error(s) < FAULT_END_TOL for s in results] if faults
+            else [_converged_s(s) is not None for s in results])
     passed = [k and c for k, c in zip(kept, conv)]
     failures = [
-        {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s),
+        {"index": i, "z0": [round(float(v), 4) for v in Z0[i]], "why": _why(s, faults),
          **({"circle": circle_text(specs[i].scenario.circle)} if draw == "wide" else {}),
-         **({"plant": _plant_text(plants[i])} if mismatch else {}),
+         **({"plant": _plant_text(plants[i])} if mismatch or faults else {}),
          **({"keepouts": [[round(v, 3) for v in k] for k in specs[i].settings.keepouts]} if fences else {}),
          "radius_violation_m": s["radius_violation_m"], "final_error": s["final_error"],
          "converged_s": s["converged_s"]}
@@ -284,6 +319,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
         "mismatch": mismatch,
         "draw": draw,
         "fences": fences,
+        "faults": faults,
         "duration_s": sc.duration_s,
         "kept_constraints": sum(kept) / n,
         "converged": sum(conv) / n,
@@ -308,7 +344,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
 def sweep_report_text(r: dict) -> str:
     lines = [
         f"sweep: {r['flights']} flights (seed {r['seed']}, {r['controller']}/{r['model']}, estimator "
-        f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}"
+        f"{r['estimator']}{', mismatched plants' if r['mismatch'] else ''}{', fan faults' if r.get('faults') else ''}"
         + (f", 1-{r['fences']} keep-outs each" if r.get("fences") else "")
         + f", {r['duration_s']:g} s each)",
         f"  kept every constraint: {100 * r['kept_constraints']:.1f}%",

@@ -44,6 +44,12 @@ class FanActuators:
         self.gain = np.asarray(gain, dtype=float)
         self._unit_gain = bool(np.all(self.gain == 1.0))
         self.forces = np.zeros(2)  # what the fans were told, after the lag (N)
+        self.stuck: tuple[int, float] | None = None  # (side, force N): a fan that gives F whatever it is told
+
+    def set_gain(self, gain) -> None:
+        """New true gains from now on (a fan weakened in flight)."""
+        self.gain = np.asarray(gain, dtype=float)
+        self._unit_gain = bool(np.all(self.gain == 1.0))
 
     def update(self, command, dt: float) -> np.ndarray:
         """The forces the fans give over the next ``dt`` s for ``command`` (N): the clipped
@@ -53,7 +59,10 @@ class FanActuators:
             self.forces = self.forces + (1.0 - math.exp(-dt / self.lag_s)) * (u - self.forces)
         else:
             self.forces = u
-        return self.forces.copy() if self._unit_gain else self.forces * self.gain
+        out = self.forces.copy() if self._unit_gain else self.forces * self.gain
+        if self.stuck is not None:
+            out[self.stuck[0]] = self.stuck[1]
+        return out
 
 
 class Plant:

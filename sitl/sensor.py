@@ -8,6 +8,7 @@ state itself.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -24,7 +25,8 @@ class Sensor:
       integration step at or after its time;
     - Gaussian noise of the stds given, per sample, on ``(x, y)``, ``theta`` and the three rates;
     - it arrives ``latency_s`` after it was taken; each tick gets the newest arrived one (the
-      same one again when none arrived since). The sample at ``t = 0`` is there from the start.
+      same one again when none arrived since). The sample at ``t = 0`` is there from the start;
+    - in a dropout (``dropout_s``: ``[t0, t1)``) no sample is taken (the camera lost the vehicle).
 
     Parameters
     ----------
@@ -43,6 +45,7 @@ class Sensor:
         s = settings
         self._std = np.array([s.pos_noise_m, s.pos_noise_m, s.angle_noise_rad, s.vel_noise, s.vel_noise, s.vel_noise])
         self._noisy = bool(np.any(self._std > 0.0))
+        self._dropout = settings.dropout_s or (math.inf, math.inf)
         self._next_k = 0  # index of the next sample
         self._pending: deque = deque()  # (arrival time, measured X), oldest first
         self._current: np.ndarray | None = None
@@ -65,7 +68,8 @@ class Sensor:
         for i in range(n):
             t = t0 + (i + 1) * self.dt
             if t + 1e-9 >= self._next_k * self.period:
-                self._pending.append((t + self.settings.latency_s, self._measure(X_steps[i])))
+                if not self._dropout[0] - 1e-9 <= t < self._dropout[1] - 1e-9:
+                    self._pending.append((t + self.settings.latency_s, self._measure(X_steps[i])))
                 self._next_k = int(np.floor((t + 1e-9) / self.period)) + 1
 
     def measurement(self, t: float, X_true) -> np.ndarray:

@@ -134,6 +134,7 @@ class Simulator:
         self._unrecorded = None  # (forces, states) of a tick stepped with record=False
         self.last_steps: np.ndarray | None = None  # the true states at the last tick's integration steps
         self.k = 0  # ticks flown
+        self._gain_from: float | None = None  # when a fan fault stepped the gains
 
     @property
     def t(self) -> float:
@@ -154,6 +155,7 @@ class Simulator:
         ``record=False`` leaves the tick out of :attr:`stats` until :meth:`record` (the SITL
         process sends the new state first: the statistics are not on the lockstep path)."""
         tick, t0, X0 = self.cfg.tick_s, self.t, self.plant.X
+        self._damage(t0)
         true = self.fans.update(command if fans_on else np.zeros(2), tick)
         d = self.cfg.disturbance_n
         dist = self._force + self.rng.normal(0.0, d, 2) if d > 0.0 else self._force
@@ -166,6 +168,16 @@ class Simulator:
         self.sensor.observe(t0, X0, self.last_steps)
         self.k += 1
         return told
+
+    def _damage(self, t: float) -> None:
+        """The fan faults of the plant settings (``fan_fault``, ``fan_stuck``) from the first tick at
+        or after their time on."""
+        ps = self.cfg.spec.plant
+        if ps.fan_fault is not None and t + 1e-9 >= ps.fan_fault[0] and self._gain_from is None:
+            self._gain_from = t
+            self.fans.set_gain(ps.fan_fault[1:])
+        if ps.fan_stuck is not None and t + 1e-9 >= ps.fan_stuck[0] and self.fans.stuck is None:
+            self.fans.stuck = (int(ps.fan_stuck[1]), float(ps.fan_stuck[2]))
 
     def record(self) -> None:
         """The last tick's forces and states into :attr:`stats` (if not there yet)."""

@@ -143,7 +143,8 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
     """Issue 26: a keep-out given at t = 10 s over Zenoh (cmd/fence), centred where Example 2's
     RHC flies at t = 12 s: acknowledged, planned around (the SITL, told of the disc as an
     obstacle from the start, records the clearance), the circle still reached; one across the
-    circle refused with the reason."""
+    circle refused with the reason; then cmd/mission over the same layer (a leg across the keep-out
+    refused, one beside it held and reached)."""
     vid = str(new_instance())
     disc = [-1.3765, 1.6883, 0.1]
     ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--instance", vid, "--json")
@@ -164,6 +165,12 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
         ack = gs.command(vid, "fence", {"keepouts": [disc]})
         assert ack["keepouts"] == [disc] and ack["inclusion"] is None
         assert gs.command(vid, "status")["t_s"] < 11.5  # before the vehicle got there
+        # cmd/mission through the same layer: a leg across the new keep-out refused, one beside it flown
+        with pytest.raises(CommandRejected, match=r"cmd/mission: legs.0: rho=2.2 m: the circle runs .* \(keepout 0"):
+            gs.command(vid, "mission", {"legs": [{"rho": 2.2, "xi": 0.6}]})
+        ack = gs.command(vid, "mission", {"legs": [{"rho": 2.0, "turns": 20}]})
+        assert [(g["item"], g["rho"], g["xi"]) for g in ack["legs"]] == [(1, 2.0, 0.7)]
+        assert gs.command(vid, "status")["mission"] == {"state": "active", "item": 1, "items": 2, "reached": []}
     finally:
         gs.close()
     rc, out, err = procs.finish(sitl)
@@ -176,3 +183,4 @@ def test_a_keepout_added_over_zenoh_in_flight_is_kept_from_the_next_plan(procs, 
     assert rc == 0, err
     a = last_json(out)
     assert a["converged_s"] is not None and a["converged_s"] <= 20.0
+    assert [g["item"] for g in a["legs"]] == [1] and a["legs"][0]["reached_s"] is not None

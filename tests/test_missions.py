@@ -258,3 +258,21 @@ def test_the_mission_option_and_the_scenario_files_key_are_checked_by_the_circle
     with pytest.raises(SystemExit):
         sitl_app.main(["--mission", "[]"])
     assert "--mission is an option of rhc-sim and rhc-autopilot, not of rhc-sitl" in capsys.readouterr().err
+
+
+def test_rhc_ground_mission_builds_cmd_missions_payloads():
+    import argparse
+
+    from rhcflight.ground.cli import _mission_payload
+
+    def args(legs=None, hold=False, start=None, pause=False):
+        return argparse.Namespace(legs=legs, hold=hold, start=start, pause=pause)
+
+    assert _mission_payload(args('[{"rho": 2, "turns": 1}]')) == {"legs": [{"rho": 2, "turns": 1}], "start": True}
+    assert _mission_payload(args("[]", hold=True)) == {"legs": [], "start": False}
+    assert _mission_payload(args(start=3)) == {"start": True, "item": 3}
+    assert _mission_payload(args(pause=True)) == {"pause": True}
+    with pytest.raises(ValueError, match="the legs are not JSON"):
+        _mission_payload(args("[{rho: 2}]"))
+    with pytest.raises(ValueError, match="without --pause or --start"):
+        _mission_payload(args("[]", pause=True))
