@@ -155,13 +155,12 @@ class GcsHandler:
                 self.missions.handle(m, send)
         return out
 
-    def _mission_control(self, action: str, item, ack, extra=()) -> None:
+    def _mission_control(self, action: str, item, ack) -> None:
         """MISSION_START, DO_SET_MISSION_CURRENT, the MISSION mode; DENIED with the reason."""
         why = self.missions.check_control(action, item)
         if why is not None:
             return ack(self._deny(why))
-        self._change(Changes((MissionControl(action, None if item is None else int(item)), *extra)), ack,
-                     f"mission {action}: ")
+        self._change(MissionControl(action, None if item is None else int(item)), ack, f"mission {action}: ")
 
     def command(self, m, send=None) -> list:
         """COMMAND_ACK for one COMMAND_LONG or COMMAND_INT (and the messages it asks for), passed to
@@ -188,7 +187,7 @@ class GcsHandler:
         elif c == mavlink.MAV_CMD_DO_ORBIT:
             self._orbit(m, ack)
         elif c == mavlink.MAV_CMD_MISSION_START:  # param1 the first item (0: the mission's first)
-            self._mission_control("start", m.param1 if math.isfinite(m.param1) else 0.0, ack, (ArmChange(True),))
+            self._mission_control("start", m.param1 if math.isfinite(m.param1) else 0.0, ack)
         elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
             self._mission_control("set_current", m.param1, ack)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
@@ -253,7 +252,7 @@ class GcsHandler:
         if mode[1] == "IDLE":
             return self._change(ArmChange(False), ack)
         if mode[1] == "MISSION":  # the mission held, from the leg it is on, by the controller flying
-            return self._mission_control("start", None, ack, (ArmChange(True),))
+            return self._mission_control("start", None, ack)  # it does not arm: an arm command does
         payload = f'{{"controller": "{"rhc" if mode[1] == "RHC_CIRCLE" else "lqr"}"}}'.encode()
         try:
             change = self.commands.prepare("controller", payload, self.view)

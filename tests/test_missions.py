@@ -211,6 +211,11 @@ def test_the_mission_mode_flies_the_mission_and_a_circle_mode_leaves_it():
     assert tk.view.mission.state == mission.PAUSED and tk.circle.rho == 1.7  # the leg's circle flown on
     cur = gcs.send(gcs.mav.mission_set_current_encode(1, 1, 1))
     assert [(m.seq, m.mission_state) for m in cur] == [(1, mavlink.MISSION_STATE_PAUSED)]
+    # starting a mission does not arm: a disarmed vehicle holds it started, IDLE
+    tk.set_armed(False)
+    (ack,) = gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and not tk.armed and g.heartbeat().custom_mode == 0
+    assert tk.view.mission.state == mission.ACTIVE
 
 
 MISSION = [{"rho": 2.0, "time_s": 1.0}, {"rho": 1.8, "xi": -0.6, "time_s": 2.0}, {"rho": 2.1, "xi": 0.6}]
