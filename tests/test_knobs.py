@@ -20,7 +20,9 @@ KNOBS = [(sec, name, spec, default) for sec in SECTIONS for name, spec, default 
 VALID = {"circle.rho": 1.9, "controller.tick_s": 0.05, "controller.horizon_s": 2.0, "controller.dt_pred_s": 0.05,
          "tuning.hard_hold": 20, "plant.dt_int_s": 0.002, "sensor.latency_s": 0.05,
          # an inclusion circle Example 2 fits in (its start and circle inside, 0.05 m to spare)
-         "controller.inclusion": (0.1, 0.0, 2.9)}
+         "controller.inclusion": (0.1, 0.0, 2.9),
+         # damage in flight: a time, then gains in [0, 1.5], a side 0 or 1 and a force; a dropout t0 < t1
+         "plant.fan_fault": (20.0, 1.0, 0.6), "plant.fan_stuck": (20.0, 1.0, 3.75), "sensor.dropout_s": (10.0, 10.5)}
 #: Knobs that only go together with another (flown by their own tests: --paper, the vehicle files).
 TOGETHER = {"controller.update_s", "controller.force_continuity", "vehicle.r_min", "vehicle.r_max", "vehicle.f_max",
             "vehicle.m", "vehicle.eta", "vehicle.psi", "vehicle.J", "vehicle.r_J"}
