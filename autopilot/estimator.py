@@ -56,6 +56,7 @@ from collections import deque
 import numpy as np
 
 from .control import ControlOutput
+from .damage import FanFault, FanFaultDetector, degraded_circle, fan_gain_fit
 from .target import cost_optimal_target
 from rhcflight.common.fences import feasible_radii
 from rhcflight.common.reference import ReferenceCircle, InfeasibleReference
@@ -295,6 +296,15 @@ class OffsetFreeController:
         self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
+        # a weakened fan (autopilot/damage.py): its gains read off the disturbance each tick, the
+        # fault declared once, and the circle degraded to one the damaged fans can hold
+        self._faults = settings.kf.fan_faults
+        self._detector = FanFaultDetector() if self._faults != "off" else None
+        self._u_last: tuple[float, float] | None = None  # the force applied since the last tick (N)
+        self._t_last = 0.0  # the last tick's time (a degraded circle keeps its phase then)
+        self.gains: tuple[float, float] = (1.0, 1.0)
+        self.fan_fault: FanFault | None = None
+        self.degraded: ReferenceCircle | None = None  # the circle flown instead of the commanded one
         self._ahead = self.PREPARES = inner.PREPARES  # the target moves in prepare() (the Controller contract)
         self._prepared: float | None = None  # the tick prepare() readied (retargeted) for
 
@@ -316,6 +326,9 @@ class OffsetFreeController:
         return feasible_radii(circle.rho, st.keepouts, st.inclusion, p.r_min + m, p.r_max - m)
 
     def set_reference(self, circle: ReferenceCircle) -> None:
+        if self.fan_fault is not None and self._faults == "degrade":  # a circle the damaged fans can hold
+            self.degraded = degraded_circle(circle, self.fan_fault.gains, self._t_last)
+            circle = self.degraded if self.degraded is not None else circle
         self.nominal = circle
         self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
@@ -385,8 +398,27 @@ class OffsetFreeController:
         for j in (1, 2):
             Zhat[j] += _TWO_PI * round((Z[j] - Zhat[j]) / _TWO_PI)
         self.estimate = Zhat
+        self._t_last = t
+        if self._detector is not None and self._u_last is not None:
+            self._watch_fans(t, Zhat)
         if not self._ahead:
             self._retarget()
         out = self.inner.step(t, Zhat)
-        self.forces.add(t, fan_forces(out.forces, self.nominal.params.f_max))
+        u = fan_forces(out.forces, self.nominal.params.f_max)
+        self.forces.add(t, u)
+        self._u_last = (float(u[0]), float(u[1]))
         return out
+
+    def _watch_fans(self, t: float, Zhat) -> None:
+        """The fans' gains that explain the disturbance now; a fault declared once
+        (:class:`~.damage.FanFaultDetector`) and, with ``fan_faults = "degrade"``, the circle
+        degraded (:func:`~.damage.degraded_circle`) and tracked as it is: the disturbance is the
+        fan's, not a push to compromise against (the cost target would settle 0.3 m off it)."""
+        self.gains, residual = fan_gain_fit(Zhat, self._u_last, self.kf.bias, self.nominal.params)
+        fault = self._detector.update(t, self.gains, residual)
+        if fault is None:
+            return
+        self.fan_fault = fault  # declared, or declared again weaker: the circle re-degraded
+        if self._faults == "degrade":
+            self._cost_target = False
+            self.set_reference(self.nominal)  # degraded, if the damaged fans cannot hold it

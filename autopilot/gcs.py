@@ -47,7 +47,7 @@ _STD = mavlink.MAV_STANDARD_MODE_NON_STANDARD
 #: one custom mode at most, so the LQR circle is non-standard.
 MODES = ((0, "IDLE", True, _STD), (1, "RHC_CIRCLE", True, mavlink.MAV_STANDARD_MODE_ORBIT),
          (2, "LQR_CIRCLE", True, _STD), (3, "FALLBACK", False, _STD), (4, "FAILSAFE", False, _STD),
-         (5, "MISSION", True, mavlink.MAV_STANDARD_MODE_MISSION))
+         (5, "MISSION", True, mavlink.MAV_STANDARD_MODE_MISSION), (6, "DEGRADED", False, _STD))
 _MODE_NUMBER = {md[1]: md[0] for md in MODES}
 #: PX4's main and sub mode of its mission (px4_custom_mode.h: AUTO 4, AUTO_MISSION 4): MAVSDK's
 #: ``start_mission`` sends them to an autopilot it does not know, taken as MISSION.
@@ -77,6 +77,8 @@ def mode_of(tick: FlightView) -> int:
         return _MODE_NUMBER["FAILSAFE"]
     if tick.qp_failed:
         return _MODE_NUMBER["FALLBACK"]
+    if tick.degraded:  # a weakened fan: the circle slowed (autopilot/damage.py)
+        return _MODE_NUMBER["DEGRADED"]
     return intended_mode(tick)
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from .admission import StateAdmission, usec
 from .config import FlightConfig
 from .consensus import phase_alignment_rate
+from .damage import fault_fields, fault_text
 from .control import ControlOutput, LqrController, Mode
 from .factory import make_controller
 from rhcflight.common.mission import MissionView, mission_from_legs
@@ -148,6 +149,7 @@ class FlightView(NamedTuple):
     mode: str | None = None  # the controller's mode at the last tick (rhc, fallback_lqr, ...)
     qp_failed: bool = False
     mission: MissionView | None = None  # the mission held (common/mission.py), None: none
+    degraded: bool = False  # flying a circle slowed for a weakened fan (autopilot/damage.py)
 
     def status(self) -> dict:
         """The ``status`` read (docs/zenoh.md)."""
@@ -249,8 +251,9 @@ class ControllerTick:
         self._neighbours_seen: set[str] = set()
         self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
         self.missions = MissionKeeper(self)  # the mission held and its legs' record
+        self._fan_fault = None  # the fan fault said (the controller's, autopilot/damage.py)
         self._new_flight()
-        self._warn_unfenced()
+        _warn_unfenced(self)
         if cfg.spec.scenario.mission:  # --mission: flown from the start
             self.missions.set(mission_from_legs(cfg.spec.scenario.mission, self.circle.xi), start=True)
 
@@ -273,14 +276,9 @@ class ControllerTick:
         self.missions.restart()  # a restarted SITL: the mission held, from its start
 
     @property
-    def _fenced(self) -> bool:
-        return bool(self.settings.keepouts) or self.settings.inclusion is not None
-
-    def _warn_unfenced(self) -> None:
-        """The LQR law flies as if there were no fences (docs/fences.md): said when it is chosen."""
-        if self._fenced and self.settings.controller == "lqr":
-            self.say("lqr: the fences are not kept (the LQR law does not know them; the RHC plans around them)",
-                     WARNING)
+    def degraded(self) -> bool:
+        """Flying a circle slowed for a weakened fan."""
+        return getattr(self.ctrl, "degraded", None) is not None
 
     def say(self, text: str, severity: int = INFO) -> None:
         self.events.append((severity, text))
@@ -318,7 +316,7 @@ class ControllerTick:
         return FlightView(self.armed, self.stale, self.circle, self.settings, last.t, self.t_next,
                           self._rec.ticks + (self._pending is not None), self.cfg.realtime,
                           self.faults.active, last.time_usec, tuple(last.X.tolist()), last.out.mode,
-                          last.out.qp_failed, mission)
+                          last.out.qp_failed, mission, self.degraded)
 
     # ------------------------------------------------------------------ commands
     def set_armed(self, arm: bool) -> None:
@@ -341,7 +339,7 @@ class ControllerTick:
         self.faults.until = None
         self.rec.set_weights(ctrl.Q, ctrl.R)
         self.say(text)
-        self._warn_unfenced()
+        _warn_unfenced(self)
 
     # ------------------------------------------------------------------ the tick
     def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
@@ -395,13 +393,15 @@ class ControllerTick:
         c0 = self._clock()
         out = self.faults.step(self, t, Z)
         compute = self._clock() - c0
+        if getattr(self.ctrl, "fan_fault", None) is not self._fan_fault:
+            _adopt_fan_fault(self)
         if self.armed:
             forces = fan_forces(out.forces, self.f_max)
         else:
             forces = np.zeros(2)
             self.faults.applied(self.ctrl, t, forces)  # the estimator predicts with what is really flown
         if out.qp_failed and (self.last is None or self.last.out is None or not self.last.out.qp_failed):
-            lqr = self._fenced and out.mode == Mode.FALLBACK_LQR
+            lqr = _fenced(self.settings) and out.mode == Mode.FALLBACK_LQR
             unfenced = " (the LQR law does not keep the fences)" if lqr else ""
             self.say(f"fallback: {out.mode} ({out.qp_status}){unfenced}", WARNING)
         if self.stale:
@@ -525,4 +525,25 @@ class ControllerTick:
             return head
         legs = self.missions.legs_summary()
         return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.faults.count},
-                     {"legs": legs} if legs else {})
+                     {"legs": legs} if legs else {}, fault_fields(self.ctrl))
+
+
+def _fenced(settings) -> bool:
+    return bool(settings.keepouts) or settings.inclusion is not None
+
+
+def _warn_unfenced(tick: ControllerTick) -> None:
+    """The LQR law flies as if there were no fences (docs/fences.md): said when it is chosen."""
+    if _fenced(tick.settings) and tick.settings.controller == "lqr":
+        tick.say("lqr: the fences are not kept (the LQR law does not know them; the RHC plans around them)", WARNING)
+
+
+def _adopt_fan_fault(tick: ControllerTick) -> None:
+    """A weakened fan declared by the controller (autopilot/damage.py): said, and the circle it
+    flies instead, if any, is the flight's commanded circle from now on (the DEGRADED mode)."""
+    tick._fan_fault, deg = getattr(tick.ctrl, "fan_fault", None), getattr(tick.ctrl, "degraded", None)
+    if tick._fan_fault is None:
+        return  # a new controller (a rebuild, a restarted SITL): it watches the fans afresh
+    tick.say(fault_text(tick._fan_fault, deg), CRITICAL)
+    if deg is not None:
+        tick.circle = deg

@@ -68,6 +68,9 @@ class EstimatorSettings:
                        choices=("cost", "track"), cli="--kf-target", param="KF_TARGET")
     target_max_dr: float = knob(0.3, "the farthest the cost's target radius may be from the commanded one", unit="m",
                                 range=(0.0, 1.0), cli="--kf-target-max-dr", param="KF_TARGET_DR", flight=(0.0, 1.0))
+    fan_faults: str = knob("degrade", "a weakened fan read off the disturbance (autopilot/damage.py): degrade "
+                           "declares it and flies a circle it can hold; detect only declares it; off neither",
+                           choices=("degrade", "detect", "off"), cli="--fan-faults")
     latency_s: float = knob(0.0, "the measurements' known age (the sensor's latency_s)", unit="s", range=(0.0, 1.0),
                             scenario=False)
 

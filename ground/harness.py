@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rhcflight.autopilot.damage import fault_fields
 from rhcflight.autopilot.factory import make_controller
 from rhcflight.common.mission import ACTIVE, MissionRun, mission_from_legs
 from rhcflight.common.reference import ReferenceCircle, tracking_error
@@ -138,6 +139,9 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded
         c0, cpu0 = time.perf_counter(), time.thread_time()
         out = ctrl.step(t[k], Zm)
         c1, cpu1 = time.perf_counter(), time.thread_time()
+        deg = getattr(ctrl, "degraded", None)  # a weakened fan: the circle flown instead (autopilot/damage.py)
+        if deg is not None and deg is not commanded:
+            commanded = deg
         # what this tick flew, taken before the next one is prepared (preparing moves the target)
         log.Z[k] = ctrl.estimate if estimating else Zm
         log.circles.append(ctrl.reference)
@@ -224,7 +228,7 @@ def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):
     ctrl = controller or make_controller(spec.scenario.circle, spec.settings)
     true_params = spec.plant.true_params(spec.scenario.params)
     log = fly(spec.scenario, spec.settings, plant=spec.plant, sensor=spec.sensor, seed=seed, controller=ctrl)
-    summary = summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params)
+    summary = merge(summarize(log, spec.scenario, spec.settings, ctrl.Q, ctrl.R, true_params), fault_fields(ctrl))
     extra = realism_fields(spec)
     if extra:
         extra["true_tracking"] = true_tracking(log)

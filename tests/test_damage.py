@@ -87,3 +87,96 @@ def test_the_fault_options_are_the_plants_and_the_sweep_draws_faults_reproducibl
     assert a == b and all(5.0 <= p.fan_fault[0] <= 25.0 for p in a)
     assert all(sorted(p.fan_fault[1:])[1] == 1.0 and 0.5 <= min(p.fan_fault[1:]) <= 1.0 for p in a)
     assert {p.fan_fault[1] < 1.0 for p in a} == {True, False}  # either fan
+
+
+def test_the_fit_reads_a_fans_gain_off_the_disturbance_and_leaves_a_push_unexplained():
+    import math
+
+    from rhcflight.autopilot.damage import fan_gain_fit
+    from rhcflight.common.vehicle import MVWT, polar_accelerations
+
+    Z, u = (2.0, 0.3, 0.3 + 2.2, 0.0, 0.7, 0.7), (4.2, 3.75)
+    c, s = math.cos(Z[2] - Z[1]), math.sin(Z[2] - Z[1])
+
+    def acc(fs, fp):
+        return np.array(polar_accelerations(Z[0], Z[3], Z[4], Z[5], fs + fp, fs - fp, c, s, MVWT))
+
+    d = acc(u[0] * 1.0, u[1] * 0.6) - acc(*u)  # what the filter sees of a port fan at 0.6
+    gains, residual = fan_gain_fit(Z, u, d, MVWT)
+    assert gains == pytest.approx((1.0, 0.6), abs=1e-9) and residual < 1e-9
+    assert fan_gain_fit(Z, u, np.zeros(3), MVWT) == ((1.0, 1.0), 0.0)
+    _, residual = fan_gain_fit(Z, u, np.array([0.0, 0.2, 0.0]), MVWT)  # a push the fans cannot explain
+    assert residual > 0.25
+
+
+def test_the_detector_wants_one_weak_fan_held_and_the_circle_slows_to_what_it_can_hold():
+    from rhcflight.autopilot.damage import HOLD_S, FanFaultDetector, degraded_circle
+
+    det = FanFaultDetector()
+    for k in range(20):  # a heavier vehicle: both fans alike, never a fault
+        assert det.update(k * 0.1, (0.7, 0.72), 0.01) is None
+    assert det.update(2.0, (1.0, 0.6), 0.01) is None and det.update(2.2, (1.0, 1.0), 0.01) is None  # a blip
+    assert det.update(3.0, (1.0, 0.6), 0.01) is None and det.update(3.0 + HOLD_S / 2, (1.0, 0.6), 0.5) is None
+    fault = None
+    for k in range(10):
+        fault = fault or det.update(4.0 + 0.1 * k, (1.02, 0.64), 0.01)
+    assert fault is not None and (fault.t_s, fault.side) == (4.0, "port")
+    assert fault.declared_s == pytest.approx(4.0 + HOLD_S)
+    # a weaker estimate held: declared again, the first declaration kept
+    again = [det.update(6.0 + 0.1 * k, (1.0, 0.59), 0.01) for k in range(8)]
+    worse = next(f for f in again if f is not None)
+    assert (worse.t_s, worse.declared_s, worse.gains) == (4.0, fault.declared_s, (1.0, 0.59))
+    c = example2().circle
+    assert degraded_circle(c, (1.0, 1.0), 0.0) is None  # within reach: nothing to degrade
+    d = degraded_circle(c, fault.gains, 10.0)
+    assert (d.rho, d.xi) == (c.rho, pytest.approx(0.574)) and d.state(10.0)[1] == pytest.approx(c.state(10.0)[1])
+    fs, fp = d.trim_forces
+    assert fp / 0.64 <= 4.5 < c.trim_forces[1] / 0.64  # the slower circle's trim within the weak fan's reach
+
+
+def test_example2_with_a_weakened_port_fan_is_detected_degraded_and_held_where_todays_filter_is_not():
+    """Issue 27's first must-show: port gain 1 -> 0.6 at 20 s, 60 s. The autopilot's tick against
+    the SITL's plant: the floor kept, the fault declared within 2 s (CRITICAL STATUSTEXT), the
+    circle slowed (the DEGRADED mode) and flown to within 0.05; with the fan watch off (today's
+    filter) it ends 0.39 off."""
+    from rhcflight.autopilot.commands import CommandHandler
+    from rhcflight.autopilot.config import FlightConfig, GcsConfig
+    from rhcflight.autopilot.gcs import GcsHandler
+    from rhcflight.autopilot.tick import ControllerTick
+    from rhcflight.common import link
+    from rhcflight.common.link import mavlink
+    from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
+
+    spec = ScenarioSpec(dataclasses.replace(example2(), duration_s=60.0), plant=PlantSettings(fan_fault=(20.0, 1.0, 0.6)))
+    tk = ControllerTick(FlightConfig.of(spec, duration_given=True), clock=lambda: 0.0)
+    g = GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    sim, said = Simulator(SitlConfig(spec)), []
+    while not sim.done:
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+        said += [t for sev, t in tk.pop_events() if sev == 2 and t.startswith("fan fault")]
+    s = {**tk.summary(), **sim.stats.fields()}
+    f = s["fan_fault"]
+    assert f["side"] == "port" and 20.0 < f["declared_s"] <= 22.0 and f["gains"][1] == pytest.approx(0.6, abs=0.03)
+    # declared, then again as the estimate settled lower (each time said, the circle slowed more)
+    assert 1 <= len(said) <= 3 and all("circle degraded to rho=2 m" in t for t in said)
+    assert s["radius_violation_m"] <= 1e-3 and s["final_error"] < 0.05
+    assert tk.circle.xi == f["degraded"]["xi"] < 0.7 and tk.circle.rho == 2.0
+    assert g.heartbeat().custom_mode == 6  # DEGRADED
+    off = dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_faults="off")))
+    today, _, _ = run_spec(off)
+    assert "fan_fault" not in today and today["final_error"] > 0.3 and today["radius_violation_m"] <= 1e-3
+
+
+@pytest.mark.parametrize("plant", [PlantSettings(mass_scale=1.2), PlantSettings(mass_scale=0.8),
+                                   PlantSettings(fan_gain=(0.9, 1.1))], ids=["mass1.2", "mass0.8", "fans0.9-1.1"])
+def test_a_mismatched_vehicle_is_not_a_fan_fault(plant):
+    """The robustness table's mismatches read as both fans alike or leave a residual: no fault
+    declared, the flight the one of --fan-faults off."""
+    from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
+
+    spec = ScenarioSpec(dataclasses.replace(example2(), duration_s=20.0), plant=plant)
+    s, _, ctrl = run_spec(spec)
+    off, _, _ = run_spec(dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_faults="off"))))
+    assert "fan_fault" not in s and s["cost"] == off["cost"]
+    assert all(0.8 < g < 1.25 for g in ctrl.gains)
