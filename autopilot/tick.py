@@ -161,7 +161,8 @@ class FlightView(NamedTuple):
                 "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime,
                 "mission": None if self.mission is None else {
                     "state": self.mission.state, "item": self.mission.current, "items": len(self.mission.items),
-                    "reached": list(self.mission.reached)}}
+                    "reached": list(self.mission.reached)},
+                "degraded": self.degraded}
 
 
 class FaultGuard:

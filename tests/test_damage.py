@@ -162,7 +162,7 @@ def test_example2_with_a_weakened_port_fan_is_detected_degraded_and_held_where_t
     assert 1 <= len(said) <= 3 and all("circle degraded to rho=2 m" in t for t in said)
     assert s["radius_violation_m"] <= 1e-3 and s["final_error"] < 0.05
     assert tk.circle.xi == f["degraded"]["xi"] < 0.7 and tk.circle.rho == 2.0
-    assert g.heartbeat().custom_mode == 6  # DEGRADED
+    assert g.heartbeat().custom_mode == 6 and tk.status()["degraded"]  # DEGRADED, over MAVLink and Zenoh
     off = dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_faults="off")))
     today, _, _ = run_spec(off)
     assert "fan_fault" not in today and today["final_error"] > 0.3 and today["radius_violation_m"] <= 1e-3
