@@ -297,7 +297,7 @@ class OffsetFreeController:
         self._offset = (0.0, 0.0)
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
         # a weakened fan (autopilot/damage.py): its gains read off the disturbance each tick, the
-        # fault declared once, and the circle degraded to one the damaged fans can hold
+        # fault declared (again when weaker), and the circle degraded to one the damaged fans can hold
         self._faults = settings.kf.fan_faults
         self._detector = FanFaultDetector() if self._faults != "off" else None
         self._u_last: tuple[float, float] | None = None  # the force applied since the last tick (N)
@@ -366,6 +366,7 @@ class OffsetFreeController:
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on (zero when disarmed), for the predictions."""
         self.forces.add(t, forces)
+        self._u_last = (float(forces[0]), float(forces[1]))  # what the fan watch reads the gains against
 
     def prepare(self, t: float) -> None:
         """Ready the tick at ``t``: the target with the bias fused so far, then the controller's
@@ -410,10 +411,11 @@ class OffsetFreeController:
         return out
 
     def _watch_fans(self, t: float, Zhat) -> None:
-        """The fans' gains that explain the disturbance now; a fault declared once
-        (:class:`~.damage.FanFaultDetector`) and, with ``fan_faults = "degrade"``, the circle
-        degraded (:func:`~.damage.degraded_circle`) and tracked as it is: the disturbance is the
-        fan's, not a push to compromise against (the cost target would settle 0.3 m off it)."""
+        """The fans' gains that explain the disturbance now; a fault declared (again when the
+        estimate settles weaker: :class:`~.damage.FanFaultDetector`) and, with ``fan_faults =
+        "degrade"``, the circle degraded (:func:`~.damage.degraded_circle`) and tracked as it is:
+        the disturbance is the fan's, not a push to compromise against (the cost target would
+        settle 0.3 m off it)."""
         self.gains, residual = fan_gain_fit(Zhat, self._u_last, self.kf.bias, self.nominal.params)
         fault = self._detector.update(t, self.gains, residual)
         if fault is None:
