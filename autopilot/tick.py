@@ -327,9 +327,11 @@ class ControllerTick:
             self.say("armed" if arm else "disarmed")
 
     def set_circle(self, circle: ReferenceCircle) -> None:
-        """A new reference from the next tick on."""
-        self.circle = circle
+        """A new reference from the next tick on (after a fan fault: the circle the controller
+        degrades it to, autopilot/damage.py)."""
         self.ctrl.set_reference(circle)
+        deg = getattr(self.ctrl, "degraded", None)
+        self.circle = deg if deg is not None else circle
 
     def swap_controller(self, st, ctrl, built_for: ReferenceCircle, text: str) -> None:
         """A controller built elsewhere (the autopilot's builder thread) for the settings ``st``

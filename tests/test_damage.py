@@ -149,7 +149,8 @@ def test_example2_with_a_weakened_port_fan_is_detected_degraded_and_held_where_t
 
     spec = ScenarioSpec(dataclasses.replace(example2(), duration_s=60.0), plant=PlantSettings(fan_fault=(20.0, 1.0, 0.6)))
     tk = ControllerTick(FlightConfig.of(spec, duration_given=True), clock=lambda: 0.0)
-    g = GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    h = CommandHandler(tk, "1")
+    g = GcsHandler(GcsConfig(sysid=1), tk, h, mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
     sim, said = Simulator(SitlConfig(spec)), []
     while not sim.done:
         ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
@@ -163,6 +164,8 @@ def test_example2_with_a_weakened_port_fan_is_detected_degraded_and_held_where_t
     assert s["radius_violation_m"] <= 1e-3 and s["final_error"] < 0.05
     assert tk.circle.xi == f["degraded"]["xi"] < 0.7 and tk.circle.rho == 2.0
     assert g.heartbeat().custom_mode == 6 and tk.status()["degraded"]  # DEGRADED, over MAVLink and Zenoh
+    ok, _ = h.handle("circle", b'{"rho": 1.8, "xi": 0.7}')  # a later circle is degraded the same way
+    assert ok and tk.circle.rho == 1.8 and tk.circle.xi < 0.7 and tk.status()["degraded"]
     off = dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_faults="off")))
     today, _, _ = run_spec(off)
     assert "fan_fault" not in today and today["final_error"] > 0.3 and today["radius_violation_m"] <= 1e-3
