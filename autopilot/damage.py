@@ -89,7 +89,8 @@ class FanFault:
         return "starboard" if self.gains[0] < self.gains[1] else "port"
 
     def describe(self) -> str:
-        return f"{self.side} fan at {min(self.gains):.2f} of its gain (starboard {self.gains[0]:.2f}, port {self.gains[1]:.2f})"
+        gs, gp = self.gains
+        return f"{self.side} fan at {min(gs, gp):.2f} of its gain (starboard {gs:.2f}, port {gp:.2f})"
 
 
 class FanFaultDetector:

@@ -1,5 +1,6 @@
-"""Damage in flight (issue 27, part): the SITL's fan faults and camera dropout (pure, in process),
-the settings' rules, the sweep's faults."""
+"""Damage in flight (issue 27, part): the SITL's fan faults and camera dropout, the settings'
+rules, the sweep's faults; the fan watch (autopilot/damage.py): the gains read off the filter's
+disturbance, the detector, the degraded circle, flown in process against the SITL's plant."""
 
 import dataclasses
 
