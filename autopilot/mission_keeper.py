@@ -9,11 +9,8 @@ next one is commanded (as ``cmd/circle`` commands one: the reference point keeps
 
 from __future__ import annotations
 
-import numpy as np
-
 from .commands import CircleChange
 from rhcflight.common.mission import ACTIVE, COMPLETE, Mission, MissionRun, MissionView
-from rhcflight.common.reference import tracking_error
 
 __all__ = ["MissionKeeper"]
 
@@ -83,12 +80,10 @@ class MissionKeeper:
         record; its circle reached, the leg ended: the next leg's circle commanded."""
         run, tk = self.run, self.tick
         if run is None or run.state != ACTIVE:
-            return
-        run.record_tick(t, Z, u, ref, compute)
-        if not tk.armed or tk.stale or tk.faults.active:
-            return  # a leg progresses only in closed loop
+            return  # (the "complete" below is said once: on the tick the last leg ends)
         n_reached = len(run.reached)
-        nxt = run.update(t, float(np.linalg.norm(tracking_error(Z, ref, t))))
+        # a leg progresses only in closed loop
+        nxt = run.tick(t, Z, u, ref, compute, progress=tk.armed and not tk.stale and not tk.faults.active)
         if len(run.reached) > n_reached:
             tk.say(f"mission: item {run.reached[-1]} reached")
         if nxt is not None:

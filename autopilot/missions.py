@@ -150,13 +150,7 @@ def submit_fences(commands, view, submit, warn, keepouts, inclusion, done) -> No
         warn(str(exc))
         done(mavlink.MAV_MISSION_DENIED)
         return
-
-    def applied(ok, body):
-        if not ok:
-            warn(f"fence upload: {body}")
-        done(mavlink.MAV_MISSION_ACCEPTED if ok else mavlink.MAV_MISSION_DENIED)
-
-    submit(change, applied)
+    _submit_upload(change, submit, warn, "fence upload", done)
 
 
 def submit_mission(commands, view, submit, warn, items, done) -> None:
@@ -169,10 +163,15 @@ def submit_mission(commands, view, submit, warn, items, done) -> None:
         warn(f"mission upload: {exc}")
         done(getattr(mavlink, f"MAV_MISSION_{exc.result}"))
         return
+    _submit_upload(change, submit, warn, "mission upload", done)
 
+
+def _submit_upload(change, submit, warn, what: str, done) -> None:
+    """A validated upload's change to the control loop; ``done`` gets ACCEPTED once applied, else
+    DENIED with the reason given to ``warn``."""
     def applied(ok, body):
         if not ok:
-            warn(f"mission upload: {body}")
+            warn(f"{what}: {body}")
         done(mavlink.MAV_MISSION_ACCEPTED if ok else mavlink.MAV_MISSION_DENIED)
 
     submit(change, applied)

@@ -31,6 +31,9 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
+from .reference import tracking_error
 from .summary import CONVERGED_TOL, TrackingStats
 
 __all__ = ["MissionItem", "Leg", "Mission", "MissionView", "MissionItemError", "MissionRun", "legs_of", "leg_items",
@@ -323,6 +326,17 @@ class MissionRun:
         """This tick in the leg's record (the same arguments as the flight's record)."""
         if self._stats is not None:
             self._stats.add_tick(t, Z, forces, circle, compute_s)
+
+    def tick(self, t: float, Z, forces, circle, compute_s: float, progress: bool = True) -> Leg | None:
+        """A tick flown: in the leg's record (:meth:`record_tick`) and, with ``progress`` (closed
+        loop), through :meth:`update` with its tracking error against ``circle``; the next leg
+        when the one flying has ended."""
+        if self.state != ACTIVE:
+            return None
+        self.record_tick(t, Z, forces, circle, compute_s)
+        if not progress:
+            return None
+        return self.update(t, float(np.linalg.norm(tracking_error(Z, circle, t))))
 
     def update(self, t: float, err: float) -> Leg | None:
         """A tick at ``t`` with tracking error ``err`` flown (armed, closed loop): the next leg when

@@ -19,8 +19,8 @@ import numpy as np
 
 from rhcflight.autopilot.damage import fault_fields
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.common.mission import ACTIVE, MissionRun, mission_from_legs
-from rhcflight.common.reference import ReferenceCircle, tracking_error
+from rhcflight.common.mission import MissionRun, mission_from_legs
+from rhcflight.common.reference import ReferenceCircle
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, Scenario, ScenarioSpec, SensorSettings
 from rhcflight.common.summary import (merge, plant_fields, realism_fields, summary_head, tracking_errors,
                                         tracking_fields)
@@ -156,8 +156,8 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded
         log.compute_cpu_s[k] = (cpu1 - cpu0) + (time.thread_time() - cpu2)
         log.forces_raw[k] = out.forces
         log.qp_failures += int(out.qp_failed)
-        if run is not None and run.state == ACTIVE:  # the mission's leg: ended, the next one's circle
-            nxt = _mission_tick(run, t[k], log.Z[k], out.forces, log.circles[-1], log.compute_s[k])
+        if run is not None:  # the mission's leg: ended, the next one's circle
+            nxt = run.tick(t[k], log.Z[k], out.forces, log.circles[-1], log.compute_s[k])
             if nxt is not None and k + 1 < n_ticks:
                 changes.insert(0, (t[k + 1], commanded.retarget(nxt.rho, nxt.xi, t[k + 1])))
         log.forces_applied[k] = sim.step(out.forces, fans_on=True)
@@ -169,13 +169,6 @@ def _fly_ticks(sim, ctrl, log: FlightLog, changes: list, beta0: float, commanded
         # a cost of this harness's log that the autopilot, keeping no such records, does not pay.
         gc.freeze()
     log.wall_s = time.perf_counter() - wall0
-
-
-def _mission_tick(run: MissionRun, t: float, Z, forces, circle: ReferenceCircle, compute_s: float):
-    """A tick in the mission's leg record; the next leg when this one ends (as the autopilot's
-    :class:`~rhcflight.autopilot.mission_keeper.MissionKeeper`)."""
-    run.record_tick(t, Z, forces, circle, compute_s)
-    return run.update(t, float(np.linalg.norm(tracking_error(Z, circle, t))))
 
 
 def true_tracking(log: FlightLog, window_s: float = 10.0) -> dict:

@@ -281,3 +281,19 @@ def test_rhc_ground_mission_builds_cmd_missions_payloads():
         _mission_payload(args("[{rho: 2}]"))
     with pytest.raises(ValueError, match="without --pause or --start"):
         _mission_payload(args("[]", pause=True))
+
+
+def test_a_complete_mission_is_said_once():
+    legs = [{"rho": 2.0, "time_s": 0.5}]
+    sc = example2()
+    from rhcflight.common.mission import legs_from_data
+
+    spec = ScenarioSpec(Scenario(sc.name, sc.circle, sc.z0, 24.0, legs_from_data(legs, sc.circle.xi)),
+                        ControllerSettings(estimator="none"))
+    tk = ControllerTick(FlightConfig.of(spec, duration_given=True), clock=lambda: 0.0)
+    sim, said = Simulator(SitlConfig(spec)), []
+    while not sim.done:
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+        said += [t for _, t in tk.pop_events() if t.startswith("mission complete")]
+    assert tk.view.mission.state == mission.COMPLETE and len(said) == 1
