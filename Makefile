@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness sweep soak clean kernels docs
+.PHONY: demo test check bench robustness damage sweep soak clean kernels docs
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -42,6 +42,10 @@ bench: $(STAMP) kernels
 # The robustness table of docs/results.md alone (plant mismatch and sensor cases, RHC and LQR)
 robustness: $(STAMP) kernels
 	$(BIN)/python bench/robustness.py --optimum
+
+# The damage-in-flight table of docs/results.md (fan faults, a stuck fan, a camera dropout; ~2 minutes)
+damage: $(STAMP) kernels
+	$(BIN)/python bench/damage.py
 
 # The two 200-flight sweeps of docs/results.md (nominal, then mismatched plants): ~4 minutes each
 sweep: $(STAMP) kernels

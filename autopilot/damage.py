@@ -102,14 +102,19 @@ class FanFaultDetector:
         self.fault: FanFault | None = None
         self._since: float | None = None
 
-    def update(self, t: float, gains: tuple[float, float], residual: float) -> FanFault | None:
+    def update(self, t: float, gains: tuple[float, float], residual: float, std=None,
+               sigmas: float = 3.0) -> FanFault | None:
         """The fault when it is declared, and again (its gains lower) when the weak fan's estimate
-        has fallen by :data:`WORSE_BY` more, held for :data:`HOLD_S`; else None."""
+        has fallen by :data:`WORSE_BY` more, held for :data:`HOLD_S`; else None. With the gains'
+        standard deviations ``std`` (the joint filter's), the weak gain must also have left its
+        band: ``1 - g > sigmas std``."""
         lo, hi = min(gains), max(gains)
+        weak = int(gains[1] < gains[0])
+        banded = std is None or 1.0 - lo > sigmas * float(std[weak])
         if self.fault is not None:
             worse = lo < min(self.fault.gains) - WORSE_BY and residual < RESIDUAL_MAX
         else:
-            worse = lo < WEAK_GAIN and hi - lo > GAIN_SPLIT and residual < RESIDUAL_MAX
+            worse = lo < WEAK_GAIN and hi - lo > GAIN_SPLIT and residual < RESIDUAL_MAX and banded
         if worse:
             self._since = t if self._since is None else self._since
             if t - self._since >= HOLD_S - 1e-9:

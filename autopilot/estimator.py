@@ -50,6 +50,7 @@ control", Automatica 45(10), 2009.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 
@@ -75,6 +76,9 @@ def total_bias(x) -> np.ndarray:
     fx, fy = float(x[9]), float(x[10])
     return np.array([x[6] + fx * cb + fy * sb, x[7] + (fy * cb - fx * sb) / r, x[8]])
 _TWO_PI = 2.0 * np.pi
+#: The longest gap between two measurements the filter predicts across with the forces really
+#: applied, s (the force history's length beyond the latency).
+MAX_GAP_S = 2.0
 
 
 class DisturbanceKF:
@@ -112,6 +116,7 @@ class DisturbanceKF:
         # the polar bias's random walk per component: radial as given, tangential over r, angular
         # by m r_J / J (a force error on one fan moves theta that much more than r)
         self.theta_scale = params.m * params.r_J / params.J  # the heading's bias in the tangential's units
+        self.bias_rate = est.bias_rate  # the polar bias's random walk
 
     @property
     def ready(self) -> bool:
@@ -198,8 +203,8 @@ class DisturbanceKF:
             if k is not None:
                 # compiled: the covariance comes with the state for ~2 us (the float RK4 took ~15),
                 # and is dropped when not asked for
-                x, Pn = k.kf_step(x, self.P if P is None else P, u, h, self.p, e.accel_std, e.bias_rate, e.force_rate,
-                                  self.theta_scale)
+                x, Pn = k.kf_step(x, self.P if P is None else P, u, h, self.p, e.accel_std, self.bias_rate, e.force_rate,
+                                  self.theta_scale, e.gain_rate)
                 P = None if P is None else Pn
             else:
                 x, P = self.step(x, P, u, h)
@@ -240,22 +245,26 @@ class ForceHistory:
             return
         if not self._t or self._t[-1] <= t0 + 1e-12:
             # nothing applied after t0 (every tick: the filter is a tick behind): one piece
-            edges, ts = (t0, t1), None
+            pieces = [(t0, t1, self._u[-1] if self._u else np.zeros(2))]
         else:
-            ts = list(self._t)
-            edges = [t0] + [t for t in ts if t0 + 1e-12 < t < t1 - 1e-12] + [t1]
-        for a, b in zip(edges[:-1], edges[1:]):
-            u = self._at(a, ts)
+            # the entries from the last one at or before t0 on, found from the newest back (a
+            # dropout's gap reaches far back; a tick's, one entry)
+            i = len(self._t) - 1
+            while i >= 0 and self._t[i] > t0 + 1e-12:
+                i -= 1
+            u = self._u[i] if i >= 0 else np.zeros(2)  # zero before the first (not yet armed)
+            pieces, a = [], t0
+            for j in range(i + 1, len(self._t)):
+                tj = self._t[j]
+                if tj >= t1 - 1e-12:
+                    break
+                pieces.append((a, tj, u))
+                a, u = tj, self._u[j]
+            pieces.append((a, t1, u))
+        for a, b, u in pieces:
             n = max(1, math.ceil((b - a) / max_step - 1e-9))
             for _ in range(n):
                 yield u, (b - a) / n
-
-    def _at(self, t: float, ts) -> np.ndarray:
-        """The force applied at time ``t`` (zero before the first; ``ts`` None: the last one)."""
-        if ts is None:
-            return self._u[-1] if self._u else np.zeros(2)
-        i = np.searchsorted(ts, t + 1e-12, side="right") - 1
-        return self._u[i] if i >= 0 else np.zeros(2)
 
 
 class OffsetFreeController:
@@ -277,16 +286,27 @@ class OffsetFreeController:
     circle : ReferenceCircle
         The commanded (nominal) circle.
     settings : ControllerSettings
+    kf : DisturbanceKF, optional
+        The filter (default: a :class:`DisturbanceKF` of ``settings.kf``). One with the fans' gains
+        as states (:class:`~rhcflight.autopilot.fan_kf.FanGainKF`, ``kf.fan_model = "joint"``)
+        makes the controller plan in the forces the fans give, ``v = g u``, within ``[0, g f_max]``,
+        and command ``u = v / g``; its gains and their stds feed the fan watch.
     """
 
-    def __init__(self, inner, circle: ReferenceCircle, settings: ControllerSettings):
+    def __init__(self, inner, circle: ReferenceCircle, settings: ControllerSettings, kf: DisturbanceKF | None = None):
         self.inner = inner
         self.settings = settings
         self.Q, self.R = inner.Q, inner.R
         self.nominal = circle
-        self.kf = DisturbanceKF(circle.params, settings.kf, max_step_s=settings.tick_s)
-        # the forces of every tick back to the oldest measurement still to come (the latency), and some
-        self.forces = ForceHistory(keep=int(math.ceil(settings.kf.latency_s / settings.tick_s)) + 16)
+        self.kf = kf if kf is not None else DisturbanceKF(circle.params, settings.kf, max_step_s=settings.tick_s)
+        self._joint = self.kf.N > DisturbanceKF.N  # the gains are filter states (autopilot/fan_kf.py)
+        self._g = np.ones(2)  # the gains the controller plans with (1: the fit, or not estimated yet)
+        # the forces of every tick back to the oldest measurement still to come: the latency and a
+        # camera dropout of up to MAX_GAP_S (a measurement after a longer gap is fused with the
+        # oldest force kept for what is older; kept 0.32 s, a 0.5 s dropout's first forces were
+        # taken as zero and its gains came out at 0.8)
+        keep = int(math.ceil((settings.kf.latency_s + MAX_GAP_S) / settings.tick_s)) + 16
+        self.forces = ForceHistory(keep=keep)
         self._last_meas: np.ndarray | None = None
         self._bias = np.zeros(3)
         # the target calculation (autopilot/target.py): the stage weights as floats, the radii it
@@ -346,20 +366,26 @@ class OffsetFreeController:
             return self.nominal.with_bias(bias), (0.0, 0.0)
         lo, hi = self._r_bounds
         off = cost_optimal_target(self.nominal, self.kf.x[6:9], self._Q3, self._R2, start=self._offset, r_lo=lo, r_hi=hi,
-                                  max_dr=self.settings.kf.target_max_dr)
+                                  max_dr=self.settings.kf.target_max_dr, gains=(float(self._g[0]), float(self._g[1])))
         return self.nominal.offset(*off, bias), off
 
     def _retarget(self) -> None:
         """The filter's target as the reference, if its trim stays within the fans' limits (a bias
         the fans cannot balance is not a target: the last feasible one stays)."""
         bias = self.kf.bias
+        f_max = self.nominal.params.f_max
+        if self._joint:  # the plans' force bounds: what the fans give at the estimated gains
+            self._g = self.kf.model_gains()
+            qp = getattr(self.inner, "qp", None)  # the RHC's QP (the LQR law has no bounds to move)
+            if qp is not None:
+                qp.set_fan_limits(self._g * f_max)
         try:
             target, off = self._target(bias)
             fs, fp = target.trim_forces
         except InfeasibleReference:
             return
-        f_max = self.nominal.params.f_max
-        if 0.0 <= fs <= f_max and 0.0 <= fp <= f_max:
+        hs, hp = self._g * f_max
+        if 0.0 <= fs <= hs and 0.0 <= fp <= hp:
             self._bias, self._offset = bias, off
             self.inner.set_reference(target)
 
@@ -405,6 +431,10 @@ class OffsetFreeController:
         if not self._ahead:
             self._retarget()
         out = self.inner.step(t, Zhat)
+        if self._joint:  # planned in the forces the fans give (v = g u): commanded as u = v / g
+            g = self._g
+            out = dataclasses.replace(out, forces=np.asarray(out.forces) / g,
+                                      plan_forces=None if out.plan_forces is None else out.plan_forces / g)
         u = fan_forces(out.forces, self.nominal.params.f_max)
         self.forces.add(t, u)
         self._u_last = (float(u[0]), float(u[1]))
@@ -416,11 +446,18 @@ class OffsetFreeController:
         "degrade"``, the circle degraded (:func:`~.damage.degraded_circle`) and tracked as it is:
         the disturbance is the fan's, not a push to compromise against (the cost target would
         settle 0.3 m off it)."""
-        self.gains, residual = fan_gain_fit(Zhat, self._u_last, self.kf.bias, self.nominal.params)
-        fault = self._detector.update(t, self.gains, residual)
+        if self._joint:  # the filter's own gains and their band
+            self.gains = self.kf.gains
+            fault = self._detector.update(t, self.gains, 0.0, std=self.kf.gain_std,
+                                          sigmas=self.settings.kf.gain_sigmas)
+        else:
+            self.gains, residual = fan_gain_fit(Zhat, self._u_last, self.kf.bias, self.nominal.params)
+            fault = self._detector.update(t, self.gains, residual)
         if fault is None:
             return
         self.fan_fault = fault  # declared, or declared again weaker: the circle re-degraded
         if self._faults == "degrade":
+            # the damaged circle is flown as it is, not compromised against: the cost target
+            # would settle 0.3 m inside it (the weak fan's commanded force costs 1 / g more)
             self._cost_target = False
             self.set_reference(self.nominal)  # degraded, if the damaged fans cannot hold it

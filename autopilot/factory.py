@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from .control import LqrController
 from .estimator import OffsetFreeController
+from .fan_kf import FanGainKF
 from rhcflight.common.reference import ReferenceCircle
 from .rhc import RecedingHorizonController
 from rhcflight.common.scenario import ControllerSettings
@@ -19,4 +20,8 @@ def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
     when ``settings.estimator == "kf"``."""
     inner = (LqrController(circle, settings) if settings.controller == "lqr"
              else RecedingHorizonController(circle, settings))
-    return OffsetFreeController(inner, circle, settings) if settings.estimator == "kf" else inner
+    if settings.estimator != "kf":
+        return inner
+    kf = (FanGainKF(circle.params, settings.kf, max_step_s=settings.tick_s) if settings.kf.fan_model == "joint"
+          else None)  # None: the additive filter
+    return OffsetFreeController(inner, circle, settings, kf=kf)

@@ -20,7 +20,7 @@ SIGNATURES = {
     "_linearize_nodes": f"void({_A2},{_A2},{_A2},{_A1},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A2},{_A2},{_A3},{_A3},{_A2})",
     "_condense": f"void({_A3},{_A3},{_A2},{_A1},{_A3},{_A2})",
     "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A2},{_A2},{_A1})",
-    "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 12)},{_A1},{_A2})",
+    "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 13)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
     "_fence_rows": f"void({_A2},{_A2},{_A2},f8,f8,f8,f8,{_A3},{_A2})",
 }
@@ -190,53 +190,65 @@ def _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f, A, B):
 
 
 @njit(cache=True)
-def _kf_step(x, P, u0, u1, h, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, xn, Pn):
+def _kf_step(x, P, u0, u1, h, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, gain_rate, xn, Pn):
+    """One step of the filter, 11 states (``DisturbanceKF``) or 13 (``FanGainKF``: the fans'
+    gains scale the forces, their Jacobian columns are ``B_i u_i``, no heading bias)."""
+    n = x.shape[0]
     b0, b1, b2, fx, fy = x[6], x[7], x[8], x[9], x[10]
+    c0, c1 = u0, u1  # the forces commanded (the gains' columns)
+    if n == 13:
+        u0, u1 = x[11] * u0, x[12] * u1
     f1, f2, f3, f4 = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
-    A6, As, B6 = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2))  # A6: the Jacobian at x
+    A6, As, B6, Bs = np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 2)), np.empty((6, 2))  # A6, B6: at x
     zs = np.empty(6)
     z = x[:6]
     _kf_rates(z, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f1, A6, B6)
     for i in range(6):
         zs[i] = z[i] + 0.5 * h * f1[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, As, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f2, As, Bs)
     for i in range(6):
         zs[i] = z[i] + 0.5 * h * f2[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, As, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f3, As, Bs)
     for i in range(6):
         zs[i] = z[i] + h * f3[i]
-    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, As, B6)
+    _kf_rates(zs, u0, u1, m, eta, psi, J, rJ, b0, b1, b2, fx, fy, f4, As, Bs)
     w = h / 6.0
     for i in range(6):
         xn[i] = z[i] + w * (f1[i] + 2.0 * f2[i] + 2.0 * f3[i] + f4[i])
-    for i in range(6, 11):
+    for i in range(6, n):
         xn[i] = x[i]
     # the covariance: F = I + hA + (hA)^2 / 2 with A the Jacobian at x (DisturbanceKF._step); the
     # first stage's (the biases are constants of the rates: they do not enter it)
     r = max(z[0], 0.1)
     cb, sb = np.cos(z[1]), np.sin(z[1])
-    A = np.zeros((11, 11))
+    A = np.zeros((n, n))
     for i in range(6):
         for j in range(6):
             A[i, j] = A6[i, j]
+        if n == 13:  # d f / d g_j = B_j u_j
+            A[i, 11], A[i, 12] = B6[i, 0] * c0, B6[i, 1] * c1
     A[3, 6] = A[4, 7] = A[5, 8] = 1.0
     ft = fy * cb - fx * sb
     A[3, 1] += ft
     A[4, 1] += -(fx * cb + fy * sb) / r
     A[4, 0] += -ft / (r * r)
     A[3, 9], A[3, 10], A[4, 9], A[4, 10] = cb, sb, -sb / r, cb / r
-    F = np.empty((11, 11))
-    for i in range(11):
-        for j in range(11):
+    F = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
             acc = 0.0
-            for k in range(11):
+            for k in range(n):
                 acc += A[i, k] * A[k, j]
             F[i, j] = (1.0 if i == j else 0.0) + h * A[i, j] + 0.5 * h * h * acc
     FP = F @ P
     Pn[:, :] = FP @ F.T
-    q = np.array([0.0, 0.0, 0.0, accel_std, accel_std / r, accel_std * th_scale,
-                  bias_rate, bias_rate / r, bias_rate * th_scale, force_rate, force_rate])
-    for i in range(11):
+    q = np.zeros(n)
+    q[3], q[4], q[5] = accel_std, accel_std / r, accel_std * th_scale
+    q[6], q[7], q[8], q[9], q[10] = bias_rate, bias_rate / r, bias_rate * th_scale, force_rate, force_rate
+    if n == 13:
+        q[8] = 0.0
+        q[11] = q[12] = gain_rate
+    for i in range(n):
         Pn[i, i] += q[i] * q[i] * h
 
 

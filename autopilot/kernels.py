@@ -118,20 +118,22 @@ def fence_rows(Zbar, Zr, fences, r_floor: float, h: float, margin: float, active
 
 
 def kf_step(x, P, u, h: float, p: VehicleParams, accel_std: float, bias_rate: float, force_rate: float,
-            theta_scale: float):
-    """:meth:`rhcflight.autopilot.estimator.DisturbanceKF._step` with the covariance, compiled:
-    ``(x_next, P_next)``."""
-    xn, Pn = np.empty(11), np.empty((11, 11))
+            theta_scale: float, gain_rate: float = 0.0):
+    """:meth:`rhcflight.autopilot.estimator.DisturbanceKF.step` with the covariance, compiled:
+    ``(x_next, P_next)``; with 13 states, :meth:`rhcflight.autopilot.fan_kf.FanGainKF.step`."""
+    n = len(x)
+    xn, Pn = np.empty(n), np.empty((n, n))
     loops._kf_step(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float), float(u[0]), float(u[1]),
              float(h), p.m, p.eta, p.psi, p.J, p.r_J, float(accel_std), float(bias_rate), float(force_rate),
-             float(theta_scale), xn, Pn)
+             float(theta_scale), float(gain_rate), xn, Pn)
     return xn, Pn
 
 
 def kf_fuse(x, P, innov, meas_var):
     """The Kalman update of :meth:`rhcflight.autopilot.estimator.DisturbanceKF.update`, compiled:
     ``(x, P)`` after fusing ``innov`` (the wrapped innovation of the 6 measured states)."""
-    xn, Pn = np.empty(11), np.empty((11, 11))
+    n = len(x)
+    xn, Pn = np.empty(n), np.empty((n, n))
     loops._kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
              np.ascontiguousarray(innov, dtype=float), np.ascontiguousarray(meas_var, dtype=float), xn, Pn)
     return xn, Pn

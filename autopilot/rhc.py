@@ -335,7 +335,7 @@ class RecedingHorizonController:
         return sqp.PlanProblem(self.N, self.h, self.params, qp.r_floor, qp.bias, self.Qd, self.Rd, qp.P_T, qp.Ur,
                                tn.slack_weight, tn.slack_quadratic, tn.radius_margin,
                                self.settings.angle_cost == "wrapped", tn.update_iterations, tn.sqp_tol,
-                               self._solve_qp, qp.lqr_law, self.settings.keepouts, self.settings.inclusion)
+                               self._solve_qp, qp.lqr_law, self.settings.keepouts, self.settings.inclusion, qp.f_hi)
 
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""
@@ -403,7 +403,7 @@ class RecedingHorizonController:
 
     def _fallback(self, t: float, e0, status: str) -> ControlOutput:
         """Previous plan shifted while it lasts, then the saturated discrete LQR law."""
-        p, plan = self.params, self.plan
+        plan = self.plan
         self._scout = True  # the next plan starts afresh
         hold = self.qp.policy.state.value
         k = plan.interval(t)
@@ -413,7 +413,7 @@ class RecedingHorizonController:
             return ControlOutput(forces=forces, mode=Mode.FALLBACK_PLAN, qp_status=status, plan=plan.Z,
                                  plan_forces=plan.U, qp_failed=True, hold=hold)
         if e0 is None:  # no usable state and no plan left: command the trim, clipped
-            forces = np.clip(self.qp.Ur, 0.0, p.f_max)
+            forces = np.clip(self.qp.Ur, 0.0, self.qp.f_hi)
         else:
             forces = self.qp.lqr_law(e0)
         self._u_prev = forces

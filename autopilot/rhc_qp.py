@@ -120,6 +120,8 @@ class RhcQp:
     def __init__(self, circle: ReferenceCircle, settings, tuning, Qd, Rd, kernels, laps: Laps):
         self.settings, self.tuning, self.Qd, self.Rd = settings, tuning, Qd, Rd
         self.params = circle.params
+        # each fan's largest force in the plans: f_max, or what a damaged fan gives (set_fan_limits)
+        self.f_hi = np.full(2, circle.params.f_max)
         self.N, self.h = settings.n_pred, settings.dt_pred_s
         self.rate = settings.force_rate_limit
         self._linearize_nodes, self._condense, self._costates, self._fence_fn = kernels
@@ -184,13 +186,23 @@ class RhcQp:
             self.budgeted = True
         self.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
 
+    def set_fan_limits(self, f_hi) -> None:
+        """Each fan's largest force in the plans from the next tick on, N (``f_max`` times the
+        joint filter's estimated gain: the forces the plans use are those the fans give)."""
+        f_hi = np.asarray(f_hi, dtype=float)
+        if not (f_hi.shape == (2,) and np.isfinite(f_hi).all() and (f_hi > 0.0).all()):
+            raise ValueError(f"fan limits {f_hi!r} must be two finite forces > 0 N")
+        if not np.array_equal(f_hi, self.f_hi):
+            self.f_hi = f_hi
+            self.layout.set_trim(self.Ur, f_hi)
+
     def set_trim(self, circle: ReferenceCircle) -> None:
         """The circle's phase, bias and trim: the trim the forces are taken about, the force
         bounds in those terms, and the bias the predictions add."""
         self.circle = circle
         self.Ur = np.array(circle.trim_forces)
         self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
-        self.layout.set_trim(self.Ur, self.params.f_max)
+        self.layout.set_trim(self.Ur, self.f_hi)
         if circle.rho != self._floor_rho:
             # the floor as radius-error bounds about this circle's radius (a steady-state target
             # may sit off the commanded radius on the same path: autopilot/target.py)
@@ -220,7 +232,7 @@ class RhcQp:
 
     def lqr_law(self, e: np.ndarray) -> np.ndarray:
         """The saturated discrete LQR force for the error ``e``."""
-        return np.clip(self.Ur + self.K_d @ e, 0.0, self.params.f_max)
+        return np.clip(self.Ur + self.K_d @ e, 0.0, self.f_hi)
 
     # ------------------------------------------------------------------ a QP
     def branches(self, Zr0: np.ndarray, Zbar: np.ndarray):
@@ -257,7 +269,7 @@ class RhcQp:
         np.subtract(Zbar, Zr, out=x0[:lay.nx].reshape(-1, 6))
         np.subtract(Ubar, self.Ur, out=x0[lay.nx:lay.nx + lay.nu].reshape(-1, 2))
         self.laps.lap("linearize")
-        lay.set_tick(lin[2], self.Ur, self.params.f_max, u_fixed, self.rate, u_prev)
+        lay.set_tick(lin[2], self.Ur, self.f_hi, u_fixed, self.rate, u_prev)
         if lay.n_fence:
             lay.set_fences(*self._fence_rows(Zbar, Zr))
         if lin[0] is not None:  # LTV: the model's values change per tick (LTI: never, but for the fences')
@@ -313,7 +325,7 @@ class RhcQp:
         Zplan[0] = Z
         # Project solver-tolerance excursions (~eps_abs) back onto the fan limits (the ufuncs: np.clip's
         # wrapper is ~10x their cost on 60 numbers).
-        Uplan = np.minimum(np.maximum(self.Ur + v, 0.0), self.params.f_max)
+        Uplan = np.minimum(np.maximum(self.Ur + v, 0.0), self.f_hi)
         if u_fixed is not None:
             Uplan[0] = u_fixed  # exact, not to the solver's tolerance
         return Plan(Zplan, Uplan, max(0.0, float(slack.max())))

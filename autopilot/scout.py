@@ -66,7 +66,7 @@ def candidate_forces(pb: PlanProblem, K: np.ndarray, Z: np.ndarray, Zr0: np.ndar
 
     ``Zr0`` are the reference nodes on the initial error's branch (``Z - Zr0[0]`` is the wrapped
     initial error); along each closed loop the error is continuous, so the turns stay taken."""
-    N, f_max = pb.N, pb.params.f_max
+    N, f_max = pb.N, pb.force_limits
     C = len(_OFFSETS)
     U = np.empty((C, N, 2))
     z = np.tile(Z, (C, 1))

@@ -70,6 +70,12 @@ class PlanProblem:
     lqr_law: Callable
     keepouts: tuple = ()  # the fences (common/fences.py), kept as the floor is
     inclusion: tuple | None = None
+    f_hi: np.ndarray | None = None  # each fan's largest force, N (None: params.f_max for both)
+
+    @property
+    def force_limits(self):
+        """Each fan's largest force in the plans, N."""
+        return self.params.f_max if self.f_hi is None else self.f_hi
 
     def rollout(self, Z, U):
         return rk4_rollout(Z, U, self.h, self.params, self.r_floor, self.bias)

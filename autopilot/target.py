@@ -64,17 +64,19 @@ def _trim_and_phase(c: ReferenceCircle, rho: float, bias) -> tuple[float, float,
             (fc * dfs - fs * dfc) / (thrust * thrust))
 
 
-def _terms(c: ReferenceCircle, dr: float, db: float, bias, ref):
-    """``(e3, de3, du, ddu)``: the error's ``(r, beta, theta)`` part and the forces' change from the
-    commanded trim at ``(dr, dbeta)``, with their derivatives (``de3`` in ``(dr, dbeta)``, ``ddu``
-    in ``dr``: the forces do not move with the phase)."""
+def _terms(c: ReferenceCircle, dr: float, db: float, bias, ref, gains=(1.0, 1.0)):
+    """``(e3, de3, du, ddu)``: the error's ``(r, beta, theta)`` part and the commanded forces'
+    change from the commanded trim at ``(dr, dbeta)``, with their derivatives (``de3`` in ``(dr,
+    dbeta)``, ``ddu`` (two entries) in ``dr``: the forces do not move with the phase). A fan of
+    gain ``g`` is commanded ``F / g`` for the force ``F`` it must give."""
     thrust0, torque0, phi0 = ref
     thrust, torque, phi, dthrust, dphi = _trim_and_phase(c, c.rho + dr, bias)
     dphi0 = math.remainder(phi - phi0, 2.0 * math.pi)  # the heading offset's change, on its branch
     e3 = (dr, db, db + dphi0)
     # (F_s, F_p) = ((torque + thrust) / 2, (thrust - torque) / 2): the torque does not move with rho
-    du = (0.5 * (thrust - thrust0 + torque - torque0), 0.5 * (thrust - thrust0 - torque + torque0))
-    return e3, ((1.0, 0.0), (0.0, 1.0), (dphi, 1.0)), du, 0.5 * dthrust
+    gs, gp = gains
+    du = (0.5 * (thrust + torque) / gs - 0.5 * (thrust0 + torque0), 0.5 * (thrust - torque) / gp - 0.5 * (thrust0 - torque0))
+    return e3, ((1.0, 0.0), (0.0, 1.0), (dphi, 1.0)), du, (0.5 * dthrust / gs, 0.5 * dthrust / gp)
 
 
 def _rate(e3, du, Q3, R) -> float:
@@ -82,16 +84,18 @@ def _rate(e3, du, Q3, R) -> float:
             + sum(du[i] * R[i][j] * du[j] for i in range(2) for j in range(2)))
 
 
-def steady_cost_rate(commanded: ReferenceCircle, bias, Q, R, dr: float = 0.0, dbeta: float = 0.0) -> float:
+def steady_cost_rate(commanded: ReferenceCircle, bias, Q, R, dr: float = 0.0, dbeta: float = 0.0,
+                     gains=(1.0, 1.0)) -> float:
     """``ell(dr, dbeta)`` of the module notes: the stage cost per second of holding the circle
-    ``(rho + dr, beta0 + dbeta)`` under ``bias``, scored against ``commanded``."""
+    ``(rho + dr, beta0 + dbeta)`` under ``bias`` with fans of ``gains``, scored against ``commanded``."""
     ref = _trim_and_phase(commanded, commanded.rho, (0.0, 0.0, 0.0))[:3]
-    e3, _, du, _ = _terms(commanded, dr, dbeta, bias, ref)
+    e3, _, du, _ = _terms(commanded, dr, dbeta, bias, ref, gains)
     return _rate(e3, du, np.asarray(Q, dtype=float)[:3, :3].tolist(), np.asarray(R, dtype=float).tolist())
 
 
 def cost_optimal_target(commanded: ReferenceCircle, bias, Q, R, *, start: tuple[float, float] = (0.0, 0.0),
-                        r_lo: float, r_hi: float, max_dr: float, steps: int = 2) -> tuple[float, float]:
+                        r_lo: float, r_hi: float, max_dr: float, steps: int = 2,
+                        gains=(1.0, 1.0)) -> tuple[float, float]:
     """``(dr, dbeta)`` minimizing the steady cost rate of the module notes.
 
     Parameters
@@ -112,23 +116,25 @@ def cost_optimal_target(commanded: ReferenceCircle, bias, Q, R, *, start: tuple[
         The largest ``|dr|``, m.
     steps : int
         Gauss-Newton steps (on floats: ~6 us each; the estimator calls this every tick).
+    gains : 2 floats
+        The fans' gains (the joint filter's, :mod:`rhcflight.autopilot.fan_kf`): the forces are
+        scored as commanded, ``F / g``.
     """
     (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = ([float(v) for v in row[:3]] for row in Q[:3])
     (r00, r01), (r10, r11) = ([float(v) for v in row] for row in R)
-    rsum = r00 + r01 + r10 + r11
     ref = _trim_and_phase(commanded, commanded.rho, (0.0, 0.0, 0.0))[:3]
     lo, hi = max(r_lo - commanded.rho, -max_dr), min(r_hi - commanded.rho, max_dr)
     dr, db = min(max(float(start[0]), lo), hi), float(start[1])
     for _ in range(steps):
-        (e0, e1, e2), (_, _, (p, _)), (u0, u1), dt = _terms(commanded, dr, db, bias, ref)
+        (e0, e1, e2), (_, _, (p, _)), (u0, u1), (d0, d1) = _terms(commanded, dr, db, bias, ref, gains)
         # Gauss-Newton's normal equations H s = -g for ell = e'Q e + du'R du in (dr, dbeta), with
-        # de/d(dr) = (1, 0, p), de/d(dbeta) = (0, 1, 1), d(du)/d(dr) = (dt, dt)
+        # de/d(dr) = (1, 0, p), de/d(dbeta) = (0, 1, 1), d(du)/d(dr) = (d0, d1)
         Qe0 = q00 * e0 + q01 * e1 + q02 * e2
         Qe1 = q10 * e0 + q11 * e1 + q12 * e2
         Qe2 = q20 * e0 + q21 * e1 + q22 * e2
-        g0 = Qe0 + p * Qe2 + dt * ((r00 + r10) * u0 + (r01 + r11) * u1)
+        g0 = Qe0 + p * Qe2 + d0 * (r00 * u0 + r01 * u1) + d1 * (r10 * u0 + r11 * u1)
         g1 = Qe1 + Qe2
-        h00 = q00 + p * (q02 + q20) + p * p * q22 + dt * dt * rsum
+        h00 = q00 + p * (q02 + q20) + p * p * q22 + d0 * d0 * r00 + d0 * d1 * (r01 + r10) + d1 * d1 * r11
         h01 = q01 + q02 + p * (q21 + q22)
         h11 = q11 + q12 + q21 + q22
         det = h00 * h11 - h01 * h01

@@ -31,7 +31,11 @@ CASES = [
     ("sensor (camera)", SENSOR),
     ("sensor + mass x1.2", SENSOR + ("--mass-scale", "1.2")),
 ]
-FLIGHTS = [("rhc", "kf"), ("rhc", "none"), ("lqr", "kf"), ("lqr", "none")]
+#: (controller, estimator, the flight's label, its extra options): ``kf`` is the default filter (the
+#: fans' gains as its states, autopilot/fan_kf.py), ``kf fit`` the additive filter of before
+#: (``--kf-fan-model fit``: its gains read off the disturbance).
+FLIGHTS = [("rhc", "kf", "kf", ()), ("rhc", "kf", "kf fit", ("--kf-fan-model", "fit")), ("rhc", "none", "none", ()),
+           ("lqr", "kf", "kf", ()), ("lqr", "kf", "kf fit", ("--kf-fan-model", "fit")), ("lqr", "none", "none", ())]
 
 
 def _fly(job):
@@ -39,17 +43,18 @@ def _fly(job):
     from rhcflight.ground.sim import build_parser
     from rhcflight.common.options import resolve_spec
 
-    label, opts, controller, estimator, with_optimum = job
-    argv = ["--scenario", "example2", "--duration", "40", "--controller", controller, "--estimator", estimator, *opts]
+    label, opts, (controller, estimator, flight, extra), with_optimum = job
+    argv = ["--scenario", "example2", "--duration", "40", "--controller", controller, "--estimator", estimator,
+            *extra, *opts]
     spec = resolve_spec(build_parser().parse_args(argv))
     s, log, _ = run_spec(spec)
     tt = true_tracking(log)
     optimum = None
-    if with_optimum and (controller, estimator) == ("rhc", "kf"):
+    if with_optimum and (controller, flight) == ("rhc", "kf"):
         from rhcflight.ground.optimum import optimum_flight
 
         optimum = optimum_flight(spec)[0]["cost"]  # the clairvoyant optimum: the oracle knows the true plant
-    return {"case": label, "controller": controller, "estimator": estimator, "command": "rhc-sim " + " ".join(argv),
+    return {"case": label, "controller": controller, "estimator": flight, "command": "rhc-sim " + " ".join(argv),
             "target_cost": s.get("target_cost"), "optimum": optimum,
             "r_min": s["r_min"], "radius_violation_m": s["radius_violation_m"],
             "force_violation_n": s["force_violation_n"], "converged_s": s["converged_s"],
@@ -79,7 +84,7 @@ def main(argv=None) -> int:
                     help="the rhc / kf rows also against the clairvoyant whole-window optimum (rhc-optimum on the "
                          "true plant, ~40 s a row)")
     args = ap.parse_args(argv)
-    jobs = [(label, opts, c, e, args.optimum) for label, opts in CASES for c, e in FLIGHTS]
+    jobs = [(label, opts, flight, args.optimum) for label, opts in CASES for flight in FLIGHTS]
     with mp.get_context("spawn").Pool(os.cpu_count() or 1) as pool:
         rows = pool.map(_fly, jobs)
     print("Robustness, Example 2, 40 s  [command: make robustness; each row: its rhc-sim command in --json]")

@@ -71,6 +71,20 @@ class EstimatorSettings:
     fan_faults: str = knob("degrade", "a weakened fan read off the disturbance (autopilot/damage.py): degrade "
                            "declares it and flies a circle it can hold; detect only declares it; off neither",
                            choices=("degrade", "detect", "off"), cli="--fan-faults")
+    fan_model: str = knob("joint", "how the filter reads the fans (issue 27): fit reads their gains off the additive "
+                          "disturbance (autopilot/damage.py); joint makes them filter states (autopilot/fan_kf.py) "
+                          "and the controller plans with them", choices=("fit", "joint"), cli="--kf-fan-model",
+                          param="KF_FAN_MODEL")
+    gain_rate: float = knob(0.05, "the fans' gain random walk of the joint filter (larger: faster, noisier)",
+                            unit="1/sqrt(s)", positive=True, cli="--kf-gain-rate", param="KF_GAIN_RATE",
+                            flight=(1e-4, 1.0))
+    joint_bias_rate: float = knob(0.005, "the joint filter's bias random walk (what the fans' gains leave)",
+                                  unit=_RATE, positive=True, cli="--kf-joint-bias-rate", param="KF_JBIAS_RATE",
+                                  flight=(1e-4, 1.0))
+    gain_std0: float = knob(0.3, "the prior std of each fan's gain (joint filter)", positive=True,
+                            cli="--kf-gain-std0")
+    gain_sigmas: float = knob(3.0, "the joint filter's band: a gain this many stds below 1 (and below the weak "
+                              "gain) has left it", range=(0.0, 100.0), cli="--kf-gain-sigmas")
     latency_s: float = knob(0.0, "the measurements' known age (the sensor's latency_s)", unit="s", range=(0.0, 1.0),
                             scenario=False)
 

@@ -184,3 +184,43 @@ def test_a_mismatched_vehicle_is_not_a_fan_fault(plant):
     off, _, _ = run_spec(dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_faults="off"))))
     assert "fan_fault" not in s and s["cost"] == off["cost"]
     assert all(0.8 < g < 1.25 for g in ctrl.gains)
+
+
+def test_the_joint_filter_estimates_each_fans_gain_with_its_uncertainty_and_the_plans_use_them():
+    """The default filter (autopilot/fan_kf.py): port gain 1 -> 0.6 at 4 s of Example 2. Before the
+    fault both gains read 1 within their band; 3 s after it they read (1, 0.6) within 0.03, their
+    stds below 0.06; the fault is declared (weak, out of its 3-std band) within 1 s; the RHC's
+    bound on the weak fan is 0.6 f_max and the command is the plan's force over the gain."""
+    from rhcflight.common.scenario import ControllerSettings, EstimatorSettings
+
+    spec = ScenarioSpec(dataclasses.replace(example2(), duration_s=7.0), plant=PlantSettings(fan_fault=(4.0, 1.0, 0.6)))
+    before, _, c0 = run_spec(dataclasses.replace(spec, plant=PlantSettings(), scenario=dataclasses.replace(
+        spec.scenario, duration_s=4.0)))
+    g0, s0 = c0.kf.gains, c0.kf.gain_std
+    assert all(abs(g - 1.0) < 3 * s for g, s in zip(g0, s0)) and "fan_fault" not in before
+    s, log, ctrl = run_spec(spec)
+    (gs, gp), (ss, sp) = ctrl.kf.gains, ctrl.kf.gain_std
+    assert gs == pytest.approx(1.0, abs=0.03) and gp == pytest.approx(0.6, abs=0.03) and max(ss, sp) < 0.06
+    assert s["fan_fault"]["side"] == "port" and 4.0 < s["fan_fault"]["declared_s"] < 5.0
+    g = ctrl.kf.model_gains()
+    assert ctrl.inner.qp.f_hi == pytest.approx(g * 5.0)  # the weak fan's range in the plans
+    out = ctrl.step(7.0, log.Z_meas[-1])
+    assert out.forces == pytest.approx(ctrl.inner.plan.U[0] / g)  # planned as given, commanded over the gain
+    fit = dataclasses.replace(spec, settings=ControllerSettings(kf=EstimatorSettings(fan_model="fit")))
+    s_fit, _, c_fit = run_spec(fit)
+    assert not hasattr(c_fit.kf, "gains") and s_fit["fan_fault"]["declared_s"] > s["fan_fault"]["declared_s"]
+
+
+def test_fan_limits_bound_every_planned_force_and_bad_limits_are_refused():
+    from rhcflight.autopilot.rhc import RecedingHorizonController
+    from rhcflight.common.scenario import ControllerSettings
+
+    circle = example2().circle
+    ctl = RecedingHorizonController(circle, ControllerSettings())
+    ctl.qp.set_fan_limits([5.0, 2.5])
+    out = ctl.step(0.0, np.array(example2().z0))
+    assert out.mode == "rhc" and out.plan_forces[:, 1].max() <= 2.5 + 1e-3 and out.plan_forces[:, 0].max() > 2.5
+    for bad in ([5.0, -1.0], [5.0, np.nan], [5.0]):
+        with pytest.raises(ValueError, match="fan limits .* must be two finite forces > 0 N"):
+            ctl.qp.set_fan_limits(bad)
+    assert ctl.qp.f_hi.tolist() == [5.0, 2.5]  # a refused limit changes nothing

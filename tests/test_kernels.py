@@ -89,24 +89,31 @@ def test_example2_flies_the_same_on_the_compiled_and_the_reference_path():
     assert fast["r_min"] == pytest.approx(ref["r_min"], abs=1e-9)
 
 
-def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
+@pytest.mark.parametrize("joint", [False, True], ids=["additive", "fan-gains"])
+def test_compiled_kalman_step_and_update_equal_the_numpy_reference(joint):
     """The estimator's covariance step on random states and covariances, and 300 updates of a
-    filter run on both paths, agree to 1e-9."""
+    filter run on both paths, agree to 1e-9: the additive filter (11 states) and the joint one
+    with the fans' gains (13, autopilot/fan_kf.py)."""
     from rhcflight.autopilot.estimator import DisturbanceKF, ForceHistory
+    from rhcflight.autopilot.fan_kf import FanGainKF
     from rhcflight.autopilot.kernels import kf_step
     from rhcflight.common.scenario import EstimatorSettings
 
     rng = np.random.default_rng(5)
     est = EstimatorSettings()
-    ref = DisturbanceKF(MVWT, est, compiled=False)
-    got = DisturbanceKF(MVWT, est)
+    cls = FanGainKF if joint else DisturbanceKF
+    n = cls.N
+    ref = cls(MVWT, est, compiled=False)
+    got = cls(MVWT, est)
     for _ in range(100):
-        x = np.concatenate([[rng.uniform(0.3, 3.0)], rng.uniform(-7, 7, 2), rng.normal(0, 1, 3), rng.normal(0, 0.3, 5)])
-        M = rng.normal(0, 1, (11, 11))
-        P = M @ M.T + 0.1 * np.eye(11)
+        x = np.concatenate([[rng.uniform(0.3, 3.0)], rng.uniform(-7, 7, 2), rng.normal(0, 1, 3), rng.normal(0, 0.3, 5),
+                            rng.uniform(0.5, 1.2, n - 11)])
+        M = rng.normal(0, 1, (n, n))
+        P = M @ M.T + 0.1 * np.eye(n)
         u = rng.uniform(0, 5, 2)
         xa, Pa = ref.step(x, P, u, 0.02)
-        xb, Pb = kf_step(x, P, u, 0.02, MVWT, est.accel_std, est.bias_rate, est.force_rate, ref.theta_scale)
+        xb, Pb = kf_step(x, P, u, 0.02, MVWT, est.accel_std, ref.bias_rate, est.force_rate, ref.theta_scale,
+                         est.gain_rate)
         np.testing.assert_allclose(xb, xa, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(Pb, Pa, rtol=1e-9, atol=1e-9)
     z0 = np.array(example2().z0)
@@ -120,7 +127,9 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference():
         got.update(0.02 * k, Z, forces)
     np.testing.assert_allclose(got.x, ref.x, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(got.P, ref.P, rtol=1e-9, atol=1e-9)
-    assert np.any(ref.x[6:] != 0.0)  # the filter did move its disturbance estimate
+    assert np.any(ref.x[6:11] != 0.0)  # the filter did move its disturbance estimate
+    if joint:
+        assert np.any(ref.x[11:] != 1.0) and ref.x[8] == 0.0  # its gains moved; no heading bias
 
 
 def test_the_built_module_is_the_jit_compiled_source():
@@ -152,7 +161,7 @@ def test_the_built_module_is_the_jit_compiled_source():
         M = rng.normal(0, 1, (11, 11))
         x, P = np.concatenate([Z[0], rng.normal(0, 0.3, 5)]), M @ M.T + 0.1 * np.eye(11)
         if name == "_kf_step":
-            return x, P, *rng.uniform(0.1, 5, 12), np.empty(11), np.empty((11, 11))
+            return x, P, *rng.uniform(0.1, 5, 13), np.empty(11), np.empty((11, 11))
         return x, P, rng.normal(0, 0.1, 6), rng.uniform(0.001, 0.01, 6), np.empty(11), np.empty((11, 11))
 
     for name in kernel_loops.SIGNATURES:

@@ -56,6 +56,26 @@ def test_lockstep_paper_scheme_matches_rhc_sim(procs, sim, new_instance):
     assert track["converged_s"] == ref["converged_s"] and abs(plant["r_min"] - ref["r_min"]) <= 1e-4
 
 
+def test_lockstep_camera_dropout_and_a_weakened_fan_fly_as_rhc_sim_does(procs, sim, new_instance):
+    """The SITL's camera goes dark for 0.5 s at 8 s and its port fan drops to 0.6 at 14 s: the
+    autopilot (which knows neither) flies through the gap on its filter without a failsafe,
+    declares the fan fault and slows the circle, and the flight is rhc-sim's with the same faults."""
+    faults = ("--sensor-dropout", "8,8.5", "--fan-fault", "14,1,0.6")
+    vid = str(new_instance())
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--instance", vid, "--duration", "30", "--json")
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", vid, "--json", *faults)
+    plant, track = collect(procs, ap, sitl)
+    ref = sim("--scenario", "example2", "--duration", "30", *faults)
+    assert plant["failsafes"] == [] and track["qp_failures"] == 0 and plant["radius_violation_m"] <= 1e-3
+    assert tuple(plant["sensor"]["dropout_s"]) == (8.0, 8.5) and tuple(plant["plant"]["fan_fault"]) == (14.0, 1.0, 0.6)
+    f, g = track["fan_fault"], ref["fan_fault"]
+    assert f["side"] == "port" and 14.0 < f["declared_s"] < 15.5 and f["degraded"]["xi"] < 0.7
+    # the same tick (the autopilot's clock is the SITL's microseconds), the same degraded circle
+    assert abs(f["declared_s"] - g["declared_s"]) < 1e-6 and f["degraded"]["xi"] == pytest.approx(g["degraded"]["xi"])
+    # the autopilot scores what it knows, its estimate against its target: rhc-sim's target_cost
+    assert abs(track["cost"] - ref["target_cost"]) <= 1e-4 and abs(plant["r_min"] - ref["r_min"]) <= 1e-4
+
+
 def test_lockstep_with_20_percent_loss_flies_the_same_flight(procs, new_instance):
     a1, s1 = fly_pair(procs, new_instance(), "--duration", "8", scenario=("--scenario", "example1"))
     a2, s2 = fly_pair(procs, new_instance(), "--duration", "8", "--loss", "0.2", "--seed", "5", scenario=("--scenario", "example1"))

@@ -196,7 +196,8 @@ def test_param_set_extremes_and_unknown_names_over_mavlink_leave_it_flying(procs
         assert rc == 0, err[-2000:]
         s = last_json(out)
         assert s["controller_faults"] == 0 and s["ticks"] > 100
-        assert s["commands"]["rejected"] >= sent - 60  # the few in range are accepted (lo, hi, 0 for some)
+        # the few in range are accepted: each parameter's lo and hi, and 0 for some (at most 3 each)
+        assert s["commands"]["rejected"] >= sent - 3 * len(PARAMS)
         assert "\x1b" not in err and "Q_R\nFAKE" not in err and "\\x1b[31mRED" in err  # escaped, not raw
     finally:
         gcs.close()
