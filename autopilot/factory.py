@@ -3,6 +3,7 @@ neither imports the other's module)."""
 
 from __future__ import annotations
 
+from .compensated_rhc import CompensatorRHC
 from .control import LqrController
 from .estimator import OffsetFreeController
 from .fan_kf import FanGainKF
@@ -13,11 +14,18 @@ from rhcflight.common.scenario import ControllerSettings
 __all__ = ["make_controller"]
 
 
-def make_controller(circle: ReferenceCircle, settings: ControllerSettings):
+def make_controller(circle: ReferenceCircle, settings: ControllerSettings, compensator=None):
     """An :class:`~rhcflight.autopilot.control.LqrController` or a
     :class:`~rhcflight.autopilot.rhc.RecedingHorizonController` (with ``settings.tuning``), from
     ``settings.controller``, wrapped in an :class:`~rhcflight.autopilot.estimator.OffsetFreeController`
-    when ``settings.estimator == "kf"``."""
+    when ``settings.estimator == "kf"``; with a ``compensator``
+    (:class:`~rhcflight.autopilot.compensator.Compensator`), the RHC built from it
+    (:class:`~rhcflight.autopilot.compensated_rhc.CompensatorRHC`: its own observer, no filter)."""
+    if compensator is not None:
+        if settings.controller != "rhc" or settings.estimator != "none":
+            raise ValueError(f"a compensator is flown by its own RHC and observer: controller={settings.controller!r} "
+                             f"and estimator={settings.estimator!r} must be 'rhc' and 'none'")
+        return CompensatorRHC(circle, settings, compensator)
     inner = (LqrController(circle, settings) if settings.controller == "lqr"
              else RecedingHorizonController(circle, settings))
     if settings.estimator != "kf":

@@ -21,7 +21,7 @@ import osqp
 from .condensed import CondensedQp
 from .qp_layout import QpLayout
 
-__all__ = ["OsqpBackend", "OsqpResult", "HardSolver", "SOLVED", "HARD_STATUSES"]
+__all__ = ["OsqpBackend", "OsqpResult", "HardSolver", "FixedQp", "SOLVED", "HARD_STATUSES"]
 
 SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 #: OSQP statuses the hard solver takes over from: the iteration cap and inaccurate answers (a time
@@ -29,6 +29,7 @@ SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 HARD_STATUSES = frozenset(int(s) for s in (osqp.SolverStatus.OSQP_MAX_ITER_REACHED,
                                            osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
+_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,11 @@ class OsqpResult:
     @property
     def ok(self) -> bool:
         return self.status_val == SOLVED and math.isfinite(np.add.reduce(self.x))  # a sum: NaN or inf if any is
+
+    @property
+    def usable(self) -> bool:
+        """Solved, or solved to a looser accuracy than asked, and finite (a plan to fly)."""
+        return (self.status_val == SOLVED or self.status_val == _INACCURATE) and math.isfinite(np.add.reduce(self.x))
 
     @property
     def hard(self) -> bool:
@@ -204,3 +210,28 @@ class HardSolver:
         mu, y[:6] = self._costates(Ad, x[:lay.nx].reshape(N + 1, 6), self._Qd, self.P_T, phi)
         y[lay.row_dyn:lay.row_dyn + 6 * N] = mu.ravel()
         return y
+
+
+class FixedQp:
+    """OSQP on a QP whose matrices never change, only its bounds (the compensator's LTI RHC,
+    :mod:`rhcflight.autopilot.compensated_rhc`): set up once, ``solve(l, u)`` per tick, warm
+    started, polished (its first move is compared with a linear law to 1e-6)."""
+
+    def __init__(self, P, q, A, l, u, *, eps_abs: float, eps_rel: float, max_iter: int):
+        self._solver = osqp.OSQP()
+        self._solver.setup(P, q, A, self._finite(l), self._finite(u), eps_abs=eps_abs, eps_rel=eps_rel,
+                           max_iter=max_iter, polishing=True, warm_starting=True, verbose=False)
+
+    @staticmethod
+    def _finite(b) -> np.ndarray:
+        return np.clip(np.asarray(b, dtype=float), -_OSQP_INFTY, _OSQP_INFTY)  # OSQP's own infinity
+
+    def solve(self, l, u, Ax=None) -> OsqpResult:
+        """Solve with the bounds ``l, u`` (and, given, the constraint matrix's values ``Ax`` in its
+        CSC order: the same sparsity)."""
+        if Ax is None:
+            self._solver.update(l=self._finite(l), u=self._finite(u))
+        else:
+            self._solver.update(Ax=Ax, l=self._finite(l), u=self._finite(u))
+        r = self._solver.solve(raise_error=False)  # a failed solve is a status here, not an exception
+        return OsqpResult(r.info.status, int(r.info.status_val), r.x, int(r.info.iter))

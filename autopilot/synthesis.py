@@ -23,6 +23,7 @@ __all__ = [
     "CostSynthesis",
     "NotOptimalError",
     "synthesize_cost",
+    "synthesize_discrete_cost",
 ]
 
 
@@ -236,3 +237,78 @@ def _solve_inverse_optimality(A, B, K, eps: float):
             f"(SDP status {prob.status}, best eigenvalue margin {best} <= {eps:g})"
         )
     return P.value, R.value, float(t.value)
+
+
+def synthesize_discrete_cost(Ad, Bd, K, *, eps: float = 1e-7) -> CostSynthesis:
+    r"""Find ``Q > 0, R > 0, P_T > 0`` for which ``u_k = K x_k`` is the discrete LQR law of
+    ``x_{k+1} = Ad x_k + Bd u_k``: the discrete counterpart of :func:`synthesize_cost`.
+
+    A finite-horizon problem with stage cost ``(Q, R)`` and terminal cost ``P_T`` then has the
+    first move ``K x_0`` for every horizon (the Riccati recursion stays at ``P_T``), so an MPC on
+    this model reproduces the sampled law exactly while no constraint is active
+    (:mod:`rhcflight.autopilot.compensated_rhc`).
+
+    Raises
+    ------
+    NotOptimalError
+        ``Ad + Bd K`` is not Schur stable, or no such cost exists (the SDP's margin).
+
+    Notes
+    -----
+    The DARE with the gain substituted, ``K = -(R + Bd' P Bd)^{-1} Bd' P Ad``, is linear in
+    ``(P, R)``:
+
+    .. math:: (R + B_d' P B_d) K + B_d' P A_d = 0, \qquad
+              Q = P - A_d' P A_d + K' (R + B_d' P B_d) K,
+
+    solved as the SDP of :func:`synthesize_cost` (``P, Q, R >= t I``, ``R <= I``, maximize ``t``),
+    then ``P`` projected onto the equality for the ``R`` found (least change) and ``Q``
+    recomputed, so that the DARE's gain reproduces ``K`` to rounding.
+    """
+    Ad, Bd, K = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (Ad, Bd, K))
+    n, m = Bd.shape
+    if Ad.shape != (n, n) or K.shape != (m, n):
+        raise ValueError(f"shapes Ad {Ad.shape}, Bd {Bd.shape}, K {K.shape} do not fit (n={n}, m={m})")
+    if not all(np.all(np.isfinite(M)) for M in (Ad, Bd, K)):
+        raise ValueError("Ad, Bd and K must be finite")
+    rho = np.abs(np.linalg.eigvals(Ad + Bd @ K)).max()
+    if rho >= 1.0:
+        raise NotOptimalError(f"K is not optimal for any quadratic cost: Ad + Bd K is not Schur stable "
+                              f"(spectral radius {rho:.4g} >= 1)")
+    import cvxpy as cp  # heavy import (~1 s): only when a cost is synthesized
+
+    P, R, t = cp.Variable((n, n), symmetric=True), cp.Variable((m, m), symmetric=True), cp.Variable()
+    G = R + Bd.T @ P @ Bd
+    Q = P - Ad.T @ P @ Ad + K.T @ G @ K
+    Q = 0.5 * (Q + Q.T)
+    cons = [G @ K + Bd.T @ P @ Ad == 0, P >> t * np.eye(n), Q >> t * np.eye(n), R >> t * np.eye(m), R << np.eye(m)]
+    prob = cp.Problem(cp.Maximize(t), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as exc:
+        raise RuntimeError(f"discrete inverse-optimality SDP could not be solved: {exc}") from exc
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or t.value is None or t.value <= eps:
+        best = "none" if t.value is None else f"{float(t.value):.3g}"
+        raise NotOptimalError("K is not optimal for any quadratic cost of the sampled system: no Q > 0, R > 0, "
+                              "P_T > 0 satisfy the DARE with this gain "
+                              f"(SDP status {prob.status}, best eigenvalue margin {best} <= {eps:g})")
+    Qv, Rv, Pv = _polish_discrete(Ad, Bd, K, 0.5 * (R.value + R.value.T), P.value)
+    margin = min(np.linalg.eigvalsh(X).min() for X in (Qv, Rv, Pv))
+    if margin <= 0.0:
+        raise NotOptimalError(f"K is not optimal for any quadratic cost of the sampled system: the SDP margin "
+                              f"{float(t.value):.3g} did not survive polishing (smallest eigenvalue {margin:.3g})")
+    return CostSynthesis(Q=Qv, R=Rv, P_T=Pv, margin=float(margin))
+
+
+def _polish_discrete(Ad, Bd, K, Rv, Pv):
+    """``(Q, R, P)`` with the DARE's gain equality met to rounding: ``P`` moved least onto
+    ``{(R + B'PB) K + B'PA = 0}`` for this ``R``, ``Q`` recomputed."""
+    n = Ad.shape[0]
+    basis = _sym_basis(n)
+    M = np.stack([(Bd.T @ E @ Bd @ K + Bd.T @ E @ Ad).ravel() for E in basis], axis=1)
+    residual = ((Rv + Bd.T @ Pv @ Bd) @ K + Bd.T @ Pv @ Ad).ravel()
+    coef, *_ = np.linalg.lstsq(M, -residual, rcond=None)
+    Pv = Pv + np.tensordot(coef, basis, axes=1)
+    Pv = 0.5 * (Pv + Pv.T)
+    Qv = Pv - Ad.T @ Pv @ Ad + K.T @ (Rv + Bd.T @ Pv @ Bd) @ K
+    return 0.5 * (Qv + Qv.T), Rv, Pv

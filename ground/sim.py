@@ -20,7 +20,8 @@ import sys
 from pathlib import Path
 
 from rhcflight.autopilot.factory import make_controller
-from rhcflight.common.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
+from rhcflight.autopilot.compensator import load_compensator
+from rhcflight.common.options import add_flight_options, given_knobs, limit_blas_threads, positive_int, resolve_spec
 from rhcflight.common.scenario import PAPER_RHC
 
 from .harness import run_spec
@@ -52,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
     ap.add_argument("--fences", type=positive_int, metavar="K",
                     help="sweep: 1 to K random keep-outs per flight that leave its circle feasible (beside --keepout's)")
+    ap.add_argument("--compensator", metavar="FILE.npz",
+                    help="a dynamic compensator as the specification (A, B, C, D and optional 'output': "
+                         "docs/compensators.md); flown by its RHC and its own observer (implies --estimator none)")
     ap.add_argument("--draw", choices=DRAWS, default="starts",
                     help="sweep: starts (random starts, zero velocity, the scenario's circle; default) or wide (a "
                          "random circle each, xi of either sign, a start anywhere with any heading and velocity; "
@@ -105,6 +109,16 @@ def write_trace(log, path: Path) -> Path:
     return path
 
 
+def _compensator_spec(spec, args):
+    """The spec a compensator flies: the RHC with no filter (its own observer); ``--estimator kf``
+    or ``--controller lqr`` given with it is an error."""
+    given = given_knobs(args).get("controller", {})
+    for name, want in (("estimator", "none"), ("controller", "rhc")):
+        if given.get(name, want) != want:
+            raise ValueError(f"--compensator is flown by its own RHC and observer: --{name} {given[name]} does not apply")
+    return dataclasses.replace(spec, settings=dataclasses.replace(spec.settings, estimator="none", controller="rhc"))
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -117,14 +131,19 @@ def main(argv=None) -> int:
             raise ValueError("--faults is a sweep option: give --sweep N too (one flight: --fan-fault T,GS,GP)")
         if args.fences is not None and args.sweep is None:
             raise ValueError("--fences is a sweep option: give --sweep N too (one flight: --keepout X,Y,R)")
+        if args.compensator is not None and args.sweep is not None:
+            raise ValueError("--compensator flies one flight: --sweep does not take it")
         if args.sweep is not None:
             from .sweep import run_sweep, sweep_report_text
 
             if args.duration is None and not args.scenario.endswith(".toml"):
                 spec = dataclasses.replace(spec, scenario=dataclasses.replace(spec.scenario, duration_s=40.0))
+        elif args.compensator is not None:
+            spec = _compensator_spec(spec, args)
+            controller = make_controller(spec.scenario.circle, spec.settings, load_compensator(args.compensator))
         else:
             controller = make_controller(spec.scenario.circle, spec.settings)
-    except ValueError as exc:
+    except ValueError as exc:  # CompensatorError included: the condition it fails named
         ap.error(str(exc))
     if args.sweep is not None:
         report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
@@ -133,6 +152,10 @@ def main(argv=None) -> int:
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)
+    if args.compensator is not None:  # what specified the flight (the summary's controller part)
+        comp = controller.comp
+        summary["compensator"] = {"file": args.compensator, "order": comp.order, "outputs": comp.C.shape[0],
+                                  "observer": controller.form.Kf is not None}
     if args.trace:
         path = write_trace(log, Path(args.trace))
         print(f"wrote {path}", file=sys.stderr)
