@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness damage sweep soak clean kernels docs
+.PHONY: demo test check bench robustness damage compensators sweep soak clean kernels docs
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -46,6 +46,10 @@ robustness: $(STAMP) kernels
 # The damage-in-flight table of docs/results.md (fan faults, a stuck fan, a camera dropout; ~2 minutes)
 damage: $(STAMP) kernels
 	$(BIN)/python bench/damage.py
+
+# The worked compensators of docs/compensators.md (LQI, LQG, lead-lag), saved as .npz and flown on Example 2
+compensators: $(STAMP) kernels
+	$(BIN)/python bench/compensators.py
 
 # The two 200-flight sweeps of docs/results.md (nominal, then mismatched plants): ~4 minutes each
 sweep: $(STAMP) kernels

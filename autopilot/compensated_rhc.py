@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .compensator import Compensator, CompensatorError, check_stabilizing, observer_form
+from .compensator import Compensator, CompensatorError, observer_form
 from .control import ControlOutput, Mode
 from .plan import Plan, StoredPlan
 from .prediction import linearize_nodes, rk4_rollout, rk4_step
@@ -243,7 +243,7 @@ class CompensatorRHC:
             k += 2 * nz
         self._Az0 = Az[0]  # z_0's block: on the right-hand side
 
-    def _ltv(self, t: float, Z, e0, z0):
+    def _ltv(self, t: float, Z, e0):
         """This tick's model along the nominal (the last plan shifted, or cold the trim held):
         the plant's rows from eq. 17's RK4 step and its Jacobians (prediction.linearize_nodes),
         the extra states' rows from the augmented LTI model; and the defects ``c``."""
@@ -278,9 +278,9 @@ class CompensatorRHC:
             self.circle = circle
             self.state.circle = circle
             return
-        A, B = linearize_polar(circle)
-        check_stabilizing(self.comp, A, B)
-        self._build(circle)
+        # built whole first: a circle the compensator cannot fly leaves this one as it was
+        new = CompensatorRHC(circle, self.settings, self.comp, self.model)
+        self.__dict__.update(new.__dict__)
 
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` (disarmed: zero): what the observer predicts with."""
@@ -304,7 +304,7 @@ class CompensatorRHC:
         for _ in range(passes):
             if self.model != "linear":  # the plan from the observer's state: the nonlinear model about its nominal
                 Zhat = st.Zhat if st.Zhat is not None else Z
-                Az, Bz, c, Zr = self._ltv(t, Zhat, z0[:6], z0)
+                Az, Bz, c, Zr = self._ltv(t, Zhat, z0[:6])
                 self._set_model(Az, Bz)
                 rhs, Ax = c.ravel(), self._A_vals[self._perm]
             b = rhs.copy()

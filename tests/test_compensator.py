@@ -128,3 +128,17 @@ def test_rhc_sim_flies_a_compensator_file_and_refuses_a_bad_one(tmp_path, sim):
     assert r.returncode == 2 and "does not stabilize the linearization" in r.stderr
     r = run_script("rhc-sim", "--compensator", str(f), "--estimator", "kf")
     assert r.returncode == 2 and "--estimator kf does not apply" in r.stderr
+
+
+def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():
+    """The compensator was designed for Example 2's circle: a nearby circle rebuilds its RHC; one
+    it destabilizes is refused and the controller flies on as it was."""
+    ctl = CompensatorRHC(CIRCLE, SETTINGS, lqi_compensator(A, B, Q, R))
+    ctl.set_reference(CIRCLE.retarget(1.8, 0.65, 0.0))
+    assert ctl.reference.rho == 1.8 and ctl.step(0.0, np.array(example2().z0)).mode == "rhc"
+    K, _ = lqr(A, B, Q, R)
+    bad = CompensatorRHC(CIRCLE, SETTINGS, compensator_from_arrays(np.zeros((0, 0)), np.zeros((0, 6)),
+                                                                   np.zeros((2, 0)), K))
+    with pytest.raises(CompensatorError, match="does not stabilize|has no cost"):
+        bad.set_reference(CIRCLE.retarget(2.0, -0.7, 0.0))  # the other way round: K's own circle it is not
+    assert bad.reference is CIRCLE and bad.step(0.0, np.array(example2().z0)).mode == "rhc"

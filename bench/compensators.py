@@ -1,0 +1,68 @@
+"""``make compensators``: the worked examples of ``docs/compensators.md`` (issue 28), measured now.
+
+Each design (autopilot/compensator_designs.py: LQI, LQG on the positions, the LQR with a lead-lag
+filter on the radius) is saved as the ``.npz`` file ``rhc-sim --compensator`` reads, into
+``--out`` (default ``out/compensators``), and flown on Example 2 for 40 s: nominal, and with mass
+x1.2 and no disturbance filter. The mass rows give the final radius and phase errors of the true
+state against the commanded circle (integral action: offset-free). Every row is one
+``rhc-sim --compensator FILE`` flight (``--json``); the command is printed with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rhcflight.autopilot.compensator_designs import lead_lag_compensator, lqg_compensator, lqi_compensator
+from rhcflight.common.reference import linearize_polar
+from rhcflight.common.scenario import ControllerSettings, example2
+
+DESIGNS = {"lqi": lqi_compensator, "lqg": lqg_compensator, "lead-lag": lead_lag_compensator}
+
+
+def save(out: Path) -> dict[str, Path]:
+    """Each design for Example 2's circle as ``out/NAME.npz`` (A, B, C, D and the measured ``output``)."""
+    st = ControllerSettings()
+    A, B = linearize_polar(example2().circle)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, design in DESIGNS.items():
+        c = design(A, B, st.Q, st.R)
+        paths[name] = out / f"{name}.npz"
+        np.savez(paths[name], A=c.Ak, B=c.Bk, C=c.Ck, D=c.Dk, output=c.C)
+    return paths
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="out/compensators", help="where the .npz files go")
+    args = ap.parse_args(argv)
+    exe = Path(sys.executable).parent / "rhc-sim"
+    print("| design | plant | r_min m | floor violation m | force violation N | converged s | cost | final e_r m "
+          "| final e_beta rad | QP fails | tick p50 ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, path in save(Path(args.out)).items():
+        for plant in ((), ("--mass-scale", "1.2")):
+            argv = ["--scenario", "example2", "--duration", "40", "--compensator", str(path), *plant, "--json",
+                    "--trace", str(Path(args.out) / f"{name}{'_m12' if plant else ''}.csv")]
+            r = subprocess.run([str(exe), *argv], capture_output=True, text=True, check=True)
+            s = json.loads(r.stdout.strip().splitlines()[-1])
+            tr = np.loadtxt(Path(args.out) / f"{name}{'_m12' if plant else ''}.csv", delimiter=",", skiprows=1)
+            c = example2().circle
+            er = tr[-1, 4] - c.rho
+            eb = float(np.remainder(tr[-1, 5] - c.state(tr[-1, 0])[1] + np.pi, 2 * np.pi) - np.pi)
+            conv = "never" if s["converged_s"] is None else f"{s['converged_s']:.2f}"
+            print(f"| {name} | {'mass x1.2' if plant else 'nominal'} | {s['r_min']:.3f} | {s['radius_violation_m']:.4f} | "
+                  f"{s['force_violation_n']:.3f} | {conv} | {s['cost']:.2f} | {er:+.4f} | {eb:+.4f} | "
+                  f"{s['qp_failures']} | {s['compute_ms']['p50']:.2f} |")
+            print(f"  rhc-sim {' '.join(argv)}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
