@@ -13,12 +13,14 @@ The mapping is documented in ``docs/mavlink.md``.
 from __future__ import annotations
 
 import math
+import time
 
 from typing import Callable
 
 from rhcflight.common import link
 from .commands import ArmChange, Changes, CommandError, CommandHandler, MissionControl, printable
 from .config import GcsConfig
+from . import gcs_connect
 from .missions import MissionProtocol, geofence_state
 from rhcflight.common.mission import ACTIVE, COMPLETE
 from rhcflight.common.link import mavlink
@@ -64,6 +66,7 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_CURRENT_MODE: CURRENT_MODE_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: HEARTBEAT_PERIOD_S,
     mavlink.MAVLINK_MSG_ID_FENCE_STATUS: HEARTBEAT_PERIOD_S,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: HOME_PERIOD_S,
 }
 
 
@@ -123,6 +126,7 @@ class GcsHandler:
         self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
         self.params = ParamProtocol(mav, commands, lambda: self.view, self._submit, lambda t: self._say(t, WARNING))
         self._now = 0.0  # the wall time of the last periodic() call
+        self._boot = time.monotonic()  # SYSTEM_TIME's time since boot counts from here
         # the mission protocol, both types (fences, circles), and the mission's progress reports
         self.missions = MissionProtocol(mav, cfg.home, commands, lambda: self.view, self._submit,
                                         lambda text: self._say(text, WARNING))
@@ -133,9 +137,11 @@ class GcsHandler:
 
     # ------------------------------------------------------------------ incoming
     def for_us(self, m) -> bool:
-        """A message addressed to this system (or broadcast)."""
+        """A message addressed to this system and its component (or broadcast, or addressed to
+        no one: TIMESYNC): a command for another component of ours (a gimbal, 154) is not ours."""
         target = getattr(m, "target_system", None)
-        return target in (0, self.cfg.sysid)
+        comp = getattr(m, "target_component", None)
+        return target in (None, 0, self.cfg.sysid) and comp in (None, 0, self.mav.srcComponent)
 
     def handle(self, msgs, reply: Callable | None = None) -> list:
         """A batch received on a GCS or API port; each reply to ``reply`` when ready (a command's once
@@ -155,6 +161,10 @@ class GcsHandler:
                     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)) if r == mavlink.MAV_RESULT_ACCEPTED else None)
             elif typ.startswith("MISSION_"):
                 self.missions.handle(m, send)
+            elif typ in ("TIMESYNC", "PING"):  # a ground station's clock and link checks (gcs_connect.py)
+                r = (gcs_connect.timesync_reply if typ == "TIMESYNC" else gcs_connect.ping_reply)(self.mav, m)
+                if r is not None:
+                    send(r)
         return out
 
     def _mission_control(self, action: str, item, ack) -> None:
@@ -197,8 +207,14 @@ class GcsHandler:
             ack(mavlink.MAV_RESULT_ACCEPTED if msg else mavlink.MAV_RESULT_DENIED, msg or ())
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             ack(self._set_interval(m.param1, m.param2))
+        elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            ok = math.isfinite(m.param1) and 0 <= m.param1 < 2**24
+            ack(mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED,
+                [gcs_connect.message_interval_msg(self.mav, int(m.param1), self.periods)] if ok else ())
         elif c == mavlink.MAV_CMD_GET_HOME_POSITION:
             ack(mavlink.MAV_RESULT_ACCEPTED, self._message(mavlink.MAVLINK_MSG_ID_HOME_POSITION))
+        elif c == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:  # the deprecated form of REQUEST_MESSAGE(300)
+            ack(mavlink.MAV_RESULT_ACCEPTED, [gcs_connect.ProtocolVersion()])
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             ack(mavlink.MAV_RESULT_ACCEPTED, [self._autopilot_version()])
         else:
@@ -314,6 +330,12 @@ class GcsHandler:
             return [link.home_position_msg(mav, home)]
         if mid == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             return [link.gps_global_origin_msg(mav, home)]
+        if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return [self._autopilot_version()]
+        if mid == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return [gcs_connect.system_time_msg(mav, self._boot)]
+        if mid == gcs_connect.PROTOCOL_VERSION_ID:
+            return [gcs_connect.ProtocolVersion()]
         if tk.X is None:
             return []
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

@@ -196,7 +196,7 @@ def test_gcs_telemetry_at_its_rates():
     tk, g, mav = _gcs()
     first = [m.get_type() for m in g.periodic(0.0)]
     assert first == ["HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
-                     "CURRENT_MODE", "MISSION_CURRENT"]
+                     "CURRENT_MODE", "MISSION_CURRENT", "SYSTEM_TIME"]
     tk.receive([(0, _X0())])
     assert [m.get_type() for m in g.periodic(0.05)] == ["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"]
     assert g.periodic(0.1) == []
