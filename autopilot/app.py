@@ -66,6 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_process_options(ap)
     ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
     ap.add_argument("--gcs-tlog", metavar="FILE", help="write the GCS and API links' traffic to this telemetry log")
+    ap.add_argument("--gcs-host", default="127.0.0.1", metavar="ADDR",
+                    help="the ground station's host (IPv4): the GCS and API links send there; another host than "
+                         "this one binds them on every interface (default: 127.0.0.1)")
+    ap.add_argument("--gcs-port", type=int, metavar="PORT",
+                    help="the port the ground station listens on (default: 14550 + instance; 14550 for every "
+                         "vehicle of a fleet: one GCS sees them all, told apart by system id)")
     ap.add_argument("--start-disarmed", action="store_true", help="wait for an arm command (default: armed)")
     ap.add_argument("--gcs-require-signing", action="store_true",
                     help="the GCS and API ports sign their telemetry and obey only commands and parameter changes "
@@ -405,10 +411,13 @@ class AutopilotProcess:
     def load_params(self, path) -> None:
         """``--params FILE`` (before the service starts): each value set as a PARAM_SET would be
         (ValueError names the line)."""
-        for n, name, value in read_param_file(path):
+        skipped: list = []
+        for n, name, value in read_param_file(path, skipped):
             ok, reason = self.commands.set_param(name, value)
             if not ok:
                 raise ValueError(f"--params {path!r} line {n}: {reason}")
+        for note in skipped:
+            print(f"rhc-autopilot: {note}", file=sys.stderr)
         self._events_out += self.tick.pop_events()
 
     _final: dict | None = None

@@ -45,6 +45,9 @@ from .control import ControlOutput, Mode
 from .plan import Plan, StoredPlan
 from .prediction import linearize_nodes, rk4_rollout, rk4_step
 from .qp_solvers import FixedQp
+
+#: A linearization entry past this is a nominal gone astray (:meth:`CompensatorRHC._ltv`).
+ASTRAY_JACOBIAN = 10.0
 from .synthesis import NotOptimalError, synthesize_discrete_cost, zoh
 from rhcflight.common.reference import ReferenceCircle, linearize_polar, tracking_error
 from rhcflight.common.scenario import ControllerSettings
@@ -158,6 +161,8 @@ class CompensatorRHC:
     """
 
     PREPARES = False
+    #: nominals found astray and replaced by the cold one (:meth:`_ltv`)
+    astray = 0
 
     def __init__(self, circle: ReferenceCircle, settings: ControllerSettings, comp: Compensator,
                  model: str = "nonlinear"):
@@ -228,7 +233,7 @@ class CompensatorRHC:
         # tight tolerances: the QP is small (N (nz + 3) variables) and warm started, and its first
         # move is the compensator's law to 1e-6 when nothing binds
         self.qp = FixedQp(2.0 * P, q, Acon, self._l, self._u, eps_abs=min(tn.eps_abs, 1e-6),
-                          eps_rel=min(tn.eps_rel, 1e-6), max_iter=20000)
+                          eps_rel=min(tn.eps_rel, 1e-6), max_iter=20000, loose=(tn.eps_abs, tn.eps_rel))
 
     def _set_model(self, Az, Bz) -> None:
         """The dynamics' values of every block row: ``Az`` ``(N, nz, nz)``, ``Bz`` ``(N, nz, 2)``."""
@@ -251,13 +256,20 @@ class CompensatorRHC:
         ts = t + self.h * np.arange(N + 1)
         Zr = self.circle.state(ts)
         Zr[:, 1:3] += (np.asarray(Z)[1:3] - e0[1:3]) - Zr[0, 1:3]  # the reference on the error's branch
-        if self.plan.empty:
-            Ubar = np.tile(self.Ur, (N, 1))
-            Zbar = rk4_rollout(Z, Ubar, self.h, self.circle.params, 0.5 * self.circle.params.r_min)
-        else:
-            Zbar, Ubar = self.plan.nominal(t, Z)
-        Ad6, Bd6, c6 = linearize_nodes(Zbar, Ubar, Zr, self.Ur, self.h, self.circle.params,
-                                       r_floor=0.5 * self.circle.params.r_min)
+        for cold in ((True,) if self.plan.empty else (False, True)):
+            if cold:
+                Ubar = np.tile(self.Ur, (N, 1))
+                Zbar = rk4_rollout(Z, Ubar, self.h, self.circle.params, 0.5 * self.circle.params.r_min)
+            else:
+                Zbar, Ubar = self.plan.nominal(t, Z)
+            Ad6, Bd6, c6 = linearize_nodes(Zbar, Ubar, Zr, self.Ur, self.h, self.circle.params,
+                                           r_floor=0.5 * self.circle.params.r_min)
+            # a step's Jacobian is 1 + O(h) (<= 1.15 on Example 2's flights): entries past
+            # ASTRAY_JACOBIAN mean a plan that went astray through the polar origin (1e10 there,
+            # and OSQP stalls at its cap); the nominal is then the cold one, the trim held
+            if cold or (np.all(np.isfinite(Ad6)) and np.abs(Ad6).max() <= ASTRAY_JACOBIAN):
+                break
+            self.astray += 1
         Az = np.repeat(self.Ad[None], N, axis=0)
         Bz = np.repeat(self.Bd[None], N, axis=0)
         Az[:, :6, :6], Az[:, :6, 6:] = Ad6, 0.0

@@ -9,6 +9,7 @@ so each can be built in a unit test without a command line or a socket.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import math
 from dataclasses import dataclass
 
@@ -133,10 +134,26 @@ class LinkConfig:
     link_timeout_s: float = 30.0
     gcs_tlog: str | None = None
     gcs_signing_key: bytes | None = None
+    #: where the ground station listens: ``--gcs-host`` (IPv4) and ``--gcs-port`` (None: 14550 + i)
+    gcs_host: str = "127.0.0.1"
+    gcs_port: int | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.link_timeout_s) and 0.1 <= self.link_timeout_s <= 3600.0):
             raise ValueError(f"--link-timeout {self.link_timeout_s:g} s must lie in [0.1, 3600] s")
+        try:
+            ok = ipaddress.ip_address(self.gcs_host).version == 4
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"--gcs-host {self.gcs_host!r} must be an IPv4 address (e.g. 192.168.1.10)")
+        if self.gcs_port is not None and not 1024 <= self.gcs_port <= 65535:
+            raise ValueError(f"--gcs-port {self.gcs_port} must lie in [1024, 65535]")
+
+    @property
+    def gcs_loopback(self) -> bool:
+        """The ground station on this host: the links bind loopback only (else every interface)."""
+        return ipaddress.ip_address(self.gcs_host).is_loopback
 
 
 @dataclass(frozen=True)
@@ -192,5 +209,6 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
                       home=tuple(args.home) if args.home is not None else DEFAULT_HOME),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
                         signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout,
-                        gcs_tlog=args.gcs_tlog, gcs_signing_key=getattr(args, "gcs_signing_key_bytes", None)),
+                        gcs_tlog=args.gcs_tlog, gcs_signing_key=getattr(args, "gcs_signing_key_bytes", None),
+                        gcs_host=args.gcs_host, gcs_port=args.gcs_port),
         zenoh=zenoh, json=args.json)

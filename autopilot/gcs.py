@@ -13,6 +13,7 @@ The mapping is documented in ``docs/mavlink.md``.
 from __future__ import annotations
 
 import math
+import struct
 import time
 
 from typing import Callable
@@ -21,13 +22,13 @@ from rhcflight.common import link
 from .commands import ArmChange, Changes, CommandError, CommandHandler, MissionControl, printable
 from .config import GcsConfig
 from . import gcs_connect
-from .missions import MissionProtocol, geofence_state
+from .missions import MissionProtocol, floor_xy, geofence_state
 from rhcflight.common.mission import ACTIVE, COMPLETE
 from rhcflight.common.link import mavlink
-from .params import PARAMS, param_index, param_values
+from .params import INT32, PARAMS, param_index, param_values
 from .tick import WARNING, FlightView
 
-__all__ = ["GcsHandler", "MODES", "mode_of", "intended_mode", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
+__all__ = ["GcsHandler", "MODES", "mode_of", "intended_mode", "mode_request", "orbit_circle", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
 
 #: HEARTBEAT, SYS_STATUS and EXTENDED_SYS_STATE period (MAVLink's 1 Hz), wall s.
 HEARTBEAT_PERIOD_S = 1.0
@@ -55,6 +56,9 @@ _MODE_NUMBER = {md[1]: md[0] for md in MODES}
 #: ``start_mission`` sends them to an autopilot it does not know, taken as MISSION.
 _PX4_AUTO_MISSION = (4, 4.0)
 _INT32_MAX = 2**31 - 1
+#: A DO_ORBIT's centre given in COMMAND_INT is the floor's origin within this (m): 1e-7 degrees of
+#: latitude is 1.1 cm.
+ORBIT_CENTRE_TOL_M = 0.05
 #: The messages a GCS may ask for (MAV_CMD_REQUEST_MESSAGE) or set the rate of
 #: (MAV_CMD_SET_MESSAGE_INTERVAL): id -> default period, wall s.
 STREAMS = {
@@ -113,10 +117,13 @@ class GcsHandler:
         ``done(ok, body)`` (default: at once, in this thread).
     say : callable, optional
         ``say(text, severity)`` for the operator (default: the flight's ``say``).
+    param_bytewise : bool
+        Integer parameters encoded bytewise in PARAM_VALUE (their int32 bytes as the float's) and
+        so declared in AUTOPILOT_VERSION, instead of cast to float (:class:`ParamProtocol`).
     """
 
     def __init__(self, cfg: GcsConfig, flight, commands: CommandHandler, mav, *,
-                 submit: Callable | None = None, say: Callable | None = None):
+                 submit: Callable | None = None, say: Callable | None = None, param_bytewise: bool = False):
         self.cfg, self.flight, self.commands, self.mav = cfg, flight, commands, mav
         self._submit = submit or (lambda change, done: done(*commands.apply_now(change)))
         self._say = say or flight.say
@@ -124,7 +131,8 @@ class GcsHandler:
         self.periods = dict(STREAMS)  # message id -> period (s), None: off
         self._next = {mid: 0.0 for mid in STREAMS}
         self._mode = None  # the custom mode last reported (a change sends CURRENT_MODE at once)
-        self.params = ParamProtocol(mav, commands, lambda: self.view, self._submit, lambda t: self._say(t, WARNING))
+        self.params = ParamProtocol(mav, commands, lambda: self.view, self._submit, lambda t: self._say(t, WARNING),
+                                    bytewise=param_bytewise)
         self._now = 0.0  # the wall time of the last periodic() call
         self._boot = time.monotonic()  # SYSTEM_TIME's time since boot counts from here
         # the mission protocol, both types (fences, circles), and the mission's progress reports
@@ -244,16 +252,11 @@ class GcsHandler:
         return mavlink.MAV_RESULT_DENIED
 
     def _set_mode(self, m, ack) -> None:
-        """MAV_CMD_DO_SET_MODE: param1 the base mode (CUSTOM_MODE_ENABLED set), param2 the custom
-        mode (:data:`MODES`; PX4's AUTO / MISSION, param2 4 and param3 4, as MISSION)."""
-        if not (math.isfinite(m.param1) and int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            return ack(self._deny("set mode: only custom modes (base mode with CUSTOM_MODE_ENABLED)"))
-        n = int(m.param2) if math.isfinite(m.param2) else -1
-        if (n, m.param3) == _PX4_AUTO_MISSION:
-            n = _MODE_NUMBER["MISSION"]
-        mode = next((md for md in MODES if md[0] == n), None)
-        if mode is None:
-            return ack(self._deny(f"set mode: no custom mode {m.param2:g}"))
+        """MAV_CMD_DO_SET_MODE (:func:`mode_request`); DENIED with the reason."""
+        try:
+            mode = mode_request(m)
+        except ValueError as exc:
+            return ack(self._deny(str(exc)))
         self._enter(mode, ack)
 
     def _set_standard_mode(self, m, ack) -> None:
@@ -276,13 +279,14 @@ class GcsHandler:
             change = self.commands.prepare("controller", payload, self.view)
         except CommandError as exc:
             return ack(self._deny(f"set mode: {exc}"))
-        # a circle mode leaves a mission flying (its leg's circle flown on)
-        self._change(Changes((MissionControl("pause"), change, ArmChange(True))), ack, "set mode: ")
+        # a circle mode leaves a mission flying (its leg's circle flown on); it does not arm (only
+        # MAV_CMD_COMPONENT_ARM_DISARM does): a disarmed vehicle flies the mode chosen once armed
+        self._change(Changes((MissionControl("pause"), change)), ack, "set mode: ")
 
     def _orbit(self, m, ack) -> None:
         """MAV_CMD_DO_ORBIT: the same circle command and check as Zenoh's (:func:`orbit_circle`)."""
         try:
-            payload = orbit_circle(m, self.view.circle.xi)
+            payload = orbit_circle(m, self.view.circle.xi, self.cfg.home)
         except ValueError as exc:
             return ack(self._deny(f"orbit: {exc}"))
         self._prepared("circle", payload, ack, "orbit: ")
@@ -347,7 +351,7 @@ class GcsHandler:
         return []
 
     def _autopilot_version(self):
-        return link.autopilot_version_msg(self.mav, self.cfg.sysid)
+        return link.autopilot_version_msg(self.mav, self.cfg.sysid, param_bytewise=self.params.bytewise)
 
     def periodic(self, now: float) -> list:
         """The telemetry due at wall time ``now`` (s), each message at its own period, and the
@@ -388,18 +392,28 @@ def available_modes(mav, index: float) -> list:
             for i, md in enumerate(MODES) if k in (0, i + 1)]
 
 
-def orbit_circle(m, xi_now: float) -> bytes:
+def orbit_circle(m, xi_now: float, home) -> bytes:
     """The ``cmd/circle`` payload of a MAV_CMD_DO_ORBIT: param1 radius (m; > 0 clockwise seen from
     above, which in LOCAL_NED is the paper's xi > 0), param2 tangential speed (m/s; NaN keeps the
-    rate ``xi_now``), params 5, 6 the centre (the floor's origin: 0 or NaN; in COMMAND_INT x, y 0
-    or INT32_MAX). ValueError with the reason."""
+    rate ``xi_now``), params 5, 6 the centre, which must be the floor's origin (the circles are
+    about it) or "current": NaN in COMMAND_LONG (the floor frame, m), INT32_MAX in COMMAND_INT as
+    MAVLink defines it (and INT32_MIN, what MAVSDK's ``do_orbit`` sends for a NaN latitude: no
+    latitude is -214.7 degrees); in COMMAND_INT a global frame's centre is home's latitude and
+    longitude (1e-7 degrees), LOCAL_NED's 0. ValueError with the reason."""
     radius, speed = m.param1, m.param2
-    if m.get_type() == "COMMAND_INT":  # x, y are int32; INT32_MAX means "unset"
-        centre = tuple(math.nan if v == _INT32_MAX else v for v in (m.x, m.y))
-    else:
-        centre = (m.param5, m.param6)
-    if any(math.isfinite(v) and v != 0 for v in centre):
-        raise ValueError(f"the centre must be the floor's origin (0 or NaN), got {centre}")
+    if m.get_type() == "COMMAND_INT":
+        unset = [v in (_INT32_MAX, -_INT32_MAX - 1) for v in (m.x, m.y)]
+        if any(unset) and not all(unset):
+            raise ValueError(f"the centre ({m.x}, {m.y}) must be set in both coordinates or in neither")
+        if not all(unset):
+            xy = floor_xy(m.frame, m.x, m.y, home, is_int=True)
+            if xy is None:
+                raise ValueError(f"frame {m.frame}: the centre must be in LOCAL_NED or a global frame")
+            if math.hypot(*xy) > ORBIT_CENTRE_TOL_M:
+                raise ValueError(f"the centre must be the floor's origin (home), got ({xy[0]:.2f}, {xy[1]:.2f}) m "
+                                 f"from it (at most {ORBIT_CENTRE_TOL_M} m)")
+    elif any(math.isfinite(v) and v != 0 for v in (m.param5, m.param6)):
+        raise ValueError(f"the centre must be the floor's origin (0 or NaN), got ({m.param5:g}, {m.param6:g})")
     if not (math.isfinite(radius) and radius != 0.0):
         raise ValueError(f"radius {radius} must be finite and non-zero")
     rho = abs(radius)
@@ -407,14 +421,50 @@ def orbit_circle(m, xi_now: float) -> bytes:
     return f'{{"rho": {rho!r}, "xi": {math.copysign(xi, radius)!r}}}'.encode()
 
 
+def mode_request(m):
+    """The :data:`MODES` entry a MAV_CMD_DO_SET_MODE asks for, or ValueError with the reason.
+
+    param1 the base mode (CUSTOM_MODE_ENABLED must be set; its SAFETY_ARMED bit, which MAVSDK sets
+    on an armed vehicle, neither arms nor disarms), param2 our custom mode, param3 0 or NaN (we have
+    no sub modes). A non-zero param3 is PX4's encoding (main, sub mode) and is refused, but for
+    PX4's AUTO / AUTO_MISSION (4, 4), which MAVSDK's ``start_mission`` sends to an autopilot that
+    is not ArduPilot and which names none of ours (our 4 is FAILSAFE, not commandable): MISSION.
+    PX4's and ArduPilot's main modes without a sub mode cannot be told from ours (MAVSDK's altitude
+    control is PX4's 2, our LQR_CIRCLE); a mode never arms, so they cannot arm the vehicle."""
+    if not (math.isfinite(m.param1) and int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+        raise ValueError("set mode: only custom modes (base mode with CUSTOM_MODE_ENABLED)")
+    n = int(m.param2) if math.isfinite(m.param2) and m.param2 == int(m.param2) else -1
+    sub = m.param3 if math.isfinite(m.param3) else 0.0
+    ours = ", ".join(f"{md[1]} {md[0]}" for md in MODES if md[2])
+    if (n, sub) == _PX4_AUTO_MISSION:
+        n, sub = _MODE_NUMBER["MISSION"], 0.0
+    if sub != 0.0:
+        raise ValueError(f"set mode: custom mode {m.param2:g} sub mode {sub:g} is PX4's encoding, not one of "
+                         f"this vehicle's modes ({ours}; no sub modes)")
+    mode = next((md for md in MODES if md[0] == n), None)
+    if mode is None:
+        raise ValueError(f"set mode: no custom mode {m.param2:g} (this vehicle's: {ours})")
+    return mode
+
+
 class ParamProtocol:
     """MAVLink's parameter protocol on one port: PARAM_REQUEST_LIST (paced: one PARAM_VALUE per
     :data:`PARAM_PACE_S`, a new list at most every :data:`PARAM_LIST_EVERY_S`), PARAM_REQUEST_READ
     and PARAM_SET (the command layer's ``prepare_param``: the unchanged value and the reason when
-    refused, the new value once applied)."""
+    refused, the new value once applied).
 
-    def __init__(self, mav, commands: CommandHandler, view: Callable, submit: Callable, warn: Callable):
+    An INT32 parameter's value is sent cast to float (``bytewise`` False: 1 is 1.0) or bytewise
+    (True: the int32's bytes as the float's, 1 is 1.4e-45), as AUTOPILOT_VERSION declares
+    (PARAM_ENCODE_C_CAST or PARAM_ENCODE_BYTEWISE). Ground stations do not all read that bit:
+    MAVProxy casts for any autopilot but PX4, MAVSDK decodes bytewise for any but ArduPilot
+    (``mavlink_parameter_client.cpp``), so the service casts on the GCS port and sends bytewise on
+    the API port. A PARAM_SET is read in either encoding on both: a cast int is a whole float, a
+    bytewise one (of |k| < 2**23, our ints) a subnormal, never whole but for 0, which both read alike."""
+
+    def __init__(self, mav, commands: CommandHandler, view: Callable, submit: Callable, warn: Callable,
+                 bytewise: bool = False):
         self.mav, self.commands, self._view, self._submit, self._warn = mav, commands, view, submit, warn
+        self.bytewise = bytewise
         # a PARAM_REQUEST_LIST under way: its next index (None: none), when it started, its next send
         self._list_at, self._list_started, self._list_next_s = None, -1e9, 0.0
 
@@ -448,6 +498,8 @@ class ParamProtocol:
 
     def value(self, i: int):
         name, value, kind = param_values(self._view())[i]
+        if kind == INT32 and self.bytewise:
+            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
         return link.param_value_msg(self.mav, name, value, kind, len(PARAMS), i)
 
     def _set(self, m, send) -> None:
@@ -458,7 +510,7 @@ class ParamProtocol:
             self.commands.reject("no such parameter")
             return
         try:
-            change = self.commands.prepare_param(name, float(m.param_value), self._view())
+            change = self.commands.prepare_param(name, param_set_value(m.param_value, PARAMS[i].kind), self._view())
         except CommandError as exc:
             send(self.value(i))  # refused: the unchanged value, then the reason
             self._warn(f"param {exc}")
@@ -470,6 +522,15 @@ class ParamProtocol:
                 self._warn(f"param {name}: {body}")
 
         self._submit(change, done)
+
+
+def param_set_value(raw: float, kind: int) -> float:
+    """A PARAM_SET's value as a number: an INT32 sent bytewise (a float that is not whole: the
+    int32's bytes) turned back into the int, else the value as sent (:class:`ParamProtocol`)."""
+    v = float(raw)
+    if kind != INT32 or (math.isfinite(v) and v == int(v)):
+        return v
+    return float(struct.unpack("<i", struct.pack("<f", v))[0])
 
 
 def _param_name(raw) -> str:

@@ -40,7 +40,7 @@ from rhcflight.common.link import mavlink
 from rhcflight.common.mission import (ACTIVE, COMPLETE, DO_CHANGE_SPEED, IDLE, MAX_ITEMS, PAUSED, MissionItem,
                                      MissionItemError)
 
-__all__ = ["MissionProtocol", "FenceItem", "geofence_state", "submit_fences", "submit_mission", "item_to_mission"]
+__all__ = ["MissionProtocol", "FenceItem", "floor_xy", "geofence_state", "submit_fences", "submit_mission", "item_to_mission"]
 
 _EXCLUSION, _INCLUSION = mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
 _LOCAL = (mavlink.MAV_FRAME_LOCAL_NED,)
@@ -71,20 +71,28 @@ class MissionError(ValueError):
         self.result = result
 
 
+def floor_xy(frame: int, x: float, y: float, home, is_int: bool) -> tuple[float, float] | None:
+    """A position given in MAVLink ``frame`` as the floor frame's (x, y), m; None for a frame that
+    is neither LOCAL_NED (m; 1e-4 m in an INT message) nor a global one (degrees; 1e-7 degrees in an
+    INT message), turned from WGS-84 about ``home`` on a flat earth."""
+    if frame in _LOCAL:
+        return (x * 1e-4, y * 1e-4) if is_int else (x, y)
+    if frame in _GLOBAL:
+        lat, lon = (x * 1e-7, y * 1e-7) if is_int else (x, y)
+        return (math.radians(lat - home[0]) * _EARTH_R,
+                math.radians(lon - home[1]) * _EARTH_R * math.cos(math.radians(home[0])))
+    return None
+
+
 def _floor_xy(m, home, what: str) -> tuple[float, float, tuple]:
     """An item's position in the floor frame (m) and ``(frame, x, y)`` as given (m or degrees)."""
     is_int = m.get_type() == "MISSION_ITEM_INT"
-    if m.frame in _LOCAL:
-        gx, gy = (m.x * 1e-4, m.y * 1e-4) if is_int else (m.x, m.y)
-        x, y = gx, gy
-    elif m.frame in _GLOBAL:
-        gx, gy = (m.x * 1e-7, m.y * 1e-7) if is_int else (m.x, m.y)
-        x = math.radians(gx - home[0]) * _EARTH_R
-        y = math.radians(gy - home[1]) * _EARTH_R * math.cos(math.radians(home[0]))
-    else:
+    xy = floor_xy(m.frame, m.x, m.y, home, is_int)
+    if xy is None:
         raise MissionError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                            f"{what} {m.seq}: frame {m.frame} (LOCAL_NED or a global frame)")
-    return float(x), float(y), (m.frame, float(gx), float(gy))
+    scale = (1e-7 if m.frame in _GLOBAL else 1e-4) if is_int else 1.0
+    return float(xy[0]), float(xy[1]), (m.frame, float(m.x * scale), float(m.y * scale))
 
 
 def item_to_mission(m, home) -> MissionItem:

@@ -175,12 +175,12 @@ def param_values(view) -> list[tuple[str, float, int]]:
     return [(p.name, p.read(view), p.kind) for p in PARAMS]
 
 
-def read_param_file(path) -> list[tuple[int, str, float]]:
+def read_param_file(path, skipped: list | None = None) -> list[tuple[int, str, float]]:
     """``(line number, name, value)`` of a parameter file in MAVProxy's ``param save`` format:
     one ``NAME VALUE`` a line (whitespace or a comma between), ``#`` comments, blank lines.
 
-    A read-only parameter is skipped when its value is the one this autopilot has (MAVProxy saves
-    every parameter it fetched), refused otherwise.
+    A read-only parameter is skipped (MAVProxy saves every parameter it fetched), and a note on it
+    (the line, and whether the file's value differs from the autopilot's) appended to ``skipped``.
 
     Raises ValueError naming the file, the line and what is wrong with it: an unknown name, a value
     that is not a number or lies outside the parameter's range (the command layer then applies the
@@ -209,10 +209,11 @@ def read_param_file(path) -> list[tuple[int, str, float]]:
         except ValueError:
             raise ValueError(f"{where}: {name} value {raw[:32]!r} is not a number") from None
         p = PARAMS[i]
-        if not p.writable:
-            if p.target == "const" and value == p.value:
-                continue  # MAVProxy's `param save` writes the read-only ones too
-            raise ValueError(f"{where}: {name} is read only (its value is {p.value:g})")
+        if not p.writable:  # MAVProxy's `param save` writes the read-only ones too
+            if skipped is not None:
+                differs = "" if value == p.value else f", not the file's {value:g}"
+                skipped.append(f"{where}: {name} is read only (its value is {p.value:g}{differs}): skipped")
+            continue
         try:
             p.check(value)
         except ParamError as exc:

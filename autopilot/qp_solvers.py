@@ -30,6 +30,7 @@ HARD_STATUSES = frozenset(int(s) for s in (osqp.SolverStatus.OSQP_MAX_ITER_REACH
                                            osqp.SolverStatus.OSQP_SOLVED_INACCURATE))
 _OSQP_INFTY = osqp.constant("OSQP_INFTY")
 _INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_MAX_ITER = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
 
 
 @dataclass(frozen=True)
@@ -215,12 +216,21 @@ class HardSolver:
 class FixedQp:
     """OSQP on a QP whose matrices never change, only its bounds (the compensator's LTI RHC,
     :mod:`rhcflight.autopilot.compensated_rhc`): set up once, ``solve(l, u)`` per tick, warm
-    started, polished (its first move is compared with a linear law to 1e-6)."""
+    started, polished (its first move is compared with a linear law to 1e-6).
 
-    def __init__(self, P, q, A, l, u, *, eps_abs: float, eps_rel: float, max_iter: int):
+    ``loose``, given, is the flight's own tolerance ``(eps_abs, eps_rel)``: a solve that reaches the
+    iteration cap short of the tight ones goes on from where it stopped to the loose ones (OSQP's
+    own test, not ours), and what it finds is reported SOLVED_INACCURATE (usable). A lead-lag
+    design's synthesized cost spans five decades: one of its ticks on Example 2 stopped at the cap
+    with residuals of 3e-5 and 3e-4 against the tight 1e-6.
+    """
+
+    def __init__(self, P, q, A, l, u, *, eps_abs: float, eps_rel: float, max_iter: int,
+                 loose: tuple[float, float] | None = None):
         self._solver = osqp.OSQP()
         self._solver.setup(P, q, A, self._finite(l), self._finite(u), eps_abs=eps_abs, eps_rel=eps_rel,
                            max_iter=max_iter, polishing=True, warm_starting=True, verbose=False)
+        self._tight, self._loose = (eps_abs, eps_rel), loose
 
     @staticmethod
     def _finite(b) -> np.ndarray:
@@ -234,4 +244,11 @@ class FixedQp:
         else:
             self._solver.update(Ax=Ax, l=self._finite(l), u=self._finite(u))
         r = self._solver.solve(raise_error=False)  # a failed solve is a status here, not an exception
+        if self._loose is not None and int(r.info.status_val) == _MAX_ITER:
+            self._solver.update_settings(eps_abs=self._loose[0], eps_rel=self._loose[1])
+            r2 = self._solver.solve(raise_error=False)  # warm: from where the first stopped
+            self._solver.update_settings(eps_abs=self._tight[0], eps_rel=self._tight[1])
+            if int(r2.info.status_val) == SOLVED:
+                return OsqpResult("solved to the flight's tolerance", _INACCURATE, r2.x,
+                                  int(r.info.iter) + int(r2.info.iter))
         return OsqpResult(r.info.status, int(r.info.status_val), r.x, int(r.info.iter))

@@ -370,7 +370,6 @@ class GroundService:
         self._next_id = 0
         self._phases: dict | None = None
         self._stopping = False
-        self._gcs_tlog = None
         self.endpoints: list = []
         self.handlers: list = []
         self.bus = None
@@ -379,16 +378,24 @@ class GroundService:
     def _open(self) -> None:
         cfg = self.cfg
         i, gk = cfg.link.instance, cfg.link.gcs_signing_key or cfg.link.signing_key
-        self._gcs_tlog = link.open_tlog(cfg.link.gcs_tlog) if cfg.link.gcs_tlog else None  # both ports, 0600
-        for port, link_id in ((link.gcs_port(i), 2), (link.api_port(i), 3)):
-            ep = link.connect(port, sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, tlog=self._gcs_tlog)
+        lk = cfg.link
+        bind_host = link.HOST if lk.gcs_loopback else "0.0.0.0"
+        gcs_peer_port = lk.gcs_port if lk.gcs_port is not None else link.gcs_port(i)
+        for port, local, link_id in ((gcs_peer_port, link.gcs_local_port(i), 2),
+                                     (link.api_port(i), link.api_local_port(i), 3)):
+            # one .tlog per link (each endpoint owns its file, 0600): two links' sequence numbers
+            # under one system id in one file read as loss to mavloss.py
+            tlog = lk.gcs_tlog and (lk.gcs_tlog if link_id == 2 else link.api_tlog_path(lk.gcs_tlog))
+            ep = link.GroundEndpoint(sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, bind=(bind_host, local),
+                                     default_peer=(lk.gcs_host, port), tlog=tlog or None)
             ep.count_kernel_drops()  # what a flood left unread is counted too
             if cfg.gcs.require_signing:
                 # telemetry goes out signed; a command or a parameter change is obeyed only when signed
                 ep.setup_signing(gk, link_id=link_id, allow_unsigned=lambda msg_id: msg_id not in _SIGNED_ONLY)
             self.endpoints.append(ep)
+            # ints cast on the GCS port (MAVProxy), bytewise on the API port (MAVSDK): gcs.ParamProtocol
             self.handlers.append(GcsHandler(cfg.gcs, self.flight, self.commands, ep.mav, submit=self.submit,
-                                            say=self.say))
+                                            say=self.say, param_bytewise=port == link.api_port(i)))
         if cfg.zenoh is not None:
             from .bus import VehicleBus, session_config
 
@@ -510,8 +517,6 @@ class GroundService:
         self._to_control(("final", final))
         for ep in self.endpoints:
             ep.close()
-        if self._gcs_tlog is not None:
-            self._gcs_tlog.close()
         if self.bus is not None:
             self.bus.close()
 
@@ -578,8 +583,10 @@ class GroundService:
                 if not self._datagrams.allow(addr, t0):
                     self.counters.datagrams_limited += 1
                     continue
-                msgs = [m for m in ep.decode(data) if m.get_msgId() not in _COMMAND_MSGS
-                        or self._command_allowed(addr, t0)]
+                msgs = ep.decode(data)
+                if not msgs or not ep.heard(addr, t0):  # valid MAVLink makes its sender a client
+                    continue
+                msgs = [m for m in msgs if m.get_msgId() not in _COMMAND_MSGS or self._command_allowed(addr, t0)]
                 if msgs:
                     h.handle(msgs, reply=ep.send)
         bus = self.bus

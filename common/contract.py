@@ -36,7 +36,7 @@ __all__ = [
     "sitl_heartbeat_msg", "sys_status_msg", "extended_sys_state_msg", "home_position_msg", "gps_global_origin_msg",
     "global_position_msg", "autopilot_version_msg", "local_to_global", "MAV_TYPE", "MAV_AUTOPILOT", "CALTECH_HOME",
     "DEFAULT_HOME", "position_msgs", "statustext_msg", "available_modes_msg", "current_mode_msg", "command_ack_msg",
-    "param_value_msg", "read_signing_key",
+    "param_value_msg", "read_signing_key", "api_tlog_path", "gcs_local_port", "api_local_port",
 ]
 
 
@@ -46,6 +46,8 @@ SITL_PORT_BASE = 4660
 GCS_PORT_BASE = 14550
 API_PORT_BASE = 14540
 API_HIGH_BASE = 14650  # the API ports of instances 10-99 (api_port)
+GCS_LOCAL_BASE = 18570  # the autopilot's end of the GCS link (gcs_local_port)
+API_LOCAL_BASE = 18670  # the autopilot's end of the API link (api_local_port)
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 SITL_COMPID = mavlink.MAV_COMP_ID_USER1
 #: HIL_ACTUATOR_CONTROLS.flags bit: the simulator advances only when these controls arrive.
@@ -89,6 +91,17 @@ def api_port(i: int = 0) -> int:
 
 def gcs_port(i: int = 0) -> int:
     return GCS_PORT_BASE + check_instance(i)
+
+
+def gcs_local_port(i: int = 0) -> int:
+    """The autopilot's own end of the GCS link (PX4's 18570 + i): fixed, so a second client can
+    reach it (``mavproxy.py --master=udpout:127.0.0.1:18570``)."""
+    return GCS_LOCAL_BASE + check_instance(i)
+
+
+def api_local_port(i: int = 0) -> int:
+    """The autopilot's own end of the API link (18670 + i, past every GCS one)."""
+    return API_LOCAL_BASE + check_instance(i)
 
 
 def autopilot_sysid(i: int = 0) -> int:
@@ -238,13 +251,15 @@ def global_position_msg(mav, time_usec: int, X, home):
                                           int(round(xd * 100)), int(round(yd * 100)), 0, hdg)
 
 
-def autopilot_version_msg(mav, sysid: int):
-    """AUTOPILOT_VERSION: MAVLink 2, the C-cast parameter encoding, COMMAND_INT, the mission
-    protocol with MISSION_ITEM_INT for missions and fences (what it really does: no rally points,
-    no FTP, no offboard setpoints). MAVSDK refuses a mission transfer without MISSION_INT."""
-    caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+def autopilot_version_msg(mav, sysid: int, param_bytewise: bool = False):
+    """AUTOPILOT_VERSION: MAVLink 2, the parameter encoding of the port (C cast, or bytewise with
+    ``param_bytewise``), COMMAND_INT, the mission protocol with MISSION_ITEM_INT for missions and
+    fences (what it really does: no rally points, no FTP, no offboard setpoints). MAVSDK refuses a
+    mission transfer without MISSION_INT."""
+    encoding = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if param_bytewise
+                else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+    caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | encoding | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
     return mav.autopilot_version_encode(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid, [0] * 18)
 
 
@@ -281,6 +296,13 @@ def statustext_msg(mav, severity: int, text: str):
 def command_ack_msg(mav, cmd, result: int):
     """COMMAND_ACK answering the COMMAND_LONG ``cmd`` (to its sender)."""
     return mav.command_ack_encode(cmd.command, result, 0, 0, cmd.get_srcSystem(), cmd.get_srcComponent())
+
+
+def api_tlog_path(gcs_tlog: str) -> str:
+    """The API link's ``.tlog`` beside the GCS link's ``--gcs-tlog`` file: ``gcs.tlog`` ->
+    ``gcs.api.tlog`` (``.api.tlog`` appended to a name without the suffix)."""
+    stem = gcs_tlog[:-5] if gcs_tlog.endswith(".tlog") else gcs_tlog
+    return stem + ".api.tlog"
 
 
 def read_signing_key(path: str) -> bytes:

@@ -41,7 +41,7 @@ from fastcrc.crc16 import mcrf4xx  # the CRC pymavlink itself uses when it is in
 from .contract import HOST, mavlink
 from .defaults import DEFAULT_SPIN_S  # re-exported: the spin window's default
 
-__all__ = ["Endpoint", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse", "connect", "listen", "open_tlog",
+__all__ = ["Endpoint", "GroundEndpoint", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse", "connect", "listen", "open_tlog",
            "signing_now", "SIGNING_WINDOW_S", "SIGNING_EPOCH_S", "DEFAULT_SPIN_S"]
 
 #: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
@@ -397,6 +397,62 @@ class Endpoint:
             else:
                 self._tlog.flush()
             self._tlog = None
+
+
+class GroundEndpoint(Endpoint):
+    """A ground-station link (the GCS or the API port): bound to a fixed local port every client
+    can reach, it sends to the ground station's well-known address (``default_peer``: MAVProxy's
+    ``udpin``, QGroundControl, MAVSDK listen there) and to every client it heard from within
+    :data:`PEER_TIMEOUT_S` (a second MAVProxy by ``udpout`` to the local port, a GCS on another
+    host). Each packet goes to all of them, so every client sees one unbroken sequence (MAVProxy's
+    ``link`` counts no loss) and the answers to the others, which it tells apart by their target
+    ids as on a radio link. At most :data:`MAX_PEERS` clients: one more is counted ``foreign`` and
+    dropped until one falls silent. A client is heard once one of its datagrams held valid MAVLink
+    (:meth:`heard`)."""
+
+    #: A client silent this long (wall s; MAVLink's heartbeats are 1 Hz) is dropped.
+    PEER_TIMEOUT_S = 5.0
+    MAX_PEERS = 8
+
+    def __init__(self, *, sysid: int, compid: int, bind: tuple[str, int], default_peer: tuple[str, int], tlog=None):
+        super().__init__(sysid=sysid, compid=compid, bind=bind, peer=None, tlog=tlog)
+        self.default_peer = default_peer
+        self.peers: dict[tuple, float] = {}  # address -> when last heard (monotonic s)
+
+    def heard(self, addr: tuple, now: float) -> bool:
+        """``addr`` sent valid MAVLink at ``now``: a client from now on. False when refused (the
+        table is full of live clients)."""
+        if addr not in self.peers:
+            self._expire(now)
+            if len(self.peers) >= self.MAX_PEERS:
+                self.counters.foreign += 1
+                return False
+        self.peers[addr] = self.last_heard_s = now
+        return True
+
+    #: When a client was last heard (monotonic s), None before the first.
+    last_heard_s: float | None = None
+
+    def _expire(self, now: float) -> None:
+        for a in [a for a, t in self.peers.items() if now - t > self.PEER_TIMEOUT_S]:
+            del self.peers[a]
+
+    def send(self, msg) -> None:
+        self.send_bytes(self.pack(msg))
+
+    def send_fields(self, cls, fields) -> None:
+        self.send_bytes(self.pack_fields(cls, fields))
+
+    def send_bytes(self, buf: bytes) -> None:
+        """Send a packed datagram to the well-known address and every live client."""
+        self._expire(time.monotonic())
+        for addr in (self.default_peer, *(a for a in self.peers if a != self.default_peer)):
+            try:
+                self.sock.sendto(buf, addr)
+                self.counters.sent += 1
+            except OSError:
+                pass  # nobody listens there (yet): a lost datagram, not an error
+        self._log(buf)
 
 
 _WINDOW_10US = int(SIGNING_WINDOW_S * 1e5)

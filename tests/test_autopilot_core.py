@@ -275,6 +275,103 @@ def test_gcs_modes_and_orbit():
     assert caps.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 
 
+def test_gcs_modes_never_arm_and_refuse_px4_sub_modes():
+    """DO_SET_MODE picks only from our table; no mode arms (only an arm command does): MAVSDK's
+    altitude control (PX4's main mode 2, our LQR_CIRCLE) on a disarmed vehicle leaves it disarmed;
+    a PX4 sub mode is refused with the reason; PX4's AUTO_MISSION stays MISSION."""
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+
+    def cmd(command, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return g.handle([_from_gcs(mav.command_long_encode(1, 1, command, 0, *p))])[0].result
+
+    custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+    # MAVSDK sets SAFETY_ARMED in the base mode of an armed vehicle; it arms nothing either way
+    armed_flag = custom | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, armed_flag, 2) == mavlink.MAV_RESULT_ACCEPTED
+    assert not tk.armed and tk.settings.controller == "lqr" and g.heartbeat().custom_mode == 0
+    assert cmd(mavlink.MAV_CMD_DO_SET_STANDARD_MODE, mavlink.MAV_STANDARD_MODE_ORBIT) == mavlink.MAV_RESULT_ACCEPTED
+    assert not tk.armed and tk.settings.controller == "rhc"
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 4, 3) == mavlink.MAV_RESULT_DENIED  # PX4's AUTO_LOITER
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 9) == mavlink.MAV_RESULT_DENIED
+    texts = [t for _, t in tk.pop_events()]
+    assert any("sub mode 3 is PX4's encoding" in t for t in texts), texts
+    assert any("no custom mode 9 (this vehicle's: IDLE 0, RHC_CIRCLE 1, LQR_CIRCLE 2, MISSION 5)" in t
+               for t in texts), texts
+    # PX4's AUTO_MISSION (4, 4): MISSION, which wants a mission (none held) and does not arm
+    assert cmd(mavlink.MAV_CMD_DO_SET_MODE, custom, 4, 4) == mavlink.MAV_RESULT_DENIED
+    assert any("mission" in t for _, t in tk.pop_events())
+    assert not tk.armed
+    assert cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert tk.armed and g.heartbeat().custom_mode == 1
+
+
+def test_gcs_orbit_centre_current_or_home_in_every_form():
+    """DO_ORBIT's centre: NaN (COMMAND_LONG), INT32_MAX (COMMAND_INT, MAVLink's "current"),
+    INT32_MIN (MAVSDK's NaN latitude), home's latitude and longitude in a global frame, 0 in
+    LOCAL_NED; a centre off home, or set in one coordinate only, is refused and the circle kept."""
+    from rhcflight.autopilot.gcs import ORBIT_CENTRE_TOL_M
+
+    tk, g, mav = _gcs()
+    tk.receive([(0, _X0())])
+    lat, lon = (round(v * 1e7) for v in GcsConfig(sysid=1).home[:2])
+
+    def orbit_int(radius, x, y, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        m = mav.command_int_encode(1, 1, frame, mavlink.MAV_CMD_DO_ORBIT, 0, 0, radius, 1.4, 0, 0, x, y, math.nan)
+        return g.handle([_from_gcs(m)])[0].result
+
+    big, small = 2**31 - 1, -2**31
+    assert orbit_int(2.0, big, big) == mavlink.MAV_RESULT_ACCEPTED and tk.circle.xi == pytest.approx(0.7)
+    assert orbit_int(-2.0, small, small) == mavlink.MAV_RESULT_ACCEPTED and tk.circle.xi == pytest.approx(-0.7)
+    assert orbit_int(2.0, lat, lon) == mavlink.MAV_RESULT_ACCEPTED and tk.circle.xi == pytest.approx(0.7)
+    assert orbit_int(-2.0, 0, 0, mavlink.MAV_FRAME_LOCAL_NED) == mavlink.MAV_RESULT_ACCEPTED
+    assert tk.circle.xi == pytest.approx(-0.7)
+    off = round(ORBIT_CENTRE_TOL_M * 3 / 0.0111)  # 1e-7 degrees of latitude is 1.11 cm
+    assert orbit_int(2.0, lat + off, lon) == mavlink.MAV_RESULT_DENIED
+    assert orbit_int(2.0, big, lon) == mavlink.MAV_RESULT_DENIED
+    assert orbit_int(2.0, 0, 0, mavlink.MAV_FRAME_BODY_FRD) == mavlink.MAV_RESULT_DENIED
+    assert tk.circle.xi == pytest.approx(-0.7)
+    texts = [t for _, t in tk.pop_events()]
+    assert any("must be the floor's origin (home)" in t for t in texts)
+    assert any("in both coordinates or in neither" in t for t in texts)
+
+
+def test_gcs_int_parameters_cast_or_bytewise_as_declared():
+    """An INT32 parameter goes out cast (1 -> 1.0) or bytewise (1 -> the float of bytes 01 00 00 00)
+    as the port's AUTOPILOT_VERSION declares; a PARAM_SET is read in either encoding."""
+    import struct
+
+    from rhcflight.autopilot.params import param_index
+
+    def bits(k):
+        return struct.unpack("<f", struct.pack("<i", k))[0]
+
+    for bytewise in (False, True):
+        tk = _tick()
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=link.AUTOPILOT_COMPID)
+        g = GcsHandler(GcsConfig(sysid=1), tk, CommandHandler(tk, "1"), mav, param_bytewise=bytewise)
+        tk.receive([(0, _X0())])
+        caps = g.handle([_from_gcs(mav.command_long_encode(
+            1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))])[1]
+        flag = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if bytewise
+                else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+        assert caps.capabilities & flag
+        assert not caps.capabilities & (flag ^ (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                                                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST))
+        i = param_index("RHC_MAX_ITER")
+        (v,) = g.handle([_from_gcs(mav.param_request_read_encode(1, 1, b"", i))])
+        n = tk.settings.tuning.max_iter
+        raw = struct.unpack("<i", struct.pack("<f", v.param_value))[0] if bytewise else v.param_value
+        assert raw == n and (v.param_value != n) == bytewise
+        for sent in (1.0, bits(1)):  # CTRL_TYPE 1 (LQR), cast and bytewise alike
+            for back in (0.0, sent):
+                (v,) = g.handle([_from_gcs(mav.param_set_encode(1, 1, b"CTRL_TYPE", back, mavlink.MAV_PARAM_TYPE_INT32))])
+                assert tk.settings.controller == ("lqr" if back else "rhc")
+                assert v.param_value == (bits(1) if bytewise else 1.0) * bool(back)
+
+
 def test_gcs_standard_modes_list_report_and_switch():
     """MAVLink's standard-modes messages: AVAILABLE_MODES (all, or one by its 1-based index),
     CURRENT_MODE at 0.5 Hz and at once on a change (flown vs. commanded), DO_SET_STANDARD_MODE."""

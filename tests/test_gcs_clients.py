@@ -84,23 +84,75 @@ def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, n
     finally:
         gcs.close()
         api.close()
-    # both clients' traffic in the GCS log, which MAVLink's tools read
-    dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "PARAM_SET,COMMAND_LONG,PARAM_VALUE",
-                           str(tmp_path / "gcs.tlog")], capture_output=True, text=True, timeout=120)
-    assert dump.returncode == 0
-    assert dump.stdout.count("PARAM_SET") == 2 and dump.stdout.count("COMMAND_LONG") == 3
-    assert dump.stdout.count("PARAM_VALUE") >= len(PARAMS)
+    # each client's traffic in its link's log (--gcs-tlog, and .api.tlog beside it), which MAVLink's
+    # tools read: the commands each sent, and no loss (one sequence space per link and system id)
+    dumps = {}
+    for name in ("gcs.tlog", "gcs.api.tlog"):
+        dump = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "PARAM_SET,COMMAND_LONG,PARAM_VALUE",
+                               str(tmp_path / name)], capture_output=True, text=True, timeout=120)
+        assert dump.returncode == 0
+        dumps[name] = dump.stdout
+        assert _loss_percent(tmp_path / name, sysid, 1) == 0.0
+    assert dumps["gcs.tlog"].count("PARAM_SET") == 2 and dumps["gcs.tlog"].count("COMMAND_LONG") == 1
+    assert dumps["gcs.api.tlog"].count("COMMAND_LONG") == 2 and "PARAM_SET" not in dumps["gcs.api.tlog"]
+    assert dumps["gcs.tlog"].count("PARAM_VALUE") >= len(PARAMS)
 
 
-def _sitl_loss_percent(tlog, sysid: int) -> float:
-    """mavloss.py's loss% of the SITL's stream (its component) in the autopilot's .tlog."""
-    p = subprocess.run([str(BIN / "mavloss.py"), str(tlog)], capture_output=True, text=True, timeout=120)
+def test_mavsdk_reads_the_vehicle_sets_int_and_float_params_orbits_and_only_arm_arms(procs, tmp_path, new_instance):
+    """MAVSDK 4 on the API port, as its user calls it: telemetry (armed, health, home, position,
+    the mode's name from the standard-mode messages), an int and a float parameter read and set
+    (MAVSDK decodes ints bytewise: the API port sends them so and declares it), an orbit about the
+    current centre (NaN), disarm; its manual altitude control (PX4's mode 2) leaves the vehicle
+    disarmed; arm arms."""
+    import json
+    import sys
+    from pathlib import Path
+
+    vid = new_instance()
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20",
+                       "--instance", str(vid), "--json")
+    client = subprocess.run(
+        [sys.executable, str(Path(__file__).with_name("mavsdk_client.py")), str(api_port(vid)),
+         "telemetry", "params", "orbit:2.0,1.4", "disarm", "altitude_control", "arm"],
+        capture_output=True, text=True, timeout=120)
+    steps = {s["step"]: s for s in map(json.loads, (ln for ln in client.stdout.splitlines() if ln.startswith("{")))}
+    assert steps["connect"]["ok"], client.stdout + client.stderr
+    tel = steps["telemetry"]
+    assert tel["armed"] and tel["local_position_ok"] and tel["mode"] == "RHC_CIRCLE", tel
+    assert tel["home"] == pytest.approx([34.13765, -118.1253]) and abs(tel["position"][0] - 34.13765) < 1e-4
+    assert {"IDLE", "RHC_CIRCLE", "LQR_CIRCLE", "MISSION"} <= set(tel["modes"])
+    assert steps["params"] == {"step": "params", "int": 0, "float": 2.0, "int_set": 1, "int_back": 0,
+                               "float_set": 1.5}, steps["params"]
+    assert steps["orbit"]["result"] == "SUCCESS", steps["orbit"]
+    assert steps["disarm"] == {"step": "disarm", "result": "SUCCESS", "armed": False}
+    assert steps["altitude_control"]["armed"] is False, steps["altitude_control"]
+    assert steps["arm"] == {"step": "arm", "result": "SUCCESS", "armed": True}
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    assert "rho=2 xi=0.7" in err  # the orbit flown: 1.4 m/s on 2 m
+
+
+def _loss_percent(tlog, sysid: int, compid: int) -> float:
+    """mavloss.py's loss% of one component's stream in a .tlog, read in the links' dialect
+    (``development``: in its default, ardupilotmega, CURRENT_MODE is unknown and counted as lost)."""
+    p = subprocess.run([str(BIN / "mavloss.py"), "--dialect", "development", str(tlog)], capture_output=True,
+                       text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     for line in p.stdout.splitlines():
         f = line.split()
-        if len(f) == 5 and f[0] == str(sysid) and f[1] == "25":  # MAV_COMP_ID_USER1: the SITL
+        if len(f) == 5 and f[0] == str(sysid) and f[1] == str(compid):
             return float(f[4].rstrip("%"))
     pytest.fail(p.stdout)
+
+
+def _sitl_loss_percent(tlog, sysid: int) -> float:
+    """mavloss.py's loss% of the SITL's stream (its component, MAV_COMP_ID_USER1) in the autopilot's .tlog."""
+    return _loss_percent(tlog, sysid, 25)
 
 
 @pytest.mark.parametrize("loss, expected", [("0", (0.0, 0.0)), ("0.2", (15.0, 25.0))])
@@ -121,12 +173,12 @@ def test_mavloss_counts_the_loss_the_link_has(procs, tmp_path, new_instance, los
 class MavProxy:
     """MAVProxy itself, headless, on a pipe: commands in, its console lines out (a reader thread)."""
 
-    def __init__(self, port: int, state_dir):
+    def __init__(self, port: int, state_dir, master: str | None = None):
         import queue
         import threading
 
         self.p = subprocess.Popen(
-            [str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}", "--source-system=255",
+            [str(BIN / "mavproxy.py"), f"--master={master or f'udpin:127.0.0.1:{port}'}", "--source-system=255",
              f"--state-basedir={state_dir}", "--dialect=development",
              "--default-modules=param,mode,link,cmdlong,arm", "--load-module=rhcflight.ground.mavproxy_modes"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=state_dir)
@@ -186,6 +238,8 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
         mp.expect(f"Received {len(PARAMS)} parameters")
         mp.send("param set CIRC_RADIUS 1.5")
         mp.expect("reference changed: rho=1.5")
+        mp.send(f"param save {tmp_path / 'saved.parm'}")
+        mp.expect("Saved")
         mp.send("mode")
         mp.expect("Available modes:  IDLE, RHC_CIRCLE, LQR_CIRCLE")
         mp.send("mode LQR_CIRCLE")
@@ -212,6 +266,95 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     rc, out, err = procs.finish(ap)
     assert rc == 0, err
     assert last_json(out)["controller"] == "lqr"
+    # MAVProxy's `param save` file, read back by the README's `--params`: every parameter it holds
+    # loaded, the read-only one skipped with a note; a short lockstep flight on it
+    saved = (tmp_path / "saved.parm").read_text()
+    assert "CIRC_RADIUS" in saved and "FS_STALE_TICKS" in saved
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", str(vid), "--json", "--no-zenoh",
+                     "--params", str(tmp_path / "saved.parm"))
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--duration", "1", "--instance", str(vid), "--json")
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    assert "FS_STALE_TICKS is read only (its value is 5): skipped" in err
+    assert "reference changed: rho=1.5" in err, err
+
+
+def test_two_mavproxies_on_one_vehicle_both_see_it_and_both_command_it(procs, tmp_path, new_instance):
+    """MAVProxy A on the GCS port (udpin 14550 + i), MAVProxy B by udpout to the autopilot's own
+    end of the link (18570 + i): both detect the vehicle; A sets a parameter, B switches the mode;
+    each sees the other's change (STATUSTEXT, HEARTBEAT) and its link counts no loss."""
+    from rhcflight.common.link import gcs_local_port
+
+    vid = new_instance()
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh")
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "30",
+                       "--instance", str(vid), "--json")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = MavProxy(gcs_port(vid), tmp_path / "a")
+    b = MavProxy(0, tmp_path / "b", master=f"udpout:127.0.0.1:{gcs_local_port(vid)}")
+    try:
+        for mp in (a, b):
+            mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
+        for mp in (a, b):  # each fetches the parameters at connect (both lists answered to both)
+            mp.expect(f"Received {len(PARAMS)} parameters", timeout=20)
+        a.send("param set CIRC_RADIUS 1.5")
+        for mp in (a, b):
+            mp.expect("reference changed: rho=1.5")
+        b.send("mode LQR_CIRCLE")
+        b.expect("DO_SET_MODE: ACCEPTED")
+        for mp in (a, b):
+            mp.expect("Mode LQR_CIRCLE")
+        for mp in (a, b):
+            mp.send("link")
+            assert "0.0% loss" in mp.expect("link 1 OK")
+    finally:
+        a.close()
+        b.close()
+    sitl.send_signal(15)
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
+    assert last_json(out)["controller"] == "lqr"
+
+
+def test_one_ground_station_on_one_port_sees_and_commands_a_fleet(procs, new_instance):
+    """Three vehicles told ``--gcs-host 127.0.0.2 --gcs-port P`` (another address than the
+    autopilots' own, as a GCS on another host; one port for all, PX4's 14550 convention): one
+    pymavlink GCS there hears all three, told apart by system id, and commands each by its id
+    at its own end of the link, 18570 + i (the ACK from that vehicle only)."""
+    from rhcflight.common.link import gcs_local_port
+
+    vids = [new_instance() for _ in range(3)]
+    port = gcs_port(vids[0])
+    for v in vids:
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(v), "--json",
+                    "--no-zenoh", "--controller", "lqr", "--gcs-host", "127.0.0.2", "--gcs-port", str(port))
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20", "--instance", str(v),
+                    "--json")
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.2:{port}", source_system=255, source_component=190)
+    try:
+        where: dict = {}
+        end = time.monotonic() + 15
+        while len(where) < 3 and time.monotonic() < end:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if m is not None and m.get_srcComponent() == 1:
+                where[m.get_srcSystem()] = ("127.0.0.1", gcs_local_port(m.get_srcSystem() - 1))
+        assert sorted(where) == sorted(autopilot_sysid(v) for v in vids), where
+        for sysid, addr in where.items():
+            msg = gcs.mav.command_long_encode(sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                              mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+            gcs.port.sendto(msg.pack(gcs.mav), addr)
+            ack = _wait(gcs, lambda m: m.get_type() == "COMMAND_ACK" and m.target_system == 255)
+            assert ack.get_srcSystem() == sysid and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    finally:
+        gcs.close()
 
 
 def test_mavproxy_loads_and_lists_a_fence_the_rhc_then_keeps(procs, tmp_path, new_instance):

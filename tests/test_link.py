@@ -119,9 +119,51 @@ def test_no_two_ports_of_any_two_instances_meet():
 
     ports = [ROUTER_PORT]
     for i in range(100):
-        ports += [link.sim_port(i), link.sitl_port(i), link.gcs_port(i), link.api_port(i), ZENOH_PORT_BASE + i]
-    assert len(ports) == len(set(ports)) == 501
+        ports += [link.sim_port(i), link.sitl_port(i), link.gcs_port(i), link.api_port(i), ZENOH_PORT_BASE + i,
+                  link.gcs_local_port(i), link.api_local_port(i)]
+    assert len(ports) == len(set(ports)) == 701
     assert [link.api_port(i) for i in (0, 9, 10, 99)] == [14540, 14549, 14660, 14749]  # PX4's for the first ten
+
+
+def test_a_ground_link_answers_every_client_heard_and_drops_a_silent_one():
+    """GroundEndpoint on real loopback sockets: the well-known address always gets the packets;
+    a client that sent valid MAVLink gets them too, with the same sequence numbers; one silent
+    past PEER_TIMEOUT_S no longer does; past MAX_PEERS a new one is refused (counted foreign)."""
+    import socket
+
+    socks = []
+    for _ in range(3):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(1.0)
+        socks.append(s)
+    home, c1, c2 = socks
+    ep = link.GroundEndpoint(sysid=7, compid=1, bind=("127.0.0.1", 0), default_peer=home.getsockname())
+    ep.PEER_TIMEOUT_S, ep.MAX_PEERS = 0.3, 2
+    try:
+        port = ep.sock.getsockname()
+        c1.sendto(_msg(255, 190).pack(link.mavlink.MAVLink(None)), port)
+        t = time.monotonic() + 2
+        while (got := ep.receive_one()) is None and time.monotonic() < t:
+            time.sleep(0.01)
+        data, addr = got
+        assert ep.decode(data) and ep.heard(addr, time.monotonic()) and addr == c1.getsockname()
+        ep.send(ep.mav.heartbeat_encode(0, 0, 0, 0, 0))
+        a, b = home.recv(512), c1.recv(512)
+        assert a == b and a[4] == 0  # the same packet, sequence 0, to both
+        assert ep.heard(("127.0.0.1", 9), time.monotonic()) and not ep.heard(("127.0.0.1", 10), time.monotonic())
+        assert ep.counters.foreign == 1
+        time.sleep(0.4)  # both clients fall silent: dropped; a new one takes a place
+        assert ep.heard(c2.getsockname(), time.monotonic())
+        ep.send(ep.mav.heartbeat_encode(0, 0, 0, 0, 0))
+        assert home.recv(512)[4] == 1 and c2.recv(512)[4] == 1
+        c1.settimeout(0.2)
+        with pytest.raises(socket.timeout):
+            c1.recv(512)
+    finally:
+        ep.close()
+        for s in socks:
+            s.close()
 
 
 def _msg(sysid=1, compid=1, seq=0):

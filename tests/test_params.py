@@ -58,16 +58,18 @@ def test_the_ground_station_metadata_has_every_parameter_with_its_limits():
     assert by["FS_STALE_TICKS"]["readOnly"] and by["CIRC_RADIUS"]["default"] == 2.0
 
 
-def test_a_param_file_is_checked_against_the_ranges_and_skips_read_only_ones_saved_as_they_are(tmp_path):
+def test_a_param_file_is_checked_against_the_ranges_and_skips_read_only_ones_with_a_note(tmp_path):
     f = tmp_path / "p.parm"
     f.write_text("# saved by MAVProxy\nQ_R 2.0\nFS_STALE_TICKS 5\nRHC_HORIZON,2.5\n")
     assert read_param_file(f) == [(2, "Q_R", 2.0), (4, "RHC_HORIZON", 2.5)]
     f.write_text("Q_BETA 3.4e38\n")
     with pytest.raises(ValueError, match=r"line 1: Q_BETA=3.4e\+38: must lie in \[0.001, 1000\]"):
         read_param_file(f)
-    f.write_text("FS_STALE_TICKS 9\n")
-    with pytest.raises(ValueError, match="FS_STALE_TICKS is read only"):
-        read_param_file(f)
+    f.write_text("FS_STALE_TICKS 9\nQ_R 3\n")  # a read-only one skipped with a note, even another value
+    notes: list = []
+    assert read_param_file(f, notes) == [(2, "Q_R", 3.0)]
+    assert notes == ["--params %r line 1: FS_STALE_TICKS is read only (its value is 5, not the file's 9): skipped"
+                     % str(f)]
     f.write_text("\x1b[31mQ_R 1\n")
     with pytest.raises(ValueError, match="unknown parameter"):
         read_param_file(f)
