@@ -12,9 +12,11 @@ The mapping is documented in ``docs/mavlink.md``.
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
 import struct
 import time
+import zlib
 
 from typing import Callable
 
@@ -25,7 +27,8 @@ from . import gcs_connect
 from .missions import MissionProtocol, floor_xy, geofence_state
 from rhcflight.common.mission import ACTIVE, COMPLETE
 from rhcflight.common.link import mavlink
-from .params import INT32, PARAMS, param_index, param_values
+from .gcs_ftp import FtpServer
+from .params import INT32, PARAMS, param_index, param_metadata, param_values
 from .tick import WARNING, FlightView
 
 __all__ = ["GcsHandler", "MODES", "mode_of", "intended_mode", "mode_request", "orbit_circle", "HEARTBEAT_PERIOD_S", "POSITION_PERIOD_S"]
@@ -135,6 +138,8 @@ class GcsHandler:
                                     bytewise=param_bytewise)
         self._now = 0.0  # the wall time of the last periodic() call
         self._boot = time.monotonic()  # SYSTEM_TIME's time since boot counts from here
+        # the component metadata (general and parameters), read over MAVLink FTP (gcs_ftp.py)
+        self.ftp = FtpServer(mav, gcs_connect.metadata_files(param_metadata(flight.view), _version()))
         # the mission protocol, both types (fences, circles), and the mission's progress reports
         self.missions = MissionProtocol(mav, cfg.home, commands, lambda: self.view, self._submit,
                                         lambda text: self._say(text, WARNING))
@@ -169,6 +174,9 @@ class GcsHandler:
                     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)) if r == mavlink.MAV_RESULT_ACCEPTED else None)
             elif typ.startswith("MISSION_"):
                 self.missions.handle(m, send)
+            elif typ == "FILE_TRANSFER_PROTOCOL":
+                for r in self.ftp.handle(m):
+                    send(r)
             elif typ in ("TIMESYNC", "PING"):  # a ground station's clock and link checks (gcs_connect.py)
                 r = (gcs_connect.timesync_reply if typ == "TIMESYNC" else gcs_connect.ping_reply)(self.mav, m)
                 if r is not None:
@@ -340,6 +348,12 @@ class GcsHandler:
             return [gcs_connect.system_time_msg(mav, self._boot)]
         if mid == gcs_connect.PROTOCOL_VERSION_ID:
             return [gcs_connect.ProtocolVersion()]
+        if mid in (gcs_connect.COMPONENT_METADATA_ID, gcs_connect.COMPONENT_INFORMATION_ID):
+            boot_ms = int((time.monotonic() - self._boot) * 1000.0)
+            general = self.ftp.files[gcs_connect.GENERAL_FILE]
+            cls = (gcs_connect.ComponentMetadata if mid == gcs_connect.COMPONENT_METADATA_ID
+                   else gcs_connect.ComponentInformation)
+            return [cls(boot_ms, zlib.crc32(general), f"mftp://{gcs_connect.GENERAL_FILE}")]
         if tk.X is None:
             return []
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -531,6 +545,14 @@ def param_set_value(raw: float, kind: int) -> float:
     if kind != INT32 or (math.isfinite(v) and v == int(v)):
         return v
     return float(struct.unpack("<i", struct.pack("<f", v))[0])
+
+
+def _version() -> str:
+    """The package's version, for the general metadata (``unknown`` from a tree not installed)."""
+    try:
+        return importlib.metadata.version("rhcflight")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def _param_name(raw) -> str:

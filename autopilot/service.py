@@ -298,8 +298,9 @@ class ServiceProcess:
                 if m[0] == "fatal":
                     return m[1]
                 early.append(m)
-            if not self.alive:
-                return "the ground service exited at start"
+            if not self.alive:  # what it said before it exited may have come after the read above
+                fatal = [m[1] for m in self.incoming() if m[0] == "fatal"]
+                return fatal[0] if fatal else "the ground service exited at start"
         return f"the ground service was not up within {timeout:g} s"
 
     def stop(self, timeout: float = 5.0) -> dict:
@@ -386,8 +387,13 @@ class GroundService:
             # one .tlog per link (each endpoint owns its file, 0600): two links' sequence numbers
             # under one system id in one file read as loss to mavloss.py
             tlog = lk.gcs_tlog and (lk.gcs_tlog if link_id == 2 else link.api_tlog_path(lk.gcs_tlog))
-            ep = link.GroundEndpoint(sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, bind=(bind_host, local),
-                                     default_peer=(lk.gcs_host, port), tlog=tlog or None)
+            try:
+                ep = link.GroundEndpoint(sysid=cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID, bind=(bind_host, local),
+                                         default_peer=(lk.gcs_host, port), tlog=tlog or None)
+            except link.PortInUse as exc:
+                what = "GCS" if link_id == 2 else "API"
+                raise link.PortInUse(exc.errno, f"{exc.strerror} (instance {i}: its {what} link's own port): another "
+                                                f"rhc-autopilot of this instance is running") from None
             ep.count_kernel_drops()  # what a flood left unread is counted too
             if cfg.gcs.require_signing:
                 # telemetry goes out signed; a command or a parameter change is obeyed only when signed

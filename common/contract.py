@@ -254,12 +254,13 @@ def global_position_msg(mav, time_usec: int, X, home):
 def autopilot_version_msg(mav, sysid: int, param_bytewise: bool = False):
     """AUTOPILOT_VERSION: MAVLink 2, the parameter encoding of the port (C cast, or bytewise with
     ``param_bytewise``), COMMAND_INT, the mission protocol with MISSION_ITEM_INT for missions and
-    fences (what it really does: no rally points, no FTP, no offboard setpoints). MAVSDK refuses a
-    mission transfer without MISSION_INT."""
+    fences, MAVLink FTP (read only: the component metadata); what it really does: no rally points,
+    no offboard setpoints. MAVSDK refuses a mission transfer without MISSION_INT."""
     encoding = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE if param_bytewise
                 else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | encoding | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | mavlink.MAV_PROTOCOL_CAPABILITY_FTP)
     return mav.autopilot_version_encode(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid, [0] * 18)
 
 

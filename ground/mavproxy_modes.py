@@ -12,6 +12,10 @@ Use (the standard-modes messages are in MAVLink's development dialect)::
     mavproxy.py --master=udpin:127.0.0.1:14550 --dialect=development \\
         --load-module=rhcflight.ground.mavproxy_modes
 
+It also mends MAVProxy's `signing` commands for this dialect (their RADIO id, below) and says
+when signing is on and the vehicle's packets fail it (a wrong key, a vehicle that does not sign),
+which MAVProxy drops silently.
+
 Runs inside MAVProxy's process only (it imports MAVProxy; nothing else in rhcflight imports it).
 """
 
@@ -24,6 +28,12 @@ from pymavlink import mavutil
 
 #: Seconds between requests while the table is incomplete.
 RETRY_S = 2.0
+
+# MAVProxy 1.8's signing module lets RADIO and RADIO_STATUS through unsigned by their ids, and the
+# development dialect has no RADIO (ArduPilot's, 166): `signing key` crashed MAVProxy's receive
+# loop (AttributeError) and it hung. The id named, nothing else changes (no one sends RADIO here).
+if not hasattr(mavutil.mavlink, "MAVLINK_MSG_ID_RADIO"):
+    mavutil.mavlink.MAVLINK_MSG_ID_RADIO = 166
 
 
 class StandardModes(mp_module.MPModule):
@@ -63,6 +73,36 @@ class StandardModes(mp_module.MPModule):
                 # MAVProxy's `mode` and its prompt read pymavlink's table for the vehicle's MAV_TYPE
                 mavutil.AP_MAV_TYPE_MODE_MAP[self.mav_type] = dict(self.modes)
                 print("modes: " + ", ".join(name for _, name in sorted(self.modes.items())))
+
+    def idle_task(self):
+        """Say it when signing is on and what the vehicle sends fails it (MAVProxy itself drops
+        those packets without a word): a wrong key, or a vehicle that does not sign."""
+        sg = self.master.mav.signing
+        if sg.secret_key is None:
+            self._sig = None
+            return
+        now = time.monotonic()
+        counts = (sg.goodsig_count, sg.badsig_count, sg.reject_count)
+        if self._sig is None or now - self._sig[0] >= SIGNING_CHECK_S:
+            if self._sig is not None:
+                good, bad, rejected = (c - c0 for c, c0 in zip(counts, self._sig[1]))
+                state = "ok" if good or not (bad or rejected) else ("bad" if bad else "unsigned")
+                if state != self._said:
+                    self._said = state
+                    if state == "bad":
+                        print(f"signing: {bad} packets from the vehicle failed the signature in "
+                              f"{SIGNING_CHECK_S:g} s: a wrong key? (`signing key PASSPHRASE` again, or `signing remove`)")
+                    elif state == "unsigned":
+                        print(f"signing: {rejected} unsigned packets from the vehicle dropped in {SIGNING_CHECK_S:g} s: "
+                              "it does not sign (`signing remove`, or start it with --gcs-signing-key)")
+            self._sig = (now, counts)
+
+    _sig = None
+    _said = "ok"
+
+
+#: How often the signing check compares the counts (s).
+SIGNING_CHECK_S = 2.0
 
 
 def init(mpstate):

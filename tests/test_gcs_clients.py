@@ -240,6 +240,13 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
         mp.expect("reference changed: rho=1.5")
         mp.send(f"param save {tmp_path / 'saved.parm'}")
         mp.expect("Saved")
+        # the component metadata over MAVLink FTP, as QGroundControl reads it: the general file
+        # (COMPONENT_METADATA's URI) names the parameter file by its URI and CRC32
+        mp.send("module load ftp")
+        mp.send(f"ftp get general.json {tmp_path / 'general.json'}")
+        mp.expect("Wrote")
+        mp.send(f"ftp get parameters.json {tmp_path / 'parameters.json'}")
+        mp.expect("Wrote")
         mp.send("mode")
         mp.expect("Available modes:  IDLE, RHC_CIRCLE, LQR_CIRCLE")
         mp.send("mode LQR_CIRCLE")
@@ -256,9 +263,27 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
         assert r is not None and abs(r - 1.5) < 0.05, r
         mp.send("link")
         assert "0.0% loss" in mp.expect("link 1 OK")
+        # MAVProxy's signing commands on a vehicle that does not sign: it goes on (it crashed on the
+        # development dialect's missing RADIO id before rhcflight.ground.mavproxy_modes names it)
+        mp.send("module load signing")
+        mp.send("signing key somepassphrase")
+        mp.expect("Setup signing key")
+        mp.send("param set CIRC_RADIUS 1.6")
+        mp.expect("reference changed: rho=1.6")
+        mp.send("signing remove")
+        mp.expect("Removed signing")
     finally:
         text = mp.close()
-    assert "fence breach" not in text.lower()
+    assert "fence breach" not in text.lower() and "FTP: request timed out" not in text
+    assert "Traceback" not in text
+    import json
+    import zlib
+
+    general = json.loads((tmp_path / "general.json").read_text())
+    (meta,) = general["metadataTypes"]
+    raw = (tmp_path / "parameters.json").read_bytes()
+    assert meta["uri"] == "mftp://parameters.json" and meta["fileCrc"] == zlib.crc32(raw)
+    assert [p["name"] for p in json.loads(raw)["parameters"]] == [p.name for p in PARAMS]
     sitl.send_signal(15)  # both end on SIGTERM with their summaries
     rc, out, err = procs.finish(sitl)
     assert rc == 0, err
@@ -280,6 +305,41 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     assert rc == 0, err
     assert "FS_STALE_TICKS is read only (its value is 5): skipped" in err
     assert "reference changed: rho=1.5" in err, err
+
+
+def test_mavproxy_signing_with_a_wrong_key_says_so_and_goes_on(procs, tmp_path, new_instance):
+    """A vehicle that signs (--gcs-signing-key), MAVProxy given another key: it says the vehicle's
+    packets fail the signature (rhcflight.ground.mavproxy_modes) and goes on; with the right key
+    (the passphrase's sha256, as MAVProxy makes it) a parameter change goes through."""
+    import hashlib
+
+    vid = new_instance()
+    key = tmp_path / "key.hex"
+    key.write_text(hashlib.sha256(b"rightpass").hexdigest())
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh", "--gcs-signing-key", str(key))
+    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "30",
+                       "--instance", str(vid), "--json")
+    mp = MavProxy(gcs_port(vid), tmp_path)
+    try:
+        mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
+        mp.send("module load signing")
+        mp.send("signing key wrongpass")
+        mp.expect("failed the signature", timeout=10)
+        mp.send("signing key rightpass")
+        mp.send("param fetch")
+        mp.expect(f"Received {len(PARAMS)} parameters", timeout=20)
+        mp.send("param set CIRC_RADIUS 1.5")
+        mp.expect("reference changed: rho=1.5")
+    finally:
+        text = mp.close()
+    assert "Traceback" not in text
+    sitl.send_signal(15)
+    rc, out, err = procs.finish(sitl)
+    assert rc == 0, err
+    ap.send_signal(15)
+    rc, out, err = procs.finish(ap)
+    assert rc == 0, err
 
 
 def test_two_mavproxies_on_one_vehicle_both_see_it_and_both_command_it(procs, tmp_path, new_instance):

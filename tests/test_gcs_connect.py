@@ -19,9 +19,10 @@ def _ack(conn, command):
     return _wait(conn, lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
 
 
-def _raw_protocol_version(conn, sysid, timeout=5.0):
-    """PROTOCOL_VERSION (id 300) off the raw datagrams: pymavlink's dialect does not define it, so
-    it is checked here from its definition (frame, CRC with CRC_EXTRA 217, the fields)."""
+def _raw_message(conn, sysid, msgid: int, crc_extra: int, length: int, timeout=5.0) -> bytes:
+    """A message pymavlink's dialect does not define, off the raw datagrams, checked from its
+    definition (frame, CRC with its CRC_EXTRA): its payload, ``length`` bytes (MAVLink 2 trims
+    trailing zeros)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         try:
@@ -32,16 +33,20 @@ def _raw_protocol_version(conn, sysid, timeout=5.0):
         i = data.find(b"\xfd")
         while i >= 0 and i + 10 <= len(data):
             n = data[i + 1]
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
             frame = data[i:i + 10 + n + 2]
-            if msgid == 300 and data[i + 5] == sysid and len(frame) == 12 + n:
+            if mid == msgid and data[i + 5] == sysid and len(frame) == 12 + n:
                 crc = mavcrc.x25crc(frame[1:10 + n])
-                crc.accumulate(bytes([217]))
+                crc.accumulate(bytes([crc_extra]))
                 assert struct.unpack("<H", frame[10 + n:12 + n])[0] == crc.crc
-                payload = frame[10:10 + n] + bytes(22 - n)  # MAVLink 2 trims trailing zeros
-                return struct.unpack("<HHH", payload[:6])
+                return frame[10:10 + n] + bytes(length - n)
             i = data.find(b"\xfd", i + 1)
-    pytest.fail("no PROTOCOL_VERSION came")
+    pytest.fail(f"no message {msgid} came")
+
+
+def _raw_protocol_version(conn, sysid, timeout=5.0):
+    """PROTOCOL_VERSION (id 300, CRC_EXTRA 217): version, min and max."""
+    return struct.unpack("<HHH", _raw_message(conn, sysid, 300, 217, 22, timeout)[:6])
 
 
 def test_the_connect_requests_are_answered(procs, new_instance):
@@ -91,5 +96,58 @@ def test_the_connect_requests_are_answered(procs, new_instance):
         assert _raw_protocol_version(gcs, sysid) == (200, 100, 200)
         gcs.mav.command_long_send(sysid, 1, M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 0, 1, 0, 0, 0, 0, 0, 0)
         assert _raw_protocol_version(gcs, sysid) == (200, 100, 200)
+        # COMPONENT_METADATA (397, CRC_EXTRA 182) and COMPONENT_INFORMATION (395, 0): the general
+        # metadata file's URI and CRC32, the file itself over MAVLink FTP (tests/test_gcs_clients.py)
+        for mid, extra, length, fmt in ((397, 182, 108, "<II100s"), (395, 0, 212, "<III100s100s")):
+            gcs.mav.command_long_send(sysid, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, mid, 0, 0, 0, 0, 0, 0)
+            fields = struct.unpack(fmt, _raw_message(gcs, sysid, mid, extra, length))
+            uri = fields[2 if mid == 397 else 3].rstrip(b"\0")
+            assert uri == b"mftp://general.json" and fields[1] != 0, fields
     finally:
         gcs.close()
+
+
+def test_the_ftp_server_serves_its_files_read_only():
+    """autopilot/gcs_ftp.py in-process: OpenFileRO (the client's session kept), ReadFile,
+    BurstReadFile to the end, EOF past it, ListDirectory, CalcFileCRC32, TerminateSession; a
+    write, an unknown file and an unknown opcode NAKed with their errors."""
+    import zlib
+
+    from rhcflight.autopilot.gcs_ftp import ACK, NAK, FtpServer
+    from rhcflight.common.link import mavlink as dialect
+
+    body = bytes(range(256)) * 3  # 768 bytes: four packets of 239 and one of 51
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+    server = FtpServer(mav, {"a.json": body, "b.json": b"{}"})
+    seq = [0]
+
+    def ftp(op, data=b"", session=0, offset=0, size=None):
+        seq[0] += 1
+        p = struct.pack("<HBBBBBBI", seq[0], session, op, len(data) if size is None else size, 0, 0, 0, offset) + data
+        m = mav.file_transfer_protocol_encode(0, 1, 1, list(p + bytes(251 - len(p))))
+        m._header = dialect.MAVLink_header(m.id, srcSystem=255, srcComponent=190)
+        out = []
+        for r in server.handle(m):
+            raw = bytes(r.payload)
+            h = struct.unpack_from("<HBBBBBBI", raw)
+            assert h[0] == (seq[0] + 1 + len(out)) & 0xFFFF and h[4] == op  # seq + 1 (a burst counts on)
+            out.append((h, raw[12:12 + h[3]]))
+        return out
+
+    ((h, d),) = ftp(4, b"/a.json", session=7)
+    assert h[2] == ACK and h[1] == 7 and struct.unpack("<I", d) == (768,)
+    ((h, d),) = ftp(5, session=7, offset=100, size=50)
+    assert h[2] == ACK and d == body[100:150]
+    burst = ftp(15, session=7, offset=0, size=239)
+    assert b"".join(d for _, d in burst) == body and [h[5] for h, _ in burst] == [0, 0, 0, 1]
+    assert ftp(5, session=7, offset=768)[0][1] == bytes([6])  # EOF
+    assert ftp(5, session=9)[0][1] == bytes([4])  # no such session
+    ((h, d),) = ftp(3, b"/")
+    assert d == b"Fa.json\t768\x00Fb.json\t2\x00"
+    assert ftp(3, b"/", offset=2)[0][1] == bytes([6])
+    assert struct.unpack("<I", ftp(14, b"a.json")[0][1]) == (zlib.crc32(body),)
+    assert ftp(1, session=7)[0][0][2] == ACK and ftp(1, session=7)[0][1] == bytes([4])
+    ((h, d),) = ftp(4, b"nope")
+    assert h[2] == NAK and d == bytes([10])  # FileNotFound
+    assert ftp(7, b"a.json")[0][1] == bytes([9])  # WriteFile: FileProtected
+    assert ftp(200)[0][1] == bytes([7])  # UnknownCommand

@@ -110,8 +110,9 @@ def test_the_ports_cannot_be_shared(procs, new_instance):
         assert exc.value.errno == errno.EADDRINUSE
     second = subprocess.run([str(BIN / "rhc-autopilot"), "--instance", str(i), "--no-zenoh"], capture_output=True,
                             text=True, timeout=60)
-    assert second.returncode == 2
-    assert f"UDP port {link.sim_port(i)}" in second.stderr and f"instance {i}" in second.stderr
+    assert second.returncode == 2  # the first port it meets taken: its ground link's own (the service starts first)
+    assert f"UDP port {link.gcs_local_port(i)}" in second.stderr and f"instance {i}" in second.stderr
+    assert "another rhc-autopilot of this instance is running" in second.stderr
     other = subprocess.run([str(BIN / "rhc-sitl"), "--instance", str(i)], capture_output=True, text=True, timeout=60)
     assert other.returncode == 2 and f"port {link.sitl_port(i)} (instance {i}) is in use" in other.stderr
     assert sitl.poll() is None and ap.poll() is None  # the flight goes on
