@@ -28,7 +28,14 @@ demo: $(STAMP) kernels
 docs: $(STAMP)
 	$(BIN)/python -m rhcflight.ground.doc_tables
 
-test: $(STAMP) kernels
+# MAVSDK-Python 3 (gRPC to the mavsdk_server its wheel carries) for tests/test_gcs_clients.py, in a
+# folder of its own: MAVSDK 4 (the test extra) has the same import name, so they cannot share the venv.
+MAVSDK3 := $(VENV)/mavsdk3
+$(MAVSDK3)/.installed: $(STAMP)
+	$(BIN)/python -m pip install --quiet --target $(MAVSDK3) 'mavsdk==3.17.4'
+	touch $@
+
+test: $(STAMP) kernels $(MAVSDK3)/.installed
 	$(BIN)/python -m pytest -q
 
 # The in-process tests only (no process started, no sweep): under 2 minutes, for every edit.

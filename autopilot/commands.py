@@ -156,12 +156,13 @@ class MissionControl:
 
     action: str
     item: int | None = None
+    why: str = "commanded"
 
     def apply(self, tick) -> dict:
         if self.action == "start":
             tick.missions.start(self.item)
         elif self.action == "pause":
-            tick.missions.pause("commanded")
+            tick.missions.pause(self.why)
         else:
             tick.missions.set_current(self.item)
         view = tick.view.mission
@@ -214,6 +215,25 @@ class SettingsChange:
         return dict(self.reply)
 
 
+#: The controller settings only the ground service reads (the GCS-lost failsafe): changed
+#: without a controller built.
+SERVICE_FIELDS = ("gcs_lost", "gcs_lost_s")
+
+
+@dataclass(frozen=True)
+class SettingsOnly:
+    """Controller settings that differ only in :data:`SERVICE_FIELDS`: the controller kept."""
+
+    settings: object
+    text: str
+    reply: dict
+
+    def apply(self, tick) -> dict:
+        tick.settings = self.settings
+        tick.say(self.text)
+        return dict(self.reply)
+
+
 @dataclass(frozen=True)
 class NoChange:
     """A command that asks for what the flight already has (a mode it is in, a parameter's value):
@@ -239,8 +259,8 @@ class Changes:
         return body
 
 
-Change = (CircleChange | ArmChange | MissionChange | MissionControl | SettingsRequest | SettingsChange | NoChange
-          | Changes)
+Change = (CircleChange | ArmChange | MissionChange | MissionControl | SettingsRequest | SettingsChange | SettingsOnly
+          | NoChange | Changes)
 
 
 def needs_build(change) -> bool:
@@ -484,6 +504,8 @@ class CommandHandler:
     def _settings_change(self, st, view, text: str, reply: dict, what: str) -> "SettingsRequest | NoChange":
         if st == view.settings:
             return NoChange(reply)  # nothing to rebuild (a repeated mode or value)
+        if dataclasses.replace(st, **{f: getattr(view.settings, f) for f in SERVICE_FIELDS}) == view.settings:
+            return SettingsOnly(st, text, reply)  # what only the ground service reads: no controller to build
         if st.controller == "rhc" and st.n_pred > max(MAX_FLIGHT_STEPS, view.settings.n_pred):
             raise CommandError(f"{what}: the plan would have N={st.n_pred} steps (horizon {st.horizon_s:g} s / step "
                                f"{st.dt_pred_s:g} s): a change in flight keeps N <= {MAX_FLIGHT_STEPS} (more is chosen "

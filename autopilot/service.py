@@ -44,6 +44,7 @@ from rhcflight.common import link
 from .budget import Limits, PeerLimiter, TokenBucket
 from .commands import READS, CommandError, CommandHandler, printable
 from .gcs import GcsHandler
+from .gcs_lost import GcsLostWatch, lost_change
 from rhcflight.common.link import mavlink
 
 __all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
@@ -374,6 +375,7 @@ class GroundService:
         self.endpoints: list = []
         self.handlers: list = []
         self.bus = None
+        self.gcs_lost = GcsLostWatch()
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -569,6 +571,7 @@ class GroundService:
         for ep, h in socks.values():
             for m in h.periodic(t0):
                 ep.send(m)
+        self._watch_gcs(t0)
         if self.bus is not None and self.cfg.flight.neighbours:
             phases = self.bus.neighbour_phases()
             if phases != self._phases:
@@ -612,6 +615,23 @@ class GroundService:
                 except Exception as exc:  # a query whose asker went away, a reply Zenoh refused
                     print(f"rhc-autopilot: zenoh query {name}: {printable(exc)}", file=sys.stderr, flush=True)
         return waiting
+
+    def _watch_gcs(self, now: float) -> None:
+        """The GCS-lost failsafe (autopilot/gcs_lost.py): the change it asks for, submitted."""
+        heard = [ep.last_heard_s for ep in self.endpoints if ep.last_heard_s is not None]
+        view = self.flight.view
+        st = view.settings
+        lost = self.gcs_lost.update(now, max(heard, default=None), view.armed, st.gcs_lost, st.gcs_lost_s)
+        if lost is None:
+            return
+        self.say(lost.text, mavlink.MAV_SEVERITY_CRITICAL)
+        try:
+            change = lost_change(lost, view, self.commands)
+        except CommandError as exc:
+            self.say(f"failsafe: {exc}", mavlink.MAV_SEVERITY_CRITICAL)
+            return
+        if change is not None:
+            self.submit(change, lambda ok, body: ok or self.say(f"failsafe: {body}", mavlink.MAV_SEVERITY_CRITICAL))
 
     def _command_allowed(self, addr, now: float) -> bool:
         if self._mav_commands.allow(addr, now):

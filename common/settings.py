@@ -190,6 +190,13 @@ class ControllerSettings:
                                   cli="--force-continuity")
     estimator: str = knob("kf", "kf: a Kalman filter and offset-free tracking; none: the measured state",
                           choices=("none", "kf"), cli="--estimator", param="EST_TYPE")
+    # the GCS-lost failsafe (issue 29): read by the ground service, which hears the ground stations
+    gcs_lost: str = knob("continue", "armed, when no ground station has been heard on the MAVLink GCS or API port "
+                         "for gcs_lost_s (after one was): continue (off), hold (the circle flown, a mission paused, "
+                         "the RHC), disarm", choices=("continue", "hold", "disarm"), cli="--gcs-lost",
+                         param="FS_GCS_ACTION")
+    gcs_lost_s: float = knob(10.0, "the GCS-lost failsafe's timeout (wall time)", unit="s", range=(1.0, 3600.0),
+                             cli="--gcs-lost-s", param="FS_GCS_TIMEOUT", flight=(1.0, 3600.0))
     keepouts: tuple[tuple[float, float, float], ...] = knob(
         (), "keep-out discs on the floor the RHC plans around (floor frame)", kind=float, unit="m", size=(None, 3),
         elements=("x", "y", "radius"), cli="--keepout", cli_for="both")

@@ -27,7 +27,7 @@ import time
 from rhcflight.autopilot.bus import ROUTER_PORT
 from rhcflight.common.options import floats, finite_float, peak_rss_mb
 
-from . import console_script, rerun_env
+from . import console_script, rerun_binary, rerun_env
 
 __all__ = ["main", "build_parser"]
 
@@ -220,7 +220,7 @@ def _viewer_sinks(args):
     import rerun as rr
 
     grpc_port = args.web_port + 1
-    viewer = subprocess.Popen([console_script("rerun"), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+    viewer = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                                str(args.web_port), "--port", str(grpc_port)], env=rerun_env())
     time.sleep(1.0)  # the viewer's server up before the sink connects to it
     print(f"web viewer: http://127.0.0.1:{args.web_port}", file=sys.stderr)

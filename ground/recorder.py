@@ -104,11 +104,17 @@ def finish_recording_copy(part: Path, out: Path) -> None:
         raise RuntimeError(f"rerun rrd optimize {part} failed: {p.stderr.strip()[-500:]}")
 
 
-def blueprint(vehicles: list[str]) -> rrb.Blueprint:
+def blueprint(vehicles: list[str], params: VehicleParams = MVWT) -> rrb.Blueprint:
+    """The default layout: the floor and the events on the left, five plots per vehicle on the
+    right. The radius and forces plots open on the floor's and the fans' whole range (``[0,
+    r_max]`` m, ``[0, f_max]`` N; zoomable): left to fit themselves, they opened at [-1, 1] in
+    the web viewer in Chromium, their data off-screen (issue 29)."""
+    radius_axis = rrb.ScalarAxis(range=(0.0, params.r_max), zoom_lock=False)
+    forces_axis = rrb.ScalarAxis(range=(0.0, params.f_max), zoom_lock=False)
     series = []
     for v in vehicles:
-        series += [rrb.TimeSeriesView(origin=f"series/{v}/radius", name=f"{v}: radius [m]"),
-                   rrb.TimeSeriesView(origin=f"series/{v}/forces", name=f"{v}: forces [N]"),
+        series += [rrb.TimeSeriesView(origin=f"series/{v}/radius", name=f"{v}: radius [m]", axis_y=radius_axis),
+                   rrb.TimeSeriesView(origin=f"series/{v}/forces", name=f"{v}: forces [N]", axis_y=forces_axis),
                    rrb.TimeSeriesView(origin=f"series/{v}/error", name=f"{v}: |e|"),
                    rrb.TimeSeriesView(origin=f"series/{v}/compute_ms", name=f"{v}: compute [ms]"),
                    rrb.TimeSeriesView(origin=f"series/{v}/disturbance", name=f"{v}: est. disturbance [N, N m]")]
@@ -137,7 +143,7 @@ class FlightRecorder:
         self.path = Path(path)
         self.part = streaming_path(self.path)
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        bp = blueprint(self.vehicles)
+        bp = blueprint(self.vehicles, params)
         # Streamed without the footer: Rerun keeps the footer's per-chunk index in memory until the
         # file closes (it grew ~0.2 kB per telemetry row here); close() writes it by compacting.
         self.rec.set_sinks(rr.FileSink(str(self.part), write_footer=False), *extra_sinks, default_blueprint=bp)

@@ -15,7 +15,7 @@ PACKAGES = ("common", "autopilot", "sitl", "ground")
 PURE = ("synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "fan_kf", "factory",
         "admission", "config", "tick", "params", "commands", "payloads", "budget", "telemetry", "clf", "consensus",
         "oracle", "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp", "scout", "target", "mission_keeper", "damage",
-        "compensator", "compensator_designs", "compensated_rhc")
+        "compensator", "compensator_designs", "compensated_rhc", "gcs_lost")
 #: The shared package's pure modules (its boundary: contract, transport, link, options).
 COMMON_PURE = ("vehicle", "reference", "fences", "mission", "knobs", "settings", "scenario", "scenario_schema", "summary", "timebase", "defaults")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}

@@ -1,6 +1,7 @@
 """Real MAVLink clients (pymavlink's mavutil, as MAVProxy and MAVSDK use the protocol) on the GCS
 port and the API port of a flying autopilot: parameters, modes, orbit, home, no sequence gaps."""
 
+from pathlib import Path
 import subprocess
 import time
 
@@ -98,25 +99,57 @@ def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, n
     assert dumps["gcs.tlog"].count("PARAM_VALUE") >= len(PARAMS)
 
 
-def test_mavsdk_reads_the_vehicle_sets_int_and_float_params_orbits_and_only_arm_arms(procs, tmp_path, new_instance):
-    """MAVSDK 4 on the API port, as its user calls it: telemetry (armed, health, home, position,
-    the mode's name from the standard-mode messages), an int and a float parameter read and set
-    (MAVSDK decodes ints bytewise: the API port sends them so and declares it), an orbit about the
-    current centre (NaN), disarm; its manual altitude control (PX4's mode 2) leaves the vehicle
-    disarmed; arm arms."""
-    import json
-    import sys
-    from pathlib import Path
+MAVSDK3 = BIN.parent / "mavsdk3"  # MAVSDK-Python 3, beside the venv (the Makefile installs it: test target)
 
+
+def _mavsdk_client(version: str, vid: int, steps: list[str]) -> subprocess.CompletedProcess:
+    """``tests/mavsdk_client.py`` (MAVSDK 4) or ``tests/mavsdk3_client.py`` (MAVSDK 3, its gRPC
+    server a child of the client: the client's process group is ended with it)."""
+    import os
+    import signal
+    import socket
+    import sys
+
+    here = Path(__file__).parent
+    if version == "4":
+        return subprocess.run([sys.executable, str(here / "mavsdk_client.py"), str(api_port(vid)), *steps],
+                              capture_output=True, text=True, timeout=120)
+    with socket.socket() as s:  # a free port for its mavsdk_server's gRPC
+        s.bind(("127.0.0.1", 0))
+        grpc_port = s.getsockname()[1]
+    env = {**os.environ, "PYTHONPATH": str(MAVSDK3), "PYTHONWARNINGS": "ignore::FutureWarning"}
+    p = subprocess.Popen([sys.executable, str(here / "mavsdk3_client.py"), str(api_port(vid)), str(grpc_port),
+                          str(autopilot_sysid(vid)), *steps], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=150)
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGKILL)  # the client and its mavsdk_server
+        except ProcessLookupError:
+            pass
+        p.wait()
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+@pytest.mark.parametrize("version", ["4", "3"])
+def test_mavsdk_reads_the_vehicle_sets_int_and_float_params_orbits_and_only_arm_arms(procs, tmp_path, new_instance,
+                                                                                    version):
+    """MAVSDK 4 and 3 on the API port, as their users call them: telemetry (armed, health, home,
+    position, the mode's name from the standard-mode messages), an int and a float parameter read
+    and set (MAVSDK decodes ints bytewise: the API port sends them so and declares it), an orbit
+    about the current centre (NaN), disarm; its manual altitude control (PX4's mode 2) leaves the
+    vehicle disarmed; arm arms."""
+    import json
+
+    if version == "3" and not (MAVSDK3 / "mavsdk").is_dir():
+        pytest.skip(f"MAVSDK 3 is not installed in {MAVSDK3}: `make test` installs it")
     vid = new_instance()
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
                      "--no-zenoh")
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20",
                        "--instance", str(vid), "--json")
-    client = subprocess.run(
-        [sys.executable, str(Path(__file__).with_name("mavsdk_client.py")), str(api_port(vid)),
-         "telemetry", "params", "orbit:2.0,1.4", "disarm", "altitude_control", "arm"],
-        capture_output=True, text=True, timeout=120)
+    client = _mavsdk_client(version, vid, ["telemetry", "params", "orbit:2.0,1.4", "disarm", "altitude_control", "arm"])
     steps = {s["step"]: s for s in map(json.loads, (ln for ln in client.stdout.splitlines() if ln.startswith("{")))}
     assert steps["connect"]["ok"], client.stdout + client.stderr
     tel = steps["telemetry"]
@@ -473,7 +506,6 @@ def test_missions_loaded_with_mavproxy_and_with_mavsdk_are_flown_in_order_and_th
     summary's legs) and the fence kept."""
     import json
     import sys
-    from pathlib import Path
 
     from rhcflight.common import link
 

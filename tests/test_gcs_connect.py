@@ -151,3 +151,52 @@ def test_the_ftp_server_serves_its_files_read_only():
     assert h[2] == NAK and d == bytes([10])  # FileNotFound
     assert ftp(7, b"a.json")[0][1] == bytes([9])  # WriteFile: FileProtected
     assert ftp(200)[0][1] == bytes([7])  # UnknownCommand
+
+
+def test_the_gcs_lost_failsafe_acts_once_per_silence_and_only_when_set():
+    """In-process: off by default, silent before any ground station, once per silence."""
+    from rhcflight.autopilot.gcs_lost import GcsLostWatch
+
+    w = GcsLostWatch()
+    assert w.update(100.0, None, True, "disarm", 5.0) is None  # never heard: not lost
+    assert w.update(100.0, 10.0, True, "continue", 5.0) is None  # the default: off
+    assert w.update(100.0, 10.0, False, "disarm", 5.0) is None  # disarmed: nothing to do
+    assert w.update(14.9, 10.0, True, "disarm", 5.0) is None  # within the timeout
+    lost = w.update(15.5, 10.0, True, "hold", 5.0)
+    assert lost.action == "hold" and "no ground station for 5.5 s: hold" in lost.text
+    assert w.update(20.0, 10.0, True, "hold", 5.0) is None  # acted once for this silence
+    assert w.update(30.0, 26.0, True, "disarm", 3.0).action == "disarm"  # heard again, silent again
+    assert w.losses == 2
+
+
+def test_a_silent_ground_station_holds_then_disarms_the_vehicle(procs, new_instance):
+    """FS_GCS_ACTION hold: the LQR's vehicle handed to the RHC on its circle; set to disarm by a
+    PARAM_SET (which is heard: the loss ends), the next silence disarms it."""
+    vid = new_instance()
+    sysid = autopilot_sysid(vid)
+    gcs = _client(gcs_port(vid))
+    try:
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                    "--no-zenoh", "--controller", "lqr", "--gcs-lost", "hold", "--gcs-lost-s", "1.5")
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40", "--instance", str(vid))
+        hb = _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == sysid)
+        assert hb.custom_mode == 2 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # LQR_CIRCLE, armed
+        time.sleep(3.0)  # silent, but never heard: no failsafe yet
+        hb = _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == sysid)
+        assert hb.custom_mode == 2
+        gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # a GCS, then silence
+        t0 = time.monotonic()
+        st = _wait(gcs, lambda m: m.get_type() == "STATUSTEXT" and "no ground station" in m.text)
+        assert "hold" in st.text and 1.4 < time.monotonic() - t0 < 6.0, (st.text, time.monotonic() - t0)
+        hb = _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 1)  # RHC_CIRCLE
+        assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        gcs.mav.param_set_send(sysid, 1, b"FS_GCS_ACTION", 2.0, M.MAV_PARAM_TYPE_INT32)
+        pv = _wait(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_GCS_ACTION")
+        assert pv.param_value == 2.0
+        st = _wait(gcs, lambda m: m.get_type() == "STATUSTEXT" and "no ground station" in m.text)
+        assert "disarm" in st.text
+        hb = _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == sysid
+                   and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb.custom_mode == 0  # IDLE
+    finally:
+        gcs.close()
