@@ -118,6 +118,9 @@ def _add_launch_parsers(sub) -> None:
     f.add_argument("--router", action="store_true", help="relay through a Zenoh router session")
     f.add_argument("--kill", metavar="ID@T", help="SIGKILL vehicle ID's processes at its t = T s (a test)")
     f.add_argument("--realtime", action="store_true")
+    f.add_argument("--gcs-port", type=int, metavar="PORT",
+                   help="every vehicle's GCS link to this port (14550: one ground station sees the whole fleet, "
+                        "each vehicle by its system id; default 14550+i each)")
     f.add_argument("--no-signing", action="store_true",
                    help="leave the sim links unsigned (default: signed with a fresh key per flight)")
     f.add_argument("--secure", action="store_true",

@@ -91,6 +91,8 @@ def _checked_fleet(args):
     for i, c in enumerate(circles):
         check_alignment_gain(c, args.gain, len(cs.neighbours(A, i)))
     kill = _kill_option(args, n)
+    if args.gcs_port is not None and not 1024 <= args.gcs_port <= 65535:  # the autopilot's own rule, before any start
+        raise ValueError(f"--gcs-port {args.gcs_port} must lie in [1024, 65535]")
     if args.secure and args.router:
         raise ValueError("--secure runs the fleet as authenticated peers; it does not configure --router")
     return circles, A, kill
@@ -102,6 +104,7 @@ def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str]):
     # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
     signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
     mode = ["--realtime"] if args.realtime else []
+    gcs_port = [] if args.gcs_port is None else ["--gcs-port", str(args.gcs_port)]  # checked by each autopilot
     gcs_signing = []
     if st is not None:  # the GCS and API ports signed too: one key for the fleet's ground station
         key_file, passphrase = gcs_key(tmpdir)
@@ -121,7 +124,7 @@ def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str]):
         scen = _scenario_file(tmpdir, i, c, args.duration)
         launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
                      f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                     f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, name=f"autopilot{i}")
+                     f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, *gcs_port, name=f"autopilot{i}")
     rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
         x for i in range(n) for x in ("--connect", default_endpoint(i))]
     if st is not None:
