@@ -181,6 +181,9 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
     and Zenoh endpoint), so this module stays free of them.
     """
     st = spec.settings
+    if st.compensator is not None:  # (issue 28: rhc-sim flies one; the autopilot's in-flight changes do not know it)
+        raise ValueError(f"the scenario's controller.compensator = {st.compensator!r}: rhc-autopilot does not fly a "
+                         f"compensator yet (rhc-sim --scenario FILE does)")
     budget = args.time_budget
     if budget is not None and not (math.isfinite(budget) and 0.0 < budget <= 1.0):
         raise ValueError(f"--time-budget {budget} s must lie in (0, 1] s")

@@ -13,6 +13,10 @@ from rhcflight.common.scenario import ControllerSettings
 
 __all__ = ["make_controller"]
 
+#: Settings the compensator's RHC does not fly (its QP has no fences, no update_s scheme, no rate
+#: limit; its cost is the compensator's, not a gain's).
+_NOT_WITH_A_COMPENSATOR = ("keepouts", "inclusion", "update_s", "force_continuity", "force_rate_limit", "gain")
+
 
 def make_controller(circle: ReferenceCircle, settings: ControllerSettings, compensator=None):
     """An :class:`~rhcflight.autopilot.control.LqrController` or a
@@ -25,6 +29,10 @@ def make_controller(circle: ReferenceCircle, settings: ControllerSettings, compe
         if settings.controller != "rhc" or settings.estimator != "none":
             raise ValueError(f"a compensator is flown by its own RHC and observer: controller={settings.controller!r} "
                              f"and estimator={settings.estimator!r} must be 'rhc' and 'none'")
+        default = ControllerSettings()
+        given = [f for f in _NOT_WITH_A_COMPENSATOR if getattr(settings, f) != getattr(default, f)]
+        if given:  # refused by name, never ignored
+            raise ValueError(f"a compensator's RHC does not take {', '.join(given)} yet (docs/compensators.md, limits)")
         return CompensatorRHC(circle, settings, compensator)
     inner = (LqrController(circle, settings) if settings.controller == "lqr"
              else RecedingHorizonController(circle, settings))

@@ -28,7 +28,7 @@ __all__ = ["Knob", "Section", "knob", "check_knobs", "knobs_of", "markdown_table
 #: The key of a knob in its field's metadata.
 KNOB = "rhcflight.knob"
 #: Which processes' command lines take a knob: the controller's, the plant's, or both.
-WHERE = ("control", "plant", "both")
+WHERE = ("control", "plant", "both", "sim", "autopilot")
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,10 @@ class Knob:
         if self.kind is bool:
             if not isinstance(value, bool):
                 raise ValueError(f"{name}={value!r} must be true or false")
+            return value
+        if self.kind is str:  # a file name (the choices' strings are above)
+            if not isinstance(value, str) or not value.strip() or "\0" in value:
+                raise ValueError(f"{name}={value!r} must be a file name")
             return value
         if self.kind is int:
             if isinstance(value, bool) or not isinstance(value, int):
@@ -138,6 +142,8 @@ class Knob:
             return " \\| ".join(self.choices)
         if self.kind is bool:
             return "true \\| false"
+        if self.kind is str:
+            return "a file"
         parts = []
         if self.lo is not None and self.hi is not None:
             parts.append(f"[{self.lo:g}, {self.hi:g}]")
@@ -194,8 +200,9 @@ def knob(default, meaning: str, *, kind: type | None = None, unit: str = "", ran
         ``None`` allowed (default: when the default is None).
     cli : str, optional
         The command-line flag (``--horizon``); none: not on the command line.
-    cli_for : {"control", "plant", "both"}, optional
-        Which processes take the flag (default: the section's).
+    cli_for : {"control", "plant", "both", "sim"}, optional
+        Which processes take the flag (default: the section's; ``sim``: rhc-sim alone,
+        ``autopilot``: rhc-autopilot alone).
     param : str or tuple of str, optional
         The parameter name (one per element of a vector), at most 16 characters (MAVLink's
         ``param_id``): written in flight by ``PARAM_SET`` and Zenoh's ``cmd/param``.

@@ -67,7 +67,8 @@ def positive_int(text: str) -> int:
 #: (``rhc-sitl --controller lqr`` would otherwise be ignored). Scenario files are not split: each
 #: process reads its own sections of the same file.
 _PROCESSES = {"control": ("rhc-sim", "rhc-autopilot", "rhc-optimum"), "plant": ("rhc-sim", "rhc-sitl", "rhc-optimum"),
-              "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum"), "mission": ("rhc-sim", "rhc-autopilot")}
+              "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum"), "mission": ("rhc-sim", "rhc-autopilot"),
+              "sim": ("rhc-sim",), "autopilot": ("rhc-autopilot",)}
 
 
 def _mission_json(text: str) -> list:
@@ -121,6 +122,8 @@ def _knob_argument(name: str, spec, default) -> dict:
         kw["choices"] = spec.choices
     elif spec.kind is bool:
         kw["action"] = "store_true"
+    elif spec.kind is str:  # a file
+        kw["metavar"] = "FILE"
     elif isinstance(spec.size, int):
         kw["type"] = floats(spec.size)
         kw["metavar"] = ",".join(e.upper() for e in spec.elements) if spec.elements else name.upper()

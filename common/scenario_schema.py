@@ -201,4 +201,13 @@ def parse_scenario_file(path) -> ScenarioSpec:
         raise ValueError(f"scenario file {str(path)!r}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"scenario file {str(path)!r} is not valid TOML: {exc}") from None
+    ctl = data.get("controller")
+    if isinstance(ctl, dict) and isinstance(ctl.get("compensator"), str):
+        for key, want in (("estimator", "none"), ("controller", "rhc")):
+            if ctl.get(key, want) != want:
+                raise ValueError(f"{path.stem}: controller.compensator is flown by its own RHC and observer: "
+                                 f"controller.{key} = {ctl[key]!r} does not apply (it must be {want!r} or absent)")
+        comp = Path(ctl["compensator"])  # relative to the scenario file, wherever it is run from
+        data = {**data, "controller": {**ctl, "estimator": "none",
+                                       "compensator": str(comp if comp.is_absolute() else path.parent / comp)}}
     return parse_scenario_dict(data, name=path.stem)

@@ -178,6 +178,10 @@ class ControllerSettings:
                                      flight=(1e-3, 1e3))
     gain: tuple[tuple[float, ...], ...] | None = knob(None, "a gain K (U_e = K Z_e) turned into the cost by inverse "
                                                       "optimality, in place of Q and R", size=(2, 6))
+    compensator: str | None = knob(None, "a dynamic compensator as the specification: an .npz file (A, B, C, D and "
+                                   "an optional output matrix; docs/compensators.md), flown by its own RHC and "
+                                   "observer (estimator none); in a scenario file, relative to the file",
+                                   kind=str, cli="--compensator", cli_for="sim")
     force_rate_limit: float | None = knob(None, "the largest change of each fan force per tick (RHC)", unit="N",
                                           positive=True, cli="--force-rate-limit")
     time_budget_s: float | None = knob(None, "the wall-clock budget of one QP solve; over it the RHC falls back "
@@ -194,9 +198,10 @@ class ControllerSettings:
     gcs_lost: str = knob("continue", "armed, when no ground station has been heard on the MAVLink GCS or API port "
                          "for gcs_lost_s (after one was): continue (off), hold (the circle flown, a mission paused, "
                          "the RHC), disarm", choices=("continue", "hold", "disarm"), cli="--gcs-lost",
-                         param="FS_GCS_ACTION")
+                         cli_for="autopilot", param="FS_GCS_ACTION")
     gcs_lost_s: float = knob(10.0, "the GCS-lost failsafe's timeout (wall time)", unit="s", range=(1.0, 3600.0),
-                             cli="--gcs-lost-s", param="FS_GCS_TIMEOUT", flight=(1.0, 3600.0))
+                             cli="--gcs-lost-s", cli_for="autopilot", param="FS_GCS_TIMEOUT",
+                             flight=(1.0, 3600.0))
     keepouts: tuple[tuple[float, float, float], ...] = knob(
         (), "keep-out discs on the floor the RHC plans around (floor frame)", kind=float, unit="m", size=(None, 3),
         elements=("x", "y", "radius"), cli="--keepout", cli_for="both")

@@ -53,9 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
     ap.add_argument("--fences", type=positive_int, metavar="K",
                     help="sweep: 1 to K random keep-outs per flight that leave its circle feasible (beside --keepout's)")
-    ap.add_argument("--compensator", metavar="FILE.npz",
-                    help="a dynamic compensator as the specification (A, B, C, D and optional 'output': "
-                         "docs/compensators.md); flown by its RHC and its own observer (implies --estimator none)")
     ap.add_argument("--draw", choices=DRAWS, default="starts",
                     help="sweep: starts (random starts, zero velocity, the scenario's circle; default) or wide (a "
                          "random circle each, xi of either sign, a start anywhere with any heading and velocity; "
@@ -131,16 +128,17 @@ def main(argv=None) -> int:
             raise ValueError("--faults is a sweep option: give --sweep N too (one flight: --fan-fault T,GS,GP)")
         if args.fences is not None and args.sweep is None:
             raise ValueError("--fences is a sweep option: give --sweep N too (one flight: --keepout X,Y,R)")
-        if args.compensator is not None and args.sweep is not None:
+        compensator = spec.settings.compensator  # --compensator, or the scenario file's
+        if compensator is not None and args.sweep is not None:
             raise ValueError("--compensator flies one flight: --sweep does not take it")
         if args.sweep is not None:
             from .sweep import run_sweep, sweep_report_text
 
             if args.duration is None and not args.scenario.endswith(".toml"):
                 spec = dataclasses.replace(spec, scenario=dataclasses.replace(spec.scenario, duration_s=40.0))
-        elif args.compensator is not None:
+        elif compensator is not None:
             spec = _compensator_spec(spec, args)
-            controller = make_controller(spec.scenario.circle, spec.settings, load_compensator(args.compensator))
+            controller = make_controller(spec.scenario.circle, spec.settings, load_compensator(compensator))
         else:
             controller = make_controller(spec.scenario.circle, spec.settings)
     except ValueError as exc:  # CompensatorError included: the condition it fails named
@@ -152,9 +150,9 @@ def main(argv=None) -> int:
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)
-    if args.compensator is not None:  # what specified the flight (the summary's controller part)
+    if compensator is not None:  # what specified the flight (the summary's controller part)
         comp = controller.comp
-        summary["compensator"] = {"file": args.compensator, "order": comp.order, "outputs": comp.C.shape[0],
+        summary["compensator"] = {"file": compensator, "order": comp.order, "outputs": comp.C.shape[0],
                                   "observer": controller.form.Kf is not None}
     if args.trace:
         path = write_trace(log, Path(args.trace))

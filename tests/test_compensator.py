@@ -128,6 +128,36 @@ def test_rhc_sim_flies_a_compensator_file_and_refuses_a_bad_one(tmp_path, sim):
     assert r.returncode == 2 and "does not stabilize the linearization" in r.stderr
     r = run_script("rhc-sim", "--compensator", str(f), "--estimator", "kf")
     assert r.returncode == 2 and "--estimator kf does not apply" in r.stderr
+    np.savez(f, A=lqi.Ak, B=lqi.Bk, C=lqi.Ck, D=lqi.Dk)
+    r = run_script("rhc-sim", "--compensator", str(f), "--keepout", "0,-1.5,0.2", "--update", "0.1")
+    assert r.returncode == 2 and "does not take keepouts, update_s yet" in r.stderr, r.stderr
+
+
+def test_a_scenario_file_names_its_compensator_relative_to_itself(tmp_path, sim):
+    """``[controller] compensator = "lqi.npz"`` in a scenario file, run from another directory:
+    the same flight as ``--compensator``; a filter asked for beside it, and rhc-autopilot, refused
+    naming why."""
+    from .conftest import physical, run_script
+
+    lqi = lqi_compensator(A, B, Q, R)
+    (tmp_path / "designs").mkdir()
+    f = tmp_path / "designs" / "lqi.npz"
+    np.savez(f, A=lqi.Ak, B=lqi.Bk, C=lqi.Ck, D=lqi.Dk)
+    toml = tmp_path / "designs" / "lqi.toml"
+    toml.write_text('name = "example2"\nduration_s = 20.0\n[initial]\npreset = "example2"\n[controller]\ncompensator = "lqi.npz"\n')
+    by_file = sim("--scenario", str(toml))
+    by_flag = sim("--scenario", "example2", "--duration", "20", "--compensator", str(f))
+    assert by_file["compensator"]["order"] == 2 and by_file["estimator"] == "none"
+    by_file.pop("compensator"), by_flag.pop("compensator")  # their file names differ
+    assert physical(by_file) == physical(by_flag)
+    toml.write_text('[controller]\ncompensator = "lqi.npz"\nestimator = "kf"\n')
+    r = run_script("rhc-sim", "--scenario", str(toml))
+    assert r.returncode == 2 and "controller.estimator = 'kf' does not apply" in r.stderr, r.stderr
+    toml.write_text('[controller]\ncompensator = "lqi.npz"\n')
+    r = run_script("rhc-autopilot", "--scenario", str(toml), "--no-zenoh")
+    assert r.returncode == 2 and "rhc-autopilot does not fly a compensator yet" in r.stderr, r.stderr
+    r = run_script("rhc-autopilot", "--compensator", str(f))
+    assert r.returncode == 2 and "--compensator is an option of rhc-sim, not of rhc-autopilot" in r.stderr
 
 
 def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():

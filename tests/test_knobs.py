@@ -12,6 +12,7 @@ from rhcflight.common.options import FLIGHT_OPTIONS, resolve_spec
 from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.common.scenario_schema import parse_scenario_dict
 from rhcflight.common.settings import SECTIONS, ControllerSettings
+from rhcflight.autopilot.app import build_parser as autopilot_parser
 from rhcflight.ground.sim import build_parser
 
 KNOBS = [(sec, name, spec, default) for sec in SECTIONS for name, spec, default in sec.knobs()]
@@ -47,6 +48,8 @@ def _other_value(spec: Knob, default):
         return next(c for c in spec.choices if c != default)
     if spec.kind is bool:
         return not default
+    if spec.kind is str:  # a file name
+        return "design.npz"
     if isinstance(spec.size, tuple):
         return None
     lo = spec.lo if spec.lo is not None else (0.0 if spec.positive else -1.0)
@@ -90,7 +93,8 @@ def _text(value) -> str:
 def test_a_knobs_flag_sets_it(sec, name, spec, default):
     value = _value(sec, name, spec, default)
     argv = [spec.cli] if spec.kind is bool else [f"{spec.cli}={_text(value)}"]  # "=": a negative value too
-    got = _held(resolve_spec(build_parser().parse_args(argv)), sec)
+    parser = autopilot_parser() if sec.where_of(spec) == "autopilot" else build_parser()  # rhc-sim's, else
+    got = _held(resolve_spec(parser.parse_args(argv)), sec)
     assert getattr(got, name) == pytest.approx(value), (argv, getattr(got, name))
 
 
