@@ -3,7 +3,6 @@ neither imports the other's module)."""
 
 from __future__ import annotations
 
-from .compensated_rhc import CompensatorRHC
 from .control import LqrController
 from .estimator import OffsetFreeController
 from .fan_kf import FanGainKF
@@ -33,6 +32,8 @@ def make_controller(circle: ReferenceCircle, settings: ControllerSettings, compe
         given = [f for f in _NOT_WITH_A_COMPENSATOR if getattr(settings, f) != getattr(default, f)]
         if given:  # refused by name, never ignored
             raise ValueError(f"a compensator's RHC does not take {', '.join(given)} yet (docs/compensators.md, limits)")
+        from .compensated_rhc import CompensatorRHC  # only for a compensator: the autopilot starts without it
+
         return CompensatorRHC(circle, settings, compensator)
     inner = (LqrController(circle, settings) if settings.controller == "lqr"
              else RecedingHorizonController(circle, settings))
