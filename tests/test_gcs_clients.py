@@ -27,6 +27,24 @@ def _wait(conn, pred, timeout=10.0):
     pytest.fail("expected message never came")
 
 
+def _realtime_pair(procs, vid: int, duration: int, *ap_args: str, sitl=()):
+    """An autopilot (no Zenoh) and its SITL of instance ``vid`` flying Example 1 in real time for
+    ``duration`` s, with more options for each."""
+    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
+                     "--no-zenoh", *ap_args)
+    return ap, procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", str(duration),
+                           "--instance", str(vid), "--json", *sitl)
+
+
+def _stop_pair(procs, ap, sitl) -> tuple[str, str]:
+    """The SITL, then the autopilot, ended by SIGTERM, each exiting 0: the autopilot's stdout and stderr."""
+    for p in (sitl, ap):
+        p.send_signal(15)
+        rc, out, err = procs.finish(p)
+        assert rc == 0, err
+    return out, err
+
+
 def test_a_gcs_and_an_api_client_fly_the_vehicle_over_mavlink(procs, tmp_path, new_instance):
     vid = new_instance()
     sysid = autopilot_sysid(vid)
@@ -145,10 +163,7 @@ def test_mavsdk_reads_the_vehicle_sets_int_and_float_params_orbits_and_only_arm_
     if version == "3" and not (MAVSDK3 / "mavsdk").is_dir():
         pytest.skip(f"MAVSDK 3 is not installed in {MAVSDK3}: `make test` installs it")
     vid = new_instance()
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                     "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "20",
-                       "--instance", str(vid), "--json")
+    ap, sitl = _realtime_pair(procs, vid, 20)
     client = _mavsdk_client(version, vid, ["telemetry", "params", "orbit:2.0,1.4", "disarm", "altitude_control", "arm"])
     steps = {s["step"]: s for s in map(json.loads, (ln for ln in client.stdout.splitlines() if ln.startswith("{")))}
     assert steps["connect"]["ok"], client.stdout + client.stderr
@@ -259,10 +274,7 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     import re
 
     vid = new_instance()
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                     "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "40",
-                       "--instance", str(vid), "--json")
+    ap, sitl = _realtime_pair(procs, vid, 40)
     mp = MavProxy(gcs_port(vid), tmp_path)
     try:
         mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
@@ -317,12 +329,7 @@ def test_mavproxy_fetches_sets_parameters_switches_modes_and_sees_no_loss(procs,
     raw = (tmp_path / "parameters.json").read_bytes()
     assert meta["uri"] == "mftp://parameters.json" and meta["fileCrc"] == zlib.crc32(raw)
     assert [p["name"] for p in json.loads(raw)["parameters"]] == [p.name for p in PARAMS]
-    sitl.send_signal(15)  # both end on SIGTERM with their summaries
-    rc, out, err = procs.finish(sitl)
-    assert rc == 0, err
-    ap.send_signal(15)
-    rc, out, err = procs.finish(ap)
-    assert rc == 0, err
+    out, _ = _stop_pair(procs, ap, sitl)  # both end on SIGTERM with their summaries
     assert last_json(out)["controller"] == "lqr"
     # MAVProxy's `param save` file, read back by the README's `--params`: every parameter it holds
     # loaded, the read-only one skipped with a note; a short lockstep flight on it
@@ -349,10 +356,7 @@ def test_mavproxy_signing_with_a_wrong_key_says_so_and_goes_on(procs, tmp_path, 
     vid = new_instance()
     key = tmp_path / "key.hex"
     key.write_text(hashlib.sha256(b"rightpass").hexdigest())
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                     "--no-zenoh", "--gcs-signing-key", str(key))
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "30",
-                       "--instance", str(vid), "--json")
+    ap, sitl = _realtime_pair(procs, vid, 30, "--gcs-signing-key", str(key))
     mp = MavProxy(gcs_port(vid), tmp_path)
     try:
         mp.expect(f"Detected vehicle {autopilot_sysid(vid)}:1")
@@ -367,12 +371,7 @@ def test_mavproxy_signing_with_a_wrong_key_says_so_and_goes_on(procs, tmp_path, 
     finally:
         text = mp.close()
     assert "Traceback" not in text
-    sitl.send_signal(15)
-    rc, out, err = procs.finish(sitl)
-    assert rc == 0, err
-    ap.send_signal(15)
-    rc, out, err = procs.finish(ap)
-    assert rc == 0, err
+    _stop_pair(procs, ap, sitl)
 
 
 def test_two_mavproxies_on_one_vehicle_both_see_it_and_both_command_it(procs, tmp_path, new_instance):
@@ -382,10 +381,7 @@ def test_two_mavproxies_on_one_vehicle_both_see_it_and_both_command_it(procs, tm
     from rhcflight.common.link import gcs_local_port
 
     vid = new_instance()
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                     "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "30",
-                       "--instance", str(vid), "--json")
+    ap, sitl = _realtime_pair(procs, vid, 30)
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     a = MavProxy(gcs_port(vid), tmp_path / "a")
@@ -408,12 +404,7 @@ def test_two_mavproxies_on_one_vehicle_both_see_it_and_both_command_it(procs, tm
     finally:
         a.close()
         b.close()
-    sitl.send_signal(15)
-    rc, out, err = procs.finish(sitl)
-    assert rc == 0, err
-    ap.send_signal(15)
-    rc, out, err = procs.finish(ap)
-    assert rc == 0, err
+    out, _ = _stop_pair(procs, ap, sitl)
     assert last_json(out)["controller"] == "lqr"
 
 
@@ -513,10 +504,7 @@ def test_missions_loaded_with_mavproxy_and_with_mavsdk_are_flown_in_order_and_th
     home = link.CALTECH_HOME
     disc = (0.0, -1.2, 0.15)  # inside every circle flown
     lat, lon = link.local_to_global(home, disc[0], disc[1])
-    ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--json",
-                     "--no-zenoh")
-    sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "80",
-                       "--instance", str(vid), "--json", f"--keepout={disc[0]},{disc[1]},{disc[2]}")
+    ap, sitl = _realtime_pair(procs, vid, 80, sitl=(f"--keepout={disc[0]},{disc[1]},{disc[2]}",))
 
     def wpl(rows):
         return "QGC WPL 110\n" + "".join(
