@@ -65,12 +65,20 @@ class CompensatorState:
     def __init__(self, form, A, B, circle: ReferenceCircle, tick_s: float, model: str = "nonlinear"):
         self.form, self.circle, self.tick, self.model = form, circle, tick_s, model
         nq = form.n_extra
-        self._q_step = zoh(form.Aq, form.Bq, tick_s) if nq else None
+        self._q_step = None
+        if nq and form.Kf is None:  # q' = Aq q + Bq e_hat
+            self._q_step = zoh(form.Aq, form.Bq, tick_s)
+        elif nq:  # the Youla states: q' = Aq q + Bq e_hat + Bqu u (+ Kf_q nu), e_hat and u held
+            self._q_step = zoh(form.Aq, np.hstack([form.Bq, form.Bqu]), tick_s)
         if form.Kf is not None:  # model="linear": the compensator itself sampled (its input y held over a tick)
-            self._obs_step = zoh(A + B @ form.Kc - form.Kf @ form.C, form.Kf, tick_s)
+            Az, Bz = form.augmented(A, B)
+            Ca = np.hstack([form.C, np.zeros((form.C.shape[0], nq))])
+            Dy = np.zeros((2, Ca.shape[0])) if form.Dy is None else form.Dy
+            self._obs_step = zoh(Az + Bz @ (form.Kc - Dy @ Ca) - form.Kf @ Ca, Bz @ Dy + form.Kf, tick_s)
         self.q = np.zeros(nq)
         self.Zhat: np.ndarray | None = None  # the observer's polar state (output measured)
         self.e_hat: np.ndarray | None = None
+        self.nu = np.zeros(form.C.shape[0])  # the innovation y - C e_hat now (output measured)
         self._t: float | None = None
         self._u = np.zeros(2)  # the force about the trim applied since the last update
         self.hold_q = False  # the extra dynamics frozen over the next tick (a constraint binds: anti-windup)
@@ -90,20 +98,26 @@ class CompensatorState:
             if form.Kf is not None:
                 self.Zhat = np.asarray(Z, dtype=float).copy()
             return self.z()
-        if self._q_step is not None and not self.hold_q:  # q over the tick from the e_hat it saw (held)
-            Phi, Gam = self._q_step
-            self.q = Phi @ self.q + Gam @ self.e_hat
         if form.Kf is None:
+            if self._q_step is not None and not self.hold_q:  # q over the tick from the e_hat it saw (held)
+                Phi, Gam = self._q_step
+                self.q = Phi @ self.q + Gam @ self.e_hat
             self.e_hat = e
         elif self.model == "linear":
             Phi, Gam = self._obs_step
             y = form.C @ self._e_prev  # the last tick's measurement, held over the tick
-            self.e_hat = Phi @ self.e_hat + Gam @ y
+            xa = Phi @ self.z() + Gam @ y
+            self.e_hat, self.q = xa[:6], xa[6:]
         else:
-            y_err = form.C @ (self._e_prev - self.e_hat)
+            nu = form.C @ (self._e_prev - self.e_hat)  # the last tick's innovation
+            if self._q_step is not None and not self.hold_q:  # the Youla states, as the observer's
+                Phi, Gam = self._q_step
+                self.q = Phi @ self.q + Gam @ np.concatenate([self.e_hat, self._u]) + self.tick * (form.Kf[6:] @ nu)
             Zn = rk4_step(self.Zhat, np.asarray(self.circle.trim_forces) + self._u, self.tick, self.circle.params)[0]
-            self.Zhat = Zn + self.tick * (form.Kf @ y_err)
+            self.Zhat = Zn + self.tick * (form.Kf[:6] @ nu)
             self.e_hat = tracking_error(self.Zhat, self.circle, t)
+        if form.Kf is not None:
+            self.nu = form.C @ (e - self.e_hat)
         self._t, self._e_prev = t, e
         return self.z()
 
@@ -207,6 +221,7 @@ class CompensatorRHC:
         # at the tuning's weight the LQI's plans on Example 2 took 2 cm of slack near the obstacle
         # (r 0.785 m); ten times it they keep the floor (the three designs of docs/compensators.md)
         q[isl:] = SLACK_FACTOR * tn.slack_weight
+        self._qlin = q  # the linear cost; its first move's entries carry the innovation's direct term
         rows, cols, n_dyn = _constraint_entries(N, nz)
         m0 = N * nz
         shape = (m0 + 5 * N, isl + N)
@@ -278,6 +293,18 @@ class CompensatorRHC:
         c[:, :6] = c6
         return Az, Bz, c, Zr
 
+    def _direct_cost(self, direct, B0):
+        """The linear cost that moves the unconstrained first move by ``direct`` (None: the set-up
+        cost): with the Riccati terminal cost the plan's cost in ``u_0`` is ``u_0' H u_0 + 2 u_0'
+        g`` with ``H = R_z + B_0' P_z B_0``, so ``-2 H d`` on ``u_0`` moves its minimizer from
+        ``K_c z_0`` to ``K_c z_0 + d`` exactly; where a constraint binds the plan weighs it as the
+        rest (Alazard & Apkarian's static Youla term ``D_k (y - C e_hat)``)."""
+        if direct is None:
+            return None
+        q = self._qlin.copy()
+        q[self._iu:self._iu + 2] = -2.0 * (self.Rz + B0.T @ self.Pz @ B0) @ direct
+        return q
+
     # ------------------------------------------------------------------ the Controller contract
     @property
     def reference(self) -> ReferenceCircle:
@@ -313,16 +340,18 @@ class CompensatorRHC:
         # a cold plan relinearizes about its own answer a few times (its nominal, the trim held, is
         # far from any plan); a warm one once, about the last plan shifted
         passes = 1 if self.model == "linear" or not self.plan.empty else self.settings.tuning.cold_iterations
+        direct = None if self.form.Dy is None else self.form.Dy @ st.nu  # u = Kc z + Dy nu (output measured, D != 0)
         for _ in range(passes):
+            B0 = self.Bd
             if self.model != "linear":  # the plan from the observer's state: the nonlinear model about its nominal
                 Zhat = st.Zhat if st.Zhat is not None else Z
                 Az, Bz, c, Zr = self._ltv(t, Zhat, z0[:6])
                 self._set_model(Az, Bz)
-                rhs, Ax = c.ravel(), self._A_vals[self._perm]
+                rhs, Ax, B0 = c.ravel(), self._A_vals[self._perm], Bz[0]
             b = rhs.copy()
             b[:nz] += self._Az0 @ z0
             self._l[:N * nz], self._u[:N * nz] = b, b
-            res = self.qp.solve(self._l, self._u, Ax)
+            res = self.qp.solve(self._l, self._u, Ax, self._direct_cost(direct, B0))
             if passes > 1 and res.usable:  # the next pass about this answer
                 x = res.x
                 Zp = Zr.copy()
@@ -331,7 +360,8 @@ class CompensatorRHC:
                 self.plan.store(t, Plan(Zp, np.clip(self.Ur + x[self._iu:self._iu + 2 * N].reshape(N, 2), 0.0,
                                                     self.circle.params.f_max), 0.0))
         if not res.usable:  # the compensator's own law, clipped: what it would have flown
-            u0 = np.clip(self.Ur + self.form.Kc @ z0, 0.0, self.circle.params.f_max)
+            law = self.form.Kc @ z0 + (0.0 if direct is None else direct)
+            u0 = np.clip(self.Ur + law, 0.0, self.circle.params.f_max)
             st.applied(u0 - self.Ur)
             self.plan = StoredPlan(N, self.h)  # the next plan starts cold
             return ControlOutput(forces=u0, mode=Mode.FALLBACK_LQR, qp_status=res.status, qp_failed=True)

@@ -236,13 +236,13 @@ class FixedQp:
     def _finite(b) -> np.ndarray:
         return np.clip(np.asarray(b, dtype=float), -_OSQP_INFTY, _OSQP_INFTY)  # OSQP's own infinity
 
-    def solve(self, l, u, Ax=None) -> OsqpResult:
+    def solve(self, l, u, Ax=None, q=None) -> OsqpResult:
         """Solve with the bounds ``l, u`` (and, given, the constraint matrix's values ``Ax`` in its
-        CSC order: the same sparsity)."""
-        if Ax is None:
-            self._solver.update(l=self._finite(l), u=self._finite(u))
-        else:
-            self._solver.update(Ax=Ax, l=self._finite(l), u=self._finite(u))
+        CSC order: the same sparsity; the linear cost ``q``)."""
+        extra = {} if Ax is None else {"Ax": Ax}
+        if q is not None:
+            extra["q"] = q
+        self._solver.update(l=self._finite(l), u=self._finite(u), **extra)
         r = self._solver.solve(raise_error=False)  # a failed solve is a status here, not an exception
         if self._loose is not None and int(r.info.status_val) == _MAX_ITER:
             self._solver.update_settings(eps_abs=self._loose[0], eps_rel=self._loose[1])

@@ -1,7 +1,8 @@
 """``make compensators``: the worked examples of ``docs/compensators.md`` (issue 28), measured now.
 
 Each design (autopilot/compensator_designs.py: LQI, LQG on the positions, the LQR with a lead-lag
-filter on the radius) is saved as the ``.npz`` file ``rhc-sim --compensator`` reads, into
+filter on the radius, an LQG with integrators on the measured radius and phase (order 8), the LQG
+with a direct term) is saved as the ``.npz`` file ``rhc-sim --compensator`` reads, into
 ``--out`` (default ``out/compensators``), and flown on Example 2 for 40 s: nominal, and with mass
 x1.2 and no disturbance filter. The mass rows give the final radius and phase errors of the true
 state against the commanded circle (integral action: offset-free). Every row is one
@@ -18,11 +19,20 @@ from pathlib import Path
 
 import numpy as np
 
-from rhcflight.autopilot.compensator_designs import lead_lag_compensator, lqg_compensator, lqi_compensator
+from rhcflight.autopilot.compensator_designs import (lead_lag_compensator, lqg_compensator, lqg_integral_compensator,
+                                                     lqi_compensator)
+from rhcflight.autopilot.synthesis import lqr
 from rhcflight.common.reference import linearize_polar
 from rhcflight.common.scenario import ControllerSettings, example2
 
-DESIGNS = {"lqi": lqi_compensator, "lqg": lqg_compensator, "lead-lag": lead_lag_compensator}
+
+def lqg_direct(A, B, Q, R):
+    """The LQG with a tenth of the LQR's position gain fed through (``D != 0``)."""
+    return lqg_compensator(A, B, Q, R, D=0.1 * lqr(A, B, Q, R)[0][:, :3])
+
+
+DESIGNS = {"lqi": lqi_compensator, "lqg": lqg_compensator, "lead-lag": lead_lag_compensator,
+           "lqg-integral": lqg_integral_compensator, "lqg-direct": lqg_direct}
 
 
 def save(out: Path) -> dict[str, Path]:

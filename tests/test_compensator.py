@@ -10,7 +10,8 @@ import pytest
 from rhcflight.autopilot.compensated_rhc import CompensatorRHC
 from rhcflight.autopilot.compensator import (CompensatorError, compensator_from_arrays, load_compensator,
                                              observer_form, realization_transfer)
-from rhcflight.autopilot.compensator_designs import lead_lag_compensator, lqg_compensator, lqi_compensator
+from rhcflight.autopilot.compensator_designs import (lead_lag_compensator, lqg_compensator, lqg_integral_compensator,
+                                                     lqi_compensator)
 from rhcflight.autopilot.synthesis import lqr, zoh
 from rhcflight.common.reference import linearize_polar
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, ScenarioSpec, example1, example2
@@ -21,10 +22,15 @@ CIRCLE = example2().circle
 A, B = linearize_polar(CIRCLE)
 Q, R = SETTINGS.Q, SETTINGS.R
 BASIS = np.random.default_rng(3).normal(size=(6, 6)) + 3.0 * np.eye(6)  # the LQG given in other coordinates
+BASIS8 = np.random.default_rng(5).normal(size=(8, 8)) + 3.0 * np.eye(8)
 DESIGNS = {
     "lqg": lambda A, B: lqg_compensator(A, B, Q, R, basis=BASIS),
     "lqi": lambda A, B: lqi_compensator(A, B, Q, R),
     "lead-lag": lambda A, B: lead_lag_compensator(A, B, Q, R),
+    # an output-measured compensator of order 8 > 6 (its integrators the Youla states), and one
+    # with a direct term D != 0 (a tenth of the LQR's position gain fed through)
+    "lqg-integral": lambda A, B: lqg_integral_compensator(A, B, Q, R, basis=BASIS8),
+    "lqg-direct": lambda A, B: lqg_compensator(A, B, Q, R, basis=BASIS, D=0.1 * lqr(A, B, Q, R)[0][:, :3]),
 }
 
 
@@ -38,6 +44,12 @@ def test_the_realization_has_the_compensators_transfer_function(name):
     if name == "lqg":  # Alazard-Apkarian recovers the regulator and the filter the LQG was built from
         K, _ = lqr(A, B, Q, R)
         assert np.abs(form.Kc - K).max() <= 1e-8 * np.abs(K).max() and form.Kf is not None and form.n_extra == 0
+    elif name == "lqg-integral":  # ... and the augmented LQR gain, its integrators the two Youla states
+        Aa = np.block([[A, np.zeros((6, 2))], [comp.C[:2], np.zeros((2, 2))]])
+        Ka, _ = lqr(Aa, np.vstack([B, np.zeros((2, 2))]), np.diag([*np.diag(Q), 0.5, 0.5]), R)
+        assert np.abs(form.Kc - Ka).max() <= 1e-8 * np.abs(Ka).max() and form.n_extra == 2 and form.Kf.shape == (8, 3)
+    elif name == "lqg-direct":  # the direct term acts on the innovation
+        assert form.Dy is not None and np.abs(form.Dy - comp.Dk).max() == 0.0 and form.n_extra == 0
     else:
         assert form.Kf is None and form.n_extra == comp.order
 
@@ -60,7 +72,7 @@ def test_in_the_linear_regime_the_rhc_flies_the_compensators_own_loop(name):
     e_rhc, e_ref, xk = e0.copy(), e0.copy(), np.zeros(comp.order)
     form = ctl.form
     if form.Kf is not None:  # the compensator's state that starts its estimate at the measurement
-        xk = np.linalg.solve(form.T, e0)
+        xk = np.linalg.solve(form.T, np.concatenate([e0, np.zeros(form.n_extra)]))
     worst = 0.0
     for k in range(int(round(10.0 / tick))):
         t = k * tick
@@ -83,10 +95,12 @@ def test_example2_with_each_design_keeps_the_floor_and_the_fans_and_converges(na
     assert s["converged_s"] is not None and s["converged_s"] <= 25.0, s["converged_s"]
 
 
-def test_integral_action_is_offset_free_for_a_heavier_vehicle_without_the_filter():
-    """Mass x1.2, --estimator none: the LQI's r and beta errors vanish; the static LQR's do not."""
+@pytest.mark.parametrize("name", ["lqi", "lqg-integral"])
+def test_integral_action_is_offset_free_for_a_heavier_vehicle_without_the_filter(name):
+    """Mass x1.2, --estimator none: the r and beta errors of integral action vanish (the LQI on the
+    state, the LQG's integrators on the measured positions); the static LQR's do not."""
     spec = ScenarioSpec(dataclasses.replace(example2(), duration_s=40.0), SETTINGS, PlantSettings(mass_scale=1.2))
-    _, log, _ = run_spec(spec, controller=CompensatorRHC(CIRCLE, SETTINGS, lqi_compensator(A, B, Q, R)))
+    _, log, _ = run_spec(spec, controller=CompensatorRHC(CIRCLE, SETTINGS, DESIGNS[name](A, B)))
     K, _ = lqr(A, B, Q, R)
     static = compensator_from_arrays(np.zeros((0, 0)), np.zeros((0, 6)), np.zeros((2, 0)), K)  # order 0: u = K e
     _, log_k, _ = run_spec(spec, controller=CompensatorRHC(CIRCLE, SETTINGS, static))
@@ -106,8 +120,35 @@ def test_what_cannot_be_the_specification_is_refused_naming_the_condition(tmp_pa
         compensator_from_arrays(np.zeros((0, 0)), np.zeros((0, 6)), np.zeros((2, 0)), K * np.nan)
     lqi = lqi_compensator(A, B, Q, R)
     out = compensator_from_arrays(lqi.Ak, lqi.Bk[:, :3], lqi.Ck, lqi.Dk[:, :3], np.hstack([np.eye(3), np.zeros((3, 3))]))
-    with pytest.raises(CompensatorError, match="must have order 6 and D = 0 for the observer-based structure"):
+    with pytest.raises(CompensatorError, match="of order 2 below the plant's 6: the observer-based structure needs order >= 6"):
         observer_form(out, A, B)
+    lqgi = lqg_integral_compensator(A, B, Q, R)  # with two idle states more: order 10 on 3 outputs, unnamed
+    ten = compensator_from_arrays(np.block([[lqgi.Ak, np.zeros((8, 2))], [np.zeros((2, 8)), -np.eye(2)]]),
+                                  np.vstack([lqgi.Bk, np.zeros((2, 3))]), np.hstack([lqgi.Ck, np.zeros((2, 2))]),
+                                  lqgi.Dk, lqgi.C)
+    with pytest.raises(CompensatorError, match="has 4 states over the plant's 6 but measures only 3 outputs: give what its extra states realize"):
+        observer_form(ten, A, B)
+    with pytest.raises(CompensatorError, match=r"matrix youla_E has shape \(2, 5\), expected \(2, 6\)"):
+        compensator_from_arrays(lqgi.Ak, lqgi.Bk, lqgi.Ck, lqgi.Dk, lqgi.C, (np.zeros((2, 2)), np.zeros((2, 5)), np.zeros((2, 2))))
+    # an LQG with a 5 rad/s roll-off on each fan (order 8), its filter states as input-driven
+    # Youla states: the transfer function exact, the state feedback optimal for no cost
+    g = lqg_compensator(A, B, Q, R)
+    roll = compensator_from_arrays(np.block([[g.Ak, np.zeros((6, 2))], [5.0 * g.Ck, -5.0 * np.eye(2)]]),
+                                   np.vstack([g.Bk, np.zeros((2, 3))]), np.hstack([np.zeros((2, 6)), np.eye(2)]),
+                                   g.Dk, g.C, (-np.diag([1.0, 1.5]), np.zeros((2, 6)), np.array([[1.0, 0.3], [-0.4, 1.0]])))
+    form = observer_form(roll, A, B)
+    assert max(np.abs(realization_transfer(form, A, B, 1j * w) - roll.transfer(1j * w)).max()
+               / np.abs(roll.transfer(1j * w)).max() for w in np.logspace(-3, 3, 61)) <= 1e-8
+    with pytest.raises(CompensatorError, match="the compensator's state feedback has no cost: K is not optimal"):
+        CompensatorRHC(CIRCLE, SETTINGS, roll)
+    part = tmp_path / "part.npz"
+    np.savez(part, A=lqgi.Ak, B=lqgi.Bk, C=lqgi.Ck, D=lqgi.Dk, output=lqgi.C, youla_A=np.zeros((2, 2)))
+    with pytest.raises(CompensatorError, match="youla_A, youla_E and youla_B go together"):
+        load_compensator(part)
+    named = tmp_path / "named.npz"  # the default made explicit: the same realization
+    np.savez(named, A=lqgi.Ak, B=lqgi.Bk, C=lqgi.Ck, D=lqgi.Dk, output=lqgi.C, youla_A=np.zeros((2, 2)),
+             youla_E=lqgi.C[:2], youla_B=np.zeros((2, 2)))
+    assert np.abs(observer_form(load_compensator(named), A, B).Kc - observer_form(lqgi, A, B).Kc).max() == 0.0
     bad = tmp_path / "bad.npz"
     np.savez(bad, A=lqi.Ak, B=lqi.Bk)
     with pytest.raises(CompensatorError, match="missing C, D"):
