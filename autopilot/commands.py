@@ -29,12 +29,13 @@ which only swaps references. :meth:`CommandHandler.handle` does it all at once (
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass
 from typing import Callable
 
-from .factory import make_controller
+from .factory import compensator_refusal, make_controller
 from rhcflight.common.fences import check_circle_against_fences
 from rhcflight.common.mission import (DO_CHANGE_SPEED, Leg, Mission, MissionItemError, leg_items, legs_from_data,
                                      legs_of)
@@ -134,6 +135,37 @@ class CircleChange:
         tick.set_circle(new)
         tick.say(f"reference changed: rho={new.rho:g} xi={new.xi:g}")
         return circle_reply(new, t_next)
+
+
+@dataclass(frozen=True)
+class CircleRequest:
+    """A new circle whose controller must be built first: a compensator's RHC synthesizes its cost
+    for the circle's linearization (an SDP, ~0.2 s), off the control loop (:func:`materialize`).
+    ``circle`` is the one checked when it was asked for (its path is what gets built)."""
+
+    change: CircleChange
+    circle: ReferenceCircle
+    settings: object
+
+    def apply(self, tick) -> dict:
+        raise RuntimeError("a circle request must be materialized (its controller built) before it is applied")
+
+
+@dataclass(frozen=True)
+class CircleBuilt:
+    """A new circle with its controller built for its path: applied, the controller replaces the
+    flight's and the circle is taken as :class:`CircleChange` takes it (a phase move: no rebuild)."""
+
+    change: CircleChange
+    controller: object
+    settings: object
+
+    def apply(self, tick) -> dict:
+        if tick.settings != self.settings:  # another change came first: this controller is of other settings
+            raise RuntimeError("the settings changed while the circle's controller was built; command it again")
+        tick.ctrl = self.controller
+        tick.faults.until = None
+        return self.change.apply(tick)
 
 
 @dataclass(frozen=True)
@@ -259,15 +291,15 @@ class Changes:
         return body
 
 
-Change = (CircleChange | ArmChange | MissionChange | MissionControl | SettingsRequest | SettingsChange | SettingsOnly
-          | NoChange | Changes)
+Change = (CircleChange | CircleRequest | CircleBuilt | ArmChange | MissionChange | MissionControl | SettingsRequest
+          | SettingsChange | SettingsOnly | NoChange | Changes)
 
 
 def needs_build(change) -> bool:
     """The change holds a :class:`SettingsRequest` (a controller to build before it is applied)."""
     if isinstance(change, Changes):
         return any(needs_build(c) for c in change.parts)
-    return isinstance(change, SettingsRequest)
+    return isinstance(change, (SettingsRequest, CircleRequest))
 
 
 def materialize(change, build: Callable):
@@ -281,6 +313,12 @@ def materialize(change, build: Callable):
         except Exception as exc:  # a design that fails (a Riccati equation with no solution, ...)
             raise CommandError(f"the controller cannot be built for these settings: {printable(exc)}") from None
         return SettingsChange(change.settings, ctrl, change.circle, change.text, change.reply)
+    if isinstance(change, CircleRequest):
+        try:
+            ctrl = build(change.circle, change.settings)
+        except Exception as exc:  # the compensator does not stabilize the new linearization, ...
+            raise CommandError(f"the controller cannot be built for this circle: {printable(exc)}") from None
+        return CircleBuilt(change.change, ctrl, change.settings)
     return change
 
 
@@ -376,7 +414,8 @@ class CommandHandler:
     def __init__(self, tick, vehicle: str, build: Callable | None = None, cfg=None):
         self.tick, self.vehicle = tick, vehicle
         self.cfg = cfg if cfg is not None else tick.cfg
-        self._build = build if build is not None else make_controller
+        self._build = build if build is not None else functools.partial(make_controller,
+                                                                        compensator=self.cfg.compensator)
         #: consulted before a controller is built (the ground service's rebuild rate): False refuses
         self.may_build: Callable[[], bool] = lambda: True
         # each counter is written by one thread only: rejections where commands are prepared (the
@@ -413,7 +452,7 @@ class CommandHandler:
             circle = change.circle(view.circle, view.t_next, view.settings)  # the floor, trim and fence rules now
             _check_field("CIRC_RADIUS", "rho", circle.rho, "cmd/circle")
             _check_field("CIRC_RATE", "xi", circle.xi, "cmd/circle")
-            return change
+            return self._circle_change(change, circle, view, "cmd/circle")
         if name == "controller":
             controller, model = parse_controller(payload)
             st = dataclasses.replace(view.settings, controller=controller, model=model or view.settings.model)
@@ -433,6 +472,15 @@ class CommandHandler:
             return self._prepare_mission(_validate("Mission", _load(payload, "cmd/mission"), "cmd/mission"), view)
         raise CommandError(f"cmd/{printable(name, 40)}: unknown command; the commands are {', '.join(COMMANDS)}"
                            f" and the reads {', '.join(READS)}")
+
+    def _circle_change(self, change: CircleChange, circle: ReferenceCircle, view, what: str):
+        """``change`` as is, or, when the flight's controller must be rebuilt for the new circle's
+        path (a compensator's), a :class:`CircleRequest` for the builder."""
+        if view.settings.compensator is None or circle.same_path(view.circle):
+            return change
+        if not self.may_build():
+            raise CommandError(f"{what}: busy: controller changes are limited to a few a second; try again")
+        return CircleRequest(change, circle, view.settings)
 
     def fence_change(self, keepouts: tuple, inclusion, view, what: str) -> "SettingsRequest | NoChange":
         """The flight's fences replaced (``cmd/fence``, a MAVLink fence upload or clear): the one
@@ -456,6 +504,9 @@ class CommandHandler:
         try:
             if not items:
                 return MissionChange(None)
+            if view.settings.compensator is not None:  # each leg would need its cost synthesized in flight
+                raise MissionItemError("UNSUPPORTED", f"the vehicle flies the compensator {view.settings.compensator}: "
+                                       "it flies no mission yet (docs/compensators.md, limits)")
             legs = legs_of(items, view.circle.xi)
             for leg in legs:
                 self.check_leg(leg, view.circle, view.t_next, view.settings)
@@ -506,6 +557,9 @@ class CommandHandler:
             return NoChange(reply)  # nothing to rebuild (a repeated mode or value)
         if dataclasses.replace(st, **{f: getattr(view.settings, f) for f in SERVICE_FIELDS}) == view.settings:
             return SettingsOnly(st, text, reply)  # what only the ground service reads: no controller to build
+        refusal = compensator_refusal(view.settings, st)
+        if refusal is not None:
+            raise CommandError(f"{what}: {refusal}")
         if st.controller == "rhc" and st.n_pred > max(MAX_FLIGHT_STEPS, view.settings.n_pred):
             raise CommandError(f"{what}: the plan would have N={st.n_pred} steps (horizon {st.horizon_s:g} s / step "
                                f"{st.dt_pred_s:g} s): a change in flight keeps N <= {MAX_FLIGHT_STEPS} (more is chosen "
@@ -560,10 +614,9 @@ class CommandHandler:
             else:
                 change = CircleChange(v if field == "rho" else c.rho, v if field == "xi" else c.xi)
             try:
-                change.circle(c, view.t_next, view.settings)
+                return self._circle_change(change, change.circle(c, view.t_next, view.settings), view, name)
             except CommandError as exc:
-                raise CommandError(f"{name}={v:g}: {str(exc).removeprefix('cmd/circle: ')}") from None
-            return change
+                raise CommandError(f"{name}={v:g}: {str(exc).removeprefix('cmd/circle: ').removeprefix(name + ': ')}") from None
         value_set = p.setting(v)
         try:
             st = _replace_path(view.settings, field.split("."), value_set)

@@ -245,10 +245,13 @@ class CompensatorRHC:
                                   np.full(N, inf), np.full(N, inf)])
         Acon = self._pattern.copy()
         Acon.data = self._A_vals[self._perm]
-        # tight tolerances: the QP is small (N (nz + 3) variables) and warm started, and its first
-        # move is the compensator's law to 1e-6 when nothing binds
-        self.qp = FixedQp(2.0 * P, q, Acon, self._l, self._u, eps_abs=min(tn.eps_abs, 1e-6),
-                          eps_rel=min(tn.eps_rel, 1e-6), max_iter=20000, loose=(tn.eps_abs, tn.eps_rel))
+        # the flight's tolerances (the linear-regime test asks for 1e-9 to compare with the law to
+        # 1e-6): at 1e-6 the cold ticks of Example 2 took up to 5900 iterations, 128 ms, against
+        # 1850 and 36 ms at 1e-4; and the flight's time budget (real time: half a tick), over which
+        # the tick flies the compensator's own law clipped (the static RHC's fallback too)
+        self.qp = FixedQp(2.0 * P, q, Acon, self._l, self._u, eps_abs=tn.eps_abs,
+                          eps_rel=tn.eps_rel, max_iter=20000, loose=(10 * tn.eps_abs, 10 * tn.eps_rel),
+                          time_limit=self.settings.time_budget_s)
 
     def _set_model(self, Az, Bz) -> None:
         """The dynamics' values of every block row: ``Az`` ``(N, nz, nz)``, ``Bz`` ``(N, nz, 2)``."""
@@ -304,6 +307,12 @@ class CompensatorRHC:
         q = self._qlin.copy()
         q[self._iu:self._iu + 2] = -2.0 * (self.Rz + B0.T @ self.Pz @ B0) @ direct
         return q
+
+    def summary_part(self) -> dict:
+        """The summary's ``compensator`` part: what specified the flight."""
+        return {"file": self.settings.compensator, "order": self.comp.order, "outputs": self.comp.C.shape[0],
+                "observer": self.form.Kf is not None, "youla_states": self.form.n_extra if self.form.Kf is not None else 0,
+                "direct": self.form.Dy is not None}
 
     # ------------------------------------------------------------------ the Controller contract
     @property

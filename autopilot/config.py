@@ -43,6 +43,9 @@ class FlightConfig:
         Phase rate per unit of the bounded alignment law, rad/s.
     speed : float
         Real-time factor (simulated s per wall s).
+    compensator : Compensator or None
+        The dynamic compensator flown (``settings.compensator``'s file, read once at start), or
+        None (docs/compensators.md).
     """
 
     spec: ScenarioSpec
@@ -53,6 +56,7 @@ class FlightConfig:
     neighbours: tuple[str, ...] = ()
     align_gain: float = 0.05
     speed: float = 1.0
+    compensator: object = None
 
     def __post_init__(self) -> None:
         if self.neighbours:
@@ -181,9 +185,14 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
     and Zenoh endpoint), so this module stays free of them.
     """
     st = spec.settings
-    if st.compensator is not None:  # (issue 28: rhc-sim flies one; the autopilot's in-flight changes do not know it)
-        raise ValueError(f"the scenario's controller.compensator = {st.compensator!r}: rhc-autopilot does not fly a "
-                         f"compensator yet (rhc-sim --scenario FILE does)")
+    compensator = None
+    if st.compensator is not None:
+        from .compensator import load_compensator  # the file read once, here at start
+
+        if spec.scenario.mission:
+            raise ValueError("a compensator's vehicle flies no mission yet (each leg's circle would need its cost "
+                             "synthesized in flight): drop --mission or the compensator")
+        compensator = load_compensator(st.compensator)
     budget = args.time_budget
     if budget is not None and not (math.isfinite(budget) and 0.0 < budget <= 1.0):
         raise ValueError(f"--time-budget {budget} s must lie in (0, 1] s")
@@ -207,7 +216,7 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
     return AutopilotConfig(
         flight=FlightConfig(spec=spec, settings=st, realtime=args.realtime, start_armed=not args.start_disarmed,
                             duration_given=args.duration is not None, neighbours=neighbours,
-                            align_gain=args.align_gain, speed=args.speed),
+                            align_gain=args.align_gain, speed=args.speed, compensator=compensator),
         gcs=GcsConfig(sysid=sysid, require_signing=args.gcs_require_signing,
                       home=tuple(args.home) if args.home is not None else DEFAULT_HOME),
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,

@@ -218,18 +218,20 @@ class FixedQp:
     :mod:`rhcflight.autopilot.compensated_rhc`): set up once, ``solve(l, u)`` per tick, warm
     started, polished (its first move is compared with a linear law to 1e-6).
 
-    ``loose``, given, is the flight's own tolerance ``(eps_abs, eps_rel)``: a solve that reaches the
-    iteration cap short of the tight ones goes on from where it stopped to the loose ones (OSQP's
+    ``time_limit`` (s): OSQP's own timer, the flight's budget; a solve over it is a failed one
+    (the controller falls back). ``loose``, given, is a looser tolerance ``(eps_abs, eps_rel)``: a
+    solve that reaches the iteration cap short of the set ones goes on from where it stopped to the loose ones (OSQP's
     own test, not ours), and what it finds is reported SOLVED_INACCURATE (usable). A lead-lag
     design's synthesized cost spans five decades: one of its ticks on Example 2 stopped at the cap
     with residuals of 3e-5 and 3e-4 against the tight 1e-6.
     """
 
     def __init__(self, P, q, A, l, u, *, eps_abs: float, eps_rel: float, max_iter: int,
-                 loose: tuple[float, float] | None = None):
+                 loose: tuple[float, float] | None = None, time_limit: float | None = None):
         self._solver = osqp.OSQP()
+        kw = {} if time_limit is None else {"time_limit": float(time_limit)}  # the flight's budget, s (OSQP's timer)
         self._solver.setup(P, q, A, self._finite(l), self._finite(u), eps_abs=eps_abs, eps_rel=eps_rel,
-                           max_iter=max_iter, polishing=True, warm_starting=True, verbose=False)
+                           max_iter=max_iter, polishing=True, warm_starting=True, verbose=False, **kw)
         self._tight, self._loose = (eps_abs, eps_rel), loose
 
     @staticmethod

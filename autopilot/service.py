@@ -368,6 +368,7 @@ class GroundService:
         self._rebuilds = TokenBucket(REBUILDS_PER_S, 10.0)
         self._events = TokenBucket(EVENTS_PER_S, 40.0)
         self._suppressed = 0
+        self._text_id = 0  # the last long STATUSTEXT's id (its chunks')
         self._done: dict[int, object] = {}
         self._next_id = 0
         self._phases: dict | None = None
@@ -436,8 +437,10 @@ class GroundService:
     def _emit(self, text: str, severity: int) -> None:
         text = printable(text, 300)
         print(f"rhc-autopilot: {text}", file=sys.stderr, flush=True)
+        self._text_id = self._text_id % 65535 + 1  # a long text's chunks share it (MAVLink 2)
         for ep in self.endpoints:
-            ep.send(link.statustext_msg(ep.mav, severity, text))
+            for m in link.statustext_msgs(ep.mav, severity, text, self._text_id):
+                ep.send(m)
 
     # ------------------------------------------------------------------ changes
     def _may_build(self) -> bool:

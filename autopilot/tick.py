@@ -25,6 +25,7 @@ and send as STATUSTEXT; severities are MAVLink's ``MAV_SEVERITY`` values (the sy
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Callable, Mapping, NamedTuple, Sequence
 
@@ -155,7 +156,8 @@ class FlightView(NamedTuple):
         """The ``status`` read (docs/zenoh.md)."""
         c, st = self.circle, self.settings
         return {"armed": self.armed, "controller": st.controller, "model": st.model,
-                "estimator": st.estimator, "horizon_s": st.horizon_s, "dt_pred_s": st.dt_pred_s,
+                "estimator": st.estimator, "compensator": st.compensator, "horizon_s": st.horizon_s,
+                "dt_pred_s": st.dt_pred_s,
                 "q_diag": list(st.q_diag), "r_diag": list(st.r_diag),
                 "circle": {"rho": c.rho, "xi": c.xi, "beta0": c.beta0}, "t_s": self.t,
                 "mode": self.mode, "ticks": self.ticks, "realtime": self.realtime,
@@ -194,7 +196,7 @@ class FaultGuard:
             if t < self.until:
                 return self._safety_step(tick, t, Z)
             try:
-                tick.ctrl = make_controller(tick.circle, tick.settings)
+                tick.ctrl = tick.build(tick.circle, tick.settings)
             except Exception as exc:
                 self._fault(t, exc, "rebuild")
                 return self._safety_step(tick, t, Z)
@@ -253,6 +255,7 @@ class ControllerTick:
         self.faults = FaultGuard(self.say)  # the controller's exceptions: flown by the LQR fallback
         self.missions = MissionKeeper(self)  # the mission held and its legs' record
         self._fan_fault = None  # the fan fault said (the controller's, autopilot/damage.py)
+        self.build = functools.partial(make_controller, compensator=cfg.compensator)  # (circle, settings)
         self._new_flight()
         _warn_unfenced(self)
         if cfg.spec.scenario.mission:  # --mission: flown from the start
@@ -260,7 +263,7 @@ class ControllerTick:
 
     # ------------------------------------------------------------------ state of one flight
     def _new_flight(self) -> None:
-        self.ctrl = make_controller(self.circle, self.settings)
+        self.ctrl = self.build(self.circle, self.settings)
         self.faults.until = None  # a new controller: a fault of the flight before is not this one's
         # the summary's tracking fields, accumulated tick by tick (constant memory in flight length)
         self._rec = TrackingStats(self.ctrl.Q, self.ctrl.R, self.settings.tick_s, self.f_max)
@@ -277,8 +280,7 @@ class ControllerTick:
         self.missions.restart()  # a restarted SITL: the mission held, from its start
 
     @property
-    def degraded(self) -> bool:
-        """Flying a circle slowed for a weakened fan."""
+    def degraded(self) -> bool:  # flying a circle slowed for a weakened fan
         return getattr(self.ctrl, "degraded", None) is not None
 
     def say(self, text: str, severity: int = INFO) -> None:
@@ -527,8 +529,9 @@ class ControllerTick:
         if not self.rec.ticks:
             return head
         legs = self.missions.legs_summary()
+        part = getattr(self.ctrl, "summary_part", None)  # a compensator: what specified the flight
         return merge(head, self.rec.fields(deadline_misses), {"controller_faults": self.faults.count},
-                     {"legs": legs} if legs else {}, fault_fields(self.ctrl))
+                     {"legs": legs} if legs else {}, fault_fields(self.ctrl), {"compensator": part()} if part else {})
 
 
 def _fenced(settings) -> bool:

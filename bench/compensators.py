@@ -6,7 +6,9 @@ with a direct term) is saved as the ``.npz`` file ``rhc-sim --compensator`` read
 ``--out`` (default ``out/compensators``), and flown on Example 2 for 40 s: nominal, and with mass
 x1.2 and no disturbance filter. The mass rows give the final radius and phase errors of the true
 state against the commanded circle (integral action: offset-free). Every row is one
-``rhc-sim --compensator FILE`` flight (``--json``); the command is printed with it.
+``rhc-sim --compensator FILE`` flight (``--json``); the command is printed with it. Last, the
+LQI flown by rhc-autopilot and rhc-sitl in real time (instance 90) with a new radius commanded
+over MAVLink: its deadline misses and compute time.
 """
 
 from __future__ import annotations
@@ -71,7 +73,43 @@ def main(argv=None) -> int:
                   f"{s['force_violation_n']:.3f} | {conv} | {s['cost']:.2f} | {er:+.4f} | {eb:+.4f} | "
                   f"{s['qp_failures']} | {s['compute_ms']['p50']:.2f} |")
             print(f"  rhc-sim {' '.join(argv)}", file=sys.stderr)
+    realtime_row(Path(args.out) / "lqi.npz", Path(sys.executable).parent)
     return 0
+
+
+def realtime_row(path: Path, bin_dir: Path, instance: int = 90) -> None:
+    """rhc-autopilot and rhc-sitl in real time, Example 2 for 20 s with the LQI, a new radius
+    (``CIRC_RADIUS`` 1.8 m over MAVLink, rebuilt on the builder thread) at 8 s: the deadline misses
+    and the compute time the autopilot's summary reports."""
+    import time
+
+    from pymavlink import mavutil
+
+    from rhcflight.common.link import autopilot_sysid, gcs_port
+
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port(instance)}", source_system=255, source_component=190)
+    common = ("--scenario", "example2", "--realtime", "--instance", str(instance), "--json")
+    ap = subprocess.Popen([str(bin_dir / "rhc-autopilot"), *common, "--compensator", str(path), "--no-zenoh"],
+                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    sitl = subprocess.Popen([str(bin_dir / "rhc-sitl"), *common, "--duration", "20"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0, sent = time.monotonic(), False
+        while sitl.poll() is None and time.monotonic() - t0 < 120:
+            gcs.recv_match(blocking=True, timeout=0.5)
+            if not sent and time.monotonic() - t0 > 8.0:
+                gcs.mav.param_set_send(autopilot_sysid(instance), 1, b"CIRC_RADIUS", 1.8,
+                                       mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+                sent = True
+    finally:
+        sitl.kill() if sitl.poll() is None else None
+        ap.terminate()
+        out, _ = ap.communicate(timeout=60)
+        gcs.close()
+    s = json.loads(out.strip().splitlines()[-1])
+    print(f"\nreal time, lqi, CIRC_RADIUS 1.8 at 8 s: {s['deadline_misses']} deadline misses in {s['ticks']} ticks, "
+          f"compute p50 {s['compute_ms']['p50']:.2f} ms, p99 {s['compute_ms']['p99']:.2f} ms, max "
+          f"{s['compute_ms']['max']:.2f} ms, fallbacks {s['qp_failures']}, final error {s['final_error']:.4f}")
 
 
 if __name__ == "__main__":

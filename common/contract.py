@@ -35,7 +35,7 @@ __all__ = [
     "state_from_odometry", "actuator_msg", "actuator_fields", "forces_from_actuator", "heartbeat_msg",
     "sitl_heartbeat_msg", "sys_status_msg", "extended_sys_state_msg", "home_position_msg", "gps_global_origin_msg",
     "global_position_msg", "autopilot_version_msg", "local_to_global", "MAV_TYPE", "MAV_AUTOPILOT", "CALTECH_HOME",
-    "DEFAULT_HOME", "position_msgs", "statustext_msg", "available_modes_msg", "current_mode_msg", "command_ack_msg",
+    "DEFAULT_HOME", "position_msgs", "statustext_msg", "statustext_msgs", "available_modes_msg", "current_mode_msg", "command_ack_msg",
     "param_value_msg", "read_signing_key", "api_tlog_path", "gcs_local_port", "api_local_port",
 ]
 
@@ -292,6 +292,24 @@ def current_mode_msg(mav, standard_mode: int, custom_mode: int, intended_custom_
 def statustext_msg(mav, severity: int, text: str):
     """STATUSTEXT: the text cut to MAVLink's 50 bytes."""
     return mav.statustext_encode(severity, text.encode()[:50])
+
+
+#: STATUSTEXT's text field, bytes.
+STATUSTEXT_LEN = 50
+
+
+def statustext_msgs(mav, severity: int, text: str, text_id: int) -> list:
+    """STATUSTEXT for a text of any length: one message with ``id`` 0 when it fits in 50 bytes,
+    else MAVLink 2's chunks, ``id`` ``text_id`` (1..65535) and ``chunk_seq`` 0, 1, ..., the last
+    one shorter than 50 bytes (an empty one after a whole last chunk), which is how a ground
+    station (MAVProxy, QGroundControl) knows the text is complete."""
+    raw = text.encode()
+    if len(raw) <= STATUSTEXT_LEN:
+        return [mav.statustext_encode(severity, raw, 0, 0)]
+    chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return [mav.statustext_encode(severity, c, text_id, k) for k, c in enumerate(chunks)]
 
 
 def command_ack_msg(mav, cmd, result: int):

@@ -28,7 +28,7 @@ __all__ = ["Knob", "Section", "knob", "check_knobs", "knobs_of", "markdown_table
 #: The key of a knob in its field's metadata.
 KNOB = "rhcflight.knob"
 #: Which processes' command lines take a knob: the controller's, the plant's, or both.
-WHERE = ("control", "plant", "both", "sim", "autopilot")
+WHERE = ("control", "plant", "both", "sim", "autopilot", "flown")
 
 
 @dataclass(frozen=True)
@@ -200,9 +200,9 @@ def knob(default, meaning: str, *, kind: type | None = None, unit: str = "", ran
         ``None`` allowed (default: when the default is None).
     cli : str, optional
         The command-line flag (``--horizon``); none: not on the command line.
-    cli_for : {"control", "plant", "both", "sim"}, optional
+    cli_for : {"control", "plant", "both", "sim", "autopilot", "flown"}, optional
         Which processes take the flag (default: the section's; ``sim``: rhc-sim alone,
-        ``autopilot``: rhc-autopilot alone).
+        ``autopilot``: rhc-autopilot alone, ``flown``: the two that fly it).
     param : str or tuple of str, optional
         The parameter name (one per element of a vector), at most 16 characters (MAVLink's
         ``param_id``): written in flight by ``PARAM_SET`` and Zenoh's ``cmd/param``.

@@ -68,7 +68,7 @@ def positive_int(text: str) -> int:
 #: process reads its own sections of the same file.
 _PROCESSES = {"control": ("rhc-sim", "rhc-autopilot", "rhc-optimum"), "plant": ("rhc-sim", "rhc-sitl", "rhc-optimum"),
               "both": ("rhc-sim", "rhc-sitl", "rhc-autopilot", "rhc-optimum"), "mission": ("rhc-sim", "rhc-autopilot"),
-              "sim": ("rhc-sim",), "autopilot": ("rhc-autopilot",)}
+              "sim": ("rhc-sim",), "autopilot": ("rhc-autopilot",), "flown": ("rhc-sim", "rhc-autopilot")}
 
 
 def _mission_json(text: str) -> list:
@@ -250,6 +250,15 @@ def given_knobs(args) -> dict[str, dict]:
     return out
 
 
+def _compensator_settings(st, given: dict):
+    """The settings a compensator flies: the RHC with no filter (its own observer);
+    ``--estimator kf`` or ``--controller lqr`` given with it is an error."""
+    for name, want in (("estimator", "none"), ("controller", "rhc")):
+        if given.get(name, want) != want:
+            raise ValueError(f"--compensator is flown by its own RHC and observer: --{name} {given[name]} does not apply")
+    return dataclasses.replace(st, estimator="none", controller="rhc")
+
+
 def resolve_spec(args) -> ScenarioSpec:
     """The scenario (built-in or file) with every explicitly given option applied on top.
 
@@ -286,5 +295,7 @@ def resolve_spec(args) -> ScenarioSpec:
     plant = dataclasses.replace(spec.plant, **given.get("plant", {}))
     sensor = dataclasses.replace(spec.sensor, **given.get("sensor", {}))
     st = dataclasses.replace(st, kf=kf_for_sensor(st.kf, sensor))
+    if st.compensator is not None:
+        st = _compensator_settings(st, given.get("controller", {}))
     return check_flight(ScenarioSpec(sc, st, plant, sensor), realtime=bool(getattr(args, "realtime", False)),
                         speed=getattr(args, "speed", 1.0))

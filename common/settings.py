@@ -181,7 +181,7 @@ class ControllerSettings:
     compensator: str | None = knob(None, "a dynamic compensator as the specification: an .npz file (A, B, C, D and "
                                    "an optional output matrix; docs/compensators.md), flown by its own RHC and "
                                    "observer (estimator none); in a scenario file, relative to the file",
-                                   kind=str, cli="--compensator", cli_for="sim")
+                                   kind=str, cli="--compensator", cli_for="flown")
     force_rate_limit: float | None = knob(None, "the largest change of each fan force per tick (RHC)", unit="N",
                                           positive=True, cli="--force-rate-limit")
     time_budget_s: float | None = knob(None, "the wall-clock budget of one QP solve; over it the RHC falls back "

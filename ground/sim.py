@@ -21,7 +21,7 @@ from pathlib import Path
 
 from rhcflight.autopilot.factory import make_controller
 from rhcflight.autopilot.compensator import load_compensator
-from rhcflight.common.options import add_flight_options, given_knobs, limit_blas_threads, positive_int, resolve_spec
+from rhcflight.common.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
 from rhcflight.common.scenario import PAPER_RHC
 
 from .harness import run_spec
@@ -106,16 +106,6 @@ def write_trace(log, path: Path) -> Path:
     return path
 
 
-def _compensator_spec(spec, args):
-    """The spec a compensator flies: the RHC with no filter (its own observer); ``--estimator kf``
-    or ``--controller lqr`` given with it is an error."""
-    given = given_knobs(args).get("controller", {})
-    for name, want in (("estimator", "none"), ("controller", "rhc")):
-        if given.get(name, want) != want:
-            raise ValueError(f"--compensator is flown by its own RHC and observer: --{name} {given[name]} does not apply")
-    return dataclasses.replace(spec, settings=dataclasses.replace(spec.settings, estimator="none", controller="rhc"))
-
-
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -136,8 +126,7 @@ def main(argv=None) -> int:
 
             if args.duration is None and not args.scenario.endswith(".toml"):
                 spec = dataclasses.replace(spec, scenario=dataclasses.replace(spec.scenario, duration_s=40.0))
-        elif compensator is not None:
-            spec = _compensator_spec(spec, args)
+        elif compensator is not None:  # resolve_spec made it the RHC with no filter
             controller = make_controller(spec.scenario.circle, spec.settings, load_compensator(compensator))
         else:
             controller = make_controller(spec.scenario.circle, spec.settings)
@@ -151,9 +140,7 @@ def main(argv=None) -> int:
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)
     if compensator is not None:  # what specified the flight (the summary's controller part)
-        comp = controller.comp
-        summary["compensator"] = {"file": compensator, "order": comp.order, "outputs": comp.C.shape[0],
-                                  "observer": controller.form.Kf is not None}
+        summary["compensator"] = controller.summary_part()
     if args.trace:
         path = write_trace(log, Path(args.trace))
         print(f"wrote {path}", file=sys.stderr)

@@ -3,9 +3,11 @@ function, the RHC built from it against the compensator's own sampled loop, Exam
 design, integral action offset-free without the filter, and what is refused."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
 from rhcflight.autopilot.compensated_rhc import CompensatorRHC
 from rhcflight.autopilot.compensator import (CompensatorError, compensator_from_arrays, load_compensator,
@@ -13,9 +15,12 @@ from rhcflight.autopilot.compensator import (CompensatorError, compensator_from_
 from rhcflight.autopilot.compensator_designs import (lead_lag_compensator, lqg_compensator, lqg_integral_compensator,
                                                      lqi_compensator)
 from rhcflight.autopilot.synthesis import lqr, zoh
+from rhcflight.common.link import autopilot_sysid, gcs_port
 from rhcflight.common.reference import linearize_polar
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, ScenarioSpec, example1, example2
 from rhcflight.ground.harness import run_spec
+
+from .conftest import last_json
 
 SETTINGS = ControllerSettings(estimator="none")
 CIRCLE = example2().circle
@@ -195,10 +200,11 @@ def test_a_scenario_file_names_its_compensator_relative_to_itself(tmp_path, sim)
     r = run_script("rhc-sim", "--scenario", str(toml))
     assert r.returncode == 2 and "controller.estimator = 'kf' does not apply" in r.stderr, r.stderr
     toml.write_text('[controller]\ncompensator = "lqi.npz"\n')
-    r = run_script("rhc-autopilot", "--scenario", str(toml), "--no-zenoh")
-    assert r.returncode == 2 and "rhc-autopilot does not fly a compensator yet" in r.stderr, r.stderr
-    r = run_script("rhc-autopilot", "--compensator", str(f))
-    assert r.returncode == 2 and "--compensator is an option of rhc-sim, not of rhc-autopilot" in r.stderr
+    np.savez(f, A=lqi.Ak, B=lqi.Bk, C=lqi.Ck, D=-lqi.Dk)  # now destabilizing: rhc-autopilot refuses it at start
+    r = run_script("rhc-autopilot", "--scenario", str(toml), "--no-zenoh", timeout=120)
+    assert r.returncode == 2 and "does not stabilize the linearization" in r.stderr, r.stderr
+    r = run_script("rhc-optimum", "--compensator", str(f), timeout=120)  # its optimum is of the cost, whatever flies
+    assert r.returncode == 2 and "--compensator is an option of rhc-sim and rhc-autopilot, not of rhc-optimum" in r.stderr, r.stderr
 
 
 def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():
@@ -213,3 +219,103 @@ def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():
     with pytest.raises(CompensatorError, match="does not stabilize|has no cost"):
         bad.set_reference(CIRCLE.retarget(2.0, -0.7, 0.0))  # the other way round: K's own circle it is not
     assert bad.reference is CIRCLE and bad.step(0.0, np.array(example2().z0)).mode == "rhc"
+
+
+def _wait(conn, pred, timeout=20.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(blocking=True, timeout=0.5)
+        if m is not None and pred(m):
+            return m
+    pytest.fail("expected message never came")
+
+
+def _statustext(conn, pred, timeout=20.0) -> str:
+    """The first whole STATUSTEXT (its chunks joined by their id) whose text satisfies ``pred``."""
+    end, parts = time.monotonic() + timeout, {}
+    while time.monotonic() < end:
+        m = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        parts.setdefault(m.id, []).append(m.text)
+        text = "".join(parts[m.id])
+        if (m.id == 0 or len(m.text) < 50) and pred(text):
+            return text
+        if m.id == 0 or len(m.text) < 50:
+            parts.pop(m.id)
+    pytest.fail("expected text never came")
+
+
+def test_rhc_autopilot_flies_a_compensator_as_rhc_sim_does(procs, sim, tmp_path, new_instance):
+    """Lockstep SITL and autopilot over MAVLink with ``--compensator``: the flight of rhc-sim
+    (the autopilot's tick runs the compensator's observer on what the SITL sends)."""
+    from .conftest import collect, physical
+
+    f = tmp_path / "lqg-integral.npz"
+    c = DESIGNS["lqg-integral"](A, B)
+    np.savez(f, A=c.Ak, B=c.Bk, C=c.Ck, D=c.Dk, output=c.C)
+    vid = str(new_instance())
+    # QPs solved to 1e-6 on both sides: at the flight's 1e-4 the float32 state of MAVLink moves a
+    # solve's answer by its tolerance (the cost 5e-4 apart), which is not what is compared here
+    tight = ("--osqp-eps-abs", "1e-6", "--osqp-eps-rel", "1e-6")
+    ap = procs.start("rhc-autopilot", "--scenario", "example2", "--compensator", str(f), "--instance", vid,
+                     "--duration", "20", "--json", "--no-zenoh", *tight)
+    sitl = procs.start("rhc-sitl", "--scenario", "example2", "--instance", vid, "--duration", "20", "--json")
+    plant, track = collect(procs, ap, sitl)
+    ref = sim("--scenario", "example2", "--duration", "20", "--compensator", str(f), *tight)
+    assert track["compensator"] == ref["compensator"] == {"file": str(f), "order": 8, "outputs": 3, "observer": True,
+                                                          "youla_states": 2, "direct": False}
+    assert track["estimator"] == "none" and track["ticks"] == ref["ticks"] == 1000
+    # MAVLink carries the state in float32 (rhc-sim's tick reads float64): 5e-5 of the cost apart
+    # here, the observer and the integrators summing the rounding over the flight
+    assert abs(track["cost"] - ref["cost"]) <= 2e-4 * ref["cost"]
+    assert abs(track["converged_s"] - ref["converged_s"]) <= 0.02 + 1e-9
+    assert abs(plant["r_min"] - ref["r_min"]) <= 1e-4 and plant["radius_violation_m"] <= 1e-3
+    assert physical(track)["qp_failures"] == 0
+
+
+def test_a_compensators_vehicle_takes_a_new_circle_off_the_loop_and_refuses_what_is_the_compensators(
+        procs, tmp_path, new_instance):
+    """Real time: a new radius over MAVLink rebuilds the compensator's RHC (its cost synthesized
+    for the new linearization) on the builder thread, no deadline missed, and the vehicle settles
+    on it; a controller type, a weight or a mission, which are the compensator's, are refused
+    naming it, and the flight goes on."""
+    f = tmp_path / "lqi.npz"
+    c = lqi_compensator(A, B, Q, R)
+    np.savez(f, A=c.Ak, B=c.Bk, C=c.Ck, D=c.Dk)
+    vid = new_instance()
+    sysid = autopilot_sysid(vid)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port(vid)}", source_system=255, source_component=190)
+    try:
+        ap = procs.start("rhc-autopilot", "--scenario", "example2", "--realtime", "--compensator", str(f),
+                         "--instance", str(vid), "--json", "--no-zenoh")
+        sitl = procs.start("rhc-sitl", "--scenario", "example2", "--realtime", "--duration", "30",
+                           "--instance", str(vid), "--json")
+        _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 1, timeout=60)  # RHC_CIRCLE
+        for name, value, reason in ((b"CTRL_TYPE", 1.0, "controller cannot change in flight"),
+                                    (b"Q_R", 5.0, "q_diag cannot change in flight")):
+            gcs.mav.param_set_send(sysid, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            text = _statustext(gcs, lambda t: reason in t)  # a long text comes in chunks (MAVLink 2's id)
+            assert "lqi.npz" in text and text.startswith(f"param {name.decode()}="), text
+        gcs.mav.param_set_send(sysid, 1, b"CIRC_RADIUS", 1.8, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        v = _wait(gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "CIRC_RADIUS")
+        assert abs(v.param_value - 1.8) < 1e-6
+        gcs.mav.mission_count_send(sysid, 1, 1, mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
+        ack = _wait(gcs, lambda m: m.get_type() in ("MISSION_ACK", "MISSION_REQUEST_INT", "MISSION_REQUEST"))
+        if ack.get_type() != "MISSION_ACK":  # the item asked for: a loiter, refused whole at its check
+            gcs.mav.mission_item_int_send(sysid, 1, 0, mavutil.mavlink.MAV_FRAME_LOCAL_NED,
+                                          mavutil.mavlink.MAV_CMD_NAV_LOITER_TURNS, 0, 1, 2.0, 0, 1.5, 0, 0, 0, 0,
+                                          mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
+            ack = _wait(gcs, lambda m: m.get_type() == "MISSION_ACK")
+        assert ack.type == mavutil.mavlink.MAV_MISSION_UNSUPPORTED
+        rc, _, err = procs.finish(sitl)
+        assert rc == 0, err
+        ap.send_signal(15)
+        rc, out, err = procs.finish(ap)
+        assert rc == 0, err
+    finally:
+        gcs.close()
+    s = last_json(out)
+    assert s["compensator"]["order"] == 2 and s["controller"] == "rhc" and s["qp_failures"] == 0
+    assert s["deadline_misses"] <= 0.01 * s["ticks"], s["deadline_misses"]  # the SDP ran off the loop
+    assert s["final_error"] < 0.05, s["final_error"]  # settled on the radius commanded (1.8 m)
