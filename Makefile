@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test check bench robustness damage compensators sweep soak clean kernels docs
+.PHONY: demo test check bench robustness damage compensators cluster sweep soak clean kernels docs
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python >= 3.11 is required); set PYTHON=..." >&2; exit 2; }
@@ -53,6 +53,10 @@ robustness: $(STAMP) kernels
 # The damage-in-flight table of docs/results.md (fan faults, a stuck fan, a camera dropout; ~2 minutes)
 damage: $(STAMP) kernels
 	$(BIN)/python bench/damage.py
+
+# A sweep on a Dask scheduler and two workers in network namespaces (root; docs/scaling.md; ~4 minutes)
+cluster: $(STAMP) kernels
+	$(BIN)/python bench/cluster.py
 
 # The worked compensators of docs/compensators.md (LQI, LQG, lead-lag), saved as .npz and flown on Example 2
 compensators: $(STAMP) kernels

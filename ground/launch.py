@@ -166,10 +166,13 @@ class Launcher:
         self.procs: dict[str, Process] = {}
 
     def start(self, script: str, *args: str, name: str | None = None) -> Process:
-        name = name or script
+        return self.start_argv(name or script, [console_script(script), *args])
+
+    def start_argv(self, name: str, argv: list[str]) -> Process:
+        """Any command (another host's prefix first, ``ip netns exec NS ...``), ended as the rest."""
         if name in self.procs:
             name = f"{name}#{len(self.procs)}"
-        p = Process(name, [console_script(script), *args], env=self.env)
+        p = Process(name, list(argv), env=self.env)
         self.procs[name] = p
         return p
 

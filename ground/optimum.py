@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sweep: wide (default: a random circle each, start anywhere with any heading and velocity) "
                          "or starts (rhc-sim --sweep's default draw)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
+    ap.add_argument("--cluster", metavar="ADDRESS",
+                    help="sweep on a Dask cluster: a scheduler's tcp://HOST:PORT, or local; docs/scaling.md")
     ap.add_argument("--plot", metavar="DIR", help="write the paper's figures of the optimum's flight (with --sweep: "
                                                   "the ratios' distribution) into DIR")
     ap.add_argument("--trace", metavar="FILE.csv", help="one row per tick, as rhc-sim --trace")
@@ -158,6 +160,8 @@ def main(argv=None) -> int:
         ap.error("CasADi is not installed: pip install -e '.[optimum]'")
     if args.sweep is not None:
         return _sweep(ap, args)
+    if args.cluster is not None:
+        ap.error("--cluster is a sweep option: give --sweep N too")
     try:
         spec = resolve_spec(args)
         summary, log = optimum_flight(spec, window_s=args.window, n_starts=args.starts, seed=args.seed)
@@ -182,13 +186,16 @@ def _sweep(ap, args) -> int:
         ap.error("--trace is one flight's: not with --sweep")
     try:
         spec = resolve_spec(args)
+        from .cluster import check_cluster
+
+        check_cluster(args.cluster, args.jobs)
         if args.window is not None and args.window < spec.scenario.duration_s:
             raise ValueError(f"--window {args.window} s must be at least the flight's duration "
                              f"{spec.scenario.duration_s} s")
     except ValueError as exc:
         ap.error(str(exc))
     report = run_optimum_sweep(spec, args.sweep, args.seed, optimum_flight, jobs=args.jobs, n_starts=args.starts,
-                               window_s=args.window, draw=args.draw, progress=not args.json)
+                               window_s=args.window, draw=args.draw, progress=not args.json, cluster=args.cluster)
     if args.plot:
         Path(args.plot).mkdir(parents=True, exist_ok=True)
         print(f"wrote {plot_ratios(report, Path(args.plot) / 'optimum_sweep_ratio.png')}", file=sys.stderr)

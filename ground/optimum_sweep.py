@@ -13,14 +13,13 @@ optimum's starts converged and how many reached its best.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
 import os
 
 import numpy as np
 
-from rhcflight.common.options import limit_blas_threads
 from rhcflight.common.scenario import ScenarioSpec
 
+from .cluster import map_unordered
 from .sweep import FORCE_TOL, RADIUS_TOL, circle_text, sweep_specs
 
 __all__ = ["run_optimum_sweep", "optimum_sweep_text", "plot_ratios"]
@@ -53,21 +52,16 @@ def _kept(s: dict) -> bool:
 
 def run_optimum_sweep(spec: ScenarioSpec, n: int, seed: int, optimum_flight, *, jobs: int | None = None,
                       n_starts: int = 13, window_s: float | None = None, draw: str = "wide",
-                      progress: bool = True) -> dict:
+                      progress: bool = True, cluster: str | None = None) -> dict:
     """The report (module docstring) of ``n`` flights of ``spec`` drawn from ``seed``, the optimum
     of each by ``optimum_flight`` (:func:`rhcflight.ground.optimum.optimum_flight`, passed in:
     ``rhc-optimum`` calls this module)."""
     specs = sweep_specs(spec, n, seed, draw)
     work = [(i, s, n_starts, window_s, optimum_flight) for i, s in enumerate(specs)]
     out: list = [None] * n
-    with mp.get_context("spawn").Pool(jobs or os.cpu_count() or 1, initializer=limit_blas_threads) as pool:
-        it = pool.imap_unordered(_fly_three, work)
-        if progress:
-            from tqdm import tqdm  # the sweep's progress bar (a well-kept library, as rhc-sim --sweep's)
-
-            it = tqdm(it, total=n, desc="optimum sweep", unit="flight")
-        for i, rhc, lqr, opt in it:
-            out[i] = (rhc, lqr, opt)
+    for i, rhc, lqr, opt in map_unordered(_fly_three, work, workers=jobs or os.cpu_count() or 1, cluster=cluster,
+                                          progress=progress, desc="optimum-sweep"):
+        out[i] = (rhc, lqr, opt)
     flights = []
     for i, (rhc, lqr, opt) in enumerate(out):
         ok = "cost" in opt

@@ -22,6 +22,8 @@ from pathlib import Path
 from rhcflight.autopilot.factory import make_controller
 from rhcflight.autopilot.compensator import load_compensator
 from rhcflight.common.options import add_flight_options, limit_blas_threads, positive_int, resolve_spec
+
+from .cluster import check_cluster
 from rhcflight.common.scenario import PAPER_RHC
 
 from .harness import run_spec
@@ -51,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--faults", action="store_true",
                     help="sweep: each flight draws a fan fault (one fan's gain to [0.5, 1] at a time in [5, 25] s)")
     ap.add_argument("--jobs", type=positive_int, help="sweep worker processes (default: all cores)")
+    ap.add_argument("--cluster", metavar="ADDRESS",
+                    help="sweep on a Dask cluster: a scheduler's tcp://HOST:PORT, or local (a LocalCluster of "
+                         "--jobs processes); docs/scaling.md")
+    ap.add_argument("--per-flight", metavar="FILE.jsonl",
+                    help="sweep: every flight's index, start and summary, one JSON line each as it lands")
     ap.add_argument("--fences", type=positive_int, metavar="K",
                     help="sweep: 1 to K random keep-outs per flight that leave its circle feasible (beside --keepout's)")
     ap.add_argument("--draw", choices=DRAWS, default="starts",
@@ -118,6 +125,10 @@ def main(argv=None) -> int:
             raise ValueError("--faults is a sweep option: give --sweep N too (one flight: --fan-fault T,GS,GP)")
         if args.fences is not None and args.sweep is None:
             raise ValueError("--fences is a sweep option: give --sweep N too (one flight: --keepout X,Y,R)")
+        if (args.cluster is not None or args.per_flight is not None) and args.sweep is None:
+            raise ValueError(f"{'--cluster' if args.cluster is not None else '--per-flight'} is a sweep option: "
+                             "give --sweep N too")
+        check_cluster(args.cluster, args.jobs)
         compensator = spec.settings.compensator  # --compensator, or the scenario file's
         if compensator is not None and args.sweep is not None:
             raise ValueError("--compensator flies one flight: --sweep does not take it")
@@ -135,7 +146,8 @@ def main(argv=None) -> int:
     if args.sweep is not None:
         report = run_sweep(spec, args.sweep, 1 if args.seed is None else args.seed, jobs=args.jobs,
                            progress=not args.json, mismatch=args.mismatch, draw=args.draw, fences=args.fences or 0,
-                           faults=args.faults)
+                           faults=args.faults, cluster=args.cluster,
+                           per_flight=None if args.per_flight is None else Path(args.per_flight))
         print(json.dumps(report) if args.json else sweep_report_text(report))
         return 0
     summary, log, _ = run_spec(spec, controller=controller, seed=0 if args.seed is None else args.seed)

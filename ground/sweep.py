@@ -22,19 +22,21 @@ to converge on by the end, only one to fly near).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
-import multiprocessing as mp
 import os
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from rhcflight.common.fences import check_circle_against_fences, clearances
-from rhcflight.common.options import limit_blas_threads
 from rhcflight.common.reference import (DEFAULT_TRIM_MARGIN, InfeasibleReference, ReferenceCircle, check_reference,
                                         reference_circle)
 from rhcflight.common.scenario import PlantSettings, Scenario, ScenarioSpec
 from rhcflight.common.vehicle import MVWT
+
+from .cluster import map_unordered
 
 __all__ = ["sweep_states", "sweep_plants", "sweep_faults", "wide_flights", "sweep_specs", "xi_limit", "run_sweep", "DRAWS", "sweep_report_text", "RADIUS_TOL", "FORCE_TOL"]
 
@@ -206,20 +208,25 @@ def _plant_text(p: PlantSettings) -> str:
             f"{p.fan_gain[1]:.3f}), force ({p.disturbance_force_n[0]:.3f}, {p.disturbance_force_n[1]:.3f}) N{fault}")
 
 
-def _fly_all(jobs_in: list, workers: int, progress: bool) -> tuple[list, list]:
-    """Every flight's ``(summaries, tick figures)``, in the jobs' order, over ``workers`` processes."""
+def _fly_all(jobs_in: list, workers: int, progress: bool, cluster: str | None = None,
+             per_flight: Path | None = None) -> tuple[list, list]:
+    """Every flight's ``(summaries, tick figures)``, in the jobs' order, over ``workers`` local
+    processes or the Dask cluster ``cluster`` (ground/cluster.py); each flight, as it lands, one
+    JSON line of ``per_flight`` (its index, start and summary)."""
     n = len(jobs_in)
     results: list = [None] * n
     ticks: list = [None] * n
-    # spawn, not fork: a clean interpreter per worker (no inherited solver or thread state)
-    with mp.get_context("spawn").Pool(workers, initializer=limit_blas_threads) as pool:
-        it = pool.imap_unordered(_fly_one, jobs_in)
-        if progress:
-            from tqdm import tqdm
-
-            it = tqdm(it, total=n, desc="sweep", unit="flight")
-        for i, summary, t in it:
+    out = None if per_flight is None else open(per_flight, "w")
+    try:
+        for i, summary, t in map_unordered(_fly_one, jobs_in, workers=workers, cluster=cluster, progress=progress):
             results[i], ticks[i] = summary, t
+            if out is not None:
+                z0 = [float(v) for v in jobs_in[i][1].scenario.z0]
+                out.write(json.dumps({"index": i, "z0": z0, "summary": summary}) + "\n")
+                out.flush()  # a reader follows the sweep (and a lost one keeps what landed)
+    finally:
+        if out is not None:
+            out.close()
     return results, ticks
 
 
@@ -284,14 +291,17 @@ def circle_text(c: ReferenceCircle) -> str:
 
 
 def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None, progress: bool = True,
-              mismatch: bool = False, draw: str = "starts", fences: int = 0, faults: bool = False) -> dict:
-    """Fly ``n`` random flights of ``spec`` (:func:`sweep_specs`); return the report (a JSON-able dict)."""
+              mismatch: bool = False, draw: str = "starts", fences: int = 0, faults: bool = False,
+              cluster: str | None = None, per_flight: Path | None = None) -> dict:
+    """Fly ``n`` random flights of ``spec`` (:func:`sweep_specs`); return the report (a JSON-able
+    dict). ``cluster``: a Dask scheduler's address or ``"local"`` (ground/cluster.py);
+    ``per_flight``: a JSON-lines file of every flight's summary, written as they land."""
     specs = sweep_specs(spec, n, seed, draw, mismatch, fences, faults)
     Z0 = [s.scenario.z0 for s in specs]
     plants = [s.plant for s in specs]
     sc = spec.scenario
     jobs_in = list(enumerate(specs))
-    results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress)
+    results, ticks = _fly_all(jobs_in, jobs or os.cpu_count() or 1, progress, cluster, per_flight)
     kept = [s["radius_violation_m"] <= RADIUS_TOL and s["force_violation_n"] <= FORCE_TOL
             and s["fence_violation_m"] <= RADIUS_TOL for s in results]
     conv = ([_end_error(s) < FAULT_END_TOL for s in results] if faults
