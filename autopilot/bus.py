@@ -102,6 +102,10 @@ def default_endpoints(vehicles) -> list[str]:
     return out or [default_endpoint(0)]
 
 
+#: How a session dials a lost endpoint again (Zenoh's ``connect/retry``).
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def session_config(*, mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None,
                    config_file: str | None = None) -> zenoh.Config:
     """A Zenoh config: the embedded loopback default, or a file, with the given endpoints on top."""
@@ -134,6 +138,9 @@ def session_config(*, mode: str = "peer", listen: list[str] | None = None, conne
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
     if connect is not None:
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
+        # a lost link dialled again every 0.25 s, then up to every 1 s (Zenoh's default: 1 s, then
+        # 2 s, 4 s): a fleet's vehicles back through a restarted router in ~0.5 s, not ~3 s
+        cfg.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     return cfg
 
 

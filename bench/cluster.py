@@ -45,6 +45,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep", type=int, default=24)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--fleet-duration", type=float, default=30.0, help="the real-time fleet's flight, s (0: none)")
     args = ap.parse_args(argv)
     why = netns.unavailable()
     if why is not None:
@@ -88,13 +89,40 @@ def main(argv=None) -> int:
                 after = rx_tx(hosts, 0)
                 traffic.append((after[0] - before[0] + after[1] - before[1]) / args.sweep)
                 same = same and flights(out) == flights(ref)
+    fleet = fleet_row(args.fleet_duration) if args.fleet_duration > 0 else None
     m1, m2 = statistics.median(times[1]), statistics.median(times[2])
     print(f"sweep {args.sweep} x {args.duration:g} s, scheduler + client in host 0, workers in hosts 1-2 (netns):")
     print(f"  1 worker: {', '.join(f'{t:.1f}' for t in times[1])} s; 2 workers: {', '.join(f'{t:.1f}' for t in times[2])} s "
           f"(alternated); speed-up {m1 / m2:.2f}x (medians)")
     print(f"  host 0's traffic per flight (in + out, every round): {min(traffic) / 1e3:.1f}-{max(traffic) / 1e3:.1f} kB")
     print(f"  every flight's summary that of the local pool (--jobs 2): {same}")
+    if fleet is not None:
+        print(fleet)
     return 0 if same else 1
+
+
+def fleet_row(duration: float) -> str:
+    """``rhc-ground fleet --hosts`` in real time: 3 vehicles in hosts 0-2, the router, the ground
+    station and the recorder in host 3; the bytes through host 3's interface (vehicles <-> router:
+    the ground sessions reach the router on that host's own loopback) per vehicle and second."""
+    with tempfile.TemporaryDirectory() as d, netns.Hosts(4) as hosts:
+        f = Path(d) / "hosts.toml"
+        f.write_text(f'[router]\nrun = {json.dumps(hosts.run(3))}\nlisten = "tcp/{hosts.addr(3)}:7446"\n'
+                     + "".join(f"[[vehicle]]\nrun = {json.dumps(hosts.run(i))}\n" for i in range(3)))
+        before = rx_tx(hosts, 3)
+        r = subprocess.run([*hosts.run(3), str(BIN / "rhc-ground"), "fleet", "--hosts", str(f), "--realtime",
+                            "--duration", f"{duration:g}", "--out", str(Path(d) / "fleet.rrd"), "--json"],
+                           capture_output=True, text=True, timeout=600)
+        after = rx_tx(hosts, 3)
+    if r.returncode != 0:
+        return f"fleet: failed: {r.stderr[-500:]}"
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    rx, tx = after[0] - before[0], after[1] - before[1]
+    below = next((t for t, v in s["phase_spread"] if v < 0.3), None)
+    return (f"fleet of 3 in hosts 0-2, router in host 3, real time, {duration:g} s: through the router "
+            f"{(rx + tx) / 3 / duration / 1e3:.1f} kB/s per vehicle (in {rx / 3 / duration / 1e3:.1f}, out "
+            f"{tx / 3 / duration / 1e3:.1f}; the whole flight, start-up included); phase spread below 0.3 rad "
+            f"from t = {below} s, final {s['phase_spread_final']:.4f} rad")
 
 
 if __name__ == "__main__":

@@ -107,7 +107,7 @@ def _add_recording_parsers(sub) -> None:
 def _add_launch_parsers(sub) -> None:
     """``fleet``, ``router``, ``demo``: what launches processes."""
     f = sub.add_parser("fleet", help="N vehicles on concentric circles aligning their phases (eq. 16)")
-    f.add_argument("--n", type=int, default=4)
+    f.add_argument("--n", type=int, help="vehicles (default 4, or one per [[vehicle]] of --hosts)")
     f.add_argument("--graph", default="ring", choices=("ring", "path", "complete", "star", "random"))
     f.add_argument("--radii", help="comma-separated radii, m (default: spread over [1.2, 2.8])")
     f.add_argument("--xi", type=finite_float, default=0.4, help="common angular rate, rad/s (default 0.4)")
@@ -116,6 +116,11 @@ def _add_launch_parsers(sub) -> None:
     f.add_argument("--seed", type=int, default=0, help="seed of the random graph")
     f.add_argument("--out", default="out/fleet.rrd")
     f.add_argument("--router", action="store_true", help="relay through a Zenoh router session")
+    f.add_argument("--hosts", metavar="FILE.toml",
+                   help="where the router and each vehicle run (a command prefix each: ip netns exec NS, ssh HOST) "
+                        "and the router's endpoint; implies a router (ground/hosts.py, docs/scaling.md)")
+    f.add_argument("--restart-router", type=finite_float, metavar="T",
+                   help="SIGKILL the router once every vehicle is past t = T s and start it again (a test)")
     f.add_argument("--kill", metavar="ID@T", help="SIGKILL vehicle ID's processes at its t = T s (a test)")
     f.add_argument("--realtime", action="store_true")
     f.add_argument("--gcs-port", type=int, metavar="PORT",

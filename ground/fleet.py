@@ -10,8 +10,11 @@ reference phase offsets, as the telemetry shows them) and each vehicle's own fli
 
 Zenoh: by default embedded peers (vehicle ``i`` listens on ``tcp/127.0.0.1:7447+i`` and connects
 to its neighbours); with ``--router`` a router session (``rhc-ground router``) relays between
-client sessions instead, as for several hosts. ``--secure``: every session with a fresh password
-and access control (:mod:`rhcflight.ground.secure`; peers only, not with ``--router``).
+client sessions instead; with ``--hosts FILE`` the router and each vehicle run on hosts of their
+own (:mod:`rhcflight.ground.hosts`: a command prefix each), every session a client of the router.
+``--secure``: every session with a fresh password and access control
+(:mod:`rhcflight.ground.secure`: the vehicles enforce it as peers, or the router for its clients).
+``--restart-router T`` kills the router once every vehicle is past ``t = T`` and starts it again.
 """
 
 from __future__ import annotations
@@ -34,8 +37,10 @@ from rhcflight.common.reference import ReferenceCircle, check_alignment_gain, ch
 from rhcflight.common.summary import PLANT_FIELDS, merge
 from rhcflight.autopilot.telemetry import decode
 
+from . import console_script
+from .hosts import FleetHosts, load_hosts
 from .launch import Launcher, flight_key, gcs_key
-from .secure import write_secure_configs
+from .secure import write_secure_configs, write_secure_router_configs
 from .station import GroundStation
 
 __all__ = ["run_fleet", "fleet_layout"]
@@ -81,8 +86,11 @@ def _kill_option(args, n: int):
 
 
 def _checked_fleet(args):
-    """``(circles, graph, kill)`` of the command line, refused before anything starts."""
-    n = args.n
+    """``(circles, graph, kill, hosts)`` of the command line, refused before anything starts."""
+    hosts = load_hosts(args.hosts) if args.hosts else None
+    if hosts is not None and args.n is not None and args.n != len(hosts.vehicles):
+        raise ValueError(f"--n {args.n} but --hosts {args.hosts} places {len(hosts.vehicles)} vehicles")
+    n = len(hosts.vehicles) if hosts is not None else (4 if args.n is None else args.n)
     if not (2 <= n <= 8):
         raise ValueError(f"--n {n} must lie in [2, 8]")
     radii = [float(r) for r in args.radii.split(",")] if args.radii else None
@@ -93,13 +101,29 @@ def _checked_fleet(args):
     kill = _kill_option(args, n)
     if args.gcs_port is not None and not 1024 <= args.gcs_port <= 65535:  # the autopilot's own rule, before any start
         raise ValueError(f"--gcs-port {args.gcs_port} must lie in [1024, 65535]")
-    if args.secure and args.router:
-        raise ValueError("--secure runs the fleet as authenticated peers; it does not configure --router")
-    return circles, A, kill
+    if args.restart_router is not None and not (args.router or hosts is not None):
+        raise ValueError("--restart-router needs a router: --router or --hosts")
+    if args.restart_router is not None and not (math.isfinite(args.restart_router) and args.restart_router > 0):
+        raise ValueError(f"--restart-router {args.restart_router} s must be a positive time")
+    return circles, A, kill, hosts
 
 
-def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str]):
-    """The router (``--router``), the autopilots and the recorder; the options the SITLs share."""
+def _start(launch, prefix, script: str, *args: str, name: str):
+    """``script`` on the host that ``prefix`` reaches (empty: this one)."""
+    return launch.start_argv(name, [*prefix, console_script(script), *args])
+
+
+def start_router(launch, hosts: FleetHosts | None, router: list[str], st=None, name: str = "router"):
+    secure = [] if st is None else ["--zenoh-config", str(st.router)]  # the passwords and roles it checks
+    p = _start(launch, hosts.router_run if hosts else (), "rhc-ground", "router", "--listen", router[0], *secure,
+               name=name)
+    p.wait_for("router up", timeout=60)
+    return p
+
+
+def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str], hosts: FleetHosts | None):
+    """The router (``--router``, ``--hosts``), the autopilots and the recorder; the options the
+    SITLs share."""
     n = len(circles)
     # every sim link signed with one fresh key for this flight, in a 0600 file (unless --no-signing)
     signing = [] if args.no_signing else ["--signing-key", str(flight_key(tmpdir))]
@@ -111,21 +135,24 @@ def _start_stack(launch, args, circles, A, tmpdir: Path, st, router: list[str]):
         gcs_signing = ["--gcs-signing-key", str(key_file)]
         print(f"rhc-ground fleet: ground-station ports signed: in MAVProxy `signing key {passphrase}` (the key is "
               f"sha256 of it, in {key_file}, 0600, for this flight)", file=sys.stderr, flush=True)
-    if args.router:
-        launch.start("rhc-ground", "router", "--listen", router[0], name="router").wait_for("router up")
+    routed = args.router or hosts is not None
+    if routed:
+        start_router(launch, hosts, router, st)
     for i, c in enumerate(circles):
         nb = [str(j) for j in cs.neighbours(A, i)]
-        if args.router:
+        if routed:
             zen = ["--zenoh-mode", "client", "--zenoh-connect", router[0]]
+            if st is not None:
+                zen += ["--zenoh-config", str(st.vehicle)]
         else:
             zen = [x for j in nb if int(j) < i for x in ("--zenoh-connect", default_endpoint(int(j)))]
             if st is not None:
                 zen += ["--zenoh-config", str(st.vehicles[i])]
         scen = _scenario_file(tmpdir, i, c, args.duration)
-        launch.start("rhc-autopilot", "--scenario", str(scen), "--instance", str(i), "--duration",
-                     f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb), "--align-gain",
-                     f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, *gcs_port, name=f"autopilot{i}")
-    rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if args.router else [
+        _start(launch, hosts.vehicles[i] if hosts else (), "rhc-autopilot", "--scenario", str(scen), "--instance",
+               str(i), "--duration", f"{args.duration:g}", "--json", "--align-neighbours", ",".join(nb),
+               "--align-gain", f"{args.gain:g}", *zen, *mode, *signing, *gcs_signing, *gcs_port, name=f"autopilot{i}")
+    rec_zen = ["--zenoh-mode", "client", "--connect", router[0]] if routed else [
         x for i in range(n) for x in ("--connect", default_endpoint(i))]
     if st is not None:
         rec_zen += ["--zenoh-config", str(st.viewer)]
@@ -150,14 +177,18 @@ def _wait_for_the_fleet(launch, gs, recorder, n: int) -> None:
     time.sleep(0.5)  # the neighbours find each other's phases (no event says so)
 
 
-def _fly(procs, n: int, latest: dict, lock, kill, events: list) -> bool:
+def _fly(procs, n: int, latest: dict, lock, kill, events: list, restart=None) -> bool:
     """Until every SITL has landed; ``kill`` = ``(id, t)``: SIGKILL that vehicle's processes at its
-    ``t``. True if it was killed."""
+    ``t``. True if it was killed. ``restart`` = ``(t, restart_router)``: once every vehicle is
+    past ``t``, ``restart_router(t_now)`` SIGKILLs the router and starts it again."""
     kill_id, kill_t = kill
     killed = False
     while any(procs[f"sitl{i}"].poll() is None for i in range(n)):
         with lock:
             snap = dict(latest)
+        if restart is not None and len(snap) == n and min(s.get("t_s", 0.0) for s in snap.values()) >= restart[0]:
+            restart[1](max(s.get("t_s", 0.0) for s in snap.values()))  # killed, then started again
+            restart = None
         if kill_id is not None and not killed and snap.get(str(kill_id), {}).get("t_s", 0.0) >= kill_t:
             for name in (f"autopilot{kill_id}", f"sitl{kill_id}"):
                 procs[name].kill()
@@ -200,8 +231,33 @@ def _spread_in_time(history: dict, duration: float, gone: str | None, gone_t: fl
     return spread_t
 
 
+class _RouterRestart:
+    """``--restart-router``: called with the flight's time, the router SIGKILLed and started again;
+    told each telemetry sample (under the fleet's lock), it says when the first came back."""
+
+    def __init__(self, launch, hosts, router, st, lock, events: list):
+        self.launch, self.hosts, self.router, self.st, self.lock, self.events = launch, hosts, router, st, lock, events
+        self.wall: float | None = None  # when the router was killed (wall s)
+        self.back = False
+
+    def __call__(self, t_kill: float) -> None:
+        self.launch.procs["router"].kill()
+        with self.lock:
+            self.wall = time.monotonic()
+            self.events.append(f"router killed (SIGKILL) at t={t_kill:.2f} s")
+        start_router(self.launch, self.hosts, self.router, self.st)  # (named router#k: the first's record kept)
+        with self.lock:
+            self.events.append(f"router up again {time.monotonic() - self.wall:.2f} s of wall time after its kill")
+
+    def sample(self, t_s: float) -> None:
+        if self.wall is not None and not self.back:
+            self.back = True
+            self.events.append(f"telemetry through the router again at t={t_s:.2f} s "
+                               f"({time.monotonic() - self.wall:.2f} s of wall time after its kill)")
+
+
 def run_fleet(args) -> int:
-    circles, A, kill = _checked_fleet(args)
+    circles, A, kill, hosts = _checked_fleet(args)
     n = len(circles)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -210,26 +266,34 @@ def run_fleet(args) -> int:
     latest: dict[str, dict] = {}
     history: dict[str, list] = {}
     lock = threading.Lock()
-    router = [f"tcp/127.0.0.1:{ROUTER_PORT}"]
-    st = write_secure_configs(tmpdir, range(n)) if args.secure else None
+    router = [hosts.router_listen if hosts is not None else f"tcp/127.0.0.1:{ROUTER_PORT}"]
+    routed = args.router or hosts is not None
+    st = None
+    if args.secure:
+        st = write_secure_router_configs(tmpdir, router[0]) if routed else write_secure_configs(tmpdir, range(n))
     with _removed(tmpdir), Launcher() as launch:  # every process ended before the directory goes
-        recorder, sitl_opts = _start_stack(launch, args, circles, A, tmpdir, st, router)
-        gs = (GroundStation(router, mode="client") if args.router
+        recorder, sitl_opts = _start_stack(launch, args, circles, A, tmpdir, st, router, hosts)
+        gs = (GroundStation(router, mode="client", config_file=str(st.operator) if st is not None else None) if routed
               else GroundStation([default_endpoint(i) for i in range(n)],
                                  config_file=str(st.operator) if st is not None else None))
+
+        restart = _RouterRestart(launch, hosts, router, st, lock, events)
 
         def on_sample(vid, payload):
             s = decode(payload)
             with lock:
                 latest[vid] = s
                 history.setdefault(vid, []).append((s["t_s"], s["circle"]["beta0"]))
+                restart.sample(s["t_s"])
 
         sub = gs.subscribe("*", on_sample)
         _wait_for_the_fleet(launch, gs, recorder, n)
         for i in range(n):
-            launch.start("rhc-sitl", "--scenario", str(tmpdir / f"vehicle{i}.toml"), "--instance", str(i), "--json",
-                         *sitl_opts, name=f"sitl{i}")
-        killed = _fly(launch.procs, n, latest, lock, kill, events)
+            _start(launch, hosts.vehicles[i] if hosts else (), "rhc-sitl", "--scenario", str(tmpdir / f"vehicle{i}.toml"),
+                   "--instance", str(i), "--json", *sitl_opts, name=f"sitl{i}")
+
+        killed = _fly(launch.procs, n, latest, lock, kill, events,
+                      None if args.restart_router is None else (args.restart_router, restart))
         sub.undeclare()
         gs.close()
         results = _results(launch.procs, n, kill[0] if killed else None, events)
@@ -240,7 +304,9 @@ def run_fleet(args) -> int:
     final = {v: s["circle"]["beta0"] for v, s in latest.items() if not (kill[0] is not None and v == str(kill[0]))}
     summary = {
         "fleet": n, "graph": args.graph, "xi": args.xi, "gain": args.gain, "duration_s": args.duration,
-        "zenoh": "router" if args.router else ("secure peers" if st is not None else "peers"),
+        "zenoh": ("secure router" if st is not None else "router") if routed else (
+            "secure peers" if st is not None else "peers"),
+        "hosts": None if hosts is None else len({hosts.router_run, *hosts.vehicles}),
         "radii": [c.rho for c in circles], "beta0_initial": [c.beta0 for c in circles],
         "beta0_final": final, "phase_spread_final": cs.phase_spread(final.values()),
         "phase_spread": _spread_in_time(history, args.duration, gone, kill[1]), "vehicles": results,

@@ -10,6 +10,10 @@ password per role and the Zenoh configs of every session of a stack (each file 0
 - ``viewer.json5``: the recorder. It only reads, and it also enforces access control of its own:
   telemetry is taken only from the stack's vehicles.
 
+:func:`write_secure_router_configs` does the same for a fleet through a router (``--hosts``,
+``--router``): every session is a client of the router, which checks every password and enforces
+the same roles on what it routes.
+
 Zenoh checks a password on the accepting side of a link only, so a session that connects out
 (the recorder; a fleet vehicle dialling its neighbour) knows its peer by Zenoh id instead: every
 vehicle gets a fresh random id in its config, and those ids are the ``vehicle`` subject there.
@@ -39,11 +43,11 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
-from rhcflight.autopilot.bus import default_endpoint
+from rhcflight.autopilot.bus import CONNECT_RETRY, default_endpoint
 
 from .launch import write_private
 
-__all__ = ["SecureStack", "write_secure_configs", "ROLES"]
+__all__ = ["SecureStack", "SecureRouted", "write_secure_configs", "write_secure_router_configs", "ROLES"]
 
 ROLES = ("operator", "viewer", "vehicle")
 #: The keys a ground session may read (subscribe, query, liveliness).
@@ -146,3 +150,49 @@ def write_secure_configs(directory, instances) -> SecureStack:
     operator = write_private(d / "operator.json5", json.dumps(config("operator", [], None, False), indent=1))
     viewer = write_private(d / "viewer.json5", json.dumps(config("viewer", [], _recorder_acl(ids), False), indent=1))
     return SecureStack(d, vehicles, operator, viewer)
+
+
+@dataclass(frozen=True)
+class SecureRouted:
+    """Where the configs of a fleet through a router are (all in ``directory``)."""
+
+    directory: Path
+    router: Path
+    vehicle: Path
+    operator: Path
+    viewer: Path
+
+
+def write_secure_router_configs(directory, listen: str) -> SecureRouted:
+    """Fresh passwords and the Zenoh configs of a fleet whose sessions are all clients of one router
+    listening on ``listen`` (``--hosts`` / ``--router`` with ``--secure``).
+
+    Every link is accepted by the router, so the router checks every password (``users.txt``;
+    a session without one, or with a wrong one, is not let in) and enforces the roles of the module
+    docstring on everything it routes: ``ingress`` is what arrives from a session of that role,
+    ``egress`` what the router passes to it. The vehicles share the role ``vehicle`` (their phases
+    go to one another through the router), and carry no access control of their own.
+    """
+    d = Path(directory).resolve()
+    if os.stat(d).st_mode & 0o077:
+        raise ValueError(f"{d} is readable by others: the passwords must not be")
+    passwords = {r: secrets.token_urlsafe(24) for r in ROLES}
+    users = write_private(d / "users.txt", "".join(f"{r}:{p}\n" for r, p in passwords.items()))
+    quiet = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+    acl = _vehicle_acl([])
+    acl["subjects"] = [s for s in acl["subjects"] if s["id"] != "vehicle-id"]
+    for p in acl["policies"]:
+        p["subjects"] = [s for s in p["subjects"] if s != "vehicle-id"]
+    router = {"mode": "router", "listen": {"endpoints": [listen]}, "scouting": quiet,
+              "transport": {"auth": {"usrpwd": {"user": "router", "password": secrets.token_urlsafe(24),
+                                                "dictionary_file": str(users)}}},
+              "access_control": acl}
+
+    def client(user: str) -> Path:
+        c = {"mode": "client", "connect": {"endpoints": [listen], "retry": CONNECT_RETRY}, "listen": {"endpoints": []},
+             "scouting": quiet,
+             "transport": {"auth": {"usrpwd": {"user": user, "password": passwords[user]}}}}
+        return write_private(d / f"{user}.json5", json.dumps(c, indent=1))
+
+    return SecureRouted(d, write_private(d / "router.json5", json.dumps(router, indent=1)), client("vehicle"),
+                        client("operator"), client("viewer"))

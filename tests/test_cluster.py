@@ -5,6 +5,8 @@ mid-sweep."""
 import json
 import os
 import signal
+import subprocess
+import sys
 
 import pytest
 
@@ -84,3 +86,104 @@ def test_a_sweep_on_a_scheduler_and_two_workers_in_three_namespaces_survives_a_l
         if run == "one lost":
             assert workers[1].wait(timeout=10) == -signal.SIGKILL and workers[0].poll() is None
             scheduler.wait_for("Remove worker", timeout=30)  # the scheduler saw it go, and moved its flights
+
+
+def _hosts_file(tmp_path, hosts, router: int, vehicles: list[int]):
+    f = tmp_path / "hosts.toml"
+    f.write_text(f'[router]\nrun = {json.dumps(hosts.run(router))}\nlisten = "tcp/{hosts.addr(router)}:7446"\n'
+                 + "".join(f"[[vehicle]]\nrun = {json.dumps(hosts.run(i))}\n" for i in vehicles))
+    return f
+
+
+@pytest.fixture
+def five_hosts():
+    why = netns.unavailable()
+    if why is not None:
+        pytest.skip(f"no network namespaces here: {why}")
+    with netns.Hosts(5) as h:
+        yield h
+
+
+#: A stranger's Zenoh client in another namespace: no password. Prints OPEN and what it could read
+#: and command, or REFUSED and why.
+STRANGER = """
+import sys, zenoh
+from rhcflight.autopilot.bus import session_config
+try:
+    s = zenoh.open(session_config(mode="client", connect=[sys.argv[1]]))
+except Exception as exc:
+    print("REFUSED", str(exc)[:200]); sys.exit(0)
+status = list(s.get("rhc/0/status", timeout=3.0))
+disarm = list(s.get("rhc/0/cmd/disarm", timeout=3.0))
+print("OPEN", len(status), len(disarm)); s.close()
+"""
+
+
+def _router_reachable(hosts, frm: int, to: int) -> bool:
+    """A TCP connection from host ``frm`` to the router's port in host ``to`` (the network path)."""
+    r = subprocess.run([*hosts.run(frm), sys.executable, "-c",
+                        f"import socket; socket.create_connection(('{hosts.addr(to)}', 7446), timeout=2).close()"],
+                       capture_output=True, timeout=30)
+    return r.returncode == 0
+
+
+def test_a_secure_fleet_in_three_namespaces_aligns_through_a_router_in_a_fourth_survives_its_restart_and_refuses_a_stranger(
+        five_hosts, tmp_path):
+    """Vehicles 0-2 (each its SITL and autopilot) in hosts 0-2; the router, the fleet's ground
+    station and its recorder in host 3; on 10.77.0.x only, every session with a password and the
+    router enforcing the roles (``--secure``). The phases line up as on one host (below 0.3 rad
+    by t = 30 s); the router is killed once every vehicle is past t = 22 s and started again, and
+    alignment resumes; a client in host 4 (the fifth) without a password, which reaches the
+    router's port, is not let in."""
+    hosts = five_hosts
+    f = _hosts_file(tmp_path, hosts, 3, [0, 1, 2])
+    fleet = subprocess.Popen([*hosts.run(3), str(BIN / "rhc-ground"), "fleet", "--hosts", str(f), "--graph", "ring",
+                              "--duration", "70", "--restart-router", "22", "--secure", "--out",
+                              str(tmp_path / "fleet.rrd"), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        wait_until(lambda: _router_reachable(hosts, 4, 3), 120, "the router's port from host 4")
+        probe = subprocess.run([*hosts.run(4), sys.executable, "-c", STRANGER, f"tcp/{hosts.addr(3)}:7446"],
+                               capture_output=True, text=True, timeout=120)
+        out, err = fleet.communicate(timeout=600)
+    finally:
+        if fleet.poll() is None:
+            fleet.kill()
+            fleet.wait(timeout=30)
+    assert probe.stdout.startswith("REFUSED"), (probe.stdout, probe.stderr[-500:])
+    assert fleet.returncode == 0, err[-2000:]
+    s = json.loads(out.strip().splitlines()[-1])
+    assert s["zenoh"] == "secure router" and s["hosts"] == 4 and s["kept_constraints"]
+    assert set(s["vehicles"]) == {"0", "1", "2"}
+    spread = dict((t, v) for t, v in s["phase_spread"])
+    assert spread[0.0] > 2.0
+    assert min(v for t, v in spread.items() if t <= 30.0) < 0.3, spread  # the issue's bar: below 0.3 rad in 30 s
+    killed = [float(e.split("t=")[1].split(" s")[0]) for e in s["events"] if e.startswith("router killed")]
+    back = [float(e.split("t=")[1].split(" s")[0]) for e in s["events"] if e.startswith("telemetry through the router again")]
+    assert len(killed) == 1 and len(back) == 1 and back[0] > killed[0], s["events"]
+    at_kill = spread[float(int(killed[0]))]
+    assert s["phase_spread_final"] < min(0.05, 0.5 * at_kill), (at_kill, s["phase_spread_final"])  # it resumed
+    for v in s["vehicles"].values():
+        assert v["qp_failures"] == 0
+
+
+def test_a_hosts_file_is_checked_before_anything_starts(tmp_path):
+    f = tmp_path / "hosts.toml"
+    cases = [
+        ('[[vehicle]]\nrun = ["ssh", "a"]\n', '[router] needs listen = "tcp/ADDRESS:PORT"'),
+        ('[router]\nlisten = "tcp/10.0.0.9"\n[[vehicle]]\n', "router.listen = 'tcp/10.0.0.9': expected tcp/ADDRESS:PORT"),
+        ('[router]\nlisten = "tcp/127.0.0.1:7446"\n[[vehicle]]\nrun = ["ssh", "a"]\n', "is loopback: the other hosts cannot dial it"),
+        ('[router]\nlisten = "tcp/10.0.0.9:7446"\n[[vehicle]]\nrun = "ssh a"\n', "vehicle 0.run = 'ssh a': a list of non-empty strings"),
+        ('[router]\nlisten = "tcp/10.0.0.9:7446"\n[[vehicle]]\nrun = ["ssh", "a"]\nhost = "a"\n', "vehicle 0: only run = [...] is read"),
+        ('[router]\nlisten = "tcp/10.0.0.9:7446"\n', "no [[vehicle]] table"),
+        ('[routers]\n', "unknown table routers"),
+    ]
+    for text, why in cases:
+        f.write_text(text)
+        r = run_script("rhc-ground", "fleet", "--hosts", str(f), timeout=60)
+        assert r.returncode == 2 and why in r.stderr, (text, r.stderr[-300:])
+    f.write_text('[router]\nlisten = "tcp/10.0.0.9:7446"\n[[vehicle]]\n[[vehicle]]\n')
+    r = run_script("rhc-ground", "fleet", "--hosts", str(f), "--n", "3", timeout=60)
+    assert r.returncode == 2 and "--n 3 but --hosts" in r.stderr and "places 2 vehicles" in r.stderr
+    r = run_script("rhc-ground", "fleet", "--restart-router", "5", timeout=60)
+    assert r.returncode == 2 and "--restart-router needs a router: --router or --hosts" in r.stderr
