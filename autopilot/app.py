@@ -43,7 +43,7 @@ from .config import AutopilotConfig, autopilot_config
 from .gcs import mode_of
 from rhcflight.common.link import mavlink
 from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
-                      limit_blas_threads, peak_rss_mb, resolve_spec)
+                      ipv4, limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
 from rhcflight.common.summary import QuantileSketch, merge
 from .service import ServiceProcess
@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_process_options(ap)
     ap.add_argument("--tlog", help="write the sim link to this MAVLink telemetry log")
     ap.add_argument("--gcs-tlog", metavar="FILE", help="write the GCS and API links' traffic to this telemetry log")
+    ap.add_argument("--sitl-host", type=ipv4, default="127.0.0.1", metavar="ADDR",
+                    help="the SITL's host (IPv4): the sim link hears only ADDR:4660+i; another host than this one "
+                         "binds the sim port on every interface (default: 127.0.0.1; sign the link: --signing-key)")
     ap.add_argument("--gcs-host", default="127.0.0.1", metavar="ADDR",
                     help="the ground station's host (IPv4): the GCS and API links send there; another host than "
                          "this one binds them on every interface (default: 127.0.0.1)")
@@ -177,7 +180,7 @@ class AutopilotProcess:
         i, key = self.cfg.link.instance, self.cfg.link.signing_key
         # the sim port hears only this instance's SITL (its fixed port): any other sender is foreign
         self.sim = link.listen(link.sim_port(i), sysid=self.cfg.gcs.sysid, compid=link.AUTOPILOT_COMPID,
-                               tlog=self.cfg.link.tlog, peer_port=link.sitl_port(i))
+                               tlog=self.cfg.link.tlog, peer_port=link.sitl_port(i), peer_host=self.cfg.link.sitl_host)
         self.sim.spin_s = self.cfg.link.spin_s
         if key is not None:
             self.sim.setup_signing(key, link_id=0)

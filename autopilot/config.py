@@ -141,6 +141,8 @@ class LinkConfig:
     #: where the ground station listens: ``--gcs-host`` (IPv4) and ``--gcs-port`` (None: 14550 + i)
     gcs_host: str = "127.0.0.1"
     gcs_port: int | None = None
+    #: the SITL's host: ``--sitl-host`` (IPv4; the sim link hears only it)
+    sitl_host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.link_timeout_s) and 0.1 <= self.link_timeout_s <= 3600.0):
@@ -222,5 +224,5 @@ def autopilot_config(args, spec: ScenarioSpec, *, sysid: int, default_listen: st
         link=LinkConfig(instance=args.instance, spin_s=args.spin, tlog=args.tlog,
                         signing_key=args.signing_key_bytes, speed=args.speed, link_timeout_s=args.link_timeout,
                         gcs_tlog=args.gcs_tlog, gcs_signing_key=getattr(args, "gcs_signing_key_bytes", None),
-                        gcs_host=args.gcs_host, gcs_port=args.gcs_port),
+                        gcs_host=args.gcs_host, gcs_port=args.gcs_port, sitl_host=args.sitl_host),
         zenoh=zenoh, json=args.json)

@@ -52,6 +52,18 @@ def whole_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
 
 
+def ipv4(text: str) -> str:
+    """argparse type: an IPv4 address (a host of the sim link)."""
+    import ipaddress
+
+    try:
+        if ipaddress.ip_address(text).version == 4:
+            return text
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"{text!r} is not an IPv4 address (e.g. 10.0.0.2)")
+
+
 def positive_int(text: str) -> int:
     try:
         v = int(text)

@@ -26,6 +26,8 @@ Where this is not pymavlink's own, and why (one line each):
 
 from __future__ import annotations
 
+import ipaddress
+
 import errno
 import functools
 import hashlib
@@ -534,16 +536,24 @@ class PeerWatch:
         return text
 
 
-def connect(peer_port: int, *, sysid: int, compid: int, tlog=None, local_port: int | None = None) -> Endpoint:
-    """An endpoint that sends to ``127.0.0.1:peer_port`` (and hears only its replies), from
-    ``local_port`` when given (raises :class:`PortInUse` when it is taken)."""
-    bind = (HOST, local_port) if local_port is not None else None
-    return Endpoint(sysid=sysid, compid=compid, peer=(HOST, peer_port), bind=bind, tlog=tlog)
+def _bind_host(peer_host: str) -> str:
+    """Loopback for a peer on this host; else every interface (the peer filter, and the signing
+    when keyed, keep everyone else out)."""
+    return HOST if ipaddress.ip_address(peer_host).is_loopback else "0.0.0.0"
 
 
-def listen(port: int, *, sysid: int, compid: int, tlog: str | None = None, peer_port: int | None = None) -> Endpoint:
-    """An endpoint bound to ``127.0.0.1:port`` (raises :class:`PortInUse` when it is taken) that
-    hears anyone, or, given ``peer_port``, hears and answers only ``127.0.0.1:peer_port`` (the
-    autopilot's sim port hears only its SITL's :func:`sitl_port`)."""
-    peer = (HOST, peer_port) if peer_port is not None else None
-    return Endpoint(sysid=sysid, compid=compid, bind=(HOST, port), peer=peer, tlog=tlog)
+def connect(peer_port: int, *, sysid: int, compid: int, tlog=None, local_port: int | None = None,
+            host: str = HOST) -> Endpoint:
+    """An endpoint that sends to ``host:peer_port`` (default this host's loopback; and hears only
+    its replies), from ``local_port`` when given (raises :class:`PortInUse` when it is taken)."""
+    bind = (_bind_host(host), local_port) if local_port is not None else None
+    return Endpoint(sysid=sysid, compid=compid, peer=(host, peer_port), bind=bind, tlog=tlog)
+
+
+def listen(port: int, *, sysid: int, compid: int, tlog: str | None = None, peer_port: int | None = None,
+           peer_host: str = HOST) -> Endpoint:
+    """An endpoint bound to ``port`` (raises :class:`PortInUse` when it is taken) that hears
+    anyone, or, given ``peer_port``, hears and answers only ``peer_host:peer_port`` (the
+    autopilot's sim port hears only its SITL's :func:`sitl_port`, on this host unless told)."""
+    peer = (peer_host, peer_port) if peer_port is not None else None
+    return Endpoint(sysid=sysid, compid=compid, bind=(_bind_host(peer_host), port), peer=peer, tlog=tlog)

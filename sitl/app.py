@@ -29,7 +29,7 @@ from rhcflight.common import link
 from rhcflight.common.transport import DEFAULT_SPIN_S
 from rhcflight.common.link import mavlink
 from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float,
-                               peak_rss_mb, resolve_spec)
+                               ipv4, peak_rss_mb, resolve_spec)
 from rhcflight.common.summary import QuantileSketch, merge, realism_fields, summary_head
 
 from .faults import FaultyLink
@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     add_flight_options(ap)
     add_process_options(ap)
+    ap.add_argument("--autopilot-host", type=ipv4, default="127.0.0.1", metavar="ADDR",
+                    help="the autopilot's host (IPv4): the sim link sends to ADDR:4560+i (default: 127.0.0.1; "
+                         "sign the link: --signing-key)")
     ap.add_argument("--fan-lag", type=finite_float, default=0.0, help="fan time constant, s (default 0)")
     ap.add_argument("--disturbance", type=finite_float, default=0.0,
                     help="std of a random external force on the body, N, new every tick (default 0)")
@@ -104,12 +107,12 @@ class SitlProcess:
     and the two loops, which only move bytes and time."""
 
     def __init__(self, cfg: SitlConfig, *, instance: int = 0, spin_s: float = DEFAULT_SPIN_S,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, autopilot_host: str = link.HOST):
         self.cfg = cfg
         self.sim = Simulator(cfg)
         self.f_max = cfg.true_params.f_max
         ep = link.connect(link.sim_port(instance), sysid=link.autopilot_sysid(instance), compid=link.SITL_COMPID,
-                          local_port=link.sitl_port(instance))
+                          local_port=link.sitl_port(instance), host=autopilot_host)
         ep.spin_s = spin_s
         if signing_key is not None:
             ep.setup_signing(signing_key, link_id=1)
@@ -245,7 +248,8 @@ class SitlProcess:
 
 def run(args) -> int:
     cfg = sitl_config(args)
-    proc = SitlProcess(cfg, instance=args.instance, spin_s=args.spin, signing_key=args.signing_key_bytes)
+    proc = SitlProcess(cfg, instance=args.instance, spin_s=args.spin, signing_key=args.signing_key_bytes,
+                       autopilot_host=args.autopilot_host)
     stop = {"now": False}
 
     def _stop(signum, frame):

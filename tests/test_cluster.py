@@ -187,3 +187,25 @@ def test_a_hosts_file_is_checked_before_anything_starts(tmp_path):
     assert r.returncode == 2 and "--n 3 but --hosts" in r.stderr and "places 2 vehicles" in r.stderr
     r = run_script("rhc-ground", "fleet", "--restart-router", "5", timeout=60)
     assert r.returncode == 2 and "--restart-router needs a router: --router or --hosts" in r.stderr
+
+
+def test_a_sitl_and_its_autopilot_on_two_hosts_fly_the_flight_of_rhc_sim(procs, hosts, tmp_path, sim):
+    """The SITL in host 0, the autopilot in host 1 (``--autopilot-host``, ``--sitl-host``), the sim
+    link signed: the lockstep flight of one host, which is rhc-sim's."""
+    key = tmp_path / "sim.key"
+    key.write_text("ab" * 32)
+    key.chmod(0o600)
+    common = ("--scenario", "example2", "--duration", "20", "--json", "--signing-key", str(key))
+    ap = procs.launcher.start_argv("autopilot", [*hosts.run(1), str(BIN / "rhc-autopilot"), *common, "--no-zenoh",
+                                                 "--sitl-host", hosts.addr(0)])
+    ap.wait_for("autopilot up", timeout=60)
+    sitl = procs.launcher.start_argv("sitl", [*hosts.run(0), str(BIN / "rhc-sitl"), *common,
+                                              "--autopilot-host", hosts.addr(1)])
+    rc_s, out_s, err_s = sitl.finish(timeout=300)
+    rc_a, out_a, err_a = ap.finish(timeout=60)
+    assert rc_s == 0 and rc_a == 0, (err_s[-500:], err_a[-500:])
+    plant, track = json.loads(out_s.strip().splitlines()[-1]), json.loads(out_a.strip().splitlines()[-1])
+    ref = sim("--scenario", "example2", "--duration", "20")
+    assert plant["ticks"] == track["ticks"] == ref["ticks"] == 1000
+    assert abs(track["cost"] - ref["cost"]) <= 1e-4 and abs(plant["r_min"] - ref["r_min"]) <= 1e-4
+    assert track["link"]["foreign"] == 0 and track["qp_failures"] == 0
