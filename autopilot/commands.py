@@ -296,14 +296,16 @@ Change = (CircleChange | CircleRequest | CircleBuilt | ArmChange | MissionChange
 
 
 def needs_build(change) -> bool:
-    """The change holds a :class:`SettingsRequest` (a controller to build before it is applied)."""
+    """The change holds a :class:`SettingsRequest` or a :class:`CircleRequest` (a controller to
+    build before it is applied)."""
     if isinstance(change, Changes):
         return any(needs_build(c) for c in change.parts)
     return isinstance(change, (SettingsRequest, CircleRequest))
 
 
 def materialize(change, build: Callable):
-    """``change`` with every :class:`SettingsRequest` built into a :class:`SettingsChange`
+    """``change`` with every :class:`SettingsRequest` built into a :class:`SettingsChange` (and
+    every :class:`CircleRequest` into a :class:`CircleBuilt`)
     (``build(circle, settings)`` -> controller; the expensive part, ~10 ms, off the control loop)."""
     if isinstance(change, Changes):
         return Changes(tuple(materialize(c, build) for c in change.parts))

@@ -158,9 +158,11 @@ def test_a_secure_fleet_in_three_namespaces_aligns_through_a_router_in_a_fourth_
     spread = dict((t, v) for t, v in s["phase_spread"])
     assert spread[0.0] > 2.0
     assert min(v for t, v in spread.items() if t <= 30.0) < 0.3, spread  # the bar: below 0.3 rad in 30 s
-    killed = [float(e.split("t=")[1].split(" s")[0]) for e in s["events"] if e.startswith("router killed")]
-    back = [float(e.split("t=")[1].split(" s")[0]) for e in s["events"] if e.startswith("telemetry through the router again")]
+    killed = [k for k, e in enumerate(s["events"]) if e.startswith("router killed")]
+    back = [k for k, e in enumerate(s["events"]) if e.startswith("telemetry through the router again")]
+    # (by the events' order: in lockstep the vehicles' clocks differ, the kill's t is the fastest's)
     assert len(killed) == 1 and len(back) == 1 and back[0] > killed[0], s["events"]
+    killed = [float(s["events"][killed[0]].split("t=")[1].split(" s")[0])]
     at_kill = spread[float(int(killed[0]))]
     assert s["phase_spread_final"] < min(0.05, 0.5 * at_kill), (at_kill, s["phase_spread_final"])  # it resumed
     for v in s["vehicles"].values():
