@@ -106,9 +106,7 @@ def fleet_row(duration: float) -> str:
     station and the recorder in host 3; the bytes through host 3's interface (vehicles <-> router:
     the ground sessions reach the router on that host's own loopback) per vehicle and second."""
     with tempfile.TemporaryDirectory() as d, netns.Hosts(4) as hosts:
-        f = Path(d) / "hosts.toml"
-        f.write_text(f'[router]\nrun = {json.dumps(hosts.run(3))}\nlisten = "tcp/{hosts.addr(3)}:7446"\n'
-                     + "".join(f"[[vehicle]]\nrun = {json.dumps(hosts.run(i))}\n" for i in range(3)))
+        f = hosts.fleet_hosts(Path(d) / "hosts.toml", 3, range(3))
         before = rx_tx(hosts, 3)
         r = subprocess.run([*hosts.run(3), str(BIN / "rhc-ground"), "fleet", "--hosts", str(f), "--realtime",
                             "--duration", f"{duration:g}", "--out", str(Path(d) / "fleet.rrd"), "--json"],

@@ -10,9 +10,11 @@ command in place: its PID is the process's own, ended by it as every test proces
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
+from pathlib import Path
 
 __all__ = ["Hosts", "unavailable"]
 
@@ -75,6 +77,14 @@ class Hosts:
     def run(self, i: int) -> list[str]:
         """The prefix that runs a command in host ``i``."""
         return ["ip", "netns", "exec", self.names[i]]
+
+    def fleet_hosts(self, path, router: int, vehicles) -> Path:
+        """A ``rhc-ground fleet --hosts`` file (ground/hosts.py) at ``path``: the router in host
+        ``router`` on port 7446, vehicle ``k`` in host ``vehicles[k]``."""
+        path = Path(path)
+        path.write_text(f'[router]\nrun = {json.dumps(self.run(router))}\nlisten = "tcp/{self.addr(router)}:7446"\n'
+                        + "".join(f"[[vehicle]]\nrun = {json.dumps(self.run(i))}\n" for i in vehicles))
+        return path
 
     def cut(self, i: int) -> None:
         """Host ``i`` off the network (its link down): a lost host."""

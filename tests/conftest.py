@@ -86,6 +86,19 @@ def wait_until(predicate, timeout: float, what: str, every: float = 0.02):
         time.sleep(every)
 
 
+def wait_message(conn, pred, timeout: float = 10.0):
+    """The first MAVLink message on ``conn`` (pymavlink) that satisfies ``pred``, or fail after
+    ``timeout`` s."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(blocking=True, timeout=0.5)
+        if m is not None and pred(m):
+            return m
+    pytest.fail("expected message never came")
+
+
 def last_json(text: str) -> dict:
     return json.loads(text.strip().splitlines()[-1])
 

@@ -48,13 +48,18 @@ def test_cluster_options_are_checked_before_any_flight():
     assert r.returncode == 2 and "--cluster is a sweep option" in r.stderr
 
 
-@pytest.fixture
-def hosts():
+def _namespaces(n: int):
+    """``n`` hosts (ground/netns.py), deleted after the test; a skip saying why where they cannot be made."""
     why = netns.unavailable()
     if why is not None:
         pytest.skip(f"no network namespaces here: {why}")
-    with netns.Hosts(3) as h:
+    with netns.Hosts(n) as h:
         yield h
+
+
+@pytest.fixture
+def hosts():
+    yield from _namespaces(3)
 
 
 def test_a_sweep_on_a_scheduler_and_two_workers_in_three_namespaces_survives_a_lost_worker(procs, hosts, tmp_path):
@@ -88,20 +93,9 @@ def test_a_sweep_on_a_scheduler_and_two_workers_in_three_namespaces_survives_a_l
             scheduler.wait_for("Remove worker", timeout=30)  # the scheduler saw it go, and moved its flights
 
 
-def _hosts_file(tmp_path, hosts, router: int, vehicles: list[int]):
-    f = tmp_path / "hosts.toml"
-    f.write_text(f'[router]\nrun = {json.dumps(hosts.run(router))}\nlisten = "tcp/{hosts.addr(router)}:7446"\n'
-                 + "".join(f"[[vehicle]]\nrun = {json.dumps(hosts.run(i))}\n" for i in vehicles))
-    return f
-
-
 @pytest.fixture
 def five_hosts():
-    why = netns.unavailable()
-    if why is not None:
-        pytest.skip(f"no network namespaces here: {why}")
-    with netns.Hosts(5) as h:
-        yield h
+    yield from _namespaces(5)
 
 
 #: A stranger's Zenoh client in another namespace: no password. Prints OPEN and what it could read
@@ -136,7 +130,7 @@ def test_a_secure_fleet_in_three_namespaces_aligns_through_a_router_in_a_fourth_
     alignment resumes; a client in host 4 (the fifth) without a password, which reaches the
     router's port, is not let in."""
     hosts = five_hosts
-    f = _hosts_file(tmp_path, hosts, 3, [0, 1, 2])
+    f = hosts.fleet_hosts(tmp_path / "hosts.toml", 3, [0, 1, 2])
     fleet = subprocess.Popen([*hosts.run(3), str(BIN / "rhc-ground"), "fleet", "--hosts", str(f), "--graph", "ring",
                               "--duration", "70", "--restart-router", "22", "--secure", "--out",
                               str(tmp_path / "fleet.rrd"), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

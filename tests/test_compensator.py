@@ -3,6 +3,7 @@ function, the RHC built from it against the compensator's own sampled loop, Exam
 design, integral action offset-free without the filter, and what is refused."""
 
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -20,7 +21,7 @@ from rhcflight.common.reference import linearize_polar
 from rhcflight.common.scenario import ControllerSettings, PlantSettings, ScenarioSpec, example1, example2
 from rhcflight.ground.harness import run_spec
 
-from .conftest import last_json
+from .conftest import last_json, wait_message
 
 SETTINGS = ControllerSettings(estimator="none")
 CIRCLE = example2().circle
@@ -221,13 +222,7 @@ def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():
     assert bad.reference is CIRCLE and bad.step(0.0, np.array(example2().z0)).mode == "rhc"
 
 
-def _wait(conn, pred, timeout=20.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(blocking=True, timeout=0.5)
-        if m is not None and pred(m):
-            return m
-    pytest.fail("expected message never came")
+_wait = functools.partial(wait_message, timeout=20.0)
 
 
 def _statustext(conn, pred, timeout=20.0) -> str:

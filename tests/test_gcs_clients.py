@@ -11,20 +11,14 @@ from pymavlink import mavutil
 from rhcflight.common.link import api_port, autopilot_sysid, gcs_port
 from rhcflight.autopilot.params import PARAMS
 
-from .conftest import BIN, last_json
+from .conftest import BIN, last_json, wait_message
 
 
 def _client(port):
     return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
 
 
-def _wait(conn, pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        m = conn.recv_match(blocking=True, timeout=0.5)
-        if m is not None and pred(m):
-            return m
-    pytest.fail("expected message never came")
+_wait = wait_message
 
 
 def _realtime_pair(procs, vid: int, duration: int, *ap_args: str, sitl=()):
