@@ -266,11 +266,20 @@ class ServiceProcess:
         """The service's messages waiting (never blocks): ``("change", id, change)``,
         ``("phases", {id: beta0})``, ``("ready", None)``, ``("fatal", reason)``."""
         out = []
+        resets = 0
         while self.alive:
             try:
                 data = self.sock.recv(1 << 20)
             except BlockingIOError:
                 break
+            except ConnectionResetError:
+                # The service exited with our messages unread: Linux says so once, *before* what it
+                # sent us (its "fatal" reason among them), so read on; EOF follows what is left.
+                resets += 1
+                if resets > 1:
+                    self.alive = False
+                    break
+                continue
             except OSError:
                 self.alive = False
                 break
