@@ -90,10 +90,12 @@ class ControlOutput:
     qp_failed : bool
         True when the QP did not solve this tick and a fallback was flown.
     solver : str or None
-        What solved this tick's QP (RHC): ``"osqp"``, ``"daqp"`` (the hard solver), or None (no
+        What solved this tick's QP (RHC): ``"riccati"`` (the structured solver's active set),
+        ``"ipm"`` (its interior point), ``"osqp"``, ``"daqp"`` (the hard solver), or None (no
         QP solved: LQR, a held plan, a fallback).
     iterations : int
-        OSQP's iterations this tick (0: it did not run).
+        The solver's iterations this tick: OSQP's, the interior point's, or the active set's
+        passes (0: it did not run).
     hard_tick : bool
         The hard solver took this tick's QP.
     hold : str or None

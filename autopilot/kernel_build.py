@@ -1,7 +1,7 @@
 """Build the compiled loops ahead of time: ``python -m rhcflight.autopilot.kernel_build`` (``make`` runs it).
 
 numba's ahead-of-time compiler (``numba.pycc``) turns :mod:`rhcflight.autopilot.kernel_loops`
-into an extension module with the entry points' fixed types (its ``SIGNATURES``), for a generic
+(with the structured QP solver's :mod:`rhcflight.autopilot.riccati_loops`) into an extension module with the entry points' fixed types (its ``SIGNATURES``), for a generic
 x86-64 CPU (the module is portable; the JIT would tune to this one: the same speed measured,
 ``docs/results.md``). :mod:`rhcflight.autopilot.kernels` loads it by the source's hash, so a
 process's start-up imports no numba. Up to date: nothing to do (no numba imported, ~0.1 s).

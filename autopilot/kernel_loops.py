@@ -14,6 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from . import riccati_loops
+from .riccati_loops import _ipm_solve, _lq_factor, _lq_feedback  # noqa: F401 - entry points of this module's build
+
 _A1, _A2, _A3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 #: Each entry point's type, for the ahead-of-time build (what kernels.py passes, nothing else).
 SIGNATURES = {
@@ -23,6 +26,7 @@ SIGNATURES = {
     "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 13)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
     "_fence_rows": f"void({_A2},{_A2},{_A2},f8,f8,f8,f8,{_A3},{_A2})",
+    **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
 
@@ -65,18 +69,30 @@ def _rates_jac(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f, A, B):
 
 @njit(cache=True)
 def _chain(Ai, a, D, E, Dout, Eout):
-    """``Dout = Ai + a Ai @ D``, ``Eout = Bi + a Ai @ E`` (``Eout`` holds ``Bi`` on entry)."""
-    for i in range(6):
-        for j in range(6):
+    """``Dout = Ai + a Ai @ D``, ``Eout = Bi + a Ai @ E`` (``Eout`` holds ``Bi`` on entry).
+
+    ``Ai`` is eq. 17's Jacobian (:func:`_rates_jac`): rows 0-2 pick the rates (``A[i, i + 3] =
+    1``, nothing else), row 5 has ``A[5, 5]`` alone; only rows 3 and 4 are dense. The product
+    row by row on that pattern: the same sums, the zero terms left out (finite values: the same
+    bits), a third of the multiplications (the RK4 chain was most of the linearization)."""
+    for j in range(6):
+        for i in range(3):
+            Dout[i, j] = Ai[i, j] + a * D[i + 3, j]
+        for i in range(3, 5):
             acc = 0.0
             for k in range(6):
                 acc += Ai[i, k] * D[k, j]
             Dout[i, j] = Ai[i, j] + a * acc
-        for j in range(2):
+        Dout[5, j] = Ai[5, j] + a * (Ai[5, 5] * D[5, j])
+    for j in range(2):
+        for i in range(3):
+            Eout[i, j] = Eout[i, j] + a * E[i + 3, j]
+        for i in range(3, 5):
             acc = 0.0
             for k in range(6):
                 acc += Ai[i, k] * E[k, j]
             Eout[i, j] = Eout[i, j] + a * acc
+        Eout[5, j] = Eout[5, j] + a * (Ai[5, 5] * E[5, j])
 
 
 @njit(cache=True)

@@ -35,17 +35,21 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "BACKEND", "aot_path"]
+__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "ipm_solve", "lq_factor", "lq_feedback",
+           "BACKEND",
+           "aot_path"]
 
-#: The source of the compiled loops (its hash names the ahead-of-time module).
+#: The sources of the compiled loops (their hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
+LOOPS_SOURCES = (LOOPS_SOURCE, LOOPS_SOURCE.with_name("riccati_loops.py"))
 
 
 def aot_path() -> Path:
     """Where the ahead-of-time module of the current :mod:`~rhcflight.autopilot.kernel_loops` is
-    (or would be): ``__pycache__/kernel_loops_aot_<hash>`` with this interpreter's extension
+    (or would be): ``__pycache__/kernel_loops_aot_<hash>`` (of it and the structured QP solver's
+    :mod:`~rhcflight.autopilot.riccati_loops`) with this interpreter's extension
     suffix."""
-    digest = hashlib.sha256(LOOPS_SOURCE.read_bytes()).hexdigest()[:16]
+    digest = hashlib.sha256(b"".join(f.read_bytes() for f in LOOPS_SOURCES)).hexdigest()[:16]
     return LOOPS_SOURCE.with_name("__pycache__") / f"kernel_loops_aot_{digest}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
 
 
@@ -137,3 +141,24 @@ def kf_fuse(x, P, innov, meas_var):
     loops._kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
              np.ascontiguousarray(innov, dtype=float), np.ascontiguousarray(meas_var, dtype=float), xn, Pn)
     return xn, Pn
+
+
+def ipm_solve(Ad, Bd, c, e0, Q, R, PT, qs, w, NC, NB, NA, UB, UA, X, U, S, tol, max_it, mu0) -> int:
+    """The structured interior point (:mod:`rhcflight.autopilot.riccati_loops`), compiled: the
+    iterations, or -1; ``X``, ``U``, ``S`` hold the start and then the solution. The arrays as
+    :class:`rhcflight.autopilot.riccati_qp.RiccatiQp` keeps them (C order, float64)."""
+    return loops._ipm_solve(Ad, Bd, c, e0, Q, R, PT, float(qs), float(w), NC, NB, NA, UB, UA, X, U, S,
+                            float(tol), int(max_it), float(mu0))
+
+
+def lq_factor(Ad, Bd, c, Q, R, PT, UB, UH, FIX, P, PV, KG, KF) -> None:
+    """The structured solver's Riccati recursion for a working set of the forces
+    (:mod:`rhcflight.autopilot.riccati_loops`), compiled, into ``P``, ``PV``, ``KG``, ``KF``."""
+    loops._lq_factor(Ad, Bd, c, Q, R, PT, UB, UH, FIX, P, PV, KG, KF)
+
+
+def lq_feedback(Ad, Bd, c, e0, Q, R, PT, NC, NB, NA, UB, UH, FIX, WN, w, P, PV, KG, KF, X, U, S, max_it) -> int:
+    """The active set over the forces and the node rows from that factorization, compiled: the
+    passes, or -1 (unsettled), -2 (the interior point's QP)."""
+    return loops._lq_feedback(Ad, Bd, c, e0, Q, R, PT, NC, NB, NA, UB, UH, FIX, WN, float(w), P, PV, KG, KF, X, U, S,
+                              int(max_it))

@@ -1,4 +1,4 @@
-"""The receding-horizon controller: a linear MPC on OSQP that keeps the fan and floor constraints.
+"""The receding-horizon controller: a linear MPC that keeps the fan and floor constraints.
 
 Each tick the controller solves, for the polar error ``d_k = Z_k - Z_r(t + k h)`` and the force
 error ``v_k = U_k - U_r``,
@@ -37,7 +37,12 @@ Where a plan commits to a way round (the first tick, a new circle, the first pla
 fallback) the LTV controller scouts (:mod:`rhcflight.autopilot.scout`): candidate plans that
 turn the heading and go round the obstacle each way, each refined by this QP, the best kept.
 
-OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
+The QP's solver (``tuning.qp_solver``): by default the structured one
+(:mod:`rhcflight.autopilot.riccati_qp`): an active set over the forces, each pass one Riccati
+recursion, exact where no floor or fence row binds (nearly every tick), and an interior point
+whose Newton steps are Riccati recursions where one does; OSQP stays selectable (``osqp``, and
+``auto``'s with a force-rate limit) and is the reference the structured solver is tested against.
+On OSQP, the rest of this paragraph: OSQP is capped at a few dozen iterations (a typical tick takes ~10): the few QPs it does not
 finish are condensed onto the forces and solved exactly by DAQP's active-set method
 (:mod:`rhcflight.autopilot.condensed`), which bounds every tick's time by an iteration count, so
 lockstep runs stay deterministic. When neither solves (or OSQP hits its time limit, or the state
@@ -64,7 +69,7 @@ from .hard_ticks import HardState
 from .plan import NoPlan, Plan, StoredPlan
 from .prediction import linearize_nodes
 from rhcflight.common.reference import ReferenceCircle
-from .rhc_qp import Laps, RhcQp, fence_rows
+from .rhc_qp import Laps, RhcQp, fence_rows, trim_rollout
 from rhcflight.common.settings import ControllerSettings
 from rhcflight.common.vehicle import wrap_angle_float
 
@@ -233,7 +238,7 @@ class RecedingHorizonController:
     # ------------------------------------------------------------------ nominals
     def _nominal(self, t: float, Z: np.ndarray):
         """The previous plan shifted to this tick's nodes (or, cold, the trim held from ``Z``)."""
-        return self.qp.trim_rollout(Z) if self.plan.empty else self.plan.nominal(t, Z)
+        return trim_rollout(self.qp, Z) if self.plan.empty else self.plan.nominal(t, Z)
 
     # ------------------------------------------------------------------ errors
     def error(self, Z: np.ndarray, t: float) -> np.ndarray:

@@ -2,8 +2,9 @@
 
 Pure. :class:`RhcQp` holds what the QP is made of for the current circle (the LTI model, the
 discrete LQR gain and its Riccati terminal cost ``P_T``, the trim, the bias, the hard solver) and
-composes :class:`~rhcflight.autopilot.qp_layout.QpLayout` (the rows and bounds),
-:class:`~rhcflight.autopilot.qp_solvers.OsqpBackend` and
+composes :class:`~rhcflight.autopilot.qp_layout.QpLayout` (the rows and bounds), the structured
+solver :class:`~rhcflight.autopilot.riccati_qp.RiccatiQp` (``qp_solver`` riccati or auto; then no
+OSQP is set up), or :class:`~rhcflight.autopilot.qp_solvers.OsqpBackend`, and
 :class:`~rhcflight.autopilot.qp_solvers.HardSolver` (the solvers) and
 :class:`~rhcflight.autopilot.hard_ticks.HardTickPolicy` (which of them takes each QP). A QP is
 staged (:meth:`RhcQp.stage`: the reference on its angle branches, the model linearized along the
@@ -23,7 +24,7 @@ from .qp_solvers import HardSolver, OsqpBackend
 from rhcflight.common.reference import ReferenceCircle
 from .synthesis import dlqr
 
-__all__ = ["RhcQp", "Laps", "Solved", "fence_rows"]
+__all__ = ["RhcQp", "Laps", "Solved", "fence_rows", "angle_branches", "trim_rollout"]
 
 _TWO_PI = 2.0 * np.pi
 _INV_TWO_PI = 1.0 / _TWO_PI
@@ -55,8 +56,9 @@ class Laps:
 
 class Solved:
     """How the last QP was solved (the tick's :class:`~rhcflight.autopilot.control.ControlOutput`
-    reports it): ``solver`` ("osqp", "daqp", None: not solved), OSQP's ``iterations`` (0: it did
-    not run), ``hard``: the hard solver took it."""
+    reports it): ``solver`` ("riccati", "ipm", "osqp", "daqp", None: not solved), its
+    ``iterations`` (the active set's passes, the interior point's or OSQP's; 0: none ran),
+    ``hard``: the hard solver took it."""
 
     __slots__ = ("solver", "iterations", "hard")
 
@@ -102,6 +104,41 @@ def fence_rows(Zbar, Zr, fences, r_floor: float, h: float, margin: float, active
     return grad, lo
 
 
+def angle_branches(angle_cost: str, Zr0: np.ndarray, Zbar: np.ndarray):
+    """The reference at the nodes on the angle branches of ``angle_cost`` (``settings.angle_cost``).
+
+    Returns ``(Zr, c)``: ``Zr`` with node ``k``'s ``beta`` and ``theta`` moved by ``2 pi m_k``
+    and the LTI model's constant ``c_k = -2 pi (m_{k+1} - m_k)`` (eq. 17 is 2 pi-periodic in
+    the angles, so its linearization about any branch of the circle is the same ``Ad, Bd``).
+    """
+    if angle_cost != "wrapped":
+        return Zr0, None
+    # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
+    # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
+    # pass -pi and meet the reference from the near side instead of chasing it round.
+    d = Zbar[1:, 1:3] - Zr0[1:, 1:3]
+    if np.abs(d).max() < np.pi:  # the common case: the whole plan on the first node's branch (m = 0)
+        return Zr0, None
+    m = np.rint(d * _INV_TWO_PI)
+    if not m.any():
+        return Zr0, None
+    shift = np.zeros_like(Zr0)
+    shift[1:, 1:3] = _TWO_PI * m
+    return Zr0 + shift, -(shift[1:] - shift[:-1])
+
+
+def trim_rollout(qp: "RhcQp", Z: np.ndarray):
+    """A cold start's nominal ``(Zbar, Ubar)`` for ``qp``: the trim forces held from the
+    measured state ``Z``.
+
+    Unlike the reference itself, it is a trajectory of eq. 17 that starts where the vehicle is
+    (the LTI plan of a far-off start may cut through r = 0, where eq. 17 is singular).
+    Sequential over the horizon (no Jacobians), but only on the first tick.
+    """
+    Ubar = np.tile(qp.Ur, (qp.N, 1))
+    return rk4_rollout(Z, Ubar, qp.h, qp.params, qp.r_floor, qp.bias), Ubar
+
+
 class RhcQp:
     """The RHC's QP for ``settings`` (see the module docstring).
 
@@ -135,6 +172,18 @@ class RhcQp:
                                dtype=float).reshape(-1, 4)
         self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))),
                                n_fence=len(self.fences))
+        #: the structured solver (qp_solver riccati, or auto without a rate limit), else None: OSQP
+        self.riccati = None
+        if tuning.qp_solver == "riccati" or (tuning.qp_solver == "auto" and self.rate is None):
+            from . import kernels  # the compiled loops (the solver has no numpy twin: OSQP is its reference)
+            from .riccati_qp import RiccatiQp
+
+            self.riccati = RiccatiQp(self.N, len(self.fences), Qd, Rd, np.eye(6), tuning.slack_weight,
+                                     tuning.slack_quadratic, tuning.ipm_tol, tuning.ipm_max_iter, kernels)
+        self._zero_c = np.zeros((self.N, 6))
+        self._tick_rows = (None, None, None)  # the staged QP's defects, fixed first move, last force
+        self._nominal = None  # its nominal (Zbar, Ubar, Zr): the interior point's start
+        self._layout_stale = False  # the layout's trim and floor behind the structured solver's
 
         self.set_circle(circle)
         lay = self.layout
@@ -144,12 +193,14 @@ class RhcQp:
             # either way, the flights equal to 1e-9)
             Zr = circle.state(self.h * np.arange(self.N + 1))
             lay.set_fences(*self._fence_rows(Zr, Zr))
-        q = np.zeros(lay.n)
-        q[lay.nx + lay.nu:] = tuning.slack_weight
-        self.osqp = OsqpBackend(lay, self._P_values(), lay.A_values(self.Ad_lti, self.Bd_lti), q,
-                                max_iter=tuning.max_iter, eps_abs=tuning.eps_abs, eps_rel=tuning.eps_rel,
-                                check_termination=tuning.check_termination, scaling=tuning.scaling,
-                                time_limit=settings.time_budget_s)
+        self.osqp = None
+        if self.riccati is None:
+            q = np.zeros(lay.n)
+            q[lay.nx + lay.nu:] = tuning.slack_weight
+            self.osqp = OsqpBackend(lay, self._P_values(), lay.A_values(self.Ad_lti, self.Bd_lti), q,
+                                    max_iter=tuning.max_iter, eps_abs=tuning.eps_abs, eps_rel=tuning.eps_rel,
+                                    check_termination=tuning.check_termination, scaling=tuning.scaling,
+                                    time_limit=settings.time_budget_s)
         self.x0 = np.zeros(lay.n)  # the warm start: the nominal as errors, no slack
         self.policy = HardTickPolicy(tuning.hard_hold, tuning.hard_hold_max, tuning.retry_iter)
         self.solved = Solved()
@@ -166,6 +217,11 @@ class RhcQp:
         tn = self.tuning
         self.K_d, P_T = dlqr(self.Ad_lti, self.Bd_lti, self.Qd, self.Rd)
         self.P_T = P_T * tn.terminal_scale
+        if self.riccati is not None:
+            self.riccati.set_terminal(self.P_T)
+            # the LTI model as every node's (the compiled solver takes C-ordered arrays)
+            self._lti_nodes = (np.ascontiguousarray(np.broadcast_to(self.Ad_lti, (self.N, 6, 6))),
+                               np.ascontiguousarray(np.broadcast_to(self.Bd_lti, (self.N, 6, 2))))
         self.hard = (HardSolver(self.layout, self.Qd, self.Rd, self.P_T, tn.slack_weight, tn.slack_quadratic,
                                 self._condense, self._costates) if tn.hard_solver == "daqp" else None)
         lay, p = self.layout, self.params
@@ -184,7 +240,8 @@ class RhcQp:
             if not (np.isfinite(time_budget_s) and time_budget_s > 0):
                 raise ValueError(f"time_budget_s={time_budget_s} s must be finite and > 0")
             self.budgeted = True
-        self.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
+        if self.osqp is not None:  # the structured solver's time is bounded by its iteration caps
+            self.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
 
     def set_fan_limits(self, f_hi) -> None:
         """Each fan's largest force in the plans from the next tick on, N (``f_max`` times the
@@ -194,7 +251,7 @@ class RhcQp:
             raise ValueError(f"fan limits {f_hi!r} must be two finite forces > 0 N")
         if not np.array_equal(f_hi, self.f_hi):
             self.f_hi = f_hi
-            self.layout.set_trim(self.Ur, f_hi)
+            self._set_bounds(trim=True, floor=False)
 
     def set_trim(self, circle: ReferenceCircle) -> None:
         """The circle's phase, bias and trim: the trim the forces are taken about, the force
@@ -202,17 +259,29 @@ class RhcQp:
         self.circle = circle
         self.Ur = np.array(circle.trim_forces)
         self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
-        self.layout.set_trim(self.Ur, self.f_hi)
-        if circle.rho != self._floor_rho:
-            # the floor as radius-error bounds about this circle's radius (a steady-state target
-            # may sit off the commanded radius on the same path: autopilot/target.py)
-            p, m = self.params, self.tuning.radius_margin
-            self.layout.set_floor(p.r_min + m - circle.rho, p.r_max - m - circle.rho)
-            self._floor_rho = circle.rho
+        # the floor as radius-error bounds about this circle's radius (a steady-state target may
+        # sit off the commanded radius on the same path: autopilot/target.py)
+        floor = circle.rho != self._floor_rho
+        self._floor_rho = circle.rho
+        self._set_bounds(trim=True, floor=floor)
+
+    def _set_bounds(self, *, trim: bool, floor: bool, layout: bool = False) -> None:
+        """The fans' bounds about the trim and the floor's in the solver's rows: the structured
+        solver's (OSQP's layout marked stale: only the hard solver reads it, ``layout``), or
+        OSQP's. The estimator moves both every tick."""
+        p, m, rho, rq = self.params, self.tuning.radius_margin, self._floor_rho, self.riccati
+        lay = self.layout if (rq is None or layout) else rq
+        if trim:
+            lay.set_trim(self.Ur, self.f_hi)
+        if floor:
+            lay.set_floor(p.r_min + m - rho, p.r_max - m - rho)
+        self._layout_stale = rq is not None and not layout
 
     def reload(self) -> None:
         """OSQP told of a new circle's cost and bounds (and of its LTI model)."""
         lay = self.layout
+        if self.osqp is None:
+            return  # the structured solver reads them at each solve
         self.osqp.update_cost(lay.P_osqp(self._P_values()), lay.l, lay.u)
         if self.settings.model == "lti":
             self.osqp.update_constraints(lay.A_osqp(lay.A_values(self.Ad_lti, self.Bd_lti)))
@@ -220,42 +289,14 @@ class RhcQp:
     def _P_values(self) -> np.ndarray:
         return self.layout.P_values(self.Qd, self.Rd, self.P_T, self.tuning.slack_quadratic)
 
-    def trim_rollout(self, Z: np.ndarray):
-        """A cold start's nominal ``(Zbar, Ubar)``: the trim forces held from the measured state.
-
-        Unlike the reference itself, it is a trajectory of eq. 17 that starts where the vehicle
-        is (the LTI plan of a far-off start may cut through r = 0, where eq. 17 is singular).
-        Sequential over the horizon (no Jacobians), but only on the first tick.
-        """
-        Ubar = np.tile(self.Ur, (self.N, 1))
-        return rk4_rollout(Z, Ubar, self.h, self.params, self.r_floor, self.bias), Ubar
-
     def lqr_law(self, e: np.ndarray) -> np.ndarray:
         """The saturated discrete LQR force for the error ``e``."""
         return np.clip(self.Ur + self.K_d @ e, 0.0, self.f_hi)
 
     # ------------------------------------------------------------------ a QP
     def branches(self, Zr0: np.ndarray, Zbar: np.ndarray):
-        """The reference at the nodes on the angle branches of ``settings.angle_cost``.
-
-        Returns ``(Zr, c)``: ``Zr`` with node ``k``'s ``beta`` and ``theta`` moved by ``2 pi m_k``
-        and the LTI model's constant ``c_k = -2 pi (m_{k+1} - m_k)`` (eq. 17 is 2 pi-periodic in
-        the angles, so its linearization about any branch of the circle is the same ``Ad, Bd``).
-        """
-        if self.settings.angle_cost != "wrapped":
-            return Zr0, None
-        # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
-        # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
-        # pass -pi and meet the reference from the near side instead of chasing it round.
-        d = Zbar[1:, 1:3] - Zr0[1:, 1:3]
-        if np.abs(d).max() < np.pi:  # the common case: the whole plan on the first node's branch (m = 0)
-            return Zr0, None
-        m = np.rint(d * _INV_TWO_PI)
-        if not m.any():
-            return Zr0, None
-        shift = np.zeros_like(Zr0)
-        shift[1:, 1:3] = _TWO_PI * m
-        return Zr0 + shift, -(shift[1:] - shift[:-1])
+        """:func:`angle_branches` for this QP's ``angle_cost``."""
+        return angle_branches(self.settings.angle_cost, Zr0, Zbar)
 
     def stage(self, Zr0, Zbar, Ubar, u_fixed, u_prev):
         """The QP about the nominal ``(Zbar, Ubar)`` but its initial state: returns the reference
@@ -265,10 +306,25 @@ class RhcQp:
         Zr, lti_c = self.branches(Zr0, Zbar)
         lin = (self._linearize_nodes(Zbar, Ubar, Zr, self.Ur, self.h, self.params, self.bias, self.r_floor)
                if ltv else (None, None, lti_c))
-        lay, x0 = self.layout, self.x0
-        np.subtract(Zbar, Zr, out=x0[:lay.nx].reshape(-1, 6))
-        np.subtract(Ubar, self.Ur, out=x0[lay.nx:lay.nx + lay.nu].reshape(-1, 2))
+        lay, x0, rq = self.layout, self.x0, self.riccati
+        if rq is None:
+            np.subtract(Zbar, Zr, out=x0[:lay.nx].reshape(-1, 6))
+            np.subtract(Ubar, self.Ur, out=x0[lay.nx:lay.nx + lay.nu].reshape(-1, 2))
         self.laps.lap("linearize")
+        if rq is not None:  # the structured solver's rows; OSQP's layout only if the hard solver runs
+            self._tick_rows, self._nominal = (lin[2], u_fixed, u_prev), (Zbar, Ubar, Zr)
+            rq.set_tick(u_fixed, self.Ur, self.rate, u_prev)
+            if lay.n_fence:
+                rows = self._fence_rows(Zbar, Zr)
+                lay.set_fences(*rows)
+                rq.set_fences(*rows)
+            if lin[0] is None:  # LTI: every node's model, once per circle (the loops take C-ordered arrays)
+                lin = (*self._lti_nodes, lin[2] if lin[2] is not None else self._zero_c)
+            elif lin[2] is None:
+                lin = (lin[0], lin[1], self._zero_c)
+            rq.factor(*lin)  # the Riccati recursion ahead: the feedback is then a forward pass
+            self.laps.lap("update")
+            return Zr, lin
         lay.set_tick(lin[2], self.Ur, self.f_hi, u_fixed, self.rate, u_prev)
         if lay.n_fence:
             lay.set_fences(*self._fence_rows(Zbar, Zr))
@@ -291,6 +347,8 @@ class RhcQp:
         self.x0[:6] = e0
         s, policy = self.solved, self.policy
         s.solver, s.iterations, s.hard = None, 0, False
+        if self.riccati is not None:
+            return self._finish_riccati(Z, e0, Zr, lin, u_fixed)
         if policy.route(may_hold and not self.budgeted):
             # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
             # whole iteration cap first, half of such a tick)
@@ -318,9 +376,41 @@ class RhcQp:
             s.solver, s.hard = "daqp", True
         return self._plan_of(x, Z, Zr, u_fixed)
 
+    def _finish_riccati(self, Z, e0, Zr, lin, u_fixed) -> Plan | NoPlan:
+        """The staged QP on the structured solver (from the warm start ``x0``); what it does not
+        solve, the hard solver, if any. ``lin`` holds every node's model (stage made it so)."""
+        lay, rq, s = self.layout, self.riccati, self.solved
+        X, U = self.x0[:lay.nx].reshape(self.N + 1, 6), self.x0[lay.nx:lay.nx + lay.nu].reshape(self.N, 2)
+        out = rq.solve(*lin, e0, X, U, warm=self._warm_start)
+        self.laps.lap("solve")
+        if out is not None:
+            s.solver, s.iterations = ("ipm", rq.iterations) if rq.iterations else ("riccati", rq.passes)
+            return self._plan(*out, Z, Zr, u_fixed)
+        x = None
+        if self.hard is not None and not self.budgeted:  # the condensed QP's bounds in OSQP's layout first
+            self._set_bounds(trim=self._layout_stale, floor=self._layout_stale, layout=True)
+            c, u_fix, u_prev = self._tick_rows
+            lay.set_tick(c, self.Ur, self.f_hi, u_fixed=u_fix, rate=self.rate, u_prev=u_prev)
+            x = self._solve_hard(e0, lin)
+        self.laps.lap("solve")
+        if x is None:
+            return NoPlan(f"the structured solver did not converge ({rq.iterations} interior-point iterations)")
+        self.hard_ticks += 1
+        s.solver, s.hard = "daqp", True
+        return self._plan_of(x, Z, Zr, u_fixed)
+
+    def _warm_start(self, X, U) -> None:
+        """The staged nominal as errors (the interior point's start, the structured solver's)."""
+        Zbar, Ubar, Zr = self._nominal
+        np.subtract(Zbar, Zr, out=X)
+        np.subtract(Ubar, self.Ur, out=U)
+
     def _plan_of(self, x, Z, Zr, u_fixed) -> Plan:
         """The plan of a QP solution ``x`` (OSQP's layout)."""
-        d, v, slack = self.layout.split(x)
+        return self._plan(*self.layout.split(x), Z, Zr, u_fixed)
+
+    def _plan(self, d, v, slack, Z, Zr, u_fixed) -> Plan:
+        """The plan of a QP solution: errors ``d``, force errors ``v``, slacks."""
         Zplan = Zr + d
         Zplan[0] = Z
         # Project solver-tolerance excursions (~eps_abs) back onto the fan limits (the ufuncs: np.clip's
@@ -343,5 +433,6 @@ class RhcQp:
         xy = self.hard.solve(e0, Ad, Bd, c, self.rate is not None)
         if xy is None:
             return None
-        self.osqp.warm_start(*xy)
+        if self.osqp is not None:
+            self.osqp.warm_start(*xy)
         return xy[0]

@@ -9,12 +9,15 @@
 3. Memory: each process's peak RSS after lockstep flights of 10k and 100k ticks.
 4. Side by side, python-control's ``control.optimal.solve_ocp`` on the identical LTI problem
    (same discrete model, horizon, weights, terminal cost, bounds) from Example 1's start,
-   against one cold OSQP solve of ours: both times, their ratio, both objective values.
+   against one cold solve of ours (the structured solver): both times, their ratio, both objective values.
 5. The controller's time per tick over the 200-flight sweep (``rhc-sim --sweep 200 --seed 1 --jobs 1``)
    in wall-clock and CPU time, beside the machine's own gaps (a loop only reading the clock),
    and above, the numpy reference path's N = 30 tick beside the compiled one.
 6. Two processes over MAVLink: lockstep speed of the RHC (default adaptive spin, and none), of
-   the LQR, and of the RHC with two CPU hogs running; a real-time round trip.
+   the LQR, and of the RHC with two CPU hogs running; a real-time round trip; 60 s of real time
+   at 250 Hz (deadline misses, the constraints).
+7. (after 1) The structured QP solver against OSQP (bench/solvers.py): the same QPs, and the tick
+   of the bare RHC and of the default controller with its filter, A B A B.
 """
 
 from __future__ import annotations
@@ -304,6 +307,11 @@ def main(argv=None) -> int:
     shares = {k: r[k]["mean"] / r["tick"]["mean"] for k in ("linearize", "update", "solve")}
     print("  ltv N = 30, shares of the mean tick: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in shares.items())
           + f", the rest {100 * (1 - sum(shares.values())):.0f}% (initial error, nominal shift, the plan out)")
+    # the structured QP solver against OSQP (issue 31): the same QPs, then the tick, A B A B
+    import solvers  # bench/solvers.py, beside this file
+
+    results["solvers"] = solvers.report(bench_ticks)
+    sys.stdout.flush()
     ref = bench_ticks(30, "ltv", RhcTuning(kernels="numpy"))
     new = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))
     results["reference_path"] = ref
@@ -345,7 +353,7 @@ def main(argv=None) -> int:
         r = bench_python_control()
         results["python_control"] = r
         print("\nIdentical LTI problem (N = 30, Example 1 start), one solve:")
-        print(f"  ours (OSQP, cold):        {r['ours_ms']:9.2f} ms   objective {r['ours_objective']:.6f}")
+        print(f"  ours (structured, cold): {r['ours_ms']:9.2f} ms   objective {r['ours_objective']:.6f}")
         print(f"  python-control solve_ocp: {r['python_control_ms']:9.2f} ms   objective {r['python_control_objective']:.6f}"
               f"   success={r['python_control_success']} ({r['python_control_message']})")
         print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
@@ -362,10 +370,17 @@ def main(argv=None) -> int:
               f"round trip p50 {r['round_trip_ms']['p50']:.3f} ms, p99 {r['round_trip_ms']['p99']:.3f} ms; "
               f"start-up: autopilot {r['autopilot_startup_s']:.2f} s, sitl start+exit {r['sitl_startup_and_exit_s']:.2f} s")
         sys.stdout.flush()
+    lq = {r["controller"]: r["speed"] for r in results["two_process"][::-1] if r.get("cpu_hogs") == 0}
+    print(f"  lockstep rhc / lqr (default spin, best of 3 each): {lq['rhc'] / lq['lqr']:.2f}")
     r = bench_two_process("rhc", 24, realtime=True, duration=10.0)
     results["two_process"].append(r)
     print(f"  real time rhc (10 s): state-to-controls round trip p50 {r['round_trip_ms']['p50']:.3f} ms, "
           f"p99 {r['round_trip_ms']['p99']:.3f} ms")
+    r = results["realtime_250hz"] = solvers.realtime(0.004, 60.0, 26)
+    print(f"  real time at 250 Hz (--tick 0.004, 60 s, the default controller): {r['deadline_misses']} deadline "
+          f"misses in {r['ticks']} ticks ({100 * r['deadline_misses'] / max(r['ticks'], 1):.3f}%), compute p50 "
+          f"{r['compute_ms']['p50']:.3f} ms, p99 {r['compute_ms']['p99']:.3f} ms, max {r['compute_ms']['max']:.2f} ms; "
+          f"{r['qp_failures']} fallbacks; r_min {r['r_min']:.3f} m, radius violation {r['radius_violation_m']:.4f} m")
     print("\nMemory in flight length: peak RSS (MB) after lockstep flights of 10k and 100k ticks (LQR, Example 2,"
           " with the recorder):")
     mem = [bench_memory(n, 25) for n in (10_000, 100_000)]

@@ -138,6 +138,15 @@ class RhcTuning:
                                  positive=True, cli="--scout-period")
     kernels: str = knob("compiled", "the per-tick linearization compiled or the numpy reference (equal to "
                         "rounding)", choices=("compiled", "numpy"), cli="--kernels")
+    qp_solver: str = knob("auto", "what solves the tick's QP: the structured Riccati solver (an active set over "
+                          "the forces, an interior point where the floor or a fence binds; "
+                          "autopilot/riccati_qp.py), OSQP (the reference), or auto: riccati, OSQP with a "
+                          "force-rate limit (its rows couple the intervals)", choices=("auto", "riccati", "osqp"),
+                          cli="--qp-solver")
+    ipm_tol: float = knob(1e-8, "the structured solver's interior point: its tolerance on every KKT residual and "
+                          "the mean complementarity", range=(1e-12, 1e-2), cli="--ipm-tol")
+    ipm_max_iter: int = knob(40, "the interior point's iteration cap (a QP it does not finish goes to the hard "
+                             "solver)", range=(5, 1000), cli="--ipm-max-iter")
 
     def __post_init__(self):
         check_knobs(self)
@@ -184,8 +193,10 @@ class ControllerSettings:
                                    kind=str, cli="--compensator", cli_for="flown")
     force_rate_limit: float | None = knob(None, "the largest change of each fan force per tick (RHC)", unit="N",
                                           positive=True, cli="--force-rate-limit")
-    time_budget_s: float | None = knob(None, "the wall-clock budget of one QP solve; over it the RHC falls back "
-                                       "(rhc-autopilot: --time-budget)", unit="s", positive=True, range=(None, 1.0))
+    time_budget_s: float | None = knob(None, "the wall-clock budget of one QP solve on OSQP (its timer); over it "
+                                       "the RHC falls back (rhc-autopilot: --time-budget). The structured solver's "
+                                       "time is bounded by its caps instead, and under a budget it skips the hard "
+                                       "solver", unit="s", positive=True, range=(None, 1.0))
     angle_cost: str = knob("wrapped", "how the RHC scores its plan's angle errors", choices=("wrapped", "continuous"),
                            cli="--angle-cost")
     update_s: float | None = knob(None, "the paper's delta: re-plan every update_s, flying the plan's forces in "
@@ -229,6 +240,10 @@ class ControllerSettings:
             raise ValueError(f"kf={self.kf!r} must be EstimatorSettings")
         if not isinstance(self.tuning, RhcTuning):
             raise ValueError(f"tuning={self.tuning!r} must be RhcTuning")
+        if self.force_rate_limit is not None and self.tuning.qp_solver == "riccati":
+            raise ValueError(f"force_rate_limit={self.force_rate_limit} N needs qp_solver 'osqp' or 'auto', not "
+                             f"'riccati': the rate rows couple consecutive intervals, the structured solver's "
+                             f"rows are stage-wise")
         if self.force_continuity and (self.update_s is None or self.update_s < dtp - 1e-9):
             # the first force of each plan is fixed for one prediction step: re-planned sooner,
             # the force could never change

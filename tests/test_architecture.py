@@ -12,7 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("common", "autopilot", "sitl", "ground")
 #: The pure modules: control math and contracts, no I/O, no clock (docs/architecture.md).
-PURE = ("synthesis", "prediction", "kernels", "kernel_loops", "control", "rhc", "condensed", "estimator", "fan_kf", "factory",
+PURE = ("synthesis", "prediction", "kernels", "kernel_loops", "riccati_loops", "riccati_qp", "control", "rhc", "condensed", "estimator", "fan_kf", "factory",
         "admission", "config", "tick", "params", "commands", "payloads", "budget", "telemetry", "clf", "consensus",
         "oracle", "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp", "scout", "target", "mission_keeper", "damage",
         "compensator", "compensator_designs", "compensated_rhc", "gcs_lost")

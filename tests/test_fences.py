@@ -92,24 +92,28 @@ def test_the_hard_solver_keeps_the_fences_as_osqp_does(rate):
     plan without them would cut through the disc."""
     sc = example2()
     st = ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,), force_rate_limit=rate,
-                            tuning=RhcTuning(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000))
+                            tuning=RhcTuning(eps_abs=1e-9, eps_rel=1e-9, max_iter=200_000, qp_solver="osqp"))
     t = 1.0
     # a state near the disc, from the flight that ignores it
     _, log, _ = run_spec(ScenarioSpec(dataclasses.replace(sc, duration_s=t), dataclasses.replace(st, keepouts=())))
     Z = log.Z[-1]
     moves = []
-    for hard in (False, True):
-        ctl = RecedingHorizonController(sc.circle, st)
+    # OSQP, the condensed solver, and (no rate limit: its rows are stage-wise) the structured
+    # solver, whose active set holds the fence's rows where they bind
+    for solver in ("osqp", "daqp") + (("riccati",) if rate is None else ()):
+        tuning = dataclasses.replace(st.tuning, qp_solver=solver if solver != "daqp" else "osqp")
+        ctl = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=tuning))
         ctl.step(t - 0.02, log.Z[-2])  # a warm plan to start from
-        if hard:
+        if solver == "daqp":
             ctl.qp.policy.held = 1  # a hard stretch's hold: this QP goes to the condensed solver
         out = ctl.step(t, Z)
-        assert out.solver == ("daqp" if hard else "osqp")
+        assert out.solver == solver
         moves.append(out.forces)
         planned = np.asarray(out.plan)
         assert clearances(planned[:, 0] * np.cos(planned[:, 1]), planned[:, 0] * np.sin(planned[:, 1]),
                           [ON_THE_PATH]).min() > -0.02
-    np.testing.assert_allclose(moves[0], moves[1], atol=2e-3)
+    for move in moves[1:]:
+        np.testing.assert_allclose(move, moves[0], atol=2e-3)
 
 
 def test_the_sweep_draws_feasible_keepouts_reproducibly():

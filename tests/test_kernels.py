@@ -158,6 +158,8 @@ def test_the_built_module_is_the_jit_compiled_source():
                     np.empty((2, N, 2)), np.empty((2, N)))
         if name == "_costates":
             return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=(N, 6)), np.empty((N, 6)), np.empty(6)
+        if name in ("_ipm_solve", "_lq_factor", "_lq_feedback"):
+            return _structured_qp_args(name, rng, N)
         M = rng.normal(0, 1, (11, 11))
         x, P = np.concatenate([Z[0], rng.normal(0, 0.3, 5)]), M @ M.T + 0.1 * np.eye(11)
         if name == "_kf_step":
@@ -188,3 +190,30 @@ def test_compiled_fence_rows_equal_the_numpy_reference():
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     lo = fence_rows(Zbar, Zr, F, 0.4, 0.1, 0.005, 0.3)[1]
     assert np.isinf(lo).any() and np.isfinite(lo).any()  # both kinds of row in the case
+
+
+def _structured_qp_args(name, rng, N):
+    """A random QP of the structured solver's form (riccati_loops): a stable-ish model, the fans'
+    box about a trim, the floor and one fence row at every node, a start that breaks some."""
+    Ad = np.eye(6) + 0.05 * rng.normal(size=(N, 6, 6))
+    Bd, c = 0.1 * rng.normal(size=(N, 6, 2)), 0.01 * rng.normal(size=(N, 6))
+    e0, Q, R = rng.normal(0, 0.3, 6), np.diag(rng.uniform(0.1, 1.0, 6)), np.diag(rng.uniform(0.05, 0.2, 2))
+    M = rng.normal(size=(6, 6))
+    PT = M @ M.T + np.eye(6)
+    NC = np.zeros((N, 4, 2))
+    NC[:, 0, 0], NC[:, 1, 0], NC[:, 3] = 1.0, -1.0, rng.normal(size=(N, 2))
+    NB = np.column_stack([np.full(N, -0.2), np.full(N, -0.2), np.zeros(N), rng.normal(-0.3, 0.1, N)])
+    NA, UB = np.ones((N, 4)), np.tile([-2.0, -2.0, -2.5, -1.5], (N, 1))
+    X, U, S = rng.normal(0, 0.1, (N + 1, 6)), rng.normal(0, 0.5, (N, 2)), np.zeros(N)
+    if name == "_ipm_solve":
+        return Ad, Bd, c, e0, Q, R, PT, 1.0, 100.0, NC, NB, NA, UB, np.ones((N, 4)), X, U, S, 1e-7, 40, 1.0
+    FIX, UH = np.zeros((N, 2)), np.zeros((N, 2))
+    P, PV, KG, KF = np.empty((N + 1, 6, 6)), np.empty((N + 1, 6)), np.empty((N, 2, 6)), np.empty((N, 2))
+    if name == "_lq_factor":
+        return Ad, Bd, c, Q, R, PT, UB, UH, FIX, P, PV, KG, KF
+    from rhcflight.autopilot import kernels
+
+    kernels.lq_factor(Ad, Bd, c, Q, R, PT, UB, UH, FIX, P, PV, KG, KF)  # what the feedback starts from
+    WN = np.zeros((N, 4))
+    WN[::3, 3] = 1.0  # a fence row guessed at every third node
+    return Ad, Bd, c, e0, Q, R, PT, NC, NB, NA, UB, UH, FIX, WN, 100.0, P, PV, KG, KF, X, U, S, 8

@@ -14,7 +14,9 @@ from rhcflight.autopilot.synthesis import lqr
 from rhcflight.ground.harness import fly, run_spec
 
 CIRCLE = reference_circle(2.0, 0.7)
-TIGHT = RhcTuning(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, cold_iterations=8)
+TIGHT = RhcTuning(eps_abs=1e-10, eps_rel=1e-10, max_iter=100_000, cold_iterations=8, qp_solver="osqp")
+#: the structured solver (exact where no floor or fence row binds: no tolerance to tighten)
+RICCATI = RhcTuning(cold_iterations=8, qp_solver="riccati")
 
 
 def _direction(seed):
@@ -22,9 +24,10 @@ def _direction(seed):
     return d / np.linalg.norm(d)
 
 
+@pytest.mark.parametrize("tuning", [TIGHT, RICCATI], ids=["osqp", "riccati"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_lti_first_move_equals_discrete_lqr(seed):
-    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti", tuning=TIGHT))
+def test_lti_first_move_equals_discrete_lqr(seed, tuning):
+    ctl = RecedingHorizonController(CIRCLE, ControllerSettings(model="lti", tuning=tuning))
     t = 0.7
     e = 0.05 * _direction(seed)
     out = ctl.step(t, CIRCLE.state(t) + e)
@@ -34,20 +37,20 @@ def test_lti_first_move_equals_discrete_lqr(seed):
     assert np.linalg.norm(move - ctl.K_d @ e) <= 1e-6 * np.linalg.norm(ctl.K_d @ e)
 
 
-def _gain_settings(**kw):
+def _gain_settings(tuning=TIGHT, **kw):
     """Settings with a cost from 1.3x the LQR gain (inverse optimality): its Q has off-diagonal
     entries (20 against a diagonal of 31)."""
     A, B = linearize_polar(CIRCLE)
     K, _ = lqr(A, B, np.diag([1.0, 1.0, 1.0, 10.0, 10.0, 1.0]), np.eye(2))
-    return ControllerSettings(model="lti", tuning=TIGHT, gain=tuple(map(tuple, 1.3 * K)), estimator="none", **kw)
+    return ControllerSettings(model="lti", tuning=tuning, gain=tuple(map(tuple, 1.3 * K)), estimator="none", **kw)
 
 
-@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+@pytest.mark.parametrize("solver", ["osqp", "daqp", "riccati"])
 def test_a_cost_from_a_gain_reaches_the_qp_whole(solver):
-    """The QP weighs the whole stage matrix Q_d (both solvers): with off-diagonal Q the first
+    """The QP weighs the whole stage matrix Q_d (every solver): with off-diagonal Q the first
     move of the LTI model is the discrete LQR move of that Q (the Riccati terminal cost), which it
     was not when only Q's diagonal reached the QP (0.037 against 0.043 N)."""
-    ctl = RecedingHorizonController(CIRCLE, _gain_settings())
+    ctl = RecedingHorizonController(CIRCLE, _gain_settings(RICCATI if solver == "riccati" else TIGHT))
     assert np.abs(ctl.Q - np.diag(np.diag(ctl.Q))).max() > 1.0  # the case this is about
     t, e = 0.7, 0.02 * _direction(1)
     if solver == "daqp":
@@ -130,7 +133,8 @@ def test_forced_solver_failure_takes_the_fallback_path():
     """Iteration cap of 1 after a good start, no hard solver: previous plan shifted while it
     lasts, then LQR."""
     st = ControllerSettings()
-    ctl = RecedingHorizonController(CIRCLE, dataclasses.replace(st, tuning=RhcTuning(hard_solver="none", max_iter=4000)))
+    ctl = RecedingHorizonController(CIRCLE, dataclasses.replace(st, tuning=RhcTuning(hard_solver="none", max_iter=4000,
+                                                                                     qp_solver="osqp")))
     Z = np.array(example1().z0)
     first = ctl.step(0.0, Z)
     assert first.mode == "rhc"
@@ -151,8 +155,9 @@ def test_hard_solver_finishes_what_osqp_does_not(rate):
     force-rate limit (rows of the condensed QP of their own)."""
     sc = example2()
     # no scouting: its first tick's candidates would go to different solvers in the two
-    st = ControllerSettings(estimator="none", force_rate_limit=rate, tuning=RhcTuning(scout="off"))
-    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0, scout="off")))
+    st = ControllerSettings(estimator="none", force_rate_limit=rate, tuning=RhcTuning(scout="off", qp_solver="osqp"))
+    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0, scout="off",
+                                                                                        qp_solver="osqp")))
     capped = RecedingHorizonController(sc.circle, st)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), capped.step(0.0, Z)
@@ -174,7 +179,7 @@ def test_osqp_resumes_from_the_hard_solvers_multipliers(rate):
     (5 iterations) where it started, to 1e-9 N. Wrong multipliers would move it."""
     sc = example2()
     st = ControllerSettings(estimator="none", force_rate_limit=rate)
-    ctl = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))
+    ctl = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0, qp_solver="osqp")))
     Z = np.array(sc.z0)
     out = ctl.step(0.0, Z)
     for k in range(1, 16):
@@ -201,8 +206,9 @@ def test_a_hard_stretch_goes_to_the_hard_solver_at_once_then_back_to_osqp():
     hard_hold_max); a new stretch starts from hard_hold again."""
     sc = example2()
     st = ControllerSettings(estimator="none")
-    held = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=3, hard_hold_max=8)))
-    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0)))
+    held = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=3, hard_hold_max=8,
+                                                                                         qp_solver="osqp")))
+    ref = RecedingHorizonController(sc.circle, dataclasses.replace(st, tuning=RhcTuning(hard_hold=0, qp_solver="osqp")))
     ref.set_solver_limits(max_iter=100_000)
     Z = np.array(sc.z0)
     a, b = ref.step(0.0, Z), held.step(0.0, Z)
@@ -250,7 +256,8 @@ def test_with_a_time_budget_every_tick_tries_osqp_first():
     """The budget is OSQP's timer: after a hard tick, the next one still goes to OSQP (it would
     skip OSQP, and the budget, without one)."""
     sc = example2()
-    ctl = RecedingHorizonController(sc.circle, ControllerSettings(estimator="none", time_budget_s=1.0))
+    ctl = RecedingHorizonController(sc.circle, ControllerSettings(estimator="none", time_budget_s=1.0,
+                                                                  tuning=RhcTuning(qp_solver="osqp")))
     out = ctl.step(0.0, np.array(sc.z0))
     ctl.set_solver_limits(max_iter=1)
     out = ctl.step(0.02, 0.8 * out.plan[0] + 0.2 * out.plan[1])  # hard: DAQP
@@ -261,7 +268,7 @@ def test_with_a_time_budget_every_tick_tries_osqp_first():
 
 
 def test_time_budget_overrun_takes_the_fallback_path():
-    st = ControllerSettings(time_budget_s=1e-9)
+    st = ControllerSettings(time_budget_s=1e-9, tuning=RhcTuning(qp_solver="osqp"))  # OSQP's timer
     ctl = RecedingHorizonController(CIRCLE, st)
     out = ctl.step(0.0, np.array(example2().z0))
     assert out.qp_failed and out.mode == "fallback_lqr"

@@ -117,8 +117,9 @@ def test_solver_overrun_in_flight_is_counted_said_and_flown_by_the_fallback(proc
     from ..conftest import BIN
 
     tlog = tmp_path / "f.tlog"
+    # OSQP's timer (the structured solver's time is bounded by its iteration caps instead)
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--instance", vid, "--json", "--no-zenoh",
-                     "--time-budget", "0.000001", "--tlog", str(tlog))
+                     "--time-budget", "0.000001", "--qp-solver", "osqp", "--tlog", str(tlog))
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--instance", vid, "--duration", "3", "--json")
     rc, out, err = procs.finish(sitl)
     assert rc == 0, err
