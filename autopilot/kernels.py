@@ -9,6 +9,10 @@ operations, whose per-call overhead dominates at the horizon's 30 nodes (N = 30:
 ``tests/test_kernels.py`` checks the two agree to rounding, and ``RhcTuning(kernels=
 "numpy")`` flies the reference path (``make bench`` compares both).
 
+:func:`lq_factor`, :func:`lq_feedback` and :func:`ipm_solve` are the structured QP solver's
+(:mod:`rhcflight.autopilot.riccati_qp`; its loops in :mod:`rhcflight.autopilot.riccati_loops`):
+they have no numpy twin, OSQP is their reference (``tests/test_riccati.py``).
+
 :func:`kf_step` and :func:`kf_fuse` are the disturbance estimator's covariance step and Kalman
 update (:class:`rhcflight.autopilot.estimator.DisturbanceKF`, whose numpy methods stay the
 reference, tested equal): the estimator was 37% of the default tick (``make bench``), its step

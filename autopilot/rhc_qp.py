@@ -377,8 +377,9 @@ class RhcQp:
         return self._plan_of(x, Z, Zr, u_fixed)
 
     def _finish_riccati(self, Z, e0, Zr, lin, u_fixed) -> Plan | NoPlan:
-        """The staged QP on the structured solver (from the warm start ``x0``); what it does not
-        solve, the hard solver, if any. ``lin`` holds every node's model (stage made it so)."""
+        """The staged QP on the structured solver (into ``x0``'s buffers; its interior point from
+        the staged nominal); what it does not solve, the hard solver, if any (not under a time
+        budget). ``lin`` holds every node's model (stage made it so)."""
         lay, rq, s = self.layout, self.riccati, self.solved
         X, U = self.x0[:lay.nx].reshape(self.N + 1, 6), self.x0[lay.nx:lay.nx + lay.nu].reshape(self.N, 2)
         out = rq.solve(*lin, e0, X, U, warm=self._warm_start)

@@ -1,17 +1,21 @@
-"""The structured QP solver's compiled loops: a primal-dual interior point whose Newton steps are
-a Riccati recursion (HPIPM's method), for numba; built with :mod:`rhcflight.autopilot.kernel_loops`.
+"""The structured QP solver's compiled loops, for numba; built with :mod:`rhcflight.autopilot.kernel_loops`.
 
 The QP is the RHC's (:mod:`rhcflight.autopilot.riccati_qp` states it): states ``x_k`` (6) at the
 nodes, forces ``u_k`` (2) on the intervals, a floor slack ``s_k`` at each node after the first.
 Its rows are stage-wise: the input box of each interval, and at each node ``M`` rows ``c_r .
-(x_k[0], x_k[1]) + s_k >= b_r`` (the floor from below and above, ``s_k >= 0``, the fences). The
-slack enters no dynamics, so each Newton step eliminates it node by node (a scalar Schur
-complement on the node's 2 x 2 radius-angle block), and the step is one Riccati recursion over
-``(x, u)``: ``N`` stages of 6 x 6 and 2 x 2 algebra, factorized once per iteration and solved
-twice (Mehrotra's predictor and corrector).
+(x_k[0], x_k[1]) + s_k >= b_r`` (the floor from below and above, ``s_k >= 0``, the fences).
 
-Arrays are C-contiguous float64 (the entry point's signature); every function but the entry
-point is an inlined helper.
+Two methods, one recursion. ``_lq_factor`` and ``_lq_feedback``: a primal-dual active set whose
+equality-constrained problems are LQ problems, one Riccati recursion each (``_lq_backward``),
+the binding node rows added by their responses (``_lq_response``) and a Schur complement.
+``_ipm_solve``: Mehrotra's interior point; the slack enters no dynamics, so each Newton step
+eliminates it node by node (a scalar Schur complement on the node's 2 x 2 radius-angle block)
+and the step is one Riccati recursion over ``(x, u)`` (HPIPM's method), factorized once per
+iteration and solved twice (predictor and corrector).
+
+Arrays are C-contiguous float64 (the entry points' signatures, ``SIGNATURES``); the other
+functions are helpers compiled into them. No fast-math: the ahead-of-time build and the JIT give
+the same bits (``tests/test_kernels.py``).
 """
 
 from __future__ import annotations

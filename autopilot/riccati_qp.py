@@ -1,4 +1,4 @@
-"""The RHC's QP on a structured interior point: Riccati recursions instead of a sparse LDL'.
+"""The RHC's QP on a structured solver: Riccati recursions instead of a sparse LDL'.
 
 Pure (numpy and the compiled loops; no clock). :class:`RiccatiQp` holds the QP's rows in the
 stage-wise form of :mod:`rhcflight.autopilot.riccati_loops` and solves it there; it is what
@@ -16,13 +16,18 @@ The QP (:mod:`rhcflight.autopilot.rhc`) is
 over ``x_{k+1} = A_k x_k + B_k u_k + c_k``, ``x_0 = e``, with the fans' box on every ``u_k``
 (``u_0`` fixed under force continuity) and at each node ``k >= 1`` the rows ``x_k[0] + s_k >=
 r_lo``, ``-x_k[0] + s_k >= -r_hi``, ``s_k >= 0`` and one per fence ``g . (x_k[0], x_k[1]) + s_k
->= lo``. Mehrotra's predictor-corrector interior point solves it; each iteration's Newton system
-is the KKT system of an equality-constrained LQ problem whose stage Hessians carry the rows'
-``C' diag(lambda / t) C`` (the slack eliminated node by node), so one Riccati recursion
-factorizes it (Rao, Wright and Rawlings; HPIPM's method): ``O(N (n_x^3 + n_x^2 n_u))`` a
-factorization, against OSQP's ADMM iterations each a sparse solve with its ``A`` of ``(12 + F)
-N`` rows. It needs no warm start of its multipliers and takes a bounded count of iterations
-(their cap, ``ipm_max_iter``), so a tick's time is bounded by it.
+>= lo``. Two methods share one Riccati recursion. First an active set (the common case, exact): the
+LQ problem for the working set (forces held at a bound, node rows binding at zero slack) is one
+recursion, factorized in the preparation phase for the last QP's working set, so the feedback
+is a forward pass; a node row enters by its response to a unit multiplier on that factorization
+and the rows' Schur complement, a force change by one more recursion. Where a slack must be
+positive or the set does not settle, Mehrotra's predictor-corrector interior point: each
+iteration's Newton system is the KKT system of an equality-constrained LQ problem whose stage
+Hessians carry the rows' ``C' diag(lambda / t) C`` (the slack eliminated node by node), so one
+Riccati recursion factorizes it (Rao, Wright and Rawlings; HPIPM's method): ``O(N (n_x^3 +
+n_x^2 n_u))`` a factorization, against OSQP's ADMM iterations each a sparse solve with its ``A``
+of ``(12 + F) N`` rows. Both have caps (``max_passes``, ``ipm_max_iter``), so a tick's time is
+bounded by them.
 
 Not in this form: the force-rate limit between intervals couples consecutive ``u_k`` (the
 ``auto`` solver flies such QPs on OSQP).
@@ -62,8 +67,13 @@ class RiccatiQp:
         The interior point's tolerance on every KKT residual and on the mean complementarity.
     max_iter : int
         Its iteration cap.
-    solve : callable
-        The compiled loop (:func:`rhcflight.autopilot.kernels.ipm_solve`).
+    kernels : module
+        The compiled loops (:mod:`rhcflight.autopilot.kernels`: ``lq_factor``, ``lq_feedback``,
+        ``ipm_solve``).
+    mu0 : float
+        The interior point's starting complementarity.
+    max_passes : int
+        The active set's cap on its passes.
     """
 
     def __init__(self, N: int, n_fence: int, Qd, Rd, P_T, slack_weight: float, slack_quadratic: float,
@@ -99,8 +109,8 @@ class RiccatiQp:
         self._version = getattr(self, "_version", 0) + 1
 
     def set_floor(self, r_lo: float, r_hi: float) -> None:
-        """The floor as radius-error bounds: ``r_lo <= x_k[0] + s_k``, ``x_k[0] - s_k <= r_hi``."""
-        self._version += 1
+        """The floor as radius-error bounds: ``r_lo <= x_k[0] + s_k``, ``x_k[0] - s_k <= r_hi``
+        (node rows: the factorization does not depend on them)."""
         self.NB[:, 0], self.NA[:, 0] = r_lo, float(np.isfinite(r_lo))
         self.NB[:, 1], self.NA[:, 1] = -r_hi, float(np.isfinite(r_hi))
         if not np.isfinite(r_lo):

@@ -139,8 +139,8 @@ class RhcTuning:
     kernels: str = knob("compiled", "the per-tick linearization compiled or the numpy reference (equal to "
                         "rounding)", choices=("compiled", "numpy"), cli="--kernels")
     qp_solver: str = knob("auto", "what solves the tick's QP: the structured Riccati solver (an active set over "
-                          "the forces, an interior point where the floor or a fence binds; "
-                          "autopilot/riccati_qp.py), OSQP (the reference), or auto: riccati, OSQP with a "
+                          "the forces and the binding floor and fence rows, an interior point where a slack must be "
+                          "positive; autopilot/riccati_qp.py), OSQP (the reference), or auto: riccati, OSQP with a "
                           "force-rate limit (its rows couple the intervals)", choices=("auto", "riccati", "osqp"),
                           cli="--qp-solver")
     ipm_tol: float = knob(1e-8, "the structured solver's interior point: its tolerance on every KKT residual and "
