@@ -279,18 +279,8 @@ def _direction(Ad, Bd, RD, P, KG, RI, HXS, HSS, PV, GU, GS, KF, DX, DU, DS, DPI)
                 for j in range(6):
                     a += Ad[k, j, i] * b[j]
                 PV[k, i] = a
-    DX[0, :] = 0.0
+    _lq_roll(Ad, Bd, RD, np.zeros(6), KG, KF, DX, DU)  # the step's policy flown from dx_0 = 0
     for k in range(N):
-        for j in range(2):
-            a = KF[k, j]
-            for i in range(6):
-                a += KG[k, j, i] * DX[k, i]
-            DU[k, j] = a
-        for i in range(6):
-            a = RD[k, i] + Bd[k, i, 0] * DU[k, 0] + Bd[k, i, 1] * DU[k, 1]
-            for j in range(6):
-                a += Ad[k, i, j] * DX[k, j]
-            DX[k + 1, i] = a
         for i in range(6):
             a = PV[k + 1, i]
             for j in range(6):

@@ -80,6 +80,7 @@ class RiccatiQp:
                  tol: float, max_iter: int, kernels, mu0: float = 1.0, max_passes: int = 16):
         self.N, self.M = N, FLOOR_ROWS + n_fence
         self.Q, self.R = np.ascontiguousarray(Qd, dtype=float), np.ascontiguousarray(Rd, dtype=float)
+        self._version = 0  # counts the changes of the rows and costs a factorization depends on
         self.set_terminal(P_T)
         self.w, self.qs = float(slack_weight), float(slack_quadratic)
         self.tol, self.max_iter, self.mu0 = float(tol), int(max_iter), float(mu0)
@@ -91,7 +92,6 @@ class RiccatiQp:
         # the factorization (factor): value functions, their gradients, the policy's gains
         self.P, self.PV = np.empty((N + 1, 6, 6)), np.empty((N + 1, 6))
         self.KG, self.KF = np.empty((N, 2, 6)), np.empty((N, 2))
-        self._version = 0  # counts the changes of the rows and costs a factorization depends on
         self._factored = None  # (Ad, Bd, c, version) of the factorization held
         self.passes = 0
         M = self.M
@@ -106,7 +106,7 @@ class RiccatiQp:
 
     def set_terminal(self, P_T) -> None:
         self.PT = np.ascontiguousarray(P_T, dtype=float)
-        self._version = getattr(self, "_version", 0) + 1
+        self._version += 1
 
     def set_floor(self, r_lo: float, r_hi: float) -> None:
         """The floor as radius-error bounds: ``r_lo <= x_k[0] + s_k``, ``x_k[0] - s_k <= r_hi``
