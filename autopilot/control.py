@@ -115,6 +115,26 @@ class ControlOutput:
     hard_tick: bool = False
     hold: str | None = None
 
+    @classmethod
+    def solved(cls, forces, slack: float, plan, plan_forces, solver, iterations: int, hard_tick: bool,
+               hold) -> "ControlOutput":
+        """An RHC tick's output from its solved plan, every field given (the frozen ``__init__``
+        sets each field through ``object.__setattr__``: ~5 us, every tick; this ~1.5)."""
+        out = object.__new__(cls)
+        out.__dict__.update(forces=forces, mode=Mode.RHC, qp_status="solved", slack=slack, plan=plan,
+                            plan_forces=plan_forces, qp_failed=False, solver=solver, iterations=iterations,
+                            hard_tick=hard_tick, hold=hold)
+        return out
+
+    def with_forces(self, gains) -> "ControlOutput":
+        """This output commanding ``forces / gains`` (the plan's too): a plan in the forces the fans
+        give, commanded to fans of those gains. (Built on this one's fields: ``dataclasses.replace``
+        re-runs the frozen ``__init__``, ~8 us, every tick of the joint filter.)"""
+        out = object.__new__(ControlOutput)
+        out.__dict__.update(self.__dict__, forces=np.asarray(self.forces) / gains,
+                            plan_forces=None if self.plan_forces is None else self.plan_forces / gains)
+        return out
+
 
 def design_cost(settings: ControllerSettings, circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:
     """The stage weights ``(Q, R)``: the given diagonals, or by inverse optimality from a gain K."""

@@ -50,7 +50,6 @@ control", Automatica 45(10), 2009.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 
@@ -71,10 +70,10 @@ __all__ = ["DisturbanceKF", "ForceHistory", "OffsetFreeController"]
 def total_bias(x) -> np.ndarray:
     """The disturbance of the filter state ``x`` as polar accelerations: the polar bias ``b``
     plus the floor-frame acceleration ``f`` seen in the polar frame at ``x``'s ``r`` and ``beta``."""
-    r, beta = max(float(x[0]), 0.1), float(x[1])
+    r, beta, _, _, _, _, b0, b1, b2, fx, fy = x[:11].tolist()  # floats: every tick
+    r = max(r, 0.1)
     cb, sb = math.cos(beta), math.sin(beta)
-    fx, fy = float(x[9]), float(x[10])
-    return np.array([x[6] + fx * cb + fy * sb, x[7] + (fy * cb - fx * sb) / r, x[8]])
+    return np.array([b0 + fx * cb + fy * sb, b1 + (fy * cb - fx * sb) / r, b2])
 _TWO_PI = 2.0 * np.pi
 #: The longest gap between two measurements the filter predicts across with the forces really
 #: applied, s (the force history's length beyond the latency).
@@ -110,6 +109,7 @@ class DisturbanceKF:
             # the first calls load (or compile) the kernels: paid here, not by the first tick
             x, P = np.r_[1.0, np.zeros(10)], np.eye(11)
             kernels.kf_fuse(*kernels.kf_step(x, P, (0.0, 0.0), 0.01, params, 0.0, 0.0, 0.0, 1.0), np.zeros(6), np.ones(6))
+            kernels.kf_update(x, P, [((0.0, 0.0), 0.01)], x[:6], params, 0.0, 0.0, 0.0, 1.0, 0.0, 0.01, 0.01, 0.01)
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None
         self.t: float | None = None  # time of the estimate, s
@@ -212,14 +212,17 @@ class DisturbanceKF:
 
     def update(self, t: float, Z, forces: "ForceHistory") -> None:
         """Fuse the measurement ``Z`` taken at ``t`` (predicting to it first)."""
+        k, e = self._kernels, self.est
+        if k is not None:  # compiled, in one call (the numpy reference below: tests/test_kernels.py)
+            self.x, self.P = k.kf_update(self.x, self.P, list(forces.segments(self.t, t, self.max_step_s)), Z, self.p,
+                                         e.accel_std, self.bias_rate, e.force_rate, self.theta_scale, e.gain_rate,
+                                         e.pos_std_m, e.angle_std_rad, e.vel_std)
+            self.t = t
+            return
         x, P = self.propagate(t, forces)
         innov = np.asarray(Z, dtype=float) - x[:6]
         innov[1] = math.remainder(innov[1], _TWO_PI)  # angle innovations wrapped
         innov[2] = math.remainder(innov[2], _TWO_PI)
-        if self._kernels is not None:
-            self.x, self.P = self._kernels.kf_fuse(x, P, innov, self._meas_var(x[0]))
-            self.t = t
-            return
         S = P[:6, :6] + np.diag(self._meas_var(x[0]))
         K = np.linalg.solve(S, P[:6, :]).T  # P H' S^-1 with H = [I 0] (S symmetric)
         x = x + K @ innov
@@ -307,7 +310,7 @@ class OffsetFreeController:
         # taken as zero and its gains came out at 0.8)
         keep = int(math.ceil((settings.kf.latency_s + MAX_GAP_S) / settings.tick_s)) + 16
         self.forces = ForceHistory(keep=keep)
-        self._last_meas: np.ndarray | None = None
+        self._last_meas: list | None = None  # the last measurement, as floats
         self._bias = np.zeros(3)
         # the target calculation (autopilot/target.py): the stage weights as floats, the radii it
         # keeps to, and the last target's offset (where the next one's search starts)
@@ -315,6 +318,7 @@ class OffsetFreeController:
         self._Q3, self._R2 = np.asarray(self.Q)[:3, :3].tolist(), np.asarray(self.R).tolist()
         self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
+        self._target_cst = None  # the compiled target's constants (kernels.target_constants), made at its first call
         self.estimate: np.ndarray | None = None  # the state given to the controller last tick
         # a weakened fan (autopilot/damage.py): its gains read off the disturbance each tick, the
         # fault declared (again when weaker), and the circle degraded to one the damaged fans can hold
@@ -352,6 +356,7 @@ class OffsetFreeController:
         self.nominal = circle
         self._r_bounds = self._radius_bounds(circle)
         self._offset = (0.0, 0.0)
+        self._target_cst = None  # another circle's vehicle, maybe
         self.inner.set_reference(self._target(self._bias)[0])
 
     def _target(self, bias) -> tuple[ReferenceCircle, tuple[float, float]]:
@@ -365,9 +370,17 @@ class OffsetFreeController:
         if not self._cost_target:
             return self.nominal.with_bias(bias), (0.0, 0.0)
         lo, hi = self._r_bounds
-        off = cost_optimal_target(self.nominal, self.kf.x[6:9], self._Q3, self._R2, start=self._offset, r_lo=lo, r_hi=hi,
-                                  max_dr=self.settings.kf.target_max_dr, gains=(float(self._g[0]), float(self._g[1])))
-        return self.nominal.offset(*off, bias), off
+        c, gains, max_dr = self.nominal, tuple(self._g.tolist()), self.settings.kf.target_max_dr
+        k = self.kf._kernels
+        if k is not None:  # compiled (the filter's kernels): the same Gauss-Newton, ~1 us instead of ~35
+            if self._target_cst is None:
+                self._target_cst = k.target_constants(c.params, self.Q, self.R)
+            off = k.target_offset(self._target_cst, c.xi, c.rho, self.kf.x[6:9], gains, self._offset,
+                                  max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr))
+        else:
+            off = cost_optimal_target(c, self.kf.x[6:9], self._Q3, self._R2, start=self._offset, r_lo=lo, r_hi=hi,
+                                      max_dr=max_dr, gains=gains)
+        return c.offset(*off, bias), off
 
     def _retarget(self) -> None:
         """The filter's target as the reference, if its trim stays within the fans' limits (a bias
@@ -376,15 +389,17 @@ class OffsetFreeController:
         f_max = self.nominal.params.f_max
         if self._joint:  # the plans' force bounds: what the fans give at the estimated gains
             self._g = self.kf.model_gains()
+        gs, gp = self._g.tolist()
+        hs, hp = gs * f_max, gp * f_max  # on floats (every tick)
+        if self._joint:
             qp = getattr(self.inner, "qp", None)  # the RHC's QP (the LQR law has no bounds to move)
             if qp is not None:
-                qp.set_fan_limits(self._g * f_max)
+                qp.set_fan_limits((hs, hp))
         try:
             target, off = self._target(bias)
             fs, fp = target.trim_forces
         except InfeasibleReference:
             return
-        hs, hp = self._g * f_max
         if 0.0 <= fs <= hs and 0.0 <= fp <= hp:
             self._bias, self._offset = bias, off
             self.inner.set_reference(target)
@@ -407,7 +422,10 @@ class OffsetFreeController:
 
     def step(self, t: float, Z) -> ControlOutput:
         Z = np.asarray(Z, dtype=float)
-        if not (Z.shape == (6,) and np.isfinite(Z).all() and math.isfinite(t)):
+        # on floats from here (the filter's glue runs every tick: numpy's per-call cost on 6 numbers
+        # was ~30 us of it)
+        z = Z.tolist() if Z.shape == (6,) else None
+        if z is None or not (all(map(math.isfinite, z)) and math.isfinite(t)):
             return self.inner.step(t, Z)  # the controller's own fallback for a bad state
         if self._ahead and self.kf.ready and self._prepared != t:
             self._retarget()  # what prepare(t) would have done
@@ -416,14 +434,14 @@ class OffsetFreeController:
         kf = self.kf
         if not kf.ready:
             kf.reset(t - lat, Z)
-        elif self._last_meas is None or not np.array_equal(Z, self._last_meas):
+        elif z != self._last_meas:  # a new measurement (lists: the same values, the same one)
             if t - lat > kf.t + 1e-9:
                 kf.update(t - lat, Z, self.forces)
-        self._last_meas = Z.copy()
+        self._last_meas = z
         Zhat = (kf.propagate(t, self.forces, covariance=False)[0] if t > kf.t + 1e-12 else kf.x)[:6].copy()
         # the estimate on the measurement's angle branch, as the controller would have got it
         for j in (1, 2):
-            Zhat[j] += _TWO_PI * round((Z[j] - Zhat[j]) / _TWO_PI)
+            Zhat[j] += _TWO_PI * round((z[j] - float(Zhat[j])) / _TWO_PI)
         self.estimate = Zhat
         self._t_last = t
         if self._detector is not None and self._u_last is not None:
@@ -432,9 +450,7 @@ class OffsetFreeController:
             self._retarget()
         out = self.inner.step(t, Zhat)
         if self._joint:  # planned in the forces the fans give (v = g u): commanded as u = v / g
-            g = self._g
-            out = dataclasses.replace(out, forces=np.asarray(out.forces) / g,
-                                      plan_forces=None if out.plan_forces is None else out.plan_forces / g)
+            out = out.with_forces(self._g)
         u = fan_forces(out.forces, self.nominal.params.f_max)
         self.forces.add(t, u)
         self._u_last = (float(u[0]), float(u[1]))

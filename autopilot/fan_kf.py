@@ -90,7 +90,8 @@ class FanGainKF(DisturbanceKF):
 
     def model_gains(self) -> np.ndarray:
         """The gains the controller plans with: the estimate clipped to ``[GAIN_LO, GAIN_HI]``."""
-        return np.clip(self.x[11:13], GAIN_LO, GAIN_HI)
+        gs, gp = float(self.x[11]), float(self.x[12])  # floats: every tick (np.clip's wrapper is ~5 us)
+        return np.array([min(max(gs, GAIN_LO), GAIN_HI), min(max(gp, GAIN_LO), GAIN_HI)])
 
     def reset(self, t: float, Z) -> None:
         """:meth:`DisturbanceKF.reset`, the gains at 1 with the prior std ``gain_std0``."""

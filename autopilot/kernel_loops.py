@@ -25,7 +25,11 @@ SIGNATURES = {
     "_costates": f"void({_A3},{_A2},{_A2},{_A2},{_A2},{_A2},{_A1})",
     "_kf_step": f"void({_A1},{_A2},{','.join(['f8'] * 13)},{_A1},{_A2})",
     "_kf_fuse": f"void({_A1},{_A2},{_A1},{_A1},{_A1},{_A2})",
+    "_kf_update": f"void({_A1},{_A2},{_A2},{_A1},{','.join(['f8'] * 10)},{_A1},f8,f8,f8,{_A1},{_A2})",
     "_fence_rows": f"void({_A2},{_A2},{_A2},f8,f8,f8,f8,{_A3},{_A2})",
+    "_angle_gap": f"f8({_A2},{_A2})",
+    "_plan_of": f"f8({_A2},{_A2},{_A1},{_A1},{_A2},{_A1},{_A1},{_A2},{_A2})",
+    "_target_offset": f"void({_A1},{','.join(['f8'] * 12)},{_A1})",
     **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
@@ -314,6 +318,34 @@ def _kf_fuse(x, P, innov, meas_var, xn, Pn):
 
 
 @njit(cache=True)
+def _kf_update(x, P, U, H, m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale, gain_rate, Z, pos_std,
+               angle_std, vel_std, xn, Pn):
+    """:meth:`rhcflight.autopilot.estimator.DisturbanceKF.update` in one call: the steps ``(U[k],
+    H[k])`` of :func:`_kf_step` to the measurement's time, the innovation (its angles wrapped as
+    ``x - 2 pi rint(x / 2 pi)``: ``math.remainder``'s value, exactly x within pi), the measurement
+    variances at the predicted radius (``DisturbanceKF._meas_var``) and :func:`_kf_fuse`."""
+    n = x.shape[0]
+    xa, Pa = x.copy(), P.copy()
+    xb, Pb = np.empty(n), np.empty((n, n))
+    for k in range(H.shape[0]):
+        _kf_step(xa, Pa, U[k, 0], U[k, 1], H[k], m, eta, psi, J, rJ, accel_std, bias_rate, force_rate, th_scale,
+                 gain_rate, xb, Pb)
+        xa[:] = xb
+        Pa[:, :] = Pb
+    two_pi = 2.0 * np.pi
+    innov = np.empty(6)
+    for i in range(6):
+        innov[i] = Z[i] - xa[i]
+    for i in (1, 2):
+        innov[i] = innov[i] - two_pi * np.rint(innov[i] / two_pi)
+    r = max(xa[0], 0.1)
+    mv = np.empty(6)
+    mv[0], mv[1], mv[2] = pos_std * pos_std, (pos_std / r) * (pos_std / r), angle_std * angle_std
+    mv[3], mv[4], mv[5] = vel_std * vel_std, (vel_std / r) * (vel_std / r), vel_std * vel_std
+    _kf_fuse(xa, Pa, innov, mv, xn, Pn)
+
+
+@njit(cache=True)
 def _fence_rows(Zbar, Zr, F, r_floor, h, margin, active, grad, lo):
     """The fences' QP rows about the nominal into ``grad`` (F, N, 2) and ``lo`` (F, N): the same
     expressions as :func:`rhcflight.autopilot.rhc_qp.fence_rows` (its notes)."""
@@ -337,3 +369,84 @@ def _fence_rows(Zbar, Zr, F, r_floor, h, margin, active, grad, lo):
             else:
                 sag = chord2 * (1.0 / (8.0 * rad)) if sign > 0 else 0.0
                 lo[j, k] = (margin - g) + sag + g0 * d0 + g1 * d1
+
+
+@njit(cache=True)
+def _trim_phase(m, eta, psi, J, rJ, xi, rho, br, bb, bt, out):
+    """``(thrust, torque, phi, dthrust/drho, dphi/drho)`` into ``out``: the same expressions as
+    :func:`rhcflight.autopilot.target._trim_and_phase`."""
+    fc = -m * (rho * xi * xi + br)
+    fs = eta * rho * xi - m * rho * bb
+    dfc, dfs = -m * xi * xi, eta * xi - m * bb
+    thrust = np.hypot(fc, fs)
+    out[0], out[1], out[2] = thrust, (psi * xi - J * bt) / rJ, np.arctan2(fs, fc)
+    out[3], out[4] = (fc * dfc + fs * dfs) / thrust, (fc * dfs - fs * dfc) / (thrust * thrust)
+
+
+@njit(cache=True)
+def _target_offset(cst, xi, rho, b0, b1, b2, gs, gp, dr, db, lo, hi, steps, out):
+    """:func:`rhcflight.autopilot.target.cost_optimal_target`'s Gauss-Newton, the same expressions
+    in the same order: ``cst`` is ``(m, eta, psi, J, r_J)``, ``Q``'s ``(r, beta, theta)`` block and
+    ``R`` row by row; ``lo``, ``hi`` the offset's bounds; ``(dr, dbeta)`` into ``out``. The phase
+    difference is wrapped as ``x - 2 pi rint(x / 2 pi)``: ``math.remainder``'s value (exactly x
+    within pi), which numba lacks."""
+    m, eta, psi, J, rJ = cst[0], cst[1], cst[2], cst[3], cst[4]
+    q00, q01, q02, q10, q11, q12, q20, q21, q22 = cst[5], cst[6], cst[7], cst[8], cst[9], cst[10], cst[11], cst[12], cst[13]
+    r00, r01, r10, r11 = cst[14], cst[15], cst[16], cst[17]
+    t = np.empty(5)
+    _trim_phase(m, eta, psi, J, rJ, xi, rho, 0.0, 0.0, 0.0, t)
+    thrust0, torque0, phi0 = t[0], t[1], t[2]
+    two_pi = 2.0 * np.pi
+    dr = min(max(dr, lo), hi)
+    for _ in range(int(steps)):
+        _trim_phase(m, eta, psi, J, rJ, xi, rho + dr, b0, b1, b2, t)
+        thrust, torque, dphi = t[0], t[1], t[4]
+        x = t[2] - phi0
+        e0, e1, e2 = dr, db, db + (x - two_pi * np.rint(x / two_pi))
+        u0 = 0.5 * (thrust + torque) / gs - 0.5 * (thrust0 + torque0)
+        u1 = 0.5 * (thrust - torque) / gp - 0.5 * (thrust0 - torque0)
+        d0, d1, p = 0.5 * t[3] / gs, 0.5 * t[3] / gp, dphi
+        Qe0 = q00 * e0 + q01 * e1 + q02 * e2
+        Qe1 = q10 * e0 + q11 * e1 + q12 * e2
+        Qe2 = q20 * e0 + q21 * e1 + q22 * e2
+        g0 = Qe0 + p * Qe2 + d0 * (r00 * u0 + r01 * u1) + d1 * (r10 * u0 + r11 * u1)
+        g1 = Qe1 + Qe2
+        h00 = q00 + p * (q02 + q20) + p * p * q22 + d0 * d0 * r00 + d0 * d1 * (r01 + r10) + d1 * d1 * r11
+        h01 = q01 + q02 + p * (q21 + q22)
+        h11 = q11 + q12 + q21 + q22
+        det = h00 * h11 - h01 * h01
+        if not det > 0.0:
+            break
+        dr = min(max(dr - (h11 * g0 - h01 * g1) / det, lo), hi)
+        db = db - (h00 * g1 - h01 * g0) / det
+    out[0], out[1] = dr, db
+
+
+@njit(cache=True)
+def _plan_of(Zr, d, Z, Ur, v, f_hi, S, Zplan, Uplan):
+    """A QP solution as the plan (:meth:`rhcflight.autopilot.rhc_qp.RhcQp._plan`): the states
+    ``Zr + d`` from the measured ``Z``, the forces ``Ur + v`` projected onto ``[0, f_hi]``; returns
+    the largest slack (0 at least). The solution is finite (the solver checked)."""
+    for j in range(6):
+        Zplan[0, j] = Z[j]
+    for k in range(1, Zr.shape[0]):
+        for j in range(6):
+            Zplan[k, j] = Zr[k, j] + d[k, j]
+    slack = 0.0
+    for k in range(v.shape[0]):
+        for j in range(2):
+            u = Ur[j] + v[k, j]
+            Uplan[k, j] = min(max(u, 0.0), f_hi[j])
+        slack = max(slack, S[k])
+    return slack
+
+
+@njit(cache=True)
+def _angle_gap(Zbar, Zr):
+    """The largest ``|Zbar[k, j] - Zr[k, j]|`` over nodes 1..N and the angles ``j = 1, 2``
+    (:func:`rhcflight.autopilot.rhc_qp.angle_branches`' common-case test)."""
+    g = 0.0
+    for k in range(1, Zbar.shape[0]):
+        for j in (1, 2):
+            g = max(g, abs(Zbar[k, j] - Zr[k, j]))
+    return g

@@ -39,7 +39,7 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "ipm_solve", "lq_factor", "lq_feedback",
+__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "kf_update", "angle_gap", "plan_of", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback",
            "BACKEND",
            "aot_path"]
 
@@ -135,6 +135,55 @@ def kf_step(x, P, u, h: float, p: VehicleParams, accel_std: float, bias_rate: fl
              float(h), p.m, p.eta, p.psi, p.J, p.r_J, float(accel_std), float(bias_rate), float(force_rate),
              float(theta_scale), float(gain_rate), xn, Pn)
     return xn, Pn
+
+
+def kf_update(x, P, pieces, Z, p: VehicleParams, accel_std: float, bias_rate: float, force_rate: float,
+              theta_scale: float, gain_rate: float, pos_std: float, angle_std: float, vel_std: float):
+    """:meth:`rhcflight.autopilot.estimator.DisturbanceKF.update` compiled, in one call (its steps,
+    the wrapped innovation, the measurement variances, the fusion; one call where a step and a
+    fusion each paid ~4 us of wrapper): ``(x, P)`` after predicting through ``pieces`` (``(u, h)``
+    pairs, :meth:`ForceHistory.segments`) and fusing the measurement ``Z`` of the first 6 states."""
+    n = len(x)
+    U = np.array([u for u, _ in pieces], dtype=float).reshape(-1, 2)
+    H = np.array([h for _, h in pieces], dtype=float)
+    xn, Pn = np.empty(n), np.empty((n, n))
+    loops._kf_update(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float), U, H, p.m, p.eta,
+                     p.psi, p.J, p.r_J, float(accel_std), float(bias_rate), float(force_rate), float(theta_scale),
+                     float(gain_rate), np.ascontiguousarray(Z, dtype=float), float(pos_std), float(angle_std),
+                     float(vel_std), xn, Pn)
+    return xn, Pn
+
+
+def angle_gap(Zbar, Zr) -> float:
+    """The plan's largest angle gap to the reference at nodes 1..N, compiled (one call where the
+    slices, the difference and its maximum took ~5 us a tick)."""
+    return loops._angle_gap(Zbar, Zr)
+
+
+def plan_of(Zr, d, Z, Ur, v, f_hi, S):
+    """:meth:`rhcflight.autopilot.rhc_qp.RhcQp._plan`'s arithmetic compiled (one call where its
+    five array operations and a reduction took ~12 us a tick): ``(Zplan, Uplan, slack)``."""
+    Zplan, Uplan = np.empty(Zr.shape), np.empty(v.shape)
+    slack = loops._plan_of(Zr, d, Z, Ur, v, f_hi, S, Zplan, Uplan)
+    return Zplan, Uplan, slack
+
+
+def target_constants(p: VehicleParams, Q, R) -> np.ndarray:
+    """The constants of :func:`target_offset`: the vehicle's, ``Q``'s ``(r, beta, theta)`` block and
+    ``R``, row by row (made once per controller)."""
+    return np.array([p.m, p.eta, p.psi, p.J, p.r_J, *np.asarray(Q, dtype=float)[:3, :3].ravel(),
+                     *np.asarray(R, dtype=float).ravel()])
+
+
+def target_offset(cst, xi: float, rho: float, bias, gains, start, lo: float, hi: float, steps: int = 2):
+    """:func:`rhcflight.autopilot.target.cost_optimal_target`, compiled (~1 us instead of ~35):
+    ``(dr, dbeta)`` for the circle ``(rho, xi)`` under ``bias`` with fans of ``gains``, Gauss-Newton
+    from ``start`` with ``dr`` in ``[lo, hi]`` (the offset's bounds: the radii less ``rho``, within
+    ``max_dr``). ``cst`` from :func:`target_constants`."""
+    out = np.empty(2)
+    loops._target_offset(cst, float(xi), float(rho), float(bias[0]), float(bias[1]), float(bias[2]), float(gains[0]),
+                         float(gains[1]), float(start[0]), float(start[1]), float(lo), float(hi), float(steps), out)
+    return float(out[0]), float(out[1])
 
 
 def kf_fuse(x, P, innov, meas_var):

@@ -69,7 +69,8 @@ class StoredPlan:
         """The plan at the nodes of a plan starting at ``t``: states interpolated linearly
         (extrapolated past its end), each node's force the one of the old interval it starts in."""
         idx, M = self._shift_map((t - self.t0) / self.h)
-        return M @ self.Z, self.U[idx[:self.N]]
+        # np.dot and take: the same numbers as M @ Z and U[idx], ~4 us where those took ~10
+        return np.dot(M, self.Z), self.U.take(idx, axis=0)
 
     def nominal(self, t: float, Z: np.ndarray):
         """The plan shifted to ``t``'s nodes, its angles on the measured state's branch, node 0 ``Z``."""
@@ -83,7 +84,7 @@ class StoredPlan:
         return Zbar, Ubar
 
     def _shift_map(self, offset: float):
-        """Old-plan node indices of the new nodes, ``offset`` old steps on, and the interpolation
+        """The old-plan interval each new interval starts in, ``offset`` old steps on, and the interpolation
         as a matrix (``Zbar = M @ plan``: one product, where indexing and blending the plan took
         ~10-18 us a tick). The same offset every tick once flying (a tick after the last plan),
         so it is kept. (The offset comes from float times: ticks apart by the same tick differ by
@@ -97,5 +98,5 @@ class StoredPlan:
             M = np.zeros((n, n))
             M[np.arange(n), idx] = 1.0 - w
             M[np.arange(n), idx + 1] += w
-            self._offset, self._map = offset, (idx, M)
+            self._offset, self._map = offset, (idx[:self.N].copy(), M)
         return self._map

@@ -244,14 +244,14 @@ class RecedingHorizonController:
     def error(self, Z: np.ndarray, t: float) -> np.ndarray:
         """The error of ``Z`` at ``t`` that a plan starts from: wrapped to ``(-pi, pi]``, or
         (``continuous``) on the branch of the last initial error."""
-        # tracking_error(Z, circle, t), without building the reference through circle.state
-        e = Z - (self._ref0 + t * self._rate_dir)
-        e[1] = wrap_angle_float(float(e[1]))
-        e[2] = wrap_angle_float(float(e[2]))
+        # tracking_error(Z, circle, t) without circle.state, on floats (the arrays' operations, 3x cheaper)
+        z, r, (_, b, th, _, _, _) = Z.tolist(), self._ref0.tolist(), self._rate_dir.tolist()
+        e1, e2 = wrap_angle_float(z[1] - (r[1] + t * b)), wrap_angle_float(z[2] - (r[2] + t * th))
         if self.settings.angle_cost == "continuous" and self._e_prev is not None:
             # The unwrapped error of a continuous flight: angles move far less than pi per tick.
-            e[1:3] += _TWO_PI * np.round((self._e_prev[1:3] - e[1:3]) / _TWO_PI)
-        return e
+            p1, p2 = self._e_prev[1:3].tolist()
+            e1, e2 = e1 + _TWO_PI * round((p1 - e1) / _TWO_PI), e2 + _TWO_PI * round((p2 - e2) / _TWO_PI)
+        return np.array([z[0] - r[0], e1, e2, z[3] - r[3], z[4] - r[4], z[5] - r[5]])
 
     def _continuity_force(self, e0: np.ndarray) -> np.ndarray:
         """The force a new plan must start with (``force_continuity``): the one applied when the
@@ -368,9 +368,7 @@ class RecedingHorizonController:
         forces = Ubar[0].copy()
         self._u_prev = forces
         s = self.qp.solved
-        return ControlOutput(forces=forces, mode=Mode.RHC, qp_status="solved", slack=slack, plan=Zbar, plan_forces=Ubar,
-                             solver=s.solver, iterations=s.iterations, hard_tick=s.hard,
-                             hold=self.qp.policy.state.value)
+        return ControlOutput.solved(forces, slack, Zbar, Ubar, s.solver, s.iterations, s.hard, self.qp.policy.state.value)
 
     def prepare(self, t: float) -> None:
         """Build the QP of the tick at ``t`` but its initial state (the preparation phase).

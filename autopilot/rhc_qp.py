@@ -14,6 +14,8 @@ nominal, the warm start, the bounds, OSQP's matrix) and then solved for an initi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .hard_ticks import HardTickPolicy
@@ -104,14 +106,18 @@ def fence_rows(Zbar, Zr, fences, r_floor: float, h: float, margin: float, active
     return grad, lo
 
 
-def angle_branches(angle_cost: str, Zr0: np.ndarray, Zbar: np.ndarray):
+def angle_branches(angle_cost: str, Zr0: np.ndarray, Zbar: np.ndarray, gap=None):
     """The reference at the nodes on the angle branches of ``angle_cost`` (``settings.angle_cost``).
 
     Returns ``(Zr, c)``: ``Zr`` with node ``k``'s ``beta`` and ``theta`` moved by ``2 pi m_k``
     and the LTI model's constant ``c_k = -2 pi (m_{k+1} - m_k)`` (eq. 17 is 2 pi-periodic in
     the angles, so its linearization about any branch of the circle is the same ``Ad, Bd``).
+    ``gap(Zbar, Zr0)``: the largest angle gap at nodes 1..N, compiled
+    (:func:`rhcflight.autopilot.kernels.angle_gap`; None: numpy's).
     """
     if angle_cost != "wrapped":
+        return Zr0, None
+    if gap is not None and gap(Zbar, Zr0) < np.pi:
         return Zr0, None
     # Each node's reference angles on the 2 pi branch nearest the nominal plan's: every node
     # is scored on its wrapped error (the summary's metric), so a plan may let the beta error
@@ -139,7 +145,60 @@ def trim_rollout(qp: "RhcQp", Z: np.ndarray):
     return rk4_rollout(Z, Ubar, qp.h, qp.params, qp.r_floor, qp.bias), Ubar
 
 
-class RhcQp:
+class _TickBounds:
+    """:class:`RhcQp`'s fans' and floor's bounds: moved by the estimator every tick (the fans' limits
+    and the trim, the floor about a target's radius), written to the solver once, lazily."""
+
+    def set_fan_limits(self, f_hi) -> None:
+        """Each fan's largest force in the plans from the next tick on, N (``f_max`` times the
+        joint filter's estimated gain: the forces the plans use are those the fans give)."""
+        try:  # on floats: every tick
+            a, b = float(f_hi[0]), float(f_hi[1])
+            ok = len(f_hi) == 2 and 0.0 < a < math.inf and 0.0 < b < math.inf
+        except (TypeError, ValueError, IndexError):
+            ok = False
+        if not ok:
+            raise ValueError(f"fan limits {f_hi!r} must be two finite forces > 0 N")
+        if a != self.f_hi[0] or b != self.f_hi[1]:
+            self.f_hi = np.array([a, b])
+            self._set_bounds(trim=True, floor=False)
+
+    def set_trim(self, circle: ReferenceCircle) -> None:
+        """The circle's phase, bias and trim: the trim the forces are taken about, the force
+        bounds in those terms, and the bias the predictions add."""
+        self.circle = circle
+        self.Ur = np.array(circle.trim_forces)
+        self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
+        # the floor as radius-error bounds about this circle's radius (a steady-state target may
+        # sit off the commanded radius on the same path: autopilot/target.py)
+        floor = circle.rho != self._floor_rho
+        self._floor_rho = circle.rho
+        self._set_bounds(trim=True, floor=floor)
+
+    def _set_bounds(self, *, trim: bool, floor: bool) -> None:
+        """The fans' bounds about the trim and the floor's moved: written once, at the next
+        :meth:`stage` or :meth:`finish` (the estimator moves both every tick, the fans' twice:
+        their limits and the trim)."""
+        self._pending = (self._pending[0] or trim, self._pending[1] or floor)
+
+    def _flush_bounds(self) -> None:
+        if self._pending != (False, False):
+            self._write_bounds(*self._pending)
+            self._pending = (False, False)
+
+    def _write_bounds(self, trim: bool, floor: bool, layout: bool = False) -> None:
+        """Those bounds in the solver's rows: the structured solver's (OSQP's layout marked stale:
+        only the hard solver reads it, ``layout``), or OSQP's."""
+        p, m, rho, rq = self.params, self.tuning.radius_margin, self._floor_rho, self.riccati
+        lay = self.layout if (rq is None or layout) else rq
+        if trim:
+            lay.set_trim(self.Ur, self.f_hi)
+        if floor:
+            lay.set_floor(p.r_min + m - rho, p.r_max - m - rho)
+        self._layout_stale = rq is not None and not layout
+
+
+class RhcQp(_TickBounds):
     """The RHC's QP for ``settings`` (see the module docstring).
 
     Parameters
@@ -173,17 +232,19 @@ class RhcQp:
         self.layout = QpLayout(self.N, self.rate is not None, full_q=bool(np.any(Qd != np.diag(np.diag(Qd)))),
                                n_fence=len(self.fences))
         #: the structured solver (qp_solver riccati, or auto without a rate limit), else None: OSQP
-        self.riccati = None
+        self.riccati, self._gap = None, None
         if tuning.qp_solver == "riccati" or (tuning.qp_solver == "auto" and self.rate is None):
             from . import kernels  # the compiled loops (the solver has no numpy twin: OSQP is its reference)
             from .riccati_qp import RiccatiQp
 
+            self._plan_fn, self._gap = kernels.plan_of, kernels.angle_gap  # compiled glue (this solver's path)
             self.riccati = RiccatiQp(self.N, len(self.fences), Qd, Rd, np.eye(6), tuning.slack_weight,
                                      tuning.slack_quadratic, tuning.ipm_tol, tuning.ipm_max_iter, kernels)
         self._zero_c = np.zeros((self.N, 6))
         self._tick_rows = (None, None, None)  # the staged QP's defects, fixed first move, last force
         self._nominal = None  # its nominal (Zbar, Ubar, Zr): the interior point's start
         self._layout_stale = False  # the layout's trim and floor behind the structured solver's
+        self._pending = (False, False)  # the fans' and the floor's bounds moved, not yet written
 
         self.set_circle(circle)
         lay = self.layout
@@ -229,6 +290,7 @@ class RhcQp:
         lay.u[:] = 0.0
         self._floor_rho = None
         self.set_trim(circle)
+        self._flush_bounds()  # OSQP's set-up and reload read them
         if self.rate is not None:
             lay.set_rate_steps(self.rate * self.h / self.settings.tick_s)
 
@@ -242,40 +304,6 @@ class RhcQp:
             self.budgeted = True
         if self.osqp is not None:  # the structured solver's time is bounded by its iteration caps
             self.osqp.set_limits(max_iter=max_iter, time_limit=time_budget_s)
-
-    def set_fan_limits(self, f_hi) -> None:
-        """Each fan's largest force in the plans from the next tick on, N (``f_max`` times the
-        joint filter's estimated gain: the forces the plans use are those the fans give)."""
-        f_hi = np.asarray(f_hi, dtype=float)
-        if not (f_hi.shape == (2,) and np.isfinite(f_hi).all() and (f_hi > 0.0).all()):
-            raise ValueError(f"fan limits {f_hi!r} must be two finite forces > 0 N")
-        if not np.array_equal(f_hi, self.f_hi):
-            self.f_hi = f_hi
-            self._set_bounds(trim=True, floor=False)
-
-    def set_trim(self, circle: ReferenceCircle) -> None:
-        """The circle's phase, bias and trim: the trim the forces are taken about, the force
-        bounds in those terms, and the bias the predictions add."""
-        self.circle = circle
-        self.Ur = np.array(circle.trim_forces)
-        self.bias = np.asarray(circle.accel_bias, dtype=float) if circle.biased else None
-        # the floor as radius-error bounds about this circle's radius (a steady-state target may
-        # sit off the commanded radius on the same path: autopilot/target.py)
-        floor = circle.rho != self._floor_rho
-        self._floor_rho = circle.rho
-        self._set_bounds(trim=True, floor=floor)
-
-    def _set_bounds(self, *, trim: bool, floor: bool, layout: bool = False) -> None:
-        """The fans' bounds about the trim and the floor's in the solver's rows: the structured
-        solver's (OSQP's layout marked stale: only the hard solver reads it, ``layout``), or
-        OSQP's. The estimator moves both every tick."""
-        p, m, rho, rq = self.params, self.tuning.radius_margin, self._floor_rho, self.riccati
-        lay = self.layout if (rq is None or layout) else rq
-        if trim:
-            lay.set_trim(self.Ur, self.f_hi)
-        if floor:
-            lay.set_floor(p.r_min + m - rho, p.r_max - m - rho)
-        self._layout_stale = rq is not None and not layout
 
     def reload(self) -> None:
         """OSQP told of a new circle's cost and bounds (and of its LTI model)."""
@@ -302,8 +330,9 @@ class RhcQp:
         """The QP about the nominal ``(Zbar, Ubar)`` but its initial state: returns the reference
         nodes ``Zr`` on their branches and the model ``lin`` = ``(Ad, Bd, c)`` (LTV: one per
         node; LTI: ``(None, None, c)``); the warm start, the bounds and OSQP's matrix are set."""
+        self._flush_bounds()
         ltv = self.settings.model == "ltv"
-        Zr, lti_c = self.branches(Zr0, Zbar)
+        Zr, lti_c = angle_branches(self.settings.angle_cost, Zr0, Zbar, self._gap)
         lin = (self._linearize_nodes(Zbar, Ubar, Zr, self.Ur, self.h, self.params, self.bias, self.r_floor)
                if ltv else (None, None, lti_c))
         lay, x0, rq = self.layout, self.x0, self.riccati
@@ -343,6 +372,7 @@ class RhcQp:
     def finish(self, Z, e0, Zr, lin, u_fixed, may_hold: bool) -> Plan | NoPlan:
         """The staged QP with ``d_0 = e0``, solved (the hard-tick policy says by which solver);
         ``may_hold``: this QP may skip OSQP (a per-tick plan)."""
+        self._flush_bounds()  # bounds moved since the stage (a target that kept the tick's trim)
         self.layout.set_initial(e0)
         self.x0[:6] = e0
         s, policy = self.solved, self.policy
@@ -386,10 +416,14 @@ class RhcQp:
         self.laps.lap("solve")
         if out is not None:
             s.solver, s.iterations = ("ipm", rq.iterations) if rq.iterations else ("riccati", rq.passes)
-            return self._plan(*out, Z, Zr, u_fixed)
+            Zplan, Uplan, slack = self._plan_fn(Zr, out[0], np.ascontiguousarray(Z, dtype=float), self.Ur, out[1],
+                                               self.f_hi, out[2])  # _plan's arithmetic, compiled
+            if u_fixed is not None:
+                Uplan[0] = u_fixed
+            return Plan(Zplan, Uplan, slack)
         x = None
         if self.hard is not None and not self.budgeted:  # the condensed QP's bounds in OSQP's layout first
-            self._set_bounds(trim=self._layout_stale, floor=self._layout_stale, layout=True)
+            self._write_bounds(self._layout_stale, self._layout_stale, layout=True)
             c, u_fix, u_prev = self._tick_rows
             lay.set_tick(c, self.Ur, self.f_hi, u_fixed=u_fix, rate=self.rate, u_prev=u_prev)
             x = self._solve_hard(e0, lin)

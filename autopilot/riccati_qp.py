@@ -42,6 +42,8 @@ implementation of a primal-dual interior point method", SIAM J. Optim. 2 (1992).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["RiccatiQp", "FLOOR_ROWS"]
@@ -111,17 +113,15 @@ class RiccatiQp:
     def set_floor(self, r_lo: float, r_hi: float) -> None:
         """The floor as radius-error bounds: ``r_lo <= x_k[0] + s_k``, ``x_k[0] - s_k <= r_hi``
         (node rows: the factorization does not depend on them)."""
-        self.NB[:, 0], self.NA[:, 0] = r_lo, float(np.isfinite(r_lo))
-        self.NB[:, 1], self.NA[:, 1] = -r_hi, float(np.isfinite(r_hi))
-        if not np.isfinite(r_lo):
-            self.NB[:, 0] = 0.0
-        if not np.isfinite(r_hi):
-            self.NB[:, 1] = 0.0
+        lo_on, hi_on = math.isfinite(r_lo), math.isfinite(r_hi)  # floats: the estimator moves them every tick
+        self.NB[:, 0], self.NA[:, 0] = (r_lo if lo_on else 0.0), float(lo_on)
+        self.NB[:, 1], self.NA[:, 1] = (-r_hi if hi_on else 0.0), float(hi_on)
 
     def set_trim(self, Ur, f_hi) -> None:
         """The fans' box about the trim: ``-U_r <= u_k <= f_hi - U_r``."""
         self._version += 1
-        ub = np.array([-Ur[0], -(f_hi[0] - Ur[0]), -Ur[1], -(f_hi[1] - Ur[1])], dtype=float)
+        u0, u1, f0, f1 = float(Ur[0]), float(Ur[1]), float(f_hi[0]), float(f_hi[1])
+        ub = np.array([-u0, -(f0 - u0), -u1, -(f1 - u1)])
         self.UB[:] = ub
         self._ub0 = ub
 

@@ -404,6 +404,12 @@ def main(argv=None) -> int:
           f"warm ticks over 3 ms: {c['over_3ms']} in wall-clock time, {c['cpu_over_3ms']} in CPU time), "
           f"cold first tick up to {c['cold_max']:.2f} ms; "
           f"{sw['qp_failures']} QP fallbacks")
+    h = results["hard_tick"] = solvers.hard_tick_max(ScenarioSpec(dataclasses.replace(sc, duration_s=40.0)), 200, 1,
+                                                     c["cpu_max_by_flight"])
+    print(f"  the hardest tick with the machine's noise out: the {h['flights_over_limit']} flights with a tick over "
+          f"{h['limit_ms']:g} ms of CPU, {len(h['flights_reflown'])} of them flown {h['repeats']} times more (each tick's "
+          f"least CPU time): {h['hard_tick_cpu_ms']:.3f} ms (#{h['flight']} tick {h['tick']}); every other flight's "
+          f"ticks under {h['others_max_ms']:.2f} ms")
     g = results["clock_gaps"] = bench_clock_gaps()
     print(f"  the machine's own gaps (a loop only reading the clock, {g['seconds']:g} s, after the sweep): "
           f"{g['over_1ms']} over 1 ms, {g['over_3ms']} over 3 ms, max {g['max_ms']:.2f} ms")

@@ -148,6 +148,34 @@ if __name__ == "__main__":
     report(_bench_ticks)
 
 
+def hard_tick_max(spec: ScenarioSpec, n: int, seed: int, cpu_by_flight, limit_ms: float = 1.0, repeats: int = 3,
+                  most: int = 40) -> dict:
+    """The sweep's hardest tick in CPU time with the machine's noise taken out.
+
+    On a VM a thread's CPU time counts what the host took while it ran (the guest sees its
+    steal as running): the sweep's largest tick in CPU time is the hardest tick or a stolen one.
+    A lockstep flight repeats its ticks exactly, and noise only adds, so each flight whose sweep
+    maximum is over ``limit_ms`` is flown ``repeats`` times more (the slowest first, at most
+    ``most``) and each tick's least CPU time kept: the largest of those is that flight's hardest
+    tick. A flight not flown again has no tick harder than its sweep maximum, under
+    ``limit_ms``. ``cpu_by_flight``: the sweep's ``cpu_max_by_flight`` (ms)."""
+    from rhcflight.ground.sweep import sweep_specs
+
+    specs = sweep_specs(spec, n, seed)
+    order = [int(i) for i in np.argsort(cpu_by_flight)[::-1] if cpu_by_flight[i] > limit_ms]
+    best, where = 0.0, None
+    for i in order[:most]:
+        runs = np.array([run_spec(specs[i])[1].compute_cpu_s for _ in range(repeats)]) * 1e3
+        least = runs[:, 1:].min(axis=0)  # each warm tick's least CPU time (the first is the cold start)
+        k = int(np.argmax(least))
+        if least[k] > best:
+            best, where = float(least[k]), (i, k + 1)
+    rest = [float(c) for j, c in enumerate(cpu_by_flight) if j not in order[:most]]
+    return {"hard_tick_cpu_ms": best, "flight": where[0] if where else None, "tick": where[1] if where else None,
+            "flights_over_limit": len(order), "flights_reflown": order[:most], "limit_ms": limit_ms,
+            "repeats": repeats, "others_max_ms": max(rest) if rest else 0.0}
+
+
 def realtime(tick_s: float = 0.004, duration: float = 60.0, instance: int = 26, solver: str = "auto") -> dict:
     """rhc-autopilot and rhc-sitl in real time at ``1 / tick_s`` Hz for ``duration`` s (Example
     2, the default controller with its filter, telemetry on): the deadline misses and compute

@@ -169,23 +169,24 @@ class ReferenceCircle:
 
     def with_bias(self, accel_bias) -> "ReferenceCircle":
         """The same circle balancing the constant accelerations ``accel_bias`` (see the class)."""
-        b = tuple(float(v) for v in accel_bias)
-        if len(b) != 3 or not all(map(math.isfinite, b)):
-            raise InfeasibleReference(f"accel_bias={b!r} must be 3 finite numbers")
-        # The estimator asks for a new target every tick: the circle's own fields are checked
-        # already, so only the bias is (building through __init__ re-checks them all, ~4 us).
-        c = object.__new__(ReferenceCircle)
-        c.__dict__.update(rho=self.rho, xi=self.xi, beta0=self.beta0, params=self.params, accel_bias=b,
-                          path_rho=self.path_rho)
-        return c
+        return self._moved(0.0, 0.0, accel_bias, self.path_rho)
 
     def offset(self, dr: float, dbeta: float, accel_bias) -> "ReferenceCircle":
         """The circle ``dr`` wider and ``dbeta`` ahead in phase, balancing ``accel_bias``, on this
         one's path (:meth:`same_path` holds: the commanded circle's linearization and gains stay):
         a steady-state target (:mod:`rhcflight.autopilot.target`)."""
-        c = self.with_bias(accel_bias)
-        c.__dict__.update(rho=self.rho + float(dr), beta0=self.beta0 + float(dbeta),
-                          path_rho=self.path_rho if self.path_rho is not None else self.rho)
+        return self._moved(float(dr), float(dbeta), accel_bias, self.path_rho if self.path_rho is not None else self.rho)
+
+    def _moved(self, dr: float, dbeta: float, accel_bias, path_rho) -> "ReferenceCircle":
+        b = tuple(accel_bias.tolist()) if isinstance(accel_bias, np.ndarray) else tuple(float(v) for v in accel_bias)
+        if len(b) != 3 or not all(map(math.isfinite, b)):
+            raise InfeasibleReference(f"accel_bias={b!r} must be 3 finite numbers")
+        # The estimator asks for a new target every tick: the circle's own fields are checked
+        # already, so only the bias is (building through __init__ re-checks them all, ~4 us).
+        c = object.__new__(ReferenceCircle)
+        c.__dict__.update(rho=self.rho + dr if dr else self.rho, xi=self.xi,
+                          beta0=self.beta0 + dbeta if dbeta else self.beta0, params=self.params, accel_bias=b,
+                          path_rho=path_rho)
         return c
 
     def state(self, t) -> np.ndarray:

@@ -345,6 +345,7 @@ def run_sweep(spec: ScenarioSpec, n: int, seed: int, *, jobs: int | None = None,
                        "p99_max": float(max(s["compute_ms"]["p99"] for s in results)),
                        "max": ticks[slowest].max, "max_flight": slowest, "max_tick_cpu": ticks[slowest].max_cpu,
                        "cpu_max": ticks[cpu_slowest].cpu_max, "cpu_max_flight": cpu_slowest,
+                       "cpu_max_by_flight": [t.cpu_max for t in ticks],  # where bench/solvers.hard_tick_max looks
                        "cpu_over_3ms": sum(t.cpu_over for t in ticks), "over_3ms": sum(t.over for t in ticks),
                        "cold_max": max(t.cold for t in ticks)},
         "failures": failures,

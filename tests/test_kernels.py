@@ -160,8 +160,19 @@ def test_the_built_module_is_the_jit_compiled_source():
             return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=(N, 6)), np.empty((N, 6)), np.empty(6)
         if name in ("_ipm_solve", "_lq_factor", "_lq_feedback"):
             return _structured_qp_args(name, rng, N)
+        if name == "_angle_gap":
+            return Z, Z + rng.normal(0, 2.0, Z.shape)
+        if name == "_plan_of":  # Zr, d, Z, Ur, v, f_hi, S, Zplan, Uplan (forces off both bounds)
+            return (Z, Z * 0.1, Z[0], np.array([1.5, 1.4]), rng.normal(0, 2, (N, 2)), np.array([3.5, 3.0]),
+                    rng.normal(0, 0.1, N), np.empty((N + 1, 6)), np.empty((N, 2)))
+        if name == "_target_offset":  # (m, eta, psi, J, r_J, Q's 3x3, R), then xi, rho, bias, gains, start, lo, hi, steps
+            cst = np.concatenate([rng.uniform(0.5, 5, 5), np.eye(3).ravel() + 0.1, [0.5, 0.1, 0.1, 0.4]])
+            return cst, 0.7, 2.0, *rng.normal(0, 0.3, 3), 0.9, 1.1, 0.05, -0.02, -0.5, 0.5, 2.0, np.empty(2)
         M = rng.normal(0, 1, (11, 11))
         x, P = np.concatenate([Z[0], rng.normal(0, 0.3, 5)]), M @ M.T + 0.1 * np.eye(11)
+        if name == "_kf_update":  # two steps, then the fusion of a measurement near the prediction
+            return (x, P, rng.uniform(0.1, 5, (2, 2)), np.array([0.01, 0.01]), *rng.uniform(0.1, 5, 10),
+                    Z[0] + rng.normal(0, 0.05, 6), 0.01, 0.02, 0.05, np.empty(11), np.empty((11, 11)))
         if name == "_kf_step":
             return x, P, *rng.uniform(0.1, 5, 13), np.empty(11), np.empty((11, 11))
         return x, P, rng.normal(0, 0.1, 6), rng.uniform(0.001, 0.01, 6), np.empty(11), np.empty((11, 11))
@@ -169,8 +180,9 @@ def test_the_built_module_is_the_jit_compiled_source():
     for name in kernel_loops.SIGNATURES:
         a = args(name)
         b = tuple(v.copy() if isinstance(v, np.ndarray) else v for v in a)
-        getattr(kernel_loops, name)(*a)  # the JIT
-        getattr(kernels.loops, name)(*b)  # the built module
+        ra = getattr(kernel_loops, name)(*a)  # the JIT
+        rb = getattr(kernels.loops, name)(*b)  # the built module
+        assert ra == rb or (ra != ra and rb != rb), (name, ra, rb)  # what it returns (NaN: both)
         outputs = [i for i, v in enumerate(a) if isinstance(v, np.ndarray)]
         for i in outputs:
             np.testing.assert_array_equal(b[i], a[i], err_msg=f"{name} argument {i}")
@@ -217,3 +229,54 @@ def _structured_qp_args(name, rng, N):
     WN = np.zeros((N, 4))
     WN[::3, 3] = 1.0  # a fence row guessed at every third node
     return Ad, Bd, c, e0, Q, R, PT, NC, NB, NA, UB, UH, FIX, WN, 100.0, P, PV, KG, KF, X, U, S, 8
+
+
+def test_compiled_target_equals_the_reference():
+    """The steady-state target's Gauss-Newton compiled (kernels.target_offset, what the filter's
+    controller calls each tick) against autopilot/target.py's floats: random circles, both senses,
+    disturbances, fan gains, starts and bounds (some binding)."""
+    from rhcflight.autopilot import kernels
+    from rhcflight.autopilot.target import cost_optimal_target
+    from rhcflight.common.reference import ReferenceCircle
+
+    rng = np.random.default_rng(11)
+    Q, R = np.diag([4.0, 4.0, 1.0, 1.0, 1.0, 1.0]) + 0.05, np.array([[0.2, 0.01], [0.01, 0.3]])
+    cst = kernels.target_constants(MVWT, Q, R)
+    bound = 0
+    for _ in range(300):
+        c = ReferenceCircle(rho=rng.uniform(1.0, 3.0), xi=rng.choice([-1.0, 1.0]) * rng.uniform(0.3, 1.5))
+        bias, gains, start = rng.normal(0, 0.3, 3), rng.uniform(0.5, 1.3, 2), rng.normal(0, 0.1, 2)
+        lo, hi, max_dr = 0.7, 3.3, rng.uniform(0.02, 0.5)
+        want = cost_optimal_target(c, bias, Q, R, start=start, r_lo=lo, r_hi=hi, max_dr=max_dr, gains=gains)
+        got = kernels.target_offset(cst, c.xi, c.rho, bias, gains, start, max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+        bound += abs(abs(want[0]) - max_dr) < 1e-12
+    assert 0 < bound < 300  # some targets held at the radius bound, most not
+
+
+def test_compiled_tick_glue_equals_numpy():
+    """The structured path's compiled glue against the numpy it replaces: the angle branches
+    (the plan a turn off at some nodes, or on the first node's branch) and the plan of a solution
+    (forces past both fan bounds projected, the slack's maximum, the measured node 0)."""
+    from rhcflight.autopilot import kernels
+    from rhcflight.autopilot.rhc_qp import angle_branches
+
+    rng = np.random.default_rng(3)
+    N = 30
+    for turn in (0.0, 2.0 * np.pi):
+        Zr0 = rng.normal(0, 1, (N + 1, 6))
+        Zbar = Zr0 + rng.normal(0, 0.3, Zr0.shape)
+        Zbar[N // 2:, 1] += turn
+        want, got = angle_branches("wrapped", Zr0, Zbar), angle_branches("wrapped", Zr0, Zbar, kernels.angle_gap)
+        np.testing.assert_array_equal(got[0], want[0])
+        assert (got[1] is None) == (want[1] is None) == (turn == 0.0)
+        assert kernels.angle_gap(Zbar, Zr0) == np.abs(Zbar[1:, 1:3] - Zr0[1:, 1:3]).max()
+    Zr, d, Z = rng.normal(0, 1, (N + 1, 6)), rng.normal(0, 0.1, (N + 1, 6)), rng.normal(0, 1, 6)
+    Ur, f_hi, v, S = np.array([1.5, 1.4]), np.array([3.5, 3.0]), rng.normal(0, 2, (N, 2)), rng.normal(0, 0.1, N)
+    Zplan, Uplan, slack = kernels.plan_of(Zr, d, Z, Ur, v, f_hi, S)
+    want = Zr + d
+    want[0] = Z
+    np.testing.assert_array_equal(Zplan, want)
+    np.testing.assert_array_equal(Uplan, np.minimum(np.maximum(Ur + v, 0.0), f_hi))
+    assert slack == max(0.0, float(S.max())) > 0.0 and (Uplan == 0.0).any() and (Uplan == f_hi).any()
+    assert kernels.plan_of(Zr, d, Z, Ur, v, f_hi, -np.abs(S))[2] == 0.0  # no slack: 0, not the largest negative

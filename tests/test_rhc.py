@@ -513,7 +513,7 @@ def test_a_prepared_step_only_solves_and_a_late_state_is_prepared_for_anew():
 def test_every_controller_keeps_the_contract():
     """The LQR law, the RHC, either under the estimator, and the oracle's open loop: the Controller
     protocol (control.py), and a mode of the Mode enum that still compares as its text."""
-    from rhcflight.autopilot.control import Controller, LqrController, Mode
+    from rhcflight.autopilot.control import ControlOutput, Controller, LqrController, Mode
     from rhcflight.autopilot.factory import make_controller
     from rhcflight.autopilot.oracle import OpenLoopForces
 
@@ -524,6 +524,8 @@ def test_every_controller_keeps_the_contract():
         assert isinstance(c, Controller), type(c)
         out = c.step(0.0, np.asarray(example1().z0))
         assert isinstance(out.mode, Mode) and out.mode in ("lqr", "rhc", "open_loop")
+        # every field there (ControlOutput.solved and with_forces build the output without __init__)
+        assert set(vars(out)) == {f.name for f in dataclasses.fields(ControlOutput)}, type(c)
         c.prepare(0.02)
     assert [c.PREPARES for c in ctrls] == [False, False, True, True, False]
     assert LqrController.PREPARES is False and Mode.FALLBACK_LQR == "fallback_lqr" and f"{Mode.RHC}" == "rhc"
