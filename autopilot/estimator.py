@@ -438,11 +438,11 @@ class OffsetFreeController:
             if t - lat > kf.t + 1e-9:
                 kf.update(t - lat, Z, self.forces)
         self._last_meas = z
-        Zhat = (kf.propagate(t, self.forces, covariance=False)[0] if t > kf.t + 1e-12 else kf.x)[:6].copy()
+        zh = (kf.propagate(t, self.forces, covariance=False)[0] if t > kf.t + 1e-12 else kf.x)[:6].tolist()
         # the estimate on the measurement's angle branch, as the controller would have got it
         for j in (1, 2):
-            Zhat[j] += _TWO_PI * round((z[j] - float(Zhat[j])) / _TWO_PI)
-        self.estimate = Zhat
+            zh[j] += _TWO_PI * round((z[j] - zh[j]) / _TWO_PI)
+        Zhat = self.estimate = np.array(zh)
         self._t_last = t
         if self._detector is not None and self._u_last is not None:
             self._watch_fans(t, Zhat)

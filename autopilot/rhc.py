@@ -85,8 +85,8 @@ class _Prepared:
     read, never changed (not frozen: a frozen dataclass's ``__init__`` costs 3x, every tick)."""
 
     t: float  # the tick it is for, s (set_reference drops it: it is about the current reference)
-    ref0: np.ndarray  # the reference at node 0, on the predicted branches
-    Zbar0: np.ndarray  # node 0 of the nominal: the predicted state
+    ref0: list  # the reference's angles (beta, theta) at node 0, on the predicted branches
+    Zbar0: list  # node 0 of the nominal's angles: the predicted state's
     Zr: np.ndarray  # the reference nodes on the plan's branches
     lin: tuple  # (Ad, Bd, c) of the staged model
     u_fixed: np.ndarray | None
@@ -102,7 +102,7 @@ class _Prepared:
         if t != self.t:
             return False
         # on floats (numpy scalars' arithmetic is ~5x slower)
-        z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), self.ref0[1:3].tolist(), self.Zbar0[1:3].tolist()
+        z, e, r, zb = Z[1:3].tolist(), e0[1:3].tolist(), self.ref0, self.Zbar0
         for j in (0, 1):
             if round((z[j] - e[j] - r[j]) * _INV_TWO_PI) or round((z[j] - zb[j]) * _INV_TWO_PI):
                 return False
@@ -396,7 +396,7 @@ class RecedingHorizonController:
         u_fixed = self._continuity_force(e) if self.settings.force_continuity else None
         Zr, lin = self.qp.stage(Zr0, Zbar, Ubar, u_fixed, self._u_prev)
         seconds = laps.clock() - c0 if laps.clock else 0.0
-        self._prep = _Prepared(t, Zr0[0].copy(), Zbar[0].copy(), Zr, lin, u_fixed, seconds,
+        self._prep = _Prepared(t, Zr0[0, 1:3].tolist(), Zbar[0, 1:3].tolist(), Zr, lin, u_fixed, seconds,
                                laps.phases if laps.clock else {})
 
     @property

@@ -263,6 +263,8 @@ class RhcQp(_TickBounds):
                                     check_termination=tuning.check_termination, scaling=tuning.scaling,
                                     time_limit=settings.time_budget_s)
         self.x0 = np.zeros(lay.n)  # the warm start: the nominal as errors, no slack
+        # its errors and force errors as (N + 1, 6), (N, 2) views (the structured solver's buffers)
+        self._XU = (self.x0[:lay.nx].reshape(self.N + 1, 6), self.x0[lay.nx:lay.nx + lay.nu].reshape(self.N, 2))
         self.policy = HardTickPolicy(tuning.hard_hold, tuning.hard_hold_max, tuning.retry_iter)
         self.solved = Solved()
         self.hard_ticks = 0  # QPs OSQP did not finish and the hard solver did
@@ -373,12 +375,12 @@ class RhcQp(_TickBounds):
         """The staged QP with ``d_0 = e0``, solved (the hard-tick policy says by which solver);
         ``may_hold``: this QP may skip OSQP (a per-tick plan)."""
         self._flush_bounds()  # bounds moved since the stage (a target that kept the tick's trim)
-        self.layout.set_initial(e0)
-        self.x0[:6] = e0
         s, policy = self.solved, self.policy
         s.solver, s.iterations, s.hard = None, 0, False
-        if self.riccati is not None:
+        if self.riccati is not None:  # (it sets d_0 itself; OSQP's layout only for the hard solver)
             return self._finish_riccati(Z, e0, Zr, lin, u_fixed)
+        self.layout.set_initial(e0)
+        self.x0[:6] = e0
         if policy.route(may_hold and not self.budgeted):
             # a hard stretch: this tick goes to the hard solver at once (OSQP would spend its
             # whole iteration cap first, half of such a tick)
@@ -411,7 +413,7 @@ class RhcQp(_TickBounds):
         the staged nominal); what it does not solve, the hard solver, if any (not under a time
         budget). ``lin`` holds every node's model (stage made it so)."""
         lay, rq, s = self.layout, self.riccati, self.solved
-        X, U = self.x0[:lay.nx].reshape(self.N + 1, 6), self.x0[lay.nx:lay.nx + lay.nu].reshape(self.N, 2)
+        X, U = self._XU
         out = rq.solve(*lin, e0, X, U, warm=self._warm_start)
         self.laps.lap("solve")
         if out is not None:
@@ -425,6 +427,7 @@ class RhcQp(_TickBounds):
         if self.hard is not None and not self.budgeted:  # the condensed QP's bounds in OSQP's layout first
             self._write_bounds(self._layout_stale, self._layout_stale, layout=True)
             c, u_fix, u_prev = self._tick_rows
+            lay.set_initial(e0)
             lay.set_tick(c, self.Ur, self.f_hi, u_fixed=u_fix, rate=self.rate, u_prev=u_prev)
             x = self._solve_hard(e0, lin)
         self.laps.lap("solve")

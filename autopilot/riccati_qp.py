@@ -73,13 +73,19 @@ class RiccatiQp:
         The compiled loops (:mod:`rhcflight.autopilot.kernels`: ``lq_factor``, ``lq_feedback``,
         ``ipm_solve``).
     mu0 : float
-        The interior point's starting complementarity.
+        The interior point's starting complementarity (its rows' ``t`` at least ``sqrt(mu0)``,
+        ``lambda = mu0 / t``). 10: on the 31 interior-point QPs of Example 2 (with none, one and
+        three fences) and of sweep flights #96, #6, #90 and #127, 13 iterations at the median and
+        15 at most, where 1 took 17 and 30 (sweep #96's hardest tick, 1.06 ms of CPU), with no
+        QP lost and the first moves as close to a tight solve (5e-7 N at most); 100 lost three.
+        (Measured by replaying those QPs, as the controller passed them, through
+        ``kernels.ipm_solve`` with 40 iterations.)
     max_passes : int
         The active set's cap on its passes.
     """
 
     def __init__(self, N: int, n_fence: int, Qd, Rd, P_T, slack_weight: float, slack_quadratic: float,
-                 tol: float, max_iter: int, kernels, mu0: float = 1.0, max_passes: int = 16):
+                 tol: float, max_iter: int, kernels, mu0: float = 10.0, max_passes: int = 16):
         self.N, self.M = N, FLOOR_ROWS + n_fence
         self.Q, self.R = np.ascontiguousarray(Qd, dtype=float), np.ascontiguousarray(Rd, dtype=float)
         self._version = 0  # counts the changes of the rows and costs a factorization depends on

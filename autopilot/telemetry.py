@@ -78,9 +78,10 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         np.multiply(r, np.sin(b), out=xy[:, 1])
         parts.append(xy.ravel())
     scale = _scales(n_plan)
-    v = (np.rint(np.concatenate(parts) * scale) / scale).tolist()
+    a = np.rint(np.concatenate(parts) * scale) / scale
+    v = a[:37].tolist()
     six, small = v[0:30], v[30:37]
-    plan = [v[37 + 2 * k:39 + 2 * k] for k in range(n_plan)]
+    plan = a[37:].reshape(n_plan, 2).tolist()  # the points as [x, y] lists (a comprehension of slices: 6 us)
     return {
         "t_s": float(t),
         "X": six[0:6],

@@ -17,7 +17,9 @@
    the LQR, and of the RHC with two CPU hogs running; a real-time round trip; 60 s of real time
    at 250 Hz (deadline misses, the constraints).
 7. (after 1) The structured QP solver against OSQP (bench/solvers.py): the same QPs, and the tick
-   of the bare RHC and of the default controller with its filter, A B A B.
+   of the bare RHC and of the default controller with its filter, A B A B; then both ticks against
+   the build of the commit before issue 31 (bench/baseline.py), interleaved; after 5, the sweep's
+   hardest tick with the machine's noise out (``solvers.hard_tick_max``).
 """
 
 from __future__ import annotations
@@ -311,6 +313,10 @@ def main(argv=None) -> int:
     import solvers  # bench/solvers.py, beside this file
 
     results["solvers"] = solvers.report(bench_ticks)
+    sys.stdout.flush()
+    import baseline  # bench/baseline.py: the tick against the commit before issue 31's, interleaved
+
+    results["baseline"] = baseline.report(8)
     sys.stdout.flush()
     ref = bench_ticks(30, "ltv", RhcTuning(kernels="numpy"))
     new = next(r for r in results["ticks"] if (r["model"], r["N"]) == ("ltv", 30))
