@@ -128,8 +128,13 @@ def compare(rounds: int = 8, commit: str = BASELINE) -> dict:
     return out
 
 
-def report(rounds: int = 8, commit: str = BASELINE) -> dict:
-    r = compare(rounds, commit)
+def report(rounds: int = 8, commit: str = BASELINE) -> dict | None:
+    try:
+        r = compare(rounds, commit)
+    except subprocess.CalledProcessError as e:  # no git history here (a tarball), or the commit unknown
+        print(f"\nThe tick against {commit}'s: skipped ({' '.join(map(str, e.cmd))} failed: "
+              f"{(e.stderr or b'').decode(errors='replace').strip()[:200]})")
+        return None
     print(f"\nThe tick against {commit}'s{' (before issue 31)' if commit == BASELINE else ''}, Example 2, N = 30, LTV; {rounds} rounds, new and old "
           "in turn, ms (median of the rounds' p50 and p99):")
     ratios = {}

@@ -62,7 +62,10 @@ def test_small_sweep_is_reproducible():
     # everything but the wall-clock compute times is reproducible
     c = a["compute_ms"]
     assert set(c) == {"p50_median", "p99_max", "max", "max_flight", "max_tick_cpu", "cpu_max", "cpu_max_flight",
-                      "cpu_over_3ms", "over_3ms", "cold_max"}
+                      "cpu_max_by_flight", "cpu_over_3ms", "over_3ms", "cold_max"}
+    # each flight's slowest tick in CPU time (where bench/solvers.hard_tick_max looks), the largest the sweep's
+    assert len(c["cpu_max_by_flight"]) == 4 and max(c["cpu_max_by_flight"]) == c["cpu_max"]
+    assert c["cpu_max_by_flight"][c["cpu_max_flight"]] == c["cpu_max"]
     # the slowest tick's CPU time is that tick's, within the clocks' resolution of its wall time
     assert 0.0 < c["max_tick_cpu"] <= min(c["max"], c["cpu_max"]) + 0.05
     a.pop("compute_ms"), b.pop("compute_ms")
