@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import PlantSettings, ScenarioSpec, SensorSettings, example2
 from rhcflight.ground.harness import run_spec
 from rhcflight.sitl.simulator import SitlConfig, Simulator
@@ -220,7 +221,26 @@ def test_fan_limits_bound_every_planned_force_and_bad_limits_are_refused():
     ctl.qp.set_fan_limits([5.0, 2.5])
     out = ctl.step(0.0, np.array(example2().z0))
     assert out.mode == "rhc" and out.plan_forces[:, 1].max() <= 2.5 + 1e-3 and out.plan_forces[:, 0].max() > 2.5
-    for bad in ([5.0, -1.0], [5.0, np.nan], [5.0]):
+    for bad in ([5.0, -1.0], [5.0, np.nan], [5.0], 5.0, "ab"):
         with pytest.raises(ValueError, match="fan limits .* must be two finite forces > 0 N"):
             ctl.qp.set_fan_limits(bad)
     assert ctl.qp.f_hi.tolist() == [5.0, 2.5]  # a refused limit changes nothing
+    # a limit moved after the tick's QP was prepared (staged) still bounds that tick's plan: the
+    # bounds are written at the next stage or finish (rhc_qp._TickBounds), whichever comes first
+    # (the plan's forces are projected onto the box anyway: the QP's own answer is compared, with
+    # that of a twin whose limit moved before its QP was staged)
+    for solver in ("riccati", "osqp"):
+        late, early = (RecedingHorizonController(circle, ControllerSettings(tuning=RhcTuning(qp_solver=solver)))
+                       for _ in range(2))
+        outs = []
+        for ctl, before in ((late, False), (early, True)):
+            ctl.step(0.0, np.array(example2().z0))
+            if before:
+                ctl.qp.set_fan_limits([5.0, 2.0])
+            ctl.prepare(0.02)
+            assert ctl.prepared_for == 0.02
+            if not before:
+                ctl.qp.set_fan_limits([5.0, 2.0])
+            outs.append(ctl.step(0.02, ctl.plan.Z[1]))
+        assert outs[0].qp_status == "solved" and outs[0].plan_forces[:, 1].max() <= 2.0 + 1e-3, solver
+        np.testing.assert_allclose(outs[0].plan_forces, outs[1].plan_forces, atol=1e-9, err_msg=solver)
