@@ -372,7 +372,7 @@ class OffsetFreeController:
         lo, hi = self._r_bounds
         c, gains, max_dr = self.nominal, tuple(self._g.tolist()), self.settings.kf.target_max_dr
         k = self.kf._kernels
-        if k is not None:  # compiled (the filter's kernels): the same Gauss-Newton, ~1 us instead of ~35
+        if k is not None:  # compiled (the filter's kernels): the same Gauss-Newton, ~4 us instead of ~49
             if self._target_cst is None:
                 self._target_cst = k.target_constants(c.params, self.Q, self.R)
             off = k.target_offset(self._target_cst, c.xi, c.rho, self.kf.x[6:9], gains, self._offset,

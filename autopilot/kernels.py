@@ -13,6 +13,11 @@ operations, whose per-call overhead dominates at the horizon's 30 nodes (N = 30:
 (:mod:`rhcflight.autopilot.riccati_qp`; its loops in :mod:`rhcflight.autopilot.riccati_loops`):
 they have no numpy twin, OSQP is their reference (``tests/test_riccati.py``).
 
+:func:`kf_update` (a measurement's steps, innovation and fusion in one call), :func:`target_offset`
+(the steady-state target's Gauss-Newton, :mod:`rhcflight.autopilot.target`'s floats the reference),
+:func:`plan_of` and :func:`angle_gap` (the structured path's glue around its solve) cut the default
+tick's Python (issue 31, second session; each tested equal to what it replaces).
+
 :func:`kf_step` and :func:`kf_fuse` are the disturbance estimator's covariance step and Kalman
 update (:class:`rhcflight.autopilot.estimator.DisturbanceKF`, whose numpy methods stay the
 reference, tested equal): the estimator was 37% of the default tick (``make bench``), its step
@@ -39,8 +44,8 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "kf_update", "angle_gap", "plan_of", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback",
-           "BACKEND",
+__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "kf_update", "angle_gap",
+           "plan_of", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback", "BACKEND",
            "aot_path"]
 
 #: The sources of the compiled loops (their hash names the ahead-of-time module).
@@ -176,7 +181,7 @@ def target_constants(p: VehicleParams, Q, R) -> np.ndarray:
 
 
 def target_offset(cst, xi: float, rho: float, bias, gains, start, lo: float, hi: float, steps: int = 2):
-    """:func:`rhcflight.autopilot.target.cost_optimal_target`, compiled (~1 us instead of ~35):
+    """:func:`rhcflight.autopilot.target.cost_optimal_target`, compiled (~4 us a call instead of ~49):
     ``(dr, dbeta)`` for the circle ``(rho, xi)`` under ``bias`` with fans of ``gains``, Gauss-Newton
     from ``start`` with ``dr`` in ``[lo, hi]`` (the offset's bounds: the radii less ``rho``, within
     ``max_dr``). ``cst`` from :func:`target_constants`."""
