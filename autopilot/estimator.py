@@ -108,7 +108,7 @@ class DisturbanceKF:
             self._kernels = kernels
             # the first calls load (or compile) the kernels: paid here, not by the first tick
             x, P = np.r_[1.0, np.zeros(10)], np.eye(11)
-            kernels.kf_fuse(*kernels.kf_step(x, P, (0.0, 0.0), 0.01, params, 0.0, 0.0, 0.0, 1.0), np.zeros(6), np.ones(6))
+            kernels.kf_step(x, P, (0.0, 0.0), 0.01, params, 0.0, 0.0, 0.0, 1.0)  # propagate's (the update's is kf_update)
             kernels.kf_update(x, P, [((0.0, 0.0), 0.01)], x[:6], params, 0.0, 0.0, 0.0, 1.0, 0.0, 0.01, 0.01, 0.01)
         self.x: np.ndarray | None = None
         self.P: np.ndarray | None = None

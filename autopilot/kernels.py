@@ -18,7 +18,7 @@ they have no numpy twin, OSQP is their reference (``tests/test_riccati.py``).
 :func:`plan_of` and :func:`angle_gap` (the structured path's glue around its solve) cut the default
 tick's Python (issue 31, second session; each tested equal to what it replaces).
 
-:func:`kf_step` and :func:`kf_fuse` are the disturbance estimator's covariance step and Kalman
+:func:`kf_step` and the loops' ``_kf_fuse`` (inside :func:`kf_update`) are the disturbance estimator's covariance step and Kalman
 update (:class:`rhcflight.autopilot.estimator.DisturbanceKF`, whose numpy methods stay the
 reference, tested equal): the estimator was 37% of the default tick (``make bench``), its step
 51 us in numpy and 3.5 us compiled, its update 92 us and 19 us (timeit, 2000 calls).
@@ -44,7 +44,7 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_fuse", "kf_update", "angle_gap",
+__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
            "plan_of", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback", "BACKEND",
            "aot_path"]
 
@@ -189,16 +189,6 @@ def target_offset(cst, xi: float, rho: float, bias, gains, start, lo: float, hi:
     loops._target_offset(cst, float(xi), float(rho), float(bias[0]), float(bias[1]), float(bias[2]), float(gains[0]),
                          float(gains[1]), float(start[0]), float(start[1]), float(lo), float(hi), float(steps), out)
     return float(out[0]), float(out[1])
-
-
-def kf_fuse(x, P, innov, meas_var):
-    """The Kalman update of :meth:`rhcflight.autopilot.estimator.DisturbanceKF.update`, compiled:
-    ``(x, P)`` after fusing ``innov`` (the wrapped innovation of the 6 measured states)."""
-    n = len(x)
-    xn, Pn = np.empty(n), np.empty((n, n))
-    loops._kf_fuse(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float),
-             np.ascontiguousarray(innov, dtype=float), np.ascontiguousarray(meas_var, dtype=float), xn, Pn)
-    return xn, Pn
 
 
 def ipm_solve(Ad, Bd, c, e0, Q, R, PT, qs, w, NC, NB, NA, UB, UA, X, U, S, tol, max_it, mu0) -> int:
