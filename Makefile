@@ -35,8 +35,9 @@ $(MAVSDK3)/.installed: $(STAMP)
 	$(BIN)/python -m pip install --quiet --target $(MAVSDK3) 'mavsdk==3.17.4'
 	touch $@
 
+# Two workers (pytest-xdist): a module's tests stay together on one, in order (tests/conftest.py)
 test: $(STAMP) kernels $(MAVSDK3)/.installed
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup
 
 # The in-process tests only (no process started, no sweep): under 2 minutes, for every edit.
 check: $(STAMP) kernels

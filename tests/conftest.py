@@ -50,16 +50,37 @@ class Procs:
         self.launcher.close()
 
 
-#: Vehicle instances handed out to the tests: each test's own, never reused in a run (instance 0
-#: is the user's default; the fleet test's launcher takes 0..N-1 by design).
-_INSTANCES = iter(range(1, 100))
+#: Vehicle instances handed out to the tests: each test's own, never reused in a run. Kept out:
+#: 0-4 (instance 0 is the user's default; a fleet's launcher takes 0..N-1 by design) and 97
+#: (tests/faults/test_isolation.py names it).
+_FREE_INSTANCES = [i for i in range(5, 100) if i != 97]
+_INSTANCES = iter(_FREE_INSTANCES)
+
+
+def _claim_instance(shared: Path | None) -> int:
+    """The next instance no test of this run has used. Under pytest-xdist (``make test`` runs two
+    workers) the workers share the run's instances: each is claimed by creating its file in the
+    run's ``shared`` folder (``O_EXCL``: exactly one worker creates it)."""
+    if shared is None:
+        return next(_INSTANCES)
+    folder = shared / "instances"
+    folder.mkdir(exist_ok=True)
+    for i in _FREE_INSTANCES:
+        try:
+            os.close(os.open(folder / str(i), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            continue
+        return i
+    raise RuntimeError(f"every test instance ({len(_FREE_INSTANCES)}) is taken in this run")
 
 
 @pytest.fixture
-def new_instance():
-    """``new_instance()`` -> a vehicle instance no other test of this run has used (1..99); its
-    ports come from :mod:`rhcflight.common.link` (``sim_port``, ``gcs_port``)."""
-    return lambda: next(_INSTANCES)
+def new_instance(tmp_path_factory):
+    """``new_instance()`` -> a vehicle instance no other test of this run has used (5..99 but 97);
+    its ports come from :mod:`rhcflight.common.link` (``sim_port``, ``gcs_port``)."""
+    # a worker's base temp is its own folder in the run's (which pytest keeps the last 3 of)
+    shared = tmp_path_factory.getbasetemp().parent if "PYTEST_XDIST_WORKER" in os.environ else None
+    return lambda: _claim_instance(shared)
 
 
 @pytest.fixture
@@ -145,11 +166,22 @@ def finish_pair(procs, ap, sitl, timeout: float = 300) -> tuple[dict, dict]:
     return last_json(out_s), last_json(out_a)
 
 
+#: Test modules whose tests hold fixed ports beside their instances' (a fleet's 0..N-1 and its one
+#: GCS port 14550, a Dask scheduler's 8786, network namespaces): one pytest-xdist group, so that
+#: no two of them run at once.
+_FIXED_PORT_MODULES = {"test_fleet", "test_gcs_clients", "test_cluster"}
+
+
 def pytest_collection_modifyitems(config, items):
     """Mark ``process`` every test that starts a real process (the process fixtures, run_script or
-    subprocess in its body): ``make check`` leaves them out, ``make test`` runs everything."""
+    subprocess in its body): ``make check`` leaves them out, ``make test`` runs everything.
+
+    Each test is also put in its module's pytest-xdist group (``--dist loadgroup``: a module's
+    tests run in order on one worker, as they were written to), the modules of fixed ports in one."""
     for item in items:
         fn = getattr(item, "function", None)
         src = inspect.getsource(fn) if fn is not None else ""
         if {"procs", "sim"} & set(item.fixturenames) or "run_script(" in src or "subprocess" in src:
             item.add_marker(pytest.mark.process)
+        module = item.module.__name__.rsplit(".", 1)[-1] if item.module is not None else item.nodeid
+        item.add_marker(pytest.mark.xdist_group("fixed-ports" if module in _FIXED_PORT_MODULES else module))
