@@ -42,7 +42,8 @@ from .commands import CommandError, CommandHandler, materialize, needs_build, pr
 from .config import AutopilotConfig, autopilot_config
 from .gcs import mode_of
 from rhcflight.common.link import mavlink
-from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float, floats,
+from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, enter_rt_priority,
+                      finite_float, floats,
                       ipv4, limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
 from rhcflight.common.summary import QuantileSketch, merge
@@ -445,6 +446,7 @@ def main(argv=None) -> int:
     limit_blas_threads()
     try:
         check_process_options(args)
+        enter_rt_priority(args.rt_priority)  # before any thread starts: they inherit it
         from .bus import default_endpoint  # the instance's Zenoh endpoint (the bus contract)
 
         if args.gcs_signing_key is not None:

@@ -29,6 +29,7 @@ import contextlib
 import dataclasses
 import json
 import subprocess
+import statistics
 import sys
 import time
 import warnings
@@ -172,13 +173,14 @@ def bench_python_control(n_pred: int = 30) -> dict:
 
 
 def bench_two_process(controller: str, instance: int, realtime: bool = False, duration: float = 30.0,
-                      spin: float | None = None) -> dict:
+                      spin: float | None = None, rt_priority: int = 0) -> dict:
     """rhc-sitl + rhc-autopilot as processes on Example 2: speed factor, start-up, link round trip
-    (``spin`` None: the processes' default)."""
+    (``spin`` None: the processes' default; ``rt_priority`` both processes' ``--rt-priority``)."""
 
     mode = ["--realtime"] if realtime else []
     spin_opt = [] if spin is None else ["--spin", str(spin)]
-    common = ["--scenario", "example2", "--instance", str(instance), *spin_opt, *mode]
+    rt_opt = ["--rt-priority", str(rt_priority)] if rt_priority else []
+    common = ["--scenario", "example2", "--instance", str(instance), *spin_opt, *rt_opt, *mode]
     t0 = time.perf_counter()
     with Launcher() as launch:
         ap = launch.start("rhc-autopilot", *common, "--controller", controller, "--json")
@@ -192,7 +194,7 @@ def bench_two_process(controller: str, instance: int, realtime: bool = False, du
             raise RuntimeError(f"rhc-sitl exited with {rc}: {err[-500:]}")
         s = sitl.summary()
     return {"controller": controller, "mode": "realtime" if realtime else "lockstep",
-            "spin_s": DEFAULT_SPIN_S if spin is None else spin,
+            "spin_s": DEFAULT_SPIN_S if spin is None else spin, "rt_priority": rt_priority,
             "duration_s": duration,
             "wall_s": s["wall_s"], "speed": duration / s["wall_s"], "autopilot_startup_s": ap_start,
             "sitl_startup_and_exit_s": sitl_total - s["wall_s"], "round_trip_ms": s["round_trip_ms"]}
@@ -212,6 +214,29 @@ def bench_clock_gaps(seconds: float = 20.0) -> dict:
         last = now
     return {"seconds": seconds, "over_1ms": len(gaps), "over_3ms": sum(g > 3e-3 for g in gaps),
             "max_ms": 1e3 * longest}
+
+
+def bench_hogs_fifo(pairs: int = 3, hogs: int = 2, priority: int = 10) -> dict | None:
+    """Lockstep RHC under ``hogs`` CPU hogs, the normal scheduler and ``--rt-priority`` on both
+    processes alternating (``pairs`` of each, one hog set for all): None, said, where the kernel
+    refuses SCHED_FIFO to this user."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        print(f"  lockstep rhc, {hogs} CPU hogs, --rt-priority {priority}: skipped (SCHED_FIFO needs root or CAP_SYS_NICE)")
+        return None
+    speeds: dict[int, list] = {0: [], priority: []}
+    with cpu_hogs(hogs):
+        for k in range(pairs):
+            for rt in (0, priority):
+                speeds[rt].append(bench_two_process("rhc", 27 + k, rt_priority=rt)["speed"])
+    for rt, label in ((0, "the normal scheduler"), (priority, f"--rt-priority {priority} (SCHED_FIFO)")):
+        print(f"  lockstep rhc, {hogs} CPU hogs, {label}: {', '.join(f'{x:.1f}x' for x in speeds[rt])} "
+              f"(median {statistics.median(speeds[rt]):.1f}x; the two alternating)")
+    return {"cpu_hogs": hogs, "normal": speeds[0], "fifo": speeds[priority], "rt_priority": priority}
 
 
 @contextlib.contextmanager
@@ -378,6 +403,7 @@ def main(argv=None) -> int:
         sys.stdout.flush()
     lq = {r["controller"]: r["speed"] for r in results["two_process"][::-1] if r.get("cpu_hogs") == 0}
     print(f"  lockstep rhc / lqr (default spin, best of 3 each): {lq['rhc'] / lq['lqr']:.2f}")
+    results["two_process_fifo"] = bench_hogs_fifo()
     r = bench_two_process("rhc", 24, realtime=True, duration=10.0)
     results["two_process"].append(r)
     print(f"  real time rhc (10 s): state-to-controls round trip p50 {r['round_trip_ms']['p50']:.3f} ms, "

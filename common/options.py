@@ -17,6 +17,7 @@ from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, buil
 from .settings import SECTIONS
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb",
+           "enter_rt_priority",
            "resolve_spec", "given_knobs", "finite_float", "whole_int", "positive_int", "floats"]
 
 
@@ -205,6 +206,39 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
                     help="busy-wait up to S s for the peer before sleeping, adaptively: only while the peer "
                          "answers within the window and the spin is not preempted (faster lockstep on idle "
                          f"cores, no collapse on busy ones; default {DEFAULT_SPIN_S:g}; 0: never)")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run every thread of the process under SCHED_FIFO at priority N (1-99), as PX4 runs its "
+                         "tasks on Linux: busy processes then cannot preempt the loop. Needs root, CAP_SYS_NICE or "
+                         "`ulimit -r N`; refused, naming that, otherwise (default 0: the normal scheduler)")
+
+
+#: SCHED_FIFO's highest priority on Linux (``sched_get_priority_max``; the lowest is 1).
+RT_PRIORITY_MAX = 99
+
+
+def enter_rt_priority(n: int) -> None:
+    """This process under SCHED_FIFO at priority ``n`` (0: left as it is), before it starts a
+    thread: the threads it starts later (the controller builder, Zenoh's) inherit it, so none of
+    them holds the interpreter's lock preempted by a busy process while the loop waits for it.
+
+    Why: a lockstep tick is a ping-pong of wake-ups, and under two CPU hogs on two cores each
+    wake-up waits for a hog's time slice (12-18x real time against 26-39x under SCHED_FIFO,
+    ``bench/run.py``). PX4 runs its tasks under SCHED_FIFO on Linux for the same reason
+    (``px4_platform_common/tasks.h``: ``SCHED_DEFAULT SCHED_FIFO``). The kernel's real-time
+    throttling (``/proc/sys/kernel/sched_rt_runtime_us``) is what bounds a runaway loop.
+
+    Raises ValueError naming what the process lacks when the kernel refuses."""
+    if n == 0:
+        return
+    import os
+    import resource
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(n))
+    except PermissionError:
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        raise ValueError(f"--rt-priority {n}: the kernel refused SCHED_FIFO: it needs root or CAP_SYS_NICE, or an "
+                         f"RLIMIT_RTPRIO of at least {n} (`ulimit -r {n}`; this process has {soft})") from None
 
 
 def limit_blas_threads() -> None:
@@ -244,6 +278,8 @@ def check_process_options(args) -> None:
         raise ValueError(f"--speed {args.speed} must lie in [0.01, 1000]")
     if not (0.0 <= args.spin <= 0.1):
         raise ValueError(f"--spin {args.spin} s must lie in [0, 0.1] s")
+    if not (0 <= args.rt_priority <= RT_PRIORITY_MAX):
+        raise ValueError(f"--rt-priority {args.rt_priority} must lie in [0, {RT_PRIORITY_MAX}] (0: the normal scheduler)")
     args.signing_key_bytes = None
     if args.signing_key is not None:
         from .contract import read_signing_key

@@ -28,7 +28,7 @@ import numpy as np
 from rhcflight.common import link
 from rhcflight.common.transport import DEFAULT_SPIN_S
 from rhcflight.common.link import mavlink
-from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, finite_float,
+from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, enter_rt_priority, finite_float,
                                ipv4, peak_rss_mb, resolve_spec)
 from rhcflight.common.summary import QuantileSketch, merge, realism_fields, summary_head
 
@@ -274,6 +274,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         check_process_options(args)
+        enter_rt_priority(args.rt_priority)
         return run(args)
     except link.PortInUse:
         ap.error(f"the SITL's port {link.sitl_port(args.instance)} (instance {args.instance}) is in use: "

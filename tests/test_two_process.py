@@ -205,3 +205,54 @@ def test_a_mismatched_vehicle_with_a_camera_flies_as_in_rhc_sim(procs, sim, new_
     assert abs(t["cost"] - ref["target_cost"]) <= 1e-4
     assert abs(t["final_error"] - ref["target_final_error"]) <= 1e-4
     assert abs(t["converged_s"] - ref["target_converged_s"]) <= ref["tick_s"] + 1e-9
+
+
+def _may_use_sched_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def _threads(pid: int) -> list[int]:
+    """Every thread of process ``pid`` and of its children's (the autopilot's ground service is a
+    process of its own, with its Zenoh session's threads)."""
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        out.append(int(tid))
+        with open(f"/proc/{pid}/task/{tid}/children") as f:
+            for child in f.read().split():
+                out += _threads(int(child))
+    return out
+
+
+@pytest.mark.skipif(not _may_use_sched_fifo(), reason="SCHED_FIFO needs root or CAP_SYS_NICE (ulimit -r)")
+def test_rt_priority_flies_every_thread_under_sched_fifo_and_the_same_flight(procs, new_instance):
+    """``--rt-priority``: every thread of the autopilot (the builder's, and its ground service's
+    process with its Zenoh session's too) under SCHED_FIFO, the flight (its SITL too under
+    SCHED_FIFO) bit for bit the normal one; without the privilege, refused at start naming what is
+    missing. (``--spin 0``: the suite's other worker keeps its cores while these two wait for
+    each other.)"""
+    flown = []
+    for rt in ("0", "5"):
+        i = str(new_instance())
+        common = ["--scenario", "example1", "--duration", "5", "--instance", i, "--spin", "0", "--rt-priority", rt]
+        ap = procs.start("rhc-autopilot", *common, "--json")
+        ap.wait_for("autopilot up", timeout=60)
+        want = {os.SCHED_FIFO} if rt == "5" else {os.SCHED_OTHER}
+        threads = _threads(ap.pid)  # up: the builder, the ground service and its session have started
+        assert len(threads) >= 5, threads
+        assert {os.sched_getscheduler(t) for t in threads} == want
+        sitl = procs.start("rhc-sitl", *common, "--json")
+        plant, track = collect(procs, ap, sitl)
+        assert plant["ticks"] == 250
+        flown.append((physical(plant), physical(track)))
+    assert flown[0] == flown[1]
+    setpriv = "/usr/bin/setpriv"
+    if os.geteuid() == 0 and os.path.exists(setpriv):  # root without CAP_SYS_NICE: what a user is
+        r = subprocess.run([setpriv, "--bounding-set=-sys_nice", str(BIN / "rhc-sitl"), "--rt-priority", "10"],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "the kernel refused SCHED_FIFO: it needs root or CAP_SYS_NICE" in r.stderr, r.stderr
+        assert "ulimit -r 10" in r.stderr

@@ -136,6 +136,7 @@ EXIT_2 = [
     ("rhc-sitl", ["--instance", "200"], "instance=200 must be a whole number in [0, 99]"),
     ("rhc-sitl", ["--loss", "1.5"], "--loss 1.5 must lie in [0, 1)"),
     ("rhc-autopilot", ["--speed", "0"], "--speed 0.0 must lie in [0.01, 1000]"),
+    ("rhc-sitl", ["--rt-priority", "100"], "--rt-priority 100 must lie in [0, 99] (0: the normal scheduler)"),
     ("rhc-autopilot", ["--xi", "0"], "xi=0 rad/s"),
     ("rhc-autopilot", ["--telemetry-hz", "100"], "--telemetry-hz 100 must lie in (0, 50] Hz (the tick rate)"),
     ("rhc-autopilot", ["--telemetry-hz", "5", "--no-zenoh"], "--telemetry-hz sets the Zenoh telemetry rate"),
