@@ -58,7 +58,8 @@ def measure(controller: str = "rhc", instance: int = 46) -> dict:
         for line in ap.stderr:
             if "autopilot up" in line:
                 break
-        sitl = subprocess.run([str(BIN / "rhc-sitl"), *common, "--json"], capture_output=True, text=True, timeout=600)
+        sitl = subprocess.run([str(BIN / "rhc-sitl"), *common, "--json", "--peer-timeout", "10"], capture_output=True,
+                              text=True, timeout=600)
         _, err = ap.communicate(timeout=60)  # the lockstep autopilot ends after the flight
     finally:
         if ap.poll() is None:
