@@ -421,18 +421,23 @@ class GroundEndpoint(Endpoint):
         self.default_peer = default_peer
         self.peers: dict[tuple, float] = {}  # address -> when last heard (monotonic s)
 
-    def heard(self, addr: tuple, now: float) -> bool:
+    def heard(self, addr: tuple, now: float, *, trusted: bool = True) -> bool:
         """``addr`` sent valid MAVLink at ``now``: a client from now on. False when refused (the
-        table is full of live clients)."""
+        table is full of live clients). ``trusted`` False (an unsigned packet on a link that
+        requires signing): a client that gets telemetry, but not a ground station the GCS-lost
+        failsafe counts as heard (:attr:`last_heard_s`), or anyone's unsigned heartbeats would
+        hold off the failsafe."""
         if addr not in self.peers:
             self._expire(now)
             if len(self.peers) >= self.MAX_PEERS:
                 self.counters.foreign += 1
                 return False
-        self.peers[addr] = self.last_heard_s = now
+        self.peers[addr] = now
+        if trusted:
+            self.last_heard_s = now
         return True
 
-    #: When a client was last heard (monotonic s), None before the first.
+    #: When a trusted client was last heard (monotonic s), None before the first.
     last_heard_s: float | None = None
 
     def _expire(self, now: float) -> None:

@@ -8,6 +8,11 @@ from pathlib import Path
 
 import inspect
 
+# MAVLink 2 for this process's own clients, as the processes speak it (common/contract.py): set
+# before any test module imports pymavlink, which picks its dialect once, at import; a module run
+# alone would otherwise get MAVLink 1 (no signing), the whole suite MAVLink 2
+os.environ.setdefault("MAVLINK20", "1")
+
 import pytest
 
 from rhcflight.ground.launch import Launcher, Process

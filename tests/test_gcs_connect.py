@@ -200,3 +200,44 @@ def test_a_silent_ground_station_holds_then_disarms_the_vehicle(procs, new_insta
         assert hb.custom_mode == 0  # IDLE
     finally:
         gcs.close()
+
+
+def test_under_required_signing_a_strangers_unsigned_heartbeats_do_not_hold_off_the_failsafe(procs, tmp_path,
+                                                                                             new_instance):
+    """--gcs-signing-key: a stranger's unsigned heartbeats (every 0.2 s, by udpout to the
+    autopilot's own GCS port) make it a client that gets the telemetry, but not a ground station
+    heard: the signed GCS falls silent and the failsafe disarms as if the stranger were not there."""
+    import os
+
+    from rhcflight.common.link import gcs_local_port
+
+    vid = new_instance()
+    sysid = autopilot_sysid(vid)
+    raw = os.urandom(32)
+    key = tmp_path / "gcs.key"
+    key.write_bytes(raw)
+    gcs = _client(gcs_port(vid))
+    gcs.setup_signing(raw, sign_outgoing=True, allow_unsigned_callback=lambda *_: True)
+    stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_local_port(vid)}", source_system=200,
+                                          source_component=190)
+    try:
+        procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", str(vid), "--no-zenoh",
+                    "--gcs-signing-key", str(key), "--gcs-lost", "disarm", "--gcs-lost-s", "1.5")
+        procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "30", "--instance", str(vid))
+        hb = _wait(gcs, lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == sysid)
+        assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # signed: heard, then silence
+        t0 = time.monotonic()
+        st = None
+        while st is None and time.monotonic() - t0 < 8.0:  # bounded: the failsafe is due at 1.5 s
+            stranger.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+            if m is not None and "no ground station" in m.text:
+                st = m
+        assert st is not None, "the stranger's unsigned heartbeats held off the failsafe"
+        assert "disarm" in st.text and time.monotonic() - t0 > 1.4, st.text
+        # a client all the same: the telemetry reaches it
+        assert stranger.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
+    finally:
+        gcs.close()
+        stranger.close()
