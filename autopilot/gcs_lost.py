@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from rhcflight.common.mission import ACTIVE
 from .commands import ArmChange, Changes, MissionControl
 
-__all__ = ["GcsLostWatch", "GcsLost", "lost_change"]
+__all__ = ["GcsLostWatch", "GcsLost", "lost_change", "RETRY_S"]
 
 
 @dataclass(frozen=True)
@@ -37,12 +37,19 @@ class GcsLost:
         return f"failsafe: no ground station for {self.silent_s:.1f} s: {what}"
 
 
+#: A failsafe's change that was refused (the command layer busy, the RHC not buildable now) is
+#: asked again this long after (wall s), while the silence lasts.
+RETRY_S = 1.0
+
+
 class GcsLostWatch:
-    """Declares a lost ground-station link at most once per silence."""
+    """Declares a lost ground-station link at most once per silence, and again every
+    :data:`RETRY_S` while the change it asked for is refused (:meth:`refused`)."""
 
     def __init__(self) -> None:
         self.acted_on: float | None = None  # the last_heard the failsafe acted on (None: not lost)
         self.losses = 0
+        self._retry: tuple[float, float] | None = None  # (last_heard, not before): a refused change
 
     def update(self, now: float, last_heard: float | None, armed: bool, action: str,
                timeout_s: float) -> GcsLost | None:
@@ -61,9 +68,21 @@ class GcsLostWatch:
         silent = now - last_heard
         if silent <= timeout_s or self.acted_on == last_heard:
             return None
-        self.acted_on = last_heard
-        self.losses += 1
+        retry = self._retry is not None and self._retry[0] == last_heard
+        if retry and now < self._retry[1]:
+            return None
+        self.acted_on, self._retry = last_heard, None
+        self.losses += not retry  # a retry is the same loss
         return GcsLost(action, silent)
+
+    def refused(self, now: float) -> None:
+        """The change asked for the loss declared last was refused: it is declared again
+        :data:`RETRY_S` after ``now`` if no ground station is heard meanwhile (PX4 keeps its
+        failsafe action requested until it takes; a vehicle that flies on without its ground
+        station because the command layer was busy once has no failsafe)."""
+        if self.acted_on is not None:
+            self._retry = (self.acted_on, now + RETRY_S)
+            self.acted_on = None
 
 
 def lost_change(lost: GcsLost, view, commands):

@@ -44,7 +44,7 @@ from rhcflight.common import link
 from .budget import Limits, PeerLimiter, TokenBucket
 from .commands import READS, CommandError, CommandHandler, printable
 from .gcs import GcsHandler
-from .gcs_lost import GcsLostWatch, lost_change
+from .gcs_lost import RETRY_S, GcsLostWatch, lost_change
 from rhcflight.common.link import mavlink
 
 __all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
@@ -644,10 +644,17 @@ class GroundService:
         try:
             change = lost_change(lost, view, self.commands)
         except CommandError as exc:
-            self.say(f"failsafe: {exc}", mavlink.MAV_SEVERITY_CRITICAL)
+            self.say(f"failsafe: {exc}; again in {RETRY_S:g} s", mavlink.MAV_SEVERITY_CRITICAL)
+            self.gcs_lost.refused(now)
             return
         if change is not None:
-            self.submit(change, lambda ok, body: ok or self.say(f"failsafe: {body}", mavlink.MAV_SEVERITY_CRITICAL))
+            self.submit(change, self._failsafe_done)
+
+    def _failsafe_done(self, ok: bool, body) -> None:
+        """The failsafe's change applied, or refused: asked again (``GcsLostWatch.refused``)."""
+        if not ok:
+            self.say(f"failsafe: {body}; again in {RETRY_S:g} s", mavlink.MAV_SEVERITY_CRITICAL)
+            self.gcs_lost.refused(time.monotonic())
 
     def _command_allowed(self, addr, now: float) -> bool:
         if self._mav_commands.allow(addr, now):

@@ -167,6 +167,17 @@ def test_the_gcs_lost_failsafe_acts_once_per_silence_and_only_when_set():
     assert w.update(20.0, 10.0, True, "hold", 5.0) is None  # acted once for this silence
     assert w.update(30.0, 26.0, True, "disarm", 3.0).action == "disarm"  # heard again, silent again
     assert w.losses == 2
+    # its change refused (busy): asked again RETRY_S later while silent, the same loss
+    from rhcflight.autopilot.gcs_lost import RETRY_S
+
+    w.refused(30.0)
+    assert w.update(30.0 + 0.5 * RETRY_S, 26.0, True, "disarm", 3.0) is None
+    again = w.update(30.0 + RETRY_S, 26.0, True, "disarm", 3.0)
+    assert again.action == "disarm" and w.losses == 2
+    assert w.update(31.0 + 2 * RETRY_S, 26.0, True, "disarm", 3.0) is None  # it took: once
+    w.refused(40.0)
+    assert w.update(40.5 + RETRY_S, 40.2, True, "disarm", 3.0) is None  # heard meanwhile: no loss
+    assert w.update(44.0, 40.2, True, "disarm", 3.0).action == "disarm" and w.losses == 3  # a new one
 
 
 def test_a_silent_ground_station_holds_then_disarms_the_vehicle(procs, new_instance):
