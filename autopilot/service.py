@@ -584,7 +584,7 @@ class GroundService:
         for ep, h in socks.values():
             for m in h.periodic(t0):
                 ep.send(m)
-        self._watch_gcs(t0)
+        watch_gcs_lost(self, t0)
         if self.bus is not None and self.cfg.flight.neighbours:
             phases = self.bus.neighbour_phases()
             if phases != self._phases:
@@ -632,35 +632,35 @@ class GroundService:
                     print(f"rhc-autopilot: zenoh query {name}: {printable(exc)}", file=sys.stderr, flush=True)
         return waiting
 
-    def _watch_gcs(self, now: float) -> None:
-        """The GCS-lost failsafe (autopilot/gcs_lost.py): the change it asks for, submitted."""
-        heard = [ep.last_heard_s for ep in self.endpoints if ep.last_heard_s is not None]
-        view = self.flight.view
-        st = view.settings
-        lost = self.gcs_lost.update(now, max(heard, default=None), view.armed, st.gcs_lost, st.gcs_lost_s)
-        if lost is None:
-            return
-        self.say(lost.text, mavlink.MAV_SEVERITY_CRITICAL)
-        try:
-            change = lost_change(lost, view, self.commands)
-        except CommandError as exc:
-            self.say(f"failsafe: {exc}; again in {RETRY_S:g} s", mavlink.MAV_SEVERITY_CRITICAL)
-            self.gcs_lost.refused(now)
-            return
-        if change is not None:
-            self.submit(change, self._failsafe_done)
-
-    def _failsafe_done(self, ok: bool, body) -> None:
-        """The failsafe's change applied, or refused: asked again (``GcsLostWatch.refused``)."""
-        if not ok:
-            self.say(f"failsafe: {body}; again in {RETRY_S:g} s", mavlink.MAV_SEVERITY_CRITICAL)
-            self.gcs_lost.refused(time.monotonic())
-
     def _command_allowed(self, addr, now: float) -> bool:
         if self._mav_commands.allow(addr, now):
             return True
         self.counters.commands_limited += 1
         return False
+
+
+def watch_gcs_lost(svc: "GroundService", now: float) -> None:
+    """The GCS-lost failsafe (autopilot/gcs_lost.py) for the ground service ``svc``, once a
+    slice: the change a loss asks for, submitted; refused, asked again (``GcsLostWatch.refused``)."""
+    heard = [ep.last_heard_s for ep in svc.endpoints if ep.last_heard_s is not None]
+    view = svc.flight.view
+    st = view.settings
+    lost = svc.gcs_lost.update(now, max(heard, default=None), view.armed, st.gcs_lost, st.gcs_lost_s)
+    if lost is None:
+        return
+    svc.say(lost.text, mavlink.MAV_SEVERITY_CRITICAL)
+
+    def refused(why, when: float) -> None:
+        svc.say(f"failsafe: {why}; again in {RETRY_S:g} s", mavlink.MAV_SEVERITY_CRITICAL)
+        svc.gcs_lost.refused(when)
+
+    try:
+        change = lost_change(lost, view, svc.commands)
+    except CommandError as exc:
+        refused(exc, now)
+        return
+    if change is not None:
+        svc.submit(change, lambda ok, body: ok or refused(body, time.monotonic()))
 
 
 #: With --gcs-require-signing, what the GCS and API ports obey only when signed.
