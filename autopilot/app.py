@@ -43,8 +43,7 @@ from .config import AutopilotConfig, autopilot_config
 from .gcs import mode_of
 from rhcflight.common.link import mavlink
 from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, enter_rt_priority,
-                      finite_float, floats,
-                      ipv4, limit_blas_threads, peak_rss_mb, resolve_spec)
+                                      finite_float, floats, ipv4, limit_blas_threads, peak_rss_mb, resolve_spec)
 from .params import STALE_TICKS, read_param_file
 from rhcflight.common.summary import QuantileSketch, merge
 from .service import ServiceProcess

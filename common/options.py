@@ -224,8 +224,10 @@ def enter_rt_priority(n: int) -> None:
     Why: a lockstep tick is a ping-pong of wake-ups, and under two CPU hogs on two cores each
     wake-up waits for a hog's time slice (12-18x real time against 26-39x under SCHED_FIFO,
     ``bench/run.py``). PX4 runs its tasks under SCHED_FIFO on Linux for the same reason
-    (``px4_platform_common/tasks.h``: ``SCHED_DEFAULT SCHED_FIFO``). The kernel's real-time
-    throttling (``/proc/sys/kernel/sched_rt_runtime_us``) is what bounds a runaway loop.
+    (``px4_platform_common/tasks.h``: ``SCHED_DEFAULT SCHED_FIFO``). What bounds a runaway loop
+    is the kernel's real-time throttling, where it is on (``sched_rt_runtime_us`` below
+    ``sched_rt_period_us`` in ``/proc/sys/kernel``: Linux's default leaves others 5%; this VM
+    has it off, 1000000 of 1000000): hence opt-in.
 
     Raises ValueError naming what the process lacks when the kernel refuses."""
     if n == 0:

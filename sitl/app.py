@@ -28,8 +28,8 @@ import numpy as np
 from rhcflight.common import link
 from rhcflight.common.transport import DEFAULT_SPIN_S
 from rhcflight.common.link import mavlink
-from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, enter_rt_priority, finite_float,
-                               ipv4, peak_rss_mb, resolve_spec)
+from rhcflight.common.options import (add_flight_options, add_process_options, check_process_options, enter_rt_priority,
+                                      finite_float, ipv4, peak_rss_mb, resolve_spec)
 from rhcflight.common.summary import QuantileSketch, merge, realism_fields, summary_head
 
 from .faults import FaultyLink
