@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+from .control import carry_over
 from .factory import compensator_refusal, make_controller
 from rhcflight.common.fences import check_circle_against_fences
 from rhcflight.common.mission import (DO_CHANGE_SPEED, Leg, Mission, MissionItemError, leg_items, legs_from_data,
@@ -163,7 +164,7 @@ class CircleBuilt:
     def apply(self, tick) -> dict:
         if tick.settings != self.settings:  # another change came first: this controller is of other settings
             raise RuntimeError("the settings changed while the circle's controller was built; command it again")
-        tick.ctrl = self.controller
+        tick.ctrl = carry_over(self.controller, tick.ctrl)  # a compensator's integrators go on
         tick.faults.until = None
         return self.change.apply(tick)
 

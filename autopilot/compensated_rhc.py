@@ -327,8 +327,24 @@ class CompensatorRHC:
             self.state.circle = circle
             return
         # built whole first: a circle the compensator cannot fly leaves this one as it was
-        new = CompensatorRHC(circle, self.settings, self.comp, self.model)
+        new = type(self)(circle, self.settings, self.comp, self.model)
+        new.carry_from(self)
         self.__dict__.update(new.__dict__)
+
+    def carry_from(self, old) -> None:
+        """The compensator's own states ``q`` (its integrators, its Youla states) taken over from
+        ``old``, the controller of the same compensator this one replaces on a new circle; the
+        error and the observer's estimate start again from the measurement, as at take-off.
+
+        Why: an integrator holds what the plant's mismatch takes (a heavier vehicle's missing
+        thrust), which the new circle needs too. Reset, it is wound up again from zero: Example 2
+        with a 20% heavier vehicle, LQI and LQG with integral action, a new radius of 1.8 or
+        2.2 m at 25 s: the radius error integrated over the 35 s after 15-24% lower carried,
+        within 2 cm of the radius 2.1-2.3 s sooner at 1.8 m and 0.2-0.4 s later at 2.2 m
+        (docs/compensators.md). A controller of another compensator (another order) carries
+        nothing."""
+        if isinstance(old, CompensatorRHC) and old.comp is self.comp and old.state.q.shape == self.state.q.shape:
+            self.state.q = old.state.q.copy()
 
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` (disarmed: zero): what the observer predicts with."""

@@ -20,7 +20,7 @@ from rhcflight.common.reference import ReferenceCircle, linearize_polar, trackin
 from rhcflight.common.scenario import ControllerSettings
 from .synthesis import lqr, synthesize_cost
 
-__all__ = ["Controller", "ControlOutput", "Mode", "LqrController", "design_cost"]
+__all__ = ["Controller", "ControlOutput", "Mode", "LqrController", "design_cost", "carry_over"]
 
 
 class Mode(str, Enum):
@@ -134,6 +134,16 @@ class ControlOutput:
         out.__dict__.update(self.__dict__, forces=np.asarray(self.forces) / gains,
                             plan_forces=None if self.plan_forces is None else self.plan_forces / gains)
         return out
+
+
+def carry_over(new, old):
+    """``new``, the controller that replaces ``old`` in flight (a new circle's, new settings'),
+    with what it carries over from it: its ``carry_from``, when it has one (a compensator's RHC:
+    its integrators, autopilot/compensated_rhc.py); nothing otherwise. Returns ``new``."""
+    carry = getattr(new, "carry_from", None)
+    if carry is not None:
+        carry(old)
+    return new
 
 
 def design_cost(settings: ControllerSettings, circle: ReferenceCircle) -> tuple[np.ndarray, np.ndarray]:

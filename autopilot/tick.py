@@ -35,7 +35,7 @@ from .admission import StateAdmission, usec
 from .config import FlightConfig
 from .consensus import phase_alignment_rate
 from .damage import fault_fields, fault_text
-from .control import ControlOutput, LqrController, Mode
+from .control import ControlOutput, LqrController, Mode, carry_over
 from .factory import make_controller
 from rhcflight.common.mission import MissionView, mission_from_legs
 from rhcflight.common.reference import ReferenceCircle
@@ -340,7 +340,7 @@ class ControllerTick:
         about ``built_for``, flown from the next tick on; told the circle if it moved meanwhile."""
         if built_for is not self.circle:
             ctrl.set_reference(self.circle)
-        self.ctrl, self.settings = ctrl, st
+        self.ctrl, self.settings = carry_over(ctrl, self.ctrl), st  # a compensator's integrators go on
         self.faults.until = None
         self.rec.set_weights(ctrl.Q, ctrl.R)
         self.say(text)

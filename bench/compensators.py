@@ -6,7 +6,9 @@ with a direct term) is saved as the ``.npz`` file ``rhc-sim --compensator`` read
 ``--out`` (default ``out/compensators``), and flown on Example 2 for 40 s: nominal, and with mass
 x1.2 and no disturbance filter. The mass rows give the final radius and phase errors of the true
 state against the commanded circle (integral action: offset-free). Every row is one
-``rhc-sim --compensator FILE`` flight (``--json``); the command is printed with it. Last, the
+``rhc-sim --compensator FILE`` flight (``--json``); the command is printed with it. Then a new
+radius at 25 s with the compensator's integrators carried over against reset (``carry_rows``, in
+one process). Last, the
 LQI flown by rhc-autopilot and rhc-sitl in real time (instance 90) with a new radius commanded
 over MAVLink: its deadline misses and compute time.
 """
@@ -73,8 +75,58 @@ def main(argv=None) -> int:
                   f"{s['force_violation_n']:.3f} | {conv} | {s['cost']:.2f} | {er:+.4f} | {eb:+.4f} | "
                   f"{s['qp_failures']} | {s['compute_ms']['p50']:.2f} |")
             print(f"  rhc-sim {' '.join(argv)}", file=sys.stderr)
+    carry_rows()
     realtime_row(Path(args.out) / "lqi.npz", Path(sys.executable).parent)
     return 0
+
+
+def _at_rest():
+    from rhcflight.autopilot.compensated_rhc import CompensatorRHC
+
+    class AtRest(CompensatorRHC):
+        """The compensator's RHC as it was before its integrators were carried over a new circle."""
+
+        def carry_from(self, old) -> None:
+            pass
+
+    return AtRest
+
+
+def carry_rows(at_s: float = 25.0, duration_s: float = 60.0) -> list[dict]:
+    """A new radius at ``at_s`` for a 20% heavier vehicle (in one process, ``ground.harness.fly``):
+    the compensator's integrators carried over (what the controller does) against reset (a fresh
+    controller of the new circle taking over, as before): the radius error integrated after the
+    switch and when it last left 2 cm."""
+    import dataclasses
+
+    from rhcflight.autopilot.compensated_rhc import CompensatorRHC
+    from rhcflight.common.scenario import PlantSettings
+    from rhcflight.ground.harness import fly
+
+    st = ControllerSettings(estimator="none")  # a compensator's flight: its own observer, no filter
+    sc = dataclasses.replace(example2(), duration_s=duration_s)
+    A, B = linearize_polar(sc.circle)
+    _AtRest = _at_rest()
+    rows = []
+    print("\nA new radius at 25 s, mass x1.2: the compensator's integrators carried over or reset")
+    print("| design | radius m | integrators | integral of abs(e_r) after, m s | within 2 cm from, s |")
+    print("|---|---|---|---|---|")
+    for name in ("lqi", "lqg-integral"):
+        comp = DESIGNS[name](A, B, st.Q, st.R)
+        for rho in (1.8, 2.2):
+            new = sc.circle.retarget(rho, sc.circle.xi, at_s)
+            for mode in ("carried", "reset"):
+                ctrl = (CompensatorRHC if mode == "carried" else _AtRest)(sc.circle, st, comp)
+                log = fly(sc, st, plant=PlantSettings(mass_scale=1.2), controller=ctrl,
+                          reference_changes=[(at_s, new)])
+                after = log.t >= at_s
+                e = np.abs(log.Z[:, 0] - rho)
+                out = np.nonzero(after & (e > 0.02))[0]
+                r = {"design": name, "rho": rho, "mode": mode, "int_abs_e": float(e[after].sum() * st.tick_s),
+                     "within_2cm_s": float(log.t[out[-1] + 1]) if out.size else at_s}
+                rows.append(r)
+                print(f"| {name} | {rho} | {mode} | {r['int_abs_e']:.3f} | {r['within_2cm_s']:.2f} |")
+    return rows
 
 
 def realtime_row(path: Path, bin_dir: Path, instance: int = 90) -> None:

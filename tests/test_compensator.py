@@ -222,6 +222,46 @@ def test_a_new_circle_is_checked_again_and_a_refused_one_changes_nothing():
     assert bad.reference is CIRCLE and bad.step(0.0, np.array(example2().z0)).mode == "rhc"
 
 
+def test_a_new_circle_keeps_the_compensators_integrators():
+    """The compensator's own states (the LQI's integrators, wound up by a 20% heavier vehicle) go
+    on over a new circle: in the autopilot's tick, whose builder makes a new controller
+    (CircleBuilt), and in rhc-sim's ``set_reference``; the new circle is flown from them, and a
+    controller of another compensator takes nothing."""
+    from rhcflight.autopilot.commands import CircleBuilt, CircleChange
+    from rhcflight.autopilot.config import FlightConfig
+    from rhcflight.autopilot.tick import ControllerTick
+    from rhcflight.common import link
+    from rhcflight.common.scenario import Scenario
+    from rhcflight.sitl.simulator import Simulator, SitlConfig
+
+    lqi = lqi_compensator(A, B, Q, R)
+    st = dataclasses.replace(SETTINGS, compensator="lqi.npz")
+    spec = ScenarioSpec(Scenario("example2", CIRCLE, example2().z0, 30.0), st, PlantSettings(mass_scale=1.2))
+    tk = ControllerTick(FlightConfig.of(spec, duration_given=True, compensator=lqi), clock=lambda: 0.0)
+    sim = Simulator(SitlConfig(spec))
+    while sim.t < 20.0:
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+    q = tk.ctrl.state.q.copy()
+    assert np.abs(q).max() > 0.1  # wound up: the heavier vehicle's missing thrust
+    built = CompensatorRHC(CIRCLE.retarget(1.8, CIRCLE.xi, 20.0), st, lqi)  # the builder thread's
+    assert not built.state.q.any()
+    CircleBuilt(CircleChange(1.8, CIRCLE.xi), built, tk.settings).apply(tk)
+    assert tk.ctrl is built and np.array_equal(built.state.q, q)
+    while not sim.done:  # and flown on from them
+        ans = tk.receive([(link.usec(sim.t), sim.plant.X.copy())]).answer
+        sim.step(ans.forces, fans_on=ans.armed)
+    assert ans.out.mode == "rhc" and abs(ans.Z[0] - 1.8) < 0.15
+    # rhc-sim: set_reference rebuilds in place, the integrators kept
+    ctl = CompensatorRHC(CIRCLE, SETTINGS, lqi)
+    ctl.state.q = q.copy()
+    ctl.set_reference(CIRCLE.retarget(2.2, CIRCLE.xi, 0.0))
+    assert ctl.reference.rho == 2.2 and np.array_equal(ctl.state.q, q)
+    other = CompensatorRHC(CIRCLE, SETTINGS, lqg_integral_compensator(A, B, Q, R))
+    other.carry_from(ctl)
+    assert not other.state.q.any()
+
+
 _wait = functools.partial(wait_message, timeout=20.0)
 
 
