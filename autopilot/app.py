@@ -290,17 +290,18 @@ class AutopilotProcess:
         svc.tick(self.tick.view, sample, self._events(), phase)
 
     # ------------------------------------------------------------------ the tick's bytes
-    def _admit(self, msgs, wall_now: float) -> bool:
+    def _admit(self, msgs, wall_now: float, read_at: float | None = None) -> bool:
         """A batch of ODOMETRY to the controller tick; its answer (or the cached one) sent back.
         True if a state was flown. In real time every state overtaken unanswered by a newer one
-        of the same batch is a missed deadline (a 3 s stall at 50 Hz: ~150)."""
+        of the same batch is a missed deadline (a 3 s stall at 50 Hz: ~150); ``read_at``: when the
+        batch's reading began (``ControllerTick.receive``)."""
         states = []
         for m in msgs:  # validated first: an invalid packet must not hide a good one
             try:
                 states.append((m.time_usec, link.state_from_odometry(m)))
             except ValueError:
                 states.append((m.time_usec, None))
-        reply = self.tick.receive(states, self.phases, now=wall_now)
+        reply = self.tick.receive(states, self.phases, now=wall_now, read_at=read_at)
         if reply.resend and self._answer is not None:
             self.sim.send_fields(link.ACTUATOR_CONTROLS, self._answer)
         ans = reply.answer
@@ -394,7 +395,8 @@ class AutopilotProcess:
                 else:
                     self._other(m)
             now = time.monotonic()
-            if states and self._admit(states, now):
+            # (read_at: a stall after the reading and before `now` is not the state's age)
+            if states and self._admit(states, now, self.sim.ready_at):
                 if last_arrival is not None:
                     self.jitter.add(abs((now - last_arrival) - period))
                 last_arrival = now

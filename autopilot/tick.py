@@ -347,16 +347,16 @@ class ControllerTick:
         _warn_unfenced(self)
 
     # ------------------------------------------------------------------ the tick
-    def receive(self, states: Sequence[tuple[int, np.ndarray | None]],
-                neighbour_phases: Mapping[str, float] | None = None, now: float | None = None) -> Reply:
+    def receive(self, states: Sequence[tuple[int, np.ndarray | None]], neighbour_phases: Mapping[str, float]
+                | None = None, now: float | None = None, read_at: float | None = None) -> Reply:
         """A batch of received states ``(time_usec, X)`` (``X`` None: it failed validation).
 
         Returns the answer to the newest fresh state, or ``resend`` for a repeat that came alone.
         ``neighbour_phases`` (fleet alignment): the neighbours' latest reference phases. ``now``
-        (wall s): a state more than :data:`MAX_JUMP_S` ahead of the last one (plus, in real time,
-        the wall time since it times the speed) is invalid. Raises :class:`TickMismatch` when the
-        states are not spaced by this tick.
-        """
+        (wall s): a state more than :data:`MAX_JUMP_S` ahead of the last one flown (plus, in real
+        time, the wall time since it was read, ``read_at``, default ``now``, times the speed) is
+        invalid (a stall between the reading and ``now`` must not shrink the next batch's allowance).
+        Raises :class:`TickMismatch` when the states are not spaced by this tick."""
         states = [(tu, None if X is not None and self._jumps(tu, now) else X) for tu, X in states]
         valid = [i for i, (_, X) in enumerate(states) if X is not None]
         self.drops.invalid += len(states) - len(valid)
@@ -372,7 +372,7 @@ class ControllerTick:
             self._new_flight()
         i = valid[v.fly]
         tu, X = states[i]
-        self._last_wall = now
+        self._last_wall = now if read_at is None else read_at
         return Reply(answer=self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), index=i,
                      superseded=v.superseded)
 

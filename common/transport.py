@@ -278,12 +278,16 @@ class Endpoint:
             ready = bool(select.select([self.sock], [], [], max(0.0, timeout))[0])
         if not ready:
             return out
+        self.ready_at = time.monotonic()  # before the first read: no datagram of this poll was read earlier
         while True:
             got = self.receive_one()
             if got is None:
                 break
             out.extend(self.decode(got[0]))
         return out
+
+    #: When the last poll that read anything found the socket ready (monotonic s), None before.
+    ready_at: float | None = None
 
     def count_kernel_drops(self) -> None:
         """Have :meth:`receive_one` count the datagrams the kernel dropped for a full buffer

@@ -455,6 +455,21 @@ def test_a_jump_ahead_is_refused_not_adopted():
     assert rt.receive([(3_000_000, X)], now=3.0).answer is not None  # real time: 3 s of wall, 3 s ahead
 
 
+def test_a_stall_after_a_state_was_read_does_not_make_the_next_ones_jumps():
+    """Real time: the autopilot stalled 3 s (SIGSTOP, the host's steal) after it read a state and
+    before it flew it. The 150 states queued meanwhile come in one batch, as far ahead as the wall
+    time since that state was *read*: the newest is flown, 149 missed deadlines, none a jump (CI
+    counted 49 once: the allowance measured from the flight, after the stall, refused 100)."""
+    rt = _tick(realtime=True)
+    X = _X0()
+    rt.receive([(0, X)], now=0.0)
+    assert rt.receive([(TICK_US, X)], now=3.02, read_at=0.02).answer is not None  # read, then the stall
+    batch = [(TICK_US * (2 + k), X) for k in range(150)]  # 20 ms apart, sent while it was stopped
+    r = rt.receive(batch, now=3.03, read_at=3.025)
+    assert r.answer is not None and r.answer.time_usec == TICK_US * 151 and r.superseded == 149
+    assert rt.drops.invalid == 0
+
+
 def test_gcs_orbit_by_command_int_with_the_centre_unset():
     tk, g, mav = _gcs()
     tk.receive([(0, _X0())])

@@ -155,7 +155,8 @@ def test_a_3_s_stall_counts_its_missed_deadlines(procs, new_instance):
     ap = procs.start("rhc-autopilot", "--scenario", "example1", "--realtime", "--instance", i, "--json", "--no-zenoh")
     ap.wait_for("autopilot up")
     # 14 s: the stall (2-5 s after real time starts) must end before the flight does, even when this
-    # process is late to see the line (CI once counted 49, as if the flight had ended 1 s into the stall)
+    # process is late to see the line. (CI counted 49 twice: a stop between reading a state and
+    # flying it made 100 of the queued ones jumps; tests/test_autopilot_core.py has that case.)
     sitl = procs.start("rhc-sitl", "--scenario", "example1", "--realtime", "--duration", "14", "--instance", i, "--json")
     sitl.wait_for("real time starts", timeout=30)
     time.sleep(2.0)  # the condition: 2 s of flight, then a 3 s stall
