@@ -458,8 +458,9 @@ def test_a_jump_ahead_is_refused_not_adopted():
 def test_a_stall_after_a_state_was_read_does_not_make_the_next_ones_jumps():
     """Real time: the autopilot stalled 3 s (SIGSTOP, the host's steal) after it read a state and
     before it flew it. The 150 states queued meanwhile come in one batch, as far ahead as the wall
-    time since that state was *read*: the newest is flown, 149 missed deadlines, none a jump (CI
-    counted 49 once: the allowance measured from the flight, after the stall, refused 100)."""
+    time since that state was *read*: the newest is flown, 149 missed deadlines, none a jump, and
+    so is every state after (CI counted 49 twice: the allowance measured from the flight, after
+    the stall, refused 100 of them, and every later state, each a second past it)."""
     rt = _tick(realtime=True)
     X = _X0()
     rt.receive([(0, X)], now=0.0)
@@ -467,7 +468,9 @@ def test_a_stall_after_a_state_was_read_does_not_make_the_next_ones_jumps():
     batch = [(TICK_US * (2 + k), X) for k in range(150)]  # 20 ms apart, sent while it was stopped
     r = rt.receive(batch, now=3.03, read_at=3.025)
     assert r.answer is not None and r.answer.time_usec == TICK_US * 151 and r.superseded == 149
-    assert rt.drops.invalid == 0
+    # and every state after it flown (the allowance from the flight fell a second short of each, for good)
+    later = [rt.receive([(TICK_US * (152 + k), X)], now=3.05 + 0.02 * k, read_at=3.05 + 0.02 * k) for k in range(100)]
+    assert all(x.answer is not None for x in later) and rt.drops.invalid == 0
 
 
 def test_gcs_orbit_by_command_int_with_the_centre_unset():
