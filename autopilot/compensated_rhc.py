@@ -341,9 +341,8 @@ class CompensatorRHC:
         with a 20% heavier vehicle, LQI and LQG with integral action, a new radius of 1.8 or
         2.2 m at 25 s: the radius error integrated over the 35 s after 15-24% lower carried,
         within 2 cm of the radius 2.1-2.3 s sooner at 1.8 m and 0.2-0.4 s later at 2.2 m
-        (docs/compensators.md). A controller of another compensator (another order) carries
-        nothing."""
-        if isinstance(old, CompensatorRHC) and old.comp is self.comp and old.state.q.shape == self.state.q.shape:
+        (docs/compensators.md). A controller of another compensator carries nothing."""
+        if isinstance(old, CompensatorRHC) and old.comp is self.comp:  # the same compensator: the same q
             self.state.q = old.state.q.copy()
 
     def applied(self, t: float, forces) -> None:

@@ -386,7 +386,6 @@ class GroundService:
         self.handlers: list = []
         self.bus = None
         self.gcs_lost = GcsLostWatch()
-        self._require_signing = cfg.gcs.require_signing  # only a signed packet is a ground station heard
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -608,7 +607,7 @@ class GroundService:
                 msgs = ep.decode(data)
                 # valid MAVLink makes its sender a client; signed, when signing is required, a
                 # ground station the GCS-lost failsafe hears
-                trusted = not self._require_signing or any(m.get_signed() for m in msgs)
+                trusted = not self.cfg.gcs.require_signing or any(m.get_signed() for m in msgs)
                 if not msgs or not ep.heard(addr, t0, trusted=trusted):
                     continue
                 msgs = [m for m in msgs if m.get_msgId() not in _COMMAND_MSGS or self._command_allowed(addr, t0)]

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rhcflight.autopilot.compensated_rhc import CompensatorRHC
 from rhcflight.autopilot.compensator_designs import (lead_lag_compensator, lqg_compensator, lqg_integral_compensator,
                                                      lqi_compensator)
 from rhcflight.autopilot.synthesis import lqr
@@ -80,16 +81,11 @@ def main(argv=None) -> int:
     return 0
 
 
-def _at_rest():
-    from rhcflight.autopilot.compensated_rhc import CompensatorRHC
+class AtRest(CompensatorRHC):
+    """The compensator's RHC as it was before its integrators were carried over a new circle."""
 
-    class AtRest(CompensatorRHC):
-        """The compensator's RHC as it was before its integrators were carried over a new circle."""
-
-        def carry_from(self, old) -> None:
-            pass
-
-    return AtRest
+    def carry_from(self, old) -> None:
+        pass
 
 
 def carry_rows(at_s: float = 25.0, duration_s: float = 60.0) -> list[dict]:
@@ -99,14 +95,12 @@ def carry_rows(at_s: float = 25.0, duration_s: float = 60.0) -> list[dict]:
     switch and when it last left 2 cm."""
     import dataclasses
 
-    from rhcflight.autopilot.compensated_rhc import CompensatorRHC
     from rhcflight.common.scenario import PlantSettings
     from rhcflight.ground.harness import fly
 
     st = ControllerSettings(estimator="none")  # a compensator's flight: its own observer, no filter
     sc = dataclasses.replace(example2(), duration_s=duration_s)
     A, B = linearize_polar(sc.circle)
-    _AtRest = _at_rest()
     rows = []
     print("\nA new radius at 25 s, mass x1.2: the compensator's integrators carried over or reset")
     print("| design | radius m | integrators | integral of abs(e_r) after, m s | within 2 cm from, s |")
@@ -116,7 +110,7 @@ def carry_rows(at_s: float = 25.0, duration_s: float = 60.0) -> list[dict]:
         for rho in (1.8, 2.2):
             new = sc.circle.retarget(rho, sc.circle.xi, at_s)
             for mode in ("carried", "reset"):
-                ctrl = (CompensatorRHC if mode == "carried" else _AtRest)(sc.circle, st, comp)
+                ctrl = (CompensatorRHC if mode == "carried" else AtRest)(sc.circle, st, comp)
                 log = fly(sc, st, plant=PlantSettings(mass_scale=1.2), controller=ctrl,
                           reference_changes=[(at_s, new)])
                 after = log.t >= at_s

@@ -37,7 +37,7 @@ import warnings
 import numpy as np
 
 from rhcflight.common.transport import DEFAULT_SPIN_S
-from rhcflight.common.options import limit_blas_threads
+from rhcflight.common.options import limit_blas_threads, rt_priority_allowed
 from rhcflight.autopilot.rhc import RecedingHorizonController
 from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import ControllerSettings, example1, example2
@@ -220,12 +220,7 @@ def bench_hogs_fifo(pairs: int = 3, hogs: int = 2, priority: int = 10) -> dict |
     """Lockstep RHC under ``hogs`` CPU hogs, the normal scheduler and ``--rt-priority`` on both
     processes alternating (``pairs`` of each, one hog set for all): None, said, where the kernel
     refuses SCHED_FIFO to this user."""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except PermissionError:
+    if not rt_priority_allowed(priority):
         print(f"  lockstep rhc, {hogs} CPU hogs, --rt-priority {priority}: skipped (SCHED_FIFO needs root or CAP_SYS_NICE)")
         return None
     speeds: dict[int, list] = {0: [], priority: []}

@@ -17,7 +17,7 @@ from .scenario import BUILTIN_SCENARIOS, PAPER_RHC, Scenario, ScenarioSpec, buil
 from .settings import SECTIONS
 
 __all__ = ["FLIGHT_OPTIONS", "add_flight_options", "add_process_options", "check_process_options", "peak_rss_mb",
-           "enter_rt_priority",
+           "enter_rt_priority", "rt_priority_allowed",
            "resolve_spec", "given_knobs", "finite_float", "whole_int", "positive_int", "floats"]
 
 
@@ -214,6 +214,20 @@ def add_process_options(ap: argparse.ArgumentParser) -> None:
 
 #: SCHED_FIFO's highest priority on Linux (``sched_get_priority_max``; the lowest is 1).
 RT_PRIORITY_MAX = 99
+
+
+def rt_priority_allowed(n: int = 1) -> bool:
+    """Whether the kernel lets this process enter SCHED_FIFO at priority ``n`` (tried, then left):
+    what the benches and tests of ``--rt-priority`` skip on, saying so."""
+    import os
+
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(n))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, policy, param)
+    return True
 
 
 def enter_rt_priority(n: int) -> None:

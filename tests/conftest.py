@@ -59,15 +59,11 @@ class Procs:
 #: 0-4 (instance 0 is the user's default; a fleet's launcher takes 0..N-1 by design) and 97
 #: (tests/faults/test_isolation.py names it).
 _FREE_INSTANCES = [i for i in range(5, 100) if i != 97]
-_INSTANCES = iter(_FREE_INSTANCES)
 
 
-def _claim_instance(shared: Path | None) -> int:
-    """The next instance no test of this run has used. Under pytest-xdist (``make test`` runs two
-    workers) the workers share the run's instances: each is claimed by creating its file in the
-    run's ``shared`` folder (``O_EXCL``: exactly one worker creates it)."""
-    if shared is None:
-        return next(_INSTANCES)
+def _claim_instance(shared: Path) -> int:
+    """The next instance no test of this run has used: claimed by creating its file in the run's
+    ``shared`` folder (``O_EXCL``: exactly one pytest-xdist worker creates it; ``make test`` runs two)."""
     folder = shared / "instances"
     folder.mkdir(exist_ok=True)
     for i in _FREE_INSTANCES:
@@ -83,8 +79,9 @@ def _claim_instance(shared: Path | None) -> int:
 def new_instance(tmp_path_factory):
     """``new_instance()`` -> a vehicle instance no other test of this run has used (5..99 but 97);
     its ports come from :mod:`rhcflight.common.link` (``sim_port``, ``gcs_port``)."""
-    # a worker's base temp is its own folder in the run's (which pytest keeps the last 3 of)
-    shared = tmp_path_factory.getbasetemp().parent if "PYTEST_XDIST_WORKER" in os.environ else None
+    # the run's folder: a worker's base temp is its own folder in it (pytest keeps the last 3 runs)
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if "PYTEST_XDIST_WORKER" in os.environ else base
     return lambda: _claim_instance(shared)
 
 

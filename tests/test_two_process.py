@@ -9,6 +9,7 @@ import pytest
 from pymavlink import mavutil
 
 from rhcflight.common.link import autopilot_sysid, gcs_port
+from rhcflight.common.options import rt_priority_allowed
 
 from .conftest import BIN, collect, finish_pair, last_json, physical
 
@@ -207,15 +208,6 @@ def test_a_mismatched_vehicle_with_a_camera_flies_as_in_rhc_sim(procs, sim, new_
     assert abs(t["converged_s"] - ref["target_converged_s"]) <= ref["tick_s"] + 1e-9
 
 
-def _may_use_sched_fifo() -> bool:
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except PermissionError:
-        return False
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    return True
-
-
 def _threads(pid: int) -> list[int]:
     """Every thread of process ``pid`` and of its children's (the autopilot's ground service is a
     process of its own, with its Zenoh session's threads)."""
@@ -228,7 +220,7 @@ def _threads(pid: int) -> list[int]:
     return out
 
 
-@pytest.mark.skipif(not _may_use_sched_fifo(), reason="SCHED_FIFO needs root or CAP_SYS_NICE (ulimit -r)")
+@pytest.mark.skipif(not rt_priority_allowed(), reason="SCHED_FIFO needs root or CAP_SYS_NICE (ulimit -r)")
 def test_rt_priority_flies_every_thread_under_sched_fifo_and_the_same_flight(procs, new_instance):
     """``--rt-priority``: every thread of the autopilot (the builder's, and its ground service's
     process with its Zenoh session's too) under SCHED_FIFO, the flight (its SITL too under
