@@ -47,7 +47,6 @@ from rhcflight.common.options import (add_flight_options, add_process_options, c
 from .params import STALE_TICKS, read_param_file
 from rhcflight.common.summary import QuantileSketch, merge
 from .service import ServiceProcess
-from .telemetry import encode
 from .tick import CRITICAL, ControllerTick, TickMismatch
 
 __all__ = ["main", "build_parser", "AutopilotProcess"]
@@ -286,7 +285,7 @@ class AutopilotProcess:
         z = self.cfg.zenoh
         if z is not None and (z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
             self._seq += 1
-            sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
+            sample = self.tick.sample_parts(ans, self.link_counts(), seq=self._seq)  # the service makes the sample
         svc.tick(self.tick.view, sample, self._events(), phase)
 
     # ------------------------------------------------------------------ the tick's bytes
@@ -354,6 +353,7 @@ class AutopilotProcess:
         a SITL silent for ``--link-timeout`` s of wall time is gone: False (the flight ends)."""
         quiet_since = None
         last_state = time.monotonic()
+        served = False  # the last poll's state was flown, and the changes waiting served with it
         while not stop["now"]:
             now = time.monotonic()
             if self.tick.done:
@@ -363,12 +363,14 @@ class AutopilotProcess:
             elif self.tick.t is not None and now - last_state > self.cfg.link.link_timeout_s:
                 self.say(f"no state for {self.cfg.link.link_timeout_s:g} s: the SITL is gone", mavlink.MAV_SEVERITY_CRITICAL)
                 return False
-            self._between_ticks(now)
+            if not served:  # (a tick's _admit served them just now: once a tick, ~20 us each)
+                self._between_ticks(now)
+            served = False
             for m in self._watch(self.sim.poll(0.05)):
                 if m.get_type() == "ODOMETRY":
                     quiet_since = None
                     last_state = time.monotonic()
-                    self._admit([m], last_state)
+                    served = self._admit([m], last_state) or served
                 else:
                     self._other(m)
         return True

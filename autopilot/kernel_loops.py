@@ -30,6 +30,7 @@ SIGNATURES = {
     "_angle_gap": f"f8({_A2},{_A2})",
     "_plan_of": f"f8({_A2},{_A2},{_A1},{_A1},{_A2},{_A1},{_A1},{_A2},{_A2})",
     "_target_offset": f"void({_A1},{','.join(['f8'] * 12)},{_A1})",
+    "_rk4_rollout": f"void({_A2},{_A3},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A3})",
     **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
@@ -132,6 +133,51 @@ def _rk4_batch(Z, U, h, m, eta, psi, J, rJ, bias, Zn, Ad, Bd):
             for j in range(2):
                 Bd[n, i, j] = w * (B1[i, j] + 2.0 * B2[i, j] + 2.0 * B3[i, j] + B4[i, j])
 
+
+
+@njit(cache=True)
+def _rates(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, f):
+    """Eq. 17 at one state into ``f``: :func:`_rates_jac`'s rates alone, the same expressions."""
+    r, b, th, rd, bd, thd = z[0], z[1], z[2], z[3], z[4], z[5]
+    fsum = u0 + u1
+    c, s = np.cos(th - b), np.sin(th - b)
+    inv_m = 1.0 / m
+    f[0], f[1], f[2] = rd, bd, thd
+    f[3] = r * bd * bd - eta * inv_m * rd + fsum * c * inv_m + b3
+    f[4] = -eta * inv_m * bd + (fsum * s * inv_m - 2.0 * rd * bd) / r + b4
+    f[5] = (-psi * thd + (u0 - u1) * rJ) / J + b5
+
+
+@njit(cache=True)
+def _rk4_rollout(Z0, U, h, m, eta, psi, J, rJ, bias, r_floor, Z):
+    """:func:`rhcflight.autopilot.prediction.rk4_rollout` of ``C`` plans: ``Z0`` (C, 6), ``U``
+    (C, N, 2) into ``Z`` (C, N + 1, 6), the same expressions in the same order (``r`` kept at
+    least ``r_floor`` after each step; NaN stays NaN, as numpy's ``maximum`` keeps it)."""
+    C, N = U.shape[0], U.shape[1]
+    k1, k2, k3, k4, zs = np.empty(6), np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+    b3, b4, b5 = bias[0], bias[1], bias[2]
+    hh, w = 0.5 * h, h / 6.0
+    for c in range(C):
+        for i in range(6):
+            Z[c, 0, i] = Z0[c, i]
+        for k in range(N):
+            z = Z[c, k]
+            u0, u1 = U[c, k, 0], U[c, k, 1]
+            _rates(z, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, k1)
+            for i in range(6):
+                zs[i] = z[i] + hh * k1[i]
+            _rates(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, k2)
+            for i in range(6):
+                zs[i] = z[i] + hh * k2[i]
+            _rates(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, k3)
+            for i in range(6):
+                zs[i] = z[i] + h * k3[i]
+            _rates(zs, u0, u1, m, eta, psi, J, rJ, b3, b4, b5, k4)
+            for i in range(6):
+                Z[c, k + 1, i] = z[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            r = Z[c, k + 1, 0]
+            if r < r_floor:
+                Z[c, k + 1, 0] = r_floor
 
 
 @njit(cache=True)

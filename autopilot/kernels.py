@@ -44,7 +44,7 @@ import numpy as np
 
 from rhcflight.common.vehicle import VehicleParams
 
-__all__ = ["linearize_nodes", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
+__all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
            "plan_of", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback", "BACKEND",
            "aot_path"]
 
@@ -99,6 +99,29 @@ def linearize_nodes(Zbar, Ubar, Zr, Ur, h: float, p: VehicleParams, bias=None, r
     b = _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
     loops._linearize_nodes(Zbar, Ubar, Zr, Ur, float(h), p.m, p.eta, p.psi, p.J, p.r_J, b, float(r_floor), Zc, Zn, Ad, Bd, c)
     return Ad, Bd, c
+
+
+def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0, bias=None) -> np.ndarray:
+    """:func:`rhcflight.autopilot.prediction.rk4_rollout` compiled: ``U`` (N, 2) or (C, N, 2)
+    (one batch dimension at most), ``Z0`` (6,) or, batched, (C, 6); a (6,) start is every plan's.
+    The numpy reference's four array calls a step took ~3.9 ms for the scouting's 11 plans of 30
+    steps, ~44 us compiled: most of a scouting tick (``docs/results.md``)."""
+    U = np.asarray(U, dtype=float)
+    Z0 = np.asarray(Z0, dtype=float)
+    batched = U.ndim == 3
+    if U.ndim not in (2, 3) or U.shape[-1] != 2 or Z0.shape not in ((6,), U.shape[:-2] + (6,)):
+        raise ValueError(f"rk4_rollout takes U (N, 2) or (C, N, 2) and Z0 (6,) or (C, 6); got U {U.shape}, "
+                         f"Z0 {Z0.shape}")
+    U3 = np.ascontiguousarray(U.reshape((-1,) + U.shape[-2:]))
+    C, N = U3.shape[0], U3.shape[1]
+    Z = np.empty((C, N + 1, 6))
+    loops._rk4_rollout(np.ascontiguousarray(np.broadcast_to(Z0, (C, 6))), U3, float(h), p.m, p.eta, p.psi, p.J,
+                       p.r_J, _bias(bias), float(r_floor), Z)
+    return Z if batched else Z[0]
+
+
+def _bias(bias) -> np.ndarray:
+    return _NO_BIAS if bias is None else np.ascontiguousarray(bias, dtype=float)
 
 
 def condense(Ad, Bd, c, e0):

@@ -67,7 +67,7 @@ from .condensed import condense, costates
 from .control import ControlOutput, Mode, design_cost
 from .hard_ticks import HardState
 from .plan import NoPlan, Plan, StoredPlan
-from .prediction import linearize_nodes
+from .prediction import linearize_nodes, rk4_rollout
 from rhcflight.common.reference import ReferenceCircle
 from .rhc_qp import Laps, RhcQp, fence_rows, trim_rollout
 from rhcflight.common.settings import ControllerSettings
@@ -110,17 +110,19 @@ class _Prepared:
 
 
 def _kernel_functions(kind: str, h: float, params) -> tuple:
-    """``(linearize_nodes, condense, costates, fence_rows)``: compiled (loaded, or compiled, and
-    called once here, ~0.3 s, so that the first tick does not pay it) or the numpy reference."""
+    """``(linearize_nodes, condense, costates, fence_rows, rk4_rollout)``: compiled (loaded, or
+    compiled, and called once here, ~0.3 s, so that the first tick does not pay it) or the numpy
+    reference."""
     if kind != "compiled":
-        return linearize_nodes, condense, costates, fence_rows
+        return linearize_nodes, condense, costates, fence_rows, rk4_rollout
     from . import kernels  # numba: imported only where it is used
 
     kernels.linearize_nodes(np.ones((2, 6)), np.zeros((1, 2)), np.ones((2, 6)), np.zeros(2), h, params)
     kernels.condense(np.ones((1, 6, 6)), np.ones((1, 6, 2)), np.zeros((1, 6)), np.zeros(6))
     kernels.costates(np.ones((1, 6, 6)), np.ones((2, 6)), np.eye(6), np.eye(6), np.zeros((1, 6)))
     kernels.fence_rows(np.ones((2, 6)), np.ones((2, 6)), np.ones((1, 4)), 0.1, h, 0.0, 1.0)
-    return kernels.linearize_nodes, kernels.condense, kernels.costates, kernels.fence_rows
+    kernels.rk4_rollout(np.ones(6), np.zeros((1, 2)), h, params)
+    return kernels.linearize_nodes, kernels.condense, kernels.costates, kernels.fence_rows, kernels.rk4_rollout
 
 
 class RecedingHorizonController:
@@ -340,7 +342,8 @@ class RecedingHorizonController:
         return sqp.PlanProblem(self.N, self.h, self.params, qp.r_floor, qp.bias, self.Qd, self.Rd, qp.P_T, qp.Ur,
                                tn.slack_weight, tn.slack_quadratic, tn.radius_margin,
                                self.settings.angle_cost == "wrapped", tn.update_iterations, tn.sqp_tol,
-                               self._solve_qp, qp.lqr_law, self.settings.keepouts, self.settings.inclusion, qp.f_hi)
+                               self._solve_qp, qp.lqr_law, self.settings.keepouts, self.settings.inclusion, qp.f_hi,
+                               qp.rollout_fn)
 
     def _held(self, t: float) -> ControlOutput | None:
         """Between updates (``update_s``), the stored plan's force for the interval ``t`` is in."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from .hard_ticks import HardTickPolicy
 from .plan import NoPlan, Plan
-from .prediction import lti_model, rk4_rollout
+from .prediction import lti_model
 from .qp_layout import QpLayout
 from .qp_solvers import HardSolver, OsqpBackend
 from rhcflight.common.reference import ReferenceCircle
@@ -142,7 +142,7 @@ def trim_rollout(qp: "RhcQp", Z: np.ndarray):
     Sequential over the horizon (no Jacobians), but only on the first tick.
     """
     Ubar = np.tile(qp.Ur, (qp.N, 1))
-    return rk4_rollout(Z, Ubar, qp.h, qp.params, qp.r_floor, qp.bias), Ubar
+    return qp.rollout_fn(Z, Ubar, qp.h, qp.params, qp.r_floor, qp.bias), Ubar
 
 
 class _TickBounds:
@@ -220,7 +220,7 @@ class RhcQp(_TickBounds):
         self.f_hi = np.full(2, circle.params.f_max)
         self.N, self.h = settings.n_pred, settings.dt_pred_s
         self.rate = settings.force_rate_limit
-        self._linearize_nodes, self._condense, self._costates, self._fence_fn = kernels
+        self._linearize_nodes, self._condense, self._costates, self._fence_fn, self.rollout_fn = kernels
         self.laps = laps
         self.r_floor = 0.5 * circle.params.r_min  # eq. 17 is singular at r = 0 (1/r terms): no closer
         Qd = np.asarray(Qd, dtype=float)

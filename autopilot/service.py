@@ -45,6 +45,7 @@ from .budget import Limits, PeerLimiter, TokenBucket
 from .commands import READS, CommandError, CommandHandler, printable
 from .gcs import GcsHandler
 from .gcs_lost import RETRY_S, GcsLostWatch, lost_change
+from .telemetry import SampleParts, encode, sample_of
 from rhcflight.common.link import mavlink
 
 __all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
@@ -167,6 +168,7 @@ class ServiceProcess:
         self._last_circle = self._last_settings = None
         self._pending: list = []  # messages that could not be sent at once (events, results, views)
         self._batch: list = []  # lockstep: the ticks' samples, sent together (a wake-up of the service each)
+        self._batch_view = view  # lockstep: the view of the batch's newest tick
         self._batch_t = time.monotonic()
         self.telemetry_dropped = 0
         self.final: dict | None = None
@@ -222,7 +224,7 @@ class ServiceProcess:
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
 
-    def tick(self, view, telemetry: bytes | None, events, phase=None) -> None:
+    def tick(self, view, telemetry: SampleParts | None, events, phase=None) -> None:
         """One tick's messages: the view, the sample to publish, the events, the fleet phase. In
         lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
         :data:`BATCH_TICKS` ticks; in real time at once."""
@@ -230,13 +232,16 @@ class ServiceProcess:
         if events:
             self.flush_batch()
             self._send(("events", events))
-        small = view._replace(circle=None, settings=None)
         if self.lockstep:
-            self._batch.append((small, telemetry, phase))
+            # the service keeps only the newest view of a batch: the batch's last tick carries it
+            # (flush_batch), the others None (a view a tick: ~20 us of the lockstep tick's pickling)
+            self._batch.append((None, telemetry, phase))
+            self._batch_view = view
             now = time.monotonic()
             if len(self._batch) >= BATCH_TICKS or now - self._batch_t >= BATCH_S:
                 self.flush_batch(now)
             return
+        small = view._replace(circle=None, settings=None)
         if not self._send(("ticks", [(small, telemetry, phase)]), droppable=True) and telemetry is not None:
             self.telemetry_dropped += 1
 
@@ -250,6 +255,8 @@ class ServiceProcess:
         self._batch_t = now if now is not None else time.monotonic()
         if self._batch:
             batch, self._batch = self._batch, []
+            _, telemetry, phase = batch[-1]
+            batch[-1] = (self._batch_view._replace(circle=None, settings=None), telemetry, phase)
             self._send(("ticks", batch))
 
     def events(self, events) -> None:
@@ -558,9 +565,11 @@ class GroundService:
             kind = msg[0]
             if kind == "ticks":
                 for v, sample, phase in msg[1]:
-                    sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
-                    if sample is not None and self.bus is not None:
-                        self.bus.publish(sample)
+                    if v is not None:  # (a lockstep batch: its last tick's)
+                        sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
+                    if sample is not None and self.bus is not None:  # (the control loop's SampleParts)
+                        st = sh.view.settings
+                        self.bus.publish(encode(sample_of(sample, st.controller, st.model, (st.keepouts, st.inclusion))))
                     if phase is not None and self.bus is not None:
                         self.bus.publish_phase(*phase)
             elif kind == "view":

@@ -71,6 +71,7 @@ class PlanProblem:
     keepouts: tuple = ()  # the fences (common/fences.py), kept as the floor is
     inclusion: tuple | None = None
     f_hi: np.ndarray | None = None  # each fan's largest force, N (None: params.f_max for both)
+    rollout_fn: Callable = rk4_rollout  # the RK4 rollout: the numpy reference or its compiled twin (kernels.py)
 
     @property
     def force_limits(self):
@@ -78,7 +79,7 @@ class PlanProblem:
         return self.params.f_max if self.f_hi is None else self.f_hi
 
     def rollout(self, Z, U):
-        return rk4_rollout(Z, U, self.h, self.params, self.r_floor, self.bias)
+        return self.rollout_fn(Z, U, self.h, self.params, self.r_floor, self.bias)
 
 
 def floor_excess(pb: PlanProblem, Z: np.ndarray) -> np.ndarray:

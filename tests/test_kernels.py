@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rhcflight.autopilot.kernels import linearize_nodes
-from rhcflight.autopilot.prediction import rk4_step
+from rhcflight.autopilot.prediction import rk4_rollout, rk4_step
 from rhcflight.common.settings import RhcTuning
 from rhcflight.common.scenario import ScenarioSpec, example2
 from rhcflight.common.vehicle import MVWT
@@ -67,6 +67,26 @@ def test_compiled_condensing_and_costates_equal_the_numpy_reference():
     for Qd in (np.diag(rng.uniform(0, 2, 6)), M @ M.T):  # diagonal, and whole (a cost from a gain K)
         for a, b in zip(kernels.costates(Ad, d, Qd, P_T, phi), condensed.costates(Ad, d, Qd, P_T, phi)):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("bias", [None, np.array([0.03, -0.01, 0.2])])
+def test_compiled_rollout_is_the_numpy_reference_bit_for_bit(bias):
+    """The scouting's rollouts (11 plans from one start, and one plan) and the cold start's, the
+    floor kept: the same bits as :func:`~rhcflight.autopilot.prediction.rk4_rollout`."""
+    from rhcflight.autopilot import kernels
+
+    rng = np.random.default_rng(5)
+    Z0 = np.column_stack([rng.uniform(0.5, 3.0, 11), rng.normal(0, 3, (11, 5))])
+    Z0[0, 3] = -30.0  # into the floor: r held at r_floor from the first step
+    U = rng.uniform(0.0, 5.0, (11, 30, 2))
+    for z, u in ((Z0, U), (Z0[0], U), (Z0[3], U[3]), (Z0, U[:, :1])):
+        want = rk4_rollout(z, u, 0.1, MVWT, 0.4, bias)
+        got = kernels.rk4_rollout(z, u, 0.1, MVWT, 0.4, bias)
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    assert (kernels.rk4_rollout(Z0[0], U[0], 0.1, MVWT, 0.4)[1:, 0] == 0.4).any()
+    with pytest.raises(ValueError, match=r"Z0 \(3, 6\)"):
+        kernels.rk4_rollout(Z0[:3], U, 0.1, MVWT)
 
 
 def test_bad_shapes_are_refused_naming_them():
@@ -160,6 +180,11 @@ def test_the_built_module_is_the_jit_compiled_source():
             return Ad, Z, np.diag(rng.uniform(0, 2, 6)) + 0.1, np.eye(6) + 0.1 * rng.normal(size=(6, 6)), rng.normal(size=(N, 6)), np.empty((N, 6)), np.empty(6)
         if name in ("_ipm_solve", "_lq_factor", "_lq_feedback"):
             return _structured_qp_args(name, rng, N)
+        if name == "_rk4_rollout":  # three plans, one of them through the floor (r kept at 0.4)
+            Z0 = np.column_stack([rng.uniform(0.3, 3.0, 3), rng.normal(0, 3, (3, 5))])
+            Z0[0, 3] = -20.0
+            return (Z0, rng.uniform(0, 5, (3, N, 2)), 0.1, *rng.uniform(0.5, 5, 5), rng.normal(0, 0.1, 3), 0.4,
+                    np.empty((3, N + 1, 6)))
         if name == "_angle_gap":
             return Z, Z + rng.normal(0, 2.0, Z.shape)
         if name == "_plan_of":  # Zr, d, Z, Ur, v, f_hi, S, Zplan, Uplan (forces off both bounds)
