@@ -26,8 +26,10 @@ Not with a time budget (the real-time autopilot's default): there a scouting tic
 the deadline, and the controller plans as it did before scouting existed.
 
 Up to 11 candidates, each given :data:`FIRST_ROUND` QP iterations, :data:`REFINED` of them the
-rest: ~25 QPs, many of them hard (DAQP); Example 2's cold tick takes 38-89 ms scouting against 7-14
-ms without (``make bench``; the rollouts are batched, one RK4 pass for all candidates). The RHC scouts at a cold plan (the first tick, a new
+rest: ~25 QPs, many of them hard (DAQP); Example 2's cold tick took 38-89 ms scouting against 7-14
+ms without (``make bench``), ~10 ms scouting since the rollouts are compiled (``kernels.rk4_rollout``
+through :attr:`PlanProblem.rollout_fn <rhcflight.autopilot.sqp.PlanProblem>`; they are batched, one
+RK4 pass for all candidates; ``docs/results.md``). The RHC scouts at a cold plan (the first tick, a new
 circle, the first plan after a fallback) and, with ``scout_ratio`` set (off by default), when a
 warm plan's objective exceeds ``scout_ratio`` times what the terminal cost predicts for its
 initial error (``e_0' P_T e_0``, the LQR's cost-to-go: far above it the plan is fighting its way
