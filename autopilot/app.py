@@ -47,6 +47,7 @@ from rhcflight.common.options import (add_flight_options, add_process_options, c
 from .params import STALE_TICKS, read_param_file
 from rhcflight.common.summary import QuantileSketch, merge
 from .service import ServiceProcess
+from .telemetry import encode
 from .tick import CRITICAL, ControllerTick, TickMismatch
 
 __all__ = ["main", "build_parser", "AutopilotProcess"]
@@ -285,7 +286,7 @@ class AutopilotProcess:
         z = self.cfg.zenoh
         if z is not None and (z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
             self._seq += 1
-            sample = self.tick.sample_parts(ans, self.link_counts(), seq=self._seq)  # the service makes the sample
+            sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
         svc.tick(self.tick.view, sample, self._events(), phase)
 
     # ------------------------------------------------------------------ the tick's bytes

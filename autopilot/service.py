@@ -45,7 +45,6 @@ from .budget import Limits, PeerLimiter, TokenBucket
 from .commands import READS, CommandError, CommandHandler, printable
 from .gcs import GcsHandler
 from .gcs_lost import RETRY_S, GcsLostWatch, lost_change
-from .telemetry import SampleParts, encode, sample_of
 from rhcflight.common.link import mavlink
 
 __all__ = ["ServiceProcess", "GroundService", "ServiceCounters", "SLICE_S", "GAP_S", "DATAGRAM_LIMITS",
@@ -224,7 +223,7 @@ class ServiceProcess:
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
 
-    def tick(self, view, telemetry: SampleParts | None, events, phase=None) -> None:
+    def tick(self, view, telemetry: bytes | None, events, phase=None) -> None:
         """One tick's messages: the view, the sample to publish, the events, the fleet phase. In
         lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
         :data:`BATCH_TICKS` ticks; in real time at once."""
@@ -567,9 +566,8 @@ class GroundService:
                 for v, sample, phase in msg[1]:
                     if v is not None:  # (a lockstep batch: its last tick's)
                         sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
-                    if sample is not None and self.bus is not None:  # (the control loop's SampleParts)
-                        st = sh.view.settings
-                        self.bus.publish(encode(sample_of(sample, st.controller, st.model, (st.keepouts, st.inclusion))))
+                    if sample is not None and self.bus is not None:
+                        self.bus.publish(sample)
                     if phase is not None and self.bus is not None:
                         self.bus.publish_phase(*phase)
             elif kind == "view":

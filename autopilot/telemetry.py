@@ -35,7 +35,6 @@ commanded circle with the estimated disturbance balanced (its heading offset and
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import numpy as np
 # orjson encodes the sample every tick: 4 us where json.dumps took 42 (timeit; its 31 plan
@@ -45,94 +44,11 @@ import orjson
 from rhcflight.common.reference import ReferenceCircle
 from rhcflight.common.vehicle import VehicleParams, polar_to_cartesian
 
-__all__ = ["TELEMETRY_FIELDS", "SampleParts", "telemetry_sample", "sample_parts", "sample_of", "bias_forces",
-           "encode", "decode"]
+__all__ = ["TELEMETRY_FIELDS", "telemetry_sample", "bias_forces", "encode", "decode"]
 
 TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "circle", "compute_ms", "mode",
                     "qp_status", "slack_m", "plan_xy", "armed", "controller", "model", "link", "X_est",
                     "disturbance_n", "seq")
-
-
-class SampleParts(NamedTuple):
-    """A sample's numbers before their rounding, the Cartesian conversions and the JSON: what the
-    control loop hands the ground service, which makes the sample (:func:`sample_of`) off the
-    loop's path (a lockstep tick: ~10 us here where the whole sample took ~60).
-
-    ``numbers`` (float64 bytes: a numpy array took 10 us of the tick to pickle, its bytes 1.5):
-    ``X`` (6), ``Z`` (6), ``Z_ref`` (6), the estimate (6: ``Z_est`` when ``estimated``, else
-    ``X``), the forces (2), the trim (2), the disturbance (3), then the plan's ``r`` and ``beta``
-    (``n_plan`` each). ``scalars``: ``(t_s, compute_s, mode, qp_status, slack_m,
-    armed, seq, rho, xi, beta0)`` (the commanded circle's last three)."""
-
-    numbers: bytes
-    estimated: bool
-    n_plan: int
-    scalars: tuple
-    link: dict
-
-
-def sample_parts(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float, armed: bool,
-                 link: dict | None = None, *, Z_est=None, bias=None, seq: int = 0,
-                 commanded: ReferenceCircle | None = None) -> SampleParts:
-    """The :class:`SampleParts` of one tick (the arguments as :func:`telemetry_sample`'s)."""
-    cmd = circle if commanded is None else commanded
-    dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
-    parts = [np.asarray(X, dtype=float), np.asarray(Z, dtype=float), circle.state(t),
-             np.asarray(X if Z_est is None else Z_est, dtype=float), np.asarray(forces, dtype=float),
-             circle.trim_forces, dist]
-    n_plan = 0
-    if out is not None and out.plan is not None:
-        n_plan = len(out.plan)
-        parts += [out.plan[:, 0], out.plan[:, 1]]
-    scalars = (float(t), compute_s, str(out.mode) if out is not None else "open_loop",  # control.Mode (a str)
-               out.qp_status if out is not None else None, float(out.slack) if out is not None else 0.0,
-               bool(armed), int(seq), cmd.rho, cmd.xi, cmd.beta0)
-    return SampleParts(np.concatenate(parts).tobytes(), Z_est is not None, n_plan, scalars, dict(link or {}))
-
-
-def sample_of(parts: SampleParts, controller: str, model: str, fences: tuple = ((), None)) -> dict:
-    """The sample (the module's schema) of :func:`sample_parts`' numbers; ``controller``, ``model``
-    and ``fences`` (``(keepouts, inclusion)``, floor frame, m: the recorder draws them) are the
-    flight's settings."""
-    a, n_plan = np.frombuffer(parts.numbers), parts.n_plan
-    est = a[18:24]
-    # every number in one array, rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own
-    # round; issue 15's profile: 83 us, then 107, then 64), the plan's x, y only
-    pieces = [a[0:18], polar_to_cartesian(a[12:18]), polar_to_cartesian(est) if parts.estimated else est, a[24:31]]
-    if n_plan:
-        r, b = a[31:31 + n_plan], a[31 + n_plan:31 + 2 * n_plan]
-        xy = np.empty((n_plan, 2))
-        np.multiply(r, np.cos(b), out=xy[:, 0])
-        np.multiply(r, np.sin(b), out=xy[:, 1])
-        pieces.append(xy.ravel())
-    scale = _scales(n_plan)
-    v = np.rint(np.concatenate(pieces) * scale) / scale
-    six, small = v[:30].tolist(), v[30:37].tolist()
-    plan = v[37:].reshape(n_plan, 2).tolist()  # the points as [x, y] lists (a comprehension of slices: 6 us)
-    t, compute_s, mode, qp_status, slack, armed, seq, rho, xi, beta0 = parts.scalars
-    return {
-        "t_s": t,
-        "X": six[0:6],
-        "Z": six[6:12],
-        "Z_ref": six[12:18],
-        "X_ref": six[18:24],
-        "forces_n": small[0:2],
-        "trim_n": small[2:4],
-        "circle": {"rho": rho, "xi": xi, "beta0": beta0},
-        "compute_ms": round(compute_s * 1e3, 4),
-        "mode": mode,
-        "qp_status": qp_status,
-        "slack_m": slack,
-        "plan_xy": plan,
-        "armed": armed,
-        "controller": controller,
-        "model": model,
-        "link": parts.link,
-        "X_est": six[24:30],
-        "disturbance_n": small[4:7],
-        "seq": seq,
-        "fences": {"keepouts": fences[0], "inclusion": fences[1]},
-    }
 
 
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
@@ -144,9 +60,51 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
     the reference the controller tracked (``Z_ref``, ``X_ref``, ``trim_n``: the estimator's target),
     ``commanded`` the circle commanded (the sample's ``circle``; default ``circle``); ``fences``
     the flight's ``(keepouts, inclusion)`` (floor frame, m: the recorder draws them)."""
-    parts = sample_parts(t, X, Z, circle, forces, out, compute_s, armed, link, Z_est=Z_est, bias=bias, seq=seq,
-                         commanded=commanded)
-    return sample_of(parts, controller, model, fences)
+    Zr = circle.state(t)
+    cmd = circle if commanded is None else commanded
+    # built every tick (issue 15's profile: 83 us, then 107, then 64): every number in one array,
+    # rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own round), the plan's x, y only
+    X = np.asarray(X, dtype=float)
+    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
+    dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
+    parts = [X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est, np.asarray(forces, dtype=float),
+             circle.trim_forces, dist]
+    n_plan = 0
+    if out is not None and out.plan is not None:
+        r, b = out.plan[:, 0], out.plan[:, 1]
+        n_plan = len(r)
+        xy = np.empty((n_plan, 2))
+        np.multiply(r, np.cos(b), out=xy[:, 0])
+        np.multiply(r, np.sin(b), out=xy[:, 1])
+        parts.append(xy.ravel())
+    scale = _scales(n_plan)
+    a = np.rint(np.concatenate(parts) * scale) / scale
+    v = a[:37].tolist()
+    six, small = v[0:30], v[30:37]
+    plan = a[37:].reshape(n_plan, 2).tolist()  # the points as [x, y] lists (a comprehension of slices: 6 us)
+    return {
+        "t_s": float(t),
+        "X": six[0:6],
+        "Z": six[6:12],
+        "Z_ref": six[12:18],
+        "X_ref": six[18:24],
+        "forces_n": small[0:2],
+        "trim_n": small[2:4],
+        "circle": {"rho": cmd.rho, "xi": cmd.xi, "beta0": cmd.beta0},
+        "compute_ms": round(compute_s * 1e3, 4),
+        "mode": str(out.mode) if out is not None else "open_loop",  # control.Mode (a str)
+        "qp_status": out.qp_status if out is not None else None,
+        "slack_m": float(out.slack) if out is not None else 0.0,
+        "plan_xy": plan,
+        "armed": bool(armed),
+        "controller": controller,
+        "model": model,
+        "link": dict(link or {}),
+        "X_est": six[24:30],
+        "disturbance_n": small[4:7],
+        "seq": int(seq),
+        "fences": {"keepouts": fences[0], "inclusion": fences[1]},
+    }
 
 
 @functools.lru_cache(maxsize=8)

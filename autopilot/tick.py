@@ -41,7 +41,7 @@ from rhcflight.common.mission import MissionView, mission_from_legs
 from rhcflight.common.reference import ReferenceCircle
 from .mission_keeper import MissionKeeper
 from rhcflight.common.summary import TrackingStats, merge, summary_head
-from .telemetry import SampleParts, sample_of, sample_parts
+from .telemetry import telemetry_sample
 from rhcflight.common.vehicle import cartesian_to_polar, fan_forces
 
 __all__ = ["ControllerTick", "Answer", "Drops", "FlightView", "TickMismatch", "INFO", "WARNING", "CRITICAL",
@@ -457,9 +457,11 @@ class ControllerTick:
             self.missions.on_tick(*p[:5])
 
     def _check_tick(self, spacing_usec: int) -> None:
-        """Refuse a SITL whose states are not spaced by this autopilot's tick: a mismatch would fly
-        at the wrong rate and mis-scale every integral of the summary (``--tick 0.04`` against a
-        0.02 s SITL reported twice the true cost)."""
+        """Refuse a SITL whose states are not spaced by this autopilot's tick.
+
+        A tick mismatch would fly at the wrong rate and mis-scale every integral of the summary
+        (``--tick 0.04`` against a 0.02 s SITL reported twice the true cost).
+        """
         tick_usec = usec(self.settings.tick_s)
         n = round(spacing_usec / tick_usec)
         exact = n >= 1 and abs(spacing_usec - n * tick_usec) <= 2  # usec rounding of k * tick
@@ -509,16 +511,14 @@ class ControllerTick:
         return Answer(usec(t), forces, self.armed, t, self.last.X, self.last.Z)
 
     # ------------------------------------------------------------------ outputs
-    def sample_parts(self, ans: Answer, link: dict | None = None, seq: int = 0) -> SampleParts:
-        """The telemetry sample's numbers of an answer (the ground service makes the sample)."""
-        ref, cmd = ans.reference or self.ctrl.reference, ans.commanded or self.circle
-        return sample_parts(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s, ans.armed, link,
-                            Z_est=ans.Z_est, bias=ans.bias, seq=seq, commanded=cmd)
-
     def sample(self, ans: Answer, link: dict | None = None, seq: int = 0) -> dict:
         """The telemetry sample of an answer (:mod:`rhcflight.autopilot.telemetry`)."""
         st = self.settings
-        return sample_of(self.sample_parts(ans, link, seq), st.controller, st.model, (st.keepouts, st.inclusion))
+        ref = ans.reference if ans.reference is not None else self.ctrl.reference
+        return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
+                                ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq,
+                                commanded=ans.commanded if ans.commanded is not None else self.circle,
+                                fences=(st.keepouts, st.inclusion))
 
     def status(self) -> dict:
         return self.view.status()
