@@ -233,7 +233,7 @@ class ServiceProcess:
             self._send(("events", events))
         if self.lockstep:
             # the service keeps only the newest view of a batch: the batch's last tick carries it
-            # (flush_batch), the others None (a view a tick: ~20 us of the lockstep tick's pickling)
+            # (flush_batch), the others None (a view a tick: ~7 us of its _replace and pickling, timeit)
             self._batch.append((None, telemetry, phase))
             self._batch_view = view
             now = time.monotonic()
