@@ -35,6 +35,7 @@ def test_lockstep_flight_matches_rhc_sim_and_is_deterministic(procs, sim, tmp_pa
     assert abs(track1["cost"] - ref["cost"]) <= 1e-4
     assert abs(track1["converged_s"] - ref["converged_s"]) <= ref["tick_s"] + 1e-9
     assert track1["qp_failures"] == 0 and plant1["radius_violation_m"] <= 1e-3
+    assert track1["controller_faults"] == 0  # the fault guard flew no fallback (it would hide a controller's bug)
     # lockstep determinism: bit-identical apart from the timing fields
     assert physical(plant1) == physical(plant2)
     assert physical(track1) == physical(track2)
