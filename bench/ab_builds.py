@@ -30,6 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.baseline import ROOT, _env, baseline_tree  # noqa: E402 - the bench's own helpers
+from bench.lockstep_parts import fly_lockstep  # noqa: E402
 
 #: One flight's parts, in one process: a JSON line of the means per state (us) on stdout.
 _PER_STATE = r"""
@@ -95,23 +96,9 @@ def per_state(env: dict, controller: str, instance: int) -> dict:
 def lockstep(env: dict, controller: str, instance: int) -> dict:
     """One lockstep Example 2 flight of a build's two processes: the SITL's speed and round trips."""
     common = ["--scenario", "example2", "--instance", str(instance)]
-    cwd = str(ROOT / ".bench-cache")
-    ap = subprocess.Popen([sys.executable, "-c", _AUTOPILOT, *common, "--controller", controller, "--duration", "30"],
-                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
-    try:
-        for line in ap.stderr:  # up once it says so (the line the launcher waits for)
-            if "autopilot up" in line:
-                break
-        s = subprocess.run([sys.executable, "-c", _SITL, *common, "--json", "--peer-timeout", "10"],
-                           capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
-        ap.wait(timeout=30)
-    finally:
-        if ap.poll() is None:
-            ap.kill()
-            ap.wait(timeout=10)
-    if s.returncode != 0:
-        raise RuntimeError(f"rhc-sitl exited with {s.returncode}: {s.stderr[-500:]}")
-    d = json.loads(s.stdout.strip().splitlines()[-1])
+    d, _ = fly_lockstep([sys.executable, "-c", _AUTOPILOT, *common, "--controller", controller, "--duration", "30"],
+                        [sys.executable, "-c", _SITL, *common, "--json", "--peer-timeout", "10"],
+                        env=env, cwd=str(ROOT / ".bench-cache"))
     return {"speed": d["ticks"] * d["tick_s"] / d["wall_s"], "round_trip_p50_us": 1e3 * d["round_trip_ms"]["p50"],
             "round_trip_max_ms": d["round_trip_ms"]["max"]}
 

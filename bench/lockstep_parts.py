@@ -49,25 +49,31 @@ sys.exit(app.main())
 """
 
 
-def measure(controller: str = "rhc", instance: int = 46) -> dict:
-    common = ["--scenario", "example2", "--instance", str(instance)]
-    ap = subprocess.Popen([sys.executable, "-c", _CHILD, *common, "--controller", controller, "--json"],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def fly_lockstep(autopilot: list, sitl: list, *, env: dict | None = None, cwd: str | None = None) -> tuple[dict, str]:
+    """One lockstep flight: the ``autopilot`` command started, the ``sitl`` command run once the
+    autopilot says it is up (the line the launcher waits for); the SITL's summary (its last JSON
+    line) and the autopilot's stderr. The autopilot must be given ``--duration`` (it ends after
+    the flight, not 30 s of silence later); either process left over is killed."""
+    ap = subprocess.Popen(autopilot, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
     try:
-        # up once its stderr says so (the line the launcher waits for)
         for line in ap.stderr:
             if "autopilot up" in line:
                 break
-        sitl = subprocess.run([str(BIN / "rhc-sitl"), *common, "--json", "--peer-timeout", "10"], capture_output=True,
-                              text=True, timeout=600)
-        _, err = ap.communicate(timeout=60)  # the lockstep autopilot ends after the flight
+        s = subprocess.run(sitl, capture_output=True, text=True, env=env, cwd=cwd, timeout=600)
+        _, err = ap.communicate(timeout=60)
     finally:
         if ap.poll() is None:
             ap.kill()
             ap.wait(timeout=10)
-    if sitl.returncode != 0:
-        raise RuntimeError(f"rhc-sitl exited with {sitl.returncode}: {sitl.stderr[-500:]}")
-    s = json.loads(sitl.stdout.strip().splitlines()[-1])
+    if s.returncode != 0:
+        raise RuntimeError(f"rhc-sitl exited with {s.returncode}: {s.stderr[-500:]}")
+    return json.loads(s.stdout.strip().splitlines()[-1]), err
+
+
+def measure(controller: str = "rhc", instance: int = 46) -> dict:
+    common = ["--scenario", "example2", "--instance", str(instance)]
+    s, err = fly_lockstep([sys.executable, "-c", _CHILD, *common, "--controller", controller, "--duration", "30"],
+                          [str(BIN / "rhc-sitl"), *common, "--json", "--peer-timeout", "10"])
     parts = json.loads(next(line for line in err.splitlines() if line.startswith("PARTS "))[6:])
     return {"controller": controller, "ticks": s["ticks"], "wall_us_per_tick": 1e6 * s["wall_s"] / s["ticks"],
             "speed": s["ticks"] * s["tick_s"] / s["wall_s"],
