@@ -31,6 +31,7 @@ SIGNATURES = {
     "_plan_of": f"f8({_A2},{_A2},{_A1},{_A1},{_A2},{_A1},{_A1},{_A2},{_A2})",
     "_target_offset": f"void({_A1},{','.join(['f8'] * 12)},{_A1})",
     "_rk4_rollout": f"void({_A2},{_A3},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A3})",
+    "_sample_numbers": f"void({_A1},{_A1},{_A1},{_A1},{_A1},{','.join(['f8'] * 11)},{_A2},{_A1})",
     **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
@@ -496,3 +497,48 @@ def _angle_gap(Zbar, Zr):
         for j in (1, 2):
             g = max(g, abs(Zbar[k, j] - Zr[k, j]))
     return g
+
+
+@njit(cache=True)
+def _polar_to_xy6(Z, o, out):
+    """:func:`rhcflight.common.vehicle.polar_to_cartesian` of one state into ``out[o:o + 6]``."""
+    r, b, th, rd, bd, thd = Z[0], Z[1], Z[2], Z[3], Z[4], Z[5]
+    cb, sb = np.cos(b), np.sin(b)
+    out[o], out[o + 1], out[o + 2] = r * cb, r * sb, th
+    out[o + 3], out[o + 4], out[o + 5] = rd * cb - r * bd * sb, rd * sb + r * bd * cb, thd
+
+
+@njit(cache=True)
+def _sample_numbers(X, Z, Ze, forces, bias, t, rho, xi, beta0, theta0, trim_s, trim_p, m, J, has_est, has_bias,
+                    plan, out):
+    """The numbers of a telemetry sample, rounded (:func:`rhcflight.autopilot.telemetry.sample_numbers`,
+    whose numpy twin is the reference): ``X``, ``Z``, the reference ``Z_ref`` at ``t`` and its
+    ``X_ref``, ``X_est`` (``X`` without an estimate), the forces, the trim, the disturbance as
+    forces (zeros without a bias), then the plan's ``x, y``; 7 decimals for the 30 state values,
+    6 for the 7 forces, 5 for the plan."""
+    for j in range(6):
+        out[j] = X[j]
+        out[6 + j] = Z[j]
+    b = xi * t
+    Zr = np.empty(6)
+    Zr[0], Zr[1], Zr[2], Zr[3], Zr[4], Zr[5] = rho, b + beta0, b + theta0, 0.0, xi, xi
+    for j in range(6):
+        out[12 + j] = Zr[j]
+    _polar_to_xy6(Zr, 18, out)
+    if has_est != 0.0:
+        _polar_to_xy6(Ze, 24, out)
+    else:
+        for j in range(6):
+            out[24 + j] = X[j]
+    out[30], out[31], out[32], out[33] = forces[0], forces[1], trim_s, trim_p
+    if has_bias != 0.0:
+        out[34], out[35], out[36] = m * bias[0], m * Ze[0] * bias[1], J * bias[2]
+    else:
+        out[34] = out[35] = out[36] = 0.0
+    for k in range(plan.shape[0]):
+        r, a = plan[k, 0], plan[k, 1]
+        out[37 + 2 * k] = r * np.cos(a)
+        out[38 + 2 * k] = r * np.sin(a)
+    for i in range(out.shape[0]):
+        s = 1e7 if i < 30 else (1e6 if i < 37 else 1e5)
+        out[i] = np.rint(out[i] * s) / s

@@ -54,31 +54,17 @@ TELEMETRY_FIELDS = ("t_s", "X", "Z", "Z_ref", "X_ref", "forces_n", "trim_n", "ci
 def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compute_s: float,
                      armed: bool, controller: str, model: str, link: dict | None = None, *,
                      Z_est=None, bias=None, seq: int = 0, commanded: ReferenceCircle | None = None,
-                     fences: tuple = ((), None)) -> dict:
+                     fences: tuple = ((), None), compiled: bool = True) -> dict:
     """One sample; ``out`` is the controller's :class:`~rhcflight.autopilot.control.ControlOutput` (or None);
     ``Z_est`` and ``bias`` the estimator's state and disturbance (None without one). ``circle`` is
     the reference the controller tracked (``Z_ref``, ``X_ref``, ``trim_n``: the estimator's target),
     ``commanded`` the circle commanded (the sample's ``circle``; default ``circle``); ``fences``
-    the flight's ``(keepouts, inclusion)`` (floor frame, m: the recorder draws them)."""
-    Zr = circle.state(t)
+    the flight's ``(keepouts, inclusion)`` (floor frame, m: the recorder draws them);
+    ``compiled``: its numbers by the compiled kernel or the numpy reference (:func:`sample_numbers`)."""
     cmd = circle if commanded is None else commanded
-    # built every tick (issue 15's profile: 83 us, then 107, then 64): every number in one array,
-    # rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own round), the plan's x, y only
-    X = np.asarray(X, dtype=float)
-    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
-    dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
-    parts = [X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est, np.asarray(forces, dtype=float),
-             circle.trim_forces, dist]
-    n_plan = 0
-    if out is not None and out.plan is not None:
-        r, b = out.plan[:, 0], out.plan[:, 1]
-        n_plan = len(r)
-        xy = np.empty((n_plan, 2))
-        np.multiply(r, np.cos(b), out=xy[:, 0])
-        np.multiply(r, np.sin(b), out=xy[:, 1])
-        parts.append(xy.ravel())
-    scale = _scales(n_plan)
-    a = np.rint(np.concatenate(parts) * scale) / scale
+    plan_zs = out.plan if out is not None and out.plan is not None else None
+    a = sample_numbers(t, X, Z, circle, forces, plan_zs, Z_est, bias, compiled=compiled)
+    n_plan = (len(a) - 37) // 2
     v = a[:37].tolist()
     six, small = v[0:30], v[30:37]
     plan = a[37:].reshape(n_plan, 2).tolist()  # the points as [x, y] lists (a comprehension of slices: 6 us)
@@ -105,6 +91,38 @@ def telemetry_sample(t: float, X, Z, circle: ReferenceCircle, forces, out, compu
         "seq": int(seq),
         "fences": {"keepouts": fences[0], "inclusion": fences[1]},
     }
+
+
+def sample_numbers(t: float, X, Z, circle: ReferenceCircle, forces, plan, Z_est=None, bias=None, *,
+                   compiled: bool = True) -> np.ndarray:
+    """A sample's numbers, rounded, in one array: ``X``, ``Z``, ``Z_ref``, ``X_ref``, ``X_est`` (30
+    state values, 7 decimals), ``forces_n``, ``trim_n``, ``disturbance_n`` (7, 6 decimals), then the
+    plan's ``x, y`` (5 decimals: 0.01 mm); ``plan`` the plan's polar states (None: none).
+
+    ``compiled``: one call of :func:`rhcflight.autopilot.kernels.sample_numbers` (the sample is
+    built every tick: its numpy twin below, the reference, took ~23 us hot and ~45 in flight, a
+    tenth of the autopilot's work a lockstep tick; ``tests/test_telemetry.py`` checks them equal)."""
+    if compiled:
+        from . import kernels  # numba's module: imported where it is used (the ground's decode needs none of it)
+
+        return kernels.sample_numbers(t, X, Z, circle, forces, plan, Z_est, bias)
+    Zr = circle.state(float(t))
+    # every number in one array, rounded in one pass (rint(x 10^d) / 10^d per element, numpy's own round)
+    X = np.asarray(X, dtype=float)
+    X_est = X if Z_est is None else polar_to_cartesian(Z_est)
+    dist = (0.0, 0.0, 0.0) if bias is None else bias_forces(bias, float(Z_est[0]), circle.params)
+    parts = [X, np.asarray(Z, dtype=float), Zr, polar_to_cartesian(Zr), X_est, np.asarray(forces, dtype=float),
+             circle.trim_forces, dist]
+    n_plan = 0
+    if plan is not None:
+        r, b = plan[:, 0], plan[:, 1]
+        n_plan = len(r)
+        xy = np.empty((n_plan, 2))
+        np.multiply(r, np.cos(b), out=xy[:, 0])
+        np.multiply(r, np.sin(b), out=xy[:, 1])
+        parts.append(xy.ravel())
+    scale = _scales(n_plan)
+    return np.rint(np.concatenate(parts) * scale) / scale
 
 
 @functools.lru_cache(maxsize=8)

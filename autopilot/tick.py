@@ -518,7 +518,7 @@ class ControllerTick:
         return telemetry_sample(ans.t, ans.X, ans.Z, ref, ans.forces, ans.out, ans.compute_s,
                                 ans.armed, st.controller, st.model, link, Z_est=ans.Z_est, bias=ans.bias, seq=seq,
                                 commanded=ans.commanded if ans.commanded is not None else self.circle,
-                                fences=(st.keepouts, st.inclusion))
+                                fences=(st.keepouts, st.inclusion), compiled=st.tuning.kernels == "compiled")
 
     def status(self) -> dict:
         return self.view.status()

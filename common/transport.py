@@ -43,7 +43,7 @@ from fastcrc.crc16 import mcrf4xx  # the CRC pymavlink itself uses when it is in
 from .contract import HOST, mavlink
 from .defaults import DEFAULT_SPIN_S  # re-exported: the spin window's default
 
-__all__ = ["Endpoint", "GroundEndpoint", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse", "connect", "listen", "open_tlog",
+__all__ = ["Endpoint", "GroundEndpoint", "decode_unsigned", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse", "connect", "listen", "open_tlog",
            "signing_now", "SIGNING_WINDOW_S", "SIGNING_EPOCH_S", "DEFAULT_SPIN_S"]
 
 #: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
@@ -348,13 +348,20 @@ class Endpoint:
 
     def _decode_one(self, data: bytes) -> list | None:
         """A datagram that is exactly one MAVLink 2 packet (every state and every controls),
-        decoded by pymavlink's own ``decode`` (its CRC, signature and payload checks) without
-        its byte-by-byte parser; None for anything else, or a packet that fails a check."""
+        decoded without pymavlink's byte-by-byte parser: unsigned on a link without a key by
+        :func:`decode_unsigned` (pymavlink's ``decode``, its per-message overhead cut), otherwise
+        by pymavlink's own ``decode`` (its CRC, signature and payload checks); None for anything
+        else, or a packet that fails a check."""
         n = len(data)
         if n < 12 or data[0] != 253 or data[2] & ~1 or n != 12 + data[1] + (13 if data[2] & 1 else 0):
             return None
+        mav = self.mav
+        if not data[2] and mav.signing.secret_key is None:  # unsigned, and no key to check one against
+            m = decode_unsigned(data)
+            if m is not None:
+                return [m]
         try:
-            return [self.mav.decode(bytearray(data))]
+            return [mav.decode(bytearray(data))]
         except Exception:  # a failed check: the parser's path counts it (BAD_DATA and its reason)
             return None
 
@@ -470,6 +477,58 @@ _WINDOW_10US = int(SIGNING_WINDOW_S * 1e5)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's value; Python's socket module lacks it
 _OVFL_SPACE = socket.CMSG_SPACE(4)
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
+
+
+@functools.lru_cache(maxsize=None)
+def _field_slices(cls) -> tuple:
+    """``(start, length)`` of each constructor argument of ``cls`` in its unpacked payload (what
+    pymavlink's ``decode`` recomputes for every field of every message it decodes)."""
+    return tuple((sum(cls.lengths[:o]), cls.lengths[o]) for o in cls.orders)
+
+
+def decode_unsigned(data: bytes):
+    """One unsigned MAVLink 2 packet (the whole datagram, its length checked) as the message
+    pymavlink's ``MAVLink.decode`` makes of it without a signing key (the same class, fields and
+    header: tests/test_link.py), or None where that would fail (an unknown message, a bad CRC:
+    the caller's path then says why). Every state and every controls of the sim link come this
+    way: pymavlink's took 13 us of an ODOMETRY, mostly its per-field offsets (timeit); this ~7."""
+    n = len(data)
+    _, mlen, incompat, compat, seq, sysid, compid, lo, hi = _HEADER_V2.unpack_from(data)
+    msgid = lo | (hi << 16)
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None or incompat or mlen != n - 12:
+        return None
+    crc = data[n - 2] | (data[n - 1] << 8)
+    if mcrf4xx(bytes((cls.crc_extra,)), mcrf4xx(data[1:n - 2], 0xFFFF)) != crc:
+        return None
+    size = cls.unpacker.size
+    payload = data[10:n - 2]
+    if len(payload) < size:  # MAVLink 2 drops trailing zero bytes
+        payload += bytes(size - len(payload))
+    try:
+        t = cls.unpacker.unpack(payload[:size])
+    except struct.error:
+        return None
+    args = []
+    for tip, length in _field_slices(cls):
+        f = t[tip]
+        if isinstance(f, bytes):
+            args.append(f.rstrip(b"\x00"))  # a char array: its string, unterminated
+        elif length == 1:
+            args.append(f)
+        else:
+            args.append(list(t[tip:tip + length]))
+    try:
+        m = cls(*args)
+    except Exception:
+        return None
+    msgbuf = bytearray(data)
+    m._signed = False
+    m._msgbuf = msgbuf
+    m._payload = msgbuf[6:n - 2]  # (pymavlink's slice, header bytes included, kept as it is)
+    m._crc = crc
+    m._header = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
+    return m
 
 
 @functools.lru_cache(maxsize=None)

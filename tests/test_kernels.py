@@ -152,6 +152,35 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference(joint):
         assert np.any(ref.x[11:] != 1.0) and ref.x[8] == 0.0  # its gains moved; no heading bias
 
 
+@pytest.mark.parametrize("estimated", [False, True])
+def test_compiled_telemetry_numbers_are_the_numpy_reference_bit_for_bit(estimated):
+    """A telemetry sample built both ways is the same sample (its numbers compiled: issue 31),
+    with the estimator's state, bias and a plan, and without any of them."""
+    from rhcflight.autopilot.control import ControlOutput, Mode
+    from rhcflight.autopilot.telemetry import sample_numbers, telemetry_sample
+    from rhcflight.common.reference import ReferenceCircle
+    from rhcflight.common.vehicle import cartesian_to_polar
+
+    rng = np.random.default_rng(23)
+    circle = ReferenceCircle(rho=2.0, xi=0.7, beta0=0.3, params=MVWT)
+    if estimated:
+        circle = circle.offset(0.05, -0.02, np.array([0.03, -0.01, 0.2]))
+    for _ in range(20):
+        X = np.concatenate([rng.uniform(-2.5, 2.5, 2), rng.normal(0, 3, 4)])
+        Z = cartesian_to_polar(X)
+        est = dict(Z_est=Z + rng.normal(0, 0.01, 6), bias=rng.normal(0, 0.1, 3)) if estimated else {}
+        plan = np.column_stack([rng.uniform(0.5, 3, 31), rng.normal(0, 4, (31, 5))]) if estimated else None
+        t, forces = float(rng.uniform(0, 100)), rng.uniform(0, 4.5, 2)
+        ref = sample_numbers(t, X, Z, circle, forces, plan, **est, compiled=False)
+        got = sample_numbers(t, X, Z, circle, forces, plan, **est)
+        assert got.shape == ref.shape == (37 + (62 if estimated else 0),)
+        np.testing.assert_array_equal(got, ref)
+        out = ControlOutput(forces=forces, mode=Mode.RHC, plan=plan)
+        samples = [telemetry_sample(t, X, Z, circle, forces, out, 1e-3, True, "rhc", "ltv", **est, compiled=c)
+                   for c in (False, True)]
+        assert samples[0] == samples[1] and len(samples[0]["plan_xy"]) == (31 if estimated else 0)
+
+
 def test_the_built_module_is_the_jit_compiled_source():
     """The ahead-of-time module the processes load (``make kernels``) computes what numba's JIT
     makes of the same source, bit for bit, on random inputs for every entry point; and it is the
@@ -187,6 +216,9 @@ def test_the_built_module_is_the_jit_compiled_source():
                     np.empty((3, N + 1, 6)))
         if name == "_angle_gap":
             return Z, Z + rng.normal(0, 2.0, Z.shape)
+        if name == "_sample_numbers":  # X, Z, Z_est, forces, bias, the 11 scalars, the plan, the output
+            return (*rng.normal(0, 2, (3, 6)), rng.uniform(0, 5, 2), rng.normal(0, 0.1, 3),
+                    *rng.uniform(0.1, 5, 9), 1.0, 1.0, Z, np.empty(37 + 2 * (N + 1)))
         if name == "_plan_of":  # Zr, d, Z, Ur, v, f_hi, S, Zplan, Uplan (forces off both bounds)
             return (Z, Z * 0.1, Z[0], np.array([1.5, 1.4]), rng.normal(0, 2, (N, 2)), np.array([3.5, 3.0]),
                     rng.normal(0, 0.1, N), np.empty((N + 1, 6)), np.empty((N, 2)))

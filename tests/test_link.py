@@ -112,6 +112,41 @@ def test_one_packet_datagrams_decode_as_the_parser_does_and_bad_ones_are_still_c
         rx.close()
 
 
+def test_the_unsigned_fast_decode_makes_the_message_pymavlink_makes():
+    """The sim link's own decode of an unsigned packet (issue 31) against pymavlink's ``decode``
+    of the same bytes: the class, every field, the header, the buffers; a bad CRC or an unknown
+    message gives None (pymavlink's path then counts it)."""
+    from rhcflight.common.transport import decode_unsigned
+
+    tx = link.Endpoint(sysid=7, compid=191, bind=(link.HOST, 0))
+    try:
+        X = np.array([0.5, -1.5, 0.3, 0.1, -0.2, 0.05])
+        m = tx.mav
+        bufs = [tx.pack_fields(ODOMETRY, link.odometry_fields(40_000, X)),
+                tx.pack_fields(CONTROLS, link.actuator_fields(60_000, (1.0, 0.0), 4.0, True, True)),
+                tx.pack_fields(CONTROLS, link.actuator_fields(0, (0.0, 0.0), 4.0, False, False)),  # trailing zeros
+                tx.pack(m.heartbeat_encode(2, 3, 1, 4, 5)),
+                tx.pack(m.statustext_encode(6, b"sitl up: lockstep")),  # a char array
+                tx.pack(m.param_value_encode(b"RHC_TICK", 0.02, 9, 40, 3)),
+                tx.pack(m.command_long_encode(1, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0))]
+        ref = mavlink.MAVLink(None)
+        for buf in bufs:
+            want, got = ref.decode(bytearray(buf)), decode_unsigned(buf)
+            assert type(got) is type(want)
+            assert repr(got.to_dict()) == repr(want.to_dict())  # repr: ODOMETRY's covariances start with NaN
+            assert vars(got.get_header()) == vars(want.get_header())
+            assert [got.get_msgbuf(), got.get_payload(), got.get_crc(), got.get_signed()] \
+                == [want.get_msgbuf(), want.get_payload(), want.get_crc(), want.get_signed()]
+        bad = bytearray(bufs[0])
+        bad[20] ^= 0xFF
+        assert decode_unsigned(bytes(bad)) is None
+        unknown = bytearray(bufs[3])
+        unknown[7:10] = (0xFF, 0xFF, 0xFF)  # no such message id
+        assert decode_unsigned(bytes(unknown)) is None
+    finally:
+        tx.close()
+
+
 def test_no_two_ports_of_any_two_instances_meet():
     """Sim, SITL, GCS, API and Zenoh ports of instances 0-99 (and the router's): all distinct, so a
     client on one port never hears two vehicles (14540 + i was instance i - 10's GCS port)."""
