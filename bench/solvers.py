@@ -12,19 +12,17 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
 
 from rhcflight.autopilot import kernels
 from rhcflight.autopilot.qp_solvers import OsqpBackend
-from rhcflight.autopilot.rhc import RecedingHorizonController
 from rhcflight.autopilot.riccati_qp import RiccatiQp
 from rhcflight.common.scenario import ControllerSettings, ScenarioSpec, example2
 from rhcflight.common.settings import RhcTuning
 from rhcflight.common.summary import QuantileSketch
-from rhcflight.ground.harness import fly, run_spec
+from rhcflight.ground.harness import capture_qps, run_spec
 
 
 def _stats_us(seconds) -> dict:
@@ -33,36 +31,13 @@ def _stats_us(seconds) -> dict:
     return {k: 1e3 * v for k, v in q.stats_ms().items()}
 
 
-def capture_qps(settings: ControllerSettings) -> tuple[list[dict], RecedingHorizonController]:
-    """Every QP a flight of Example 2 solves (its model, bounds, warm start, initial error); the
-    LTV model (every node's)."""
-    ctl = RecedingHorizonController(example2().circle, settings)
-    qp, caps = ctl.qp, []
-    finish = qp.finish
-
-    def recording_finish(Z, e0, Zr, lin, u_fixed, may_hold):
-        Ad, Bd, c = lin
-        N, lay = qp.N, qp.layout
-        l, u = lay.l.copy(), lay.u.copy()
-        l[:6] = u[:6] = e0  # d_0 = e0 (finish sets it)
-        caps.append({"e0": e0.copy(), "Ad": np.array(Ad), "Bd": np.array(Bd),
-                     "c": np.array(c) if c is not None else np.zeros((N, 6)), "u_fixed": u_fixed,
-                     "x0": qp.x0.copy(), "l": l, "u": u, "Ur": qp.Ur.copy(), "f_hi": qp.f_hi.copy(),
-                     "P_T": qp.P_T.copy()})
-        return finish(Z, e0, Zr, lin, u_fixed, may_hold)
-
-    qp.finish = recording_finish  # the bench's tap on the flight's QPs (not the library's API)
-    fly(example2(), settings, controller=ctl)
-    return caps, ctl
-
-
 def same_qps(n_pred: int = 30) -> dict:
     """Each captured QP solved by the structured solver and by OSQP (today's path): times, and
     the first moves' largest difference."""
     # flown on OSQP (its layout holds every bound; the structured solver reads them from there)
     st = ControllerSettings(horizon_s=0.1 * n_pred, dt_pred_s=0.1, estimator="none",
                             tuning=RhcTuning(qp_solver="osqp"))
-    caps, ctl = capture_qps(st)
+    caps, ctl = capture_qps(st)  # (ground.harness: the QPs the solvers' tests take too)
     tn, lay, N = st.tuning, ctl.qp.layout, ctl.N
     rq = RiccatiQp(N, 0, ctl.Qd, ctl.Rd, caps[0]["P_T"], tn.slack_weight, tn.slack_quadratic, tn.ipm_tol,
                    tn.ipm_max_iter, kernels)

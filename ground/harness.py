@@ -11,6 +11,7 @@ state in to command out, with ``time.perf_counter``.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import time
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ from rhcflight.common.vehicle import VehicleParams, cartesian_to_polar
 
 from rhcflight.sitl.simulator import SitlConfig, Simulator
 
-__all__ = ["FlightLog", "fly", "summarize", "run_spec", "true_tracking"]
+__all__ = ["FlightLog", "fly", "summarize", "run_spec", "true_tracking", "capture_qps"]
 
 
 @dataclass
@@ -226,3 +227,39 @@ def run_spec(spec: ScenarioSpec, *, controller=None, seed: int = 0):
     if extra:
         extra["true_tracking"] = true_tracking(log)
     return merge(summary, extra), log, ctrl
+
+
+def capture_qps(settings: ControllerSettings, duration_s: float | None = None, *, every: int = 1,
+                limit: int = 10_000) -> tuple[list[dict], object]:
+    """The QPs an Example 2 flight of ``settings`` solves, as staged (the solvers' bench and their
+    tests take the same QPs from here): every ``every``-th of the first ``limit``, each a dict of
+    the initial error ``e0``, the model ``Ad``, ``Bd``, ``c`` (every node's; ``c`` zeros for none),
+    ``u_fixed``, the warm start ``x0``, OSQP's layout's bounds ``l``, ``u`` (``d_0 = e0`` set),
+    ``fence_grad``, the trim ``Ur``, the fans' limits ``f_hi`` and the terminal cost ``P_T``;
+    and the controller that flew them. Flown for ``duration_s`` (default: Example 2's). The
+    capture taps the controller's QP (``qp.finish``) for this flight only."""
+    from rhcflight.autopilot.rhc import RecedingHorizonController
+    from rhcflight.common.scenario import example2
+
+    scenario = example2()
+    if duration_s is not None:
+        scenario = dataclasses.replace(scenario, duration_s=duration_s)
+    ctl = RecedingHorizonController(scenario.circle, settings)
+    qp, caps = ctl.qp, []
+    finish = qp.finish
+
+    def recording_finish(Z, e0, Zr, lin, u_fixed, may_hold):
+        if len(caps) < limit:
+            Ad, Bd, c = lin
+            lay = qp.layout
+            l, u = lay.l.copy(), lay.u.copy()
+            l[:6] = u[:6] = e0  # d_0 = e0 (finish sets it)
+            caps.append({"e0": e0.copy(), "Ad": np.array(Ad), "Bd": np.array(Bd),
+                         "c": np.array(c) if c is not None else np.zeros((qp.N, 6)), "u_fixed": u_fixed,
+                         "x0": qp.x0.copy(), "l": l, "u": u, "fence_grad": lay.fence_grad.copy(),
+                         "Ur": qp.Ur.copy(), "f_hi": qp.f_hi.copy(), "P_T": qp.P_T.copy()})
+        return finish(Z, e0, Zr, lin, u_fixed, may_hold)
+
+    qp.finish = recording_finish
+    run_spec(ScenarioSpec(scenario, settings), controller=ctl)
+    return caps[::every], ctl

@@ -12,7 +12,7 @@ import pytest
 from rhcflight.autopilot.rhc import RecedingHorizonController
 from rhcflight.common.scenario import ControllerSettings, ScenarioSpec, example1, example2
 from rhcflight.common.settings import PAPER_RHC, RhcTuning
-from rhcflight.ground.harness import run_spec
+from rhcflight.ground.harness import capture_qps, run_spec
 
 #: OSQP to its limits: the reference's own error stays below the comparison's 1e-6 N
 TIGHT = RhcTuning(eps_abs=1e-11, eps_rel=1e-11, max_iter=400_000, qp_solver="osqp", scout="off")
@@ -117,26 +117,6 @@ def test_a_rate_limit_flies_osqp_and_is_refused_to_the_structured_solver():
         ControllerSettings(force_rate_limit=0.5, tuning=RhcTuning(qp_solver="riccati"))
 
 
-def _captured_qps(settings, duration_s: float, every: int):
-    """Every ``every``-th QP of an Example 2 flight flown on OSQP (its layout holds every row),
-    as staged: the model, the rows' bounds, the warm start, the initial error."""
-    ctl = RecedingHorizonController(example2().circle, settings)
-    qp, caps, finish = ctl.qp, [], ctl.qp.finish
-
-    def recording_finish(Z, e0, Zr, lin, u_fixed, may_hold):
-        if len(caps) < 10_000:
-            lay = qp.layout
-            l, u = lay.l.copy(), lay.u.copy()
-            l[:6] = u[:6] = e0
-            caps.append((e0.copy(), *(np.array(a) for a in lin), u_fixed, qp.x0.copy(), l, u, lay.fence_grad.copy(),
-                         qp.Ur.copy(), qp.f_hi.copy(), qp.P_T.copy()))
-        return finish(Z, e0, Zr, lin, u_fixed, may_hold)
-
-    qp.finish = recording_finish
-    run_spec(ScenarioSpec(dataclasses.replace(example2(), duration_s=duration_s), settings), controller=ctl)
-    return ctl, caps[::every]
-
-
 def test_a_binding_fence_is_the_active_sets_and_osqps_to_1e_6():
     """LTV, a fence on Example 2's path: the QPs where the plan rests on the fence (its rows at
     zero slack) are solved by the active set (a response per row, their Schur complement), not
@@ -147,14 +127,16 @@ def test_a_binding_fence_is_the_active_sets_and_osqps_to_1e_6():
     from rhcflight.autopilot.riccati_qp import RiccatiQp
 
     st = ControllerSettings(estimator="none", keepouts=(ON_THE_PATH,), tuning=RhcTuning(qp_solver="osqp", scout="off"))
-    ctl, caps = _captured_qps(st, 12.0, 3)
+    caps, ctl = capture_qps(st, 12.0, every=3)
     tn, lay, N = st.tuning, ctl.qp.layout, ctl.N
-    rq = RiccatiQp(N, 1, ctl.Qd, ctl.Rd, caps[0][-1], tn.slack_weight, tn.slack_quadratic, tn.ipm_tol,
+    rq = RiccatiQp(N, 1, ctl.Qd, ctl.Rd, caps[0]["P_T"], tn.slack_weight, tn.slack_quadratic, tn.ipm_tol,
                    tn.ipm_max_iter, kernels)
     q = np.zeros(lay.n)
     q[lay.nx + lay.nu:] = tn.slack_weight
     on_fence = 0
-    for e0, Ad, Bd, c, u_fixed, x0, l, u, grad, Ur, f_hi, P_T in caps:
+    for cp in caps:
+        e0, Ad, Bd, c, u_fixed, x0, l, u, grad, Ur, f_hi, P_T = (cp[k] for k in (
+            "e0", "Ad", "Bd", "c", "u_fixed", "x0", "l", "u", "fence_grad", "Ur", "f_hi", "P_T"))
         rq.set_terminal(P_T)
         rq.set_floor(l[lay.row_rlo], u[lay.row_rhi])
         rq.set_trim(Ur, f_hi)
