@@ -16,7 +16,9 @@ they have no numpy twin, OSQP is their reference (``tests/test_riccati.py``).
 :func:`kf_update` (a measurement's steps, innovation and fusion in one call), :func:`target_offset`
 (the steady-state target's Gauss-Newton, :mod:`rhcflight.autopilot.target`'s floats the reference),
 :func:`plan_of` and :func:`angle_gap` (the structured path's glue around its solve) cut the default
-tick's Python (issue 31, second session; each tested equal to what it replaces).
+tick's Python (issue 31, second session; each tested equal to what it replaces), and
+:func:`sample_numbers` the telemetry sample's (fifth session: bit for bit its numpy twin in
+:mod:`rhcflight.autopilot.telemetry`).
 
 :func:`kf_step` and the loops' ``_kf_fuse`` (inside :func:`kf_update`) are the disturbance estimator's covariance step and Kalman
 update (:class:`rhcflight.autopilot.estimator.DisturbanceKF`, whose numpy methods stay the

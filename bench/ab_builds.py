@@ -12,11 +12,15 @@ noise hides.
 output is the SITL's speed and round trips, with the paired ratios of the rounds. The same build
 varies by up to 1.5x from run to run on this VM: read the paired ratios over many rounds.
 
+``controllers``: one build's lockstep Example 2 with the RHC and with the LQR alternating, and the
+paired ratios RHC / LQR (issue 31's "the RHC at >= 0.8x the LQR's lockstep speed in the same run").
+
 Each build is a commit (``git archive``d under ``.bench-cache/``, its kernels built:
 :func:`bench.baseline.baseline_tree`) or ``work`` (this tree). The order alternates each round.
 
-Run: ``python bench/ab_builds.py per-state c1e7252 work --rounds 6 [--controller rhc|lqr]``
-or ``python bench/ab_builds.py lockstep c1e7252 work --rounds 10``.
+Run: ``python bench/ab_builds.py per-state c1e7252 work --rounds 6 [--controller rhc|lqr]``,
+``python bench/ab_builds.py lockstep c1e7252 work --rounds 10`` or
+``python bench/ab_builds.py controllers work --rounds 10``.
 """
 
 from __future__ import annotations
@@ -115,16 +119,39 @@ def compare(mode: str, builds, rounds: int, controller: str, instance: int) -> d
     return {"runs": runs, "medians": medians}
 
 
+def controllers(build: str, rounds: int, instance: int) -> dict:
+    """One build's lockstep RHC and LQR, alternating (the order too): their speeds per round and
+    the paired ratios RHC / LQR."""
+    env = _envs([build])[build]
+    runs: dict = {"rhc": [], "lqr": []}
+    for r in range(rounds):
+        for c in (("rhc", "lqr") if r % 2 == 0 else ("lqr", "rhc")):
+            runs[c].append(lockstep(env, c, instance)["speed"])
+        print(f"  round {r + 1}: rhc {runs['rhc'][-1]:.1f}x, lqr {runs['lqr'][-1]:.1f}x", flush=True)
+    return {"runs": runs, "ratios": sorted(a / b for a, b in zip(runs["rhc"], runs["lqr"]))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("mode", choices=("per-state", "lockstep"))
-    ap.add_argument("builds", nargs=2, metavar="BUILD", help="a commit, or 'work' for this tree")
+    ap.add_argument("mode", choices=("per-state", "lockstep", "controllers"))
+    ap.add_argument("builds", nargs="+", metavar="BUILD",
+                    help="a commit, or 'work' for this tree (two; one for controllers)")
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--controller", choices=("rhc", "lqr"), default="rhc")
     ap.add_argument("--instance", type=int, default=49)
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds {args.rounds} must be >= 1")
+    want = 1 if args.mode == "controllers" else 2
+    if len(args.builds) != want:
+        ap.error(f"{args.mode} takes {want} build(s), got {len(args.builds)}: {' '.join(args.builds)}")
+    if args.mode == "controllers":
+        res = controllers(args.builds[0], args.rounds, args.instance)
+        med = {c: statistics.median(v) for c, v in res["runs"].items()}
+        print(f"controllers, {args.builds[0]}, {args.rounds} rounds alternating: medians rhc {med['rhc']:.1f}x, "
+              f"lqr {med['lqr']:.1f}x (ratio of medians {med['rhc'] / med['lqr']:.2f}); paired rhc / lqr: "
+              + " ".join(f"{r:.2f}" for r in res["ratios"]) + f" (median {statistics.median(res['ratios']):.2f})")
+        return 0
     res = compare(args.mode, args.builds, args.rounds, args.controller, args.instance)
     print(f"{args.mode}, {args.controller}, {args.rounds} rounds alternating; medians:")
     for b, m in res["medians"].items():
