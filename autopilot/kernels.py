@@ -47,8 +47,8 @@ import numpy as np
 from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
-           "plan_of", "sample_numbers", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback", "BACKEND",
-           "aot_path"]
+           "plan_of", "sample_numbers", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback",
+           "BACKEND", "aot_path"]
 
 #: The sources of the compiled loops (their hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
@@ -122,12 +122,12 @@ def rk4_rollout(Z0, U, h: float, p: VehicleParams, r_floor: float = 0.0, bias=No
     return Z if batched else Z[0]
 
 
-_NO_PLAN = np.empty((0, 6))
+_NO_PLAN, _NO_STATE = np.empty((0, 6)), np.zeros(6)
 
 
 def sample_numbers(t: float, X, Z, circle, forces, plan, Z_est=None, bias=None) -> np.ndarray:
     """:func:`rhcflight.autopilot.telemetry.sample_numbers` compiled (one call where its numpy twin
-    made eight small arrays, their concatenation and the rounding: ~23 us hot, ~6 here, timeit)."""
+    made eight small arrays, their concatenation and the rounding: ~15 us hot, ~4 here, timeit)."""
     plan = _NO_PLAN if plan is None else np.ascontiguousarray(plan, dtype=float)
     out = np.empty(37 + 2 * plan.shape[0])
     fs, fp = circle.trim_forces
@@ -138,9 +138,6 @@ def sample_numbers(t: float, X, Z, circle, forces, plan, Z_est=None, bias=None) 
                           circle.beta0, circle.theta0, float(fs), float(fp), p.m, p.J, float(Z_est is not None),
                           float(bias is not None), plan, out)
     return out
-
-
-_NO_STATE = np.zeros(6)
 
 
 def _bias(bias) -> np.ndarray:

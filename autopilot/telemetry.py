@@ -100,8 +100,9 @@ def sample_numbers(t: float, X, Z, circle: ReferenceCircle, forces, plan, Z_est=
     plan's ``x, y`` (5 decimals: 0.01 mm); ``plan`` the plan's polar states (None: none).
 
     ``compiled``: one call of :func:`rhcflight.autopilot.kernels.sample_numbers` (the sample is
-    built every tick: its numpy twin below, the reference, took ~23 us hot and ~45 in flight, a
-    tenth of the autopilot's work a lockstep tick; ``tests/test_telemetry.py`` checks them equal)."""
+    built every tick: its numpy twin below, the reference, takes ~15 us hot, the kernel ~4, and
+    the whole sample went from 23 to 12 us hot, ~16-21 us less in flight;
+    ``tests/test_kernels.py`` checks the two equal, bit for bit)."""
     if compiled:
         from . import kernels  # numba's module: imported where it is used (the ground's decode needs none of it)
 

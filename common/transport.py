@@ -43,8 +43,8 @@ from fastcrc.crc16 import mcrf4xx  # the CRC pymavlink itself uses when it is in
 from .contract import HOST, mavlink
 from .defaults import DEFAULT_SPIN_S  # re-exported: the spin window's default
 
-__all__ = ["Endpoint", "GroundEndpoint", "decode_unsigned", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse", "connect", "listen", "open_tlog",
-           "signing_now", "SIGNING_WINDOW_S", "SIGNING_EPOCH_S", "DEFAULT_SPIN_S"]
+__all__ = ["Endpoint", "GroundEndpoint", "decode_unsigned", "LinkCounters", "SpinPolicy", "PeerWatch", "PortInUse",
+           "connect", "listen", "open_tlog", "signing_now", "SIGNING_WINDOW_S", "SIGNING_EPOCH_S", "DEFAULT_SPIN_S"]
 
 #: MAVLink 2 signing clock: 10 us units since 2015-01-01 00:00 UTC.
 SIGNING_EPOCH_S = 1420070400
