@@ -493,6 +493,8 @@ def decode_unsigned(data: bytes):
     the caller's path then says why). Every state and every controls of the sim link come this
     way: pymavlink's took 13 us of an ODOMETRY, mostly its per-field offsets (timeit); this ~7."""
     n = len(data)
+    if n < 12 or data[0] != 253:  # not a MAVLink 2 packet
+        return None
     _, mlen, incompat, compat, seq, sysid, compid, lo, hi = _HEADER_V2.unpack_from(data)
     msgid = lo | (hi << 16)
     cls = mavlink.mavlink_map.get(msgid)

@@ -143,6 +143,7 @@ def test_the_unsigned_fast_decode_makes_the_message_pymavlink_makes():
         unknown = bytearray(bufs[3])
         unknown[7:10] = (0xFF, 0xFF, 0xFF)  # no such message id
         assert decode_unsigned(bytes(unknown)) is None
+        assert decode_unsigned(bufs[0][:11]) is None and decode_unsigned(b"\xfe" + bufs[0][1:]) is None  # short; v1
     finally:
         tx.close()
 
