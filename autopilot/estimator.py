@@ -385,24 +385,48 @@ class OffsetFreeController:
     def _retarget(self) -> None:
         """The filter's target as the reference, if its trim stays within the fans' limits (a bias
         the fans cannot balance is not a target: the last feasible one stays)."""
-        bias = self.kf.bias
+        k = self.kf._kernels
+        if k is not None and self._cost_target:
+            # every tick (issue 31): the bias, the gains and the offset in one compiled call, the
+            # same numbers as the reference path below (tests/test_kernels.py); that path's calls
+            # took 44-52 us a tick in flight
+            c, max_dr = self.nominal, self.settings.kf.target_max_dr
+            if self._target_cst is None:
+                self._target_cst = k.target_constants(c.params, self.Q, self.R)
+            lo, hi = self._r_bounds
+            b0, b1, b2, gs, gp, dr, db = k.retarget_numbers(
+                self.kf.x, self._target_cst, c.xi, c.rho, self.kf.GAIN_BAND if self._joint else (1.0, 1.0), self._g,
+                self._joint, True,
+                self._offset, max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr))
+            bias, off = np.array([b0, b1, b2]), (dr, db)
+            if self._joint:
+                self._g = np.array([gs, gp])
+        else:
+            bias, off, (gs, gp) = self.kf.bias, None, self._g_now()
         f_max = self.nominal.params.f_max
-        if self._joint:  # the plans' force bounds: what the fans give at the estimated gains
-            self._g = self.kf.model_gains()
-        gs, gp = self._g.tolist()
         hs, hp = gs * f_max, gp * f_max  # on floats (every tick)
-        if self._joint:
+        if self._joint:  # the plans' force bounds: what the fans give at the estimated gains
             qp = getattr(self.inner, "qp", None)  # the RHC's QP (the LQR law has no bounds to move)
             if qp is not None:
                 qp.set_fan_limits((hs, hp))
         try:
-            target, off = self._target(bias)
+            if off is None:
+                target, off = self._target(bias)
+            else:  # (the compiled offset: the circle it gives, as _target makes it)
+                target = self.nominal.offset(*off, bias) if (b0 or b1 or b2) else self.nominal
             fs, fp = target.trim_forces
         except InfeasibleReference:
             return
         if 0.0 <= fs <= hs and 0.0 <= fp <= hp:
             self._bias, self._offset = bias, off
             self.inner.set_reference(target)
+
+    def _g_now(self) -> tuple[float, float]:
+        """The gains the plans use from now (the joint filter's, clipped: ``model_gains``)."""
+        if self._joint:
+            self._g = self.kf.model_gains()
+        gs, gp = self._g.tolist()
+        return gs, gp
 
     def applied(self, t: float, forces) -> None:
         """The forces really applied from ``t`` on (zero when disarmed), for the predictions."""

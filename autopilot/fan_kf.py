@@ -71,6 +71,8 @@ class FanGainKF(DisturbanceKF):
     """
 
     N = 13
+    #: The band its gains are clipped to for the plans (:meth:`model_gains`).
+    GAIN_BAND = (GAIN_LO, GAIN_HI)
 
     def __init__(self, params, est, max_step_s: float = 0.02, compiled: bool = True):
         super().__init__(params, est, max_step_s=max_step_s, compiled=compiled)

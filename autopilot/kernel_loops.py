@@ -32,6 +32,7 @@ SIGNATURES = {
     "_target_offset": f"void({_A1},{','.join(['f8'] * 12)},{_A1})",
     "_rk4_rollout": f"void({_A2},{_A3},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A3})",
     "_sample_numbers": f"void({_A1},{_A1},{_A1},{_A1},{_A1},{','.join(['f8'] * 11)},{_A2},{_A1})",
+    "_retarget_numbers": f"void({_A1},{_A1},{','.join(['f8'] * 13)},{_A1})",
     **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
@@ -542,3 +543,28 @@ def _sample_numbers(X, Z, Ze, forces, bias, t, rho, xi, beta0, theta0, trim_s, t
     for i in range(out.shape[0]):
         s = 1e7 if i < 30 else (1e6 if i < 37 else 1e5)
         out[i] = np.rint(out[i] * s) / s
+
+
+@njit(cache=True)
+def _retarget_numbers(x, cst, xi, rho, g_lo, g_hi, gs, gp, joint, cost, dr, db, lo, hi, steps, out):
+    """The numbers of the filter's retarget each tick (``OffsetFreeController._retarget``) in one
+    call, the same expressions as the Python it replaces: the whole bias of the filter state ``x``
+    (``estimator.total_bias``), the fans' gains the plans use (``joint``: the estimate clipped to
+    ``[g_lo, g_hi]``, ``FanGainKF.model_gains``; else ``gs``, ``gp`` as given), and, with ``cost``
+    and a bias, the target's offset (:func:`_target_offset` from ``(dr, db)``, within ``[lo, hi]``);
+    into ``out``: ``(b_r, b_beta, b_theta, g_s, g_p, dr, dbeta)``."""
+    r = max(x[0], 0.1)
+    cb, sb = np.cos(x[1]), np.sin(x[1])
+    fx, fy = x[9], x[10]
+    b0 = x[6] + fx * cb + fy * sb
+    b1 = x[7] + (fy * cb - fx * sb) / r
+    b2 = x[8]
+    if joint != 0.0:
+        gs = min(max(x[11], g_lo), g_hi)
+        gp = min(max(x[12], g_lo), g_hi)
+    out[0], out[1], out[2], out[3], out[4] = b0, b1, b2, gs, gp
+    out[5] = out[6] = 0.0
+    if cost != 0.0 and (b0 != 0.0 or b1 != 0.0 or b2 != 0.0):
+        off = np.empty(2)
+        _target_offset(cst, xi, rho, x[6], x[7], x[8], gs, gp, dr, db, lo, hi, steps, off)
+        out[5], out[6] = off[0], off[1]

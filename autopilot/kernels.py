@@ -47,8 +47,8 @@ import numpy as np
 from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
-           "plan_of", "sample_numbers", "target_constants", "target_offset", "ipm_solve", "lq_factor", "lq_feedback",
-           "BACKEND", "aot_path"]
+           "plan_of", "sample_numbers", "retarget_numbers", "target_constants", "target_offset", "ipm_solve",
+           "lq_factor", "lq_feedback", "BACKEND", "aot_path"]
 
 #: The sources of the compiled loops (their hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
@@ -232,6 +232,20 @@ def target_offset(cst, xi: float, rho: float, bias, gains, start, lo: float, hi:
     loops._target_offset(cst, float(xi), float(rho), float(bias[0]), float(bias[1]), float(bias[2]), float(gains[0]),
                          float(gains[1]), float(start[0]), float(start[1]), float(lo), float(hi), float(steps), out)
     return float(out[0]), float(out[1])
+
+
+def retarget_numbers(x, cst, xi: float, rho: float, gain_band, gains, joint: bool, cost: bool, start, lo: float,
+                     hi: float, steps: int = 2) -> list:
+    """The filter's retarget's numbers in one call (``OffsetFreeController._retarget``: the bias,
+    the gains, the target's offset, where ``estimator.total_bias``, ``FanGainKF.model_gains`` and
+    :func:`target_offset` took three calls and their conversions): ``[b_r, b_beta, b_theta, g_s,
+    g_p, dr, dbeta]`` (floats; the offset 0 without ``cost`` or a bias). ``gain_band`` the joint
+    filter's clip, ``gains`` the gains otherwise; ``cst`` from :func:`target_constants`."""
+    out = np.empty(7)
+    loops._retarget_numbers(np.ascontiguousarray(x, dtype=float), cst, float(xi), float(rho), float(gain_band[0]),
+                            float(gain_band[1]), float(gains[0]), float(gains[1]), float(joint), float(cost),
+                            float(start[0]), float(start[1]), float(lo), float(hi), float(steps), out)
+    return out.tolist()
 
 
 def ipm_solve(Ad, Bd, c, e0, Q, R, PT, qs, w, NC, NB, NA, UB, UA, X, U, S, tol, max_it, mu0) -> int:

@@ -152,6 +152,34 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference(joint):
         assert np.any(ref.x[11:] != 1.0) and ref.x[8] == 0.0  # its gains moved; no heading bias
 
 
+@pytest.mark.parametrize("joint", [False, True])
+def test_the_retargets_compiled_numbers_are_its_python_ones_bit_for_bit(joint):
+    """The filter's retarget in one call (issue 31) against the calls it replaces: the filter's
+    whole bias, the gains the plans use and the cost target's offset, bit for bit; no bias, no
+    offset; and a flight's target on both paths the same circle."""
+    from rhcflight.autopilot import kernels
+    from rhcflight.autopilot.estimator import total_bias
+    from rhcflight.autopilot.fan_kf import GAIN_HI, GAIN_LO, FanGainKF
+    from rhcflight.common.scenario import ControllerSettings
+
+    rng = np.random.default_rng(29)
+    Q, R = ControllerSettings().Q, ControllerSettings().R
+    cst = kernels.target_constants(MVWT, Q, R)
+    band = FanGainKF.GAIN_BAND if joint else (1.0, 1.0)
+    for k in range(50):
+        x = np.concatenate([[rng.uniform(0.3, 3.0)], rng.uniform(-7, 7, 2), rng.normal(0, 1, 3), rng.normal(0, 0.3, 5),
+                            rng.uniform(0.0, 2.0, 2) if joint else []])
+        if k == 0:
+            x[6:11] = 0.0  # no disturbance: no offset
+        gains = (1.0, 1.0) if not joint else (min(max(x[11], GAIN_LO), GAIN_HI), min(max(x[12], GAIN_LO), GAIN_HI))
+        start, lo, hi = (0.01, -0.02), -0.4, 0.3
+        got = kernels.retarget_numbers(x, cst, 0.7, 2.0, band, (1.0, 1.0), joint, True, start, lo, hi)
+        want = list(total_bias(x)) + list(gains)
+        want += [0.0, 0.0] if k == 0 else list(kernels.target_offset(cst, 0.7, 2.0, x[6:9], gains, start, lo, hi))
+        assert got == want, (k, got, want)
+        assert kernels.retarget_numbers(x, cst, 0.7, 2.0, band, (1.0, 1.0), joint, False, start, lo, hi)[5:] == [0.0, 0.0]
+
+
 @pytest.mark.parametrize("estimated", [False, True])
 def test_compiled_telemetry_numbers_are_the_numpy_reference_bit_for_bit(estimated):
     """A telemetry sample built both ways is the same sample (its numbers compiled: issue 31),
@@ -216,6 +244,10 @@ def test_the_built_module_is_the_jit_compiled_source():
                     np.empty((3, N + 1, 6)))
         if name == "_angle_gap":
             return Z, Z + rng.normal(0, 2.0, Z.shape)
+        if name == "_retarget_numbers":  # x (13), the target's constants, xi, rho, the band, gains, joint, cost, start, bounds
+            cst = np.concatenate([rng.uniform(0.5, 5, 5), np.eye(3).ravel() + 0.1, [0.5, 0.1, 0.1, 0.4]])
+            x13 = np.concatenate([Z[0], rng.normal(0, 0.3, 5), rng.uniform(0.1, 1.6, 2)])
+            return x13, cst, 0.7, 2.0, 0.2, 1.5, 1.0, 1.0, 1.0, 1.0, 0.05, -0.02, -0.5, 0.5, 2.0, np.empty(7)
         if name == "_sample_numbers":  # X, Z, Z_est, forces, bias, the 11 scalars, the plan, the output
             return (*rng.normal(0, 2, (3, 6)), rng.uniform(0, 5, 2), rng.normal(0, 0.1, 3),
                     *rng.uniform(0.1, 5, 9), 1.0, 1.0, Z, np.empty(37 + 2 * (N + 1)))
