@@ -15,8 +15,8 @@ import numpy as np
 
 from .fences import clearances
 
-from .reference import ReferenceCircle, tracking_error
-from .vehicle import VehicleParams, fan_forces
+from .reference import ReferenceCircle
+from .vehicle import VehicleParams, fan_forces, wrap_angle
 
 __all__ = [
     "SUMMARY_FIELDS",
@@ -279,22 +279,33 @@ def plant_fields(X_steps, forces_applied, p: VehicleParams, keepouts=(), inclusi
 
 
 def tracking_errors(Z_ticks, circles: list, t_ticks) -> tuple[np.ndarray, np.ndarray]:
-    """``(E, trims)``: wrapped errors and trim forces at each tick (one circle per tick)."""
+    """``(E, trims)``: wrapped errors and trim forces at each tick (one circle per tick).
+
+    Each tick's reference is its circle's :meth:`~ReferenceCircle.state` at its time, taken for
+    all ticks in one vector operation from the circles' constants (the estimator's target is a
+    circle of its own every tick: one :func:`tracking_error` a tick took ~10 us in flight); the
+    same numbers as :func:`tracking_error` (the same operations, Python's ``%`` being numpy's)."""
     Z = np.asarray(Z_ticks, dtype=float).reshape(-1, 6)
-    t = np.asarray(t_ticks, dtype=float)
-    E = np.empty_like(Z)
-    trims = np.empty((len(Z), 2))
-    a = 0
-    while a < len(circles):  # one entry per tick; circles change rarely: one vector op per run
-        c = circles[a]
-        b = a + 1
-        while b < len(circles) and circles[b] is c:
-            b += 1
-        # a circle of its own (the estimator's target moves every tick): one state, on floats
-        E[a:b] = tracking_error(Z[a], c, float(t[a])) if b == a + 1 else tracking_error(Z[a:b], c, t[a:b])
-        trims[a:b] = c.trim_forces
-        a = b
-    return E, trims
+    t = np.asarray(t_ticks, dtype=float).reshape(-1)
+    if len(circles) != len(Z) or len(t) != len(Z):
+        raise ValueError(f"tracking_errors takes one circle and one time per tick: {len(Z)} states, "
+                         f"{len(circles)} circles, {len(t)} times")
+    cst = np.empty((len(Z), 6))
+    last = None
+    for k, c in enumerate(circles):
+        if c is not last:  # (a run of ticks on one circle: its constants once)
+            row, last = (c.rho, c.xi, c.beta0, c.theta0, *c.trim_forces), c
+        cst[k] = row
+    b = cst[:, 1] * t  # state(t): [rho, xi t + beta0, xi t + theta0, 0, xi, xi]
+    E = Z.copy()
+    E[:, 0] -= cst[:, 0]
+    E[:, 1] -= b + cst[:, 2]
+    E[:, 2] -= b + cst[:, 3]
+    E[:, 4] -= cst[:, 1]
+    E[:, 5] -= cst[:, 1]
+    E[:, 1] = wrap_angle(E[:, 1])
+    E[:, 2] = wrap_angle(E[:, 2])
+    return E, cst[:, 4:6].copy()
 
 
 def tracking_fields(
