@@ -56,6 +56,10 @@ class Verdict:
     superseded: int = 0
 
 
+#: The verdict on a batch of one fresh state, the common case (frozen: one for all).
+_FLY_THE_ONE = Verdict(fly=0)
+
+
 class StateAdmission:
     """The rule above, with the ``time_usec`` of the last state flown as its only state."""
 
@@ -69,6 +73,8 @@ class StateAdmission:
     def judge(self, usecs: Sequence[int]) -> Verdict:
         """The verdict on a batch of states' ``time_usec`` (it changes nothing: see :meth:`flown`)."""
         last = self.last_usec
+        if len(usecs) == 1 and (last is None or usecs[0] > last):
+            return _FLY_THE_ONE  # one fresh state (every tick): fly it (newer than the last: no restart)
         fresh = [i for i, tu in enumerate(usecs) if last is None or tu > last or self._is_restart(tu)]
         repeats = sum(1 for tu in usecs if last is not None and tu == last)
         fly = max(fresh, key=lambda i: usecs[i]) if fresh else None

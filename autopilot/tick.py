@@ -118,6 +118,17 @@ class Answer:
     reference: ReferenceCircle | None = None
     commanded: ReferenceCircle | None = None
 
+    @classmethod
+    def of(cls, *values) -> "Answer":
+        """An answer of every field, in their order (each tick: the frozen ``__init__`` sets each
+        field through ``object.__setattr__``, 3.7 us; this 1.5, timeit)."""
+        ans = object.__new__(cls)
+        ans.__dict__.update(zip(_ANSWER_FIELDS, values, strict=True))
+        return ans
+
+
+_ANSWER_FIELDS = tuple(f.name for f in dataclasses.fields(Answer))
+
 
 @dataclass(frozen=True)
 class Reply:
@@ -414,9 +425,9 @@ class ControllerTick:
             self.say("state back: closed loop")
         faulted = self.faults.active
         est = None if faulted else getattr(self.ctrl, "estimate", None)
-        ans = Answer(tu, forces, self.armed, t, X, Z, out, compute, est,
-                     self.ctrl.bias if est is not None else None, self.circle if faulted else self.ctrl.reference,
-                     self.circle)
+        ans = Answer.of(tu, forces, self.armed, t, X, Z, out, compute, est,
+                        self.ctrl.bias if est is not None else None, self.circle if faulted else self.ctrl.reference,
+                        self.circle)
         self.last, self.last_usec = ans, tu
         self.admission.flown(tu)
         # the error of the state flown against the circle tracked (with an estimator: its
