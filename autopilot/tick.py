@@ -140,6 +140,13 @@ class Reply:
     resend: bool = False
     superseded: int = 0  # states of the batch that came in time but were overtaken unanswered
 
+    @classmethod
+    def flying(cls, answer: Answer, index: int, superseded: int) -> "Reply":
+        """The reply of a state flown (each tick: without the frozen ``__init__``, as :meth:`Answer.of`)."""
+        r = object.__new__(cls)
+        r.__dict__.update(answer=answer, index=index, resend=False, superseded=superseded)
+        return r
+
 
 class FlightView(NamedTuple):
     """The flight as the ground service sees it: a snapshot of plain values, never changed once
@@ -384,8 +391,7 @@ class ControllerTick:
         i = valid[v.fly]
         tu, X = states[i]
         self._last_wall = now if read_at is None else read_at
-        return Reply(answer=self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), index=i,
-                     superseded=v.superseded)
+        return Reply.flying(self._fly(tu, np.asarray(X, dtype=float), neighbour_phases), i, v.superseded)
 
     def _jumps(self, tu: int, now: float | None) -> bool:
         if self.last_usec is None or tu <= self.last_usec:
