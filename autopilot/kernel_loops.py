@@ -33,6 +33,7 @@ SIGNATURES = {
     "_rk4_rollout": f"void({_A2},{_A3},f8,f8,f8,f8,f8,f8,{_A1},f8,{_A3})",
     "_sample_numbers": f"void({_A1},{_A1},{_A1},{_A1},{_A1},{','.join(['f8'] * 11)},{_A2},{_A1})",
     "_retarget_numbers": f"void({_A1},{_A1},{','.join(['f8'] * 13)},{_A1})",
+    "_shift_states": f"void({_A2},{_A1},{_A1},{_A2})",
     **riccati_loops.SIGNATURES,  # the structured QP solver's (its own source, one build)
 }
 
@@ -568,3 +569,15 @@ def _retarget_numbers(x, cst, xi, rho, g_lo, g_hi, gs, gp, joint, cost, dr, db, 
         off = np.empty(2)
         _target_offset(cst, xi, rho, x[6], x[7], x[8], gs, gp, dr, db, lo, hi, steps, off)
         out[5], out[6] = off[0], off[1]
+
+
+@njit(cache=True)
+def _shift_states(Z, lo, w, out):
+    """A stored plan's states at the next plan's nodes (``StoredPlan.shifted``): row ``k`` of ``out``
+    ``(1 - w[k]) Z[lo[k]] + w[k] Z[lo[k] + 1]`` (``lo`` the interval, as floats; ``w > 1``
+    extrapolates the last one)."""
+    for k in range(out.shape[0]):
+        i, a = int(lo[k]), w[k]
+        b = 1.0 - a
+        for j in range(Z.shape[1]):
+            out[k, j] = b * Z[i, j] + a * Z[i + 1, j]

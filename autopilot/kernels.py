@@ -47,8 +47,8 @@ import numpy as np
 from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
-           "plan_of", "sample_numbers", "retarget_numbers", "target_constants", "target_offset", "ipm_solve",
-           "lq_factor", "lq_feedback", "BACKEND", "aot_path"]
+           "plan_of", "sample_numbers", "retarget_numbers", "shift_states", "target_constants", "target_offset",
+           "ipm_solve", "lq_factor", "lq_feedback", "BACKEND", "aot_path"]
 
 #: The sources of the compiled loops (their hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
@@ -246,6 +246,14 @@ def retarget_numbers(x, cst, xi: float, rho: float, gain_band, gains, joint: boo
                             float(gain_band[1]), float(gains[0]), float(gains[1]), float(joint), float(cost),
                             float(start[0]), float(start[1]), float(lo), float(hi), float(steps), out)
     return out.tolist()
+
+
+def shift_states(Z, lo, w) -> np.ndarray:
+    """:class:`rhcflight.autopilot.plan.StoredPlan`'s interpolation compiled: ``(len(w), 6)`` states,
+    row ``k`` ``(1 - w[k]) Z[lo[k]] + w[k] Z[lo[k] + 1]`` (``lo`` as floats)."""
+    out = np.empty((len(w), 6))
+    loops._shift_states(np.ascontiguousarray(Z, dtype=float), lo, w, out)
+    return out
 
 
 def ipm_solve(Ad, Bd, c, e0, Q, R, PT, qs, w, NC, NB, NA, UB, UA, X, U, S, tol, max_it, mu0) -> int:

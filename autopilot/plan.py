@@ -41,10 +41,15 @@ class StoredPlan:
         Its intervals.
     h : float
         Its step, s.
+    shift_fn : callable, optional
+        ``shift_fn(Z, lo, w)``: the states interpolated at the shifted nodes, row ``k`` ``(1 -
+        w_k) Z[lo_k] + w_k Z[lo_k + 1]`` (:func:`rhcflight.autopilot.kernels.shift_states`, the
+        compiled one); default: the same as one matrix product (numpy's, the reference).
     """
 
-    def __init__(self, N: int, h: float):
+    def __init__(self, N: int, h: float, shift_fn=None):
         self.N, self.h = N, h
+        self._shift_fn = shift_fn
         self.t0: float | None = None  # time of node 0
         self.Z: np.ndarray | None = None  # (N + 1, 6) absolute polar states
         self.U: np.ndarray | None = None  # (N, 2) absolute forces
@@ -68,9 +73,12 @@ class StoredPlan:
     def shifted(self, t: float):
         """The plan at the nodes of a plan starting at ``t``: states interpolated linearly
         (extrapolated past its end), each node's force the one of the old interval it starts in."""
-        idx, M = self._shift_map((t - self.t0) / self.h)
-        # np.dot and take: the same numbers as M @ Z and U[idx], ~4 us where those took ~10
-        return np.dot(M, self.Z), self.U.take(idx, axis=0)
+        idx, M, lo, w = self._shift_map((t - self.t0) / self.h)
+        # np.dot and take: the same numbers as M @ Z and U[idx], ~4 us where those took ~10; the
+        # compiled interpolation ~0.5 (the BLAS's product of 31 x 31 by 31 x 6 came cold every
+        # tick: ~13 us in flight), equal to rounding (the BLAS sums and rounds its own way)
+        Z = np.dot(M, self.Z) if self._shift_fn is None else self._shift_fn(self.Z, lo, w)
+        return Z, self.U.take(idx, axis=0)
 
     def nominal(self, t: float, Z: np.ndarray):
         """The plan shifted to ``t``'s nodes, its angles on the measured state's branch, node 0 ``Z``."""
@@ -98,5 +106,5 @@ class StoredPlan:
             M = np.zeros((n, n))
             M[np.arange(n), idx] = 1.0 - w
             M[np.arange(n), idx + 1] += w
-            self._offset, self._map = offset, (idx[:self.N].copy(), M)
+            self._offset, self._map = offset, (idx[:self.N].copy(), M, idx.astype(float), w)
         return self._map

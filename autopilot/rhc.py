@@ -125,6 +125,15 @@ def _kernel_functions(kind: str, h: float, params) -> tuple:
     return kernels.linearize_nodes, kernels.condense, kernels.costates, kernels.fence_rows, kernels.rk4_rollout
 
 
+def _shift_function(kind: str):
+    """The stored plan's interpolation: compiled (``kernels.shift_states``) or None (numpy's product)."""
+    if kind != "compiled":
+        return None
+    from . import kernels
+
+    return kernels.shift_states
+
+
 class RecedingHorizonController:
     """Receding-horizon tracking of a reference circle; ``step(t, Z) -> ControlOutput``.
 
@@ -159,7 +168,7 @@ class RecedingHorizonController:
         self.h = settings.dt_pred_s
         self.Q, self.R = design_cost(settings, circle)
         self.Qd, self.Rd = self.Q * self.h, self.R * self.h
-        self.plan = StoredPlan(self.N, self.h)
+        self.plan = StoredPlan(self.N, self.h, shift_fn=_shift_function(tuning.kernels))
         self._u_prev: np.ndarray | None = None
         self._e_prev: np.ndarray | None = None  # last initial error (continuous angle cost)
         self._replan = False  # set by a new circle: plan at the next tick, not at the next update

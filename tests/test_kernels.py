@@ -152,6 +152,25 @@ def test_compiled_kalman_step_and_update_equal_the_numpy_reference(joint):
         assert np.any(ref.x[11:] != 1.0) and ref.x[8] == 0.0  # its gains moved; no heading bias
 
 
+def test_the_compiled_plan_shift_is_the_matrix_product_to_rounding():
+    """A stored plan shifted by the compiled interpolation and by numpy's matrix product (the
+    reference): the same states to rounding, the same forces, for shifts within, past and far
+    past the plan's end (extrapolated)."""
+    from rhcflight.autopilot import kernels
+    from rhcflight.autopilot.plan import Plan, StoredPlan
+
+    rng = np.random.default_rng(31)
+    N, h = 30, 0.1
+    for offset_s in (0.02, 0.1, 0.37, 2.95, 3.4):
+        ref, got = StoredPlan(N, h), StoredPlan(N, h, shift_fn=kernels.shift_states)
+        plan = Plan(rng.normal(0, 2, (N + 1, 6)), rng.uniform(0, 5, (N, 2)), 0.0)
+        ref.store(1.0, plan)
+        got.store(1.0, plan)
+        (Za, Ua), (Zb, Ub) = ref.shifted(1.0 + offset_s), got.shifted(1.0 + offset_s)
+        np.testing.assert_allclose(Zb, Za, rtol=1e-14, atol=1e-14)
+        np.testing.assert_array_equal(Ub, Ua)
+
+
 @pytest.mark.parametrize("joint", [False, True])
 def test_the_retargets_compiled_numbers_are_its_python_ones_bit_for_bit(joint):
     """The filter's retarget in one call (issue 31) against the calls it replaces: the filter's
@@ -248,6 +267,9 @@ def test_the_built_module_is_the_jit_compiled_source():
             cst = np.concatenate([rng.uniform(0.5, 5, 5), np.eye(3).ravel() + 0.1, [0.5, 0.1, 0.1, 0.4]])
             x13 = np.concatenate([Z[0], rng.normal(0, 0.3, 5), rng.uniform(0.1, 1.6, 2)])
             return x13, cst, 0.7, 2.0, 0.2, 1.5, 1.0, 1.0, 1.0, 1.0, 0.05, -0.02, -0.5, 0.5, 2.0, np.empty(7)
+        if name == "_shift_states":  # a plan's states at nodes 0.4 steps on, the last two extrapolated
+            lo = np.minimum(np.arange(N + 1), N - 1).astype(float)
+            return Z, lo, np.arange(N + 1) + 0.4 - lo, np.empty((N + 1, 6))
         if name == "_sample_numbers":  # X, Z, Z_est, forces, bias, the 11 scalars, the plan, the output
             return (*rng.normal(0, 2, (3, 6)), rng.uniform(0, 5, 2), rng.normal(0, 0.1, 3),
                     *rng.uniform(0.1, 5, 9), 1.0, 1.0, Z, np.empty(37 + 2 * (N + 1)))
