@@ -282,7 +282,7 @@ class RecedingHorizonController:
         Z = np.asarray(Z, dtype=float)
         if Z.shape != (6,):
             raise ValueError(f"state has shape {Z.shape}; the polar state has shape (6,)")
-        if not (np.isfinite(Z).all() and math.isfinite(t)):
+        if not (all(map(math.isfinite, Z.tolist())) and math.isfinite(t)):  # (on floats: every tick)
             # A NaN never reaches the solver: fly the fallback instead.
             return self._fallback(t, None, "non-finite state")
         # Every tick, the held ones too: the continuous error is unwrapped against the last one,
