@@ -75,8 +75,8 @@ class StoredPlan:
         (extrapolated past its end), each node's force the one of the old interval it starts in."""
         idx, M, lo, w = self._shift_map((t - self.t0) / self.h)
         # np.dot and take: the same numbers as M @ Z and U[idx], ~4 us where those took ~10; the
-        # compiled interpolation ~0.5 (the BLAS's product of 31 x 31 by 31 x 6 came cold every
-        # tick: ~13 us in flight), equal to rounding (the BLAS sums and rounds its own way)
+        # compiled interpolation: 5.8 -> 4.0 us hot (timeit), the RHC's prepare 3.4 us less in
+        # flight, equal to rounding (the BLAS sums and rounds its own way)
         Z = np.dot(M, self.Z) if self._shift_fn is None else self._shift_fn(self.Z, lo, w)
         return Z, self.U.take(idx, axis=0)
 
