@@ -167,7 +167,7 @@ def test_the_compiled_plan_shift_is_the_matrix_product_to_rounding():
         ref.store(1.0, plan)
         got.store(1.0, plan)
         (Za, Ua), (Zb, Ub) = ref.shifted(1.0 + offset_s), got.shifted(1.0 + offset_s)
-        np.testing.assert_allclose(Zb, Za, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(Zb, Za, rtol=1e-13, atol=1e-12)  # rounding (the BLAS sums its own way)
         np.testing.assert_array_equal(Ub, Ua)
 
 
