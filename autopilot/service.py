@@ -84,6 +84,15 @@ _COMMAND_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_
                            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
                            mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT})
 _SOCKBUF = 4 << 20  # bytes each way between the processes: ~2,000 telemetry samples
+#: ... for a lockstep vehicle aligning with a fleet: 96 KiB asked, which Linux doubles, ~135
+#: samples (~2.7 s of flight at 50 Hz; a batch of 64, ~90 kB, still fits). Its phase goes out
+#: through the service behind the samples queued before it, and in lockstep the flight runs ahead
+#: of the service until the queue is full: with ~2,000 queued a neighbour flew on phases tens of
+#: seconds old, and two vehicles through a router drifted apart after lining up (`rhc-ground fleet
+#: --n 2 --router`: 4 runs of 7 ended 0.48-1.67 rad apart once the autopilot's tick got faster; with
+#: 192 KiB 9 of 9 under 0.033 rad, with 96 KiB 4 of 4 under 0.027). A full queue makes the flight
+#: wait for its service: a fleet flies at its services' pace.
+_SOCKBUF_ALIGNED = 96 << 10
 #: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
 BATCH_S = 0.01
 #: ... or every this many ticks.
@@ -138,9 +147,10 @@ class ServiceProcess:
     def __init__(self, cfg, view, vehicle: str):
         self.cfg = cfg
         parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        size = _SOCKBUF_ALIGNED if (cfg.flight.neighbours and not cfg.flight.realtime) else _SOCKBUF
         for s in (parent, child):
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SOCKBUF)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SOCKBUF)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, size)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
         sys.stdout.flush()
         sys.stderr.flush()
         pid = os.fork()
