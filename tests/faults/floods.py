@@ -108,6 +108,9 @@ class UdpFlood:
             time.sleep(max(0.0, next_t - time.monotonic()))
 
     def stop(self) -> None:
+        """Stop sending and read what came back (once: a second call does nothing)."""
+        if self._stop.is_set():
+            return
         self._stop.set()
         self._thread.join(10)
         self._drain()

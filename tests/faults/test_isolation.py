@@ -209,9 +209,14 @@ def _realtime_pair(procs, i, *ap_extra, duration=16):
                       sitl=("--duration", str(duration), *key))
 
 
-def _finish_realtime(procs, ap, sitl):
+def _finish_realtime(procs, ap, sitl, flight_over=None):
+    """The pair's summaries once the flight is over; ``flight_over()`` is called as soon as the
+    SITL has ended, before the autopilot is stopped (a flood stopped there is counted against the
+    flight, not against the processes' teardown, when nobody reads its port any more)."""
     rc, out, err = procs.finish(sitl, timeout=120)
     assert rc == 0, err
+    if flight_over is not None:
+        flight_over()
     ap.send_signal(signal.SIGTERM)
     rca, outa, erra = procs.finish(ap, timeout=60)
     assert rca == 0, erra[-2000:]
@@ -241,7 +246,7 @@ def test_a_20k_datagram_flood_and_a_zenoh_query_flood_do_not_starve_the_tick(pro
         z = ZenohFlood(i, rate=700)
         flood.start()
         z.start()
-        plant, track = _finish_realtime(procs, ap, sitl)
+        plant, track = _finish_realtime(procs, ap, sitl, flight_over=flood.stop)
     finally:
         flood.stop()
     z.stop()
