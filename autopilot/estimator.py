@@ -373,14 +373,24 @@ class OffsetFreeController:
         c, gains, max_dr = self.nominal, tuple(self._g.tolist()), self.settings.kf.target_max_dr
         k = self.kf._kernels
         if k is not None:  # compiled (the filter's kernels): the same Gauss-Newton, ~4 us instead of ~49
-            if self._target_cst is None:
-                self._target_cst = k.target_constants(c.params, self.Q, self.R)
-            off = k.target_offset(self._target_cst, c.xi, c.rho, self.kf.x[6:9], gains, self._offset,
-                                  max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr))
+            off = k.target_offset(*self._compiled_target(k, c), self.kf.x[6:9], gains, self._offset,
+                                  *self._offset_bounds(c))
         else:
             off = cost_optimal_target(c, self.kf.x[6:9], self._Q3, self._R2, start=self._offset, r_lo=lo, r_hi=hi,
                                       max_dr=max_dr, gains=gains)
         return c.offset(*off, bias), off
+
+    def _compiled_target(self, k, c: ReferenceCircle) -> tuple:
+        """The compiled target's ``(constants, xi, rho)`` for the commanded circle ``c``."""
+        if self._target_cst is None:
+            self._target_cst = k.target_constants(c.params, self.Q, self.R)
+        return self._target_cst, c.xi, c.rho
+
+    def _offset_bounds(self, c: ReferenceCircle) -> tuple[float, float]:
+        """The target's radius offset bounds: the radii it may take less ``c.rho``, within ``target_max_dr``."""
+        lo, hi = self._r_bounds
+        max_dr = self.settings.kf.target_max_dr
+        return max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr)
 
     def _retarget(self) -> None:
         """The filter's target as the reference, if its trim stays within the fans' limits (a bias
@@ -390,14 +400,10 @@ class OffsetFreeController:
             # every tick (issue 31): the bias, the gains and the offset in one compiled call, the
             # same numbers as the reference path below (tests/test_kernels.py); the retarget took
             # 44-52 us a tick in flight, 32-34 this way
-            c, max_dr = self.nominal, self.settings.kf.target_max_dr
-            if self._target_cst is None:
-                self._target_cst = k.target_constants(c.params, self.Q, self.R)
-            lo, hi = self._r_bounds
+            c = self.nominal
             band = self.kf.GAIN_BAND if self._joint else (1.0, 1.0)
-            b0, b1, b2, gs, gp, dr, db = k.retarget_numbers(self.kf.x, self._target_cst, c.xi, c.rho, band, self._g,
-                                                            self._joint, True, self._offset,
-                                                            max(lo - c.rho, -max_dr), min(hi - c.rho, max_dr))
+            b0, b1, b2, gs, gp, dr, db = k.retarget_numbers(self.kf.x, *self._compiled_target(k, c), band, self._g,
+                                                            self._joint, True, self._offset, *self._offset_bounds(c))
             bias, off = np.array([b0, b1, b2]), (dr, db)
             if self._joint:
                 self._g = np.array([gs, gp])
