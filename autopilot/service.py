@@ -546,6 +546,8 @@ class GroundService:
     def _close(self) -> None:
         if self.bus is not None:
             self.counters.zenoh_wildcard = self.bus.wildcard
+        for ep in self.endpoints:
+            ep.settle_counts()  # the kernel's drops as they stand, and what is still queued
         final = {"ground_service": self.counters.as_dict(),
                  "gcs_link": _sum_counts(*(ep.counters.as_dict() for ep in self.endpoints),
                                          {"invalid": sum(h.invalid for h in self.handlers)}),

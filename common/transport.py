@@ -35,6 +35,7 @@ import os
 import select
 import socket
 import struct
+import sys
 import time
 from dataclasses import dataclass
 
@@ -71,7 +72,8 @@ class LinkCounters:
     foreign: int = 0
     unsigned: int = 0
     stale_signature: int = 0  # of the unsigned: correctly signed, but outside SIGNING_WINDOW_S (a replay)
-    kernel_dropped: int = 0  # datagrams the kernel dropped, the socket's buffer full (SO_RXQ_OVFL: a flood)
+    kernel_dropped: int = 0  # datagrams the kernel dropped, the socket's buffer full (a flood): see count_kernel_drops
+    unread_at_close: int = 0  # datagrams still in the socket's buffer when it was closed (settle_counts)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)  # (dataclasses.asdict deep-copies: 20 us, and telemetry asks every tick)
@@ -291,7 +293,11 @@ class Endpoint:
 
     def count_kernel_drops(self) -> None:
         """Have :meth:`receive_one` count the datagrams the kernel dropped for a full buffer
-        (Linux's SO_RXQ_OVFL: a counter on every datagram read; elsewhere nothing is counted)."""
+        (Linux's SO_RXQ_OVFL: a counter on every datagram read; elsewhere nothing is counted).
+
+        The count a datagram carries is the one when it was *queued*: behind a full buffer it
+        lags (a starved reader under a flood saw 0 of 317,000 drops); ``GroundEndpoint.settle_counts``
+        reads the count as it stands."""
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
             self._ovfl = True
@@ -432,6 +438,29 @@ class GroundEndpoint(Endpoint):
         self.default_peer = default_peer
         self.peers: dict[tuple, float] = {}  # address -> when last heard (monotonic s)
 
+    def settle_counts(self, budget_s: float = 0.1) -> None:
+        """Before :meth:`close`: count the datagrams still queued (``unread_at_close``, read and
+        dropped for at most ``budget_s``, so that a flood cannot hold a shutdown) and the kernel's
+        drops as they stand (SO_MEMINFO, Linux >= 4.6; elsewhere the last SO_RXQ_OVFL count)."""
+        end = time.monotonic() + budget_s
+        while time.monotonic() < end:
+            try:
+                self.sock.recv(1)  # (the rest of a longer datagram is discarded with it)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # an ICMP error queued by an earlier send: not a datagram
+                continue
+            self.counters.unread_at_close += 1
+        if _SO_MEMINFO is None:
+            return
+        try:
+            info = self.sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_SK_MEMINFO_DROPS + 1))
+        except OSError:
+            return
+        if len(info) >= 4 * (_SK_MEMINFO_DROPS + 1):
+            drops = int.from_bytes(info[4 * _SK_MEMINFO_DROPS:4 * _SK_MEMINFO_DROPS + 4], "little")
+            self.counters.kernel_dropped = max(self.counters.kernel_dropped, drops)
+
     def heard(self, addr: tuple, now: float, *, trusted: bool = True) -> bool:
         """``addr`` sent valid MAVLink at ``now``: a client from now on. False when refused (the
         table is full of live clients). ``trusted`` False (an unsigned packet on a link that
@@ -476,6 +505,9 @@ class GroundEndpoint(Endpoint):
 _WINDOW_10US = int(SIGNING_WINDOW_S * 1e5)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux's value; Python's socket module lacks it
 _OVFL_SPACE = socket.CMSG_SPACE(4)
+# Linux's getsockopt: u32 sk_meminfo[SK_MEMINFO_VARS] (include/uapi/linux/sock_diag.h); elsewhere 55 is not it
+_SO_MEMINFO = 55 if sys.platform.startswith("linux") else None
+_SK_MEMINFO_DROPS = 8  # its index of sk_drops, the socket's datagrams dropped
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, msgid (24 bit)
 
 

@@ -1,6 +1,7 @@
 """The sim link's fast paths against pymavlink itself: the framing of ``Endpoint.pack_fields`` and
 the one-packet decode of ``Endpoint.poll`` (real UDP sockets on 127.0.0.1)."""
 
+import sys
 import time
 
 import numpy as np
@@ -240,3 +241,30 @@ def test_a_signed_packet_outside_the_window_of_the_receivers_clock_is_refused():
     finally:
         tx.close()
         rx.close()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="SO_MEMINFO and SO_RXQ_OVFL are Linux's")
+def test_a_flood_behind_a_full_buffer_is_counted_whole_when_the_link_settles():
+    """2,000 datagrams into a 4 KiB buffer, 5 of them read: what the read datagrams report of the
+    kernel's drops lags (each carries the count when it was queued); once settled, every datagram
+    sent is read, counted dropped by the kernel or counted still queued: the sum is exact."""
+    import socket
+
+    ep = link.GroundEndpoint(sysid=7, compid=1, bind=("127.0.0.1", 0), default_peer=("127.0.0.1", 9))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ep.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        ep.count_kernel_drops()
+        for _ in range(2000):
+            tx.sendto(b"\xfd" + bytes(30), ep.sock.getsockname())
+        for _ in range(5):
+            assert ep.receive_one() is not None
+        c = ep.counters
+        lagging = c.kernel_dropped
+        ep.settle_counts()
+        assert c.kernel_dropped > lagging and c.unread_at_close > 0
+        assert c.received + c.kernel_dropped + c.unread_at_close == 2000, c
+        assert ep.receive_one() is None  # settled: nothing left queued
+    finally:
+        ep.close()
+        tx.close()

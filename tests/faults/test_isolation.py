@@ -254,12 +254,14 @@ def test_a_20k_datagram_flood_and_a_zenoh_query_flood_do_not_starve_the_tick(pro
     _report("gcs+zenoh flood", udp_sent=flood.sent, zenoh_sent=z.sent, ticks=track["ticks"], of=800,
             deadline_misses=track["deadline_misses"], failsafes=len(plant["failsafes"]), r_min=plant["r_min"],
             compute_ms=track["compute_ms"], bytes_in=flood.sent_bytes, bytes_out=flood.received_bytes,
-            ground=track["ground_service"], kernel_dropped=track["gcs_link"]["kernel_dropped"])
+            ground=track["ground_service"], kernel_dropped=track["gcs_link"]["kernel_dropped"],
+            unread_at_close=track["gcs_link"]["unread_at_close"])
     _assert_flew_through(plant, track, 800)
     g, gl = track["ground_service"], track["gcs_link"]
-    # every datagram read and counted, or dropped by the kernel (the service's budget spent) and
-    # counted (SO_RXQ_OVFL; the last ones in the socket's buffer when it stopped are neither)
-    assert gl["received"] + gl["kernel_dropped"] > 0.85 * flood.sent, gl
+    # every datagram read and counted, dropped by the kernel (the service's budget spent) and
+    # counted, or counted as still queued when the service stopped: none lost uncounted (the 1%
+    # allows for loopback's backlog, whose drops no socket counts)
+    assert gl["received"] + gl["kernel_dropped"] + gl["unread_at_close"] >= 0.99 * flood.sent, (gl, flood.sent)
     # of those read, at most the total rate limit (500 a second) parsed: the rest dropped unread
     assert gl["received"] - g["datagrams_limited"] <= 500 * 20, (g, gl)
     assert g["zenoh_wildcard"] > 0 and track["commands"]["accepted"] == 0  # no command among them executed
