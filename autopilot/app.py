@@ -171,6 +171,9 @@ class AutopilotProcess:
         self.wall_first = self.wall_last = None
         self._answer = None  # the last answer's fields (re-sent to a repeated state)
         self._seq = 0  # telemetry samples published (the recorder finds its gaps from it)
+        # whether a subscriber matches the telemetry key (the service says when it changes): no
+        # sample is built for nobody (~50 us a tick in lockstep, its encoding and hand-over)
+        self._telemetry_wanted = True
         self._events_out: list = []
         self.watch = link.PeerWatch("states")  # who sends on the SITL's port
 
@@ -217,7 +220,7 @@ class AutopilotProcess:
 
     def _serve(self, msgs) -> None:
         """The ground service's messages: changes applied now (a settings change once the builder
-        has its controller), the neighbours' phases."""
+        has its controller), the neighbours' phases, whether the telemetry has a subscriber."""
         for m in msgs:
             if m[0] == "change":
                 _, req_id, change = m
@@ -227,6 +230,8 @@ class AutopilotProcess:
                     self._apply(req_id, change)
             elif m[0] == "phases":
                 self.phases = m[1]
+            elif m[0] == "telemetry":
+                self._telemetry_wanted = m[1]
 
     def _apply(self, req_id: int, change) -> None:
         """Apply a change between two ticks; the service gets the flight as it is now, then the
@@ -278,13 +283,15 @@ class AutopilotProcess:
     def _publish(self, ans, phase=None) -> None:
         """The tick's messages to the ground service: the view, the telemetry sample (by simulated
         time, so lockstep runs publish the same ticks; skipped on the ticks not published: issue
-        15's profile, ~86 us a tick), the events, the fleet phase."""
+        15's profile, ~86 us a tick; and while no subscriber matches its key), the events, the
+        fleet phase."""
         svc = self.service
         if svc is None:
             return
         sample = None
         z = self.cfg.zenoh
-        if z is not None and (z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
+        if z is not None and self._telemetry_wanted and (
+                z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
             self._seq += 1
             sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
         svc.tick(self.tick.view, sample, self._events(), phase)

@@ -235,6 +235,15 @@ class VehicleBus:
     def publish(self, payload: bytes) -> None:
         self._pub.put(payload)
 
+    @property
+    def telemetry_wanted(self) -> bool:
+        """A subscriber matches the telemetry key (Zenoh's matching status: a recorder, a ground
+        station, a browser through a router; ~2 us). True when Zenoh cannot say."""
+        try:
+            return bool(self._pub.matching_status.matching)
+        except Exception:  # (a session closing under us: publish as before)
+            return True
+
     def track_neighbours(self, ids: list[str]) -> None:
         """Follow the neighbours' phases and liveliness (fleet alignment); see :meth:`neighbour_phases`."""
         self._phase_pub = self.session.declare_publisher(self.keys.phase)

@@ -31,11 +31,13 @@ at a time. The service ends when the control loop's end of the socket closes (it
 
 from __future__ import annotations
 
+import mmap
 import os
 import pickle
 import select
 import signal
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -84,15 +86,37 @@ _COMMAND_MSGS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_
                            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
                            mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT})
 _SOCKBUF = 4 << 20  # bytes each way between the processes: ~2,000 telemetry samples
-#: ... for a lockstep vehicle aligning with a fleet: 96 KiB asked, which Linux doubles, ~135
-#: samples (~2.7 s of flight at 50 Hz; a batch of 64, ~90 kB, still fits). Its phase goes out
-#: through the service behind the samples queued before it, and in lockstep the flight runs ahead
-#: of the service until the queue is full: with ~2,000 queued a neighbour flew on phases tens of
-#: seconds old, and two vehicles through a router drifted apart after lining up (`rhc-ground fleet
-#: --n 2 --router`: 4 runs of 7 ended 0.48-1.67 rad apart once the autopilot's tick got faster; with
-#: 192 KiB 9 of 9 under 0.033 rad, with 96 KiB 4 of 4 under 0.027). A full queue makes the flight
-#: wait for its service: a fleet flies at its services' pace.
-_SOCKBUF_ALIGNED = 96 << 10
+
+
+class PhaseSlot:
+    """The fleet phase, from the control loop to the service through shared memory, not the
+    message queue: in lockstep the flight runs ahead of its service (the queue holds up to
+    ~2,000 samples), and a phase queued behind them went out tens of seconds of flight late (two
+    vehicles through a router lined up, then drifted apart on stale phases: `rhc-ground fleet
+    --n 2 --router`, 4 of 7 runs 0.48-1.67 rad apart). The service publishes the newest one each
+    slice. A sequence counter, odd while a write is under way (a seqlock), keeps a read from
+    mixing two phases: there is one writer."""
+
+    _SEQ, _VALUES = struct.Struct("<q"), struct.Struct("<dd")  # sequence; beta0 (rad), t (simulated s)
+
+    def __init__(self):
+        self._mem = mmap.mmap(-1, 24)  # anonymous, MAP_SHARED: both sides of the fork see it
+        self._seq = 0
+
+    def write(self, beta0: float, t_s: float) -> None:
+        """The control loop's newest phase (the one writer)."""
+        self._SEQ.pack_into(self._mem, 0, self._seq + 1)  # odd: a write under way
+        self._VALUES.pack_into(self._mem, 8, beta0, t_s)
+        self._seq += 2
+        self._SEQ.pack_into(self._mem, 0, self._seq)
+
+    def read(self) -> tuple[int, float, float] | None:
+        """``(sequence, beta0, t_s)`` as last written whole; None before the first (or mid-write)."""
+        seq = self._SEQ.unpack_from(self._mem, 0)[0]
+        beta0, t_s = self._VALUES.unpack_from(self._mem, 8)
+        if seq == 0 or seq % 2 or self._SEQ.unpack_from(self._mem, 0)[0] != seq:
+            return None
+        return seq, beta0, t_s
 #: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
 BATCH_S = 0.01
 #: ... or every this many ticks.
@@ -147,10 +171,10 @@ class ServiceProcess:
     def __init__(self, cfg, view, vehicle: str):
         self.cfg = cfg
         parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        size = _SOCKBUF_ALIGNED if (cfg.flight.neighbours and not cfg.flight.realtime) else _SOCKBUF
         for s in (parent, child):
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, size)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SOCKBUF)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SOCKBUF)
+        self.phase = PhaseSlot()  # (made before the fork: shared)
         sys.stdout.flush()
         sys.stderr.flush()
         pid = os.fork()
@@ -162,7 +186,7 @@ class ServiceProcess:
                 signal.signal(signal.SIGTERM, signal.SIG_DFL)
                 os.nice(SERVICE_NICE)  # below the control loop when the cores are busy (a flood, a hog)
                 _die_with_parent()
-                GroundService(cfg, child, view, vehicle).run()
+                GroundService(cfg, child, view, vehicle, self.phase).run()
             except BaseException as exc:  # noqa: BLE001 - the service must never outlive a failure silently
                 print(f"rhc-autopilot: ground service failed: {printable(exc)}", file=sys.stderr, flush=True)
                 code = 1
@@ -234,9 +258,12 @@ class ServiceProcess:
             self._send(("view", view))
 
     def tick(self, view, telemetry: bytes | None, events, phase=None) -> None:
-        """One tick's messages: the view, the sample to publish, the events, the fleet phase. In
+        """One tick's messages: the view, the sample to publish, the events, the fleet phase
+        ``(beta0, t_s)`` (through :class:`PhaseSlot`, ahead of the others). In
         lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
         :data:`BATCH_TICKS` ticks; in real time at once."""
+        if phase is not None:
+            self.phase.write(*phase)
         self.send_view(view)  # (a new circle or settings: the batched ticks go first)
         if events:
             self.flush_batch()
@@ -244,14 +271,14 @@ class ServiceProcess:
         if self.lockstep:
             # the service keeps only the newest view of a batch: the batch's last tick carries it
             # (flush_batch), the others None (a view a tick: ~7 us of its _replace and pickling, timeit)
-            self._batch.append((None, telemetry, phase))
+            self._batch.append((None, telemetry))
             self._batch_view = view
             now = time.monotonic()
             if len(self._batch) >= BATCH_TICKS or now - self._batch_t >= BATCH_S:
                 self.flush_batch(now)
             return
         small = view._replace(circle=None, settings=None)
-        if not self._send(("ticks", [(small, telemetry, phase)]), droppable=True) and telemetry is not None:
+        if not self._send(("ticks", [(small, telemetry)]), droppable=True) and telemetry is not None:
             self.telemetry_dropped += 1
 
     def flush_due(self, now: float) -> None:
@@ -264,8 +291,7 @@ class ServiceProcess:
         self._batch_t = now if now is not None else time.monotonic()
         if self._batch:
             batch, self._batch = self._batch, []
-            _, telemetry, phase = batch[-1]
-            batch[-1] = (self._batch_view._replace(circle=None, settings=None), telemetry, phase)
+            batch[-1] = (self._batch_view._replace(circle=None, settings=None), batch[-1][1])
             self._send(("ticks", batch))
 
     def events(self, events) -> None:
@@ -280,7 +306,7 @@ class ServiceProcess:
     # ------------------------------------------------------------------ in
     def incoming(self) -> list:
         """The service's messages waiting (never blocks): ``("change", id, change)``,
-        ``("phases", {id: beta0})``, ``("ready", None)``, ``("fatal", reason)``."""
+        ``("phases", {id: beta0})``, ``("telemetry", wanted)``, ``("ready", None)``, ``("fatal", reason)``."""
         out = []
         resets = 0
         while self.alive:
@@ -379,7 +405,7 @@ class GroundService:
     vehicle : str
     """
 
-    def __init__(self, cfg, sock, view, vehicle: str):
+    def __init__(self, cfg, sock, view, vehicle: str, phase: PhaseSlot):
         self.cfg, self.sock = cfg, sock
         self.flight = _Shared(view)
         self.counters = ServiceCounters()
@@ -396,7 +422,8 @@ class GroundService:
         self._text_id = 0  # the last long STATUSTEXT's id (its chunks')
         self._done: dict[int, object] = {}
         self._next_id = 0
-        self._phases: dict | None = None
+        self._phases, self._telemetry_wanted = None, True  # (the control loop builds samples until told)
+        self.phase, self._phase_seq = phase, 0  # the control loop's phase (PhaseSlot), the last published
         self._stopping = False
         self.endpoints: list = []
         self.handlers: list = []
@@ -575,13 +602,11 @@ class GroundService:
             msg = pickle.loads(data)
             kind = msg[0]
             if kind == "ticks":
-                for v, sample, phase in msg[1]:
+                for v, sample in msg[1]:
                     if v is not None:  # (a lockstep batch: its last tick's)
                         sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
                     if sample is not None and self.bus is not None:
                         self.bus.publish(sample)
-                    if phase is not None and self.bus is not None:
-                        self.bus.publish_phase(*phase)
             elif kind == "view":
                 sh.view = msg[1]
             elif kind == "events":
@@ -603,11 +628,8 @@ class GroundService:
             for m in h.periodic(t0):
                 ep.send(m)
         watch_gcs_lost(self, t0)
-        if self.bus is not None and self.cfg.flight.neighbours:
-            phases = self.bus.neighbour_phases()
-            if phases != self._phases:
-                self._phases = dict(phases)
-                self._to_control(("phases", self._phases))
+        if self.bus is not None:
+            self._bus_state()
         share = SLICE_S / (len(socks) + (self.bus is not None))
         waiting = False
         for ep, h in socks.values():
@@ -649,6 +671,21 @@ class GroundService:
                 except Exception as exc:  # a query whose asker went away, a reply Zenoh refused
                     print(f"rhc-autopilot: zenoh query {name}: {printable(exc)}", file=sys.stderr, flush=True)
         return waiting
+
+    def _bus_state(self) -> None:
+        """Once a slice: the telemetry's subscriber (said when it changes), the fleet phases out and in."""
+        if (wanted := self.bus.telemetry_wanted) != self._telemetry_wanted:
+            self._telemetry_wanted = wanted  # the control loop builds the samples only while someone listens
+            self._to_control(("telemetry", wanted))
+        if self.cfg.flight.neighbours:
+            got = self.phase.read()
+            if got is not None and got[0] != self._phase_seq:
+                self._phase_seq = got[0]
+                self.bus.publish_phase(got[1], got[2])
+            phases = self.bus.neighbour_phases()
+            if phases != self._phases:
+                self._phases = dict(phases)
+                self._to_control(("phases", self._phases))
 
     def _command_allowed(self, addr, now: float) -> bool:
         if self._mav_commands.allow(addr, now):

@@ -18,6 +18,8 @@ paired ratios RHC / LQR (issue 31's "the RHC at >= 0.8x the LQR's lockstep speed
 Each build is a commit (``git archive``d under ``.bench-cache/``, its kernels built:
 :func:`bench.baseline.baseline_tree`) or ``work`` (this tree). The order alternates each round.
 
+``--hogs N`` runs N busy loops through the comparison (issue 31's "with two CPU hogs").
+
 Run: ``python bench/ab_builds.py per-state c1e7252 work --rounds 6 [--controller rhc|lqr]``,
 ``python bench/ab_builds.py lockstep c1e7252 work --rounds 10`` or
 ``python bench/ab_builds.py controllers work --rounds 10``.
@@ -139,9 +141,22 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--controller", choices=("rhc", "lqr"), default="rhc")
     ap.add_argument("--instance", type=int, default=49)
+    ap.add_argument("--hogs", type=int, default=0, help="CPU hogs (busy loops) running through the comparison")
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds {args.rounds} must be >= 1")
+    if not 0 <= args.hogs <= 8:
+        ap.error(f"--hogs {args.hogs} must lie in [0, 8]")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
+    try:
+        return _run(ap, args)
+    finally:
+        for h in hogs:  # each ended by its PID
+            h.kill()
+            h.wait()
+
+
+def _run(ap, args) -> int:
     want = 1 if args.mode == "controllers" else 2
     if len(args.builds) != want:
         ap.error(f"{args.mode} takes {want} build(s), got {len(args.builds)}: {' '.join(args.builds)}")

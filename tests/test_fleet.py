@@ -34,3 +34,43 @@ def test_two_vehicles_align_through_a_router(tmp_path):
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s["zenoh"] == "router" and s["kept_constraints"]
     assert s["phase_spread_final"] < 0.05
+
+
+def _read_phases(slot) -> None:
+    """The forked reader: exits 0 only if every read was one whole write, in order, to the last."""
+    import sys
+
+    last, reads = 0, 0
+    while True:
+        got = slot.read()
+        if got is not None:
+            seq, beta0, t = got
+            if t != 2.0 * beta0 or seq < last:
+                sys.exit(1)
+            last, reads = seq, reads + 1
+            if beta0 == 199_999.0:
+                sys.exit(0 if reads > 10 else 2)
+
+
+def test_the_phase_slot_gives_the_reader_whole_phases_across_the_fork():
+    """The fleet phase's shared memory (autopilot/service.py ``PhaseSlot``), written 200,000 times
+    by this process while a forked reader reads it: every read is one whole write (``t = 2 beta0``
+    for each one written), in order, and the reader sees the last write."""
+    import multiprocessing
+
+    from rhcflight.autopilot.service import PhaseSlot
+
+    slot = PhaseSlot()
+    assert slot.read() is None  # nothing written yet
+    reader = multiprocessing.get_context("fork").Process(target=_read_phases, args=(slot,))
+    reader.start()
+    try:
+        for k in range(200_000):
+            slot.write(float(k), 2.0 * k)
+        reader.join(60)
+        assert reader.exitcode == 0, reader.exitcode
+    finally:
+        if reader.is_alive():
+            reader.kill()
+            reader.join()
+    assert slot.read()[1:] == (199_999.0, 399_998.0)
