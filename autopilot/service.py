@@ -5,16 +5,17 @@ Boundary (sockets, the clock, a process). ``rhc-autopilot`` forks it at start
 (:class:`ServiceProcess`), before any thread exists; a thread would share the control loop's
 interpreter lock (under a flood, the tick's p99 was 20-40% higher with the service as a thread,
 docs/reliability.md) and its crashes. The two processes share nothing but a Unix socket pair of
-messages (pickled tuples):
+messages (pickled tuples) and the fleet phase's slot of shared memory (:class:`PhaseSlot`):
 
 - control loop -> service, each tick: the flight's :class:`~rhcflight.autopilot.tick.FlightView`
-  (its circle and settings only when they changed), the telemetry sample to publish, the events
-  to say, the fleet phase; the outcome of each change; never blocking in real time (a full socket
-  drops that tick's sample and counts it), blocking in lockstep (a lockstep recording has every
-  tick);
+  (its circle and settings only when they changed), the telemetry sample to publish (only while
+  a subscriber matches its key), the events to say; the outcome of each change; never blocking
+  in real time (a full socket drops that tick's sample and counts it), blocking in lockstep (a
+  lockstep recording has every tick); the fleet phase in the slot, ahead of the queue;
 - service -> control loop: the changes it has validated (:meth:`CommandHandler.prepare`, plain
   values), which the control loop applies between two ticks (a settings change's controller is
-  built first by its builder thread, ``autopilot.app``), and the neighbours' phases.
+  built first by its builder thread, ``autopilot.app``), the neighbours' phases, and whether the
+  telemetry has a subscriber.
 
 The budget (docs/reliability.md). The service works in slices of at most :data:`SLICE_S` of
 datagrams and queries (the control loop's messages are always handled first, whole) and, while

@@ -383,7 +383,7 @@ def main(argv=None) -> int:
         print(f"  python-control solve_ocp: {r['python_control_ms']:9.2f} ms   objective {r['python_control_objective']:.6f}"
               f"   success={r['python_control_success']} ({r['python_control_message']})")
         print(f"  ratio: {r['ratio']:.0f}x; first-move gap {r['first_move_gap_n']:.2e} N")
-    print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz, telemetry on), best of 3 lockstep runs:")
+    print("\nTwo processes over MAVLink on 127.0.0.1 (Example 2, 50 Hz, Zenoh on, no subscriber: no telemetry sample built), best of 3 lockstep runs:")
     results["two_process"] = []
     for controller, spin, hogs in (("rhc", None, 0), ("rhc", 0.0, 0), ("lqr", None, 0), ("rhc", None, 2)):
         with cpu_hogs(hogs):
@@ -433,10 +433,14 @@ def main(argv=None) -> int:
           f"{sw['qp_failures']} QP fallbacks")
     h = results["hard_tick"] = solvers.hard_tick_max(ScenarioSpec(dataclasses.replace(sc, duration_s=40.0)), 200, 1,
                                                      c["cpu_max_by_flight"])
-    print(f"  the hardest tick with the machine's noise out: the {h['flights_over_limit']} flights with a tick over "
-          f"{h['limit_ms']:g} ms of CPU, {len(h['flights_reflown'])} of them flown {h['repeats']} times more (each tick's "
-          f"least CPU time): {h['hard_tick_cpu_ms']:.3f} ms (#{h['flight']} tick {h['tick']}); every other flight's "
-          f"ticks under {h['others_max_ms']:.2f} ms")
+    if h["flights_over_limit"]:
+        print(f"  the hardest tick with the machine's noise out: the {h['flights_over_limit']} flights with a tick over "
+              f"{h['limit_ms']:g} ms of CPU, {len(h['flights_reflown'])} of them flown {h['repeats']} times more (each "
+              f"tick's least CPU time): {h['hard_tick_cpu_ms']:.3f} ms (#{h['flight']} tick {h['tick']}); every other "
+              f"flight's ticks under {h['others_max_ms']:.2f} ms")
+    else:  # nothing to fly again
+        print(f"  no flight had a tick over {h['limit_ms']:g} ms of CPU; every flight's ticks under "
+              f"{h['others_max_ms']:.2f} ms")
     g = results["clock_gaps"] = bench_clock_gaps()
     print(f"  the machine's own gaps (a loop only reading the clock, {g['seconds']:g} s, after the sweep): "
           f"{g['over_1ms']} over 1 ms, {g['over_3ms']} over 3 ms, max {g['max_ms']:.2f} ms")

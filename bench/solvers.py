@@ -153,7 +153,8 @@ def hard_tick_max(spec: ScenarioSpec, n: int, seed: int, cpu_by_flight, limit_ms
 
 def realtime(tick_s: float = 0.004, duration: float = 60.0, instance: int = 26, solver: str = "auto") -> dict:
     """rhc-autopilot and rhc-sitl in real time at ``1 / tick_s`` Hz for ``duration`` s (Example
-    2, the default controller with its filter, telemetry on): the deadline misses and compute
+    2, the default controller with its filter, Zenoh on; no subscriber, so no telemetry sample is
+    built: ``docs/zenoh.md``): the deadline misses and compute
     time the autopilot reports, the constraints as the SITL saw them."""
     from rhcflight.ground.launch import Launcher
 
