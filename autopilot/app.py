@@ -172,7 +172,7 @@ class AutopilotProcess:
         self._answer = None  # the last answer's fields (re-sent to a repeated state)
         self._seq = 0  # telemetry samples published (the recorder finds its gaps from it)
         # whether a subscriber matches the telemetry key (the service says when it changes): no
-        # sample is built for nobody (~50 us a tick in lockstep, its encoding and hand-over)
+        # sample is built for nobody (~45 us of CPU a tick in lockstep: its numbers, encoding, hand-over)
         self._telemetry_wanted = True
         self._events_out: list = []
         self.watch = link.PeerWatch("states")  # who sends on the SITL's port

@@ -118,6 +118,8 @@ class PhaseSlot:
         if seq == 0 or seq % 2 or self._SEQ.unpack_from(self._mem, 0)[0] != seq:
             return None
         return seq, beta0, t_s
+
+
 #: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
 BATCH_S = 0.01
 #: ... or every this many ticks.

@@ -116,12 +116,14 @@ def _can_mount() -> bool:
     return os.geteuid() == 0 and os.path.exists("/bin/mount")
 
 
-@pytest.mark.skipif(not _can_mount(), reason="needs root to mount a 2 MB tmpfs (CI runs as root)")
+@pytest.mark.skipif(not _can_mount(), reason="needs root to mount a 1.25 MB tmpfs (CI runs as root)")
 def test_a_full_disk_stops_the_recorder_with_a_readable_file_and_the_cause(procs, tmp_path, new_instance):
     vid = str(new_instance())
     disk = tmp_path / "small"
     disk.mkdir()
-    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)], check=True)
+    # 1.25 MB, of which the recorder keeps 512 kB free: full near half the flight (2 MB
+    # filled at ~2,955 of 3,000 rows, and a fast flight's larger write-through chunks fit whole)
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1280k", "tmpfs", str(disk)], check=True)
     try:
         ap = procs.start("rhc-autopilot", "--scenario", "example2", "--instance", vid, "--json", "--duration", "60")
         ap.wait_for("autopilot up")
