@@ -73,11 +73,11 @@ class StoredPlan:
     def shifted(self, t: float):
         """The plan at the nodes of a plan starting at ``t``: states interpolated linearly
         (extrapolated past its end), each node's force the one of the old interval it starts in."""
-        idx, M, lo, w = self._shift_map((t - self.t0) / self.h)
+        idx, interp = self._shift_map((t - self.t0) / self.h)
         # np.dot and take: the same numbers as M @ Z and U[idx], ~4 us where those took ~10; the
         # compiled interpolation: 5.8 -> 4.0 us hot (timeit), the RHC's prepare 3.4 us less in
         # flight, equal to rounding (the BLAS sums and rounds its own way)
-        Z = np.dot(M, self.Z) if self._shift_fn is None else self._shift_fn(self.Z, lo, w)
+        Z = np.dot(interp, self.Z) if self._shift_fn is None else self._shift_fn(self.Z, *interp)
         return Z, self.U.take(idx, axis=0)
 
     def nominal(self, t: float, Z: np.ndarray):
@@ -92,9 +92,10 @@ class StoredPlan:
         return Zbar, Ubar
 
     def _shift_map(self, offset: float):
-        """The old-plan interval each new interval starts in, ``offset`` old steps on, and the interpolation
-        as a matrix (``Zbar = M @ plan``: one product, where indexing and blending the plan took
-        ~10-18 us a tick). The same offset every tick once flying (a tick after the last plan),
+        """The old-plan interval each new interval starts in, ``offset`` old steps on, and the
+        interpolation: as a matrix (``Zbar = M @ plan``: one product, where indexing and blending the
+        plan took ~10-18 us a tick), or for ``shift_fn`` as each node's interval (floats) and
+        weight. The same offset every tick once flying (a tick after the last plan),
         so it is kept. (The offset comes from float times: ticks apart by the same tick differ by
         ~1e-15 in it, which moves the weights by as little; 1e-12 tells the same shift from
         another.)"""
@@ -103,8 +104,11 @@ class StoredPlan:
             s = offset + np.arange(n)  # new nodes in old-plan step units
             idx = np.clip(np.floor(s + 1e-9).astype(int), 0, self.N - 1)
             w = s - idx  # > 1 on the tail: extrapolate the last segment
-            M = np.zeros((n, n))
-            M[np.arange(n), idx] = 1.0 - w
-            M[np.arange(n), idx + 1] += w
-            self._offset, self._map = offset, (idx[:self.N].copy(), M, idx.astype(float), w)
+            if self._shift_fn is None:
+                interp = np.zeros((n, n))
+                interp[np.arange(n), idx] = 1.0 - w
+                interp[np.arange(n), idx + 1] += w
+            else:
+                interp = (idx.astype(float), w)
+            self._offset, self._map = offset, (idx[:self.N].copy(), interp)
         return self._map
