@@ -54,6 +54,10 @@ __all__ = ["main", "build_parser", "AutopilotProcess"]
 
 #: Lockstep: after the last tick, keep answering re-sent states until the link is quiet this long (s).
 LINGER_S = 0.3
+#: The ground service's messages (changes, phases, the telemetry's subscriber) are read between
+#: ticks at most this often (wall s): in lockstep a tick is ~0.4 ms, and each read (a recv that
+#: finds nothing) took ~9 us of it in flight (bench/lockstep_parts.py's timers).
+SERVE_EVERY_S = 0.001
 #: Python's switch interval in the autopilot, s: the most the builder thread can hold the
 #: interpreter when the control loop wants it (a controller build, ~10-40 ms of Python; default 5 ms).
 SWITCH_INTERVAL_S = 0.001
@@ -165,7 +169,7 @@ class AutopilotProcess:
         self.service: ServiceProcess | None = None  # started by start_service (after --params)
         self.builder: Builder | None = None
         self.phases: dict | None = {} if cfg.flight.neighbours else None
-        self._hb_next = 0.0
+        self._hb_next = self._serve_next = 0.0  # the next heartbeat; the next read of the service's messages
         self.deadline_misses = 0
         self.jitter = QuantileSketch()  # real time: arrival jitter of the states, s
         self.wall_first = self.wall_last = None
@@ -248,7 +252,9 @@ class AutopilotProcess:
         self._changed = False
         if svc is not None:
             svc.flush_due(now)
-            self._serve(svc.incoming())
+            if now >= self._serve_next:
+                self._serve_next = now + SERVE_EVERY_S
+                self._serve(svc.incoming())
             done = self.builder.done
             while done:
                 req_id, change, reason = done.popleft()
@@ -294,7 +300,7 @@ class AutopilotProcess:
                 z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
             self._seq += 1
             sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
-        svc.tick(self.tick.view, sample, self._events(), phase)
+        svc.tick(self.tick, sample, self._events(), phase)  # (its view built only when sent)
 
     # ------------------------------------------------------------------ the tick's bytes
     def _admit(self, msgs, wall_now: float, read_at: float | None = None) -> bool:

@@ -9,6 +9,7 @@ so each can be built in a unit test without a command line or a socket.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import ipaddress
 import math
 from dataclasses import dataclass
@@ -71,7 +72,7 @@ class FlightConfig:
     def tick_s(self) -> float:
         return self.settings.tick_s
 
-    @property
+    @functools.cached_property  # (read every loop of the lockstep: ~1 us each)
     def last_tick_t(self) -> float:
         """Simulated time of the flight's last tick, s."""
         tick = self.tick_s

@@ -7,9 +7,10 @@ interpreter lock (under a flood, the tick's p99 was 20-40% higher with the servi
 docs/reliability.md) and its crashes. The two processes share nothing but a Unix socket pair of
 messages (pickled tuples) and the fleet phase's slot of shared memory (:class:`PhaseSlot`):
 
-- control loop -> service, each tick: the flight's :class:`~rhcflight.autopilot.tick.FlightView`
-  (its circle and settings only when they changed), the telemetry sample to publish (only while
-  a subscriber matches its key), the events to say; the outcome of each change; never blocking
+- control loop -> service, each tick (lockstep: batched, :data:`BATCH_S`): the flight's
+  :class:`~rhcflight.autopilot.tick.FlightView` (its circle and settings only when they changed),
+  the telemetry sample to publish (only while a subscriber matches its key), the events to say;
+  the outcome of each change; never blocking
   in real time (a full socket drops that tick's sample and counts it), blocking in lockstep (a
   lockstep recording has every tick); the fleet phase in the slot, ahead of the queue;
 - service -> control loop: the changes it has validated (:meth:`CommandHandler.prepare`, plain
@@ -120,10 +121,15 @@ class PhaseSlot:
         return seq, beta0, t_s
 
 
-#: Lockstep: the ticks' messages are sent together at least this often (wall s) ...
+#: Lockstep: the ticks' samples are sent together at least this often (wall s) ...
 BATCH_S = 0.01
-#: ... or every this many ticks.
+#: ... or every this many samples.
 BATCH_TICKS = 64
+#: Lockstep with no sample to publish (no subscriber): the newest view alone, this often (wall s).
+#: Each message wakes the service, which on two busy cores preempts the flight (~250 us a wake-up
+#: in a lockstep flight, measured with bench/lockstep_parts.py-style timers): the view's readers
+#: (a status query, a parameter read) see it at most this old.
+BATCH_IDLE_S = 0.05
 
 
 @dataclass
@@ -203,8 +209,9 @@ class ServiceProcess:
         self.lockstep = not cfg.flight.realtime
         self._last_circle = self._last_settings = None
         self._pending: list = []  # messages that could not be sent at once (events, results, views)
-        self._batch: list = []  # lockstep: the ticks' samples, sent together (a wake-up of the service each)
-        self._batch_view = view  # lockstep: the view of the batch's newest tick
+        self._samples: list = []  # lockstep: the ticks' samples, sent together (a wake-up of the service each)
+        self._unsent = 0  # lockstep: ticks flown since the view last went
+        self._flight = None  # lockstep: the flight whose view goes with them (built only then)
         self._batch_t = time.monotonic()
         self.telemetry_dropped = 0
         self.final: dict | None = None
@@ -260,42 +267,47 @@ class ServiceProcess:
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
 
-    def tick(self, view, telemetry: bytes | None, events, phase=None) -> None:
-        """One tick's messages: the view, the sample to publish, the events, the fleet phase
-        ``(beta0, t_s)`` (through :class:`PhaseSlot`, ahead of the others). In
-        lockstep (a tick every ~1 ms) they go together every :data:`BATCH_S` or
-        :data:`BATCH_TICKS` ticks; in real time at once."""
+    def tick(self, flight, telemetry: bytes | None, events, phase=None) -> None:
+        """One tick's messages: the view of ``flight`` (the :class:`~.tick.ControllerTick`: its
+        ``view``, ``circle`` and ``settings`` are read), the sample to publish, the events, the
+        fleet phase ``(beta0, t_s)`` (through :class:`PhaseSlot`, ahead of the others). In
+        lockstep (a tick every ~0.4 ms) the samples go together every :data:`BATCH_S` or
+        :data:`BATCH_TICKS` samples, with the newest view, built only then; with no sample, the
+        view alone every :data:`BATCH_IDLE_S`. In real time all at once."""
         if phase is not None:
             self.phase.write(*phase)
-        self.send_view(view)  # (a new circle or settings: the batched ticks go first)
+        if flight.circle is not self._last_circle or flight.settings is not self._last_settings:
+            self.send_view(flight.view)  # a new circle or settings: the ticks so far go first
         if events:
             self.flush_batch()
             self._send(("events", events))
         if self.lockstep:
-            # the service keeps only the newest view of a batch: the batch's last tick carries it
-            # (flush_batch), the others None (a view a tick: ~7 us of its _replace and pickling, timeit)
-            self._batch.append((None, telemetry))
-            self._batch_view = view
+            self._flight = flight
+            self._unsent += 1
+            if telemetry is not None:
+                self._samples.append(telemetry)
             now = time.monotonic()
-            if len(self._batch) >= BATCH_TICKS or now - self._batch_t >= BATCH_S:
+            if (len(self._samples) >= BATCH_TICKS
+                    or now - self._batch_t >= (BATCH_S if self._samples else BATCH_IDLE_S)):
                 self.flush_batch(now)
             return
-        small = view._replace(circle=None, settings=None)
-        if not self._send(("ticks", [(small, telemetry)]), droppable=True) and telemetry is not None:
+        small = flight.view._replace(circle=None, settings=None)
+        if not self._send(("ticks", small, [] if telemetry is None else [telemetry]), droppable=True) \
+                and telemetry is not None:
             self.telemetry_dropped += 1
 
     def flush_due(self, now: float) -> None:
-        """Send the batched ticks if they have waited :data:`BATCH_S` (the loop, between ticks)."""
-        if self._batch and now - self._batch_t >= BATCH_S:
+        """Send the batched ticks if they have waited long enough (the loop, between ticks)."""
+        if self._unsent and now - self._batch_t >= (BATCH_S if self._samples else BATCH_IDLE_S):
             self.flush_batch(now)
 
     def flush_batch(self, now: float | None = None) -> None:
-        """Send the lockstep ticks batched so far."""
+        """Send the lockstep ticks flown so far: ``("ticks", view, samples)``, the view the
+        flight's newest (its circle and settings left out: they go as a whole view, when changed)."""
         self._batch_t = now if now is not None else time.monotonic()
-        if self._batch:
-            batch, self._batch = self._batch, []
-            batch[-1] = (self._batch_view._replace(circle=None, settings=None), batch[-1][1])
-            self._send(("ticks", batch))
+        if self._unsent:
+            samples, self._samples, self._unsent = self._samples, [], 0
+            self._send(("ticks", self._flight.view._replace(circle=None, settings=None), samples))
 
     def events(self, events) -> None:
         if events:
@@ -604,11 +616,10 @@ class GroundService:
                 return
             msg = pickle.loads(data)
             kind = msg[0]
-            if kind == "ticks":
-                for v, sample in msg[1]:
-                    if v is not None:  # (a lockstep batch: its last tick's)
-                        sh.view = v._replace(circle=sh.view.circle, settings=sh.view.settings)
-                    if sample is not None and self.bus is not None:
+            if kind == "ticks":  # the newest view (without circle and settings), the samples
+                sh.view = msg[1]._replace(circle=sh.view.circle, settings=sh.view.settings)
+                if self.bus is not None:
+                    for sample in msg[2]:
                         self.bus.publish(sample)
             elif kind == "view":
                 sh.view = msg[1]

@@ -68,7 +68,7 @@ while not sim.done:
     t.append(pc())
     sample = encode(tick.sample(ans, ap.link_counts(), seq=n))
     t.append(pc())
-    pickle.dumps(("ticks", [(tick.view._replace(circle=None, settings=None), sample, None)]), protocol=5)
+    pickle.dumps(("ticks", tick.view._replace(circle=None, settings=None), [sample]), protocol=5)
     t.append(pc())
     tick.record()
     t.append(pc())
