@@ -231,6 +231,9 @@ class DisturbanceKF:
         self.x, self.t = x, t
 
 
+_NO_FORCE = (0.0, 0.0)
+
+
 class ForceHistory:
     """The forces applied, piecewise constant from each tick on (bounded: the last ``keep``)."""
 
@@ -240,7 +243,7 @@ class ForceHistory:
 
     def add(self, t: float, u) -> None:
         self._t.append(t)
-        self._u.append(np.asarray(u, dtype=float).copy())
+        self._u.append((float(u[0]), float(u[1])))  # floats: the compiled update takes them as they are
 
     def segments(self, t0: float, t1: float, max_step: float):
         """``(u, h)`` pieces covering ``[t0, t1]``, none longer than ``max_step``."""
@@ -248,14 +251,14 @@ class ForceHistory:
             return
         if not self._t or self._t[-1] <= t0 + 1e-12:
             # nothing applied after t0 (every tick: the filter is a tick behind): one piece
-            pieces = [(t0, t1, self._u[-1] if self._u else np.zeros(2))]
+            pieces = [(t0, t1, self._u[-1] if self._u else _NO_FORCE)]
         else:
             # the entries from the last one at or before t0 on, found from the newest back (a
             # dropout's gap reaches far back; a tick's, one entry)
             i = len(self._t) - 1
             while i >= 0 and self._t[i] > t0 + 1e-12:
                 i -= 1
-            u = self._u[i] if i >= 0 else np.zeros(2)  # zero before the first (not yet armed)
+            u = self._u[i] if i >= 0 else _NO_FORCE  # zero before the first (not yet armed)
             pieces, a = [], t0
             for j in range(i + 1, len(self._t)):
                 tj = self._t[j]

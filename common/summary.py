@@ -191,13 +191,9 @@ class TrackingStats:
         self._from: float | None = None  # time since which |e| < tol (None: not below it now)
         self.compute = QuantileSketch()
         self.qp_failures = 0
-        # add_tick's bounded buffer: a few array writes per tick on the control loop's path,
-        # the arithmetic once per chunk
-        self._bt = np.empty(self.CHUNK)
-        self._bZ = np.empty((self.CHUNK, 6))
-        self._bU = np.empty((self.CHUNK, 2))
-        self._bc = np.empty(self.CHUNK)
-        self._bcircles: list = []
+        # add_tick's bounded buffer: one tuple a tick on the control loop's path (four element
+        # writes into arrays took ~4 us of it in flight), the arrays and arithmetic once per chunk
+        self._buf: list = []
 
     def set_weights(self, Q, R) -> None:
         """New cost weights from the next tick on (the ticks buffered so far keep the old ones)."""
@@ -207,23 +203,23 @@ class TrackingStats:
     def add_tick(self, t: float, Z, forces_raw, circle: ReferenceCircle, compute_s: float,
                  qp_failed: bool = False) -> None:
         """One tick: polar state ``Z`` at ``t`` against ``circle``, the raw command, compute (s)."""
-        i = len(self._bcircles)
-        self._bt[i], self._bZ[i], self._bU[i], self._bc[i] = t, Z, forces_raw, compute_s
-        self._bcircles.append(circle)
+        buf = self._buf
+        buf.append((t, Z, forces_raw, circle, compute_s))  # (Z and forces: the tick's own, never changed)
         self.qp_failures += int(qp_failed)
-        if i + 1 == self.CHUNK:
+        if len(buf) == self.CHUNK:
             self._flush()
 
     def _flush(self) -> None:
-        n = len(self._bcircles)
-        if n:
-            E, trims = tracking_errors(self._bZ[:n], self._bcircles, self._bt[:n])
-            self._bcircles = []
-            self.add(self._bt[:n], E, self._bU[:n], trims, self._bc[:n])
+        if self._buf:
+            t, Z, U, circles, c = zip(*self._buf)
+            self._buf = []
+            t = np.array(t, dtype=float)
+            E, trims = tracking_errors(np.array(Z, dtype=float), circles, t)
+            self.add(t, E, np.array(U, dtype=float), trims, np.array(c, dtype=float))
 
     @property
     def ticks(self) -> int:
-        return self._ticks + len(self._bcircles)
+        return self._ticks + len(self._buf)
 
     def add(self, t, E, forces_raw, trims, compute_s, qp_failures: int = 0) -> None:
         """Ticks at times ``t`` with wrapped errors ``E``, raw commands and trims (N), compute (s)."""

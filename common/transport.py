@@ -190,13 +190,7 @@ class Endpoint:
         with ``fields`` in its ``*_encode`` order, framed as :meth:`pack` frames the message
         (the same bytes: tests/test_link.py) without building it: the state and the controls go
         this way every tick (pymavlink's object and framing took ~17 us of the ODOMETRY's 20)."""
-        flat = []
-        for i, is_array in _wire_order(cls):
-            if is_array:
-                flat.extend(fields[i])
-            else:
-                flat.append(fields[i])
-        payload = cls.unpacker.pack(*flat)
+        payload = cls.unpacker.pack(*_wire_values(cls)(fields))
         plen = len(payload)
         while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 drops trailing zero bytes
             plen -= 1
@@ -518,6 +512,24 @@ def _field_slices(cls) -> tuple:
     return tuple((sum(cls.lengths[:o]), cls.lengths[o]) for o in cls.orders)
 
 
+@functools.lru_cache(maxsize=None)
+def _arguments(cls):
+    """The function from ``cls``'s unpacked payload to its constructor's arguments, as pymavlink's
+    ``decode`` makes them: a scalar as unpacked, an array as a list, a char array as its string
+    (unterminated). Written out once per class (``t[3], list(t[6:10]), ...``: a loop over the
+    fields per message took ~2.4 us of an ODOMETRY's ~7, timeit); built from pymavlink's own
+    class tables only, never from received bytes."""
+    parts = []
+    for j, (tip, length) in enumerate(_field_slices(cls)):
+        if cls.fieldtypes[j] == "char":
+            parts.append(f"t[{tip}].rstrip(b'\\x00')")
+        elif length == 1:
+            parts.append(f"t[{tip}]")
+        else:
+            parts.append(f"list(t[{tip}:{tip + length}])")
+    return eval("lambda t: (" + "".join(p + ", " for p in parts) + ")")  # noqa: S307 - our own table's text
+
+
 def decode_unsigned(data: bytes):
     """One unsigned MAVLink 2 packet (the whole datagram, its length checked) as the message
     pymavlink's ``MAVLink.decode`` makes of it without a signing key (the same class, fields and
@@ -543,17 +555,8 @@ def decode_unsigned(data: bytes):
         t = cls.unpacker.unpack(payload[:size])
     except struct.error:
         return None
-    args = []
-    for tip, length in _field_slices(cls):
-        f = t[tip]
-        if isinstance(f, bytes):
-            args.append(f.rstrip(b"\x00"))  # a char array: its string, unterminated
-        elif length == 1:
-            args.append(f)
-        else:
-            args.append(list(t[tip:tip + length]))
     try:
-        m = cls(*args)
+        m = cls(*_arguments(cls)(t))
     except Exception:
         return None
     msgbuf = bytearray(data)
@@ -570,6 +573,15 @@ def _wire_order(cls) -> tuple:
     """``(index in the *_encode order, is an array)`` of each field of ``cls`` in wire order
     (MAVLink sorts fields by type size; pymavlink's ``ordered_fieldnames``)."""
     return tuple((cls.fieldnames.index(f), cls.array_lengths[k] > 0) for k, f in enumerate(cls.ordered_fieldnames))
+
+
+@functools.lru_cache(maxsize=None)
+def _wire_values(cls):
+    """The function from ``cls``'s fields in ``*_encode`` order to its payload's values in wire
+    order, arrays spread (``(f[3], f[0], *f[6], ...)``): written out once per class from
+    :func:`_wire_order` (the loop over the fields took ~1.5 us of every state and controls sent)."""
+    parts = [f"*f[{i}]" if is_array else f"f[{i}]" for i, is_array in _wire_order(cls)]
+    return eval("lambda f: (" + "".join(p + ", " for p in parts) + ")")  # noqa: S307 - our own table's text
 
 
 def signing_now() -> int:
