@@ -286,12 +286,12 @@ def tracking_errors(Z_ticks, circles: list, t_ticks) -> tuple[np.ndarray, np.nda
     if len(circles) != len(Z) or len(t) != len(Z):
         raise ValueError(f"tracking_errors takes one circle and one time per tick: {len(Z)} states, "
                          f"{len(circles)} circles, {len(t)} times")
-    cst = np.empty((len(Z), 6))
-    last = None
-    for k, c in enumerate(circles):
+    rows, last = [], None
+    for c in circles:
         if c is not last:  # (a run of ticks on one circle: its constants once)
             row, last = (c.rho, c.xi, c.beta0, c.theta0, *c.trim_forces), c
-        cst[k] = row
+        rows.append(row)
+    cst = np.array(rows, dtype=float).reshape(-1, 6)  # (one array of the rows: a row write each took ~1 us)
     b = cst[:, 1] * t  # state(t): [rho, xi t + beta0, xi t + theta0, 0, xi, xi]
     E = Z.copy()
     E[:, 0] -= cst[:, 0]
