@@ -14,9 +14,11 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The compiled loops built ahead of time (~20 s once; up to date: ~0.2 s): the processes then
-# start without importing numba (autopilot/kernels.py). Never fails: without it, numba's JIT.
+# start without importing numba (autopilot/kernels.py, sitl/plant_kernels.py). Never fails: without
+# it, numba's JIT.
 kernels: $(STAMP)
 	$(BIN)/python -m rhcflight.autopilot.kernel_build
+	$(BIN)/python -m rhcflight.sitl.plant_build
 
 # The whole stack as separate processes (SITL, autopilot, recorder) flying Example 2, recorded.
 INSTANCE ?= 0

@@ -11,63 +11,18 @@ exits 0: the kernels then run on numba's JIT, as correct and ~0.5 s slower to st
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import tempfile
-import warnings
 
-from .kernels import BACKEND, aot_path
+from rhcflight.common.compiled import build_main
 
-__all__ = ["build", "main"]
+from .kernels import BACKEND, LOOPS_SOURCES, STEM
 
-
-def build() -> str:
-    """Build the module at :func:`~rhcflight.autopilot.kernels.aot_path` (atomically: a
-    concurrent build or a reader never sees half a file); returns its path."""
-    target = aot_path()
-    target.parent.mkdir(exist_ok=True)
-    with warnings.catch_warnings():  # numba.pycc's deprecation notice: known (the module docstring)
-        warnings.simplefilter("ignore")
-        from numba.pycc import CC
-
-        from . import kernel_loops
-
-        name = target.name.split(".")[0]
-        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-            cc = CC(name)
-            cc.output_dir = tmp
-            cc.verbose = False
-            for fn, signature in kernel_loops.SIGNATURES.items():
-                cc.export(fn, signature)(getattr(kernel_loops, fn).py_func)
-            cc.compile()
-            built = [f for f in os.listdir(tmp) if f.startswith(name)]
-            if len(built) != 1:
-                raise RuntimeError(f"numba.pycc left {built} in {tmp}, expected one {name}.* module")
-            os.replace(os.path.join(tmp, built[0]), target)
-    # the builds of earlier sources: no process loads them any more
-    for old in target.parent.glob("kernel_loops_aot_*"):
-        if old != target:
-            old.unlink(missing_ok=True)
-    return str(target)
+__all__ = ["main"]
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rhcflight.autopilot.kernel_build", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--force", action="store_true", help="build even if the module is up to date")
-    args = ap.parse_args(argv)
-    if BACKEND == "aot" and not args.force:
-        print(f"kernel_build: up to date ({aot_path().name})")
-        return 0
-    try:
-        path = build()
-    except Exception as exc:  # any failure of the toolchain: the JIT still serves (module docstring)
-        print(f"kernel_build: not built ({type(exc).__name__}: {exc}); the kernels run on numba's JIT "
-              f"(start-up ~0.5 s longer)", file=sys.stderr)
-        return 0
-    print(f"kernel_build: built {path}")
-    return 0
+    return build_main(argv, prog="rhcflight.autopilot.kernel_build", doc=__doc__, sources=LOOPS_SOURCES, stem=STEM,
+                      backend=BACKEND, loops_module="rhcflight.autopilot.kernel_loops")
 
 
 if __name__ == "__main__":

@@ -37,13 +37,11 @@ same functions run on numba's JIT with its on-disk cache, as before. :data:`BACK
 
 from __future__ import annotations
 
-import hashlib
-import importlib.machinery
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 
+from rhcflight.common import compiled
 from rhcflight.common.vehicle import VehicleParams
 
 __all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows", "kf_step", "kf_update", "angle_gap",
@@ -53,34 +51,19 @@ __all__ = ["linearize_nodes", "rk4_rollout", "condense", "costates", "fence_rows
 #: The sources of the compiled loops (their hash names the ahead-of-time module).
 LOOPS_SOURCE = Path(__file__).with_name("kernel_loops.py")
 LOOPS_SOURCES = (LOOPS_SOURCE, LOOPS_SOURCE.with_name("riccati_loops.py"))
+STEM = "kernel_loops"
 
 
 def aot_path() -> Path:
     """Where the ahead-of-time module of the current :mod:`~rhcflight.autopilot.kernel_loops` is
     (or would be): ``__pycache__/kernel_loops_aot_<hash>`` (of it and the structured QP solver's
-    :mod:`~rhcflight.autopilot.riccati_loops`) with this interpreter's extension
-    suffix."""
-    digest = hashlib.sha256(b"".join(f.read_bytes() for f in LOOPS_SOURCES)).hexdigest()[:16]
-    return LOOPS_SOURCE.with_name("__pycache__") / f"kernel_loops_aot_{digest}{importlib.machinery.EXTENSION_SUFFIXES[0]}"
+    :mod:`~rhcflight.autopilot.riccati_loops`) with this interpreter's extension suffix
+    (:func:`rhcflight.common.compiled.aot_path`)."""
+    return compiled.aot_path(LOOPS_SOURCES, STEM)
 
 
-def _load_loops():
-    """The built module when it is there and loads, else the JIT-compiled source: ``(module, name)``."""
-    path = aot_path()
-    if path.is_file():
-        spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
-        try:
-            module = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(module)
-            return module, "aot"
-        except ImportError:  # built for another numpy or a broken file: the JIT serves instead
-            pass
-    from . import kernel_loops  # numba: imported only when there is no built module
-
-    return kernel_loops, "jit"
-
-
-loops, BACKEND = _load_loops()  # the loaded module: the ahead-of-time build, or kernel_loops under the JIT
+# the loaded module: the ahead-of-time build, or kernel_loops under the JIT (numba imported only then)
+loops, BACKEND = compiled.load(LOOPS_SOURCES, STEM, "rhcflight.autopilot.kernel_loops")
 
 _NO_BIAS = np.zeros(3)
 

@@ -76,13 +76,21 @@ class Plant:
         Initial polar state.
     dt_int : float
         Integration step, s (1 kHz by default).
+    compiled : bool
+        Integrate with the compiled loop (:mod:`rhcflight.sitl.plant_kernels`: the same numbers,
+        ~20x faster) or with the Python loop of :meth:`advance`, its reference.
     """
 
-    def __init__(self, params: VehicleParams = MVWT, z0=None, dt_int: float = 1e-3):
+    def __init__(self, params: VehicleParams = MVWT, z0=None, dt_int: float = 1e-3, compiled: bool = True):
         if not (math.isfinite(dt_int) and 0.0 < dt_int <= 0.01):
             raise ValueError(f"dt_int={dt_int!r} s must lie in (0, 0.01] s (>= 100 Hz)")
         self.params = params
         self.dt_int = float(dt_int)
+        self._kernel = None
+        if compiled:
+            from .plant_kernels import advance  # numba's JIT imported only without the ahead-of-time build
+
+            self._kernel = advance
         self.X = polar_to_cartesian(np.asarray(z0, dtype=float))
 
     def substeps(self, duration: float) -> int:
@@ -111,6 +119,10 @@ class Plant:
         cos, sin = math.cos, math.sin
         m, neta, npsi, J = p.m, -p.eta, -p.psi, p.J
         tq = fdiff * p.r_J
+        if self._kernel is not None:  # compiled: the loop below, the same expressions (plant_loops.py)
+            out = self._kernel(self.X, n, h, fsum, tq, ax, ay, m, neta, npsi, J)
+            self.X = out[-1].copy()
+            return out
         x, y, th, xd, yd, thd = (float(v) for v in self.X)
         rows = []
         hh, c = 0.5 * h, h / 6.0

@@ -17,10 +17,10 @@ PURE = ("synthesis", "prediction", "kernels", "kernel_loops", "riccati_loops", "
         "oracle", "plan", "qp_layout", "qp_solvers", "hard_ticks", "sqp", "rhc_qp", "scout", "target", "mission_keeper", "damage",
         "compensator", "compensator_designs", "compensated_rhc", "gcs_lost")
 #: The shared package's pure modules (its boundary: contract, transport, link, options).
-COMMON_PURE = ("vehicle", "reference", "fences", "mission", "knobs", "settings", "scenario", "scenario_schema", "summary", "timebase", "defaults")
+COMMON_PURE = ("vehicle", "reference", "fences", "mission", "knobs", "settings", "scenario", "scenario_schema", "summary", "timebase", "defaults", "compiled")
 IMPURE_IMPORTS = {"zenoh", "pymavlink", "rerun", "socket", "subprocess", "time", "threading", "select"}
 #: The SITL's pure core (its shell is sitl.app, its fault injection sitl.faults).
-SITL_PURE = ("plant", "simulator", "sensor")
+SITL_PURE = ("plant", "plant_kernels", "plant_loops", "simulator", "sensor")
 
 
 def _modules() -> dict[str, Path]:

@@ -93,3 +93,25 @@ def test_the_plant_integrates_the_cartesian_model_with_its_external_force_and_to
             X = X + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             np.testing.assert_allclose(steps[k], X, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(plant.X, steps[-1])
+
+
+def test_the_compiled_plant_is_the_python_loop_bit_for_bit():
+    """The SITL integrates with the compiled loop (sitl/plant_loops.py): the same numbers as the
+    Python loop, its reference, bit for bit, over a flight's worth of random ticks (forces, pushes,
+    torques, steps of 1 to 40); and the processes load the ahead-of-time build of it."""
+    from rhcflight.common import compiled
+    from rhcflight.sitl import plant_kernels
+    from rhcflight.sitl.plant import Plant
+
+    rng = np.random.default_rng(11)
+    z0 = np.array([1.3, 0.4, 2.0, 0.1, 0.7, 0.6])
+    fast, ref = Plant(z0=z0), Plant(z0=z0, compiled=False)
+    for _ in range(300):
+        forces, push, torque = rng.uniform(0, 4, 2), rng.normal(0, 0.3, 2), float(rng.normal(0, 0.02))
+        duration = float(rng.choice([0.001, 0.02, 0.04]))
+        np.testing.assert_array_equal(fast.advance(forces, duration, push, torque),
+                                      ref.advance(forces, duration, push, torque))
+    np.testing.assert_array_equal(fast.X, ref.X)
+    assert np.abs(ref.X).max() > 0.5  # (it went somewhere)
+    if compiled.aot_path(plant_kernels.LOOPS_SOURCES, plant_kernels.STEM).is_file():
+        assert plant_kernels.BACKEND == "aot"

@@ -1,0 +1,53 @@
+"""The plant's RK4 loop as numba compiles it (:mod:`rhcflight.sitl.plant_kernels` loads the build).
+
+The same expressions in the same order as :meth:`rhcflight.sitl.plant.Plant.advance`'s Python
+loop, the reference, so the same numbers bit for bit (``tests/test_simulator.py``): IEEE
+arithmetic without reassociation or fused multiply-adds (numba's default: no fastmath; the
+ahead-of-time build targets a generic x86-64, which has no FMA), and ``math.cos``/``math.sin``
+from the C library either way. ``SIGNATURES``: the types the ahead-of-time build exports.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+__all__ = ["SIGNATURES", "_advance"]
+
+SIGNATURES = {
+    "_advance": "void(f8[::1],i8,f8,f8,f8,f8,f8,f8,f8,f8,f8,f8[:,::1])",
+}
+
+
+@njit(cache=True)
+def _advance(X, n, h, fsum, tq, ax, ay, m, neta, npsi, J, out):
+    """``n`` RK4 steps of ``h`` s of the Cartesian eq. 17 from ``X`` with the thrust ``fsum``, the
+    torque ``tq`` and the external accelerations ``(ax, ay)`` held; every step's state into
+    ``out`` (n, 6). ``neta, npsi`` are ``-eta, -psi``."""
+    x, y, th, xd, yd, thd = X[0], X[1], X[2], X[3], X[4], X[5]
+    hh, c = 0.5 * h, h / 6.0
+    for k in range(n):
+        a1 = (neta * xd + fsum * math.cos(th)) / m + ax
+        b1 = (neta * yd + fsum * math.sin(th)) / m + ay
+        w1 = (npsi * thd + tq) / J
+        th2, xd2, yd2, thd2 = th + hh * thd, xd + hh * a1, yd + hh * b1, thd + hh * w1
+        a2 = (neta * xd2 + fsum * math.cos(th2)) / m + ax
+        b2 = (neta * yd2 + fsum * math.sin(th2)) / m + ay
+        w2 = (npsi * thd2 + tq) / J
+        th3, xd3, yd3, thd3 = th + hh * thd2, xd + hh * a2, yd + hh * b2, thd + hh * w2
+        a3 = (neta * xd3 + fsum * math.cos(th3)) / m + ax
+        b3 = (neta * yd3 + fsum * math.sin(th3)) / m + ay
+        w3 = (npsi * thd3 + tq) / J
+        th4, xd4, yd4, thd4 = th + h * thd3, xd + h * a3, yd + h * b3, thd + h * w3
+        a4 = (neta * xd4 + fsum * math.cos(th4)) / m + ax
+        b4 = (neta * yd4 + fsum * math.sin(th4)) / m + ay
+        w4 = (npsi * thd4 + tq) / J
+        x += c * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
+        y += c * (yd + 2.0 * yd2 + 2.0 * yd3 + yd4)
+        th += c * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
+        xd += c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        yd += c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        thd += c * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+        out[k, 0], out[k, 1], out[k, 2] = x, y, th
+        out[k, 3], out[k, 4], out[k, 5] = xd, yd, thd
