@@ -77,8 +77,8 @@ class Plant:
     dt_int : float
         Integration step, s (1 kHz by default).
     compiled : bool
-        Integrate with the compiled loop (:mod:`rhcflight.sitl.plant_kernels`: the same numbers,
-        ~20x faster) or with the Python loop of :meth:`advance`, its reference.
+        Integrate with the compiled loop (:mod:`rhcflight.sitl.plant_kernels`) or with the same
+        source run by Python (the same numbers bit for bit, ~20x slower).
     """
 
     def __init__(self, params: VehicleParams = MVWT, z0=None, dt_int: float = 1e-3, compiled: bool = True):
@@ -86,11 +86,10 @@ class Plant:
             raise ValueError(f"dt_int={dt_int!r} s must lie in (0, 0.01] s (>= 100 Hz)")
         self.params = params
         self.dt_int = float(dt_int)
-        self._kernel = None
-        if compiled:
-            from .plant_kernels import advance  # numba's JIT imported only without the ahead-of-time build
+        # (numba's JIT is imported only without the ahead-of-time build, or for the Python run)
+        from .plant_kernels import advance, advance_in_python
 
-            self._kernel = advance
+        self._advance = advance if compiled else advance_in_python
         self.X = polar_to_cartesian(np.asarray(z0, dtype=float))
 
     def substeps(self, duration: float) -> int:
@@ -116,42 +115,9 @@ class Plant:
         fsum, fdiff = fs + fp, fs - fp
         ax, ay = (float(v) / p.m for v in disturbance)
         fdiff += float(torque) / p.r_J  # an external torque enters as the fans' torque does
-        cos, sin = math.cos, math.sin
-        m, neta, npsi, J = p.m, -p.eta, -p.psi, p.J
-        tq = fdiff * p.r_J
-        if self._kernel is not None:  # compiled: the loop below, the same expressions (plant_loops.py)
-            out = self._kernel(self.X, n, h, fsum, tq, ax, ay, m, neta, npsi, J)
-            self.X = out[-1].copy()
-            return out
-        x, y, th, xd, yd, thd = (float(v) for v in self.X)
-        rows = []
-        hh, c = 0.5 * h, h / 6.0
-        # Scalar RK4 on floats, :func:`cartesian_rates` written into the stages (the same
-        # expressions in the same order: the same numbers, at half the time of calling it four
-        # times a step at 1 kHz). x and y enter the rates only through their derivatives.
-        for _ in range(n):
-            a1 = (neta * xd + fsum * cos(th)) / m + ax  # the external force enters the velocity rates
-            b1 = (neta * yd + fsum * sin(th)) / m + ay
-            w1 = (npsi * thd + tq) / J
-            th2, xd2, yd2, thd2 = th + hh * thd, xd + hh * a1, yd + hh * b1, thd + hh * w1
-            a2 = (neta * xd2 + fsum * cos(th2)) / m + ax
-            b2 = (neta * yd2 + fsum * sin(th2)) / m + ay
-            w2 = (npsi * thd2 + tq) / J
-            th3, xd3, yd3, thd3 = th + hh * thd2, xd + hh * a2, yd + hh * b2, thd + hh * w2
-            a3 = (neta * xd3 + fsum * cos(th3)) / m + ax
-            b3 = (neta * yd3 + fsum * sin(th3)) / m + ay
-            w3 = (npsi * thd3 + tq) / J
-            th4, xd4, yd4, thd4 = th + h * thd3, xd + h * a3, yd + h * b3, thd + h * w3
-            a4 = (neta * xd4 + fsum * cos(th4)) / m + ax
-            b4 = (neta * yd4 + fsum * sin(th4)) / m + ay
-            w4 = (npsi * thd4 + tq) / J
-            x += c * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
-            y += c * (yd + 2.0 * yd2 + 2.0 * yd3 + yd4)
-            th += c * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
-            xd += c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            yd += c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            thd += c * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
-            rows.append((x, y, th, xd, yd, thd))
-        out = np.array(rows)
+        # Scalar RK4 on floats, :func:`cartesian_rates` written into the stages (the same numbers
+        # as calling it four times a step; x and y enter the rates only through their
+        # derivatives): sitl/plant_loops.py, compiled, or the same source run by Python
+        out = self._advance(self.X, n, h, fsum, fdiff * p.r_J, ax, ay, p.m, -p.eta, -p.psi, p.J)
         self.X = out[-1].copy()
         return out

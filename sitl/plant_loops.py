@@ -1,10 +1,12 @@
 """The plant's RK4 loop as numba compiles it (:mod:`rhcflight.sitl.plant_kernels` loads the build).
 
-The same expressions in the same order as :meth:`rhcflight.sitl.plant.Plant.advance`'s Python
-loop, the reference, so the same numbers bit for bit (``tests/test_simulator.py``): IEEE
-arithmetic without reassociation or fused multiply-adds (numba's default: no fastmath; the
-ahead-of-time build targets a generic x86-64, which has no FMA), and ``math.cos``/``math.sin``
-from the C library either way. ``SIGNATURES``: the types the ahead-of-time build exports.
+:func:`rhcflight.common.vehicle.cartesian_rates` written into the RK4 stages on floats (x and y
+enter the rates only through their derivatives). Compiled or run by Python (its ``py_func``, the
+reference) it gives the same numbers bit for bit (``tests/test_simulator.py``, which also checks
+it against RK4 of :func:`~rhcflight.common.vehicle.cartesian_dynamics`): IEEE arithmetic without
+reassociation or fused multiply-adds (numba's default, no fastmath; the ahead-of-time build
+targets a generic x86-64, which has no FMA), ``math.cos``/``math.sin`` from the C library either
+way. ``SIGNATURES``: the types the ahead-of-time build exports.
 """
 
 from __future__ import annotations
