@@ -5,7 +5,8 @@ next tick and publishes while the SITL integrates. Whichever of the two has more
 the pace. This flies Example 2 with ``rhc-sitl`` as a process and the autopilot in a child process
 whose :class:`~rhcflight.autopilot.app.AutopilotProcess` and
 :class:`~rhcflight.autopilot.tick.ControllerTick` methods are wrapped in ``perf_counter`` timers
-(~1 us each), and prints each part's mean per call beside the flight's wall time per tick. When
+(~1 us each), and prints each part's mean per call, in wall time and in the control loop's CPU time
+(``time.thread_time``), beside the flight's wall time per tick. When
 ``_admit`` (everything the autopilot does for one state) is close to the wall time per tick, the
 autopilot is the bottleneck.
 
@@ -27,15 +28,16 @@ _CHILD = r"""
 import atexit, collections, json, sys, time
 from rhcflight.autopilot import app, tick as tickmod
 from rhcflight.common import transport
-acc, cnt = collections.defaultdict(float), collections.Counter()
+acc, cpu, cnt = collections.defaultdict(float), collections.defaultdict(float), collections.Counter()
 def wrap(cls, name):
     f, label = getattr(cls, name), f"{cls.__name__}.{name}"
     def timed(*a, **k):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         try:
             return f(*a, **k)
         finally:
             acc[label] += time.perf_counter() - t
+            cpu[label] += time.thread_time() - c
             cnt[label] += 1
     setattr(cls, name, timed)
 for n in ("_admit", "_between_ticks", "_publish"):
@@ -43,7 +45,7 @@ for n in ("_admit", "_between_ticks", "_publish"):
 for n in ("receive", "prepare", "record"):
     wrap(tickmod.ControllerTick, n)
 wrap(transport.Endpoint, "send_fields")
-atexit.register(lambda: print("PARTS " + json.dumps({k: [cnt[k], acc[k]] for k in acc}), file=sys.stderr))
+atexit.register(lambda: print("PARTS " + json.dumps({k: [cnt[k], acc[k], cpu[k]] for k in acc}), file=sys.stderr))
 sys.argv = ["rhc-autopilot"] + sys.argv[1:]
 sys.exit(app.main())
 """
@@ -77,8 +79,9 @@ def measure(controller: str = "rhc", instance: int = 46) -> dict:
     parts = json.loads(next(line for line in err.splitlines() if line.startswith("PARTS "))[6:])
     return {"controller": controller, "ticks": s["ticks"], "wall_us_per_tick": 1e6 * s["wall_s"] / s["ticks"],
             "speed": s["ticks"] * s["tick_s"] / s["wall_s"],
-            "parts_us": {k: 1e6 * total / n for k, (n, total) in parts.items()},
-            "calls": {k: n for k, (n, _) in parts.items()}}
+            "parts_us": {k: 1e6 * total / n for k, (n, total, _) in parts.items()},
+            "parts_cpu_us": {k: 1e6 * c / n for k, (n, _, c) in parts.items()},
+            "calls": {k: n for k, (n, _, _) in parts.items()}}
 
 
 def main(argv=None) -> int:
@@ -89,7 +92,7 @@ def main(argv=None) -> int:
     r = measure(args.controller, args.instance)
     print(f"lockstep {r['controller']}: {r['speed']:.1f}x real time, {r['wall_us_per_tick']:.0f} us of wall time a tick")
     for k, us in sorted(r["parts_us"].items(), key=lambda kv: -kv[1] * r["calls"][kv[0]]):
-        print(f"  {k:34s} {r['calls'][k]:6d} calls {us:8.1f} us each")
+        print(f"  {k:34s} {r['calls'][k]:6d} calls {us:8.1f} us each, {r['parts_cpu_us'][k]:8.1f} us of CPU")
     return 0
 
 
