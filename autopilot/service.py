@@ -260,9 +260,13 @@ class ServiceProcess:
             self._pending.pop(0)
         return True
 
+    def _new_path(self, circle, settings) -> bool:
+        """Another circle or settings than the last view sent carried."""
+        return circle is not self._last_circle or settings is not self._last_settings
+
     def send_view(self, view, *, full: bool = False) -> None:
         """The flight's view (its circle and settings only when they changed since the last)."""
-        if full or view.circle is not self._last_circle or view.settings is not self._last_settings:
+        if full or self._new_path(view.circle, view.settings):
             self.flush_batch()  # the ticks batched so far come before it
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
@@ -276,7 +280,7 @@ class ServiceProcess:
         view alone every :data:`BATCH_IDLE_S`. In real time all at once."""
         if phase is not None:
             self.phase.write(*phase)
-        if flight.circle is not self._last_circle or flight.settings is not self._last_settings:
+        if self._new_path(flight.circle, flight.settings):
             self.send_view(flight.view)  # a new circle or settings: the ticks so far go first
         if events:
             self.flush_batch()
@@ -286,10 +290,10 @@ class ServiceProcess:
             self._unsent += 1
             if telemetry is not None:
                 self._samples.append(telemetry)
-            now = time.monotonic()
-            if (len(self._samples) >= BATCH_TICKS
-                    or now - self._batch_t >= (BATCH_S if self._samples else BATCH_IDLE_S)):
-                self.flush_batch(now)
+            if len(self._samples) >= BATCH_TICKS:
+                self.flush_batch()
+            else:
+                self.flush_due(time.monotonic())
             return
         small = flight.view._replace(circle=None, settings=None)
         if not self._send(("ticks", small, [] if telemetry is None else [telemetry]), droppable=True) \
@@ -297,7 +301,8 @@ class ServiceProcess:
             self.telemetry_dropped += 1
 
     def flush_due(self, now: float) -> None:
-        """Send the batched ticks if they have waited long enough (the loop, between ticks)."""
+        """Send the batched ticks if they have waited :data:`BATCH_S` (with samples) or
+        :data:`BATCH_IDLE_S` (the view alone); the tick and the loop between ticks call it."""
         if self._unsent and now - self._batch_t >= (BATCH_S if self._samples else BATCH_IDLE_S):
             self.flush_batch(now)
 

@@ -37,6 +37,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.baseline import ROOT, _env, baseline_tree  # noqa: E402 - the bench's own helpers
 from bench.lockstep_parts import fly_lockstep  # noqa: E402
+from bench.run import cpu_hogs  # noqa: E402
 
 #: One flight's parts, in one process: a JSON line of the means per state (us) on stdout.
 _PER_STATE = r"""
@@ -147,13 +148,8 @@ def main(argv=None) -> int:
         ap.error(f"--rounds {args.rounds} must be >= 1")
     if not 0 <= args.hogs <= 8:
         ap.error(f"--hogs {args.hogs} must lie in [0, 8]")
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
-    try:
+    with cpu_hogs(args.hogs):  # (each ended by its PID)
         return _run(ap, args)
-    finally:
-        for h in hogs:  # each ended by its PID
-            h.kill()
-            h.wait()
 
 
 def _run(ap, args) -> int:
