@@ -15,11 +15,19 @@ import math
 
 from numba import njit
 
-__all__ = ["SIGNATURES", "_advance"]
+__all__ = ["SIGNATURES", "_advance", "_rates"]
 
 SIGNATURES = {
     "_advance": "void(f8[::1],i8,f8,f8,f8,f8,f8,f8,f8,f8,f8,f8[:,::1])",
 }
+
+
+@njit(cache=True)
+def _rates(th, xd, yd, thd, fsum, tq, ax, ay, m, neta, npsi, J):
+    """The velocity rates of the Cartesian eq. 17 at one RK4 stage: ``(xddot, yddot, thddot)``
+    (the positions' rates are the velocities themselves)."""
+    return ((neta * xd + fsum * math.cos(th)) / m + ax, (neta * yd + fsum * math.sin(th)) / m + ay,
+            (npsi * thd + tq) / J)
 
 
 @njit(cache=True)
@@ -30,21 +38,13 @@ def _advance(X, n, h, fsum, tq, ax, ay, m, neta, npsi, J, out):
     x, y, th, xd, yd, thd = X[0], X[1], X[2], X[3], X[4], X[5]
     hh, c = 0.5 * h, h / 6.0
     for k in range(n):
-        a1 = (neta * xd + fsum * math.cos(th)) / m + ax
-        b1 = (neta * yd + fsum * math.sin(th)) / m + ay
-        w1 = (npsi * thd + tq) / J
+        a1, b1, w1 = _rates(th, xd, yd, thd, fsum, tq, ax, ay, m, neta, npsi, J)
         th2, xd2, yd2, thd2 = th + hh * thd, xd + hh * a1, yd + hh * b1, thd + hh * w1
-        a2 = (neta * xd2 + fsum * math.cos(th2)) / m + ax
-        b2 = (neta * yd2 + fsum * math.sin(th2)) / m + ay
-        w2 = (npsi * thd2 + tq) / J
+        a2, b2, w2 = _rates(th2, xd2, yd2, thd2, fsum, tq, ax, ay, m, neta, npsi, J)
         th3, xd3, yd3, thd3 = th + hh * thd2, xd + hh * a2, yd + hh * b2, thd + hh * w2
-        a3 = (neta * xd3 + fsum * math.cos(th3)) / m + ax
-        b3 = (neta * yd3 + fsum * math.sin(th3)) / m + ay
-        w3 = (npsi * thd3 + tq) / J
+        a3, b3, w3 = _rates(th3, xd3, yd3, thd3, fsum, tq, ax, ay, m, neta, npsi, J)
         th4, xd4, yd4, thd4 = th + h * thd3, xd + h * a3, yd + h * b3, thd + h * w3
-        a4 = (neta * xd4 + fsum * math.cos(th4)) / m + ax
-        b4 = (neta * yd4 + fsum * math.sin(th4)) / m + ay
-        w4 = (npsi * thd4 + tq) / J
+        a4, b4, w4 = _rates(th4, xd4, yd4, thd4, fsum, tq, ax, ay, m, neta, npsi, J)
         x += c * (xd + 2.0 * xd2 + 2.0 * xd3 + xd4)
         y += c * (yd + 2.0 * yd2 + 2.0 * yd3 + yd4)
         th += c * (thd + 2.0 * thd2 + 2.0 * thd3 + thd4)
