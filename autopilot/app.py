@@ -195,7 +195,7 @@ class AutopilotProcess:
     def start_service(self, timeout: float = 30.0) -> None:
         """Fork the ground service (GCS and API ports, Zenoh) and wait until it is up; ValueError
         with the reason when it cannot start (a Zenoh port taken: exit 2)."""
-        self.service = ServiceProcess(self.cfg, self.tick.view, self.vehicle)
+        self.service = ServiceProcess(self.cfg, self.tick, self.vehicle)
         reason = self.service.wait_ready(timeout)
         if reason is not None:
             self.service.stop(1.0)
@@ -300,7 +300,7 @@ class AutopilotProcess:
                 z.telemetry_every == 1 or round(ans.t / self.cfg.flight.tick_s) % z.telemetry_every == 0):
             self._seq += 1
             sample = encode(self.tick.sample(ans, self.link_counts(), seq=self._seq))
-        svc.tick(self.tick, sample, self._events(), phase)  # (its view built only when sent)
+        svc.tick(sample, self._events(), phase)  # (the flight's view built only when sent)
 
     # ------------------------------------------------------------------ the tick's bytes
     def _admit(self, msgs, wall_now: float, read_at: float | None = None) -> bool:

@@ -171,14 +171,17 @@ class ServiceProcess:
     Parameters
     ----------
     cfg : AutopilotConfig
-    view : FlightView
-        The flight before its first tick.
+    flight : ControllerTick
+        The flight (:class:`~rhcflight.autopilot.tick.ControllerTick`): its ``view``, ``circle``
+        and ``settings`` are read, the view when it is sent.
     vehicle : str
         This vehicle's id (``status``).
     """
 
-    def __init__(self, cfg, view, vehicle: str):
+    def __init__(self, cfg, flight, vehicle: str):
         self.cfg = cfg
+        self.flight = flight
+        view = flight.view  # the flight before its first tick
         parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         for s in (parent, child):
             s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SOCKBUF)
@@ -211,7 +214,6 @@ class ServiceProcess:
         self._pending: list = []  # messages that could not be sent at once (events, results, views)
         self._samples: list = []  # lockstep: the ticks' samples, sent together (a wake-up of the service each)
         self._unsent = 0  # lockstep: ticks flown since the view last went
-        self._flight = None  # lockstep: the flight whose view goes with them (built only then)
         self._batch_t = time.monotonic()
         self.telemetry_dropped = 0
         self.final: dict | None = None
@@ -271,22 +273,21 @@ class ServiceProcess:
             self._last_circle, self._last_settings = view.circle, view.settings
             self._send(("view", view))
 
-    def tick(self, flight, telemetry: bytes | None, events, phase=None) -> None:
-        """One tick's messages: the view of ``flight`` (the :class:`~.tick.ControllerTick`: its
-        ``view``, ``circle`` and ``settings`` are read), the sample to publish, the events, the
+    def tick(self, telemetry: bytes | None, events, phase=None) -> None:
+        """One tick's messages: the flight's view, the sample to publish, the events, the
         fleet phase ``(beta0, t_s)`` (through :class:`PhaseSlot`, ahead of the others). In
         lockstep (a tick every ~0.4 ms) the samples go together every :data:`BATCH_S` or
         :data:`BATCH_TICKS` samples, with the newest view, built only then; with no sample, the
         view alone every :data:`BATCH_IDLE_S`. In real time all at once."""
         if phase is not None:
             self.phase.write(*phase)
+        flight = self.flight
         if self._new_path(flight.circle, flight.settings):
             self.send_view(flight.view)  # a new circle or settings: the ticks so far go first
         if events:
             self.flush_batch()
             self._send(("events", events))
         if self.lockstep:
-            self._flight = flight
             self._unsent += 1
             if telemetry is not None:
                 self._samples.append(telemetry)
@@ -312,7 +313,7 @@ class ServiceProcess:
         self._batch_t = now if now is not None else time.monotonic()
         if self._unsent:
             samples, self._samples, self._unsent = self._samples, [], 0
-            self._send(("ticks", self._flight.view._replace(circle=None, settings=None), samples))
+            self._send(("ticks", self.flight.view._replace(circle=None, settings=None), samples))
 
     def events(self, events) -> None:
         if events:
